@@ -1,0 +1,1 @@
+"""COBRA fleet: agents package."""

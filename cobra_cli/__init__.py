@@ -1,0 +1,1 @@
+"""COBRA fleet: cobra_cli package."""

@@ -1,0 +1,42 @@
+"""The ``cobra`` command line: one entry point, subcommands in sibling modules."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from planner.environment import EnvError
+
+
+class UserError(Exception):
+    """A user mistake: printed as one line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand registered."""
+    from cobra_cli import bench_cmd, env_cmd
+
+    p = argparse.ArgumentParser(prog="cobra", description="COBRA fleet command line")
+    sub = p.add_subparsers(dest="command", required=True)
+    env_cmd.register(sub)
+    bench_cmd.register(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (EnvError, UserError) as exc:
+        print(f"cobra: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cobra: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Pure computation: geometry, environments, roadmaps, trajectories, collision check, TERP."""

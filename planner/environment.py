@@ -1,0 +1,179 @@
+"""Environment model: workspace polygons, roadmap graph, endpoints and robot body.
+
+All quantities are SI: metres, seconds, metres per second.
+
+* workspace = a simple ``boundary`` polygon and ``obstacles`` polygons inside it;
+* roadmap = an undirected graph of named vertices with 2-D coordinates and edges
+  with lengths (:class:`Roadmap`, integer vertex ids inside, names at the edges);
+* endpoints = a subset of roadmap vertices with stable names (``E0``, ``E1``, …);
+* robots are discs of radius ``r`` moving at most ``v_max`` (:class:`RobotSpec`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+from shapely.geometry import Polygon
+from shapely.validation import explain_validity
+
+Point = tuple[float, float]
+
+
+class EnvError(ValueError):
+    """A user-facing problem with an environment: one line, names what is wrong."""
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """The robot body: a disc of ``radius`` metres moving at most ``vmax`` m/s."""
+
+    radius: float = 0.5
+    vmax: float = 1.0
+
+
+class Roadmap:
+    """Undirected roadmap graph with integer vertex ids, names and coordinates.
+
+    ``pos[i]`` is the position of vertex ``i`` in metres; ``edges[j] = (u, v)`` with
+    ``u < v``; ``lengths[j]`` is the Euclidean edge length.
+    """
+
+    def __init__(
+        self,
+        names: Sequence[str],
+        positions: Sequence[Point] | np.ndarray,
+        edges: Iterable[tuple[int, int]],
+    ) -> None:
+        self.names: list[str] = list(names)
+        self.pos: np.ndarray = np.asarray(positions, dtype=float).reshape(-1, 2)
+        if len(self.names) != len(self.pos):
+            raise EnvError("roadmap: number of names and positions differ")
+        if len(set(self.names)) != len(self.names):
+            raise EnvError("roadmap: vertex names are not unique")
+        self.index: dict[str, int] = {n: i for i, n in enumerate(self.names)}
+        seen: set[tuple[int, int]] = set()
+        for u, v in edges:
+            if u == v:
+                continue
+            if not (0 <= u < len(self.names) and 0 <= v < len(self.names)):
+                raise EnvError(f"roadmap: edge ({u}, {v}) names a vertex that does not exist")
+            seen.add((min(u, v), max(u, v)))
+        self.edges: np.ndarray = np.array(sorted(seen), dtype=np.int64).reshape(-1, 2)
+        d = self.pos[self.edges[:, 1]] - self.pos[self.edges[:, 0]]
+        self.lengths: np.ndarray = np.hypot(d[:, 0], d[:, 1])
+        self.adj: list[list[tuple[int, int]]] = [[] for _ in self.names]
+        for j, (u, v) in enumerate(self.edges.tolist()):
+            self.adj[u].append((v, j))
+            self.adj[v].append((u, j))
+
+    @property
+    def n_vertices(self) -> int:
+        """Number of vertices."""
+        return len(self.names)
+
+    @property
+    def n_edges(self) -> int:
+        """Number of undirected edges."""
+        return int(len(self.edges))
+
+    def graph(self) -> nx.Graph:
+        """A networkx view: nodes by id with ``name`` and ``pos``, edges with ``length``."""
+        g = nx.Graph()
+        for i, n in enumerate(self.names):
+            g.add_node(i, name=n, pos=(float(self.pos[i, 0]), float(self.pos[i, 1])))
+        for j, (u, v) in enumerate(self.edges.tolist()):
+            g.add_edge(u, v, length=float(self.lengths[j]), id=j)
+        return g
+
+    def fingerprint(self) -> str:
+        """A stable hash of the geometry (positions and edges), for on-disk caches."""
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(np.round(self.pos, 6)).tobytes())
+        h.update(np.ascontiguousarray(self.edges).tobytes())
+        return h.hexdigest()[:20]
+
+
+@dataclass
+class Environment:
+    """A site: workspace polygons, roadmap, named endpoints and the robot body."""
+
+    name: str
+    boundary: list[Point]
+    obstacles: list[list[Point]]
+    roadmap: Roadmap
+    endpoints: dict[str, int]
+    robot: RobotSpec = field(default_factory=RobotSpec)
+    source: str = ""
+
+    @property
+    def endpoint_names(self) -> list[str]:
+        """Endpoint names in their stable order."""
+        return list(self.endpoints)
+
+    def endpoint_vertex(self, name: str) -> int:
+        """The roadmap vertex id of endpoint ``name``; :class:`EnvError` if unknown."""
+        try:
+            return self.endpoints[name]
+        except KeyError:
+            raise EnvError(f"{self.name}: {name!r} is not an endpoint") from None
+
+    def endpoint_position(self, name: str) -> Point:
+        """Coordinates of endpoint ``name`` in metres."""
+        p = self.roadmap.pos[self.endpoint_vertex(name)]
+        return (float(p[0]), float(p[1]))
+
+    def free_space(self, inflate: float = 0.0) -> Polygon:
+        """The workspace minus obstacles; with ``inflate`` > 0, shrunk by that margin."""
+        free = Polygon(self.boundary)
+        for ob in self.obstacles:
+            free = free.difference(Polygon(ob))
+        if inflate > 0:
+            free = free.buffer(-inflate)
+        return free
+
+    def validate(self) -> None:
+        """Raise :class:`EnvError` with a one-line reason if the environment is malformed."""
+        where = self.source or self.name
+        if len(self.boundary) < 3:
+            raise EnvError(f"{where}: boundary needs at least 3 points")
+        for label, poly in [("boundary", self.boundary)] + [
+            (f"obstacle {i}", ob) for i, ob in enumerate(self.obstacles)
+        ]:
+            if len(poly) < 3:
+                raise EnvError(f"{where}: {label} needs at least 3 points")
+            if not np.all(np.isfinite(np.asarray(poly, dtype=float))):
+                raise EnvError(f"{where}: {label} has a non-finite coordinate")
+            shp = Polygon(poly)
+            if not shp.is_valid:
+                raise EnvError(f"{where}: {label} is not a simple polygon ({explain_validity(shp)})")
+        rm = self.roadmap
+        if rm.n_vertices == 0:
+            raise EnvError(f"{where}: the roadmap is empty")
+        if not np.all(np.isfinite(rm.pos)):
+            raise EnvError(f"{where}: a roadmap vertex has a non-finite coordinate")
+        if not self.endpoints:
+            raise EnvError(f"{where}: no endpoints")
+        for name, v in self.endpoints.items():
+            if not 0 <= v < rm.n_vertices:
+                raise EnvError(f"{where}: endpoint {name} is not on the roadmap")
+        if len(set(self.endpoints.values())) != len(self.endpoints):
+            raise EnvError(f"{where}: two endpoints share one roadmap vertex")
+        if not (self.robot.radius > 0 and self.robot.vmax > 0):
+            raise EnvError(f"{where}: robot radius and speed must be positive")
+
+
+def make_roadmap(positions: Sequence[Point], edges: Iterable[tuple[int, int]]) -> Roadmap:
+    """A roadmap whose vertices are named ``V0``, ``V1``, … in the given order."""
+    return Roadmap([f"V{i}" for i in range(len(positions))], positions, edges)
+
+
+def snap_index(positions: np.ndarray, decimals: int = 6) -> dict[tuple[float, float], int]:
+    """A lookup from rounded coordinates to vertex id (for coordinate-keyed sources)."""
+    out: dict[tuple[float, float], int] = {}
+    for i, (x, y) in enumerate(np.round(positions, decimals).tolist()):
+        out.setdefault((x, y), i)
+    return out

@@ -1,0 +1,158 @@
+"""The project's own environment file format (JSON), and loading by name or path.
+
+Format (version 1, SI units; documented in docs/ENVIRONMENTS.md)::
+
+    {"format": "cobra-fleet-env", "version": 1, "name": "my-site",
+     "robot": {"radius": 0.5, "vmax": 1.0},
+     "boundary": [[x, y], ...],
+     "obstacles": [[[x, y], ...], ...],
+     "vertices": {"V0": [x, y], ...},
+     "edges": [["V0", "V1"], ...],
+     "endpoints": {"E0": "V0", ...}}
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from planner.environment import EnvError, Environment, Roadmap, RobotSpec
+
+XY = tuple[float, float]
+
+
+class _Robot(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    radius: float = Field(default=0.5, gt=0)
+    vmax: float = Field(default=1.0, gt=0)
+
+
+class EnvFile(BaseModel):
+    """Schema of an environment JSON file."""
+
+    model_config = ConfigDict(extra="forbid")
+    format: Literal["cobra-fleet-env"] = "cobra-fleet-env"
+    version: Literal[1] = 1
+    name: str
+    robot: _Robot = Field(default_factory=_Robot)
+    boundary: list[XY]
+    obstacles: list[list[XY]] = Field(default_factory=list)
+    vertices: dict[str, XY]
+    edges: list[tuple[str, str]]
+    endpoints: dict[str, str]
+
+    @field_validator("boundary", "vertices", "obstacles")
+    @classmethod
+    def _finite(cls, v: object) -> object:
+        def walk(x: object) -> None:
+            if isinstance(x, float) and not math.isfinite(x):
+                raise ValueError("coordinates must be finite numbers")
+            if isinstance(x, (list, tuple)):
+                for y in x:
+                    walk(y)
+            if isinstance(x, dict):
+                for y in x.values():
+                    walk(y)
+
+        walk(v)
+        return v
+
+
+def to_json_dict(env: Environment) -> dict[str, object]:
+    """The JSON-ready form of ``env``."""
+    rm = env.roadmap
+    return {
+        "format": "cobra-fleet-env",
+        "version": 1,
+        "name": env.name,
+        "robot": {"radius": env.robot.radius, "vmax": env.robot.vmax},
+        "boundary": [[float(x), float(y)] for x, y in env.boundary],
+        "obstacles": [[[float(x), float(y)] for x, y in ob] for ob in env.obstacles],
+        "vertices": {n: [float(p[0]), float(p[1])] for n, p in zip(rm.names, rm.pos.tolist())},
+        "edges": [[rm.names[u], rm.names[v]] for u, v in rm.edges.tolist()],
+        "endpoints": {e: rm.names[v] for e, v in env.endpoints.items()},
+    }
+
+
+def save_env_json(env: Environment, path: str | Path) -> None:
+    """Write ``env`` to ``path`` in the project's JSON format."""
+    Path(path).write_text(json.dumps(to_json_dict(env), indent=1))
+
+
+def _first_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(x) for x in err["loc"]) or "file"
+    return f"{loc}: {err['msg']}"
+
+
+def load_env_json(path: str | Path) -> Environment:
+    """Load an environment JSON file; :class:`EnvError` with a one-line reason if bad."""
+    p = Path(path)
+    try:
+        raw = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise EnvError(f"{p}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise EnvError(f"{p}: cannot read ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise EnvError(f"{p}: malformed JSON (line {exc.lineno}: {exc.msg})") from None
+    try:
+        f = EnvFile.model_validate(raw)
+    except ValidationError as exc:
+        raise EnvError(f"{p}: {_first_error(exc)}") from None
+    names = list(f.vertices)
+    index = {n: i for i, n in enumerate(names)}
+    edges = []
+    for a, b in f.edges:
+        if a not in index or b not in index:
+            raise EnvError(f"{p}: edge {a}-{b} names a vertex that is not in 'vertices'")
+        edges.append((index[a], index[b]))
+    endpoints = {}
+    for e, v in f.endpoints.items():
+        if v not in index:
+            raise EnvError(f"{p}: endpoint {e} ({v}) is not on the roadmap")
+        endpoints[e] = index[v]
+    env = Environment(
+        name=f.name,
+        boundary=[tuple(q) for q in f.boundary],
+        obstacles=[[tuple(q) for q in ob] for ob in f.obstacles],
+        roadmap=Roadmap(names, [f.vertices[n] for n in names], edges),
+        endpoints=endpoints,
+        robot=RobotSpec(radius=f.robot.radius, vmax=f.robot.vmax),
+        source=str(p),
+    )
+    env.validate()
+    return env
+
+
+def load_environment(spec: str, radius: float | None = None) -> Environment:
+    """An environment by built-in name, ICAPS ``.xml`` path or project ``.json`` path.
+
+    ``radius`` (m) overrides the body radius. Raises :class:`EnvError` on bad input.
+    """
+    from planner.builtin import BUILTIN, builtin
+    from planner.icaps import load_icaps_xml
+
+    if spec in BUILTIN:
+        env = builtin(spec)
+    elif spec.lower().endswith(".xml"):
+        env = load_icaps_xml(spec, radius=radius)
+    elif spec.lower().endswith(".json"):
+        env = load_env_json(spec)
+    elif Path(spec).exists():
+        raise EnvError(f"{spec}: unknown file type (expected .xml or .json)")
+    else:
+        known = ", ".join(sorted(BUILTIN))
+        raise EnvError(f"{spec}: not a built-in environment ({known}) nor an existing file")
+    if radius is not None and radius != env.robot.radius:
+        if not radius > 0:
+            raise EnvError(f"radius must be positive, got {radius}")
+        env = Environment(
+            env.name, env.boundary, env.obstacles, env.roadmap, env.endpoints,
+            RobotSpec(radius=radius, vmax=env.robot.vmax), env.source,
+        )
+    return env

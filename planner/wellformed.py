@@ -1,0 +1,215 @@
+"""Well-formedness check of an infrastructure.
+
+An infrastructure is *well-formed* when any two endpoints a, b can be joined by a roadmap
+path on which a robot never comes into conflict with a body parked at any other endpoint.
+"Conflict" is the one notion of :mod:`planner.conflicts`: a vertex or edge is blocked by an
+endpoint e when a body on it could touch a body of the same radius parked at e.
+
+Method: every vertex and edge gets its set of blocking endpoints. Elements blocked by
+nobody form the free graph F, contracted into its connected components. For a pair (a, b)
+the usable graph is F plus the elements whose blockers are a subset of {a, b}; a search on
+that small graph decides the pair. Failing pairs are explained by the endpoints blocking a
+least-blocked path between them.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections import defaultdict, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.conflicts import blocked_by_points
+from planner.environment import Environment
+
+
+@dataclass
+class PairFailure:
+    """Endpoints ``a`` and ``b`` cannot be joined; ``blockers`` are in the way."""
+
+    a: str
+    b: str
+    blockers: list[str]
+
+
+@dataclass
+class WellFormedReport:
+    """Result of :func:`check_well_formed`."""
+
+    environment: str
+    radius: float
+    vertices: int
+    edges: int
+    endpoints: int
+    connected: bool
+    failing_pairs: int
+    failures: list[PairFailure] = field(default_factory=list)
+
+    @property
+    def well_formed(self) -> bool:
+        """True when the roadmap is connected and every endpoint pair can be joined."""
+        return self.connected and self.failing_pairs == 0
+
+    def to_dict(self) -> dict[str, object]:
+        """A JSON-ready dictionary."""
+        return {
+            "environment": self.environment,
+            "radius": self.radius,
+            "vertices": self.vertices,
+            "edges": self.edges,
+            "endpoints": self.endpoints,
+            "connected": self.connected,
+            "well_formed": self.well_formed,
+            "failing_pairs": self.failing_pairs,
+            "failures": [{"a": f.a, "b": f.b, "blockers": f.blockers} for f in self.failures],
+        }
+
+
+class _UnionFind:
+    def __init__(self, n: int) -> None:
+        self.p = list(range(n))
+
+    def find(self, x: int) -> int:
+        p = self.p
+        while p[x] != x:
+            p[x] = p[p[x]]
+            x = p[x]
+        return x
+
+    def union(self, a: int, b: int) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.p[max(ra, rb)] = min(ra, rb)
+
+
+def check_well_formed(
+    env: Environment, radius: float | None = None, max_reported: int = 50
+) -> WellFormedReport:
+    """Decide whether ``env`` is a well-formed infrastructure for bodies of ``radius``."""
+    r = env.robot.radius if radius is None else radius
+    rm = env.roadmap
+    names = env.endpoint_names
+    ev = np.array([env.endpoints[n] for n in names], dtype=np.int64)
+    vblk, eblk = blocked_by_points(rm, rm.pos[ev], r)
+    vb: list[set[int]] = [set() for _ in range(rm.n_vertices)]
+    ebl: list[set[int]] = [set() for _ in range(rm.n_edges)]
+    for i in range(len(ev)):
+        for v in vblk[i].tolist():
+            vb[v].add(i)
+        for e in eblk[i].tolist():
+            ebl[e].add(i)
+    edges = rm.edges.tolist()
+
+    whole = _UnionFind(rm.n_vertices)
+    free = _UnionFind(rm.n_vertices)
+    by_blockers: dict[frozenset[int], list[int]] = defaultdict(list)
+    for j, (u, v) in enumerate(edges):
+        whole.union(u, v)
+        if not ebl[j]:
+            free.union(u, v)
+        elif len(ebl[j]) <= 2:
+            by_blockers[frozenset(ebl[j])].append(j)
+    connected = len({whole.find(v) for v in range(rm.n_vertices)}) == 1
+
+    def node(v: int) -> int:
+        # free vertices stand for their component (ids >= 0), others for themselves (< 0)
+        return free.find(v) if not vb[v] else -1 - v
+
+    failing: list[tuple[int, int]] = []
+    for ia in range(len(ev)):
+        for ib in range(ia + 1, len(ev)):
+            if not _joinable(ia, ib, ev, vb, edges, by_blockers, node):
+                failing.append((ia, ib))
+    failures = [
+        PairFailure(names[ia], names[ib], [names[x] for x in _blockers(rm.adj, ev, ia, ib, vb, ebl)])
+        for ia, ib in failing[:max_reported]
+    ]
+    return WellFormedReport(
+        environment=env.source or env.name,
+        radius=r,
+        vertices=rm.n_vertices,
+        edges=rm.n_edges,
+        endpoints=len(ev),
+        connected=connected,
+        failing_pairs=len(failing),
+        failures=failures,
+    )
+
+
+def _joinable(
+    ia: int,
+    ib: int,
+    ev: np.ndarray,
+    vb: list[set[int]],
+    edges: list[list[int]],
+    by_blockers: dict[frozenset[int], list[int]],
+    node: Callable[[int], int],
+) -> bool:
+    """Can endpoints ``ia`` and ``ib`` be joined using elements blocked only by them?"""
+    allowed = {ia, ib}
+    a, b = int(ev[ia]), int(ev[ib])
+    if not (vb[a] <= allowed and vb[b] <= allowed):
+        return False
+    adj: dict[int, list[int]] = defaultdict(list)
+    for key in (frozenset((ia,)), frozenset((ib,)), frozenset((ia, ib))):
+        for j in by_blockers.get(key, ()):
+            u, v = edges[j]
+            if vb[u] <= allowed and vb[v] <= allowed:
+                nu, nv = node(u), node(v)
+                adj[nu].append(nv)
+                adj[nv].append(nu)
+    src, dst = node(a), node(b)
+    if src == dst:
+        return True
+    seen = {src}
+    queue = deque([src])
+    while queue:
+        x = queue.popleft()
+        for y in adj.get(x, ()):
+            if y == dst:
+                return True
+            if y not in seen:
+                seen.add(y)
+                queue.append(y)
+    return False
+
+
+def _blockers(
+    adj: list[list[tuple[int, int]]],
+    ev: np.ndarray,
+    ia: int,
+    ib: int,
+    vb: list[set[int]],
+    ebl: list[set[int]],
+) -> list[int]:
+    """Endpoints (indices) that block a least-blocked path from endpoint ia to ib."""
+    allowed = {ia, ib}
+    src, dst = int(ev[ia]), int(ev[ib])
+    big = 1_000_000
+    dist = {src: len(vb[src] - allowed) * big}
+    prev: dict[int, tuple[int, int]] = {}
+    heap = [(dist[src], src)]
+    while heap:
+        d, x = heapq.heappop(heap)
+        if d > dist.get(x, 1 << 62):
+            continue
+        if x == dst:
+            break
+        for y, j in adj[x]:
+            nd = d + 1 + big * (len(ebl[j] - allowed) + len(vb[y] - allowed))
+            if nd < dist.get(y, 1 << 62):
+                dist[y] = nd
+                prev[y] = (x, j)
+                heapq.heappush(heap, (nd, y))
+    if dst not in dist:
+        return []
+    out: set[int] = set(vb[dst] - allowed)
+    x = dst
+    while x != src:
+        px, j = prev[x]
+        out |= ebl[j] - allowed
+        out |= vb[px] - allowed
+        x = px
+    return sorted(out)

@@ -1,0 +1,1 @@
+"""COBRA fleet: token_protocol package."""
