@@ -149,7 +149,9 @@ class Environment:
                 raise EnvError(f"{where}: {label} has a non-finite coordinate")
             shp = Polygon(poly)
             if not shp.is_valid:
-                raise EnvError(f"{where}: {label} is not a simple polygon ({explain_validity(shp)})")
+                raise EnvError(
+                    f"{where}: {label} is not a simple polygon ({explain_validity(shp)})"
+                )
         rm = self.roadmap
         if rm.n_vertices == 0:
             raise EnvError(f"{where}: the roadmap is empty")

@@ -72,7 +72,9 @@ def to_json_dict(env: Environment) -> dict[str, object]:
         "robot": {"radius": env.robot.radius, "vmax": env.robot.vmax},
         "boundary": [[float(x), float(y)] for x, y in env.boundary],
         "obstacles": [[[float(x), float(y)] for x, y in ob] for ob in env.obstacles],
-        "vertices": {n: [float(p[0]), float(p[1])] for n, p in zip(rm.names, rm.pos.tolist())},
+        "vertices": {
+            n: [float(p[0]), float(p[1])] for n, p in zip(rm.names, rm.pos.tolist(), strict=True)
+        },
         "edges": [[rm.names[u], rm.names[v]] for u, v in rm.edges.tolist()],
         "endpoints": {e: rm.names[v] for e, v in env.endpoints.items()},
     }
@@ -118,8 +120,8 @@ def load_env_json(path: str | Path) -> Environment:
         endpoints[e] = index[v]
     env = Environment(
         name=f.name,
-        boundary=[tuple(q) for q in f.boundary],
-        obstacles=[[tuple(q) for q in ob] for ob in f.obstacles],
+        boundary=[(float(q[0]), float(q[1])) for q in f.boundary],
+        obstacles=[[(float(q[0]), float(q[1])) for q in ob] for ob in f.obstacles],
         roadmap=Roadmap(names, [f.vertices[n] for n in names], edges),
         endpoints=endpoints,
         robot=RobotSpec(radius=f.robot.radius, vmax=f.robot.vmax),
@@ -134,25 +136,32 @@ def load_environment(spec: str, radius: float | None = None) -> Environment:
 
     ``radius`` (m) overrides the body radius. Raises :class:`EnvError` on bad input.
     """
-    from planner.builtin import BUILTIN, builtin
     from planner.icaps import load_icaps_xml
 
-    if spec in BUILTIN:
-        env = builtin(spec)
-    elif spec.lower().endswith(".xml"):
+    if spec.lower().endswith(".xml"):
         env = load_icaps_xml(spec, radius=radius)
     elif spec.lower().endswith(".json"):
         env = load_env_json(spec)
-    elif Path(spec).exists():
-        raise EnvError(f"{spec}: unknown file type (expected .xml or .json)")
     else:
-        known = ", ".join(sorted(BUILTIN))
-        raise EnvError(f"{spec}: not a built-in environment ({known}) nor an existing file")
+        from planner.builtin import BUILTIN, builtin
+
+        if spec in BUILTIN:
+            env = builtin(spec)
+        elif Path(spec).exists():
+            raise EnvError(f"{spec}: unknown file type (expected .xml or .json)")
+        else:
+            known = ", ".join(sorted(BUILTIN))
+            raise EnvError(f"{spec}: not a built-in environment ({known}) nor an existing file")
     if radius is not None and radius != env.robot.radius:
         if not radius > 0:
             raise EnvError(f"radius must be positive, got {radius}")
         env = Environment(
-            env.name, env.boundary, env.obstacles, env.roadmap, env.endpoints,
-            RobotSpec(radius=radius, vmax=env.robot.vmax), env.source,
+            env.name,
+            env.boundary,
+            env.obstacles,
+            env.roadmap,
+            env.endpoints,
+            RobotSpec(radius=radius, vmax=env.robot.vmax),
+            env.source,
         )
     return env

@@ -165,8 +165,10 @@ def load_instances(path: str | Path) -> list[Instance]:
         raise EnvError(f"{p}: not a valid instance file ({type(exc).__name__}: {exc})") from None
     for inst in out:
         if len(inst.starts) != inst.robots:
-            raise EnvError(f"{p}: instance {inst.instance} has {len(inst.starts)} starts "
-                           f"for {inst.robots} robots")
+            raise EnvError(
+                f"{p}: instance {inst.instance} has {len(inst.starts)} starts "
+                f"for {inst.robots} robots"
+            )
     return out
 
 
@@ -180,8 +182,10 @@ def find_instance(instances: list[Instance], robots: int, seed: int) -> Instance
 
 def start_endpoints(env: Environment, inst: Instance) -> list[str]:
     """Names of the endpoints where the instance's robots start."""
-    where = {_key((float(x), float(y))): n for n, (x, y) in
-             ((n, env.roadmap.pos[v]) for n, v in env.endpoints.items())}
+    where = {
+        _key((float(x), float(y))): n
+        for n, (x, y) in ((n, env.roadmap.pos[v]) for n, v in env.endpoints.items())
+    }
     out = []
     for s in inst.starts:
         name = where.get(_key(s))

@@ -123,7 +123,9 @@ def check_well_formed(
             if not _joinable(ia, ib, ev, vb, edges, by_blockers, node):
                 failing.append((ia, ib))
     failures = [
-        PairFailure(names[ia], names[ib], [names[x] for x in _blockers(rm.adj, ev, ia, ib, vb, ebl)])
+        PairFailure(
+            names[ia], names[ib], [names[x] for x in _blockers(rm.adj, ev, ia, ib, vb, ebl)]
+        )
         for ia, ib in failing[:max_reported]
     ]
     return WellFormedReport(

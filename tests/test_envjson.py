@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from planner.envjson import load_env_json, load_environment, save_env_json
 from planner.environment import EnvError, Environment, RobotSpec, make_roadmap
+from planner.envjson import load_env_json, load_environment, save_env_json
 
 
 def small_env() -> Environment:
@@ -49,7 +49,10 @@ def _write(tmp_path, data) -> str:
     [
         (lambda d: d["endpoints"].update({"E9": "V77"}), "endpoint E9 .* not on the roadmap"),
         (lambda d: d.update({"vertices": {}, "edges": [], "endpoints": {}}), "roadmap is empty"),
-        (lambda d: d.update({"boundary": [[0, 0], [5, 5], [5, 0], [0, 5]]}), "not a simple polygon"),
+        (
+            lambda d: d.update({"boundary": [[0, 0], [5, 5], [5, 0], [0, 5]]}),
+            "not a simple polygon",
+        ),
         (lambda d: d.update({"colour": "red"}), "colour: Extra inputs"),
         (lambda d: d["edges"].append(["V0", "V9"]), "names a vertex"),
         (lambda d: d["robot"].update({"radius": -1}), "robot.radius"),

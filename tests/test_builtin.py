@@ -1,0 +1,117 @@
+"""Built-in environments: collision-free roadmaps, well-formedness, sizes and counts."""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+import pytest
+import shapely
+
+from planner.builtin import BUILTIN, builtin
+from planner.environment import EnvError
+from planner.wellformed import check_well_formed
+
+NAMES = ["hall", "office", "warehouse", "warehouse-xl"]
+
+#: name: (width range, height range, endpoint range)
+EXPECTED = {
+    "hall": ((45, 51), (20, 24), (100, 120)),
+    "office": ((62, 68), (15, 19), (65, 85)),
+    "warehouse": ((42, 48), (37, 43), (115, 145)),
+    "warehouse-xl": ((85, 95), (75, 85), (460, 580)),
+}
+
+
+def test_the_four_sites_are_built_in():
+    assert sorted(BUILTIN) == sorted(NAMES)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_edge_is_collision_free(name):
+    env = builtin(name)
+    r = env.robot.radius
+    free = env.free_space()
+    walls = free.boundary
+    rm = env.roadmap
+    lines = shapely.linestrings(rm.pos[rm.edges])
+    capsules = shapely.buffer(lines, r)
+    inside = shapely.covers(free.buffer(1e-9), capsules)
+    assert inside.all(), (
+        f"{(~inside).sum()} edges leave the free space, e.g. {rm.edges[~inside][:3]}"
+    )
+    assert shapely.distance(lines, walls).min() >= r - 1e-9
+    assert shapely.distance(shapely.points(rm.pos), walls).min() >= r - 1e-9
+    assert rm.lengths.max() <= 1.5 * 1.3 + 1e-9
+    assert nx.is_connected(rm.graph())
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_is_well_formed(name):
+    rep = check_well_formed(builtin(name))
+    assert rep.connected
+    assert rep.well_formed, rep.failures[:5]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_size_counts_names_and_source(name):
+    env = builtin(name)
+    env.validate()
+    (w0, w1), (h0, h1), (e0, e1) = EXPECTED[name]
+    b = np.asarray(env.boundary)
+    w, h = b.max(axis=0) - b.min(axis=0)
+    assert w0 <= w <= w1 and h0 <= h <= h1, (w, h)
+    assert e0 <= len(env.endpoints) <= e1
+    assert env.endpoint_names == [f"E{i}" for i in range(len(env.endpoints))]
+    assert env.source == f"builtin:{name}" and env.name == name
+    assert env.robot.radius == 0.5 and env.robot.vmax == 1.0
+    # endpoints are distinct roadmap vertices at least 2r apart (no overlapping parked bodies)
+    pos = env.roadmap.pos[list(env.endpoints.values())]
+    d = np.hypot(*(pos[:, None, :] - pos[None, :, :]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    assert d.min() >= 2 * env.robot.radius
+
+
+def test_xl_is_four_warehouses():
+    small, big = builtin("warehouse"), builtin("warehouse-xl")
+    assert len(big.obstacles) == 4 * len(small.obstacles) == 28
+    assert len(big.endpoints) == 4 * len(small.endpoints)
+
+
+def test_hall_endpoints_are_along_the_walls():
+    env = builtin("hall")
+    pos = env.roadmap.pos[list(env.endpoints.values())]
+    walls = shapely.polygons(env.boundary).boundary
+    near = shapely.distance(shapely.points(pos), walls) < 1.0
+    assert near.sum() >= 100
+    assert 1 <= len(env.obstacles) <= 4  # a couple of pillars
+
+
+def test_office_rooms_are_reached_only_through_narrow_doors():
+    env = builtin("office")
+    rm = env.roadmap
+    lines = shapely.linestrings(rm.pos[rm.edges])
+    obstacles = shapely.union_all([shapely.polygons(ob) for ob in env.obstacles])
+    clearance = shapely.distance(lines, obstacles)
+    g = nx.Graph()
+    g.add_nodes_from(range(rm.n_vertices))
+    # keep only edges a body passes with more than 1 m to every obstacle: no door of
+    # width <= 2 m can be crossed, so rooms are cut off from the corridor
+    g.add_edges_from(rm.edges[clearance > 1.0].tolist())
+    room = env.endpoint_vertex("E0")
+    corridor = [
+        v for v in env.endpoints.values() if 6.5 < rm.pos[v, 1] < 10.3
+    ]  # corridor endpoints
+    assert len(corridor) >= 20
+    assert not any(nx.has_path(g, room, v) for v in corridor)
+    assert nx.has_path(rm.graph(), room, corridor[0])
+
+
+def test_cached_per_process():
+    assert builtin("hall") is builtin("hall")
+
+
+def test_unknown_name_lists_the_known_ones():
+    with pytest.raises(EnvError, match="unknown built-in environment 'garage'") as exc:
+        builtin("garage")
+    for name in NAMES:
+        assert name in str(exc.value)
