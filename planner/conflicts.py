@@ -1,14 +1,17 @@
 """The roadmap conflict notion, in one place.
 
 A robot on the roadmap occupies, during one time step, an *element*: either a vertex
-(it waits there) or a *piece* of an edge (it traverses 1/k of the edge, where an edge of
-length l spans k = ceil(l / (v_max·δ)) steps). Element ``x`` *conflicts* with element ``y``
-when two bodies of radii r_a and r_b, anywhere on the two elements, could touch: the
-distance between the two segments is below r_a + r_b (plus a small safety margin ``EPS``).
+(it waits there) or a *directed piece* of an edge (it traverses 1/k of the edge in one
+direction at constant speed, where an edge of length l spans k = ceil(l / (v_max·δ)) steps).
+Element ``x`` *conflicts* with element ``y`` when two bodies of radii r_a and r_b occupying
+them during the same step could touch. Both move linearly over the same interval, so their
+difference runs along the segment [a_x - a_y, b_x - b_y]; they conflict when that segment
+comes within r_a + r_b of the origin (plus a small safety margin ``EPS``). For a vertex
+(a stationary body) this is the plain point-to-segment distance.
 
-The well-formedness check uses this with one piece per edge (a body parked at an endpoint
-blocks the vertices and edges whose geometry is within 2r of it). TERP uses it with the
-δ pieces, through a :class:`ConflictTable` cached on disk per (roadmap, radius, step).
+The well-formedness check uses this with one piece per edge and direction (a body parked at
+an endpoint blocks the vertices and edges within 2r of it). TERP uses it with the δ pieces,
+through a :class:`ConflictTable` cached on disk per (roadmap, radius, step).
 
 Notation: δ = time step (s), k = steps per edge, r = body radius (m).
 """
@@ -34,15 +37,17 @@ EPS = 1e-6
 class Elements:
     """Geometry of roadmap elements for a given step length ``step`` = v_max·δ (m).
 
-    Element ids ``0 … n_vertices-1`` are the vertices; then edge ``j`` has pieces
-    ``offset[j] … offset[j]+k[j]-1``, piece ``i`` running from ``u + i/k (v-u)`` to
-    ``u + (i+1)/k (v-u)`` where ``(u, v) = roadmap.edges[j]``, ``u < v``.
+    Element ids ``0 … n_vertices-1`` are the vertices; then edge ``j`` with
+    ``(u, v) = roadmap.edges[j]``, ``u < v``, has forward pieces ``offset[j] + i`` running
+    from ``u + i/k (v-u)`` to ``u + (i+1)/k (v-u)`` and backward pieces
+    ``offset[j] + k + i`` running from ``v + i/k (u-v)`` to ``v + (i+1)/k (u-v)``.
     """
 
-    a: np.ndarray  # (N, 2) segment starts
-    b: np.ndarray  # (N, 2) segment ends
+    a: np.ndarray  # (N, 2) where the body is at the start of the step
+    b: np.ndarray  # (N, 2) where it is at the end of the step
     k: np.ndarray  # (m,) steps per edge
     offset: np.ndarray  # (m,) first element id of each edge's pieces
+    edge_of: np.ndarray  # (N,) edge id of each element, -1 for vertices
     n_vertices: int
 
     @property
@@ -52,8 +57,7 @@ class Elements:
 
     def piece(self, edge: int, i: int, forward: bool) -> int:
         """Element id of the ``i``-th step along ``edge``, walked from u (``forward``) or v."""
-        kk = int(self.k[edge])
-        return int(self.offset[edge]) + (i if forward else kk - 1 - i)
+        return int(self.offset[edge]) + (i if forward else int(self.k[edge]) + i)
 
 
 def steps_for(length: np.ndarray | float, step: float) -> np.ndarray:
@@ -65,24 +69,43 @@ def steps_for(length: np.ndarray | float, step: float) -> np.ndarray:
 
 
 def build_elements(roadmap: Roadmap, step: float) -> Elements:
-    """Vertices and edge pieces of ``roadmap`` for a step length ``step`` (m)."""
+    """Vertices and directed edge pieces of ``roadmap`` for a step length ``step`` (m)."""
     k = steps_for(roadmap.lengths, step)
     nv = roadmap.n_vertices
-    offset = nv + np.concatenate([[0], np.cumsum(k)[:-1]]).astype(np.int64)
-    total = nv + int(k.sum())
+    m = roadmap.n_edges
+    offset = nv + np.concatenate([[0], np.cumsum(2 * k)[:-1]]).astype(np.int64)
+    total = nv + int(2 * k.sum())
     a = np.empty((total, 2))
     b = np.empty((total, 2))
+    edge_of = np.full(total, -1, dtype=np.int64)
     a[:nv] = roadmap.pos
     b[:nv] = roadmap.pos
-    if roadmap.n_edges:
-        edge_of = np.repeat(np.arange(roadmap.n_edges), k)
-        idx = np.arange(int(k.sum())) - np.repeat(offset - nv, k)
-        kk = k[edge_of].astype(float)
-        pu = roadmap.pos[roadmap.edges[edge_of, 0]]
-        pv = roadmap.pos[roadmap.edges[edge_of, 1]]
-        a[nv:] = pu + (pv - pu) * (idx / kk)[:, None]
-        b[nv:] = pu + (pv - pu) * ((idx + 1) / kk)[:, None]
-    return Elements(a=a, b=b, k=k, offset=offset, n_vertices=nv)
+    if m:
+        e = np.repeat(np.arange(m), 2 * k)
+        local = np.arange(total - nv) - np.repeat(offset - nv, 2 * k)
+        kk = k[e]
+        back = local >= kk
+        i = np.where(back, local - kk, local).astype(float)
+        pu = roadmap.pos[roadmap.edges[e, 0]]
+        pv = roadmap.pos[roadmap.edges[e, 1]]
+        src = np.where(back[:, None], pv, pu)
+        dst = np.where(back[:, None], pu, pv)
+        f = kk.astype(float)
+        a[nv:] = src + (dst - src) * (i / f)[:, None]
+        b[nv:] = src + (dst - src) * ((i + 1) / f)[:, None]
+        edge_of[nv:] = e
+    return Elements(a=a, b=b, k=k, offset=offset, edge_of=edge_of, n_vertices=nv)
+
+
+def sync_distance(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """Minimum distance of two bodies moving a1→b1 and a2→b2 over the same interval."""
+    p = a1 - a2
+    w = (b1 - b2) - p
+    ww = np.einsum("ij,ij->i", w, w)
+    tau = np.where(ww > 0, np.clip(-np.einsum("ij,ij->i", p, w) / np.where(ww > 0, ww, 1), 0, 1), 0)
+    q = p + w * tau[:, None]
+    out: np.ndarray = np.hypot(q[:, 0], q[:, 1])
+    return out
 
 
 def _geoms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -162,7 +185,7 @@ def conflict_table(
     """
     elements = build_elements(roadmap, step)
     contact = 2.0 * radius
-    key = f"{roadmap.fingerprint()}-r{radius:.6f}-s{step:.6f}"
+    key = f"v2-{roadmap.fingerprint()}-r{radius:.6f}-s{step:.6f}"
     folder = cache_dir() / "conflicts" / key
     if use_cache and (folder / "indices.npy").exists():
         try:
@@ -172,9 +195,7 @@ def conflict_table(
                 return ConflictTable(elements, indptr, indices, contact)
         except (OSError, ValueError):
             pass
-    index = ElementIndex(elements)
-    pairs = index.tree.query(index.geoms, predicate="dwithin", distance=contact + EPS)
-    pairs = np.asarray(pairs, dtype=np.int64)
+    pairs = _sync_pairs(elements, contact)
     order = np.lexsort((pairs[1], pairs[0]))
     rows, cols = pairs[0][order], pairs[1][order]
     indptr = np.searchsorted(rows, np.arange(elements.n + 1)).astype(np.int64)
@@ -194,6 +215,24 @@ def conflict_table(
     return ConflictTable(elements, indptr, indices, contact)
 
 
+def _sync_pairs(elements: Elements, contact: float) -> np.ndarray:
+    """All (x, y) element pairs that conflict when occupied during the same step.
+
+    Candidates come from a static geometric query (a superset: the synchronous distance is
+    never below the static one), then the exact synchronous distance filters them.
+    """
+    index = ElementIndex(elements)
+    cand = np.asarray(index.tree.query(index.geoms, predicate="dwithin", distance=contact + EPS))
+    x, y = cand[0], cand[1]
+    keep = np.zeros(len(x), dtype=bool)
+    chunk = 1 << 20
+    for lo in range(0, len(x), chunk):
+        xs, ys = x[lo : lo + chunk], y[lo : lo + chunk]
+        d = sync_distance(elements.a[xs], elements.b[xs], elements.a[ys], elements.b[ys])
+        keep[lo : lo + chunk] = d < contact + EPS
+    return np.stack([x[keep], y[keep]]).astype(np.int64)
+
+
 def blocked_by_points(
     roadmap: Roadmap, points: np.ndarray, radius: float
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -207,5 +246,5 @@ def blocked_by_points(
     rows = index.near_points(points, 2.0 * radius)
     nv = roadmap.n_vertices
     verts = [r[r < nv] for r in rows]
-    edges = [r[r >= nv] - nv for r in rows]
+    edges = [np.unique(elements.edge_of[r[r >= nv]]) for r in rows]
     return verts, edges

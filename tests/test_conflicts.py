@@ -32,24 +32,37 @@ def test_steps_per_edge():
     assert steps_for(100.0, math.inf).tolist() == [1]
 
 
-def test_pieces_tile_the_edge():
+def test_pieces_tile_the_edge_both_ways():
     rm = make_roadmap([(0, 0), (1.3, 0), (1.3, 1.3)], [(0, 1), (1, 2), (0, 2)])
     el = build_elements(rm, 0.65)
-    assert el.n == 3 + 2 + 2 + 3
+    assert el.n == 3 + 2 * (2 + 2 + 3)
     for j, (u, v) in enumerate(rm.edges.tolist()):
         k = int(el.k[j])
-        first, last = el.piece(j, 0, True), el.piece(j, k - 1, True)
-        assert np.allclose(el.a[first], rm.pos[u]) and np.allclose(el.b[last], rm.pos[v])
-        for i in range(k - 1):
-            assert np.allclose(el.b[el.piece(j, i, True)], el.a[el.piece(j, i + 1, True)])
-        assert el.piece(j, 0, False) == last
+        for fwd, (src, dst) in ((True, (u, v)), (False, (v, u))):
+            ids = [el.piece(j, i, fwd) for i in range(k)]
+            assert np.allclose(el.a[ids[0]], rm.pos[src]) and np.allclose(
+                el.b[ids[-1]], rm.pos[dst]
+            )
+            for x, y in zip(ids, ids[1:], strict=False):
+                assert np.allclose(el.b[x], el.a[y])
+            assert all(el.edge_of[x] == j for x in ids)
+    assert set(el.edge_of[:3].tolist()) == {-1}
+
+
+def _sync_oracle(a1, b1, a2, b2, n=2001):
+    """Brute-force distance of two bodies moving over the same interval (test oracle)."""
+    s = np.linspace(0, 1, n)[:, None]
+    d = (a1 + (b1 - a1) * s) - (a2 + (b2 - a2) * s)
+    return float(np.min(np.hypot(d[:, 0], d[:, 1])))
 
 
 def test_table_matches_brute_force_distances(tmp_path, monkeypatch):
     monkeypatch.setenv("COBRA_CACHE_DIR", str(tmp_path))
     rng = np.random.default_rng(3)
     pts = rng.uniform(0, 6, size=(12, 2))
-    edges = [(i, j) for i in range(12) for j in range(i + 1, 12) if np.hypot(*(pts[i] - pts[j])) < 2.5]
+    edges = [
+        (i, j) for i in range(12) for j in range(i + 1, 12) if np.hypot(*(pts[i] - pts[j])) < 2.5
+    ]
     rm = make_roadmap([tuple(p) for p in pts], edges)
     radius = 0.3
     table = conflict_table(rm, radius, 0.65)
@@ -57,7 +70,7 @@ def test_table_matches_brute_force_distances(tmp_path, monkeypatch):
     for x in range(el.n):
         row = set(table.row(x).tolist())
         for y in range(el.n):
-            d = _seg_dist(el.a[x], el.b[x], el.a[y], el.b[y])
+            d = _sync_oracle(el.a[x], el.b[x], el.a[y], el.b[y])
             if d < 2 * radius - 0.01:
                 assert y in row, (x, y, d)
             if d > 2 * radius + 0.01:
@@ -66,6 +79,19 @@ def test_table_matches_brute_force_distances(tmp_path, monkeypatch):
     again = conflict_table(rm, radius, 0.65)
     assert isinstance(again.indices, np.memmap)
     assert np.array_equal(np.asarray(again.indices), table.indices)
+
+
+def test_following_is_not_a_conflict_but_swapping_is():
+    # a straight lane; two bodies 1.2 m apart (> 2r = 1.0) moving the same way are fine,
+    # moving towards each other they are not
+    rm = make_roadmap([(0.0, 0.0), (1.2, 0.0), (2.4, 0.0)], [(0, 1), (1, 2)])
+    t = conflict_table(rm, 0.5, 1.2, use_cache=False)
+    el = t.elements
+    first = el.piece(0, 0, True)  # 0 -> 1
+    second = el.piece(1, 0, True)  # 1 -> 2
+    back = el.piece(1, 0, False)  # 2 -> 1
+    assert second not in set(t.row(first).tolist())
+    assert back in set(t.row(first).tolist())
 
 
 def test_blocked_by_points():

@@ -1,0 +1,301 @@
+"""TERP: the time-extended roadmap planner (best response to the reserved trajectories).
+
+Notation (COBRA thesis): δ = time step; an edge of length l takes k = ceil(l / (v_max δ))
+steps at constant speed; Φ = the reserved trajectories of the other robots. States are
+(vertex, step) on the global grid t = s·δ. Moves: wait one step at a vertex, or traverse an
+edge in k steps. The robot waits at ``start`` from ``t_min`` until it departs at step
+ceil(t_depart / δ). Goal: be at ``goal`` at a step from which no reservation ever comes
+near it again. A* with the exact spatial distance (reverse Dijkstra from the goal, in steps,
+cached per goal) as heuristic, ties broken towards larger g, then lower vertex id.
+
+From the horizon H (the step when every reserved robot is parked) on, blocking no longer
+changes, so all steps ≥ H share one state layer and waiting there is pointless: the search
+space is finite and the horizon comes from the reservations, not a constant.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.conflicts import ConflictTable, conflict_table
+from planner.environment import Roadmap
+from planner.reservations import Occupancy, StepMapper, StepTable, build_step_table
+from planner.trajectory import Trajectory
+
+Reserved = Trajectory | tuple[Trajectory, float]
+
+
+@dataclass(frozen=True)
+class TerpParams:
+    """Planner parameters: time step δ (s), body radius (m), top speed (m/s)."""
+
+    delta: float = 0.65
+    radius: float = 0.5
+    vmax: float = 1.0
+
+
+@dataclass
+class PlanStats:
+    """What the last plan cost: expanded states, table build and search seconds."""
+
+    expanded: int = 0
+    table_s: float = 0.0
+    search_s: float = 0.0
+    horizon_steps: int = 0
+    result: str = ""
+
+
+@dataclass
+class TerpPlanner:
+    """TERP for one roadmap and parameter set; keeps tables and heuristics between plans."""
+
+    roadmap: Roadmap
+    params: TerpParams
+    table: ConflictTable = field(init=False)
+    mapper: StepMapper = field(init=False)
+    stats: PlanStats = field(default_factory=PlanStats)
+
+    def __post_init__(self) -> None:
+        p = self.params
+        self.table = conflict_table(self.roadmap, p.radius, p.vmax * p.delta)
+        self.mapper = StepMapper(self.table, p.delta, p.radius)
+        el = self.table.elements
+        self._k = [int(k) for k in el.k.tolist()]
+        # per vertex: (neighbour, k, element ids of the k pieces in walking order)
+        self._nbrs: list[list[tuple[int, int, tuple[int, ...]]]] = []
+        for v in range(self.roadmap.n_vertices):
+            out = []
+            for w, j in sorted(self.roadmap.adj[v]):
+                k = self._k[j]
+                fwd = v < w
+                out.append((w, k, tuple(el.piece(j, i, fwd) for i in range(k))))
+            self._nbrs.append(out)
+        self._h: dict[int, list[int]] = {}
+
+    def heuristic(self, goal: int) -> list[int]:
+        """Steps from every vertex to ``goal`` on the spatial roadmap (-1: unreachable)."""
+        h = self._h.get(goal)
+        if h is not None:
+            return h
+        dist = [-1] * self.roadmap.n_vertices
+        dist[goal] = 0
+        heap = [(0, goal)]
+        done = [False] * self.roadmap.n_vertices
+        while heap:
+            d, v = heapq.heappop(heap)
+            if done[v]:
+                continue
+            done[v] = True
+            for w, k, _ in self._nbrs[v]:
+                nd = d + k
+                if dist[w] < 0 or nd < dist[w]:
+                    dist[w] = nd
+                    heapq.heappush(heap, (nd, w))
+        self._h[goal] = dist
+        return dist
+
+    def occupancies(self, reserved: Iterable[Reserved]) -> list[Occupancy]:
+        """Map reserved trajectories (with their radius, default ours) to the step grid."""
+        out = []
+        for r in reserved:
+            traj, rad = r if isinstance(r, tuple) else (r, self.params.radius)
+            out.append(self.mapper.occupancy(traj, rad))
+        return out
+
+    def plan(
+        self,
+        start: int,
+        goal: int,
+        t_min: float,
+        t_depart: float,
+        reserved: Iterable[Reserved],
+        deadline: float | None = None,
+    ) -> Trajectory | None:
+        """Optimal trajectory from ``start`` (at ``t_min``) to ``goal`` avoiding ``reserved``.
+
+        ``deadline`` is a :func:`time.monotonic` instant; past it the plan returns None.
+        """
+        d = self.params.delta
+        t0 = time.perf_counter()
+        s0 = math.floor(t_min / d + 1e-9)
+        s_dep = max(s0, math.ceil(max(t_depart, t_min) / d - 1e-9))
+        tab = build_step_table(self.table, self.occupancies(reserved), s0)
+        t1 = time.perf_counter()
+        self.stats = PlanStats(table_s=t1 - t0, horizon_steps=tab.horizon - s0)
+        if deadline is not None and time.monotonic() > deadline:
+            self.stats.result = "deadline"
+            return None
+        steps = self._search(start, goal, s0, s_dep, tab, deadline)
+        self.stats.search_s = time.perf_counter() - t1
+        if steps is None:
+            return None
+        return self._trajectory(steps, t_min)
+
+    def _search(
+        self,
+        start: int,
+        goal: int,
+        s0: int,
+        s_dep: int,
+        tab: StepTable,
+        deadline: float | None,
+    ) -> list[tuple[int, int]] | None:
+        st = self.stats
+        h = self.heuristic(goal)
+        if h[start] < 0:
+            st.result = "unreachable"
+            return None
+        goal_free = tab.free_from(goal)
+        if goal_free is None:
+            st.result = "goal blocked forever"
+            return None
+        for s in range(s0, s_dep):
+            if tab.blocked(s, start):
+                st.result = "start blocked before departure"
+                return None
+        n = self.table.elements.n
+        H = tab.horizon
+        dense = tab.dense.tobytes()
+        static = tab.static.tobytes()
+        nbrs = self._nbrs
+        base = s0 * n
+        nv = self.roadmap.n_vertices
+
+        def key(v: int, s: int) -> int:
+            return (min(s, H) - s0) * nv + v
+
+        g0 = s_dep
+        f0 = max(g0 + h[start], goal_free)
+        # heap entries: (f, -g, vertex, step, parent key); parents fixed when popped
+        heap: list[tuple[int, int, int, int, int]] = [(f0, -g0, start, s_dep, -1)]
+        parent: dict[int, tuple[int, int, int]] = {}
+        seen: set[int] = {key(start, s_dep)}
+        expanded = 0
+        while heap:
+            _, _, v, s, pk = heapq.heappop(heap)
+            kv = key(v, s)
+            if kv in parent:
+                continue
+            parent[kv] = (pk, v, s)
+            expanded += 1
+            if v == goal and s >= goal_free:
+                st.expanded, st.result = expanded, "ok"
+                return self._unwind(parent, kv)
+            if deadline is not None and expanded & 255 == 0 and time.monotonic() > deadline:
+                st.expanded, st.result = expanded, "deadline"
+                return None
+            # wait one step (only useful while blocking still changes)
+            if s < H and not dense[(s * n + v) - base]:
+                s1 = s + 1
+                k1 = key(v, s1)
+                if k1 not in seen:
+                    seen.add(k1)
+                    heapq.heappush(heap, (max(s1 + h[v], goal_free), -s1, v, s1, kv))
+            for w, k, pieces in nbrs[v]:
+                hw = h[w]
+                if hw < 0:
+                    continue
+                ok = True
+                for i in range(k):
+                    si = s + i
+                    x = pieces[i]
+                    if si >= H:
+                        if static[x]:
+                            ok = False
+                            break
+                    elif dense[(si * n + x) - base]:
+                        ok = False
+                        break
+                if not ok:
+                    continue
+                s1 = s + k
+                k1 = key(w, s1)
+                if s1 < H:
+                    if k1 in seen:
+                        continue
+                    seen.add(k1)
+                elif k1 in parent:
+                    continue
+                heapq.heappush(heap, (max(s1 + hw, goal_free), -s1, w, s1, kv))
+        st.expanded, st.result = expanded, "no path"
+        return None
+
+    @staticmethod
+    def _unwind(parent: dict[int, tuple[int, int, int]], kv: int) -> list[tuple[int, int]]:
+        """(vertex, arrival step) of every state on the path, first = (start, departure)."""
+        out = []
+        while kv != -1:
+            pk, v, s = parent[kv]
+            out.append((v, s))
+            kv = pk
+        out.reverse()
+        return out
+
+    def _trajectory(self, steps: Sequence[tuple[int, int]], t_min: float) -> Trajectory:
+        d = self.params.delta
+        pos = self.roadmap.pos
+        v0, s_dep = steps[0]
+        knots = [(t_min, float(pos[v0, 0]), float(pos[v0, 1]))]
+        for v, s in steps:
+            t = s * d
+            if t > knots[-1][0] + 1e-12:
+                knots.append((t, float(pos[v, 0]), float(pos[v, 1])))
+        return Trajectory(_drop_waits(knots))
+
+
+def _drop_waits(knots: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
+    """Remove interior knots inside a run of equal positions (keeps first and last)."""
+    out: list[tuple[float, float, float]] = []
+    for i, k in enumerate(knots):
+        if 0 < i < len(knots) - 1:
+            prev, nxt = knots[i - 1], knots[i + 1]
+            if prev[1:] == k[1:] == nxt[1:]:
+                continue
+        out.append(k)
+    return out
+
+
+_PLANNERS: dict[tuple[str, TerpParams], TerpPlanner] = {}
+
+
+def planner_for(roadmap: Roadmap, params: TerpParams) -> TerpPlanner:
+    """A cached :class:`TerpPlanner` for this roadmap geometry and parameters."""
+    key = (roadmap.fingerprint(), params)
+    p = _PLANNERS.get(key)
+    if p is None or p.roadmap is not roadmap:
+        p = TerpPlanner(roadmap, params)
+        _PLANNERS[key] = p
+    return p
+
+
+def plan_best_response(
+    roadmap: Roadmap,
+    start: int | str,
+    goal: int | str,
+    t_min: float,
+    t_depart: float,
+    reserved: Iterable[Reserved],
+    params: TerpParams | None = None,
+    deadline: float | None = None,
+) -> Trajectory | None:
+    """Best-response trajectory (see module docstring); None if none or past ``deadline``.
+
+    ``start``/``goal`` are vertex ids or names; ``reserved`` are the other robots'
+    trajectories (optionally paired with their radius); ``deadline`` is a
+    :func:`time.monotonic` instant.
+    """
+    p = params or TerpParams()
+    s = roadmap.index[start] if isinstance(start, str) else int(start)
+    g = roadmap.index[goal] if isinstance(goal, str) else int(goal)
+    return planner_for(roadmap, p).plan(s, g, t_min, t_depart, reserved, deadline)
+
+
+def path_steps(traj: Trajectory, delta: float) -> np.ndarray:
+    """Knot times of ``traj`` in steps (for tests): should all be integers after the first."""
+    return np.asarray(traj.t) / delta
