@@ -1,0 +1,274 @@
+"""The COBRA robot's logic as a sans-IO state machine (no Zenoh, no asyncio, no sleeping).
+
+Inputs: ``handle_task`` (a task arrives), ``handle_token`` (the robot now holds the token
+with Φ, every robot's trajectory), ``handle_plan`` (the planner's answer), ``handle_timer``
+(time has passed). Each returns a list of actions for the driver to carry out:
+:class:`RequestToken`, :class:`Plan`, :class:`Commit`, :class:`ReleaseToken`, :class:`Emit`.
+``now`` is always passed in. The fast simulation and the Zenoh agent process drive this
+same class.
+
+Phases: ``idle`` → (task) ``waiting`` for the token → ``planning`` (holding it) →
+``moving`` (token released, trajectory committed) → ``idle`` on arrival, or ``waiting``
+again if more tasks are queued. Tasks are queued FIFO and never dropped.
+
+Fixed window: depart at now + w rounded up to the δ grid (w = 3 s by default). Adaptive:
+w starts at one δ and doubles (up to the fixed window) each time planning does not finish
+before the departure it was asked for; a retry always departs strictly later. Planning that
+fails is retried with a later departure while the token is still held: in a well-formed
+infrastructure a best response always exists once every other robot is parked (thesis,
+Lemma 34).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from agents.messages import Event, Task
+from planner.trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Agent parameters: ``planning_window`` w (s), ``adaptive`` window, time step δ (s)."""
+
+    planning_window: float = 3.0
+    adaptive: bool = False
+    delta: float = 0.65
+
+
+@dataclass(frozen=True)
+class RequestToken:
+    """Ask for the token."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Compute a best response; answer with ``handle_plan`` before ``t_depart`` if possible."""
+
+    start: str
+    goal: str
+    t_min: float
+    t_depart: float
+    reserved: tuple[Trajectory, ...]
+
+
+@dataclass(frozen=True)
+class Commit:
+    """Publish this robot's new trajectory (before the token is released)."""
+
+    trajectory: Trajectory
+
+
+@dataclass(frozen=True)
+class ReleaseToken:
+    """Hand the token on with the updated Φ."""
+
+    phi: dict[str, Trajectory]
+
+
+@dataclass(frozen=True)
+class Emit:
+    """Report an event."""
+
+    event: Event
+
+
+Action = RequestToken | Plan | Commit | ReleaseToken | Emit
+
+
+@dataclass
+class TaskRecord:
+    """Timing of one task, for metrics (times on the driver's clock, s)."""
+
+    task_id: str
+    goal: str
+    start: str
+    issued: float
+    token_requested: float | None = None
+    token_granted: float | None = None
+    plan_started: float | None = None
+    plan_ms: float = 0.0
+    replans: int = 0
+    departure: float | None = None
+    arrival: float | None = None
+    rejected: str | None = None
+
+
+@dataclass
+class AgentCore:
+    """One robot's COBRA logic (see module docstring)."""
+
+    robot: str
+    endpoints: Mapping[str, tuple[float, float]]
+    start: str
+    config: AgentConfig = field(default_factory=AgentConfig)
+    t0: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.start not in self.endpoints:
+            raise ValueError(f"robot {self.robot}: start {self.start!r} is not an endpoint")
+        self.phase = "idle"
+        self.at = self.start
+        x, y = self.endpoints[self.start]
+        self.trajectory = Trajectory.stationary(x, y, self.t0)
+        self.queue: deque[tuple[Task, TaskRecord]] = deque()
+        self.records: list[TaskRecord] = []
+        self.current: TaskRecord | None = None
+        self._phi: dict[str, Trajectory] = {}
+        self._window = 0.0
+        self._departed = True
+        self._counter = 0
+        self._pending: Plan | None = None
+
+    # ------------------------------------------------------------------ inputs
+    def handle_task(self, task: Task, now: float) -> list[Action]:
+        """A task arrives: reject it with a reason, or queue it (and ask for the token)."""
+        self._counter += 1
+        tid = task.task_id or f"{self.robot}-{self._counter}"
+        rec = TaskRecord(task_id=tid, goal=task.goal, start="", issued=now)
+        if task.goal not in self.endpoints:
+            return self._reject(rec, f"goal {task.goal!r} is not an endpoint", now)
+        self.queue.append((task, rec))
+        out: list[Action] = [Emit(self._event("accepted", now, rec))]
+        if self.phase == "idle":
+            out += self._want_token(now)
+        return out
+
+    def handle_token(self, phi: Mapping[str, Trajectory], now: float) -> list[Action]:
+        """The robot holds the token: take the next valid task and ask for a plan."""
+        if self.phase != "waiting":
+            return [ReleaseToken(dict(phi))]  # not wanted (stale grant): pass it on
+        self._phi = dict(phi)
+        while self.queue:
+            task, rec = self.queue.popleft()
+            owner = self._destination_owner(task.goal)
+            if owner is not None:
+                self.records.append(rec)
+                rec.rejected = f"goal {task.goal} is the destination of robot {owner}"
+                out: list[Action] = [Emit(self._event("rejected", now, rec, rec.rejected))]
+                if not self.queue:
+                    self.phase = "idle"
+                    return [*out, ReleaseToken(self._phi)]
+                continue
+            rec.start = self.at
+            rec.token_granted = now
+            self.current = rec
+            self.records.append(rec)
+            self._window = (
+                self.config.delta if self.config.adaptive else self.config.planning_window
+            )
+            self.phase = "planning"
+            return [self._plan(now)]
+        self.phase = "idle"
+        return [ReleaseToken(self._phi)]
+
+    def handle_plan(self, traj: Trajectory | None, now: float) -> list[Action]:
+        """The planner answered (``None``: no plan in time): commit, or retry later."""
+        rec = self.current
+        if self.phase != "planning" or rec is None:
+            return []
+        assert self._pending is not None
+        late = traj is not None and now > self._pending.t_depart + 1e-9
+        if traj is None or late:
+            rec.replans += 1
+            reason = "planning finished after departure" if late else "no plan before departure"
+            self._window = self._next_window()
+            out: list[Action] = [Emit(self._event("replanned", now, rec, reason))]
+            return [*out, self._plan(now)]
+        rec.plan_ms = (now - (rec.plan_started or now)) * 1000.0
+        rec.departure = self._pending.t_depart
+        rec.arrival = traj.arrival_time
+        self.trajectory = traj
+        self._phi[self.robot] = traj
+        self.at = rec.goal
+        self.phase = "moving"
+        self._departed = False
+        ev = self._event("planned", now, rec)
+        return [Emit(ev), Commit(traj), ReleaseToken(self._phi)]
+
+    def handle_timer(self, now: float) -> list[Action]:
+        """Time has passed: report departure and arrival; start the next task."""
+        out: list[Action] = []
+        rec = self.current
+        if self.phase != "moving" or rec is None:
+            return out
+        if not self._departed and rec.departure is not None and now >= rec.departure - 1e-9:
+            self._departed = True
+            out.append(Emit(self._event("departed", now, rec)))
+        if self._departed and now >= self.trajectory.arrival_time - 1e-9:
+            out.append(Emit(self._event("arrived", now, rec)))
+            self.current = None
+            self.phase = "idle"
+            if self.queue:
+                out += self._want_token(now)
+        return out
+
+    def handle_trajectory(self, robot: str, traj: Trajectory) -> None:
+        """Another robot published a trajectory (keeps the early destination check fresh)."""
+        if robot != self.robot:
+            self._phi[robot] = traj
+
+    def next_timer(self) -> float | None:
+        """When ``handle_timer`` should next be called (None: nothing scheduled)."""
+        if self.phase != "moving" or self.current is None:
+            return None
+        if not self._departed and self.current.departure is not None:
+            return self.current.departure
+        return self.trajectory.arrival_time
+
+    # ----------------------------------------------------------------- helpers
+    def _want_token(self, now: float) -> list[Action]:
+        self.phase = "waiting"
+        for _, rec in self.queue:
+            if rec.token_requested is None:
+                rec.token_requested = now
+        return [RequestToken()]
+
+    def _plan(self, now: float) -> Plan:
+        rec = self.current
+        assert rec is not None
+        d = self.config.delta
+        if rec.plan_started is None:
+            rec.plan_started = now
+        t_min = max(now, self.trajectory.arrival_time)
+        t_depart = math.ceil((t_min + self._window) / d - 1e-9) * d
+        if self._pending is not None and self._pending.goal == rec.goal and rec.replans:
+            # a retry always departs strictly later than the attempt it replaces
+            t_depart = max(t_depart, self._pending.t_depart + d)
+        reserved = tuple(t for r, t in sorted(self._phi.items()) if r != self.robot)
+        self._pending = Plan(rec.start, rec.goal, t_min, t_depart, reserved)
+        return self._pending
+
+    def _next_window(self) -> float:
+        w, full = self._window, self.config.planning_window
+        return min(full, 2 * w) if self.config.adaptive else full
+
+    def _destination_owner(self, goal: str) -> str | None:
+        gx, gy = self.endpoints[goal]
+        for r, t in sorted(self._phi.items()):
+            if r != self.robot:
+                x, y = t.goal
+                if abs(x - gx) < 1e-6 and abs(y - gy) < 1e-6:
+                    return r
+        return None
+
+    def _reject(self, rec: TaskRecord, reason: str, now: float) -> list[Action]:
+        rec.rejected = reason
+        self.records.append(rec)
+        return [Emit(self._event("rejected", now, rec, reason))]
+
+    def _event(self, kind: str, now: float, rec: TaskRecord, reason: str | None = None) -> Event:
+        return Event(
+            robot=self.robot,
+            kind=kind,  # type: ignore[arg-type]
+            t=now,
+            task_id=rec.task_id,
+            goal=rec.goal,
+            reason=reason,
+            departure=rec.departure,
+            arrival=rec.arrival,
+            plan_ms=rec.plan_ms if kind == "planned" else None,
+        )

@@ -1,0 +1,166 @@
+"""Fast simulation of a COBRA fleet: one process, a virtual clock, discrete events.
+
+It drives the very :class:`agents.core.AgentCore` the Zenoh agents wrap, an in-process
+token with FIFO waiting (:class:`simulator.token.LocalToken`), TERP, and the thesis task
+stream (:mod:`simulator.tasks`). With ``planning_cost="measured"`` the wall time of each
+plan is charged to the virtual clock, so token contention behaves as in real operation;
+with ``"zero"`` a run is fully deterministic for a seed.
+
+Every run checks all executed trajectories pairwise with the exact collision check
+(:func:`planner.collision.check_all`); a collision fails the run loudly.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from agents.core import (
+    Action,
+    AgentConfig,
+    AgentCore,
+    Commit,
+    Emit,
+    Plan,
+    ReleaseToken,
+    RequestToken,
+)
+from agents.messages import Event
+from planner.collision import check_all
+from planner.environment import Environment
+from planner.terp import TerpParams, TerpPlanner
+from planner.trajectory import Trajectory
+from simulator.metrics import RunResult, executed_trajectories, task_rows
+from simulator.tasks import ThesisTasks
+from simulator.token import LocalToken
+
+
+class CollisionError(AssertionError):
+    """Executed trajectories collide: a defect, never an acceptable outcome."""
+
+
+@dataclass
+class SimConfig:
+    """One simulated run. Times in s."""
+
+    robots: int
+    seed: int = 1
+    tasks_per_robot: int = 4
+    delta: float = 0.65
+    window: float = 3.0
+    adaptive: bool = False
+    planning_cost: Literal["measured", "zero"] = "measured"
+    max_time: float = 600.0
+    first_task_max_delay: float = 30.0
+    starts: list[str] | None = None
+    check_collisions: bool = True
+    record: list[dict[str, Any]] | None = field(default=None, repr=False)
+
+
+def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = None) -> RunResult:
+    """Simulate one COBRA run; raises :class:`CollisionError` if trajectories collide."""
+    wall0 = time.perf_counter()
+    params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
+    if planner is None or planner.params != params:
+        planner = TerpPlanner(env.roadmap, params)
+    tasks = ThesisTasks(
+        env, cfg.robots, cfg.seed, cfg.tasks_per_robot, cfg.first_task_max_delay, cfg.starts
+    )
+    ep_pos = {n: env.endpoint_position(n) for n in env.endpoint_names}
+    acfg = AgentConfig(planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta)
+    agents = {r: AgentCore(r, ep_pos, tasks.start_of(r), acfg) for r in tasks.robots}
+    token = LocalToken({r: a.trajectory for r, a in agents.items()})
+    committed: dict[str, list[Trajectory]] = {r: [] for r in agents}
+    events: list[Event] = []
+    seq = itertools.count()
+    heap: list[tuple[float, int, str, str, Any]] = []
+
+    def push(t: float, kind: str, robot: str, data: Any = None) -> None:
+        heapq.heappush(heap, (t, next(seq), kind, robot, data))
+
+    for t, r in tasks.first_issues():
+        push(t, "issue", r)
+
+    def run_actions(robot: str, actions: list[Action], now: float) -> None:
+        core = agents[robot]
+        for act in actions:
+            if isinstance(act, Emit):
+                events.append(act.event)
+                if act.event.kind == "arrived":
+                    nxt = tasks.on_arrival(robot, now)
+                    if nxt is not None:
+                        push(now, "issue", robot)
+            elif isinstance(act, RequestToken):
+                if token.request(robot, now):
+                    push(now, "grant", robot)
+            elif isinstance(act, ReleaseToken):
+                nxt_holder = token.release(robot, act.phi, now)
+                if nxt_holder is not None:
+                    push(now, "grant", nxt_holder)
+            elif isinstance(act, Commit):
+                committed[robot].append(act.trajectory)
+            elif isinstance(act, Plan):
+                s, g = env.endpoint_vertex(act.start), env.endpoint_vertex(act.goal)
+                budget = max(0.05, act.t_depart - now)
+                t0 = time.perf_counter()
+                traj = planner.plan(
+                    s, g, act.t_min, act.t_depart, act.reserved, deadline=time.monotonic() + budget
+                )
+                cost = time.perf_counter() - t0 if cfg.planning_cost == "measured" else 0.0
+                push(now + cost, "plan", robot, traj)
+        nt = core.next_timer()
+        if nt is not None:
+            push(max(nt, now), "timer", robot)
+
+    now = 0.0
+    while heap:
+        now, _, kind, robot, data = heapq.heappop(heap)
+        if now > cfg.max_time:
+            break
+        core = agents[robot]
+        if kind == "issue":
+            task = tasks.issue(robot, now)
+            if task is not None:
+                run_actions(robot, core.handle_task(task, now), now)
+        elif kind == "grant":
+            run_actions(robot, core.handle_token(token.phi, now), now)
+        elif kind == "plan":
+            run_actions(robot, core.handle_plan(data, now), now)
+        elif kind == "timer":
+            run_actions(robot, core.handle_timer(now), now)
+        if tasks.all_done():
+            break
+
+    records = {r: a.records for r, a in agents.items()}
+    rows = task_rows(env, records)
+    executed = executed_trajectories(
+        {r: a.trajectory for r, a in agents.items()}, committed, tasks.start_positions()
+    )
+    collisions = check_all(executed, env.robot.radius) if cfg.check_collisions else []
+    result = RunResult(
+        method="cobra-adaptive" if cfg.adaptive else "cobra",
+        env=env.name,
+        robots=cfg.robots,
+        seed=cfg.seed,
+        success=tasks.all_done() and all(r["arrival"] is not None for r in rows),
+        tasks=rows,
+        makespan=max((r["arrival"] for r in rows if r["arrival"] is not None), default=0.0),
+        collisions=len(collisions),
+        near_collisions=0,
+        wall_s=time.perf_counter() - wall0,
+        handovers=token.handovers,
+    )
+    if cfg.record is not None:
+        cfg.record.extend(
+            {"robot": r, "trajectories": [t.to_wire() for t in ts]} for r, ts in committed.items()
+        )
+    if collisions:
+        a, b, t, d = collisions[0]
+        raise CollisionError(
+            f"{len(collisions)} collisions in {env.name} with {cfg.robots} robots, seed "
+            f"{cfg.seed}: first {a} and {b} at t={t:.3f} s, distance {d:.3f} m"
+        )
+    return result

@@ -1,0 +1,168 @@
+"""Per-task and per-run metrics, with the reference CSV's definitions.
+
+t0 = shortest roadmap path length / v_max (no discretisation); travel prolongation =
+arrival − departure − t0 (the reference's ``avgProlongT``); total prolongation = arrival −
+issue − t0; planning window = departure − issue (``avgPWindow``); token wait = grant −
+request (``avgWait``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import statistics
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agents.core import TaskRecord
+from planner.environment import Environment
+from planner.trajectory import Trajectory
+
+_SP: dict[tuple[int, int], list[float]] = {}
+
+
+def shortest_lengths(env: Environment, source: int) -> list[float]:
+    """Shortest roadmap path lengths (m) from vertex ``source`` (inf: unreachable)."""
+    key = (id(env.roadmap), source)
+    hit = _SP.get(key)
+    if hit is not None:
+        return hit
+    rm = env.roadmap
+    dist = [float("inf")] * rm.n_vertices
+    dist[source] = 0.0
+    heap = [(0.0, source)]
+    lengths = rm.lengths.tolist()
+    while heap:
+        d, v = heapq.heappop(heap)
+        if d > dist[v]:
+            continue
+        for w, j in rm.adj[v]:
+            nd = d + lengths[j]
+            if nd < dist[w]:
+                dist[w] = nd
+                heapq.heappush(heap, (nd, w))
+    _SP[key] = dist
+    return dist
+
+
+def base_duration(env: Environment, start: str, goal: str) -> float:
+    """t0: shortest path duration from endpoint ``start`` to ``goal`` at v_max (s)."""
+    d = shortest_lengths(env, env.endpoint_vertex(start))[env.endpoint_vertex(goal)]
+    return d / env.robot.vmax
+
+
+def task_rows(
+    env: Environment, records: Mapping[str, Sequence[TaskRecord]]
+) -> list[dict[str, Any]]:
+    """One row per task (rejected ones included, with their reason)."""
+    rows = []
+    for robot, recs in sorted(records.items()):
+        for r in recs:
+            t0 = base_duration(env, r.start, r.goal) if r.start and r.rejected is None else None
+            done = r.arrival is not None and r.departure is not None and t0 is not None
+            wait = (
+                r.token_granted - r.token_requested
+                if r.token_granted is not None and r.token_requested is not None
+                else None
+            )
+            rows.append(
+                {
+                    "robot": robot,
+                    "task_id": r.task_id,
+                    "start": r.start,
+                    "goal": r.goal,
+                    "issued": r.issued,
+                    "token_wait": wait,
+                    "plan_ms": r.plan_ms,
+                    "replans": r.replans,
+                    "window": (r.departure - r.issued) if r.departure is not None else None,
+                    "departure": r.departure,
+                    "arrival": r.arrival,
+                    "t0": t0,
+                    "travel_prolongation": (r.arrival - r.departure - t0) if done else None,
+                    "total_prolongation": (r.arrival - r.issued - t0) if done else None,
+                    "rejected": r.rejected,
+                }
+            )
+    return rows
+
+
+def executed_trajectories(
+    final: Mapping[str, Trajectory],
+    committed: Mapping[str, Sequence[Trajectory]],
+    starts: Mapping[str, tuple[float, float]],
+) -> dict[str, Trajectory]:
+    """Each robot's whole executed motion: its committed trajectories joined in order."""
+    out = {}
+    for robot in final:
+        parts = list(committed.get(robot, ()))
+        if not parts:
+            x, y = starts[robot]
+            out[robot] = Trajectory.stationary(x, y, 0.0)
+            continue
+        knots: list[tuple[float, float, float]] = []
+        for i, tr in enumerate(parts):
+            stop = parts[i + 1].start_time if i + 1 < len(parts) else float("inf")
+            for t, (x, y) in zip(tr.t.tolist(), tr.xy.tolist(), strict=True):
+                if t < stop - 1e-12 and (not knots or t > knots[-1][0] + 1e-12):
+                    knots.append((t, x, y))
+                elif knots and abs(t - knots[-1][0]) <= 1e-12 and (x, y) != knots[-1][1:]:
+                    raise AssertionError(f"{robot}: trajectory jumps at t={t}")
+        out[robot] = Trajectory(knots)
+    return out
+
+
+def _mean(xs: list[float]) -> float | None:
+    return statistics.fmean(xs) if xs else None
+
+
+def _sd(xs: list[float]) -> float | None:
+    return statistics.pstdev(xs) if len(xs) > 1 else (0.0 if xs else None)
+
+
+@dataclass
+class RunResult:
+    """One run's outcome and per-task rows."""
+
+    method: str
+    env: str
+    robots: int
+    seed: int
+    success: bool
+    tasks: list[dict[str, Any]] = field(default_factory=list)
+    makespan: float = 0.0
+    collisions: int = 0
+    near_collisions: int = 0
+    wall_s: float = 0.0
+    handovers: int = 0
+
+    def column(self, key: str) -> list[float]:
+        """Non-missing values of one task metric."""
+        return [float(r[key]) for r in self.tasks if r.get(key) is not None]
+
+    def summary(self) -> dict[str, Any]:
+        """Per-run averages in the reference CSV's spirit (seconds and ms)."""
+        plan = self.column("plan_ms")
+        return {
+            "method": self.method,
+            "env": self.env,
+            "robots": self.robots,
+            "seed": self.seed,
+            "success": self.success,
+            "tasks": len(self.tasks),
+            "tasks_completed": sum(1 for r in self.tasks if r.get("arrival") is not None),
+            "makespan": self.makespan,
+            "collisions": self.collisions,
+            "near_collisions": self.near_collisions,
+            "mean_base_s": _mean(self.column("t0")),
+            "mean_token_wait_s": _mean(self.column("token_wait")),
+            "mean_plan_ms": _mean(plan),
+            "p95_plan_ms": float(np.percentile(plan, 95)) if plan else None,
+            "mean_window_s": _mean(self.column("window")),
+            "mean_travel_prolongation_s": _mean(self.column("travel_prolongation")),
+            "sd_travel_prolongation_s": _sd(self.column("travel_prolongation")),
+            "mean_total_prolongation_s": _mean(self.column("total_prolongation")),
+            "wall_s": self.wall_s,
+        }

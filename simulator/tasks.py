@@ -1,0 +1,86 @@
+"""The thesis task stream, seeded.
+
+N robots at distinct endpoints; each is assigned ``tasks_per_robot`` relocation tasks in
+turn, each to a random endpoint that is nobody's current destination. The first task comes
+after a random delay in [0, 30 s]; the next one when the previous destination is reached.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.messages import Task
+from planner.environment import Environment
+
+
+class ThesisTasks:
+    """Task generator and bookkeeping for one run."""
+
+    def __init__(
+        self,
+        env: Environment,
+        robots: int,
+        seed: int,
+        tasks_per_robot: int = 4,
+        first_max_delay: float = 30.0,
+        starts: list[str] | None = None,
+    ) -> None:
+        names = env.endpoint_names
+        if robots > len(names):
+            raise ValueError(
+                f"{robots} robots need {robots} endpoints; {env.name} has {len(names)}"
+            )
+        self.env = env
+        self.rng = np.random.default_rng(seed)
+        self.robots = [f"r{i}" for i in range(robots)]
+        if starts is None:
+            idx = self.rng.choice(len(names), size=robots, replace=False)
+            starts = [names[int(i)] for i in idx]
+        if len(starts) != robots or len(set(starts)) != robots:
+            raise ValueError("need one distinct start endpoint per robot")
+        self._start = dict(zip(self.robots, starts, strict=True))
+        self.destination = dict(self._start)
+        self.delays = {r: float(self.rng.uniform(0, first_max_delay)) for r in self.robots}
+        self.remaining = {r: tasks_per_robot for r in self.robots}
+        self.completed = 0
+        self.total = robots * tasks_per_robot
+        self._names = names
+        self._before = dict(self._start)
+
+    def start_of(self, robot: str) -> str:
+        """The endpoint where ``robot`` starts."""
+        return self._start[robot]
+
+    def start_positions(self) -> dict[str, tuple[float, float]]:
+        """Start coordinates of every robot."""
+        return {r: self.env.endpoint_position(s) for r, s in self._start.items()}
+
+    def first_issues(self) -> list[tuple[float, str]]:
+        """(time, robot) of every robot's first task."""
+        return sorted((t, r) for r, t in self.delays.items())
+
+    def issue(self, robot: str, now: float) -> Task | None:
+        """The next task for ``robot`` (None when it has had all of its tasks)."""
+        if self.remaining[robot] <= 0:
+            return None
+        taken = set(self.destination.values())
+        free = [n for n in self._names if n not in taken]
+        goal = free[int(self.rng.integers(len(free)))]
+        self._before[robot] = self.destination[robot]
+        self.destination[robot] = goal
+        k = self.remaining[robot]
+        self.remaining[robot] -= 1
+        return Task(goal=goal, task_id=f"{robot}-t{k}")
+
+    def destination_before(self, robot: str) -> str:
+        """Where ``robot`` was headed before its latest task (the task's start)."""
+        return self._before[robot]
+
+    def on_arrival(self, robot: str, now: float) -> bool | None:
+        """A task was completed; True if ``robot`` gets another one now."""
+        self.completed += 1
+        return True if self.remaining[robot] > 0 else None
+
+    def all_done(self) -> bool:
+        """Have all tasks been completed?"""
+        return self.completed >= self.total
