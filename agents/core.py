@@ -142,16 +142,14 @@ class AgentCore:
         if self.phase != "waiting":
             return [ReleaseToken(dict(phi))]  # not wanted (stale grant): pass it on
         self._phi = dict(phi)
+        out: list[Action] = []
         while self.queue:
             task, rec = self.queue.popleft()
             owner = self._destination_owner(task.goal)
             if owner is not None:
                 self.records.append(rec)
                 rec.rejected = f"goal {task.goal} is the destination of robot {owner}"
-                out: list[Action] = [Emit(self._event("rejected", now, rec, rec.rejected))]
-                if not self.queue:
-                    self.phase = "idle"
-                    return [*out, ReleaseToken(self._phi)]
+                out.append(Emit(self._event("rejected", now, rec, rec.rejected)))
                 continue
             rec.start = self.at
             rec.token_granted = now
@@ -161,9 +159,9 @@ class AgentCore:
                 self.config.delta if self.config.adaptive else self.config.planning_window
             )
             self.phase = "planning"
-            return [self._plan(now)]
+            return [*out, self._plan(now)]
         self.phase = "idle"
-        return [ReleaseToken(self._phi)]
+        return [*out, ReleaseToken(self._phi)]
 
     def handle_plan(self, traj: Trajectory | None, now: float) -> list[Action]:
         """The planner answered (``None``: no plan in time): commit, or retry later."""

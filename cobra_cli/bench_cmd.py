@@ -32,6 +32,33 @@ def register(sub: Any) -> None:
     p.add_argument("--json", dest="json_out", default=None, help="write results as JSON here")
     p.set_defaults(func=cmd_planner)
 
+    w = bsub.add_parser("sweep", help="the COBRA-vs-ORCA evaluation over robot counts and seeds")
+    w.add_argument("--env", required=True, help="built-in name or .xml/.json path")
+    w.add_argument(
+        "--instances",
+        default=None,
+        help="ICAPS instance JSON: robots start where the original instances put them",
+    )
+    w.add_argument("--robots", default="1,5,10,15,20,30,40,50")
+    w.add_argument("--seeds", type=int, default=10, help="seeds 1..N per robot count")
+    w.add_argument("--methods", default="cobra,orca", help="cobra, cobra-adaptive, orca")
+    w.add_argument(
+        "--delta",
+        type=float,
+        default=None,
+        help="time step δ in s (default: the instance file's, else 0.65)",
+    )
+    w.add_argument(
+        "--planning-cost",
+        choices=["measured", "zero"],
+        default="measured",
+        help="charge measured planning time to the virtual clock, or none",
+    )
+    w.add_argument("--reference", default=None, help="reference results CSV to overlay")
+    w.add_argument("--out", required=True, help="output folder")
+    w.add_argument("--jobs", type=int, default=2)
+    w.set_defaults(func=cmd_sweep)
+
 
 def _counts(text: str) -> list[int]:
     try:
@@ -113,3 +140,112 @@ def cmd_planner(args: argparse.Namespace) -> int:
         )
         return 1
     return 0
+
+
+METHODS = {"cobra", "cobra-adaptive", "orca"}
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run the evaluation sweep and write CSV, JSON and plots."""
+    from planner.icaps import load_instances
+    from simulator.sweep import RunSpec, sweep
+    from viz.plots import plot_evaluation, plot_run_summary
+
+    counts = _counts(args.robots)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise UserError(
+            f"unknown method {bad[0] if bad else args.methods!r}; "
+            f"choose from {', '.join(sorted(METHODS))}"
+        )
+    if args.seeds < 1 or args.jobs < 1:
+        raise UserError("--seeds and --jobs must be at least 1")
+    env = load_environment(args.env)
+    for n in counts:
+        if n > len(env.endpoints):
+            raise UserError(f"{n} robots need {n} endpoints; {env.name} has {len(env.endpoints)}")
+    delta = args.delta
+    if args.instances:
+        insts = load_instances(args.instances)
+        if delta is None:
+            delta = insts[0].timestep
+    if delta is None:
+        delta = 0.54 if args.env.lower().endswith(".xml") else 0.65
+    if args.reference and not Path(args.reference).is_file():
+        raise UserError(f"{args.reference}: no such reference CSV")
+    specs = [
+        RunSpec(args.env, m, n, s, delta, args.instances, args.planning_cost)
+        for m in methods
+        for n in counts
+        for s in range(1, args.seeds + 1)
+    ]
+    out = Path(args.out)
+    print(f"{len(specs)} runs on {env.name} (δ={delta:g} s) with {args.jobs} jobs -> {out}/")
+    t0 = time.perf_counter()
+
+    def progress(i: int, total: int, run: dict[str, Any]) -> None:
+        s = run["summary"]
+        width = 30
+        fill = int(width * i / total)
+        eta = (time.perf_counter() - t0) / i * (total - i)
+        sys.stderr.write(
+            f"\r[{'#' * fill}{'.' * (width - fill)}] {i}/{total} "
+            f"{s['method']:>14} n={s['robots']:<3} seed={s['seed']:<3} "
+            f"{'ok ' if s['success'] else 'FAIL'} eta {eta:5.0f} s"
+        )
+        if i == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    summary = sweep(specs, out, jobs=args.jobs, progress=progress)
+    plot_evaluation(
+        summary["groups"],
+        out / "evaluation.png",
+        args.reference,
+        title=f"{env.name}: {args.seeds} seeds per robot count",
+    )
+    tasks = []
+    with open(out / "tasks.csv") as f:
+        import csv
+
+        for row in csv.DictReader(f, delimiter=";"):
+            if row["method"].startswith("cobra"):
+                tasks.append(
+                    {
+                        k: (float(v) if v not in ("", None) and k in _NUM else v)
+                        for k, v in row.items()
+                    }
+                )
+    if tasks:
+        plot_run_summary(tasks, out / "tasks.png", title=f"{env.name}: COBRA tasks")
+    print(
+        f"{'method':>14} {'robots':>6} {'success':>8} {'travel s':>9} {'total s':>8} "
+        f"{'plan ms':>8} {'p95 ms':>7} {'wait ms':>8} {'coll':>5}"
+    )
+    for g in summary["groups"]:
+        print(
+            f"{g['method']:>14} {g['robots']:>6} {100 * g['success_rate']:>7.0f}% "
+            f"{_f(g['mean_travel_prolongation_s']):>9} {_f(g['mean_total_prolongation_s']):>8} "
+            f"{_f(g['mean_plan_ms']):>8} {_f(g['p95_plan_ms']):>7} "
+            f"{_f(g['mean_token_wait_ms']):>8} {g['collisions']:>5}"
+        )
+    print(f"wall {summary['wall_s']} s; wrote runs.csv, tasks.csv, summary.json, evaluation.png")
+    return 1 if any(g["collisions"] for g in summary["groups"]) else 0
+
+
+_NUM = {
+    "issued",
+    "token_wait",
+    "plan_ms",
+    "window",
+    "departure",
+    "arrival",
+    "t0",
+    "travel_prolongation",
+    "total_prolongation",
+}
+
+
+def _f(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"

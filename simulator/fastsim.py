@@ -56,6 +56,7 @@ class SimConfig:
     max_time: float = 600.0
     first_task_max_delay: float = 30.0
     starts: list[str] | None = None
+    script: dict[str, list[str]] | None = None
     check_collisions: bool = True
     record: list[dict[str, Any]] | None = field(default=None, repr=False)
 
@@ -67,7 +68,13 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
     if planner is None or planner.params != params:
         planner = TerpPlanner(env.roadmap, params)
     tasks = ThesisTasks(
-        env, cfg.robots, cfg.seed, cfg.tasks_per_robot, cfg.first_task_max_delay, cfg.starts
+        env,
+        cfg.robots,
+        cfg.seed,
+        cfg.tasks_per_robot,
+        cfg.first_task_max_delay,
+        cfg.starts,
+        cfg.script,
     )
     ep_pos = {n: env.endpoint_position(n) for n in env.endpoint_names}
     acfg = AgentConfig(planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta)

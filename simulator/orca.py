@@ -35,6 +35,7 @@ class OrcaConfig:
     max_time: float = 600.0
     first_task_max_delay: float = 30.0
     starts: list[str] | None = None
+    script: dict[str, list[str]] | None = None
     step: float = 0.1
     neighbor_dist: float = 10.0
     max_neighbors: int = 50
@@ -76,7 +77,13 @@ def run_orca(env: Environment, cfg: OrcaConfig) -> RunResult:
     r = env.robot.radius
     vmax = env.robot.vmax
     tasks = ThesisTasks(
-        env, cfg.robots, cfg.seed, cfg.tasks_per_robot, cfg.first_task_max_delay, cfg.starts
+        env,
+        cfg.robots,
+        cfg.seed,
+        cfg.tasks_per_robot,
+        cfg.first_task_max_delay,
+        cfg.starts,
+        cfg.script,
     )
     sim = pyrvo.RVOSimulator()
     sim.set_time_step(cfg.step)

@@ -3,6 +3,7 @@
 N robots at distinct endpoints; each is assigned ``tasks_per_robot`` relocation tasks in
 turn, each to a random endpoint that is nobody's current destination. The first task comes
 after a random delay in [0, 30 s]; the next one when the previous destination is reached.
+A ``script`` (robot → list of goals) replaces the random goals, for scenario tests.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ class ThesisTasks:
         tasks_per_robot: int = 4,
         first_max_delay: float = 30.0,
         starts: list[str] | None = None,
+        script: dict[str, list[str]] | None = None,
     ) -> None:
         names = env.endpoint_names
         if robots > len(names):
@@ -41,9 +43,15 @@ class ThesisTasks:
         self._start = dict(zip(self.robots, starts, strict=True))
         self.destination = dict(self._start)
         self.delays = {r: float(self.rng.uniform(0, first_max_delay)) for r in self.robots}
-        self.remaining = {r: tasks_per_robot for r in self.robots}
+        self.script = {r: list(g) for r, g in (script or {}).items()}
+        unknown = set(self.script) - set(self.robots)
+        if unknown:
+            raise ValueError(f"script names unknown robots: {sorted(unknown)}")
+        self.remaining = {
+            r: len(self.script[r]) if script is not None else tasks_per_robot for r in self.robots
+        }
         self.completed = 0
-        self.total = robots * tasks_per_robot
+        self.total = sum(self.remaining.values())
         self._names = names
         self._before = dict(self._start)
 
@@ -63,9 +71,12 @@ class ThesisTasks:
         """The next task for ``robot`` (None when it has had all of its tasks)."""
         if self.remaining[robot] <= 0:
             return None
-        taken = set(self.destination.values())
-        free = [n for n in self._names if n not in taken]
-        goal = free[int(self.rng.integers(len(free)))]
+        if robot in self.script:
+            goal = self.script[robot].pop(0)
+        else:
+            taken = set(self.destination.values())
+            free = [n for n in self._names if n not in taken]
+            goal = free[int(self.rng.integers(len(free)))]
         self._before[robot] = self.destination[robot]
         self.destination[robot] = goal
         k = self.remaining[robot]

@@ -1,0 +1,251 @@
+"""The COBRA-vs-ORCA evaluation sweep: many seeded runs, CSV/JSON outputs, progress.
+
+One run = (environment, method, robot count, seed). Methods: ``cobra`` (fixed 3 s planning
+window), ``cobra-adaptive`` and ``orca``. Runs go to a process pool (``jobs``); every worker
+loads the environment and the planner tables once (tables come from the on-disk cache).
+
+Outputs in ``out``: ``runs.csv`` (one row per run; the reference CSV's columns, in ms, then
+ours), ``tasks.csv`` (one row per task), ``summary.json`` (one group per env/method/robots).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import multiprocessing as mp
+import statistics
+import sys
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.environment import Environment
+from planner.envjson import load_environment
+from planner.icaps import find_instance, load_instances, start_endpoints
+
+REF_COLUMNS = [
+    "env", "instance", "nagents", "radius", "seed", "timestep", "maxtime", "alg", "status",
+    "avgBase", "varBase", "avgWait", "varWait", "avgPlan", "varPlan", "avgPWindow",
+    "varPWindow", "avgProlongT", "varProlongT", "avgProlongR", "varProlongR", "makespan",
+]  # fmt: skip
+OUR_COLUMNS = [
+    "method", "success", "tasks", "tasks_completed", "collisions", "near_collisions",
+    "mean_total_prolongation_s", "handovers", "wall_s", "error",
+]  # fmt: skip
+TASK_COLUMNS = [
+    "env", "method", "robots", "seed", "robot", "task_id", "start", "goal", "issued",
+    "token_wait", "plan_ms", "replans", "window", "departure", "arrival", "t0",
+    "travel_prolongation", "total_prolongation", "rejected",
+]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the sweep."""
+
+    env: str
+    method: str
+    robots: int
+    seed: int
+    delta: float
+    instances: str | None = None
+    planning_cost: str = "measured"
+    max_time: float = 600.0
+
+
+@cache
+def _env(spec: str) -> Environment:
+    return load_environment(spec)
+
+
+@cache
+def _planner(spec: str, delta: float) -> Any:
+    from planner.terp import TerpParams, TerpPlanner
+
+    env = _env(spec)
+    return TerpPlanner(env.roadmap, TerpParams(delta, env.robot.radius, env.robot.vmax))
+
+
+def run_one(spec: RunSpec) -> dict[str, Any]:
+    """Run one simulation; returns its summary, task rows and any error (never raises)."""
+    from simulator.fastsim import CollisionError, SimConfig, run_cobra
+    from simulator.orca import OrcaConfig, run_orca
+
+    env = _env(spec.env)
+    starts = None
+    instance = spec.seed
+    if spec.instances:
+        inst = find_instance(load_instances(spec.instances), spec.robots, spec.seed)
+        starts = start_endpoints(env, inst)
+        instance = inst.instance
+    error = ""
+    t0 = time.perf_counter()
+    try:
+        if spec.method == "orca":
+            res = run_orca(
+                env,
+                OrcaConfig(
+                    robots=spec.robots, seed=spec.seed, starts=starts, max_time=spec.max_time
+                ),
+            )
+        else:
+            cfg = SimConfig(
+                robots=spec.robots,
+                seed=spec.seed,
+                delta=spec.delta,
+                adaptive=spec.method == "cobra-adaptive",
+                starts=starts,
+                planning_cost=spec.planning_cost,  # type: ignore[arg-type]
+                max_time=spec.max_time,
+            )
+            res = run_cobra(env, cfg, _planner(spec.env, spec.delta))
+    except CollisionError as exc:
+        error = str(exc)
+        summary = {
+            "method": spec.method,
+            "env": env.name,
+            "robots": spec.robots,
+            "seed": spec.seed,
+            "success": False,
+            "collisions": int(error.split()[0]),
+            "wall_s": time.perf_counter() - t0,
+        }
+        return {
+            "spec": asdict(spec),
+            "summary": summary,
+            "tasks": [],
+            "error": error,
+            "instance": instance,
+            "radius": env.robot.radius,
+        }
+    return {
+        "spec": asdict(spec),
+        "summary": res.summary() | {"handovers": res.handovers},
+        "tasks": res.tasks,
+        "error": error,
+        "instance": instance,
+        "radius": env.robot.radius,
+    }
+
+
+def _ms(xs: list[float]) -> tuple[int, int]:
+    if not xs:
+        return 0, 0
+    return round(statistics.fmean(xs) * 1000), round(statistics.pstdev(xs) * 1000)
+
+
+def ref_row(run: dict[str, Any]) -> dict[str, Any]:
+    """A runs.csv row: the reference columns (ms, like the original) then ours."""
+    s, spec, tasks = run["summary"], run["spec"], run["tasks"]
+
+    def col(k: str) -> list[float]:
+        return [float(t[k]) for t in tasks if t.get(k) is not None]
+
+    base, wait = _ms(col("t0")), _ms(col("token_wait"))
+    plan = [x / 1000 for x in col("plan_ms")]
+    row = {
+        "env": s["env"], "instance": run["instance"], "nagents": spec["robots"],
+        "radius": round(run["radius"] / 0.02), "seed": spec["seed"],
+        "timestep": round(spec["delta"] * 1000), "maxtime": round(spec["max_time"] * 1000),
+        "alg": spec["method"].upper(), "status": "SUCCESS" if s["success"] else "FAIL",
+        "avgBase": base[0], "varBase": base[1], "avgWait": wait[0], "varWait": wait[1],
+        "avgPlan": _ms(plan)[0], "varPlan": _ms(plan)[1],
+        "avgPWindow": _ms(col("window"))[0], "varPWindow": _ms(col("window"))[1],
+        "avgProlongT": _ms(col("travel_prolongation"))[0],
+        "varProlongT": _ms(col("travel_prolongation"))[1],
+        "avgProlongR": _ms(col("travel_prolongation"))[0],
+        "varProlongR": _ms(col("travel_prolongation"))[1],
+        "makespan": round(float(s.get("makespan") or 0) * 1000),
+    }  # fmt: skip
+    for k in OUR_COLUMNS:
+        row[k] = run["error"] if k == "error" else s.get(k, spec.get(k, ""))
+    return row
+
+
+def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """summary.json groups: one per (env, method, robots)."""
+    by: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    for r in runs:
+        key = (r["summary"]["env"], r["spec"]["method"], r["spec"]["robots"])
+        by.setdefault(key, []).append(r)
+    out = []
+    for (env, method, robots), rs in sorted(by.items()):
+        tasks = [t for r in rs for t in r["tasks"]]
+
+        def col(k: str, ts: list[dict[str, Any]] = tasks) -> list[float]:
+            return [float(t[k]) for t in ts if t.get(k) is not None]
+
+        plan, travel = col("plan_ms"), col("travel_prolongation")
+        mean = lambda xs: statistics.fmean(xs) if xs else None  # noqa: E731
+        out.append({
+            "env": env, "method": method, "robots": robots, "runs": len(rs),
+            "success_rate": sum(1 for r in rs if r["summary"]["success"]) / len(rs),
+            "collisions": sum(int(r["summary"].get("collisions") or 0) for r in rs),
+            "near_collisions": sum(int(r["summary"].get("near_collisions") or 0) for r in rs),
+            "mean_plan_ms": mean(plan),
+            "p95_plan_ms": float(np.percentile(plan, 95)) if plan else None,
+            "mean_token_wait_ms": (mean(col("token_wait")) or 0.0) * 1000,
+            "mean_travel_prolongation_s": mean(travel),
+            "sd_travel_prolongation_s": statistics.pstdev(travel) if len(travel) > 1 else None,
+            "mean_total_prolongation_s": mean(col("total_prolongation")),
+            "wall_s": sum(float(r["summary"].get("wall_s") or 0) for r in rs),
+        })  # fmt: skip
+    return out
+
+
+def sweep(
+    specs: list[RunSpec],
+    out: Path,
+    jobs: int = 2,
+    progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run every spec (``jobs`` processes) and write runs.csv, tasks.csv, summary.json."""
+    out.mkdir(parents=True, exist_ok=True)
+    runs: list[dict[str, Any]] = []
+    # larger runs first so the pool stays busy to the end
+    order = sorted(specs, key=lambda s: (-s.robots, s.method, s.seed))
+    t0 = time.perf_counter()
+    if jobs <= 1:
+        it: Iterable[dict[str, Any]] = map(run_one, order)
+        pool = None
+    else:
+        pool = mp.get_context("fork").Pool(jobs)
+        it = pool.imap_unordered(run_one, order)
+    try:
+        for i, r in enumerate(it, 1):
+            runs.append(r)
+            if r["error"]:
+                print(f"\nCOLLISION: {r['error']}", file=sys.stderr)
+            if progress:
+                progress(i, len(order), r)
+    finally:
+        if pool is not None:
+            pool.terminate()
+    runs.sort(key=lambda r: (r["spec"]["method"], r["spec"]["robots"], r["spec"]["seed"]))
+    with open(out / "runs.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=REF_COLUMNS + OUR_COLUMNS, delimiter=";")
+        w.writeheader()
+        for r in runs:
+            w.writerow(ref_row(r))
+    with open(out / "tasks.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=TASK_COLUMNS, delimiter=";")
+        w.writeheader()
+        for r in runs:
+            for t in r["tasks"]:
+                w.writerow(
+                    {
+                        "env": r["summary"]["env"],
+                        "method": r["spec"]["method"],
+                        "robots": r["spec"]["robots"],
+                        "seed": r["spec"]["seed"],
+                    }
+                    | t
+                )
+    summary = {"wall_s": round(time.perf_counter() - t0, 1), "jobs": jobs, "groups": group(runs)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

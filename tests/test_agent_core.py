@@ -1,0 +1,139 @@
+"""The sans-IO agent core on scripted event sequences."""
+
+from __future__ import annotations
+
+import pytest
+
+from agents.core import (
+    AgentConfig,
+    AgentCore,
+    Commit,
+    Emit,
+    Plan,
+    ReleaseToken,
+    RequestToken,
+)
+from agents.messages import Task
+from planner.trajectory import Trajectory
+
+EP = {"E0": (0.0, 0.0), "E1": (5.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 5.0)}
+
+
+def kinds(actions):
+    out = []
+    for a in actions:
+        out.append(a.event.kind if isinstance(a, Emit) else type(a).__name__)
+    return out
+
+
+def plan_of(actions) -> Plan:
+    (p,) = [a for a in actions if isinstance(a, Plan)]
+    return p
+
+
+def straight(p: Plan, speed: float = 1.0) -> Trajectory:
+    x0, y0 = EP[p.start]
+    x1, y1 = EP[p.goal]
+    dur = ((x1 - x0) ** 2 + (y1 - y0) ** 2) ** 0.5 / speed
+    return Trajectory([(p.t_min, x0, y0), (p.t_depart, x0, y0), (p.t_depart + dur, x1, y1)])
+
+
+def test_full_cycle_and_fifo_queue():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
+    out = a.handle_task(Task(goal="E1", task_id="t1"), 0.2)
+    assert kinds(out) == ["accepted", "RequestToken"]
+    # a second task while waiting is queued, no second request
+    assert kinds(a.handle_task(Task(goal="E2", task_id="t2"), 0.3)) == ["accepted"]
+    out = a.handle_token({}, 1.0)
+    p = plan_of(out)
+    assert (p.start, p.goal) == ("E0", "E1")
+    assert p.t_depart == pytest.approx(4.0)  # 1.0 + 3 s, on the 0.5 s grid
+    traj = straight(p)
+    out = a.handle_plan(traj, 1.01)
+    assert kinds(out) == ["planned", "Commit", "ReleaseToken"]  # published before release
+    rel = out[-1]
+    assert isinstance(rel, ReleaseToken) and rel.phi["r1"] is traj
+    assert a.next_timer() == pytest.approx(4.0)
+    assert kinds(a.handle_timer(4.0)) == ["departed"]
+    assert a.next_timer() == pytest.approx(traj.arrival_time)
+    out = a.handle_timer(traj.arrival_time)
+    assert kinds(out) == ["arrived", "RequestToken"]  # next queued task starts
+    p2 = plan_of(a.handle_token({"r1": traj}, 10.0))
+    assert (p2.start, p2.goal) == ("E1", "E2")
+    assert [r.task_id for r in a.records] == ["t1", "t2"]
+
+
+def test_rejects_goal_that_is_not_an_endpoint():
+    a = AgentCore("r1", EP, "E0")
+    out = a.handle_task(Task(goal="E99"), 0.0)
+    assert kinds(out) == ["rejected"]
+    assert out[0].event.reason == "goal 'E99' is not an endpoint"
+    assert a.phase == "idle"
+    assert kinds(a.handle_task(Task(goal="E1"), 1.0)) == ["accepted", "RequestToken"]
+
+
+def test_rejects_goal_that_is_another_robots_destination_and_goes_on():
+    a = AgentCore("r1", EP, "E0")
+    a.handle_task(Task(goal="E2", task_id="bad"), 0.0)
+    a.handle_task(Task(goal="E3", task_id="good"), 0.0)
+    other = Trajectory([(0.0, 5.0, 0.0), (5.0, 10.0, 0.0)])  # r2 heads for E2
+    out = a.handle_token({"r2": other}, 1.0)
+    assert kinds(out) == ["rejected", "Plan"]
+    assert out[0].event.reason == "goal E2 is the destination of robot r2"
+    assert plan_of(out).goal == "E3"
+    assert plan_of(out).reserved == (other,)
+
+
+def test_only_rejected_tasks_release_the_token():
+    a = AgentCore("r1", EP, "E0")
+    a.handle_task(Task(goal="E2"), 0.0)
+    out = a.handle_token({"r2": Trajectory.stationary(10.0, 0.0)}, 1.0)
+    assert kinds(out) == ["rejected", "ReleaseToken"]
+    assert a.phase == "idle"
+
+
+def test_failed_plan_is_retried_later_while_holding_the_token():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
+    a.handle_task(Task(goal="E1"), 0.0)
+    p1 = plan_of(a.handle_token({}, 0.0))
+    out = a.handle_plan(None, 0.0)  # no plan (zero planning cost: time did not move)
+    assert kinds(out) == ["replanned", "Plan"]
+    p2 = plan_of(out)
+    assert p2.t_depart > p1.t_depart
+    assert a.records[0].replans == 1
+    # a plan that arrives after its departure time is not used either
+    late = straight(p2)
+    out = a.handle_plan(late, p2.t_depart + 0.1)
+    assert kinds(out) == ["replanned", "Plan"]
+    assert "after departure" in out[0].event.reason
+    p3 = plan_of(out)
+    out = a.handle_plan(straight(p3), p3.t_depart - 1.0)
+    assert kinds(out) == ["planned", "Commit", "ReleaseToken"]
+    assert a.records[0].replans == 2
+
+
+def test_adaptive_window_starts_at_one_step_and_doubles():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5, adaptive=True))
+    a.handle_task(Task(goal="E1"), 0.0)
+    p = plan_of(a.handle_token({}, 10.0))
+    assert p.t_depart == pytest.approx(10.5)
+    windows = []
+    now = 10.0
+    for _ in range(4):
+        now = p.t_depart + 0.01  # planning overran the departure
+        p = plan_of(a.handle_plan(straight(p), now))
+        windows.append(round(p.t_depart - now, 2))
+    # w = 1 s, 2 s, then capped at the 3 s window; departures round up to the 0.5 s grid
+    assert windows == [1.49, 2.49, 3.49, 3.49]
+
+
+def test_stale_grant_is_passed_on():
+    a = AgentCore("r1", EP, "E0")
+    out = a.handle_token({"r2": Trajectory.stationary(5.0, 0.0)}, 0.0)
+    assert kinds(out) == ["ReleaseToken"]
+
+
+def test_bad_start_is_refused():
+    with pytest.raises(ValueError, match="not an endpoint"):
+        AgentCore("r1", EP, "nowhere")
+    assert RequestToken() == RequestToken() and Commit is not None
