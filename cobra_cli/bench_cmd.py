@@ -59,6 +59,18 @@ def register(sub: Any) -> None:
     w.add_argument("--jobs", type=int, default=2)
     w.set_defaults(func=cmd_sweep)
 
+    t = bsub.add_parser("table", help="markdown table from sweep summaries (+ the reference)")
+    t.add_argument("summaries", nargs="+", help="summary.json files of sweeps")
+    t.add_argument("--reference", default=None, help="reference results CSV")
+    t.set_defaults(func=cmd_table)
+
+    g = bsub.add_parser("plot", help="the evaluation figure from sweep summaries")
+    g.add_argument("summaries", nargs="+", help="summary.json files of sweeps")
+    g.add_argument("--reference", default=None, help="reference results CSV to overlay")
+    g.add_argument("--title", default="")
+    g.add_argument("--out", required=True, help="output PNG")
+    g.set_defaults(func=cmd_plot)
+
 
 def _counts(text: str) -> list[int]:
     try:
@@ -249,3 +261,59 @@ _NUM = {
 
 def _f(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f}"
+
+
+def _groups(paths: list[str]) -> list[dict[str, Any]]:
+    groups: list[dict[str, Any]] = []
+    for p in paths:
+        try:
+            groups += json.loads(Path(p).read_text())["groups"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise UserError(f"{p}: not a sweep summary ({exc})") from None
+    return groups
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Draw the evaluation figure from one or more sweep summaries."""
+    from viz.plots import plot_evaluation
+
+    if args.reference and not Path(args.reference).is_file():
+        raise UserError(f"{args.reference}: no such reference CSV")
+    plot_evaluation(_groups(args.summaries), args.out, args.reference, title=args.title)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    """Print a markdown table: ours per method and robot count, beside the reference."""
+    from viz.plots import read_reference
+
+    groups = _groups(args.summaries)
+    ref = read_reference(args.reference) if args.reference else {}
+    head = (
+        "| method | robots | runs | success | travel prolong. s (sd) | total prolong. s "
+        "| plan ms mean / p95 | token wait ms |"
+    )
+    if ref:
+        head += " ref. success | ref. travel prolong. s | ref. plan ms | ref. wait ms |"
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    for g in sorted(groups, key=lambda g: (g["method"], g["robots"])):
+        row = (
+            f"| {g['method']} | {g['robots']} | {g['runs']} | {100 * g['success_rate']:.0f}% "
+            f"| {_f(g['mean_travel_prolongation_s'])} ({_f(g['sd_travel_prolongation_s'])}) "
+            f"| {_f(g['mean_total_prolongation_s'])} "
+            f"| {_f(g['mean_plan_ms'])} / {_f(g['p95_plan_ms'])} "
+            f"| {_f(g['mean_token_wait_ms'])} |"
+        )
+        if ref:
+            r = ref.get(g["method"], {}).get(g["robots"])
+            if r is None:
+                row += " - | - | - | - |"
+            else:
+                row += (
+                    f" {100 * r['success_rate']:.0f}% | {r['prolong_s']:.2f} "
+                    f"({r['prolong_sd_s']:.2f}) | {r['plan_ms']:.0f} | {r['wait_ms']:.0f} |"
+                )
+        print(row)
+    return 0

@@ -78,8 +78,12 @@ def plot_evaluation(
         )
         if alg != "orca":
             axes[2].plot(n, [by_n[k]["plan_ms"] for k in n], "s--", color=c, alpha=0.5, label=lab)
+    means = [g["mean_travel_prolongation_s"] for g in groups if g["mean_travel_prolongation_s"]]
+    means += [v["prolong_s"] for by_n in ref.values() for v in by_n.values()]
+    if means:
+        axes[1].set_ylim(min(0.0, min(means) - 1.0), max(means) * 1.5 + 1.0)
     axes[0].set(xlabel="robots", ylabel="success rate [%]", ylim=(-5, 105))
-    axes[1].set(xlabel="robots", ylabel="travel prolongation [s]")
+    axes[1].set(xlabel="robots", ylabel="travel prolongation [s] (bars: sd over tasks)")
     axes[2].set(xlabel="robots", ylabel="planning time per task [ms]")
     axes[2].set_yscale("log")
     for ax in axes:
