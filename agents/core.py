@@ -95,6 +95,7 @@ class TaskRecord:
     departure: float | None = None
     arrival: float | None = None
     rejected: str | None = None
+    deadline: float | None = None
 
 
 @dataclass
@@ -129,6 +130,8 @@ class AgentCore:
         self._counter += 1
         tid = task.task_id or f"{self.robot}-{self._counter}"
         rec = TaskRecord(task_id=tid, goal=task.goal, start="", issued=now)
+        if task.deadline_s is not None:
+            rec.deadline = now + task.deadline_s
         if task.goal not in self.endpoints:
             return self._reject(rec, f"goal {task.goal!r} is not an endpoint", now)
         self.queue.append((task, rec))
@@ -269,4 +272,12 @@ class AgentCore:
             departure=rec.departure,
             arrival=rec.arrival,
             plan_ms=rec.plan_ms if kind == "planned" else None,
+            start=rec.start or None,
+            token_wait=(
+                rec.token_granted - rec.token_requested
+                if rec.token_granted is not None and rec.token_requested is not None
+                else None
+            ),
+            issued=rec.issued,
+            deadline=rec.deadline,
         )

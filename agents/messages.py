@@ -12,7 +12,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-EventKind = Literal["accepted", "rejected", "planned", "replanned", "departed", "arrived"]
+EventKind = Literal["accepted", "rejected", "planned", "replanned", "departed", "arrived", "joined"]
 
 
 class Task(BaseModel):
@@ -44,3 +44,57 @@ class Event(BaseModel):
     departure: float | None = None
     arrival: float | None = None
     plan_ms: float | None = None
+    start: str | None = None
+    token_wait: float | None = None
+    issued: float | None = None
+    deadline: float | None = None
+
+
+class TrajectoryMsg(BaseModel):
+    """A committed trajectory on the wire (msgpack): who, when committed, when it departs."""
+
+    model_config = ConfigDict(extra="forbid")
+    robot: str
+    t_commit: float
+    departure: float
+    radius: float
+    knots: list[tuple[float, float, float]]
+    task_id: str | None = None
+
+
+class Poses(BaseModel):
+    """World poses at time ``t``: robot → (x, y)."""
+
+    model_config = ConfigDict(extra="forbid")
+    t: float
+    poses: dict[str, tuple[float, float]]
+
+
+class TokenLog(BaseModel):
+    """A holder's announcement for the monitor: grant or release of the token."""
+
+    model_config = ConfigDict(extra="forbid")
+    robot: str
+    kind: Literal["grant", "release", "handover"]
+    t: float
+    epoch: int = 0
+    seq: int = 0
+    handover_ms: float | None = None
+
+
+class Alert(BaseModel):
+    """Something the monitor found wrong."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal[
+        "collision",
+        "pose-collision",
+        "missed-deadline",
+        "window-violation",
+        "token-overlap",
+        "rejected-task",
+        "bad-message",
+    ]
+    t: float
+    robots: list[str] = Field(default_factory=list)
+    detail: str = ""

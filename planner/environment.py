@@ -14,11 +14,14 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
 from shapely.geometry import Polygon
 from shapely.validation import explain_validity
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 Point = tuple[float, float]
 
@@ -82,6 +85,8 @@ class Roadmap:
 
     def graph(self) -> nx.Graph:
         """A networkx view: nodes by id with ``name`` and ``pos``, edges with ``length``."""
+        import networkx as nx  # imported here: agent processes never need it
+
         g = nx.Graph()
         for i, n in enumerate(self.names):
             g.add_node(i, name=n, pos=(float(self.pos[i, 0]), float(self.pos[i, 1])))

@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import networkx as nx
 import numpy as np
 import shapely
 from shapely import STRtree
@@ -296,12 +295,9 @@ def build_grid_roadmap(
     ok = fs.segments_clear(pts[pairs[0]], pts[pairs[1]], radius)
     edges = pairs[:, ok].T
 
-    g = nx.Graph()
-    g.add_nodes_from(range(len(pts)))
-    g.add_edges_from(edges.tolist())
     n_extra = len(extra)
     comps = sorted(
-        nx.connected_components(g),
+        _components(len(pts), edges),
         key=lambda comp: (sum(1 for v in comp if v < n_extra), len(comp)),
         reverse=True,
     )
@@ -320,3 +316,23 @@ def build_grid_roadmap(
     kept_edges = new_id[edges[sel]] if len(edges) else np.zeros((0, 2), dtype=np.int64)
     names = [f"V{i}" for i in range(int(keep.sum()))]
     return Roadmap(names, pts[keep], [(int(u), int(v)) for u, v in kept_edges.tolist()])
+
+
+def _components(n: int, edges: np.ndarray) -> list[set[int]]:
+    """Connected components of the graph on ``n`` vertices (union-find)."""
+    parent = list(range(n))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for u, v in edges.tolist():
+        ru, rv = find(int(u)), find(int(v))
+        if ru != rv:
+            parent[max(ru, rv)] = min(ru, rv)
+    comps: dict[int, set[int]] = {}
+    for v in range(n):
+        comps.setdefault(find(v), set()).add(v)
+    return list(comps.values())

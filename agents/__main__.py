@@ -1,0 +1,7 @@
+"""``python -m agents``: one robot agent process."""
+
+import sys
+
+from agents.process import main
+
+sys.exit(main())

@@ -1,0 +1,32 @@
+"""The shared clock: one time base for every process of a fleet.
+
+``t = (wall - epoch) · speed``: ``epoch`` is a Unix time agreed at start (the launcher
+passes ``--epoch``), ``speed`` a factor (> 1 runs faster than real time). All planning,
+trajectories and deadlines are in this time, in seconds. Processes on several hosts need
+their wall clocks synchronised (NTP/PTP) to well below the planning window.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SharedClock:
+    """Fleet time from the wall clock (see module docstring)."""
+
+    epoch: float
+    speed: float = 1.0
+
+    def now(self) -> float:
+        """Current fleet time (s)."""
+        return (time.time() - self.epoch) * self.speed
+
+    def wall_delay(self, t: float) -> float:
+        """Real seconds from now until fleet time ``t`` (may be negative)."""
+        return (t - self.now()) / self.speed
+
+    def to_wall(self, t: float) -> float:
+        """Unix time at which fleet time ``t`` happens."""
+        return self.epoch + t / self.speed

@@ -1,0 +1,396 @@
+"""The robot agent process: the sans-IO :class:`AgentCore` and :class:`TokenNode` over Zenoh.
+
+One asyncio loop; Zenoh callbacks are handed to it (:mod:`agents.zbus`). Planning runs in a
+worker thread with the departure as its deadline. Order on commit: publish the trajectory,
+then release the token. On start the agent *joins*: it takes the token once to put its
+parked position into Φ (or, after a restart, to learn where Φ says it is), and only then
+reports ``joined``.
+
+    python -m agents --id r3 --env warehouse --start E5 --fleet demo --epoch E [--genesis]
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import sys
+import time
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from agents.clock import SharedClock
+from agents.core import (
+    Action,
+    AgentConfig,
+    AgentCore,
+    Commit,
+    Emit,
+    Plan,
+    ReleaseToken,
+    RequestToken,
+)
+from agents.keys import Keys, check_name
+from agents.messages import Event, Task, TokenLog, TrajectoryMsg
+from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json
+from agents.zbus import Bus, open_bus, zenoh_config
+from planner.envjson import load_environment
+from planner.terp import TerpParams, TerpPlanner
+from planner.trajectory import Trajectory
+from token_protocol import core as tp
+from token_protocol.messages import (
+    HandoverAck,
+    ProtocolError,
+    TokenRequest,
+    decode,
+    encode,
+)
+
+
+class AgentProcessConfig(BaseModel):
+    """Settings of one agent process (CLI flags map 1:1)."""
+
+    id: str
+    env: str = "warehouse"
+    start: str = Field(description="endpoint where the robot stands at start")
+    fleet: str = "demo"
+    connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    epoch: float = 0.0
+    speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
+    window: float = Field(default=3.0, gt=0, description="planning window w (s)")
+    adaptive: bool = False
+    delta: float = Field(default=0.65, gt=0, description="TERP time step δ (s)")
+    genesis: bool = Field(default=False, description="create the token (one agent per fleet)")
+    lease_ms: int = Field(default=2000, ge=500, description="Zenoh lease: liveliness timeout")
+    ack_timeout: float = Field(default=0.5, gt=0, description="handover ack timeout (wall s)")
+
+
+class AgentProcess:
+    """Glue between the cores and Zenoh (see module docstring)."""
+
+    def __init__(self, cfg: AgentProcessConfig, bus: Bus, clock: SharedClock) -> None:
+        self.cfg = cfg
+        self.bus = bus
+        self.clock = clock
+        self.keys = Keys(cfg.fleet)
+        self.env = load_environment(cfg.env)
+        self.robot = check_name("robot", cfg.id)
+        ep = {n: self.env.endpoint_position(n) for n in self.env.endpoint_names}
+        acfg = AgentConfig(planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta)
+        self.core = AgentCore(self.robot, ep, cfg.start, acfg, t0=clock.now())
+        self.planner = TerpPlanner(
+            self.env.roadmap, TerpParams(cfg.delta, self.env.robot.radius, self.env.robot.vmax)
+        )
+        # the protocol runs on fleet time; Zenoh timeouts are wall time
+        tcfg = tp.TokenConfig(
+            ack_timeout=cfg.ack_timeout * cfg.speed,
+            take_margin=0.25 * cfg.ack_timeout * cfg.speed,
+            request_repeat=1.0 * cfg.speed,
+        )
+        self.token = tp.TokenNode(self.robot, tcfg, clock.now(), genesis=cfg.genesis)
+        self.joined = False
+        self.wake = asyncio.Event()
+        self.stop = asyncio.Event()
+        self._decoded: dict[tuple[str, int], Trajectory] = {}
+        self._grant_t: float | None = None
+        self._handover_started: dict[str, float] = {}
+
+    # ------------------------------------------------------------ wiring
+    def start(self) -> None:
+        """Declare subscriptions, queryables and liveliness; ask to join."""
+        k = self.keys
+        self.bus.subscribe(k.task(self.robot), self._on_task_put)
+        self.bus.queryable(k.task(self.robot), self._on_task_query)
+        self.bus.queryable(k.status(self.robot), self._on_status)
+        self.bus.subscribe(k.token_request, self._on_token_request)
+        self.bus.queryable(k.token_handover(self.robot), self._on_handover)
+        self.bus.alive(k.alive(self.robot))
+        self.bus.watch_alive(k.all_alive, self._on_alive)
+        self._token_actions(self.token.want(self.clock.now()))
+
+    async def timers(self) -> None:
+        """Fire the cores' timers."""
+        while not self.stop.is_set():
+            now = self.clock.now()
+            self._core_actions(self.core.handle_timer(now))
+            self._token_actions(self.token.handle_timer(now))
+            nxt = [t for t in (self.core.next_timer(), self.token.get_timer()) if t is not None]
+            delay = min([self.clock.wall_delay(t) for t in nxt] + [0.25])
+            self.wake.clear()
+            try:
+                await asyncio.wait_for(self.wake.wait(), timeout=max(0.0, delay))
+            except TimeoutError:
+                pass
+
+    # ------------------------------------------------------------ tasks
+    def _parse_task(self, data: bytes) -> tuple[Task | None, str]:
+        try:
+            return from_json(data, Task, limit=MAX_PAYLOAD), ""
+        except WireError as exc:
+            return None, str(exc)
+
+    def _submit(self, data: bytes) -> dict[str, Any]:
+        now = self.clock.now()
+        task, why = self._parse_task(data)
+        if task is None:
+            ev = Event(robot=self.robot, kind="rejected", t=now, reason=f"bad task: {why}")
+            self._emit(ev)
+            return {"accepted": False, "reason": ev.reason}
+        actions = self.core.handle_task(task, now)
+        self._core_actions(actions)
+        for a in actions:
+            if isinstance(a, Emit) and a.event.kind == "rejected":
+                return {"accepted": False, "reason": a.event.reason, "task_id": a.event.task_id}
+        tid = self.core.records[-1].task_id if self.core.records else None
+        queued = [rec.task_id for _, rec in self.core.queue]
+        return {"accepted": True, "task_id": queued[-1] if queued else tid}
+
+    def _on_task_put(self, key: str, data: bytes) -> None:
+        self._submit(data)
+
+    def _on_task_query(self, key: str, data: bytes, reply: Any) -> None:
+        reply(json.dumps(self._submit(data)).encode())
+
+    def _on_status(self, key: str, data: bytes, reply: Any) -> None:
+        reply(json.dumps(self.status()).encode())
+
+    def status(self) -> dict[str, Any]:
+        """What an operator wants to know about this robot."""
+        return {
+            "robot": self.robot,
+            "joined": self.joined,
+            "phase": self.core.phase,
+            "at": self.core.at,
+            "queue": [rec.task_id for _, rec in self.core.queue],
+            "token": self.token.state.value,
+            "epoch": self.token.newest_epoch,
+        }
+
+    # ------------------------------------------------------------ token glue
+    def _on_token_request(self, key: str, data: bytes) -> None:
+        try:
+            msg = decode(data)
+        except ProtocolError:
+            return
+        if isinstance(msg, TokenRequest):
+            self._token_actions(self.token.on_request(msg, self.clock.now()))
+
+    def _on_handover(self, key: str, data: bytes, reply: Any) -> None:
+        try:
+            msg = decode(data)
+        except ProtocolError as exc:
+            reply(
+                encode(
+                    HandoverAck(
+                        robot=self.robot,
+                        epoch=0,
+                        seq=0,
+                        accepted=False,
+                        reason=f"bad handover: {exc}"[:200],
+                    )
+                )
+            )
+            return
+        assert isinstance(msg, Handover)
+        actions = self.token.on_handover(msg, self.clock.now())
+        for a in actions:
+            if isinstance(a, tp.Reply):
+                reply(encode(a.msg))
+        self._token_actions([a for a in actions if not isinstance(a, tp.Reply)])
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        robot = key.rsplit("/", 1)[-1]
+        if not alive and robot != self.robot:
+            self._token_actions(self.token.on_peer_gone(robot, self.clock.now()))
+
+    async def _handover(self, recipient: str, msg: Any) -> None:
+        t0 = time.perf_counter()
+        replies = await self.bus.get(
+            self.keys.token_handover(recipient), encode(msg), timeout=self.cfg.ack_timeout
+        )
+        now = self.clock.now()
+        for data in replies:
+            try:
+                ack = decode(data)
+            except ProtocolError:
+                continue
+            if not isinstance(ack, HandoverAck):
+                continue
+            self._handover_started[recipient] = (time.perf_counter() - t0) * 1000
+            self._token_actions(self.token.on_ack(ack, now))
+            return
+        self._token_actions(self.token.on_no_reply(recipient, now, sent_at=msg.sent_at))
+
+    def _phi(self, token: Any) -> dict[str, Trajectory]:
+        out = {}
+        for robot, knots in token.phi.items():
+            key = (robot, hash(json.dumps(knots)))
+            tr = self._decoded.get(key)
+            if tr is None:
+                tr = Trajectory.from_wire(knots)
+                self._decoded[key] = tr
+            out[robot] = tr
+        return out
+
+    def _token_actions(self, actions: list[Any]) -> None:
+        for a in actions:
+            if isinstance(a, tp.Broadcast):
+                self.bus.put(self.keys.token_request, encode(a.msg))
+            elif isinstance(a, tp.SendHandover):
+                asyncio.ensure_future(self._handover(a.recipient, a.msg))
+            elif isinstance(a, tp.Granted):
+                self._granted(a.token)
+            elif isinstance(a, tp.Passed):
+                ms = self._handover_started.pop(a.recipient, None)
+                log = TokenLog(
+                    robot=self.robot,
+                    kind="handover",
+                    t=self.clock.now(),
+                    epoch=self.token.newest_epoch,
+                    seq=a.seq,
+                    handover_ms=ms,
+                )
+                self.bus.put(self.keys.token_log, pack(log))
+        self.wake.set()
+
+    def _granted(self, token: Any) -> None:
+        now = self.clock.now()
+        self.bus.put(
+            self.keys.token_log,
+            pack(TokenLog(robot=self.robot, kind="grant", t=now, epoch=token.epoch, seq=token.seq)),
+        )
+        phi = self._phi(token)
+        if not self.joined:
+            mine = phi.get(self.robot)
+            if mine is None:
+                x, y = self.env.endpoint_position(self.cfg.start)
+                mine = Trajectory.stationary(x, y, now)
+            self.core.trajectory = mine
+            phi[self.robot] = mine
+            self._commit(mine, now, None)
+            self.joined = True
+            self._emit(Event(robot=self.robot, kind="joined", t=now, goal=self.core.at))
+            if self.core.phase != "waiting":
+                self._release(phi)
+                return
+        self._core_actions(self.core.handle_token(phi, now))
+
+    def _release(self, phi: dict[str, Trajectory]) -> None:
+        mine = phi.get(self.robot, self.core.trajectory)
+        now = self.clock.now()
+        tok = self.token.token
+        self.bus.put(
+            self.keys.token_log,
+            pack(
+                TokenLog(
+                    robot=self.robot,
+                    kind="release",
+                    t=now,
+                    epoch=self.token.newest_epoch,
+                    seq=tok.seq if tok is not None else 0,
+                )
+            ),
+        )
+        self._token_actions(self.token.release({self.robot: mine.to_wire()}, now))
+
+    # ------------------------------------------------------------ core glue
+    def _commit(self, traj: Trajectory, now: float, task_id: str | None) -> None:
+        moving = [
+            float(t)
+            for t, a, b in zip(traj.t[:-1], traj.xy[:-1], traj.xy[1:], strict=True)
+            if (a != b).any()
+        ]
+        departure = moving[0] if moving else traj.end_time
+        msg = TrajectoryMsg(
+            robot=self.robot,
+            t_commit=now,
+            departure=departure,
+            radius=self.env.robot.radius,
+            knots=[(k[0], k[1], k[2]) for k in traj.to_wire()],
+            task_id=task_id,
+        )
+        self.bus.put(self.keys.trajectory(self.robot), pack(msg))
+
+    def _emit(self, ev: Event) -> None:
+        self.bus.put(self.keys.events(self.robot), to_json(ev))
+
+    def _core_actions(self, actions: list[Action]) -> None:
+        for a in actions:
+            if isinstance(a, Emit):
+                self._emit(a.event)
+            elif isinstance(a, RequestToken):
+                if self.joined:
+                    self._token_actions(self.token.want(self.clock.now()))
+            elif isinstance(a, Plan):
+                asyncio.ensure_future(self._plan(a))
+            elif isinstance(a, Commit):
+                rec = self.core.current
+                self._commit(a.trajectory, self.clock.now(), rec.task_id if rec else None)
+            elif isinstance(a, ReleaseToken):
+                self._release(a.phi)
+        self.wake.set()
+
+    async def _plan(self, p: Plan) -> None:
+        s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
+        budget = max(0.01, self.clock.wall_delay(p.t_depart) - 0.05)
+        deadline = time.monotonic() + budget
+        traj = await asyncio.to_thread(
+            self.planner.plan, s, g, p.t_min, p.t_depart, p.reserved, deadline
+        )
+        self._core_actions(self.core.handle_plan(traj, self.clock.now()))
+
+
+async def run(cfg: AgentProcessConfig) -> None:
+    """Run one agent until SIGTERM/SIGINT."""
+    clock = SharedClock(cfg.epoch, cfg.speed)
+    conf = zenoh_config("client", connect=cfg.connect, lease_ms=cfg.lease_ms)
+    bus = await open_bus(conf)
+    agent = AgentProcess(cfg, bus, clock)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, agent.stop.set)
+    try:
+        agent.start()
+        timers = asyncio.ensure_future(agent.timers())
+        await agent.stop.wait()
+        timers.cancel()
+    finally:
+        bus.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m agents`` / ``cobra agent``."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)
+    p.add_argument("--id", required=True)
+    p.add_argument("--env", default="warehouse")
+    p.add_argument("--start", required=True, help="start endpoint, e.g. E5")
+    p.add_argument("--fleet", default="demo")
+    p.add_argument("--connect", action="append", default=None)
+    p.add_argument("--epoch", type=float, default=None, help="shared clock epoch (Unix s)")
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--window", type=float, default=3.0)
+    p.add_argument("--adaptive", action="store_true")
+    p.add_argument("--delta", type=float, default=0.65)
+    p.add_argument("--genesis", action="store_true")
+    p.add_argument("--lease-ms", type=int, default=2000)
+    a = p.parse_args(argv)
+    try:
+        cfg = AgentProcessConfig(
+            id=a.id, env=a.env, start=a.start, fleet=a.fleet,
+            connect=a.connect or ["tcp/127.0.0.1:7447"],
+            epoch=a.epoch if a.epoch is not None else time.time(), speed=a.speed,
+            window=a.window, adaptive=a.adaptive, delta=a.delta, genesis=a.genesis,
+            lease_ms=a.lease_ms,
+        )  # fmt: skip
+        env = load_environment(cfg.env)
+        if cfg.start not in env.endpoints:
+            raise ValueError(f"--start {cfg.start!r} is not an endpoint of {env.name}")
+        check_name("robot", cfg.id)
+    except Exception as exc:  # noqa: BLE001 - one-line user error
+        print(f"agent: error: {exc}".splitlines()[0], file=sys.stderr)
+        return 2
+    asyncio.run(run(cfg))
+    return 0

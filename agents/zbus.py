@@ -1,0 +1,161 @@
+"""Thin asyncio adapter over a Zenoh session (eclipse-zenoh 1.x has no asyncio API).
+
+Zenoh runs callbacks on its own threads, one at a time: they never block here, they only
+hand the sample to the event loop with ``loop.call_soon_threadsafe``. ``session.get`` is
+iterated in a worker thread (``asyncio.to_thread``), never on the loop. A query handed to
+the loop is always finished with ``query.drop()`` so the querier does not wait out its
+timeout.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import zenoh
+
+Handler = Callable[[str, bytes], None]
+
+
+def zenoh_config(
+    mode: str = "client",
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    lease_ms: int | None = None,
+    multicast: bool = False,
+    extra: dict[str, Any] | None = None,
+) -> zenoh.Config:
+    """A Zenoh config: ``mode`` client/peer/router, endpoints, optional lease (ms)."""
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        c.insert_json5("listen/endpoints", json.dumps(listen))
+    if lease_ms is not None:
+        c.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
+        c.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
+    for k, v in (extra or {}).items():
+        c.insert_json5(k, json.dumps(v))
+    return c
+
+
+class Bus:
+    """Zenoh session bound to an asyncio loop."""
+
+    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop) -> None:
+        self.session = session
+        self.loop = loop
+        self._decl: list[Any] = []
+
+    def _post(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            self.loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:
+            pass  # loop closed during shutdown
+
+    def subscribe(self, key: str, handler: Handler) -> None:
+        """Call ``handler(key, payload)`` on the loop for every sample on ``key``."""
+
+        def cb(sample: zenoh.Sample) -> None:
+            self._post(handler, str(sample.key_expr), sample.payload.to_bytes())
+
+        self._decl.append(self.session.declare_subscriber(key, cb))
+
+    def queryable(
+        self, key: str, handler: Callable[[str, bytes, Callable[[bytes], None]], None]
+    ) -> None:
+        """Serve queries on ``key``: ``handler(key, payload, reply)`` runs on the loop.
+
+        ``reply(bytes)`` answers and finishes the query; if the handler does not reply,
+        the query is finished empty.
+        """
+
+        def run(query: zenoh.Query, k: str, payload: bytes) -> None:
+            done = False
+
+            def reply(data: bytes) -> None:
+                nonlocal done
+                if not done:
+                    done = True
+                    try:
+                        query.reply(query.key_expr, data)
+                    finally:
+                        query.drop()
+
+            try:
+                handler(k, payload, reply)
+            finally:
+                if not done:
+                    done = True
+                    query.drop()
+
+        def cb(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            self._post(run, query, str(query.key_expr), payload)
+
+        self._decl.append(self.session.declare_queryable(key, cb))
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Publish ``payload`` on ``key``."""
+        self.session.put(key, payload)
+
+    async def get(self, selector: str, payload: bytes | None, timeout: float) -> list[bytes]:
+        """Query ``selector``; the ok replies' payloads (blocking part in a thread)."""
+
+        def run() -> list[bytes]:
+            out = []
+            for r in self.session.get(selector, payload=payload, timeout=timeout):
+                if r.ok is not None:
+                    out.append(r.ok.payload.to_bytes())
+            return out
+
+        return await asyncio.to_thread(run)
+
+    def alive(self, key: str) -> Any:
+        """Declare a liveliness token on ``key`` (kept until close)."""
+        tok = self.session.liveliness().declare_token(key)
+        self._decl.append(tok)
+        return tok
+
+    def watch_alive(self, key: str, handler: Callable[[str, bool], None]) -> None:
+        """``handler(key, alive)`` on the loop when a liveliness token appears/vanishes."""
+
+        def cb(sample: zenoh.Sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self._post(handler, str(sample.key_expr), alive)
+
+        self._decl.append(self.session.liveliness().declare_subscriber(key, cb, history=True))
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (a process must not exit without)."""
+        for d in reversed(self._decl):
+            try:
+                d.undeclare()
+            except Exception:  # noqa: BLE001 - best effort at shutdown
+                pass
+        self._decl.clear()
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+async def open_bus(conf: zenoh.Config) -> Bus:
+    """Open a session (in a thread: opening may wait for the router) bound to this loop."""
+    session = await asyncio.to_thread(zenoh.open, conf)
+    return Bus(session, asyncio.get_running_loop())
+
+
+async def run_forever_until(stop: asyncio.Event, *tasks: Awaitable[Any]) -> None:
+    """Wait for ``stop`` while the given coroutines run; cancel them afterwards."""
+    running = [asyncio.ensure_future(t) for t in tasks]
+    try:
+        await stop.wait()
+    finally:
+        for t in running:
+            t.cancel()
+        await asyncio.gather(*running, return_exceptions=True)

@@ -1,0 +1,104 @@
+"""Dispatcher: issues the thesis task stream to a live fleet over Zenoh.
+
+Every robot gets ``tasks`` relocation tasks in turn, each to a random endpoint that is
+nobody's current destination; the first after a random delay in [0, ``first_delay``] s of
+fleet time once every robot has joined, the next when the robot reports ``arrived``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents.clock import SharedClock
+from agents.keys import Keys
+from agents.messages import Event
+from agents.wire import WireError, from_json
+from agents.zbus import Bus
+
+
+@dataclass
+class Dispatcher:
+    """Thesis task stream for ``starts`` (robot → start endpoint)."""
+
+    bus: Bus
+    keys: Keys
+    clock: SharedClock
+    endpoints: list[str]
+    starts: dict[str, str]
+    tasks: int = 4
+    seed: int = 1
+    first_delay: float = 30.0
+    dispatch: bool = True
+    on_event: Callable[[Event], None] | None = None
+    joined: set[str] = field(default_factory=set)
+    arrived: int = 0
+    rejected: int = 0
+    issued: int = 0
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+        self.destination = dict(self.starts)
+        self.remaining = {r: self.tasks for r in self.starts}
+        self.all_joined = asyncio.Event()
+        self.done = asyncio.Event()
+        self.total = self.tasks * len(self.starts)
+
+    def start(self) -> None:
+        """Listen to every robot's events."""
+        self.bus.subscribe(self.keys.all_events, self._on_event)
+
+    def _on_event(self, key: str, data: bytes) -> None:
+        try:
+            ev = from_json(data, Event)
+        except WireError:
+            return
+        if self.on_event:
+            self.on_event(ev)
+        if ev.robot not in self.starts:
+            return
+        if ev.kind == "joined":
+            self.joined.add(ev.robot)
+            if ev.goal:
+                self.destination[ev.robot] = ev.goal
+            if self.joined >= set(self.starts):
+                self.all_joined.set()
+        elif ev.kind == "arrived":
+            self.arrived += 1
+            if self.dispatch:
+                self.issue(ev.robot)
+            if self.arrived >= self.total:
+                self.done.set()
+        elif ev.kind == "rejected":
+            self.rejected += 1
+
+    def issue(self, robot: str) -> None:
+        """Send ``robot`` its next task, if it has one left."""
+        if self.remaining[robot] <= 0:
+            return
+        taken = set(self.destination.values())
+        free = [e for e in self.endpoints if e not in taken]
+        goal = free[int(self.rng.integers(len(free)))]
+        self.destination[robot] = goal
+        k = self.tasks - self.remaining[robot] + 1
+        self.remaining[robot] -= 1
+        self.issued += 1
+        task = {"goal": goal, "task_id": f"{robot}-t{k}"}
+        self.bus.put(self.keys.task(robot), json.dumps(task).encode())
+
+    async def run(self) -> None:
+        """Wait for every robot, then issue first tasks after their random delays."""
+        await self.all_joined.wait()
+        if not self.dispatch:
+            return
+        t0 = self.clock.now()
+        first = sorted((float(self.rng.uniform(0, self.first_delay)), r) for r in self.starts)
+        for delay, robot in first:
+            wait = self.clock.wall_delay(t0 + delay)
+            if wait > 0:
+                await asyncio.sleep(wait)
+            self.issue(robot)

@@ -1,0 +1,399 @@
+"""Run a whole COBRA fleet on this machine: router, world, monitor, N agents, dispatcher.
+
+    python deploy/local.py --env warehouse --robots 20 --tasks 4 --speed 2 --seed 1 \
+        [--report out.json] [--no-dispatch] [--connect tcp/host:7447]
+
+Starts a Zenoh router (Python, router mode) unless ``--connect`` names one, then the world,
+the monitor and N agent processes (``r0`` … ``r{N-1}``, ``r0`` creates the token), waits
+until every agent has joined, and issues the thesis task stream. Shows progress; stops every
+child on Ctrl-C or failure; prints the summary; exits 0 only if every task finished with no
+collision and no missed deadline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+if __package__ in (None, ""):  # run as a script: make the project importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from agents.clock import SharedClock  # noqa: E402
+from agents.keys import Keys  # noqa: E402
+from agents.messages import Event  # noqa: E402
+from agents.zbus import open_bus, zenoh_config  # noqa: E402
+from deploy.dispatcher import Dispatcher  # noqa: E402
+from planner.environment import EnvError  # noqa: E402
+from planner.envjson import load_environment  # noqa: E402
+
+PY = sys.executable
+
+
+def _pdeathsig() -> None:
+    """In the child: die with SIGTERM when the launcher dies (no orphans)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+class Children:
+    """Child processes with log files; all stopped on exit."""
+
+    def __init__(self, logdir: Path) -> None:
+        self.logdir = logdir
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
+        """Start ``args`` as child ``name``, output to ``logdir/name.log``."""
+        log = open(self.logdir / f"{name}.log", "wb")  # noqa: SIM115 - lives with the child
+        p = subprocess.Popen(
+            args,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            preexec_fn=_pdeathsig,
+        )
+        self.procs[name] = p
+        return p
+
+    def dead(self) -> list[str]:
+        """Children that exited."""
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    def usage(self, prefix: str) -> dict[str, float]:
+        """RSS (MB) and CPU seconds of the live children whose name starts with ``prefix``."""
+        rss, cpu = [], []
+        tick = os.sysconf("SC_CLK_TCK")
+        for n, p in self.procs.items():
+            if not n.startswith(prefix) or p.poll() is not None:
+                continue
+            try:
+                status = Path(f"/proc/{p.pid}/status").read_text()
+                kb = next(int(x.split()[1]) for x in status.splitlines() if x.startswith("VmRSS"))
+                stat = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                rss.append(kb / 1024)
+                cpu.append((int(stat[11]) + int(stat[12])) / tick)
+            except (OSError, StopIteration, ValueError):
+                continue
+        if not rss:
+            return {}
+        return {
+            "processes": len(rss),
+            "rss_mb_mean": float(np.mean(rss)),
+            "rss_mb_max": float(np.max(rss)),
+            "cpu_s_mean": float(np.mean(cpu)),
+            "cpu_s_total": float(np.sum(cpu)),
+        }
+
+    def stop_all(self, grace: float = 3.0) -> None:
+        """SIGTERM every child, then SIGKILL what is left after ``grace`` s."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        end = time.time() + grace
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=max(0.0, end - time.time()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def spawn_fleet(
+    kids: Children,
+    env: str,
+    starts: dict[str, str],
+    connect: str,
+    epoch: float,
+    speed: float,
+    fleet: str,
+    report_path: Path,
+    window: float = 3.0,
+    delta: float = 0.65,
+    adaptive: bool = False,
+    start_router: bool = True,
+) -> None:
+    """Start router (optional), world, monitor and one agent per ``starts`` entry."""
+    common = [
+        "--fleet",
+        fleet,
+        "--connect",
+        connect,
+        "--epoch",
+        repr(epoch),
+        "--speed",
+        repr(speed),
+    ]
+    if start_router:
+        kids.start("router", [PY, "-m", "deploy.router", "--listen", connect])
+        time.sleep(0.5)
+    kids.start("world", [PY, "-m", "simulator.world", *common])
+    kids.start(
+        "monitor",
+        [
+            PY,
+            "-m",
+            "simulator.monitor",
+            *common,
+            "--env",
+            env,
+            "--robots",
+            str(len(starts)),
+            "--window",
+            repr(window),
+            "--report",
+            str(report_path),
+        ],
+    )
+    for i, (robot, start) in enumerate(starts.items()):
+        args = [
+            PY,
+            "-m",
+            "agents",
+            "--id",
+            robot,
+            "--env",
+            env,
+            "--start",
+            start,
+            *common,
+            "--window",
+            repr(window),
+            "--delta",
+            repr(delta),
+        ]
+        if adaptive:
+            args.append("--adaptive")
+        if i == 0:
+            args.append("--genesis")
+        kids.start(robot, args)
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    """Command line."""
+    p = argparse.ArgumentParser(
+        prog="python deploy/local.py",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--env", default="warehouse")
+    p.add_argument("--robots", type=int, default=10)
+    p.add_argument("--tasks", type=int, default=4, help="tasks per robot")
+    p.add_argument("--speed", type=float, default=1.0, help="fleet clock speed factor")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--fleet", default="demo")
+    p.add_argument("--report", default=None, help="write the summary as JSON here")
+    p.add_argument("--no-dispatch", action="store_true", help="inject tasks yourself")
+    p.add_argument("--connect", default=None, help="use this router instead of starting one")
+    p.add_argument("--port", type=int, default=7447, help="port of the router we start")
+    p.add_argument("--window", type=float, default=3.0)
+    p.add_argument("--adaptive", action="store_true")
+    p.add_argument("--delta", type=float, default=0.65)
+    p.add_argument(
+        "--first-delay",
+        type=float,
+        default=30.0,
+        help="first tasks come after a random delay in [0, this] s",
+    )
+    p.add_argument("--timeout", type=float, default=600.0, help="give up after this fleet time")
+    p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
+    return p.parse_args(argv)
+
+
+async def launch(a: argparse.Namespace) -> int:
+    """Run the fleet; returns the exit status."""
+    env = load_environment(a.env)
+    if not 1 <= a.robots <= len(env.endpoints):
+        raise EnvError(f"--robots must be 1..{len(env.endpoints)} for {env.name}")
+    if a.speed <= 0 or a.tasks < 0:
+        raise EnvError("--speed must be positive and --tasks non-negative")
+    rng = np.random.default_rng(a.seed)
+    names = env.endpoint_names
+    starts = {
+        f"r{i}": names[int(k)]
+        for i, k in enumerate(rng.choice(len(names), size=a.robots, replace=False))
+    }
+    logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-run-"))
+    logdir.mkdir(parents=True, exist_ok=True)
+    kids = Children(logdir)
+    connect = a.connect or f"tcp/127.0.0.1:{a.port}"
+    epoch = time.time()
+    clock = SharedClock(epoch, a.speed)
+    keys = Keys(a.fleet)
+    report_path = logdir / "monitor-report.json"
+    print(
+        f"cobra fleet: {a.robots} robots on {env.name}, {a.tasks} tasks each, speed "
+        f"{a.speed:g}x; logs in {logdir}",
+        flush=True,
+    )
+    try:
+        spawn_fleet(
+            kids,
+            a.env,
+            starts,
+            connect,
+            epoch,
+            a.speed,
+            a.fleet,
+            report_path,
+            window=a.window,
+            delta=a.delta,
+            adaptive=a.adaptive,
+            start_router=not a.connect,
+        )
+        bus = await open_bus(zenoh_config("client", connect=[connect]))
+        counts = {"accepted": 0, "rejected": 0, "arrived": 0}
+
+        def on_event(ev: Event) -> None:
+            if ev.kind in counts:
+                counts[ev.kind] += 1
+            if ev.kind == "rejected":
+                print(f"\nrejected: {ev.robot} {ev.task_id}: {ev.reason}", flush=True)
+
+        disp = Dispatcher(
+            bus,
+            keys,
+            clock,
+            names,
+            starts,
+            tasks=a.tasks,
+            seed=a.seed,
+            first_delay=a.first_delay,
+            dispatch=not a.no_dispatch,
+            on_event=on_event,
+        )
+        disp.start()
+        runner = asyncio.ensure_future(disp.run())
+        status = await _progress(a, kids, disp, counts, clock)
+        usage = kids.usage("r")
+        bus.put(keys.control, json.dumps({"cmd": "stop"}).encode())
+        for _ in range(100):
+            if report_path.exists():
+                break
+            await asyncio.sleep(0.1)
+        runner.cancel()
+        bus.close()
+    finally:
+        kids.stop_all()
+    if not report_path.exists():
+        print("cobra fleet: the monitor wrote no report (see its log)", file=sys.stderr)
+        return 1
+    rep = json.loads(report_path.read_text())
+    rep["agents"] = usage
+    rep["robots"] = a.robots
+    rep["env"] = env.name
+    rep["speed"] = a.speed
+    rep["status"] = status
+    _summary(rep)
+    if a.report:
+        Path(a.report).write_text(json.dumps(rep, indent=1))
+        print(f"wrote {a.report}")
+    ok = (
+        rep["tasks_completed"] == rep["tasks_total"] == a.robots * a.tasks
+        and rep["collisions"] == 0
+        and rep["missed_deadlines"] == 0
+    )
+    if a.no_dispatch:
+        ok = rep["collisions"] == 0 and rep["missed_deadlines"] == 0
+    return 0 if ok and status == "done" else 1
+
+
+async def _progress(
+    a: argparse.Namespace,
+    kids: Children,
+    disp: Dispatcher,
+    counts: dict[str, int],
+    clock: SharedClock,
+) -> str:
+    total = a.robots * a.tasks
+    start = time.time()
+    tty = sys.stdout.isatty()
+    last_line = ""
+    last_print = 0.0
+    while True:
+        dead = kids.dead()
+        if dead:
+            print(
+                f"\ncobra fleet: {', '.join(dead)} exited early (logs in {kids.logdir})",
+                file=sys.stderr,
+            )
+            return "child-died"
+        joined = len(disp.joined)
+        line = (
+            f"  t={clock.now():7.1f} s  joined {joined}/{a.robots}  tasks done "
+            f"{counts['arrived']}/{total}  rejected {counts['rejected']}"
+        )
+        if tty:
+            print("\r" + line, end="", flush=True)
+        elif line != last_line and time.time() - last_print > 5.0:
+            print(line, flush=True)
+            last_line, last_print = line, time.time()
+        if a.no_dispatch:
+            if disp.all_joined.is_set() and not sys.stdin.isatty():
+                pass
+        elif counts["arrived"] >= total and joined == a.robots:
+            print(flush=True)
+            return "done"
+        if clock.now() > a.timeout or time.time() - start > a.timeout / a.speed + 120:
+            print("\ncobra fleet: timed out", file=sys.stderr)
+            return "timeout"
+        await asyncio.sleep(0.5)
+
+
+def _summary(rep: dict[str, Any]) -> None:
+    def f(x: Any, fmt: str = "{:.1f}") -> str:
+        return "-" if x is None else fmt.format(x)
+
+    rows = rep["tasks"]
+    travel = [r["travel_prolongation"] for r in rows if r["travel_prolongation"] is not None]
+    print(f"tasks        : {rep['tasks_completed']}/{rep['tasks_total']} completed")
+    print(
+        f"collisions   : {rep['collisions']}   missed deadlines: {rep['missed_deadlines']}   "
+        f"window violations: {rep['window_violations']}   token overlaps: "
+        f"{rep['token_overlaps']}"
+    )
+    print(
+        f"token        : {rep['handovers']} handovers, "
+        f"p50 {f(rep['token_handover_p50_ms'], '{:.2f}')} ms, "
+        f"p99 {f(rep['token_handover_p99_ms'], '{:.2f}')} ms, mean wait "
+        f"{f(rep['mean_token_wait_ms'])} ms"
+    )
+    if travel:
+        print(f"prolongation : travel mean {np.mean(travel):.2f} s")
+    ag = rep.get("agents") or {}
+    if ag:
+        print(
+            f"agents       : RSS mean {ag['rss_mb_mean']:.0f} MB (max {ag['rss_mb_max']:.0f}),"
+            f" CPU mean {ag['cpu_s_mean']:.1f} s"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    a = parse(argv)
+    try:
+        return asyncio.run(launch(a))
+    except EnvError as exc:
+        print(f"local.py: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ninterrupted; children stopped", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

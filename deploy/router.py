@@ -1,0 +1,50 @@
+"""A Zenoh router started from Python (no separate binary to install).
+
+python -m deploy.router --listen tcp/127.0.0.1:7447
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+import zenoh
+
+from agents.zbus import zenoh_config
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run a router until SIGTERM/SIGINT."""
+    p = argparse.ArgumentParser(prog="python -m deploy.router", description=__doc__)
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help="endpoint to listen on (repeatable), default tcp/127.0.0.1:7447",
+    )
+    p.add_argument("--config", default=None, help="a Zenoh JSON5 config file instead")
+    a = p.parse_args(argv)
+    if a.config:
+        conf = zenoh.Config.from_file(a.config)
+    else:
+        conf = zenoh_config("router", listen=a.listen or ["tcp/127.0.0.1:7447"])
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        session = zenoh.open(conf)
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
+        print(f"router: cannot start: {exc}", file=sys.stderr)
+        return 2
+    print(f"router listening on {', '.join(a.listen or ['tcp/127.0.0.1:7447'])}", flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,155 @@
+"""Monitor process: watches a fleet over Zenoh and reports what went wrong.
+
+Checks (see :mod:`simulator.monitor_core`): exact collisions between committed
+trajectories, overlapping bodies in the world poses, task deadlines (a task's
+``deadline_s`` or the Lemma-34 bound), planning-window violations and overlapping token
+holders. Alerts go to ``cobra/<fleet>/monitor/alerts`` (JSON); on SIGTERM/SIGINT or a
+``{"cmd": "stop"}`` on the control key it writes the JSON report and exits.
+
+    python -m simulator.monitor --fleet demo --env warehouse --robots 20 --epoch E \
+        --report report.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from pathlib import Path
+
+from pydantic import BaseModel, Field
+
+from agents.clock import SharedClock
+from agents.keys import Keys
+from agents.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
+from agents.wire import WireError, from_json, pack, to_json, unpack
+from agents.zbus import open_bus, zenoh_config
+from planner.envjson import load_environment
+from simulator.metrics import base_duration, shortest_lengths
+from simulator.monitor_core import MonitorCore
+
+
+class MonitorConfig(BaseModel):
+    """Monitor process settings."""
+
+    fleet: str = "demo"
+    connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    env: str = "warehouse"
+    robots: int = Field(default=1, ge=1, description="fleet size n for the Lemma-34 bound")
+    window: float = Field(default=3.0, ge=0, description="planning window w (s)")
+    epoch: float = 0.0
+    speed: float = Field(default=1.0, gt=0)
+    report: str | None = None
+
+
+def longest_path_s(env_spec: str) -> float:
+    """R: the longest shortest path between two endpoints, in seconds at v_max."""
+    env = load_environment(env_spec)
+    best = 0.0
+    ends = list(env.endpoints.values())
+    for v in ends:
+        d = shortest_lengths(env, v)
+        best = max(best, max(d[w] for w in ends))
+    return best / env.robot.vmax
+
+
+async def run(cfg: MonitorConfig) -> dict[str, object]:
+    """Run until stopped; returns (and writes) the report."""
+    keys = Keys(cfg.fleet)
+    clock = SharedClock(cfg.epoch, cfg.speed)
+    env = load_environment(cfg.env)
+    core = MonitorCore(
+        robots=cfg.robots,
+        longest_path_s=longest_path_s(cfg.env),
+        window=cfg.window,
+        t0_of=lambda s, g: base_duration(env, s, g),
+    )
+    bus = await open_bus(zenoh_config("client", connect=cfg.connect))
+    stop = asyncio.Event()
+
+    def publish(alerts: list[Alert]) -> None:
+        for a in alerts:
+            bus.put(keys.alerts, to_json(a))
+            print(f"monitor: ALERT {a.kind} {a.robots} {a.detail}", file=sys.stderr, flush=True)
+
+    def guarded(model: type, decode: object, handler: object) -> object:
+        def cb(key: str, data: bytes) -> None:
+            try:
+                msg = decode(data, model)  # type: ignore[operator]
+            except WireError as exc:
+                print(f"monitor: ignored message on {key}: {exc}", file=sys.stderr)
+                return
+            publish(handler(msg))  # type: ignore[operator]
+
+        return cb
+
+    bus.subscribe(
+        keys.all_trajectories,
+        guarded(  # type: ignore[arg-type]
+            TrajectoryMsg, unpack, lambda m: core.on_trajectory(m, clock.now())
+        ),
+    )
+    bus.subscribe(keys.poses, guarded(Poses, unpack, core.on_poses))  # type: ignore[arg-type]
+    bus.subscribe(keys.all_events, guarded(Event, from_json, core.on_event))  # type: ignore[arg-type]
+    bus.subscribe(keys.token_log, guarded(TokenLog, unpack, core.on_token_log))  # type: ignore[arg-type]
+
+    def on_control(key: str, data: bytes) -> None:
+        try:
+            if json.loads(data).get("cmd") == "stop":
+                stop.set()
+        except (ValueError, AttributeError):
+            pass
+
+    bus.subscribe(keys.control, on_control)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        while not stop.is_set():
+            publish(core.check_deadlines(clock.now()))
+            try:
+                await asyncio.wait_for(stop.wait(), timeout=0.5)
+            except TimeoutError:
+                pass
+    finally:
+        report = core.report(clock.now())
+        if cfg.report:
+            tmp = Path(cfg.report + ".tmp")
+            tmp.write_text(json.dumps(report, indent=1))
+            tmp.replace(cfg.report)
+        bus.put(keys.control, json.dumps({"cmd": "report-written"}).encode())
+        bus.close()
+    _ = pack
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    p = argparse.ArgumentParser(prog="python -m simulator.monitor", description=__doc__)
+    p.add_argument("--fleet", default="demo")
+    p.add_argument("--connect", action="append", default=None)
+    p.add_argument("--env", required=True)
+    p.add_argument("--robots", type=int, required=True)
+    p.add_argument("--window", type=float, default=3.0)
+    p.add_argument("--epoch", type=float, required=True)
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--report", default=None)
+    a = p.parse_args(argv)
+    cfg = MonitorConfig(
+        fleet=a.fleet,
+        connect=a.connect or ["tcp/127.0.0.1:7447"],
+        env=a.env,
+        robots=a.robots,
+        window=a.window,
+        epoch=a.epoch,
+        speed=a.speed,
+        report=a.report,
+    )
+    asyncio.run(run(cfg))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

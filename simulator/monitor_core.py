@@ -1,0 +1,265 @@
+"""The monitor's logic without I/O: collisions, deadlines, planning windows, token overlap.
+
+* every committed trajectory is checked with the exact judge against every other robot's
+  executed trajectory (its committed trajectories joined in time order);
+* world poses are checked pairwise at every update (distance < r_a + r_b);
+* a task's deadline is its ``deadline_s`` if given, else the bound from Lemma 34 of the
+  thesis: issue time + n·(R + w), n = number of robots, R = duration of the longest shortest
+  path between two endpoints at v_max, w = planning window;
+* a trajectory received after its own departure time is a planning-window violation;
+* no two robots may hold the token in overlapping intervals (from the holders' grant and
+  release announcements).
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agents.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
+from planner.collision import first_conflict
+from planner.trajectory import Trajectory
+
+
+@dataclass
+class TaskState:
+    """What the monitor knows of one task."""
+
+    robot: str
+    task_id: str
+    goal: str
+    issued: float
+    deadline: float
+    start: str | None = None
+    token_wait: float | None = None
+    plan_ms: float | None = None
+    departure: float | None = None
+    arrival: float | None = None
+    missed: bool = False
+
+
+@dataclass
+class MonitorCore:
+    """Feeds: trajectories, poses, events, token log; out: alerts and a report."""
+
+    robots: int
+    longest_path_s: float
+    window: float
+    t0_of: Any = None  # callable (start, goal) -> t0 seconds, optional
+    executed: dict[str, Trajectory] = field(default_factory=dict)
+    radius: dict[str, float] = field(default_factory=dict)
+    tasks: dict[tuple[str, str], TaskState] = field(default_factory=dict)
+    alerts: list[Alert] = field(default_factory=list)
+    holds: dict[str, float] = field(default_factory=dict)
+    intervals: list[tuple[str, float, float]] = field(default_factory=list)
+    overlap_tol: float = 1e-3
+    handover_ms: list[float] = field(default_factory=list)
+    collided: set[tuple[str, str]] = field(default_factory=set)
+    pose_collided: set[tuple[str, str]] = field(default_factory=set)
+    trajectories: int = 0
+
+    def _alert(self, kind: str, t: float, robots: list[str], detail: str) -> Alert:
+        a = Alert(kind=kind, t=t, robots=robots, detail=detail)  # type: ignore[arg-type]
+        self.alerts.append(a)
+        return a
+
+    def default_deadline(self, issued: float) -> float:
+        """Lemma-34 bound for a task issued at ``issued``."""
+        return issued + self.robots * (self.longest_path_s + self.window)
+
+    def on_trajectory(self, msg: TrajectoryMsg, t_recv: float) -> list[Alert]:
+        """A committed trajectory: check it against everyone and its departure time."""
+        out: list[Alert] = []
+        new = Trajectory(msg.knots)
+        self.trajectories += 1
+        if t_recv > msg.departure + 1e-6 and new.duration > 0:
+            out.append(self._alert(
+                "window-violation", t_recv, [msg.robot],
+                f"trajectory received at {t_recv:.3f} s, after its departure {msg.departure:.3f} s",
+            ))  # fmt: skip
+        old = self.executed.get(msg.robot)
+        self.executed[msg.robot] = _join(old, new) if old is not None else new
+        self.radius[msg.robot] = msg.radius
+        for other, tr in sorted(self.executed.items()):
+            if other == msg.robot:
+                continue
+            c = first_conflict(new, tr, msg.radius, self.radius[other])
+            pair = tuple(sorted((msg.robot, other)))
+            if c is not None and pair not in self.collided:
+                self.collided.add(pair)  # type: ignore[arg-type]
+                out.append(self._alert(
+                    "collision", c[0], list(pair),
+                    f"trajectories of {pair[0]} and {pair[1]} come {c[1]:.3f} m close at "
+                    f"t={c[0]:.3f} s",
+                ))  # fmt: skip
+        return out
+
+    def on_poses(self, msg: Poses) -> list[Alert]:
+        """World poses: any two bodies overlapping right now?"""
+        names = sorted(msg.poses)
+        if len(names) < 2:
+            return []
+        p = np.asarray([msg.poses[n] for n in names], dtype=float)
+        r = np.asarray([self.radius.get(n, 0.0) for n in names])
+        d = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1))
+        lim = r[:, None] + r[None, :] - 1e-9
+        out = []
+        for i, j in zip(*np.nonzero(np.triu(d < lim, 1)), strict=True):
+            pair = (names[int(i)], names[int(j)])
+            if pair not in self.pose_collided:
+                self.pose_collided.add(pair)
+                out.append(
+                    self._alert(
+                        "pose-collision",
+                        msg.t,
+                        list(pair),
+                        f"bodies overlap: distance {d[i, j]:.3f} m",
+                    )
+                )
+        return out
+
+    def on_event(self, ev: Event) -> list[Alert]:
+        """Task events from the robots."""
+        key = (ev.robot, ev.task_id or "")
+        if ev.kind == "accepted":
+            dl = ev.deadline if ev.deadline is not None else self.default_deadline(ev.t)
+            self.tasks[key] = TaskState(ev.robot, ev.task_id or "", ev.goal or "", ev.t, dl)
+            return []
+        if ev.kind == "rejected":
+            self.tasks.pop(key, None)
+            return [self._alert("rejected-task", ev.t, [ev.robot], ev.reason or "")]
+        st = self.tasks.get(key)
+        if st is None:
+            return []
+        if ev.kind == "planned":
+            st.start, st.token_wait, st.plan_ms = ev.start, ev.token_wait, ev.plan_ms
+            st.departure = ev.departure
+        elif ev.kind == "arrived":
+            st.arrival = ev.t
+            if ev.t > st.deadline + 1e-6 and not st.missed:
+                st.missed = True
+                return [
+                    self._alert(
+                        "missed-deadline",
+                        ev.t,
+                        [ev.robot],
+                        f"task {st.task_id} arrived {ev.t - st.deadline:.1f} s late",
+                    )
+                ]
+        return []
+
+    def on_token_log(self, log: TokenLog) -> list[Alert]:
+        """Grant/release announcements: holding intervals must not overlap.
+
+        Intervals are compared by their shared-clock times, not by arrival order (the
+        recipient's grant may reach the monitor before the sender's release).
+        """
+        out: list[Alert] = []
+        if log.kind == "handover":
+            if log.handover_ms is not None:
+                self.handover_ms.append(log.handover_ms)
+        elif log.kind == "grant":
+            self.holds[log.robot] = log.t
+        else:
+            since = self.holds.pop(log.robot, None)
+            if since is None:
+                return out
+            cur = (log.robot, since, log.t)
+            others = self.intervals + [(r, s, float("inf")) for r, s in self.holds.items()]
+            for other, s, e in others:
+                if other != log.robot and max(since, s) < min(log.t, e) - self.overlap_tol:
+                    out.append(self._alert(
+                        "token-overlap", max(since, s), [log.robot, other],
+                        f"{log.robot} held the token {since:.3f}-{log.t:.3f} s, {other} "
+                        f"{s:.3f}-{e:.3f} s",
+                    ))  # fmt: skip
+            self.intervals.append(cur)
+            if len(self.intervals) > 200:
+                del self.intervals[:100]
+        return out
+
+    def check_deadlines(self, now: float) -> list[Alert]:
+        """Tasks not done by their deadline."""
+        out = []
+        for st in self.tasks.values():
+            if st.arrival is None and now > st.deadline and not st.missed:
+                st.missed = True
+                out.append(
+                    self._alert(
+                        "missed-deadline",
+                        now,
+                        [st.robot],
+                        f"task {st.task_id} not done by its deadline",
+                    )
+                )
+        return out
+
+    def report(self, now: float) -> dict[str, Any]:
+        """The final report: per-task rows, counts, handover figures, alerts."""
+        self.check_deadlines(now)
+        rows = []
+        for st in sorted(self.tasks.values(), key=lambda s: (s.issued, s.robot)):
+            t0 = self.t0_of(st.start, st.goal) if (self.t0_of and st.start) else None
+            done = st.arrival is not None and st.departure is not None and t0 is not None
+            rows.append({
+                "robot": st.robot, "task_id": st.task_id, "start": st.start, "goal": st.goal,
+                "issued": st.issued, "deadline": st.deadline, "token_wait": st.token_wait,
+                "plan_ms": st.plan_ms, "departure": st.departure, "arrival": st.arrival,
+                "t0": t0,
+                "window": st.departure - st.issued if st.departure is not None else None,
+                "travel_prolongation": st.arrival - st.departure - t0 if done else None,
+                "total_prolongation": st.arrival - st.issued - t0 if done else None,
+                "missed_deadline": st.missed,
+            })  # fmt: skip
+        waits = [r["token_wait"] for r in rows if r["token_wait"] is not None]
+        kinds = [a.kind for a in self.alerts]
+        hand = sorted(self.handover_ms)
+        return {
+            "tasks_total": len(rows),
+            "tasks_completed": sum(1 for r in rows if r["arrival"] is not None),
+            "collisions": kinds.count("collision") + kinds.count("pose-collision"),
+            "trajectory_collisions": kinds.count("collision"),
+            "pose_collisions": kinds.count("pose-collision"),
+            "missed_deadlines": kinds.count("missed-deadline"),
+            "window_violations": kinds.count("window-violation"),
+            "token_overlaps": kinds.count("token-overlap"),
+            "rejected_tasks": kinds.count("rejected-task"),
+            "trajectories": self.trajectories,
+            "handovers": len(hand),
+            "token_handover_p50_ms": _pct(hand, 50),
+            "token_handover_p99_ms": _pct(hand, 99),
+            "mean_token_wait_ms": statistics.fmean(waits) * 1000 if waits else None,
+            "tasks": rows,
+            "alerts": [a.model_dump() for a in self.alerts],
+        }
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    return float(np.percentile(xs, q)) if xs else None
+
+
+def _join(old: Trajectory, new: Trajectory) -> Trajectory:
+    """``old`` up to ``new``'s start, then ``new`` (a robot's executed motion)."""
+    cut = new.start_time
+    knots = [
+        (float(t), float(x), float(y))
+        for t, (x, y) in zip(old.t.tolist(), old.xy.tolist(), strict=True)
+        if t < cut - 1e-9
+    ]
+    if knots:
+        x, y = old.position(cut)
+        knots.append((cut, x, y))
+    knots += [
+        (float(t), float(x), float(y))
+        for t, (x, y) in zip(new.t.tolist(), new.xy.tolist(), strict=True)
+    ]
+    out: list[tuple[float, float, float]] = []
+    for k in knots:
+        if out and k[0] <= out[-1][0] + 1e-12:
+            out[-1] = k if k[0] > out[-1][0] else (out[-1][0], k[1], k[2])
+            continue
+        out.append(k)
+    return Trajectory(out)

@@ -1,0 +1,104 @@
+"""World process: moves every robot along its latest committed trajectory.
+
+It is the only source of positions: it publishes ``Poses`` (msgpack) on
+``cobra/<fleet>/world/poses`` at ``rate_hz`` (10 Hz by default).
+
+    python -m simulator.world --fleet demo --connect tcp/127.0.0.1:7447 --epoch E --speed 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+
+from pydantic import BaseModel, Field
+
+from agents.clock import SharedClock
+from agents.keys import Keys, robot_of
+from agents.messages import Poses, TrajectoryMsg
+from agents.wire import WireError, pack, unpack
+from agents.zbus import open_bus, zenoh_config
+from planner.trajectory import Trajectory
+
+
+class WorldConfig(BaseModel):
+    """World process settings."""
+
+    fleet: str = "demo"
+    connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    epoch: float = 0.0
+    speed: float = Field(default=1.0, gt=0)
+    rate_hz: float = Field(default=10.0, gt=0, description="pose publications per second")
+
+
+class World:
+    """Latest trajectory per robot; poses at any fleet time."""
+
+    def __init__(self) -> None:
+        self.trajectories: dict[str, Trajectory] = {}
+
+    def commit(self, robot: str, traj: Trajectory) -> None:
+        """A robot committed a new trajectory (from its start time on it replaces the old)."""
+        self.trajectories[robot] = traj
+
+    def poses(self, t: float) -> Poses:
+        """Every robot's position at fleet time ``t``."""
+        return Poses(t=t, poses={r: tr.position(t) for r, tr in sorted(self.trajectories.items())})
+
+
+async def run(cfg: WorldConfig) -> None:
+    """Run the world until SIGTERM/SIGINT."""
+    keys = Keys(cfg.fleet)
+    clock = SharedClock(cfg.epoch, cfg.speed)
+    bus = await open_bus(zenoh_config("client", connect=cfg.connect))
+    world = World()
+
+    def on_traj(key: str, data: bytes) -> None:
+        try:
+            msg = unpack(data, TrajectoryMsg)
+            world.commit(msg.robot, Trajectory(msg.knots))
+        except (WireError, ValueError) as exc:
+            print(f"world: ignored trajectory on {key}: {exc}", file=sys.stderr)
+        _ = robot_of(key)
+
+    bus.subscribe(keys.all_trajectories, on_traj)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    period = 1.0 / cfg.rate_hz
+    try:
+        while not stop.is_set():
+            bus.put(keys.poses, pack(world.poses(clock.now())))
+            try:
+                await asyncio.wait_for(stop.wait(), timeout=period)
+            except TimeoutError:
+                pass
+    finally:
+        bus.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    p = argparse.ArgumentParser(prog="python -m simulator.world", description=__doc__)
+    p.add_argument("--fleet", default="demo")
+    p.add_argument("--connect", action="append", default=None)
+    p.add_argument("--epoch", type=float, required=True)
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--rate", type=float, default=10.0, help="poses per second")
+    a = p.parse_args(argv)
+    cfg = WorldConfig(
+        fleet=a.fleet,
+        connect=a.connect or ["tcp/127.0.0.1:7447"],
+        epoch=a.epoch,
+        speed=a.speed,
+        rate_hz=a.rate,
+    )
+    asyncio.run(run(cfg))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""The monitor's checks, fed by hand."""
+
+from __future__ import annotations
+
+from agents.messages import Event, Poses, TokenLog, TrajectoryMsg
+from simulator.monitor_core import MonitorCore
+
+
+def core(**kw) -> MonitorCore:
+    return MonitorCore(robots=2, longest_path_s=10.0, window=3.0, t0_of=lambda s, g: 4.0, **kw)
+
+
+def traj(robot, knots, departure, t_commit=0.0):
+    return TrajectoryMsg(
+        robot=robot, t_commit=t_commit, departure=departure, radius=0.5, knots=knots
+    )
+
+
+def test_colliding_trajectories_are_reported_once():
+    m = core()
+    assert m.on_trajectory(traj("a", [(0, 0, 0), (10, 10, 0)], 0.0), 0.0) == []
+    alerts = m.on_trajectory(traj("b", [(0, 10, 0), (10, 0, 0)], 0.0), 0.0)
+    assert [a.kind for a in alerts] == ["collision"]
+    assert alerts[0].robots == ["a", "b"] and 4.0 < alerts[0].t < 5.0
+    again = m.on_trajectory(traj("b", [(1, 9, 0), (10, 0, 0)], 1.0), 0.5)
+    assert [a.kind for a in again] == []  # same pair, not repeated
+    assert m.report(20.0)["trajectory_collisions"] == 1
+
+
+def test_separate_trajectories_and_history():
+    m = core()
+    m.on_trajectory(traj("a", [(0, 0, 0), (5, 5, 0)], 0.0), 0.0)
+    # c passes where a *was* before its new plan started: a's executed motion counts
+    m.on_trajectory(traj("a", [(5, 5, 0), (8, 5, 3)], 5.0), 4.0)
+    alerts = m.on_trajectory(traj("b", [(0, 8, 9), (2, 8, 9), (4, 8, 7)], 2.0), 1.0)
+    assert alerts == []
+    hit = m.on_trajectory(traj("c", [(2, 2.5, 0), (3, 2.5, 0)], 2.0), 1.0)
+    assert [a.kind for a in hit] == ["collision"] and hit[0].robots == ["a", "c"]
+
+
+def test_window_violation():
+    m = core()
+    (a,) = m.on_trajectory(traj("a", [(0, 0, 0), (3, 0, 0), (5, 2, 0)], 3.0), 3.2)
+    assert a.kind == "window-violation"
+    assert m.on_trajectory(traj("b", [(0, 9, 9), (3, 9, 9), (5, 9, 7)], 3.0), 2.9) == []
+
+
+def test_token_overlap_by_time_not_arrival_order():
+    m = core()
+    m.on_token_log(TokenLog(robot="a", kind="grant", t=1.0))
+    # b's grant reaches the monitor before a's release, but a released first: fine
+    assert m.on_token_log(TokenLog(robot="b", kind="grant", t=2.001)) == []
+    assert m.on_token_log(TokenLog(robot="a", kind="release", t=2.0)) == []
+    assert m.on_token_log(TokenLog(robot="b", kind="release", t=3.0)) == []
+    # c really overlaps d
+    m.on_token_log(TokenLog(robot="c", kind="grant", t=4.0))
+    m.on_token_log(TokenLog(robot="d", kind="grant", t=4.5))
+    (o,) = m.on_token_log(TokenLog(robot="c", kind="release", t=5.0))
+    assert o.kind == "token-overlap" and set(o.robots) == {"c", "d"}
+
+
+def test_deadlines_default_and_explicit():
+    m = core()
+    m.on_event(Event(robot="a", kind="accepted", t=0.0, task_id="t1", goal="E1"))
+    m.on_event(Event(robot="b", kind="accepted", t=0.0, task_id="t2", goal="E2", deadline=5.0))
+    assert m.tasks[("a", "t1")].deadline == 0.0 + 2 * (10.0 + 3.0)
+    m.on_event(
+        Event(
+            robot="a",
+            kind="planned",
+            t=1.0,
+            task_id="t1",
+            start="E0",
+            departure=4.0,
+            token_wait=0.01,
+            plan_ms=3.0,
+        )
+    )
+    m.on_event(Event(robot="a", kind="arrived", t=9.0, task_id="t1"))
+    (late,) = m.check_deadlines(6.0)
+    assert late.kind == "missed-deadline" and late.robots == ["b"]
+    rep = m.report(7.0)
+    row = next(r for r in rep["tasks"] if r["task_id"] == "t1")
+    assert row["travel_prolongation"] == 9.0 - 4.0 - 4.0
+    assert row["total_prolongation"] == 9.0 - 0.0 - 4.0
+    assert rep["missed_deadlines"] == 1 and rep["tasks_completed"] == 1
+
+
+def test_pose_overlap():
+    m = core()
+    m.on_trajectory(traj("a", [(0, 0, 0)], 0.0), 0.0)
+    m.on_trajectory(traj("b", [(0, 5, 0)], 0.0), 0.0)
+    assert m.on_poses(Poses(t=1.0, poses={"a": (0.0, 0.0), "b": (1.2, 0.0)})) == []
+    (p,) = m.on_poses(Poses(t=2.0, poses={"a": (0.0, 0.0), "b": (0.9, 0.0)}))
+    assert p.kind == "pose-collision"
