@@ -40,6 +40,7 @@ from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 from token_protocol import core as tp
 from token_protocol.messages import (
+    Handover,
     HandoverAck,
     ProtocolError,
     TokenRequest,
@@ -179,6 +180,8 @@ class AgentProcess:
     def _on_handover(self, key: str, data: bytes, reply: Any) -> None:
         try:
             msg = decode(data)
+            if not isinstance(msg, Handover):
+                raise ProtocolError(f"expected a Handover, got {type(msg).__name__}")
         except ProtocolError as exc:
             reply(
                 encode(
@@ -192,7 +195,6 @@ class AgentProcess:
                 )
             )
             return
-        assert isinstance(msg, Handover)
         actions = self.token.on_handover(msg, self.clock.now())
         for a in actions:
             if isinstance(a, tp.Reply):
