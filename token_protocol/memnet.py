@@ -1,0 +1,397 @@
+"""An in-memory network and discrete-event scheduler for :class:`TokenNode` fleets.
+
+For tests and the fast simulation: N nodes on a virtual clock, each with a tiny agent
+that asks for the token, holds it a while and releases it with a new trajectory.
+
+Delivery (:class:`NetConfig`, seeded): each message is lost with probability ``drop``
+(handover replies with ``drop_reply`` instead: keep it 0 for the safety precondition A in
+:mod:`token_protocol.core`), sent twice with probability ``duplicate``, delayed uniformly
+in ``delay = (min, max)`` (replies in ``delay_reply`` if given); a directed link delivers
+in order unless the message is picked (probability ``reorder``) to overtake. Messages go
+through :func:`encode`/:func:`decode` unless ``wire=False``. Each node's clock is off
+the virtual time by a fixed amount drawn from ``[-skew, skew]``.
+
+Handovers are queries, as in Zenoh: the request goes to the recipient, whose
+:class:`Reply` goes back; the query closes ``query_timeout`` after it was sent (default
+the nodes' ``ack_timeout``), replies after that are discarded, and if none came the
+sender gets ``on_no_reply`` (unless ``report_no_reply=False``: nodes then rely on their
+own timers). Events at the same instant run replies first, then timers, then agents.
+
+Faults: :meth:`MemNet.crash` stops a node for good (messages to it are dropped; those it
+sent before are still delivered unless ``crash_drops_in_flight``), optionally telling the
+others ``on_peer_gone`` after a lease; :meth:`MemNet.freeze` pauses it (its inputs queue
+up and are handled in arrival order when it resumes, with the clock at resume time).
+
+Checks: after every event the live (not crashed) nodes in a holder state are counted; more
+than one is recorded in :attr:`MemNet.violations`. :attr:`MemNet.enqueued` lists robots in
+the order they were appended to the token's queue and :attr:`MemNet.handed` the order of
+accepted handovers (FIFO: equal when no offer fails).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import random
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import partial
+
+from token_protocol.core import (
+    Action,
+    Broadcast,
+    Granted,
+    Log,
+    Reply,
+    SendHandover,
+    State,
+    TokenConfig,
+    TokenNode,
+)
+from token_protocol.messages import Handover, HandoverAck, Message, TokenRequest, decode, encode
+
+Hook = Callable[["MemNet", str, str, Handover], None]
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Network knobs (probabilities and seconds); see the module docstring."""
+
+    seed: int = 0
+    drop: float = 0.0
+    drop_reply: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    delay: tuple[float, float] = (0.001, 0.01)
+    delay_reply: tuple[float, float] | None = None
+    skew: float = 0.0
+    query_timeout: float | None = None
+    report_no_reply: bool = True
+    wire: bool = True
+    crash_drops_in_flight: bool = False
+
+
+@dataclass(frozen=True)
+class AgentPlan:
+    """What each node's agent does: hold the token ``hold`` s, commit a trajectory lasting
+    ``travel`` s with ``knots`` knots, and (in auto mode) want again ``think`` s later."""
+
+    hold: tuple[float, float] = (0.02, 0.2)
+    travel: tuple[float, float] = (0.5, 3.0)
+    think: tuple[float, float] = (0.0, 0.5)
+    knots: int = 6
+
+
+@dataclass(frozen=True)
+class Grant:
+    """The agent of ``robot`` got the token (version ``seq``) at ``t`` after ``waited`` s."""
+
+    t: float
+    robot: str
+    seq: int
+    waited: float
+
+
+@dataclass
+class _Query:
+    sender: str
+    recipient: str
+    msg: Handover
+    closes: float
+    replied: bool = False
+    closed: bool = False
+
+
+@dataclass
+class _Host:
+    node: TokenNode
+    pos: tuple[float, float]
+    offset: float = 0.0
+    crashed: bool = False
+    frozen: int = 0  # nesting depth of freezes
+    buffer: list[Callable[[], None]] = field(default_factory=list)
+    wakes: set[float] = field(default_factory=set)
+    auto_until: float | None = None
+    wanted_at: float | None = None
+
+
+class MemNet:
+    """N token nodes on one virtual clock; ``robots[0]`` is the genesis node by default."""
+
+    def __init__(
+        self,
+        robots: Sequence[str],
+        *,
+        config: TokenConfig | None = None,
+        net: NetConfig | None = None,
+        agent: AgentPlan | None = None,
+        genesis: str | None = None,
+    ) -> None:
+        self.config = config if config is not None else TokenConfig()
+        self.net = net if net is not None else NetConfig()
+        self.agent = agent if agent is not None else AgentPlan()
+        self.now = 0.0
+        self._rng = random.Random(self.net.seed)
+        self._heap: list[tuple[float, int, int, str | None, Callable[[], None]]] = []
+        self._order = itertools.count()
+        self._links: dict[tuple[str, str], float] = {}
+        self._timeout = self.net.query_timeout or self.config.ack_timeout
+        first = genesis if genesis is not None else robots[0]
+        spots = {r: (float(2 * i), 0.0) for i, r in enumerate(robots)}
+        phi = {r: [[0.0, x, y]] for r, (x, y) in spots.items()}
+        skew = self.net.skew
+        offsets = {r: self._rng.uniform(-skew, skew) if skew else 0.0 for r in robots}
+        self.hosts: dict[str, _Host] = {
+            r: _Host(
+                TokenNode(r, self.config, offsets[r], genesis=r == first, phi=phi),
+                spots[r],
+                offsets[r],
+            )
+            for r in robots
+        }
+        self.violations: list[tuple[float, tuple[str, ...]]] = []
+        self.grants: list[Grant] = []
+        self.handed: list[str] = []
+        self.enqueued: list[str] = []
+        self.logs: list[tuple[float, str, str]] = []
+        self.max_token_bytes = 0
+        self.delivered = 0
+        self.send_hooks: list[Hook] = []
+        """Called as ``hook(net, sender, recipient, handover)`` when a handover is sent."""
+
+    # -- scripting ------------------------------------------------------------------
+
+    def want(self, robot: str, at: float) -> None:
+        """The agent of ``robot`` wants the token at time ``at``."""
+        self._at(at, robot, partial(self._want, self.hosts[robot]), prio=2)
+
+    def auto(self, robot: str, start: float, until: float) -> None:
+        """``robot`` wants the token at ``start`` and again after each use, until ``until``."""
+        self.hosts[robot].auto_until = until
+        self.want(robot, start)
+
+    def crash(self, robot: str, at: float, gone_after: float | None = None) -> None:
+        """Crash ``robot`` at ``at`` (now, if not later); others get ``on_peer_gone``
+        ``gone_after`` s after the crash (never if None)."""
+        if at <= self.now:
+            self._crash(robot, gone_after)
+        else:
+            self._at(at, None, partial(self._crash, robot, gone_after))
+
+    def freeze(self, robot: str, at: float, until: float) -> None:
+        """Pause ``robot`` from ``at`` (now, if not later) to ``until``; no ``on_peer_gone``."""
+        if at <= self.now:
+            self._set_frozen(robot, True)
+        else:
+            self._at(at, None, partial(self._set_frozen, robot, True))
+        self._at(until, None, partial(self._set_frozen, robot, False))
+
+    def run_until(self, t_end: float) -> None:
+        """Process every event up to virtual time ``t_end``."""
+        while self._heap and self._heap[0][0] <= t_end:
+            t, _, _, target, fn = heapq.heappop(self._heap)
+            self.now = max(self.now, t)
+            host = self.hosts[target] if target is not None else None
+            if host is not None and host.crashed:
+                continue
+            if host is not None and host.frozen:
+                host.buffer.append(fn)
+                continue
+            fn()
+        self.now = max(self.now, t_end)
+
+    # -- observation ----------------------------------------------------------------
+
+    def holders(self) -> list[str]:
+        """Live nodes that consider themselves the holder (using or idle-holder)."""
+        return [r for r, h in self.hosts.items() if not h.crashed and h.node.is_holder]
+
+    def outstanding(self) -> list[str]:
+        """Live robots whose agent wants the token and has not got it yet."""
+        return [r for r, h in self.hosts.items() if not h.crashed and h.wanted_at is not None]
+
+    def token_alive(self) -> bool:
+        """Some live node holds the token or has it in flight."""
+        return any(not h.crashed and h.node.token is not None for h in self.hosts.values())
+
+    # -- internals ------------------------------------------------------------------
+
+    def _clock(self, host: _Host) -> float:
+        """What ``host``'s clock reads now."""
+        return self.now + host.offset
+
+    def _at(self, t: float, target: str | None, fn: Callable[[], None], prio: int = 1) -> None:
+        heapq.heappush(self._heap, (max(t, self.now), prio, next(self._order), target, fn))
+
+    def _step(
+        self,
+        host: _Host,
+        call: Callable[[], list[Action]],
+        handover: Handover | None = None,
+        query: _Query | None = None,
+    ) -> None:
+        node = host.node
+        before = list(node.token.queue) if node.token is not None else []
+        version = node.token.version if node.token is not None else None
+        actions = call()
+        if handover is not None and any(
+            isinstance(a, Reply) and a.msg.accepted and a.msg.reason is None for a in actions
+        ):
+            before, version = list(handover.token.queue), handover.token.version
+        # robots appended to the queue by this event, including one popped at once
+        offered = [
+            a.recipient
+            for a in actions
+            if isinstance(a, SendHandover) and a.msg.token.version != version
+        ]
+        queue = node.token.queue if node.token is not None else []
+        self.enqueued += [r for r in offered + queue if r not in before]
+        self._apply(host, actions, query)
+        t = node.get_timer()
+        if t is not None and t not in host.wakes:
+            host.wakes.add(t)
+            self._at(t - host.offset, node.robot, partial(self._wake, host, t))
+        holders = tuple(self.holders())
+        if len(holders) > 1 and (not self.violations or self.violations[-1][1] != holders):
+            self.violations.append((self.now, holders))
+
+    def _apply(self, host: _Host, actions: list[Action], query: _Query | None) -> None:
+        me = host.node.robot
+        for a in actions:
+            if isinstance(a, Broadcast):
+                data = self._pack(a.msg)
+                for other in self.hosts:
+                    if other != me:
+                        self._send(me, other, data, self._on_request, self.net.drop)
+            elif isinstance(a, SendHandover):
+                self._open_query(me, a)
+            elif isinstance(a, Reply):
+                assert query is not None, "Reply outside a handover query"
+                if a.msg.accepted and a.msg.reason is None:
+                    self.handed.append(me)
+                deliver = partial(self._on_ack, query)
+                delay = self.net.delay_reply or self.net.delay
+                self._send(me, query.sender, self._pack(a.msg), deliver, self.net.drop_reply, delay)
+            elif isinstance(a, Granted):
+                self._granted(host, a)
+            elif isinstance(a, Log):
+                self.logs.append((self.now, me, a.text))
+
+    def _pack(self, msg: Message) -> Message | bytes:
+        return encode(msg) if self.net.wire else msg
+
+    def _send(
+        self,
+        src: str,
+        dst: str,
+        data: Message | bytes,
+        deliver: Callable[[str, Message], None],
+        drop: float,
+        delay: tuple[float, float] | None = None,
+    ) -> None:
+        rng = self._rng
+        if rng.random() < drop:
+            return
+        for _ in range(2 if rng.random() < self.net.duplicate else 1):
+            t = self.now + rng.uniform(*(delay or self.net.delay))
+            if rng.random() >= self.net.reorder:
+                t = max(t, self._links.get((src, dst), 0.0))
+                self._links[src, dst] = t
+            self._at(t, dst, partial(self._arrive, src, dst, data, deliver), prio=0)
+
+    def _arrive(
+        self, src: str, dst: str, data: Message | bytes, deliver: Callable[[str, Message], None]
+    ) -> None:
+        if self.net.crash_drops_in_flight and self.hosts[src].crashed:
+            return
+        self.delivered += 1
+        deliver(dst, decode(data) if isinstance(data, bytes) else data)
+
+    def _on_request(self, dst: str, msg: Message) -> None:
+        assert isinstance(msg, TokenRequest)
+        host = self.hosts[dst]
+        self._step(host, partial(host.node.on_request, msg, self._clock(host)))
+
+    def _open_query(self, sender: str, a: SendHandover) -> None:
+        data = encode(a.msg)
+        self.max_token_bytes = max(self.max_token_bytes, len(data))
+        q = _Query(sender, a.recipient, a.msg, self.now + self._timeout)
+        for hook in list(self.send_hooks):
+            hook(self, sender, a.recipient, a.msg)
+        if a.recipient in self.hosts:
+            payload = data if self.net.wire else a.msg
+            deliver = partial(self._on_handover, q)
+            self._send(sender, a.recipient, payload, deliver, self.net.drop)
+        self._at(q.closes, sender, partial(self._close, q))
+
+    def _on_handover(self, q: _Query, dst: str, msg: Message) -> None:
+        assert isinstance(msg, Handover)
+        host = self.hosts[dst]
+        self._step(host, partial(host.node.on_handover, msg, self._clock(host)), msg, q)
+
+    def _on_ack(self, q: _Query, dst: str, msg: Message) -> None:
+        assert isinstance(msg, HandoverAck)
+        if q.closed:
+            return
+        q.replied = True
+        host = self.hosts[dst]
+        self._step(host, partial(host.node.on_ack, msg, self._clock(host)))
+
+    def _close(self, q: _Query) -> None:
+        q.closed = True
+        if not q.replied and self.net.report_no_reply:
+            host = self.hosts[q.sender]
+            now = self._clock(host)
+            call = partial(host.node.on_no_reply, q.recipient, now, sent_at=q.msg.sent_at)
+            self._step(host, call)
+
+    def _wake(self, host: _Host, t: float) -> None:
+        host.wakes.discard(t)
+        now = max(self._clock(host), t)  # not a rounding error before the node's timer
+        self._step(host, partial(host.node.handle_timer, now))
+
+    def _want(self, host: _Host) -> None:
+        if host.wanted_at is not None or host.node.state is State.USING:
+            return
+        host.wanted_at = self.now
+        self._step(host, partial(host.node.want, self._clock(host)))
+
+    def _granted(self, host: _Host, a: Granted) -> None:
+        waited = self.now - host.wanted_at if host.wanted_at is not None else 0.0
+        self.grants.append(Grant(self.now, host.node.robot, a.token.seq, waited))
+        host.wanted_at = None
+        hold = self._rng.uniform(*self.agent.hold)
+        self._at(self.now + hold, host.node.robot, partial(self._release, host), prio=2)
+
+    def _release(self, host: _Host) -> None:
+        if host.node.state is not State.USING:
+            return
+        rng, (x0, y0), now = self._rng, host.pos, self._clock(host)
+        x1, y1 = rng.uniform(0.0, 50.0), rng.uniform(0.0, 50.0)
+        duration, k = rng.uniform(*self.agent.travel), max(2, self.agent.knots)
+        fractions = [i / (k - 1) for i in range(k)]
+        traj = [[now + duration * f, x0 + (x1 - x0) * f, y0 + (y1 - y0) * f] for f in fractions]
+        host.pos = (x1, y1)
+        robot = host.node.robot
+        self._step(host, partial(host.node.release, {robot: traj}, now))
+        if host.auto_until is not None and self.now < host.auto_until:
+            self.want(robot, self.now + rng.uniform(*self.agent.think))
+
+    def _crash(self, robot: str, gone_after: float | None) -> None:
+        host = self.hosts[robot]
+        host.crashed, host.buffer = True, []
+        if gone_after is None:
+            return
+        for other, h in self.hosts.items():
+            if other != robot:
+                call = partial(self._gone, h, robot)
+                self._at(self.now + gone_after, other, call)
+
+    def _gone(self, host: _Host, robot: str) -> None:
+        self._step(host, partial(host.node.on_peer_gone, robot, self._clock(host)))
+
+    def _set_frozen(self, robot: str, frozen: bool) -> None:
+        host = self.hosts[robot]
+        host.frozen += 1 if frozen else -1
+        while host.buffer and not host.crashed and not host.frozen:
+            host.buffer.pop(0)()

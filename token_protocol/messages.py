@@ -1,0 +1,173 @@
+"""Wire messages of the distributed token, and their msgpack envelope.
+
+Every message is a frozen pydantic v2 model that forbids unknown fields:
+
+============== ============================================================ ================
+message        meaning                                                      travels as
+============== ============================================================ ================
+TokenRequest   ``robot`` wants the token (``req_id`` grows per robot)       broadcast
+Token          Φ (``phi``: robot -> ``[[t, x, y], ...]``), FIFO ``queue``,  inside Handover
+               ``holder``, version ``(epoch, seq)``, ``served`` req ids
+Handover       the token offered to ``token.holder``; refused after         query
+               ``take_by``
+HandoverAck    the recipient's answer for version ``(epoch, seq)``          query reply
+============== ============================================================ ================
+
+Φ is opaque to the protocol except that each trajectory is a non-empty list of finite
+``[t, x, y]`` triples (needed for compaction). ``served[robot]`` is the ``req_id`` of that
+robot's last granted request, so repeated or delayed copies of an old request are ignored.
+
+:func:`encode` packs ``{"type": <class name>, "body": <fields>}`` with msgpack;
+:func:`decode` validates strictly (no type coercion) and raises :class:`ProtocolError`
+with a one-line reason on anything else: bytes that are not msgpack, a wrong envelope,
+an unknown type, a field of the wrong type, or more than :data:`MAX_MESSAGE_BYTES`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Final, TypeAlias
+
+import msgpack
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+MAX_MESSAGE_BYTES: Final = 1 << 20
+"""Largest accepted encoded message (1 MiB), on both encode and decode."""
+
+RobotId = Annotated[str, Field(min_length=1, max_length=128)]
+Time = Annotated[float, Field(allow_inf_nan=False)]
+Knot = Annotated[list[Time], Field(min_length=3, max_length=3)]
+WireTrajectory = Annotated[list[Knot], Field(min_length=1)]
+"""A trajectory in wire form: ``[[t, x, y], ...]``, at least one knot."""
+Phi = dict[RobotId, WireTrajectory]
+"""Every robot's current trajectory, by robot id."""
+Version = tuple[int, int]
+"""``(epoch, seq)`` of a token; compared lexicographically (newer is larger)."""
+
+
+class ProtocolError(ValueError):
+    """A message could not be decoded or encoded; ``str(err)`` is a one-line reason."""
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class TokenRequest(_Message):
+    """``robot`` asks for the token (broadcast; repeated while it waits)."""
+
+    robot: RobotId
+    epoch: int = Field(ge=0)
+    req_id: int = Field(ge=0)
+    t: Time
+
+
+class Token(_Message):
+    """The token: Φ, the FIFO of waiting robots, the holder it is meant for, its version."""
+
+    epoch: int = Field(ge=0)
+    seq: int = Field(ge=0)
+    phi: Phi = Field(default_factory=dict)
+    queue: list[RobotId] = Field(default_factory=list)
+    holder: RobotId
+    t: Time
+    served: dict[RobotId, int] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _queue_ok(self) -> Token:
+        if len(set(self.queue)) != len(self.queue):
+            raise ValueError("token queue has duplicate robots")
+        if self.holder in self.queue:
+            raise ValueError("token queue contains its holder")
+        return self
+
+    @property
+    def version(self) -> Version:
+        """``(epoch, seq)``."""
+        return (self.epoch, self.seq)
+
+
+class Handover(_Message):
+    """``sender`` offers ``token`` to ``token.holder``, who must take it by ``take_by``."""
+
+    token: Token
+    sender: RobotId
+    sent_at: Time
+    take_by: Time
+
+    @model_validator(mode="after")
+    def _sane(self) -> Handover:
+        if self.take_by < self.sent_at:
+            raise ValueError("take_by is before sent_at")
+        if self.sender == self.token.holder:
+            raise ValueError("handover to its own sender")
+        return self
+
+
+class HandoverAck(_Message):
+    """``robot``'s answer to the handover of version ``(epoch, seq)``.
+
+    The answer is a function of the version: a recipient repeats the same decision for
+    every copy and retry of that version. A refusal always carries a ``reason``.
+    """
+
+    robot: RobotId
+    epoch: int = Field(ge=0)
+    seq: int = Field(ge=0)
+    accepted: bool
+    reason: str | None = Field(default=None, max_length=200)
+
+    @model_validator(mode="after")
+    def _reason(self) -> HandoverAck:
+        if not self.accepted and not self.reason:
+            raise ValueError("a refusal needs a reason")
+        return self
+
+
+Message: TypeAlias = TokenRequest | Token | Handover | HandoverAck
+_TYPES: Final[dict[str, type[_Message]]] = {
+    cls.__name__: cls for cls in (TokenRequest, Token, Handover, HandoverAck)
+}
+
+
+def encode(msg: Message) -> bytes:
+    """Pack ``msg`` as a msgpack envelope ``{"type": ..., "body": ...}``."""
+    name = type(msg).__name__
+    if _TYPES.get(name) is not type(msg):
+        raise ProtocolError(f"cannot encode {name}: not a protocol message")
+    data: bytes = msgpack.packb({"type": name, "body": msg.model_dump(mode="python")})
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(f"{name} is {len(data)} bytes, over the {MAX_MESSAGE_BYTES} limit")
+    return data
+
+
+def _one_line(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "body"
+    more = f" (+{err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    return f"{loc}: {first['msg']}{more}".replace("\n", " ")
+
+
+def decode(data: bytes) -> Message:
+    """Unpack and strictly validate one message; :class:`ProtocolError` on anything bad."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ProtocolError(f"expected bytes, got {type(data).__name__}")
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(f"message is {len(data)} bytes, over the {MAX_MESSAGE_BYTES} limit")
+    try:
+        env: Any = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise ProtocolError(f"not a msgpack message ({type(exc).__name__})") from None
+    if not isinstance(env, dict) or set(env) != {"type", "body"}:
+        raise ProtocolError("not a protocol envelope: expected a map with 'type' and 'body'")
+    name, body = env["type"], env["body"]
+    cls = _TYPES.get(name) if isinstance(name, str) else None
+    if cls is None:
+        raise ProtocolError(f"unknown message type {name!r:.60}")
+    if not isinstance(body, dict):
+        raise ProtocolError(f"{name} body is a {type(body).__name__}, expected a map")
+    try:
+        msg = cls.model_validate(body, strict=True)
+    except ValidationError as exc:
+        raise ProtocolError(f"bad {name}: {_one_line(exc)}") from None
+    assert isinstance(msg, TokenRequest | Token | Handover | HandoverAck)
+    return msg
