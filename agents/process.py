@@ -225,14 +225,17 @@ class AgentProcess:
         self._token_actions(self.token.on_no_reply(recipient, now, sent_at=msg.sent_at))
 
     def _phi(self, token: Any) -> dict[str, Trajectory]:
-        out = {}
+        """Φ as trajectories; unchanged entries keep their objects (the planner caches them)."""
+        out: dict[str, Trajectory] = {}
+        fresh: dict[tuple[str, int], Trajectory] = {}
         for robot, knots in token.phi.items():
             key = (robot, hash(json.dumps(knots)))
             tr = self._decoded.get(key)
             if tr is None:
                 tr = Trajectory.from_wire(knots)
-                self._decoded[key] = tr
+            fresh[key] = tr
             out[robot] = tr
+        self._decoded = fresh  # only the current entries: bounded memory
         return out
 
     def _token_actions(self, actions: list[Any]) -> None:
