@@ -100,6 +100,8 @@ class StepMapper:
             x = -1
             if same_body and len(inner) == 0:
                 x = self.keys.get(_qkey(p[0], p[1], q[0], q[1]), -1)
+            elif same_body and np.all(traj.positions(inner) == p) and np.all(q == p):
+                x = self.keys.get(_qkey(p[0], p[1], p[0], p[1]), -1)  # waiting the whole step
             if x >= 0:
                 steps.append(s)
                 elems.append(x)

@@ -246,7 +246,8 @@ class TerpPlanner:
             t = s * d
             if t > knots[-1][0] + 1e-12:
                 knots.append((t, float(pos[v, 0]), float(pos[v, 1])))
-        return Trajectory(_drop_waits(knots))
+        # straight runs at constant speed become one piece: ~4x fewer knots on the wire
+        return Trajectory(_drop_waits(knots)).simplified()
 
 
 def _drop_waits(knots: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
