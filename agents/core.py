@@ -123,6 +123,7 @@ class AgentCore:
         self._departed = True
         self._counter = 0
         self._pending: Plan | None = None
+        self._task_ids: set[str] = set()
 
     # ------------------------------------------------------------------ inputs
     def handle_task(self, task: Task, now: float) -> list[Action]:
@@ -134,6 +135,13 @@ class AgentCore:
             rec.deadline = now + task.deadline_s
         if task.goal not in self.endpoints:
             return self._reject(rec, f"goal {task.goal!r} is not an endpoint", now)
+        if task.task_id is not None and task.task_id in self._task_ids:
+            return self._reject(rec, f"duplicate task id {task.task_id!r}", now)
+        owner = self._destination_owner(task.goal)
+        if owner is not None:
+            return self._reject(rec, f"goal {task.goal} is the destination of robot {owner}", now)
+        if task.task_id is not None:
+            self._task_ids.add(task.task_id)
         self.queue.append((task, rec))
         out: list[Action] = [Emit(self._event("accepted", now, rec))]
         if self.phase == "idle":

@@ -1,7 +1,8 @@
 """Run a whole COBRA fleet on this machine: router, world, monitor, N agents, dispatcher.
 
     python deploy/local.py --env warehouse --robots 20 --tasks 4 --speed 2 --seed 1 \
-        [--report out.json] [--no-dispatch] [--connect tcp/host:7447]
+        [--report out.json] [--no-dispatch] [--connect tcp/host:7447] \
+        [--record run.cobra] [--summary-png tasks.png] [--view [--view-port 8080]]
 
 Starts a Zenoh router (Python, router mode) unless ``--connect`` names one, then the world,
 the monitor and N agent processes (``r0`` … ``r{N-1}``, ``r0`` creates the token), waits
@@ -75,15 +76,20 @@ class Children:
         return [n for n, p in self.procs.items() if p.poll() is not None]
 
     def usage(self, prefix: str) -> dict[str, float]:
-        """RSS (MB) and CPU seconds of the live children whose name starts with ``prefix``."""
-        rss, cpu = [], []
+        """RSS (MB) and CPU seconds of the live children named ``prefix<number>``."""
+        rss: list[float] = []
+        pss: list[float] = []
+        cpu: list[float] = []
         tick = os.sysconf("SC_CLK_TCK")
         for n, p in self.procs.items():
-            if not n.startswith(prefix) or p.poll() is not None:
+            if not (n.startswith(prefix) and n[len(prefix) :].isdigit()) or p.poll() is not None:
                 continue
             try:
                 status = Path(f"/proc/{p.pid}/status").read_text()
                 kb = next(int(x.split()[1]) for x in status.splitlines() if x.startswith("VmRSS"))
+                roll = Path(f"/proc/{p.pid}/smaps_rollup").read_text()
+                pss_kb = next(int(x.split()[1]) for x in roll.splitlines() if x.startswith("Pss:"))
+                pss.append(pss_kb / 1024)
                 stat = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
                 rss.append(kb / 1024)
                 cpu.append((int(stat[11]) + int(stat[12])) / tick)
@@ -95,6 +101,7 @@ class Children:
             "processes": len(rss),
             "rss_mb_mean": float(np.mean(rss)),
             "rss_mb_max": float(np.max(rss)),
+            "pss_mb_mean": float(np.mean(pss)),
             "cpu_s_mean": float(np.mean(cpu)),
             "cpu_s_total": float(np.sum(cpu)),
         }
@@ -126,6 +133,7 @@ def spawn_fleet(
     delta: float = 0.65,
     adaptive: bool = False,
     start_router: bool = True,
+    record: str | None = None,
 ) -> None:
     """Start router (optional), world, monitor and one agent per ``starts`` entry."""
     common = [
@@ -157,6 +165,7 @@ def spawn_fleet(
             repr(window),
             "--report",
             str(report_path),
+            *(["--record", str(Path(record).resolve())] if record else []),
         ],
     )
     for i, (robot, start) in enumerate(starts.items()):
@@ -211,6 +220,10 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--timeout", type=float, default=600.0, help="give up after this fleet time")
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
+    p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
+    p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
+    p.add_argument("--view", action="store_true", help="serve a live web view of the fleet")
+    p.add_argument("--view-port", type=int, default=0, help="live view HTTP port (0: any free)")
     return p.parse_args(argv)
 
 
@@ -254,8 +267,15 @@ async def launch(a: argparse.Namespace) -> int:
             delta=a.delta,
             adaptive=a.adaptive,
             start_router=not a.connect,
+            record=a.record,
         )
         bus = await open_bus(zenoh_config("client", connect=[connect]))
+        if a.view:
+            from viz.live import LiveView
+
+            view = LiveView(env)
+            view.attach(bus.subscribe, keys)
+            print(f"live view: {view.start(a.view_port)}", flush=True)
         counts = {"accepted": 0, "rejected": 0, "arrived": 0}
 
         def on_event(ev: Event) -> None:
@@ -286,6 +306,8 @@ async def launch(a: argparse.Namespace) -> int:
                 break
             await asyncio.sleep(0.1)
         runner.cancel()
+        if a.view:
+            view.stop()
         bus.close()
     finally:
         kids.stop_all()
@@ -302,6 +324,13 @@ async def launch(a: argparse.Namespace) -> int:
     if a.report:
         Path(a.report).write_text(json.dumps(rep, indent=1))
         print(f"wrote {a.report}")
+    if a.summary_png:
+        from viz.plots import plot_run_summary
+
+        plot_run_summary(rep["tasks"], a.summary_png, title=f"{env.name}: {a.robots} robots")
+        print(f"wrote {a.summary_png}")
+    if a.record and Path(a.record).exists():
+        print(f"wrote {a.record}")
     ok = (
         rep["tasks_completed"] == rep["tasks_total"] == a.robots * a.tasks
         and rep["collisions"] == 0
@@ -378,7 +407,7 @@ def _summary(rep: dict[str, Any]) -> None:
     if ag:
         print(
             f"agents       : RSS mean {ag['rss_mb_mean']:.0f} MB (max {ag['rss_mb_max']:.0f}),"
-            f" CPU mean {ag['cpu_s_mean']:.1f} s"
+            f" PSS mean {ag.get('pss_mb_mean', 0):.0f} MB, CPU mean {ag['cpu_s_mean']:.1f} s"
         )
 
 

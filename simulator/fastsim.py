@@ -59,6 +59,8 @@ class SimConfig:
     script: dict[str, list[str]] | None = None
     check_collisions: bool = True
     record: list[dict[str, Any]] | None = field(default=None, repr=False)
+    """If a list: gets ``{"kind": "start"|"commit"|"event"|"grant"|"release", ...}`` entries
+    as the run goes (virtual times), then one ``{"kind": "trajectories", ...}`` per robot."""
 
 
 def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = None) -> RunResult:
@@ -88,6 +90,13 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
     def push(t: float, kind: str, robot: str, data: Any = None) -> None:
         heapq.heappush(heap, (t, next(seq), kind, robot, data))
 
+    def note(kind: str, **data: Any) -> None:
+        if cfg.record is not None:
+            cfg.record.append({"kind": kind, **data})
+
+    for robot_id, agent in agents.items():
+        note("start", robot=robot_id, t=0.0, knots=agent.trajectory.to_wire())
+
     for t, r in tasks.first_issues():
         push(t, "issue", r)
 
@@ -96,19 +105,24 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
         for act in actions:
             if isinstance(act, Emit):
                 events.append(act.event)
+                note("event", event=act.event.model_dump(exclude_none=True))
                 if act.event.kind == "arrived":
                     nxt = tasks.on_arrival(robot, now)
                     if nxt is not None:
                         push(now, "issue", robot)
             elif isinstance(act, RequestToken):
                 if token.request(robot, now):
+                    note("grant", robot=robot, t=now)
                     push(now, "grant", robot)
             elif isinstance(act, ReleaseToken):
                 nxt_holder = token.release(robot, act.phi, now)
+                note("release", robot=robot, t=now)
                 if nxt_holder is not None:
+                    note("grant", robot=nxt_holder, t=now)
                     push(now, "grant", nxt_holder)
             elif isinstance(act, Commit):
                 committed[robot].append(act.trajectory)
+                note("commit", robot=robot, t=now, knots=act.trajectory.to_wire())
             elif isinstance(act, Plan):
                 s, g = env.endpoint_vertex(act.start), env.endpoint_vertex(act.goal)
                 budget = max(0.05, act.t_depart - now)
@@ -162,7 +176,8 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
     )
     if cfg.record is not None:
         cfg.record.extend(
-            {"robot": r, "trajectories": [t.to_wire() for t in ts]} for r, ts in committed.items()
+            {"kind": "trajectories", "robot": r, "trajectories": [t.to_wire() for t in ts]}
+            for r, ts in committed.items()
         )
     if collisions:
         a, b, t, d = collisions[0]

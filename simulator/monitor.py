@@ -7,7 +7,7 @@ holders. Alerts go to ``cobra/<fleet>/monitor/alerts`` (JSON); on SIGTERM/SIGINT
 ``{"cmd": "stop"}`` on the control key it writes the JSON report and exits.
 
     python -m simulator.monitor --fleet demo --env warehouse --robots 20 --epoch E \
-        --report report.json
+        --report report.json [--record run.cobra]
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import json
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 from pydantic import BaseModel, Field
 
@@ -42,6 +43,7 @@ class MonitorConfig(BaseModel):
     epoch: float = 0.0
     speed: float = Field(default=1.0, gt=0)
     report: str | None = None
+    record: str | None = None
 
 
 def longest_path_s(env_spec: str) -> float:
@@ -68,6 +70,12 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
     )
     bus = await open_bus(zenoh_config("client", connect=cfg.connect))
     stop = asyncio.Event()
+    recorder = None
+    if cfg.record:
+        from viz.recording import Recorder
+
+        meta = {"fleet": cfg.fleet, "robots": cfg.robots, "speed": cfg.speed, "epoch": cfg.epoch}
+        recorder = Recorder(cfg.env, env.name, "fleet", meta)
 
     def publish(alerts: list[Alert]) -> None:
         for a in alerts:
@@ -81,6 +89,8 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
             except WireError as exc:
                 print(f"monitor: ignored message on {key}: {exc}", file=sys.stderr)
                 return
+            if recorder is not None:
+                recorder.add(msg)
             publish(handler(msg))  # type: ignore[operator]
 
         return cb
@@ -115,6 +125,8 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
                 pass
     finally:
         report = core.report(clock.now())
+        if recorder is not None and cfg.record:
+            _write_recording(recorder, core.alerts, cfg.record, clock.now())
         if cfg.report:
             tmp = Path(cfg.report + ".tmp")
             tmp.write_text(json.dumps(report, indent=1))
@@ -123,6 +135,17 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         bus.close()
     _ = pack
     return report
+
+
+def _write_recording(recorder: Any, alerts: list[Alert], path: str, now: float) -> None:
+    from viz.recording import write_recording
+
+    for a in alerts:
+        recorder.add(a)
+    try:
+        write_recording(path, recorder.finish(now))
+    except OSError as exc:
+        print(f"monitor: cannot write the recording {path}: {exc}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epoch", type=float, required=True)
     p.add_argument("--speed", type=float, default=1.0)
     p.add_argument("--report", default=None)
+    p.add_argument("--record", default=None, help="write a recording of the run (.cobra)")
     a = p.parse_args(argv)
     cfg = MonitorConfig(
         fleet=a.fleet,
@@ -146,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         epoch=a.epoch,
         speed=a.speed,
         report=a.report,
+        record=a.record,
     )
     asyncio.run(run(cfg))
     return 0

@@ -137,3 +137,19 @@ def test_bad_start_is_refused():
     with pytest.raises(ValueError, match="not an endpoint"):
         AgentCore("r1", EP, "nowhere")
     assert RequestToken() == RequestToken() and Commit is not None
+
+
+def test_duplicate_task_ids_are_rejected_but_the_first_is_kept():
+    a = AgentCore("r1", EP, "E0")
+    assert kinds(a.handle_task(Task(goal="E1", task_id="x"), 0.0)) == ["accepted", "RequestToken"]
+    out = a.handle_task(Task(goal="E2", task_id="x"), 0.1)
+    assert kinds(out) == ["rejected"] and out[0].event.reason == "duplicate task id 'x'"
+    assert [rec.task_id for _, rec in a.queue] == ["x"]
+
+
+def test_known_destination_is_rejected_early():
+    a = AgentCore("r1", EP, "E0")
+    a.handle_trajectory("r2", Trajectory([(0.0, 5.0, 0.0), (5.0, 10.0, 0.0)]))
+    out = a.handle_task(Task(goal="E2"), 1.0)
+    assert kinds(out) == ["rejected"]
+    assert out[0].event.reason == "goal E2 is the destination of robot r2"

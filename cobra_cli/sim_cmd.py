@@ -1,0 +1,97 @@
+"""``cobra sim``: one fast-simulation run, optionally recorded and summarised in a picture."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from cobra_cli.main import UserError
+from planner.envjson import load_environment
+
+
+def register(sub: Any) -> None:
+    """Register ``sim``."""
+    p = sub.add_parser("sim", help="one fast simulated COBRA run (record it, summarise it)")
+    p.add_argument("--env", required=True, help="built-in name or .xml/.json path")
+    p.add_argument("--robots", type=int, required=True)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--tasks", type=int, default=4, help="tasks per robot")
+    p.add_argument("--adaptive", action="store_true", help="adaptive planning window")
+    p.add_argument("--window", type=float, default=3.0, help="planning window w (s)")
+    p.add_argument("--delta", type=float, default=None, help="time step δ (default 0.65 s)")
+    p.add_argument("--planning-cost", choices=["measured", "zero"], default="measured")
+    p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
+    p.add_argument("--record", default=None, help="write a recording here (.cobra)")
+    p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
+    p.set_defaults(func=cmd_sim)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """Run, record, summarise; exit 1 on collisions or unfinished tasks."""
+    from planner.collision import check_all
+    from planner.trajectory import Trajectory
+    from simulator.fastsim import SimConfig, run_cobra
+    from simulator.metrics import executed_trajectories
+    from viz.recording import RecAlert, from_fastsim, write_recording
+
+    env = load_environment(args.env)
+    if not 1 <= args.robots <= len(env.endpoints):
+        raise UserError(f"--robots must be 1..{len(env.endpoints)} for {env.name}")
+    if args.tasks < 0 or args.window < 0 or args.max_time <= 0:
+        raise UserError("--tasks and --window must be >= 0 and --max-time positive")
+    delta = args.delta if args.delta is not None else 0.65
+    if delta <= 0:
+        raise UserError("--delta must be positive")
+    entries: list[dict[str, Any]] = []
+    cfg = SimConfig(
+        robots=args.robots,
+        seed=args.seed,
+        tasks_per_robot=args.tasks,
+        delta=delta,
+        window=args.window,
+        adaptive=args.adaptive,
+        planning_cost=args.planning_cost,
+        max_time=args.max_time,
+        check_collisions=False,
+        record=entries,
+    )
+    res = run_cobra(env, cfg)
+    # the exact judge, as run_cobra would, but kept as alerts in the recording
+    starts = {
+        e["robot"]: (e["knots"][0][1], e["knots"][0][2]) for e in entries if e["kind"] == "start"
+    }
+    parts: dict[str, list[Trajectory]] = {r: [] for r in starts}
+    for e in entries:
+        if e["kind"] == "commit":
+            parts[e["robot"]].append(Trajectory(e["knots"]))
+    final = {r: (p[-1] if p else Trajectory.stationary(*starts[r])) for r, p in parts.items()}
+    executed = executed_trajectories(final, parts, starts)
+    collisions = check_all(executed, env.robot.radius)
+    alerts = [
+        RecAlert(kind="collision", t=t, robots=[a, b], detail=f"distance {d:.3f} m")
+        for a, b, t, d in collisions
+    ]
+    done = sum(1 for t in res.tasks if t["arrival"] is not None)
+    print(
+        f"{res.method} on {env.name}: {args.robots} robots, seed {args.seed}: "
+        f"{done}/{len(res.tasks)} tasks, makespan {res.makespan:.1f} s, "
+        f"{res.handovers} handovers, {len(collisions)} collisions, wall {res.wall_s:.2f} s"
+    )
+    if args.record:
+        meta = {
+            "robots": args.robots, "seed": args.seed, "tasks_per_robot": args.tasks,
+            "adaptive": args.adaptive, "window": args.window, "delta": delta,
+            "planning_cost": args.planning_cost, "method": res.method,
+        }  # fmt: skip
+        rec = from_fastsim(entries, args.env, env.name, env.robot.radius, meta, alerts)
+        write_recording(args.record, rec)
+        size = Path(args.record).stat().st_size
+        print(f"wrote {args.record} ({size / 1024:.0f} KiB, {len(rec.commits)} trajectories)")
+    if args.summary_png:
+        from viz.plots import plot_run_summary
+
+        title = f"{env.name}: {res.method}, {args.robots} robots, seed {args.seed}"
+        plot_run_summary(res.tasks, args.summary_png, title=title)
+        print(f"wrote {args.summary_png}")
+    return 0 if res.success and not collisions else 1
