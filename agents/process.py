@@ -33,7 +33,7 @@ from agents.core import (
 )
 from agents.keys import Keys, check_name
 from agents.messages import Event, Task, TokenLog, TrajectoryMsg
-from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json
+from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
 from agents.zbus import Bus, open_bus, zenoh_config
 from planner.envjson import load_environment
 from planner.terp import TerpParams, TerpPlanner
@@ -96,6 +96,7 @@ class AgentProcess:
         self._decoded: dict[tuple[str, int], Trajectory] = {}
         self._grant_t: float | None = None
         self._handover_started: dict[str, float] = {}
+        self.alive_peers: set[str] = set()
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:
@@ -105,6 +106,7 @@ class AgentProcess:
         self.bus.queryable(k.task(self.robot), self._on_task_query)
         self.bus.queryable(k.status(self.robot), self._on_status)
         self.bus.subscribe(k.token_request, self._on_token_request)
+        self.bus.subscribe(k.all_trajectories, self._on_trajectory)
         self.bus.queryable(k.token_handover(self.robot), self._on_handover)
         self.bus.alive(k.alive(self.robot))
         self.bus.watch_alive(k.all_alive, self._on_alive)
@@ -168,13 +170,24 @@ class AgentProcess:
             "epoch": self.token.newest_epoch,
         }
 
+    def _on_trajectory(self, key: str, data: bytes) -> None:
+        """Others' commits keep the early destination check fresh (Φ stays authoritative)."""
+        try:
+            msg = unpack(data, TrajectoryMsg)
+            if msg.robot != self.robot:
+                self.core.handle_trajectory(msg.robot, Trajectory(msg.knots))
+        except (WireError, ValueError):
+            return
+
     # ------------------------------------------------------------ token glue
     def _on_token_request(self, key: str, data: bytes) -> None:
         try:
             msg = decode(data)
         except ProtocolError:
             return
-        if isinstance(msg, TokenRequest):
+        # only robots whose liveliness token we see take part (a forged or stale request
+        # from a robot that is not alive is ignored; access control is the real guard)
+        if isinstance(msg, TokenRequest) and msg.robot in self.alive_peers:
             self._token_actions(self.token.on_request(msg, self.clock.now()))
 
     def _on_handover(self, key: str, data: bytes, reply: Any) -> None:
@@ -182,6 +195,8 @@ class AgentProcess:
             msg = decode(data)
             if not isinstance(msg, Handover):
                 raise ProtocolError(f"expected a Handover, got {type(msg).__name__}")
+            if msg.sender not in self.alive_peers:
+                raise ProtocolError(f"sender {msg.sender!r} is not alive in this fleet")
         except ProtocolError as exc:
             reply(
                 encode(
@@ -203,6 +218,10 @@ class AgentProcess:
 
     def _on_alive(self, key: str, alive: bool) -> None:
         robot = key.rsplit("/", 1)[-1]
+        if alive:
+            self.alive_peers.add(robot)
+        else:
+            self.alive_peers.discard(robot)
         if not alive and robot != self.robot:
             self._token_actions(self.token.on_peer_gone(robot, self.clock.now()))
 

@@ -23,7 +23,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from agents.clock import SharedClock
-from agents.keys import Keys
+from agents.keys import Keys, robot_of
 from agents.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
 from agents.wire import WireError, from_json, pack, to_json, unpack
 from agents.zbus import open_bus, zenoh_config
@@ -104,6 +104,24 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
     bus.subscribe(keys.poses, guarded(Poses, unpack, core.on_poses))  # type: ignore[arg-type]
     bus.subscribe(keys.all_events, guarded(Event, from_json, core.on_event))  # type: ignore[arg-type]
     bus.subscribe(keys.token_log, guarded(TokenLog, unpack, core.on_token_log))  # type: ignore[arg-type]
+
+    alive: set[str] = set()
+
+    def on_alive(key: str, is_alive: bool) -> None:
+        robot = key.rsplit("/", 1)[-1]
+        (alive.add if is_alive else alive.discard)(robot)
+
+    def on_task(key: str, data: bytes) -> None:
+        # a task for a robot that is not in the fleet: nobody else would answer it
+        robot = robot_of(key)
+        if robot is None or robot in alive:
+            return
+        ev = Event(robot=robot, kind="rejected", t=clock.now(),
+                   reason=f"no robot {robot!r} is alive in fleet {cfg.fleet!r}")
+        bus.put(keys.events(robot), to_json(ev))
+
+    bus.watch_alive(keys.all_alive, on_alive)
+    bus.subscribe(keys.all_tasks, on_task)
 
     def on_control(key: str, data: bytes) -> None:
         try:

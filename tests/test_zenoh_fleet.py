@@ -8,134 +8,19 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import shutil
-import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from fleetutil import ROOT, SPEED, Events, Fleet, fleet_fixture, free_port, leftovers
 
-from agents.keys import Keys
-from agents.messages import Event
-from agents.wire import from_json
 from agents.zbus import open_bus, zenoh_config
 
 pytestmark = pytest.mark.integration
 
-ROOT = Path(__file__).resolve().parents[1]
-SPEED = 4.0
-STARTS = {"r0": "E0", "r1": "E20", "r2": "E40", "r3": "E60", "r4": "E80"}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def leftovers(tag: str) -> list[str]:
-    """Processes whose command line mentions ``tag`` (our unique fleet name/port)."""
-    out = []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or int(pid) == os.getpid():
-            continue
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        if tag in cmd and "pytest" not in cmd:
-            out.append(f"{pid}: {cmd[:120]}")
-    return out
-
-
-class Fleet:
-    """A running fleet without dispatcher (tasks are injected by the tests)."""
-
-    def __init__(self, tmp: Path) -> None:
-        sys.path.insert(0, str(ROOT))
-        from deploy.local import Children, spawn_fleet
-
-        self.port = free_port()
-        self.fleet = f"t{self.port}"
-        self.connect = f"tcp/127.0.0.1:{self.port}"
-        self.keys = Keys(self.fleet)
-        self.kids = Children(tmp)
-        self.report = tmp / "report.json"
-        self.epoch = time.time()
-        spawn_fleet(
-            self.kids, "warehouse", STARTS, self.connect, self.epoch, SPEED, self.fleet, self.report
-        )
-
-    def stop(self) -> dict[str, int | None]:
-        self.kids.stop_all(grace=8.0)
-        return {n: p.returncode for n, p in self.kids.procs.items()}
-
-
-@pytest.fixture(scope="module")
-def fleet(tmp_path_factory: pytest.TempPathFactory):
-    f = Fleet(tmp_path_factory.mktemp("fleet"))
-    try:
-        asyncio.run(_wait_joined(f))
-        yield f
-    finally:
-        codes = f.stop()
-        logs = {p.name: p.read_text()[-2000:] for p in f.kids.logdir.glob("*.log")}
-        bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGTERM)}
-        assert not bad, (bad, logs)
-        assert not leftovers(f.fleet), leftovers(f.fleet)
-
-
-async def _wait_joined(f: Fleet, timeout: float = 90.0) -> None:
-    bus = await open_bus(zenoh_config("client", connect=[f.connect]))
-    joined: set[str] = set()
-    try:
-        end = time.time() + timeout
-        while time.time() < end and len(joined) < len(STARTS):
-            for r in STARTS:
-                if r in joined:
-                    continue
-                replies = await bus.get(f.keys.status(r), None, timeout=1.0)
-                if replies and json.loads(replies[0])["joined"]:
-                    joined.add(r)
-            dead = f.kids.dead()
-            assert not dead, f"{dead} died: see {f.kids.logdir}"
-            await asyncio.sleep(0.3)
-        assert len(joined) == len(STARTS), f"only {sorted(joined)} joined"
-    finally:
-        bus.close()
-
-
-class Events:
-    """Collects every robot's events in a test."""
-
-    def __init__(self) -> None:
-        self.items: list[Event] = []
-        self.new = asyncio.Event()
-
-    def __call__(self, key: str, data: bytes) -> None:
-        self.items.append(from_json(data, Event))
-        self.new.set()
-
-    async def wait_for(self, pred, timeout: float = 60.0) -> Event:
-        end = time.time() + timeout
-        while True:
-            for e in self.items:
-                if pred(e):
-                    return e
-            left = end - time.time()
-            if left <= 0:
-                raise AssertionError(
-                    f"no such event; saw {[(e.robot, e.kind) for e in self.items]}"
-                )
-            self.new.clear()
-            try:
-                await asyncio.wait_for(self.new.wait(), timeout=left)
-            except TimeoutError:
-                pass
+fleet = pytest.fixture(scope="module")(fleet_fixture)
 
 
 async def test_task_from_zenoh_cli_is_executed(fleet: Fleet) -> None:
