@@ -290,6 +290,8 @@ class AgentProcess:
             if mine is None:
                 x, y = self.env.endpoint_position(self.cfg.start)
                 mine = Trajectory.stationary(x, y, now)
+            else:  # a restart: Φ says where this robot is (or will stop)
+                self.core.at = self._endpoint_at(mine.goal) or self.core.at
             self.core.trajectory = mine
             phi[self.robot] = mine
             self._commit(mine, now, None)
@@ -299,6 +301,13 @@ class AgentProcess:
                 self._release(phi)
                 return
         self._core_actions(self.core.handle_token(phi, now))
+
+    def _endpoint_at(self, p: tuple[float, float]) -> str | None:
+        for name in self.env.endpoint_names:
+            x, y = self.env.endpoint_position(name)
+            if abs(x - p[0]) < 1e-6 and abs(y - p[1]) < 1e-6:
+                return name
+        return None
 
     def _release(self, phi: dict[str, Trajectory]) -> None:
         mine = phi.get(self.robot, self.core.trajectory)

@@ -65,6 +65,37 @@ class Fleet:
             self.kids, "warehouse", STARTS, self.connect, self.epoch, SPEED, self.fleet, self.report
         )
 
+    def restart(self, robot: str) -> None:
+        """Start agent ``robot`` again, as the launcher first did (same id and start)."""
+        from deploy.local import PY
+
+        args = [
+            PY,
+            "-m",
+            "agents",
+            "--id",
+            robot,
+            "--env",
+            "warehouse",
+            "--start",
+            STARTS[robot],
+            "--fleet",
+            self.fleet,
+            "--connect",
+            self.connect,
+            "--epoch",
+            repr(self.epoch),
+            "--speed",
+            repr(SPEED),
+        ]
+        self.kids.start(robot, args)
+
+    def restart_router(self) -> None:
+        """Start the router again on the same endpoint."""
+        from deploy.local import PY
+
+        self.kids.start("router", [PY, "-m", "deploy.router", "--listen", self.connect])
+
     def stop(self) -> dict[str, int | None]:
         self.kids.stop_all(grace=8.0)
         return {n: p.returncode for n, p in self.kids.procs.items()}

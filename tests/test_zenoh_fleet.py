@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -151,3 +152,71 @@ def test_local_launcher_runs_the_dispatched_stream(tmp_path: Path) -> None:
     assert rep["handovers"] >= 10
     assert "tasks        : 10/10 completed" in proc.stdout
     assert not leftovers(f"l{port}") and not leftovers(f":{port}")
+
+
+async def test_killed_agent_restarts_and_works_again(fleet: Fleet) -> None:
+    bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
+    ev = Events()
+    bus.subscribe(fleet.keys.events("r4"), ev)
+    try:
+        await asyncio.sleep(0.3)
+        (reply,) = await bus.get(
+            fleet.keys.task("r4"), b'{"goal": "E99", "task_id": "before-kill"}', timeout=5.0
+        )
+        assert json.loads(reply)["accepted"] is True
+        await ev.wait_for(lambda e: e.task_id == "before-kill" and e.kind == "arrived", 90)
+        # move the token away from r4 first (losing a holder is the regeneration case)
+        bus.subscribe(fleet.keys.events("r2"), ev)
+        (reply,) = await bus.get(
+            fleet.keys.task("r2"), b'{"goal": "E70", "task_id": "token-away"}', timeout=5.0
+        )
+        assert json.loads(reply)["accepted"] is True
+        await ev.wait_for(lambda e: e.task_id == "token-away" and e.kind == "planned", 60)
+        old = fleet.kids.procs["r4"]
+        old.send_signal(signal.SIGKILL)
+        old.wait(timeout=10)
+        fleet.restart("r4")  # with its original --start, which is no longer where it is
+        joined = await ev.wait_for(lambda e: e.kind == "joined", timeout=60)
+        assert joined.goal == "E99"  # it learned from Φ where it stands
+        (reply,) = await bus.get(
+            fleet.keys.task("r4"), b'{"goal": "E95", "task_id": "after-restart"}', timeout=5.0
+        )
+        assert json.loads(reply)["accepted"] is True
+        planned = await ev.wait_for(lambda e: e.task_id == "after-restart" and e.kind == "planned")
+        assert planned.start == "E99"
+        await ev.wait_for(lambda e: e.task_id == "after-restart" and e.kind == "arrived", 90)
+    finally:
+        bus.close()
+
+
+async def test_router_restart_loses_no_task(fleet: Fleet) -> None:
+    bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
+    ev = Events()
+    bus.subscribe(fleet.keys.events("r3"), ev)
+    try:
+        await asyncio.sleep(0.3)
+        (reply,) = await bus.get(
+            fleet.keys.task("r3"), b'{"goal": "E66", "task_id": "across-restart"}', timeout=5.0
+        )
+        assert json.loads(reply)["accepted"] is True
+        await ev.wait_for(lambda e: e.task_id == "across-restart" and e.kind == "planned", 60)
+        router = fleet.kids.procs["router"]
+        router.send_signal(signal.SIGKILL)
+        router.wait(timeout=10)
+        await asyncio.sleep(2.0)  # the fleet is cut off: robots keep to committed plans
+        fleet.restart_router()
+        # the accepted task still completes, and new tasks are taken after reconnection
+        await ev.wait_for(lambda e: e.task_id == "across-restart" and e.kind == "arrived", 90)
+        deadline = asyncio.get_running_loop().time() + 60
+        answer = None
+        while answer is None and asyncio.get_running_loop().time() < deadline:
+            replies = await bus.get(
+                fleet.keys.task("r3"), b'{"goal": "E64", "task_id": "after-router"}', timeout=2.0
+            )
+            answer = json.loads(replies[0]) if replies else None
+            if answer is None:
+                await asyncio.sleep(1.0)
+        assert answer is not None and answer["accepted"] is True, answer
+        await ev.wait_for(lambda e: e.task_id == "after-router" and e.kind == "arrived", 90)
+    finally:
+        bus.close()
