@@ -8,7 +8,7 @@ import msgpack
 import pytest
 
 from token_protocol import core
-from token_protocol._state import TRANSITIONS, Event, State, StateError, check
+from token_protocol._state import BASE_TRANSITIONS, Event, State, StateError, check
 from token_protocol.core import (
     Action,
     Broadcast,
@@ -721,7 +721,8 @@ def _stimuli() -> dict[str, Stimulus]:
 
 
 def test_every_transition_in_the_table_is_reached(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every (state, input, next state) of the table happens in some scene, and no other."""
+    """Every (state, input, next state) of the base table happens in some scene, and no other
+    (the fault-tolerance entries: tests/test_token_regen.py)."""
     seen: set[tuple[State, Event, State]] = set()
     recording = [False]
 
@@ -740,7 +741,7 @@ def test_every_transition_in_the_table_is_reached(monkeypatch: pytest.MonkeyPatc
             except StateError:
                 pass  # usage errors (release while not using, ...) change nothing
             recording[0] = False
-    table = {(s, e, d) for (s, e), dsts in TRANSITIONS.items() for d in dsts}
+    table = {(s, e, d) for (s, e), dsts in BASE_TRANSITIONS.items() for d in dsts}
     missing = sorted((s.value, e.value, d.value) for s, e, d in table - seen)
     assert not missing, f"table entries no scene reaches: {missing}"
     assert seen <= table

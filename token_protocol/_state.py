@@ -6,6 +6,11 @@ transition against it (as h11 does with its ``_state`` table), so the table in t
 ``core`` module docstring and the code cannot drift apart silently. A pair that is not in
 the table is a usage error (``release`` while not using, ``cancel`` while using), raised
 before any state changes.
+
+:data:`FAULT_TRANSITIONS` lists the entries that only regeneration and the commit rule
+(``TokenConfig.regenerate`` / ``commit_rule``) can reach: yielding a stale token on news
+of a newer lineage or on a dead-lineage snapshot, regenerating on a timer, serving once a
+regenerated token has settled. The base table is :data:`BASE_TRANSITIONS`.
 """
 
 from __future__ import annotations
@@ -45,6 +50,11 @@ class Event(enum.Enum):
     NO_REPLY = "on_no_reply"
     PEER_GONE = "on_peer_gone"
     TIMER = "handle_timer"
+    PEER_ALIVE = "on_peer_alive"
+    TOKEN_SEEN = "on_token_seen"
+    COMMITTED = "on_committed"
+    SNAPSHOT = "on_snapshot"
+    REGENERATED = "on_regenerated"
 
 
 class StateError(RuntimeError):
@@ -83,7 +93,48 @@ def _table() -> dict[tuple[State, Event], frozenset[State]]:
     return t
 
 
-TRANSITIONS: Final[dict[tuple[State, Event], frozenset[State]]] = _table()
+def _fault_table() -> dict[tuple[State, Event], frozenset[State]]:
+    t: dict[tuple[State, Event], frozenset[State]] = {}
+    for s in State:  # pure bookkeeping inputs
+        t[s, Event.PEER_ALIVE] = t[s, Event.COMMITTED] = frozenset({s})
+    # news of a newer lineage or of this lineage's death: a stale token is dropped
+    for e in (Event.TOKEN_SEEN, Event.SNAPSHOT, Event.REGENERATED, Event.REQUEST,
+              Event.PEER_GONE):  # fmt: skip
+        t[_N, e] = frozenset({_N})
+        t[_W, e] = frozenset({_W})
+        t[_U, e] = frozenset({_U, _W})  # revoked: the agent still wants the token
+        t[_I, e] = frozenset({_I, _N, _W})
+        t[_H, e] = frozenset({_H, _N, _W})
+    for e in (Event.TIMER, Event.SNAPSHOT, Event.PEER_GONE):  # the last vote: regenerate
+        t[_N, e] = frozenset({_N, _I})
+        t[_W, e] = frozenset({_W, _I})
+    t[_I, Event.TIMER] = frozenset({_I, _H, _U})  # a regenerated token settled: serve
+    t[_I, Event.WANT] = frozenset({_I})  # settling: no grant yet
+    t[_U, Event.HANDOVER] = frozenset({_U, _W})  # a newer lineage arrives
+    t[_I, Event.HANDOVER] = frozenset({_I, _N, _W, _U, _H})
+    return t
+
+
+def _union(
+    *tables: dict[tuple[State, Event], frozenset[State]],
+) -> dict[tuple[State, Event], frozenset[State]]:
+    out: dict[tuple[State, Event], frozenset[State]] = {}
+    for table in tables:
+        for key, dsts in table.items():
+            out[key] = out.get(key, frozenset()) | dsts
+    return out
+
+
+BASE_TRANSITIONS: Final[dict[tuple[State, Event], frozenset[State]]] = _table()
+TRANSITIONS: Final[dict[tuple[State, Event], frozenset[State]]] = _union(
+    BASE_TRANSITIONS, _fault_table()
+)
+FAULT_TRANSITIONS: Final[frozenset[tuple[State, Event, State]]] = frozenset(
+    (s, e, d)
+    for (s, e), dsts in TRANSITIONS.items()
+    for d in dsts - BASE_TRANSITIONS.get((s, e), frozenset())
+)
+"""Entries of :data:`TRANSITIONS` that only regeneration and the commit rule reach."""
 
 
 def check(src: State, event: Event, dst: State) -> None:

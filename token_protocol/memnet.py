@@ -20,12 +20,27 @@ own timers). Events at the same instant run replies first, then timers, then age
 Faults: :meth:`MemNet.crash` stops a node for good (messages to it are dropped; those it
 sent before are still delivered unless ``crash_drops_in_flight``), optionally telling the
 others ``on_peer_gone`` after a lease; :meth:`MemNet.freeze` pauses it (its inputs queue
-up and are handled in arrival order when it resumes, with the clock at resume time).
+up and are handled in arrival order when it resumes, with the clock at resume time), and
+with ``gone_after`` its lease expires (others get ``on_peer_gone``, then ``on_peer_alive``
+when it resumes); :meth:`MemNet.partition` cuts the links between groups of nodes for a
+while (a router restart: every node alone), with liveliness lost after ``gone_after``.
+Every node starts knowing every other as alive (``peers``).
+
+Agents: a node's agent departs on its released trajectory only on :class:`Committed`;
+with ``AgentPlan.lead > 0`` a trajectory waits ``lead`` s at its start before moving (the
+commit window, see the commit rule in :mod:`token_protocol.core`). :class:`Withdrawn`
+makes it want again; :class:`Revoked` drops its plan. With ``regenerate``, each commit is
+also published to the others' ``on_committed`` (lossy, like the trajectory topic).
 
 Checks: after every event the live (not crashed) nodes in a holder state are counted; more
-than one is recorded in :attr:`MemNet.violations`. :attr:`MemNet.enqueued` lists robots in
-the order they were appended to the token's queue and :attr:`MemNet.handed` the order of
-accepted handovers (FIFO: equal when no offer fails).
+than one is recorded in :attr:`MemNet.violations` (with regeneration a frozen stale holder
+counts too; :attr:`MemNet.epoch_violations` records two *using* nodes of the same
+lineage). :attr:`MemNet.enqueued` lists robots in the order they were appended to the
+token's queue and :attr:`MemNet.handed` the order of accepted handovers (FIFO: equal when
+no offer fails). The collision oracle: when a robot's update commits, every other robot
+must be following (or about to commit) the trajectory the committer planned against,
+i.e. the one in the Φ it was granted; :attr:`MemNet.stale_commits` records every
+exception, and a planned-against update that is later withdrawn.
 """
 
 from __future__ import annotations
@@ -36,19 +51,34 @@ import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
+from typing import cast
 
+from token_protocol._regen import Lineage
 from token_protocol.core import (
+    GHOST,
     Action,
     Broadcast,
+    Committed,
     Granted,
     Log,
     Reply,
+    Revoked,
     SendHandover,
     State,
     TokenConfig,
     TokenNode,
+    Withdrawn,
 )
-from token_protocol.messages import Handover, HandoverAck, Message, TokenRequest, decode, encode
+from token_protocol.messages import (
+    BroadcastMessage,
+    Handover,
+    HandoverAck,
+    Message,
+    Phi,
+    TokenRequest,
+    decode,
+    encode,
+)
 
 Hook = Callable[["MemNet", str, str, Handover], None]
 
@@ -80,6 +110,7 @@ class AgentPlan:
     travel: tuple[float, float] = (0.5, 3.0)
     think: tuple[float, float] = (0.0, 0.5)
     knots: int = 6
+    lead: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -113,6 +144,14 @@ class _Host:
     wakes: set[float] = field(default_factory=set)
     auto_until: float | None = None
     wanted_at: float | None = None
+    physical: list[list[float]] | None = None  # the trajectory its vehicle follows
+    pending: list[list[float]] | None = None  # released, not yet committed
+    pending_pos: tuple[float, float] | None = None
+    granted_phi: Phi | None = None  # Φ of its current grant
+    used_phi: Phi | None = None  # Φ planned against for `physical` (None: initial)
+    relied: list[tuple[float, str]] = field(default_factory=list)  # commits using `pending`
+    pending_at_crash: list[list[float]] | None = None
+    think: float | None = None  # auto mode: want again this long after arriving
 
 
 class MemNet:
@@ -143,13 +182,24 @@ class MemNet:
         offsets = {r: self._rng.uniform(-skew, skew) if skew else 0.0 for r in robots}
         self.hosts: dict[str, _Host] = {
             r: _Host(
-                TokenNode(r, self.config, offsets[r], genesis=r == first, phi=phi),
+                TokenNode(r, self.config, offsets[r], genesis=r == first, phi=phi, peers=robots),
                 spots[r],
                 offsets[r],
+                physical=phi[r],
             )
             for r in robots
         }
+        self._cuts: list[tuple[list[frozenset[str]], float, float]] = []
+        self._checked = self.config.regenerate or self.config.commit_rule
         self.violations: list[tuple[float, tuple[str, ...]]] = []
+        self.epoch_violations: list[tuple[float, Lineage, tuple[str, ...]]] = []
+        self.stale_commits: list[tuple[float, str, str]] = []
+        """(t, committer, other): the committer planned against a stale entry of other."""
+        self.late_commits: list[tuple[float, str]] = []
+        self.gaps: list[tuple[float, str, str]] = []
+        """(t, committer, dead): planned against the update of a robot that died while it
+        was on offer, before the start of that update was reserved (see PROTOCOL.md)."""
+        self.commits: list[tuple[float, str, int, int]] = []
         self.grants: list[Grant] = []
         self.handed: list[str] = []
         self.enqueued: list[str] = []
@@ -178,13 +228,45 @@ class MemNet:
         else:
             self._at(at, None, partial(self._crash, robot, gone_after))
 
-    def freeze(self, robot: str, at: float, until: float) -> None:
-        """Pause ``robot`` from ``at`` (now, if not later) to ``until``; no ``on_peer_gone``."""
+    def freeze(self, robot: str, at: float, until: float, gone_after: float | None = None) -> None:
+        """Pause ``robot`` from ``at`` (now, if not later) to ``until``. If it lasts longer
+        than ``gone_after``, the others get ``on_peer_gone`` then, and ``on_peer_alive``
+        at ``until`` (its lease expired); without it, no liveliness change."""
+        start = max(at, self.now)
         if at <= self.now:
             self._set_frozen(robot, True)
         else:
             self._at(at, None, partial(self._set_frozen, robot, True))
         self._at(until, None, partial(self._set_frozen, robot, False))
+        if gone_after is not None and until - start > gone_after:
+            for other, h in self.hosts.items():
+                if other != robot:
+                    self._at(start + gone_after, other, partial(self._gone, h, robot))
+                    self._at(until, other, partial(self._alive, h, robot))
+
+    def partition(
+        self,
+        groups: Sequence[Sequence[str]],
+        at: float,
+        until: float,
+        gone_after: float | None = None,
+    ) -> None:
+        """Cut the links between ``groups`` (robots not listed form one more group) from
+        ``at`` to ``until``; messages crossing a cut are lost. After ``gone_after`` each side
+        gets ``on_peer_gone`` for the other, and ``on_peer_alive`` at ``until``."""
+        sets = [frozenset(g) for g in groups]
+        rest = frozenset(self.hosts) - frozenset().union(*sets)
+        if rest:
+            sets.append(rest)
+        start = max(at, self.now)
+        self._cuts.append((sets, start, until))
+        if gone_after is None or until - start <= gone_after:
+            return
+        for a in self.hosts:
+            for b, h in self.hosts.items():
+                if self._apart(sets, a, b):
+                    self._at(start + gone_after, b, partial(self._gone, h, a))
+                    self._at(until, b, partial(self._alive, h, a))
 
     def run_until(self, t_end: float) -> None:
         """Process every event up to virtual time ``t_end``."""
@@ -213,6 +295,19 @@ class MemNet:
     def token_alive(self) -> bool:
         """Some live node holds the token or has it in flight."""
         return any(not h.crashed and h.node.token is not None for h in self.hosts.values())
+
+    @property
+    def regenerations(self) -> int:
+        """Tokens regenerated so far, fleet-wide."""
+        return sum(h.node.regenerated for h in self.hosts.values())
+
+    def lineages(self) -> set[Lineage]:
+        """Lineages of the tokens live nodes hold or have in flight."""
+        return {
+            (h.node.token.epoch, h.node.token.origin)
+            for h in self.hosts.values()
+            if not h.crashed and h.node.token is not None
+        }
 
     # -- internals ------------------------------------------------------------------
 
@@ -254,6 +349,18 @@ class MemNet:
         holders = tuple(self.holders())
         if len(holders) > 1 and (not self.violations or self.violations[-1][1] != holders):
             self.violations.append((self.now, holders))
+        if self._checked:
+            self._check_using()
+
+    def _check_using(self) -> None:
+        using: dict[Lineage, list[str]] = {}
+        for r, h in self.hosts.items():
+            tok = h.node.token
+            if not h.crashed and tok is not None and h.node.state is State.USING:
+                using.setdefault((tok.epoch, tok.origin), []).append(r)
+        for lin, rs in using.items():
+            if len(rs) > 1:
+                self.epoch_violations.append((self.now, lin, tuple(rs)))
 
     def _apply(self, host: _Host, actions: list[Action], query: _Query | None) -> None:
         me = host.node.robot
@@ -262,7 +369,7 @@ class MemNet:
                 data = self._pack(a.msg)
                 for other in self.hosts:
                     if other != me:
-                        self._send(me, other, data, self._on_request, self.net.drop)
+                        self._send(me, other, data, self._on_broadcast, self.net.drop)
             elif isinstance(a, SendHandover):
                 self._open_query(me, a)
             elif isinstance(a, Reply):
@@ -274,6 +381,14 @@ class MemNet:
                 self._send(me, query.sender, self._pack(a.msg), deliver, self.net.drop_reply, delay)
             elif isinstance(a, Granted):
                 self._granted(host, a)
+            elif isinstance(a, Committed):
+                self._committed(host, a)
+            elif isinstance(a, Withdrawn):
+                self._withdrawn(host)
+            elif isinstance(a, Revoked):
+                host.granted_phi = None
+                if host.wanted_at is None:
+                    host.wanted_at = self.now
             elif isinstance(a, Log):
                 self.logs.append((self.now, me, a.text))
 
@@ -284,13 +399,13 @@ class MemNet:
         self,
         src: str,
         dst: str,
-        data: Message | bytes,
+        data: object,
         deliver: Callable[[str, Message], None],
         drop: float,
         delay: tuple[float, float] | None = None,
     ) -> None:
         rng = self._rng
-        if rng.random() < drop:
+        if rng.random() < drop or self._cut(src, dst):
             return
         for _ in range(2 if rng.random() < self.net.duplicate else 1):
             t = self.now + rng.uniform(*(delay or self.net.delay))
@@ -300,17 +415,34 @@ class MemNet:
             self._at(t, dst, partial(self._arrive, src, dst, data, deliver), prio=0)
 
     def _arrive(
-        self, src: str, dst: str, data: Message | bytes, deliver: Callable[[str, Message], None]
+        self, src: str, dst: str, data: object, deliver: Callable[[str, Message], None]
     ) -> None:
         if self.net.crash_drops_in_flight and self.hosts[src].crashed:
             return
+        if self._cut(src, dst):
+            return
         self.delivered += 1
-        deliver(dst, decode(data) if isinstance(data, bytes) else data)
+        deliver(dst, decode(data) if isinstance(data, bytes) else data)  # type: ignore[arg-type]
+
+    @staticmethod
+    def _apart(groups: list[frozenset[str]], a: str, b: str) -> bool:
+        return not any(a in g and b in g for g in groups)
+
+    def _cut(self, src: str, dst: str) -> bool:
+        return any(
+            start <= self.now < until and self._apart(groups, src, dst)
+            for groups, start, until in self._cuts
+        )
 
     def _on_request(self, dst: str, msg: Message) -> None:
         assert isinstance(msg, TokenRequest)
         host = self.hosts[dst]
         self._step(host, partial(host.node.on_request, msg, self._clock(host)))
+
+    def _on_broadcast(self, dst: str, msg: Message) -> None:
+        host = self.hosts[dst]
+        call = partial(host.node.on_broadcast, cast(BroadcastMessage, msg), self._clock(host))
+        self._step(host, call)
 
     def _open_query(self, sender: str, a: SendHandover) -> None:
         data = encode(a.msg)
@@ -360,6 +492,7 @@ class MemNet:
         waited = self.now - host.wanted_at if host.wanted_at is not None else 0.0
         self.grants.append(Grant(self.now, host.node.robot, a.token.seq, waited))
         host.wanted_at = None
+        host.granted_phi = a.token.phi
         hold = self._rng.uniform(*self.agent.hold)
         self._at(self.now + hold, host.node.robot, partial(self._release, host), prio=2)
 
@@ -370,16 +503,28 @@ class MemNet:
         x1, y1 = rng.uniform(0.0, 50.0), rng.uniform(0.0, 50.0)
         duration, k = rng.uniform(*self.agent.travel), max(2, self.agent.knots)
         fractions = [i / (k - 1) for i in range(k)]
-        traj = [[now + duration * f, x0 + (x1 - x0) * f, y0 + (y1 - y0) * f] for f in fractions]
-        host.pos = (x1, y1)
+        lead = self.agent.lead
+        traj = [
+            [now + lead + duration * f, x0 + (x1 - x0) * f, y0 + (y1 - y0) * f] for f in fractions
+        ]
+        if lead > 0:
+            traj.insert(0, [now, x0, y0])
+        host.pending, host.pending_pos, host.relied = traj, (x1, y1), []
+        if not self._checked:
+            host.pos = (x1, y1)
         robot = host.node.robot
         self._step(host, partial(host.node.release, {robot: traj}, now))
         if host.auto_until is not None and self.now < host.auto_until:
-            self.want(robot, self.now + rng.uniform(*self.agent.think))
+            think = rng.uniform(*self.agent.think)
+            if self._checked:  # like AgentCore: ask again once arrived (or withdrawn)
+                host.think = think
+            else:
+                self.want(robot, self.now + think)
 
     def _crash(self, robot: str, gone_after: float | None) -> None:
         host = self.hosts[robot]
         host.crashed, host.buffer = True, []
+        host.pending_at_crash = host.pending
         if gone_after is None:
             return
         for other, h in self.hosts.items():
@@ -390,8 +535,68 @@ class MemNet:
     def _gone(self, host: _Host, robot: str) -> None:
         self._step(host, partial(host.node.on_peer_gone, robot, self._clock(host)))
 
+    def _alive(self, host: _Host, robot: str) -> None:
+        if not self.hosts[robot].crashed:
+            self._step(host, partial(host.node.on_peer_alive, robot, self._clock(host)))
+
+    def _committed(self, host: _Host, a: Committed) -> None:
+        """The oracle (module docstring), then the vehicle departs on the update."""
+        me, traj = host.node.robot, host.pending
+        self.commits.append((self.now, me, a.epoch, a.seq))
+        if traj is None:
+            return
+        if a.late:
+            self.late_commits.append((self.now, me))
+        seen = host.granted_phi or {}
+        for other, h in self.hosts.items():
+            if other == me:
+                continue
+            entry = seen.get(other)
+            if _same(entry, h.physical):
+                continue  # we planned against what it does
+            if h.used_phi is not None and h.used_phi.get(me) == traj:
+                continue  # it planned against this update (it used the token after us)
+            if h.pending is not None and _same(entry, h.pending):
+                h.relied.append((self.now, me))  # fine unless it is withdrawn
+                continue
+            dead_on_offer = h.crashed and _same(entry, h.pending_at_crash)
+            if dead_on_offer and other + GHOST in seen:
+                continue  # dead while on offer: both its start and its update are reserved
+            (self.gaps if dead_on_offer else self.stale_commits).append((self.now, me, other))
+        host.physical, host.used_phi, host.pending = traj, seen, None
+        if host.pending_pos is not None:
+            host.pos = host.pending_pos
+        if host.think is not None:
+            self.want(me, max(self.now, traj[-1][0] - host.offset) + host.think)
+            host.think = None
+        if self.config.regenerate:
+            data = (me, traj, a.epoch, a.seq)
+            for other in self.hosts:
+                if other != me:
+                    self._send(me, other, data, self._on_committed_msg, self.net.drop)
+
+    def _on_committed_msg(self, dst: str, data: object) -> None:
+        robot, traj, epoch, seq = cast(tuple[str, list[list[float]], int, int], data)
+        host = self.hosts[dst]
+        now = self._clock(host)
+        self._step(host, partial(host.node.on_committed, robot, traj, epoch, seq, now))
+
+    def _withdrawn(self, host: _Host) -> None:
+        for t, committer in host.relied:
+            self.stale_commits.append((t, committer, host.node.robot))
+        host.pending, host.relied, host.think = None, [], None
+        host.granted_phi = None
+        self.want(host.node.robot, self.now)
+
     def _set_frozen(self, robot: str, frozen: bool) -> None:
         host = self.hosts[robot]
         host.frozen += 1 if frozen else -1
         while host.buffer and not host.crashed and not host.frozen:
             host.buffer.pop(0)()
+
+
+def _same(entry: list[list[float]] | None, physical: list[list[float]] | None) -> bool:
+    """``entry`` in a Φ describes ``physical`` (itself, or its compacted last knot)."""
+    if entry is None or physical is None:
+        return entry is physical
+    return entry == physical or (len(entry) == 1 and entry[0] == physical[-1])

@@ -11,7 +11,14 @@ Token          Φ (``phi``: robot -> ``[[t, x, y], ...]``), FIFO ``queue``,  ins
 Handover       the token offered to ``token.holder``; refused after         query
                ``take_by``
 HandoverAck    the recipient's answer for version ``(epoch, seq)``          query reply
+TokenSeen      beacon: ``holder`` accepted version ``(epoch, seq)``         broadcast
+Snapshot       ``robot`` declares a lineage dead; what it knows of Φ        broadcast
+Regenerated    a new lineage ``(epoch, origin)`` with its Φ                 broadcast
 ============== ============================================================ ================
+
+A *lineage* ``(epoch, origin)`` names the tokens descending from one creation: genesis is
+``(0, "")``, a regeneration by robot ``g`` is ``(epoch, g)``. Lineages are compared as
+tuples (newer is larger), so two regenerations of the same epoch are ordered by origin.
 
 Φ is opaque to the protocol except that each trajectory is a non-empty list of finite
 ``[t, x, y]`` triples (needed for compaction). ``served[robot]`` is the ``req_id`` of that
@@ -25,7 +32,7 @@ an unknown type, a field of the wrong type, or more than :data:`MAX_MESSAGE_BYTE
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Final, TypeAlias
+from typing import Annotated, Any, Final, TypeAlias, cast
 
 import msgpack
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -61,6 +68,10 @@ class TokenRequest(_Message):
     t: Time
 
 
+Origin = Annotated[str, Field(max_length=128)]
+"""The robot that regenerated a lineage; ``""`` for genesis."""
+
+
 class Token(_Message):
     """The token: Φ, the FIFO of waiting robots, the holder it is meant for, its version."""
 
@@ -71,6 +82,7 @@ class Token(_Message):
     holder: RobotId
     t: Time
     served: dict[RobotId, int] = Field(default_factory=dict)
+    origin: Origin = ""
 
     @model_validator(mode="after")
     def _queue_ok(self) -> Token:
@@ -123,9 +135,61 @@ class HandoverAck(_Message):
         return self
 
 
-Message: TypeAlias = TokenRequest | Token | Handover | HandoverAck
+class TokenSeen(_Message):
+    """Beacon: ``holder`` accepted version ``(epoch, seq)`` of lineage ``(epoch, origin)``."""
+
+    holder: RobotId
+    epoch: int = Field(ge=0)
+    origin: Origin = ""
+    seq: int = Field(ge=0)
+    t: Time
+
+
+class Entry(_Message):
+    """One robot's trajectory as a node knows it, tagged with the version that carried it."""
+
+    knots: WireTrajectory
+    epoch: int = Field(ge=0)
+    origin: Origin = ""
+    seq: int = Field(ge=0)
+
+
+class Snapshot(_Message):
+    """``robot`` declares lineage ``(epoch, origin)`` dead and reports what it knows.
+
+    ``entries[robot]`` (its own, if present) is the trajectory it is committed to follow;
+    the other entries are the newest it has seen. ``held_seq``, ``queue`` and ``served``
+    describe the token of that lineage it dropped, if any; ``waiting`` its pending request.
+    """
+
+    robot: RobotId
+    epoch: int = Field(ge=0)
+    origin: Origin = ""
+    entries: dict[RobotId, Entry] = Field(default_factory=dict)
+    held_seq: int | None = Field(default=None, ge=0)
+    queue: list[RobotId] = Field(default_factory=list)
+    served: dict[RobotId, int] = Field(default_factory=dict)
+    waiting: TokenRequest | None = None
+    t: Time
+
+
+class Regenerated(_Message):
+    """``origin`` created lineage ``(epoch, origin)``; ``phi`` is its Φ at creation."""
+
+    epoch: int = Field(ge=1)
+    origin: RobotId
+    phi: Phi = Field(default_factory=dict)
+    t: Time
+
+
+Message: TypeAlias = (
+    TokenRequest | Token | Handover | HandoverAck | TokenSeen | Snapshot | Regenerated
+)
+BroadcastMessage: TypeAlias = TokenRequest | TokenSeen | Snapshot | Regenerated
+"""Messages that travel by broadcast (pub/sub)."""
 _TYPES: Final[dict[str, type[_Message]]] = {
-    cls.__name__: cls for cls in (TokenRequest, Token, Handover, HandoverAck)
+    cls.__name__: cls
+    for cls in (TokenRequest, Token, Handover, HandoverAck, TokenSeen, Snapshot, Regenerated)
 }
 
 
@@ -169,5 +233,4 @@ def decode(data: bytes) -> Message:
         msg = cls.model_validate(body, strict=True)
     except ValidationError as exc:
         raise ProtocolError(f"bad {name}: {_one_line(exc)}") from None
-    assert isinstance(msg, TokenRequest | Token | Handover | HandoverAck)
-    return msg
+    return cast(Message, msg)
