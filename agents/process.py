@@ -16,6 +16,7 @@ import json
 import signal
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, Field
@@ -31,6 +32,7 @@ from agents.core import (
     ReleaseToken,
     RequestToken,
 )
+from agents.journal import Journal
 from agents.keys import Keys, check_name
 from agents.messages import Event, Task, TokenLog, TrajectoryMsg
 from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
@@ -65,6 +67,9 @@ class AgentProcessConfig(BaseModel):
     genesis: bool = Field(default=False, description="create the token (one agent per fleet)")
     lease_ms: int = Field(default=2000, ge=500, description="Zenoh lease: liveliness timeout")
     ack_timeout: float = Field(default=0.5, gt=0, description="handover ack timeout (wall s)")
+    state_dir: str | None = Field(
+        default=None, description="folder for the task journal (none: tasks live in memory)"
+    )
 
 
 class AgentProcess:
@@ -97,6 +102,11 @@ class AgentProcess:
         self._grant_t: float | None = None
         self._handover_started: dict[str, float] = {}
         self.alive_peers: set[str] = set()
+        self.journal = (
+            Journal(Path(cfg.state_dir) / f"{cfg.fleet}-{self.robot}.json")
+            if cfg.state_dir
+            else None
+        )
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:
@@ -141,13 +151,17 @@ class AgentProcess:
             self._emit(ev)
             return {"accepted": False, "reason": ev.reason}
         actions = self.core.handle_task(task, now)
-        self._core_actions(actions)
         for a in actions:
             if isinstance(a, Emit) and a.event.kind == "rejected":
+                self._core_actions(actions)
                 return {"accepted": False, "reason": a.event.reason, "task_id": a.event.task_id}
-        tid = self.core.records[-1].task_id if self.core.records else None
-        queued = [rec.task_id for _, rec in self.core.queue]
-        return {"accepted": True, "task_id": queued[-1] if queued else tid}
+        tid = next(
+            a.event.task_id for a in actions if isinstance(a, Emit) and a.event.kind == "accepted"
+        )
+        if self.journal is not None and tid is not None:
+            self.journal.add(tid, task.model_dump(exclude_none=True) | {"task_id": tid}, now)
+        self._core_actions(actions)
+        return {"accepted": True, "task_id": tid}
 
     def _on_task_put(self, key: str, data: bytes) -> None:
         self._submit(data)
@@ -297,10 +311,33 @@ class AgentProcess:
             self._commit(mine, now, None)
             self.joined = True
             self._emit(Event(robot=self.robot, kind="joined", t=now, goal=self.core.at))
+            self._replay_journal(mine, now)
             if self.core.phase != "waiting":
                 self._release(phi)
                 return
         self._core_actions(self.core.handle_token(phi, now))
+
+    def _replay_journal(self, mine: Trajectory, now: float) -> None:
+        """After a restart: finish tasks done meanwhile, queue the others again."""
+        if self.journal is None:
+            return
+        for entry in self.journal.pending():
+            task = Task.model_validate(entry["task"])
+            if task.goal == self.core.at and mine.arrival_time <= now:
+                self._emit(
+                    Event(
+                        robot=self.robot,
+                        kind="arrived",
+                        t=now,
+                        task_id=task.task_id,
+                        goal=task.goal,
+                        reason="finished while the agent was down",
+                    )
+                )
+                self.journal.done(task.task_id)
+                continue
+            acts = self.core.handle_task(task, now)
+            self._core_actions([a for a in acts if not isinstance(a, RequestToken)])
 
     def _endpoint_at(self, p: tuple[float, float]) -> str | None:
         for name in self.env.endpoint_names:
@@ -346,6 +383,8 @@ class AgentProcess:
         self.bus.put(self.keys.trajectory(self.robot), pack(msg))
 
     def _emit(self, ev: Event) -> None:
+        if self.journal is not None and ev.kind in ("arrived", "rejected"):
+            self.journal.done(ev.task_id)
         self.bus.put(self.keys.events(self.robot), to_json(ev))
 
     def _core_actions(self, actions: list[Action]) -> None:
@@ -409,6 +448,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--delta", type=float, default=0.65)
     p.add_argument("--genesis", action="store_true")
     p.add_argument("--lease-ms", type=int, default=2000)
+    p.add_argument("--state-dir", default=None, help="keep a task journal here")
     a = p.parse_args(argv)
     try:
         cfg = AgentProcessConfig(
@@ -416,7 +456,7 @@ def main(argv: list[str] | None = None) -> int:
             connect=a.connect or ["tcp/127.0.0.1:7447"],
             epoch=a.epoch if a.epoch is not None else time.time(), speed=a.speed,
             window=a.window, adaptive=a.adaptive, delta=a.delta, genesis=a.genesis,
-            lease_ms=a.lease_ms,
+            lease_ms=a.lease_ms, state_dir=a.state_dir,
         )  # fmt: skip
         env = load_environment(cfg.env)
         if cfg.start not in env.endpoints:

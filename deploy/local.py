@@ -134,6 +134,7 @@ def spawn_fleet(
     adaptive: bool = False,
     start_router: bool = True,
     record: str | None = None,
+    state_dir: Path | None = None,
 ) -> None:
     """Start router (optional), world, monitor and one agent per ``starts`` entry."""
     common = [
@@ -189,6 +190,8 @@ def spawn_fleet(
             args.append("--adaptive")
         if i == 0:
             args.append("--genesis")
+        if state_dir is not None:
+            args += ["--state-dir", str(state_dir)]
         kids.start(robot, args)
 
 
@@ -268,6 +271,7 @@ async def launch(a: argparse.Namespace) -> int:
             adaptive=a.adaptive,
             start_router=not a.connect,
             record=a.record,
+            state_dir=logdir / "state",
         )
         bus = await open_bus(zenoh_config("client", connect=[connect]))
         if a.view:

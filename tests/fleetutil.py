@@ -61,8 +61,17 @@ class Fleet:
         self.kids = Children(tmp)
         self.report = tmp / "report.json"
         self.epoch = time.time()
+        self.state = tmp / "state"
         spawn_fleet(
-            self.kids, "warehouse", STARTS, self.connect, self.epoch, SPEED, self.fleet, self.report
+            self.kids,
+            "warehouse",
+            STARTS,
+            self.connect,
+            self.epoch,
+            SPEED,
+            self.fleet,
+            self.report,
+            state_dir=self.state,
         )
 
     def restart(self, robot: str) -> None:
@@ -87,6 +96,8 @@ class Fleet:
             repr(self.epoch),
             "--speed",
             repr(SPEED),
+            "--state-dir",
+            str(self.state),
         ]
         self.kids.start(robot, args)
 

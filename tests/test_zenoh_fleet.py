@@ -220,3 +220,32 @@ async def test_router_restart_loses_no_task(fleet: Fleet) -> None:
         await ev.wait_for(lambda e: e.task_id == "after-router" and e.kind == "arrived", 90)
     finally:
         bus.close()
+
+
+async def test_killed_agent_keeps_its_accepted_tasks(fleet: Fleet) -> None:
+    bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
+    ev = Events()
+    bus.subscribe(fleet.keys.events("r0"), ev)
+    try:
+        await asyncio.sleep(0.3)
+        for goal, tid in (("E10", "j1"), ("E12", "j2"), ("E14", "j3")):
+            body = json.dumps({"goal": goal, "task_id": tid}).encode()
+            (reply,) = await bus.get(fleet.keys.task("r0"), body, timeout=5.0)
+            assert json.loads(reply)["accepted"] is True
+        await ev.wait_for(lambda e: e.task_id == "j1" and e.kind == "departed", 60)
+        # move the token away from r0 before killing it (holder loss is another case)
+        bus.subscribe(fleet.keys.events("r2"), ev)
+        (reply,) = await bus.get(
+            fleet.keys.task("r2"), b'{"goal": "E72", "task_id": "token-away-2"}', timeout=5.0
+        )
+        assert json.loads(reply)["accepted"] is True
+        await ev.wait_for(lambda e: e.task_id == "token-away-2" and e.kind == "planned", 60)
+        old = fleet.kids.procs["r0"]
+        old.send_signal(signal.SIGKILL)
+        old.wait(timeout=10)
+        fleet.restart("r0")
+        await ev.wait_for(lambda e: e.robot == "r0" and e.kind == "joined", timeout=60)
+        for tid in ("j1", "j2", "j3"):  # none lost: j1 may have finished while it was down
+            await ev.wait_for(lambda e, t=tid: e.task_id == t and e.kind == "arrived", 120)
+    finally:
+        bus.close()
