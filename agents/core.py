@@ -137,9 +137,6 @@ class AgentCore:
             return self._reject(rec, f"goal {task.goal!r} is not an endpoint", now)
         if task.task_id is not None and task.task_id in self._task_ids:
             return self._reject(rec, f"duplicate task id {task.task_id!r}", now)
-        owner = self._destination_owner(task.goal)
-        if owner is not None:
-            return self._reject(rec, f"goal {task.goal} is the destination of robot {owner}", now)
         if task.task_id is not None:
             self._task_ids.add(task.task_id)
         self.queue.append((task, rec))
@@ -190,6 +187,7 @@ class AgentCore:
         rec.plan_ms = (now - (rec.plan_started or now)) * 1000.0
         rec.departure = self._pending.t_depart
         rec.arrival = traj.arrival_time
+        traj = _continue(self.trajectory, traj, now)
         self.trajectory = traj
         self._phi[self.robot] = traj
         self.at = rec.goal
@@ -289,3 +287,27 @@ class AgentCore:
             issued=rec.issued,
             deadline=rec.deadline,
         )
+
+
+def _continue(old: Trajectory, new: Trajectory, now: float) -> Trajectory:
+    """``new``, preceded by what is left of ``old`` after ``now`` if it is still moving.
+
+    A plan always starts once the robot is at rest (t_min >= the old arrival), but the
+    robot may still be finishing ``old`` when the plan is committed (after a restart, say):
+    Φ must then keep that motion, since a trajectory "is" at its first point before it
+    starts.
+    """
+    if old.arrival_time <= now or new.start_time <= now:
+        return new
+    x0, y0 = old.position(now)
+    knots = [(now, x0, y0)]
+    knots += [
+        (float(t), float(x), float(y))
+        for t, (x, y) in zip(old.t.tolist(), old.xy.tolist(), strict=True)
+        if now + 1e-9 < t < new.start_time - 1e-9
+    ]
+    knots += [
+        (float(t), float(x), float(y))
+        for t, (x, y) in zip(new.t.tolist(), new.xy.tolist(), strict=True)
+    ]
+    return Trajectory(knots)

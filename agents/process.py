@@ -35,7 +35,7 @@ from agents.core import (
 from agents.journal import Journal
 from agents.keys import Keys, check_name
 from agents.messages import Event, Task, TokenLog, TrajectoryMsg
-from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
+from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json
 from agents.zbus import Bus, open_bus, zenoh_config
 from planner.envjson import load_environment
 from planner.terp import TerpParams, TerpPlanner
@@ -116,7 +116,6 @@ class AgentProcess:
         self.bus.queryable(k.task(self.robot), self._on_task_query)
         self.bus.queryable(k.status(self.robot), self._on_status)
         self.bus.subscribe(k.token_request, self._on_token_request)
-        self.bus.subscribe(k.all_trajectories, self._on_trajectory)
         self.bus.queryable(k.token_handover(self.robot), self._on_handover)
         self.bus.alive(k.alive(self.robot))
         self.bus.watch_alive(k.all_alive, self._on_alive)
@@ -183,15 +182,6 @@ class AgentProcess:
             "token": self.token.state.value,
             "epoch": self.token.newest_epoch,
         }
-
-    def _on_trajectory(self, key: str, data: bytes) -> None:
-        """Others' commits keep the early destination check fresh (Φ stays authoritative)."""
-        try:
-            msg = unpack(data, TrajectoryMsg)
-            if msg.robot != self.robot:
-                self.core.handle_trajectory(msg.robot, Trajectory(msg.knots))
-        except (WireError, ValueError):
-            return
 
     # ------------------------------------------------------------ token glue
     def _on_token_request(self, key: str, data: bytes) -> None:
@@ -304,11 +294,11 @@ class AgentProcess:
             if mine is None:
                 x, y = self.env.endpoint_position(self.cfg.start)
                 mine = Trajectory.stationary(x, y, now)
-            else:  # a restart: Φ says where this robot is (or will stop)
+                self._commit(mine, now, None)  # the world learns where it stands
+            else:  # a restart: Φ says where this robot is (or will stop); nothing new
                 self.core.at = self._endpoint_at(mine.goal) or self.core.at
             self.core.trajectory = mine
             phi[self.robot] = mine
-            self._commit(mine, now, None)
             self.joined = True
             self._emit(Event(robot=self.robot, kind="joined", t=now, goal=self.core.at))
             self._replay_journal(mine, now)
@@ -365,13 +355,17 @@ class AgentProcess:
         self._token_actions(self.token.release({self.robot: mine.to_wire()}, now))
 
     # ------------------------------------------------------------ core glue
-    def _commit(self, traj: Trajectory, now: float, task_id: str | None) -> None:
-        moving = [
-            float(t)
-            for t, a, b in zip(traj.t[:-1], traj.xy[:-1], traj.xy[1:], strict=True)
-            if (a != b).any()
-        ]
-        departure = moving[0] if moving else traj.end_time
+    def _commit(
+        self, traj: Trajectory, now: float, task_id: str | None, departure: float | None = None
+    ) -> None:
+        """Publish a committed trajectory; ``departure`` is when the new plan sets off."""
+        if departure is None:
+            moving = [
+                float(t)
+                for t, a, b in zip(traj.t[:-1], traj.xy[:-1], traj.xy[1:], strict=True)
+                if (a != b).any()
+            ]
+            departure = moving[0] if moving else traj.end_time
         msg = TrajectoryMsg(
             robot=self.robot,
             t_commit=now,
@@ -398,7 +392,12 @@ class AgentProcess:
                 asyncio.ensure_future(self._plan(a))
             elif isinstance(a, Commit):
                 rec = self.core.current
-                self._commit(a.trajectory, self.clock.now(), rec.task_id if rec else None)
+                self._commit(
+                    a.trajectory,
+                    self.clock.now(),
+                    rec.task_id if rec else None,
+                    rec.departure if rec else None,
+                )
             elif isinstance(a, ReleaseToken):
                 self._release(a.phi)
         self.wake.set()

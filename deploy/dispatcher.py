@@ -62,6 +62,8 @@ class Dispatcher:
         if ev.robot not in self.starts:
             return
         if ev.kind == "joined":
+            if ev.robot in self.joined and self.dispatch and self.all_joined.is_set():
+                self.issue(ev.robot)  # a restarted robot: a task sent while it was down is gone
             self.joined.add(ev.robot)
             if ev.goal:
                 self.destination[ev.robot] = ev.goal

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from agents.keys import Keys
 from agents.messages import Event
@@ -101,6 +102,19 @@ class Fleet:
         ]
         self.kids.start(robot, args)
 
+    def monitor_report(self) -> dict | None:
+        """Ask the monitor to stop and return its report (None if it wrote none)."""
+        if not self.report.exists():
+            session = zenoh.open(zenoh_config("client", connect=[self.connect]))
+            try:
+                session.put(self.keys.control, b'{"cmd": "stop"}')
+                end = time.time() + 20
+                while not self.report.exists() and time.time() < end:
+                    time.sleep(0.2)
+            finally:
+                session.close()
+        return json.loads(self.report.read_text()) if self.report.exists() else None
+
     def restart_router(self) -> None:
         """Start the router again on the same endpoint."""
         from deploy.local import PY
@@ -118,11 +132,17 @@ def fleet_fixture(tmp_path_factory: pytest.TempPathFactory):
         asyncio.run(_wait_joined(f))
         yield f
     finally:
+        report = f.monitor_report()
         codes = f.stop()
         logs = {p.name: p.read_text()[-2000:] for p in f.kids.logdir.glob("*.log")}
         bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGTERM)}
         assert not bad, (bad, logs)
         assert not leftovers(f.fleet), leftovers(f.fleet)
+        assert report is not None, "the monitor wrote no report"
+        assert report["collisions"] == 0, [a for a in report["alerts"] if "collision" in a["kind"]]
+        assert report["token_overlaps"] == 0 and report["window_violations"] == 0, [
+            a for a in report["alerts"] if a["kind"] != "rejected-task"
+        ]
 
 
 async def _wait_joined(f: Fleet, timeout: float = 90.0) -> None:

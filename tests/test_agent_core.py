@@ -147,9 +147,26 @@ def test_duplicate_task_ids_are_rejected_but_the_first_is_kept():
     assert [rec.task_id for _, rec in a.queue] == ["x"]
 
 
-def test_known_destination_is_rejected_early():
-    a = AgentCore("r1", EP, "E0")
-    a.handle_trajectory("r2", Trajectory([(0.0, 5.0, 0.0), (5.0, 10.0, 0.0)]))
-    out = a.handle_task(Task(goal="E2"), 1.0)
-    assert kinds(out) == ["rejected"]
-    assert out[0].event.reason == "goal E2 is the destination of robot r2"
+def test_plan_committed_while_still_moving_keeps_the_motion():
+    """After a restart the robot may still be finishing a move when it plans again."""
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=1.0, delta=0.5))
+    moving = Trajectory([(0.0, 0.0, 0.0), (10.0, 5.0, 0.0)])  # E0 -> E1, arrives at 10 s
+    a.trajectory, a.at = moving, "E1"
+    a.handle_task(Task(goal="E2"), 2.0)
+    p = plan_of(a.handle_token({"r1": moving}, 2.0))
+    assert p.t_min == pytest.approx(10.0)  # not before it has arrived
+    out = a.handle_plan(straight(p), 2.1)
+    (commit,) = [x for x in out if isinstance(x, Commit)]
+    tr = commit.trajectory
+    assert tr.start_time == pytest.approx(2.1)
+    assert tr.position(5.0) == pytest.approx((2.5, 0.0))  # still the old motion
+    assert tr.goal == pytest.approx((10.0, 0.0))
+
+
+def test_plan_after_arrival_is_not_prefixed():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=1.0, delta=0.5))
+    a.handle_task(Task(goal="E1"), 2.0)
+    p = plan_of(a.handle_token({}, 2.0))
+    out = a.handle_plan(straight(p), 2.1)
+    (commit,) = [x for x in out if isinstance(x, Commit)]
+    assert commit.trajectory.start_time == pytest.approx(2.0)

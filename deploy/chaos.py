@@ -1,0 +1,263 @@
+"""Chaos run: a live fleet while agents are killed or frozen and the router restarts.
+
+    python deploy/chaos.py --env warehouse --robots 20 --duration 300 --kill-every 15 \
+        [--freeze] [--restart-router-every 120] --seed 1
+
+Runs the thesis task stream for ``--duration`` seconds of fleet time, killing (SIGKILL) a
+random agent every ``--kill-every`` s — the current token holder half of the time — and
+restarting it 2 s later with the same id; with ``--freeze`` every other fault is a
+SIGSTOP of 3 s instead. Then stops issuing tasks, lets the accepted ones finish, and
+prints: faults injected, regenerations (new token epochs), the longest token outage (the
+longest gap between token grants while some robot waited), tasks accepted / completed /
+lost, and collisions. Exit 0 only when nothing was lost and nothing collided.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import random
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agents.clock import SharedClock  # noqa: E402
+from agents.keys import Keys  # noqa: E402
+from agents.messages import Event, TokenLog  # noqa: E402
+from agents.wire import WireError, unpack  # noqa: E402
+from agents.zbus import Bus, open_bus, zenoh_config  # noqa: E402
+from deploy.dispatcher import Dispatcher  # noqa: E402
+from deploy.local import PY, Children, spawn_fleet  # noqa: E402
+from planner.envjson import load_environment  # noqa: E402
+
+
+class Watch:
+    """What the chaos run observes on the bus: tasks, grants, epochs."""
+
+    def __init__(self, clock: SharedClock) -> None:
+        self.clock = clock
+        self.accepted: set[str] = set()
+        self.completed: set[str] = set()
+        self.waiting: dict[str, float] = {}  # task → accepted at, until planned
+        self.epochs: set[int] = {0}
+        self.last_grant = clock.now()
+        self.longest_outage = 0.0
+
+    def on_event(self, ev: Event) -> None:
+        tid = f"{ev.robot}/{ev.task_id}"
+        if ev.kind == "accepted":
+            self.accepted.add(tid)
+            self.waiting[tid] = ev.t
+        elif ev.kind == "planned":
+            self.waiting.pop(tid, None)
+        elif ev.kind == "arrived" and tid in self.accepted:
+            self.completed.add(tid)
+            self.waiting.pop(tid, None)
+
+    def on_token(self, key: str, data: bytes) -> None:
+        try:
+            log = unpack(data, TokenLog)
+        except WireError:
+            return
+        self.epochs.add(log.epoch)
+        if log.kind == "grant":
+            self.tick(log.t)
+            self.last_grant = log.t
+
+    def tick(self, now: float) -> None:
+        """Update the longest outage: time since the last grant while someone waits."""
+        if self.waiting:
+            since = max(self.last_grant, min(self.waiting.values()))
+            self.longest_outage = max(self.longest_outage, now - since)
+
+
+async def _holder(bus: Bus, keys: Keys, robots: list[str]) -> str | None:
+    for r in robots:
+        try:
+            replies = await bus.get(keys.status(r), None, timeout=0.3)
+        except Exception:  # noqa: BLE001 - a robot down or frozen
+            continue
+        if replies and json.loads(replies[0]).get("token") in ("using", "idle", "handing-over"):
+            return r
+    return None
+
+
+async def chaos(a: argparse.Namespace) -> int:
+    """Run the fleet under faults; returns the exit status."""
+    env = load_environment(a.env)
+    rng = random.Random(a.seed)
+    names = env.endpoint_names
+    starts = dict(zip([f"r{i}" for i in range(a.robots)], rng.sample(names, a.robots), strict=True))
+    logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-chaos-"))
+    logdir.mkdir(parents=True, exist_ok=True)
+    kids = Children(logdir)
+    connect = f"tcp/127.0.0.1:{a.port}"
+    epoch = time.time()
+    clock = SharedClock(epoch, a.speed)
+    keys = Keys(a.fleet)
+    report_path = logdir / "monitor-report.json"
+    state = logdir / "state"
+    print(
+        f"chaos: {a.robots} robots on {env.name} for {a.duration:g} s, a fault every "
+        f"{a.kill_every:g} s; logs in {logdir}",
+        flush=True,
+    )
+    faults = {"kill": 0, "freeze": 0, "router": 0, "holder": 0}
+    try:
+        spawn_fleet(
+            kids, a.env, starts, connect, epoch, a.speed, a.fleet, report_path, state_dir=state
+        )
+        bus = await open_bus(zenoh_config("client", connect=[connect]))
+        watch = Watch(clock)
+        disp = Dispatcher(
+            bus,
+            keys,
+            clock,
+            names,
+            starts,
+            tasks=10**6,
+            seed=a.seed,
+            first_delay=10.0,
+            on_event=watch.on_event,
+        )
+        disp.start()
+        bus.subscribe(keys.token_log, watch.on_token)
+        runner = asyncio.ensure_future(disp.run())
+        await asyncio.wait_for(disp.all_joined.wait(), timeout=120)
+        t_end = clock.now() + a.duration
+        next_fault = clock.now() + a.kill_every
+        next_router = clock.now() + a.restart_router_every if a.restart_router_every else None
+        robots = list(starts)
+        n = 0
+        while clock.now() < t_end:
+            await asyncio.sleep(0.2)
+            watch.tick(clock.now())
+            if clock.now() >= next_fault:
+                next_fault += a.kill_every
+                n += 1
+                victim = await _holder(bus, keys, robots) if rng.random() < 0.5 else None
+                if victim is not None:
+                    faults["holder"] += 1
+                victim = victim or rng.choice(robots)
+                proc = kids.procs[victim]
+                if a.freeze and n % 2 == 0:
+                    faults["freeze"] += 1
+                    proc.send_signal(signal.SIGSTOP)
+                    await asyncio.sleep(3.0 / a.speed)  # 3 s of fleet time
+                    proc.send_signal(signal.SIGCONT)
+                else:
+                    faults["kill"] += 1
+                    proc.send_signal(signal.SIGKILL)
+                    proc.wait()
+                    await asyncio.sleep(2.0)
+                    kids.start(
+                        victim,
+                        [
+                            PY,
+                            "-m",
+                            "agents",
+                            "--id",
+                            victim,
+                            "--env",
+                            a.env,
+                            "--start",
+                            starts[victim],
+                            "--fleet",
+                            a.fleet,
+                            "--connect",
+                            connect,
+                            "--epoch",
+                            repr(epoch),
+                            "--speed",
+                            repr(a.speed),
+                            "--state-dir",
+                            str(state),
+                        ],
+                    )
+                print(
+                    f"  t={clock.now():6.1f} s faults {faults} tasks done "
+                    f"{len(watch.completed)}/{len(watch.accepted)}",
+                    flush=True,
+                )
+            if next_router is not None and clock.now() >= next_router:
+                next_router += a.restart_router_every
+                faults["router"] += 1
+                kids.procs["router"].send_signal(signal.SIGKILL)
+                kids.procs["router"].wait()
+                await asyncio.sleep(1.0)
+                kids.start("router", [PY, "-m", "deploy.router", "--listen", connect])
+        disp.dispatch = False  # no new tasks; let the accepted ones finish
+        drain_end = time.time() + a.drain
+        while watch.accepted - watch.completed and time.time() < drain_end:
+            await asyncio.sleep(0.5)
+            watch.tick(clock.now())
+        bus.put(keys.control, b'{"cmd": "stop"}')
+        for _ in range(100):
+            if report_path.exists():
+                break
+            await asyncio.sleep(0.1)
+        runner.cancel()
+        bus.close()
+    finally:
+        kids.stop_all()
+    rep: dict[str, Any] = json.loads(report_path.read_text()) if report_path.exists() else {}
+    lost = sorted(watch.accepted - watch.completed)
+    out = {
+        "faults": faults,
+        "regenerations": len(watch.epochs) - 1,
+        "longest_token_outage_s": round(watch.longest_outage, 2),
+        "tasks_accepted": len(watch.accepted),
+        "tasks_completed": len(watch.completed),
+        "tasks_lost": len(lost),
+        "lost": lost[:20],
+        "collisions": rep.get("collisions"),
+        "token_overlaps": rep.get("token_overlaps"),
+    }
+    print(json.dumps(out, indent=1))
+    if a.report:
+        Path(a.report).write_text(json.dumps(out | {"monitor": rep}, indent=1))
+    return 0 if not lost and rep.get("collisions") == 0 else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    p = argparse.ArgumentParser(
+        prog="python deploy/chaos.py",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--env", default="warehouse")
+    p.add_argument("--robots", type=int, default=20)
+    p.add_argument("--duration", type=float, default=300.0, help="fleet seconds of faults")
+    p.add_argument("--kill-every", type=float, default=15.0)
+    p.add_argument("--freeze", action="store_true", help="every other fault is a SIGSTOP")
+    p.add_argument("--restart-router-every", type=float, default=0.0)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--port", type=int, default=7457)
+    p.add_argument("--fleet", default="chaos")
+    p.add_argument("--drain", type=float, default=120.0, help="wall s to let tasks finish")
+    p.add_argument("--logdir", default=None)
+    p.add_argument("--report", default=None)
+    a = p.parse_args(argv)
+    if a.robots < 2 or a.kill_every <= 0 or a.duration <= 0:
+        print(
+            "chaos.py: error: need --robots >= 2, --kill-every > 0, --duration > 0", file=sys.stderr
+        )
+        return 2
+    try:
+        return asyncio.run(chaos(a))
+    except KeyboardInterrupt:
+        print("\ninterrupted; children stopped", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
