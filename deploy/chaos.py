@@ -84,7 +84,8 @@ async def _holder(bus: Bus, keys: Keys, robots: list[str]) -> str | None:
             replies = await bus.get(keys.status(r), None, timeout=0.3)
         except Exception:  # noqa: BLE001 - a robot down or frozen
             continue
-        if replies and json.loads(replies[0]).get("token") in ("using", "idle-holder", "handing-over"):
+        holding = ("using", "idle-holder", "handing-over")
+        if replies and json.loads(replies[0]).get("token") in holding:
             return r
     return None
 

@@ -116,8 +116,12 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         robot = robot_of(key)
         if robot is None or robot in alive:
             return
-        ev = Event(robot=robot, kind="rejected", t=clock.now(),
-                   reason=f"no robot {robot!r} is alive in fleet {cfg.fleet!r}")
+        ev = Event(
+            robot=robot,
+            kind="rejected",
+            t=clock.now(),
+            reason=f"no robot {robot!r} is alive in fleet {cfg.fleet!r}",
+        )
         bus.put(keys.events(robot), to_json(ev))
 
     bus.watch_alive(keys.all_alive, on_alive)
