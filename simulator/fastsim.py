@@ -34,7 +34,7 @@ from planner.environment import Environment
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 from simulator.metrics import RunResult, executed_trajectories, task_rows
-from simulator.tasks import ThesisTasks
+from simulator.tasks import StreamConfig, ThesisTasks
 from simulator.token import LocalToken
 
 
@@ -43,20 +43,13 @@ class CollisionError(AssertionError):
 
 
 @dataclass
-class SimConfig:
-    """One simulated run. Times in s."""
+class SimConfig(StreamConfig):
+    """One simulated COBRA run (the task stream, then COBRA's own settings). Times in s."""
 
-    robots: int
-    seed: int = 1
-    tasks_per_robot: int = 4
     delta: float = 0.65
     window: float = 3.0
     adaptive: bool = False
     planning_cost: Literal["measured", "zero"] = "measured"
-    max_time: float = 600.0
-    first_task_max_delay: float = 30.0
-    starts: list[str] | None = None
-    script: dict[str, list[str]] | None = None
     check_collisions: bool = True
     record: list[dict[str, Any]] | None = field(default=None, repr=False)
     """If a list: gets ``{"kind": "start"|"commit"|"event"|"grant"|"release", ...}`` entries
@@ -69,15 +62,7 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
         planner = TerpPlanner(env.roadmap, params)
-    tasks = ThesisTasks(
-        env,
-        cfg.robots,
-        cfg.seed,
-        cfg.tasks_per_robot,
-        cfg.first_task_max_delay,
-        cfg.starts,
-        cfg.script,
-    )
+    tasks = ThesisTasks.from_config(env, cfg)
     ep_pos = {n: env.endpoint_position(n) for n in env.endpoint_names}
     acfg = AgentConfig(planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta)
     agents = {r: AgentCore(r, ep_pos, tasks.start_of(r), acfg) for r in tasks.robots}

@@ -22,20 +22,13 @@ from shapely.geometry import Polygon, polygon
 
 from planner.environment import Environment
 from simulator.metrics import RunResult, base_duration, shortest_lengths
-from simulator.tasks import ThesisTasks
+from simulator.tasks import StreamConfig, ThesisTasks
 
 
 @dataclass
-class OrcaConfig:
-    """One ORCA run (times in s, distances in m)."""
+class OrcaConfig(StreamConfig):
+    """One ORCA run (the task stream, then RVO2's settings; s and m)."""
 
-    robots: int
-    seed: int = 1
-    tasks_per_robot: int = 4
-    max_time: float = 600.0
-    first_task_max_delay: float = 30.0
-    starts: list[str] | None = None
-    script: dict[str, list[str]] | None = None
     step: float = 0.1
     neighbor_dist: float = 10.0
     max_neighbors: int = 50
@@ -76,15 +69,7 @@ def run_orca(env: Environment, cfg: OrcaConfig) -> RunResult:
     wall0 = time.perf_counter()
     r = env.robot.radius
     vmax = env.robot.vmax
-    tasks = ThesisTasks(
-        env,
-        cfg.robots,
-        cfg.seed,
-        cfg.tasks_per_robot,
-        cfg.first_task_max_delay,
-        cfg.starts,
-        cfg.script,
-    )
+    tasks = ThesisTasks.from_config(env, cfg)
     sim = pyrvo.RVOSimulator()
     sim.set_time_step(cfg.step)
     sim.set_agent_defaults(

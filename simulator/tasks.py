@@ -8,10 +8,25 @@ A ``script`` (robot → list of goals) replaces the random goals, for scenario t
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from agents.messages import Task
 from planner.environment import Environment
+
+
+@dataclass
+class StreamConfig:
+    """The task stream and run limits shared by every simulated method (times in s)."""
+
+    robots: int
+    seed: int = 1
+    tasks_per_robot: int = 4
+    max_time: float = 600.0
+    first_task_max_delay: float = 30.0
+    starts: list[str] | None = None
+    script: dict[str, list[str]] | None = None
 
 
 class ThesisTasks:
@@ -54,6 +69,19 @@ class ThesisTasks:
         self.total = sum(self.remaining.values())
         self._names = names
         self._before = dict(self._start)
+
+    @classmethod
+    def from_config(cls, env: Environment, cfg: StreamConfig) -> ThesisTasks:
+        """The stream a :class:`StreamConfig` describes."""
+        return cls(
+            env,
+            cfg.robots,
+            cfg.seed,
+            cfg.tasks_per_robot,
+            cfg.first_task_max_delay,
+            cfg.starts,
+            cfg.script,
+        )
 
     def start_of(self, robot: str) -> str:
         """The endpoint where ``robot`` starts."""

@@ -192,3 +192,11 @@ class Events:
                 await asyncio.wait_for(self.new.wait(), timeout=left)
             except TimeoutError:
                 pass
+
+
+async def submit(bus, fleet: Fleet, robot: str, task: bytes) -> str:
+    """Send ``task`` to ``robot`` as a query; assert it is accepted; return its task id."""
+    (reply,) = await bus.get(fleet.keys.task(robot), task, timeout=5.0)
+    answer = json.loads(reply)
+    assert answer["accepted"] is True, answer
+    return str(answer["task_id"])

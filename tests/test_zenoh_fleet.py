@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from fleetutil import ROOT, SPEED, Events, Fleet, fleet_fixture, free_port, leftovers
+from fleetutil import ROOT, SPEED, Events, Fleet, fleet_fixture, free_port, leftovers, submit
 
 from agents.zbus import open_bus, zenoh_config
 
@@ -160,17 +160,11 @@ async def test_killed_agent_restarts_and_works_again(fleet: Fleet) -> None:
     bus.subscribe(fleet.keys.events("r4"), ev)
     try:
         await asyncio.sleep(0.3)
-        (reply,) = await bus.get(
-            fleet.keys.task("r4"), b'{"goal": "E99", "task_id": "before-kill"}', timeout=5.0
-        )
-        assert json.loads(reply)["accepted"] is True
+        await submit(bus, fleet, "r4", b'{"goal": "E99", "task_id": "before-kill"}')
         await ev.wait_for(lambda e: e.task_id == "before-kill" and e.kind == "arrived", 90)
         # move the token away from r4 first (losing a holder is the regeneration case)
         bus.subscribe(fleet.keys.events("r2"), ev)
-        (reply,) = await bus.get(
-            fleet.keys.task("r2"), b'{"goal": "E70", "task_id": "token-away"}', timeout=5.0
-        )
-        assert json.loads(reply)["accepted"] is True
+        await submit(bus, fleet, "r2", b'{"goal": "E70", "task_id": "token-away"}')
         await ev.wait_for(lambda e: e.task_id == "token-away" and e.kind == "planned", 60)
         old = fleet.kids.procs["r4"]
         old.send_signal(signal.SIGKILL)
@@ -178,10 +172,7 @@ async def test_killed_agent_restarts_and_works_again(fleet: Fleet) -> None:
         fleet.restart("r4")  # with its original --start, which is no longer where it is
         joined = await ev.wait_for(lambda e: e.kind == "joined", timeout=60)
         assert joined.goal == "E99"  # it learned from Φ where it stands
-        (reply,) = await bus.get(
-            fleet.keys.task("r4"), b'{"goal": "E95", "task_id": "after-restart"}', timeout=5.0
-        )
-        assert json.loads(reply)["accepted"] is True
+        await submit(bus, fleet, "r4", b'{"goal": "E95", "task_id": "after-restart"}')
         planned = await ev.wait_for(lambda e: e.task_id == "after-restart" and e.kind == "planned")
         assert planned.start == "E99"
         await ev.wait_for(lambda e: e.task_id == "after-restart" and e.kind == "arrived", 90)
@@ -195,10 +186,7 @@ async def test_router_restart_loses_no_task(fleet: Fleet) -> None:
     bus.subscribe(fleet.keys.events("r3"), ev)
     try:
         await asyncio.sleep(0.3)
-        (reply,) = await bus.get(
-            fleet.keys.task("r3"), b'{"goal": "E66", "task_id": "across-restart"}', timeout=5.0
-        )
-        assert json.loads(reply)["accepted"] is True
+        await submit(bus, fleet, "r3", b'{"goal": "E66", "task_id": "across-restart"}')
         await ev.wait_for(lambda e: e.task_id == "across-restart" and e.kind == "planned", 60)
         router = fleet.kids.procs["router"]
         router.send_signal(signal.SIGKILL)
@@ -235,10 +223,7 @@ async def test_killed_agent_keeps_its_accepted_tasks(fleet: Fleet) -> None:
         await ev.wait_for(lambda e: e.task_id == "j1" and e.kind == "departed", 60)
         # move the token away from r0 before killing it (holder loss is another case)
         bus.subscribe(fleet.keys.events("r2"), ev)
-        (reply,) = await bus.get(
-            fleet.keys.task("r2"), b'{"goal": "E72", "task_id": "token-away-2"}', timeout=5.0
-        )
-        assert json.loads(reply)["accepted"] is True
+        await submit(bus, fleet, "r2", b'{"goal": "E72", "task_id": "token-away-2"}')
         await ev.wait_for(lambda e: e.task_id == "token-away-2" and e.kind == "planned", 60)
         old = fleet.kids.procs["r0"]
         old.send_signal(signal.SIGKILL)
