@@ -105,9 +105,8 @@ def _fault_table() -> dict[tuple[State, Event], frozenset[State]]:
         t[_U, e] = frozenset({_U, _W})  # revoked: the agent still wants the token
         t[_I, e] = frozenset({_I, _N, _W})
         t[_H, e] = frozenset({_H, _N, _W})
-    for e in (Event.TIMER, Event.SNAPSHOT, Event.PEER_GONE):  # the last vote: regenerate
-        t[_N, e] = frozenset({_N, _I})
-        t[_W, e] = frozenset({_W, _I})
+    t[_N, Event.TIMER] = frozenset({_N, _I})  # every vote is in: regenerate
+    t[_W, Event.TIMER] = frozenset({_W, _I})
     t[_I, Event.TIMER] = frozenset({_I, _H, _U})  # a regenerated token settled: serve
     t[_I, Event.WANT] = frozenset({_I})  # settling: no grant yet
     t[_U, Event.HANDOVER] = frozenset({_U, _W})  # a newer lineage arrives

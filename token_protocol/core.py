@@ -76,7 +76,9 @@ Taking the token back (refusal, give-up) serves the queue again; a node that wan
 token then either gets it (queue empty) or queues itself at the tail. ``release`` while
 not using and ``cancel`` while using raise :class:`StateError` and change nothing.
 
-Safety: at most one node is a holder at any time, provided that
+Safety: at most one node is a holder at any time (with regeneration: at most one node uses
+each lineage, and a node holding a superseded lineage can no longer commit anything; see
+``docs/PROTOCOL.md``), provided that
 
 A. no HandoverAck is lost: each is delivered to the handover's sender (unless that
    sender crashed), also when the recipient crashes right after sending it;
@@ -112,29 +114,38 @@ below). A recipient that never answers or dies costs at most ``retries + 1`` att
 
 Commit rule (``TokenConfig.commit_rule``). ``release`` with the robot's own entry makes a
 *pending update*; the robot must not depart on it before :class:`Committed`, which is
-emitted when a recipient acknowledges a handover carrying it (or the token comes back),
-i.e. once a live peer holds it. An idle holder with a pending update hands the token to a
-*witness* (a live peer) for that. Offers carrying the update must be taken by
-``departure - take_margin`` (``departure``: when the trajectory leaves its start, or
-``release(..., depart_by=)``), so the verdict is known before departure; past that, the
-update is taken out of the token again and :class:`Withdrawn` tells the agent to stay on
-its previous trajectory. A node cut off from every peer thus never commits.
+emitted when a recipient acknowledges a handover carrying it (or the token comes back,
+or the recipient's beacon says it took that version), i.e. once a live peer holds it. An
+idle holder with a pending update hands the token to a *witness* (a live peer) for that.
+Offers carrying the update must be taken by ``departure - take_margin`` (``departure``:
+when the trajectory leaves its start, or ``release(..., depart_by=)``), so the verdict is
+due before departure; with no verdict by then, or one handled too late (the node was
+paused), :class:`Withdrawn` tells the agent to stay on its previous trajectory. A
+recipient that takes an update its owner has not yet confirmed (``on_committed``, fed
+from the owner's trajectory publication) also reserves where the update starts (a
+*ghost* entry ``robot + GHOST`` in Φ), so an owner whose ack was lost, or who died or was
+paused before reading it, is covered whether or not it departed; a node cut off from
+every peer never commits. At a grant a node puts back its own committed entry in Φ.
 
 Regeneration (``TokenConfig.regenerate``). Every accepted token is announced with a
 :class:`TokenSeen` beacon, so nodes know the holder. When the believed holder is reported
-gone, a node waits ``regen_delay`` without news of the token, then declares the lineage
-dead: it drops any token of that lineage (and never accepts one again) and broadcasts a
-:class:`Snapshot` of what it knows (its own committed trajectory, the newest entry it saw
-for each robot, the token it dropped), repeated every ``regen_delay``; nodes that receive
-a snapshot do the same, and so does a holder that loses contact with a majority of the
-members (every robot ever seen). The smallest live robot id regenerates once it has the
-snapshot of every live peer and of a majority of members: lineage ``(newest + 1, itself)``,
-``seq`` 0, Φ from :func:`token_protocol._regen.merge`; it broadcasts :class:`Regenerated`
-and keeps the token idle for ``regen_delay`` before serving, so a concurrent regeneration
-(a higher lineage wins; the loser drops its token and counts it in ``yielded``) is settled
-before anyone uses either. Messages of older lineages are answered with the announcement;
-a holder of an older lineage that learns of a newer one drops its token (:class:`Revoked`
-if in use, :class:`Withdrawn` for a pending update). Preconditions and the argument:
+gone (or any peer, by a node waiting for a token it never heard of), a node waits
+``regen_delay`` without news of the token, then declares the lineage dead: it drops any
+token of that lineage (and never accepts one again) and broadcasts a :class:`Snapshot` of
+what it knows (its own committed trajectory, the newest entry it saw for each robot, the
+token it dropped), repeated every ``regen_delay``; nodes that receive a snapshot do the
+same, and so do a holder that loses contact with a majority of the members (every robot
+ever seen) and a holder that hears a beacon of another copy of its lineage (a fork). The
+smallest live robot id regenerates, at a timer, once it has a fresh snapshot (sent within
+``2 * regen_delay``) of every live peer and of a majority of members: lineage
+``(newest + 1, itself)``, ``seq`` 0, Φ from :func:`token_protocol._regen.merge`; it
+broadcasts :class:`Regenerated` and keeps the token idle for ``regen_delay`` before
+serving, so a concurrent regeneration is settled before anyone uses either: the higher
+lineage wins over an unused token (the loser drops it and counts it in ``yielded``), and
+a node that already uses one lineage declares a same-epoch competitor dead (a new round
+merges both). Messages of older lineages are answered with the announcement; a holder of
+an older lineage that learns of a newer one drops its token (:class:`Revoked` if in use,
+:class:`Withdrawn` for a pending update). Preconditions and the argument:
 ``docs/PROTOCOL.md``.
 
 Fault-tolerance transitions (only with ``regenerate`` / ``commit_rule``; the
@@ -162,31 +173,32 @@ any            peer_alive,   bookkeeping (live set, committed map)   same
 
 from __future__ import annotations
 
-import math
-from collections import deque
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
-from typing import TypeAlias
 
-from pydantic import TypeAdapter
-
-from token_protocol._regen import Key, Knots, Lineage, departure, key_of, lineage_of, merge
-from token_protocol._state import HOLDER_STATES, Event, State, StateError, check
-from token_protocol.messages import (
-    BroadcastMessage,
-    Entry,
-    Handover,
-    HandoverAck,
-    Phi,
-    Regenerated,
-    Snapshot,
-    Token,
-    TokenRequest,
-    TokenSeen,
-    WireTrajectory,
+from token_protocol._base import (
+    GHOST,
+    TRAJECTORY,
+    Action,
+    Broadcast,
+    Committed,
+    Granted,
+    Log,
+    Passed,
+    Reply,
+    Revoked,
+    SendHandover,
+    TokenConfig,
+    Withdrawn,
+    compact,
 )
+from token_protocol._node import Flight, Update
+from token_protocol._recovery import Recovery
+from token_protocol._regen import departure, key_of, lineage_of
+from token_protocol._state import HOLDER_STATES, Event, State, StateError, check
+from token_protocol.messages import Handover, HandoverAck, Token, TokenRequest, TokenSeen
 
 __all__ = [
+    "GHOST",
     "HOLDER_STATES",
     "Action",
     "Broadcast",
@@ -205,180 +217,8 @@ __all__ = [
     "compact",
 ]
 
-_TRAJECTORY: TypeAdapter[list[list[float]]] = TypeAdapter(WireTrajectory)
-_MEMORY = 32  # versions remembered for duplicate acks and late-ack detection
-GHOST = "@start"
-"""Suffix of the Φ key reserving the start of a gone robot's trajectory (commit rule)."""
 
-
-@dataclass(frozen=True)
-class TokenConfig:
-    """Protocol parameters (seconds); all nodes of a fleet should use the same.
-
-    ``ack_timeout`` (0.5): a handover attempt fails if not acked this long after it was
-    sent. ``take_margin`` (0.25): an attempt must be accepted by ``sent_at + ack_timeout
-    - take_margin``, leaving ``take_margin`` for the ack's flight plus twice the clock
-    error (precondition B). ``retries`` (2): attempts after the first before giving up on
-    a recipient; also how often a recipient that refused as ``expired`` is requeued.
-    ``request_repeat`` (1.0): period of re-broadcasting a request while waiting.
-    ``keep`` (0.0): :func:`compact` parks trajectories that ended before ``now - keep``.
-    ``regen_delay`` (0.5): quiet period before a lost token's lineage is declared dead,
-    snapshot repeat period, and how long a regenerated token settles before use.
-    ``regenerate`` (False): regenerate lost tokens (needs ``on_peer_alive`` fed).
-    ``commit_rule`` (False): witnesses for idle releases and commit deadlines.
-    """
-
-    ack_timeout: float = 0.5
-    retries: int = 2
-    take_margin: float = 0.25
-    request_repeat: float = 1.0
-    keep: float = 0.0
-    regen_delay: float = 0.5
-    regenerate: bool = False
-    commit_rule: bool = False
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.take_margin < self.ack_timeout:
-            raise ValueError("TokenConfig: need 0 < take_margin < ack_timeout")
-        if self.retries < 0 or self.request_repeat <= 0.0 or self.keep < 0.0:
-            raise ValueError("TokenConfig: need retries >= 0, request_repeat > 0, keep >= 0")
-        if self.regen_delay <= 0.0:
-            raise ValueError("TokenConfig: need regen_delay > 0")
-
-    @property
-    def take_window(self) -> float:
-        """How long after ``sent_at`` a recipient may still accept: ``take_by - sent_at``."""
-        return self.ack_timeout - self.take_margin
-
-
-@dataclass(frozen=True)
-class Broadcast:
-    """Publish ``msg`` to every node (pub/sub)."""
-
-    msg: BroadcastMessage
-
-
-@dataclass(frozen=True)
-class SendHandover:
-    """Send ``msg`` as a query to ``recipient``; report its reply to ``on_ack``."""
-
-    recipient: str
-    msg: Handover
-
-
-@dataclass(frozen=True)
-class Reply:
-    """Answer the handover query being handled with ``msg``."""
-
-    msg: HandoverAck
-
-
-@dataclass(frozen=True)
-class Granted:
-    """The local agent holds ``token`` now; it must call ``release`` when done."""
-
-    token: Token
-
-
-@dataclass(frozen=True)
-class Passed:
-    """``recipient`` acknowledged version ``seq``: this node no longer holds the token."""
-
-    recipient: str
-    seq: int
-
-
-@dataclass(frozen=True)
-class Committed:
-    """The agent's last Φ update is held by a peer (version ``(epoch, seq)``): it may
-    depart on it. ``late``: the verdict came after the departure time (see E)."""
-
-    robot: str
-    epoch: int
-    seq: int
-    late: bool = False
-
-
-@dataclass(frozen=True)
-class Withdrawn:
-    """The agent's Φ update released as version ``(epoch, seq)`` will never be committed:
-    the robot stays on ``trajectory`` (its previous one, None if it had none) and must
-    plan again (call ``want``)."""
-
-    robot: str
-    epoch: int
-    seq: int
-    trajectory: list[list[float]] | None
-    reason: str
-
-
-@dataclass(frozen=True)
-class Revoked:
-    """The token version ``(epoch, seq)`` granted to the agent is void (a newer lineage
-    exists): drop the plan, do not ``release``; the node asks for the token again."""
-
-    epoch: int
-    seq: int
-    reason: str
-
-
-@dataclass(frozen=True)
-class Log:
-    """Something worth a log line (give-ups, refusals, forks)."""
-
-    text: str
-
-
-Action: TypeAlias = (
-    Broadcast | SendHandover | Reply | Granted | Passed | Committed | Withdrawn | Revoked | Log
-)
-
-
-def compact(token: Token, now: float, keep: float = 0.0) -> Token:
-    """Replace each trajectory whose last knot is before ``now - keep`` by that one knot."""
-    phi: Phi = {}
-    changed = False
-    for robot, traj in token.phi.items():
-        if len(traj) > 1 and traj[-1][0] < now - keep:
-            phi[robot] = [list(traj[-1])]
-            changed = True
-        else:
-            phi[robot] = traj
-    return token.model_copy(update={"phi": phi}) if changed else token
-
-
-@dataclass
-class _Flight:
-    """The handover in progress: the current attempt and when it fails."""
-
-    recipient: str
-    msg: Handover
-    attempt: int
-    deadline: float
-    exhausted: bool = False
-
-
-@dataclass
-class _Update:
-    """The agent's own Φ entry released as ``(lineage, seq)``, not yet committed."""
-
-    knots: Knots
-    prev: Knots | None
-    lineage: Lineage
-    seq: int
-    depart_by: float | None
-
-
-@dataclass
-class _Round:
-    """This node declared ``lineage`` dead; snapshots received for it, by sender."""
-
-    lineage: Lineage
-    next_repeat: float
-    reports: dict[str, Snapshot] = field(default_factory=dict)
-
-
-class TokenNode:
+class TokenNode(Recovery):
     """The token protocol of one robot (see the module docstring for the state table)."""
 
     def __init__(
@@ -390,43 +230,14 @@ class TokenNode:
         phi: Mapping[str, list[list[float]]] | None = None,
         *,
         peers: Iterable[str] = (),
+        trajectory: list[list[float]] | None = None,
     ) -> None:
-        self.robot = robot
-        self.config = config if config is not None else TokenConfig()
-        self._token: Token | None = None  # held (holder) or in flight (handing over)
-        self._flight: _Flight | None = None
-        self._using = False
-        self._wants = False
-        self._req: TokenRequest | None = None
-        self._next_req = max(0, int(now * 1000))  # grows across restarts on a shared clock
-        self._next_repeat: float | None = None
-        self._pending: dict[str, TokenRequest] = {}
-        self._suspects: set[str] = set()
-        self._expired: dict[str, int] = {}
-        self._lineage: Lineage = (0, "")  # newest adopted
-        self._dead: Lineage | None = None  # newest this node declared dead
-        self._decided: tuple[Key, str] | None = None  # last refused version, reason
-        self._accepted: deque[Key] = deque(maxlen=_MEMORY)
-        self._given_up: deque[tuple[str, Key]] = deque(maxlen=_MEMORY)
-        self._live: set[str] = set(peers) - {robot}
-        self._members: set[str] = {robot} | self._live
-        self._believed: tuple[str, Key] | None = None
-        self._quiet_until: float | None = None
-        self._round: _Round | None = None
-        self._dropped: Token | None = None
-        self._announce: Regenerated | None = None
-        self._next_announce = -math.inf
-        self._settle_until: float | None = None
-        self._committed: dict[str, tuple[Knots, Key]] = {}
-        self._update: _Update | None = None
-        self.last_token: Token | None = None
-        """The last token this node held or passed."""
-        self.forks = 0
-        """Late acks showing that a recipient we gave up on had taken the token."""
-        self.yielded = 0
-        """Tokens dropped because their lineage was superseded or declared dead."""
-        self.regenerated = 0
-        """Tokens this node regenerated."""
+        """``peers``: robots alive at start (else learnt from ``on_peer_alive``);
+        ``trajectory``: the one this robot follows now (its parked position), its own
+        entry in regeneration snapshots until its first commit."""
+        super().__init__(robot, config, now, peers)
+        if trajectory is not None:
+            self._committed[robot] = (TRAJECTORY.validate_python(trajectory), (0, "", 0))
         if genesis:
             self._token = Token(epoch=0, seq=0, phi=dict(phi or {}), holder=robot, t=now)
             self._accepted.append(key_of(self._token))
@@ -474,49 +285,6 @@ class TokenNode:
         """The newest token epoch this node has seen."""
         return self._lineage[0]
 
-    @property
-    def lineage(self) -> Lineage:
-        """The newest lineage ``(epoch, origin)`` this node adopted."""
-        return self._lineage
-
-    @property
-    def live(self) -> frozenset[str]:
-        """Peers liveliness reports alive."""
-        return frozenset(self._live)
-
-    @property
-    def members(self) -> frozenset[str]:
-        """Every robot ever known, this one included (majorities count these)."""
-        return frozenset(self._members)
-
-    @property
-    def believed_holder(self) -> str | None:
-        """Who this node believes holds the token (or receives it)."""
-        return self._believed[0] if self._believed is not None else None
-
-    @property
-    def committed(self) -> dict[str, Entry]:
-        """Each robot's newest known trajectory; this robot's is the one it follows."""
-        return {
-            r: Entry.model_construct(knots=k, epoch=key[0], origin=key[1], seq=key[2])
-            for r, (k, key) in self._committed.items()
-        }
-
-    @property
-    def pending_update(self) -> list[list[float]] | None:
-        """The agent's released Φ entry while it is neither committed nor withdrawn."""
-        return self._update.knots if self._update is not None else None
-
-    @property
-    def regenerating(self) -> bool:
-        """True while this node has declared a lineage dead and no newer one is known."""
-        return self._round is not None
-
-    @property
-    def settling(self) -> bool:
-        """True while a token regenerated here waits before serving."""
-        return self._settle_until is not None
-
     def get_timer(self) -> float | None:
         """When ``handle_timer`` must be called next (None: no timer)."""
         times = []
@@ -524,15 +292,7 @@ class TokenNode:
             times.append(self._flight.deadline)
         if self._next_repeat is not None:
             times.append(self._next_repeat)
-        if self._quiet_until is not None:
-            times.append(self._quiet_until)
-        if self._round is not None:
-            times.append(self._round.next_repeat)
-        if self._settle_until is not None:
-            times.append(self._settle_until)
-        u = self._update
-        if u is not None and u.depart_by is not None and self._flight is None:
-            times.append(u.depart_by - self.config.take_margin)
+        times += self._recovery_times() + self._commit_times()
         return min(times) if times else None
 
     # -- inputs ---------------------------------------------------------------------
@@ -593,55 +353,6 @@ class TokenNode:
         """Liveliness says ``robot`` vanished."""
         return self._fire(Event.PEER_GONE, lambda: self._on_peer_gone(robot, now))
 
-    def on_peer_alive(self, robot: str, now: float) -> list[Action]:
-        """Liveliness says ``robot`` is alive (also for every peer already alive at start)."""
-        return self._fire(Event.PEER_ALIVE, lambda: self._on_peer_alive(robot))
-
-    def on_token_seen(
-        self, holder: str, epoch: int, seq: int, now: float, *, origin: str | None = None
-    ) -> list[Action]:
-        """News that ``holder`` has version ``(epoch, seq)`` (a beacon or the token log);
-        ``origin`` None: that of the newest lineage if the epoch matches it, else ``""``."""
-        return self._fire(
-            Event.TOKEN_SEEN, lambda: self._on_token_seen(holder, epoch, seq, now, origin)
-        )
-
-    def on_committed(
-        self,
-        robot: str,
-        knots: list[list[float]],
-        epoch: int,
-        seq: int,
-        now: float,
-        *,
-        origin: str | None = None,
-    ) -> list[Action]:
-        """``robot`` committed ``knots`` in version ``(epoch, seq)`` (e.g. from the
-        trajectory topic): remembered for regeneration if newer than what is known."""
-        return self._fire(
-            Event.COMMITTED, lambda: self._on_committed(robot, knots, epoch, seq, origin)
-        )
-
-    def on_snapshot(self, msg: Snapshot, now: float) -> list[Action]:
-        """A peer declared a lineage dead and reports what it knows."""
-        return self._fire(Event.SNAPSHOT, lambda: self._on_snapshot(msg, now))
-
-    def on_regenerated(self, msg: Regenerated, now: float) -> list[Action]:
-        """A peer announces a regenerated lineage."""
-        return self._fire(Event.REGENERATED, lambda: self._on_regenerated(msg, now))
-
-    def on_broadcast(self, msg: BroadcastMessage, now: float) -> list[Action]:
-        """Any message from the broadcast channel, dispatched by type."""
-        if isinstance(msg, TokenRequest):
-            return self.on_request(msg, now)
-        if isinstance(msg, Snapshot):
-            return self.on_snapshot(msg, now)
-        if isinstance(msg, Regenerated):
-            return self.on_regenerated(msg, now)
-        if isinstance(msg, TokenSeen):
-            return self.on_token_seen(msg.holder, msg.epoch, msg.seq, now, origin=msg.origin)
-        raise TypeError(f"not a broadcast message: {type(msg).__name__}")
-
     def handle_timer(self, now: float) -> list[Action]:
         """Time has passed: request repeats, handover deadlines (see :meth:`get_timer`)."""
         return self._fire(Event.TIMER, lambda: self._on_timer(now))
@@ -677,14 +388,14 @@ class TokenNode:
         tok = self._held()
         phi = dict(tok.phi)
         if self.robot in phi_update:
-            knots = _TRAJECTORY.validate_python(phi_update[self.robot])
+            knots = TRAJECTORY.validate_python(phi_update[self.robot])
             mine = self._committed.get(self.robot)
             prev = mine[0] if mine is not None else tok.phi.get(self.robot)
             phi[self.robot] = knots
             phi.pop(self.robot + GHOST, None)  # we are back: no need to reserve our start
             if depart_by is None and self.config.commit_rule:
                 depart_by = departure(knots)
-            self._update = _Update(knots, prev, lineage_of(tok), tok.seq + 1, depart_by)
+            self._update = Update(knots, prev, lineage_of(tok), tok.seq + 1, depart_by)
         tok = tok.model_copy(update={"phi": phi, "seq": tok.seq + 1, "t": now})
         self._token = compact(tok, now, self.config.keep)
         self._using = False
@@ -729,6 +440,9 @@ class TokenNode:
         self._members.add(msg.sender)
         if lin < self._lineage or self._is_dead(lin):
             return refuse("stale-epoch", remember=False)
+        clash = self._sibling(lin, now)
+        if clash is not None:
+            return [*refuse("stale-epoch", remember=False), *clash]
         if k in self._accepted:
             dup = HandoverAck(
                 robot=self.robot, epoch=v[0], seq=v[1], accepted=True, reason="duplicate"
@@ -751,11 +465,12 @@ class TokenNode:
         if now > msg.take_by:
             return [*refuse("expired", remember=True), *out]
         self._accepted.append(k)
-        self._token = tok
+        self._engaged = lin
+        self._token = self._haunt(tok, msg.sender)
         if lin > self._lineage:
             out += self._adopt(lin, now)
         self._merge_pending()
-        self._fold(tok)
+        self._fold(self._token)
         self._believe(self.robot, k)
         out.insert(0, Reply(HandoverAck(robot=self.robot, epoch=v[0], seq=v[1], accepted=True)))
         if self.config.regenerate:
@@ -807,69 +522,7 @@ class TokenNode:
                 out += self._give_up(f, now)
             else:
                 out.append(Log(f"{robot} gone: no more retries, token back at {f.deadline:.3f}"))
-        if not self.config.regenerate:
-            return out
-        if self._token is not None:
-            if not self._majority(self._live | {self.robot}):
-                out.append(Log("lost contact with a majority: the token may be doubled"))
-                out += self._declare_dead(self._lineage, now)
-        elif self._believed is not None and self._believed[0] == robot:
-            if self._round is None and self._quiet_until is None:
-                self._quiet_until = now + self.config.regen_delay
-                out.append(Log(f"holder {robot} gone; declaring the token lost if quiet"))
-        return out + self._maybe_regenerate(now)
-
-    def _on_peer_alive(self, robot: str) -> list[Action]:
-        if robot != self.robot:
-            self._live.add(robot)
-            self._members.add(robot)
-            if self._believed is not None and self._believed[0] == robot:
-                self._quiet_until = None  # it is back before we declared anything
-        return []
-
-    def _on_token_seen(
-        self, holder: str, epoch: int, seq: int, now: float, origin: str | None
-    ) -> list[Action]:
-        lin = (epoch, self._origin(epoch, origin))
-        self._members.add(holder)
-        if lin < self._lineage or self._is_dead(lin):
-            return []
-        out = self._adopt(lin, now) if lin > self._lineage else []
-        self._believe(holder, (*lin, seq))
-        return out
-
-    def _on_committed(
-        self, robot: str, knots: list[list[float]], epoch: int, seq: int, origin: str | None
-    ) -> list[Action]:
-        if robot != self.robot:
-            self._members.add(robot)
-            valid = _TRAJECTORY.validate_python(knots)
-            self._remember(robot, valid, (epoch, self._origin(epoch, origin), seq))
-        return []
-
-    def _on_snapshot(self, msg: Snapshot, now: float) -> list[Action]:
-        if not self.config.regenerate or msg.robot == self.robot:
-            return []
-        self._members.add(msg.robot)
-        lin = (msg.epoch, msg.origin)
-        if lin < self._lineage:  # the sender is behind: tell it
-            return self._reannounce(now)
-        out = self._declare_dead(lin, now)
-        r = self._round
-        if r is not None and r.lineage == lin:
-            r.reports[msg.robot] = msg
-        return out + self._maybe_regenerate(now)
-
-    def _on_regenerated(self, msg: Regenerated, now: float) -> list[Action]:
-        lin = (msg.epoch, msg.origin)
-        self._members.add(msg.origin)
-        if lin < self._lineage or self._is_dead(lin):
-            return self._reannounce(now)
-        if lin == self._lineage:  # a duplicate, or our own
-            if self._announce is None:
-                self._announce = msg
-            return []
-        return self._adopt(lin, now, msg)
+        return out + (self._recovery_on_gone(robot, now) if self.config.regenerate else [])
 
     def _on_timer(self, now: float) -> list[Action]:
         out: list[Action] = []
@@ -880,25 +533,9 @@ class TokenNode:
             self._req = self._req.model_copy(update={"t": now, "epoch": self._lineage[0]})
             self._next_repeat = now + self.config.request_repeat
             out.append(Broadcast(self._req))
-        if self.config.regenerate:
-            if self._quiet_until is not None and now >= self._quiet_until:
-                self._quiet_until = None
-                out += self._declare_dead(self._lineage, now)
-            r = self._round
-            if r is not None and now >= r.next_repeat:
-                r.next_repeat = now + self.config.regen_delay
-                out.append(Broadcast(self._snapshot(now)))
-            out += self._maybe_regenerate(now)
-        if self._settle_until is not None and now >= self._settle_until:
-            self._settle_until = None
-            if self.state is State.IDLE:
-                self._merge_pending()
-                out += self._serve(now)
-        if self._update_late(now) and self._flight is None and not self._using:
-            out += self._withdraw(now, "not committed before departure")
-        return out
+        return out + self._recovery_timer(now) + self._commit_timer(now)
 
-    # -- helpers: handover ----------------------------------------------------------
+    # -- helpers --------------------------------------------------------------------
 
     def _held(self) -> Token:
         if self._token is None:
@@ -910,7 +547,12 @@ class TokenNode:
         out: list[Action] = []
         if self._update is not None and self.config.commit_rule:
             out += self._withdraw(now, "granted again before it was committed")
-        tok = self._haunt(self._held())
+        tok = self._held()
+        mine = self._committed.get(self.robot)
+        if self.config.commit_rule and mine is not None and tok.phi.get(self.robot) != mine[0]:
+            # the token has an update of ours we withdrew (its ack was lost): we know better
+            tok = tok.model_copy(update={"phi": {**tok.phi, self.robot: mine[0]}})
+        tok = self._haunt(tok)
         served = dict(tok.served)
         if self._req is not None:
             served[self.robot] = self._req.req_id
@@ -939,37 +581,14 @@ class TokenNode:
         return self._offer(head, rest, now)
 
     def _offer(self, recipient: str, queue: list[str], now: float) -> list[Action]:
+        if self._wants and self._next_repeat is None:  # keep asking (settled, or stale)
+            self._next_repeat = now + self.config.request_repeat
         tok = self._haunt(self._held())
         update = {"seq": tok.seq + 1, "queue": queue, "holder": recipient, "t": now}
         self._token = tok.model_copy(update=update)
         return self._attempt(recipient, self._token, 0, now)
 
-    def _haunt(self, tok: Token) -> Token:
-        """With the commit rule, also reserve where each gone robot's trajectory starts.
-
-        A robot that died while its update was on offer may never have learnt that it
-        was committed: its vehicle stays at the start of the trajectory Φ has for it.
-        """
-        if not self.config.commit_rule:
-            return tok
-        add = {
-            robot + GHOST: [list(knots[0])]
-            for robot, knots in tok.phi.items()
-            if GHOST not in robot
-            and robot != self.robot
-            and robot not in self._live
-            and len(knots) > 1
-            and robot + GHOST not in tok.phi
-        }
-        return tok.model_copy(update={"phi": {**tok.phi, **add}}) if add else tok
-
-    def _witness(self) -> str | None:
-        """A live peer to hand an idle token to so that its new Φ entry is committed."""
-        peers = sorted(self._live - self._suspects - {self.robot})
-        after = [p for p in peers if p > self.robot]
-        return (after or peers)[0] if peers else None
-
-    def _passed(self, f: _Flight, now: float) -> list[Action]:
+    def _passed(self, f: Flight, now: float) -> list[Action]:
         self._flight, self._token = None, None
         self.last_token = f.msg.token
         self._expired.pop(f.recipient, None)
@@ -979,9 +598,12 @@ class TokenNode:
         u = self._update
         if u is not None and u.lineage == k[:2]:
             self._update = None
-            self._committed[self.robot] = (u.knots, k)
-            late = u.depart_by is not None and now > u.depart_by
-            out.append(Committed(self.robot, k[0], k[2], late))
+            if u.depart_by is not None and now > u.depart_by:  # we were paused: too late
+                reason = "the verdict came after departure; the start stays reserved"
+                out.append(Withdrawn(self.robot, u.lineage[0], u.seq, u.prev, reason))
+            else:
+                self._committed[self.robot] = (u.knots, k)
+                out.append(Committed(self.robot, k[0], k[2]))
         return out
 
     def _attempt(self, recipient: str, token: Token, attempt: int, now: float) -> list[Action]:
@@ -991,29 +613,29 @@ class TokenNode:
         u = self._update
         if u is not None and u.depart_by is not None and lineage_of(token) == u.lineage:
             cap = u.depart_by - self.config.take_margin
-            if cap < now:
+            if cap <= now:
                 out += self._withdraw(now, "not committed before departure")
                 token = self._held()
             elif cap < take_by:  # the verdict must reach us before departure
                 take_by, deadline = cap, cap + self.config.take_margin
         ho = Handover(token=token, sender=self.robot, sent_at=now, take_by=take_by)
-        self._flight = _Flight(recipient, ho, attempt, deadline)
+        self._flight = Flight(recipient, ho, attempt, deadline)
         return [*out, SendHandover(recipient, ho)]
 
-    def _attempt_failed(self, f: _Flight, now: float) -> list[Action]:
+    def _attempt_failed(self, f: Flight, now: float) -> list[Action]:
         if not f.exhausted and f.attempt < self.config.retries:
             return self._attempt(f.recipient, f.msg.token, f.attempt + 1, now)
         f.exhausted = True
         return self._give_up(f, now) if now >= f.deadline else []
 
-    def _give_up(self, f: _Flight, now: float) -> list[Action]:
+    def _give_up(self, f: Flight, now: float) -> list[Action]:
         self._given_up.append((f.recipient, key_of(f.msg.token)))
         self._suspects.add(f.recipient)
         self._expired.pop(f.recipient, None)
         text = f"gave up on {f.recipient} after {f.attempt + 1} attempt(s)"
         return [Log(text), *self._take_back(f, now)]
 
-    def _refused(self, f: _Flight, reason: str, now: float) -> list[Action]:
+    def _refused(self, f: Flight, reason: str, now: float) -> list[Action]:
         r = f.recipient
         if reason == "stale-epoch":  # our lineage is superseded or declared dead
             out: list[Action] = [Log(f"{r} refused {f.msg.token.version}: stale-epoch")]
@@ -1031,7 +653,7 @@ class TokenNode:
         text = f"{r} refused {f.msg.token.version}: {reason}" + ("; requeued" if back else "")
         return [Log(text), *self._take_back(f, now, back)]
 
-    def _take_back(self, f: _Flight, now: float, back: list[str] | None = None) -> list[Action]:
+    def _take_back(self, f: Flight, now: float, back: list[str] | None = None) -> list[Action]:
         """The offer failed: hold the token again and serve the queue."""
         tok = f.msg.token
         queue = [r for r in tok.queue if r != self.robot and r not in self._suspects]
@@ -1053,203 +675,6 @@ class TokenNode:
         self._pending.clear()
         if queue != tok.queue:
             self._token = tok.model_copy(update={"queue": queue})
-
-    # -- helpers: commit rule -------------------------------------------------------
-
-    def _update_late(self, now: float) -> bool:
-        """The pending update can no longer be offered in time for its departure."""
-        u = self._update
-        return (
-            u is not None
-            and u.depart_by is not None
-            and now > u.depart_by - self.config.take_margin
-        )
-
-    def _withdraw(self, now: float, reason: str) -> list[Action]:
-        """Take the pending update out of the held (or offered) token."""
-        u = self._update
-        assert u is not None
-        self._update = None
-        tok = self._token
-        if tok is not None and lineage_of(tok) == u.lineage:
-            phi = dict(tok.phi)
-            if u.prev is None:
-                phi.pop(self.robot, None)
-            else:
-                phi[self.robot] = u.prev
-            self._token = tok.model_copy(update={"phi": phi, "seq": tok.seq + 1, "t": now})
-        text = f"withdrew update {(u.lineage[0], u.seq)}: {reason}"
-        return [Withdrawn(self.robot, u.lineage[0], u.seq, u.prev, reason), Log(text)]
-
-    # -- helpers: regeneration ------------------------------------------------------
-
-    def _origin(self, epoch: int, origin: str | None) -> str:
-        if origin is not None:
-            return origin
-        return self._lineage[1] if epoch == self._lineage[0] else ""
-
-    def _is_dead(self, lin: Lineage) -> bool:
-        return self._dead is not None and lin <= self._dead
-
-    def _majority(self, voters: set[str]) -> bool:
-        return 2 * len(voters & self._members) > len(self._members)
-
-    def _remember(self, robot: str, knots: Knots, key: Key) -> None:
-        cur = self._committed.get(robot)
-        if cur is None or key >= cur[1]:
-            self._committed[robot] = (knots, key)
-
-    def _fold(self, tok: Token) -> None:
-        """Remember every entry of ``tok``'s Φ (our own only if we know none)."""
-        key = key_of(tok)
-        for robot, knots in tok.phi.items():
-            if robot != self.robot or robot not in self._committed:
-                self._remember(robot, knots, key)
-
-    def _believe(self, holder: str, key: Key) -> None:
-        if self._believed is not None and key < self._believed[1]:
-            return
-        fresh = self._believed is None or key > self._believed[1]
-        self._believed = (holder, key)
-        if fresh and (holder == self.robot or holder in self._live):
-            self._quiet_until = None  # the token is alive after all
-
-    def _ask(self, now: float) -> list[Action]:
-        """(Re-)broadcast this node's request under the newest epoch."""
-        if not self._wants or self._token is not None:
-            return []
-        if self._req is None:
-            self._req = TokenRequest(
-                robot=self.robot, epoch=self._lineage[0], req_id=self._next_req, t=now
-            )
-            self._next_req += 1
-        else:
-            self._req = self._req.model_copy(update={"t": now, "epoch": self._lineage[0]})
-        self._next_repeat = now + self.config.request_repeat
-        return [Broadcast(self._req)]
-
-    def _drop(self, reason: str, now: float) -> list[Action]:
-        """Yield the held or in-flight token: its lineage is superseded or dead."""
-        tok = self._token
-        if tok is None:
-            return []
-        self.yielded += 1
-        self.last_token = self._dropped = tok
-        out: list[Action] = [Log(f"yielding {key_of(tok)}: {reason}")]
-        if self._using:
-            self._using, self._wants = False, True
-            out.append(Revoked(tok.epoch, tok.seq, reason))
-        u = self._update
-        if u is not None:
-            self._update = None
-            out.append(Withdrawn(self.robot, u.lineage[0], u.seq, u.prev, reason))
-        self._token = self._flight = self._settle_until = None
-        return out + self._ask(now)
-
-    def _adopt(self, lin: Lineage, now: float, ann: Regenerated | None = None) -> list[Action]:
-        """A newer lineage exists: drop older tokens, close older rounds, re-ask."""
-        self._lineage = lin
-        out: list[Action] = []
-        if self._token is not None and lineage_of(self._token) < lin:
-            out += self._drop(f"lineage {lin} supersedes it", now)
-        if self._round is not None and self._round.lineage < lin:
-            self._round = None
-        self._quiet_until = None
-        if ann is not None:
-            self._announce = ann
-            for robot, knots in ann.phi.items():
-                if robot != self.robot or robot not in self._committed:
-                    self._remember(robot, knots, (*lin, 0))
-            self._believe(ann.origin, (*lin, 0))
-        if not any(isinstance(a, Broadcast) for a in out):
-            out += self._ask(now)
-        return out
-
-    def _reannounce(self, now: float) -> list[Action]:
-        """Tell a node that is behind about the newest lineage (rate-limited)."""
-        if now < self._next_announce:
-            return []
-        ann = self._announce
-        if ann is None or (ann.epoch, ann.origin) != self._lineage:
-            tok = self._token
-            if tok is None or lineage_of(tok) != self._lineage or not tok.origin:
-                return []
-            ann = self._announce = Regenerated(
-                epoch=tok.epoch, origin=tok.origin, phi=tok.phi, t=now
-            )
-        self._next_announce = now + self.config.regen_delay
-        return [Broadcast(ann)]
-
-    def _declare_dead(self, lin: Lineage, now: float) -> list[Action]:
-        """Never accept ``lin`` or older again; drop such a token; report what we know."""
-        if self._dead is None or lin > self._dead:
-            self._dead = lin
-        out: list[Action] = []
-        if self._token is not None and lineage_of(self._token) <= lin:
-            out += self._drop(f"lineage {lin} declared dead", now)
-        self._quiet_until = None
-        if self._round is None or self._round.lineage < lin:
-            self._round = _Round(lin, now + self.config.regen_delay)
-            out.append(Broadcast(self._snapshot(now)))
-        return out
-
-    def _snapshot(self, now: float) -> Snapshot:
-        r = self._round
-        assert r is not None
-        d = self._dropped if self._dropped is not None else None
-        if d is not None and lineage_of(d) != r.lineage:
-            d = None
-        return Snapshot(
-            robot=self.robot,
-            epoch=r.lineage[0],
-            origin=r.lineage[1],
-            entries=self.committed,
-            held_seq=d.seq if d is not None else None,
-            queue=list(d.queue) if d is not None else [],
-            served=dict(d.served) if d is not None else {},
-            waiting=self._req if self._wants else None,
-            t=now,
-        )
-
-    def _maybe_regenerate(self, now: float) -> list[Action]:
-        """Regenerate if this node is the candidate and every vote is in."""
-        r = self._round
-        if r is None or not self.config.regenerate or self._token is not None:
-            return []
-        # votes must be fresh (voters repeat every regen_delay): a node that was paused
-        # must not act on the snapshots it buffered meanwhile
-        horizon = now - 2 * self.config.regen_delay
-        fresh = {name for name, snap in r.reports.items() if snap.t >= horizon}
-        if min(self._live | {self.robot}) != self.robot or not self._live <= fresh:
-            return []
-        if not self._majority(fresh | {self.robot}):
-            return []
-        reports = {**r.reports, self.robot: self._snapshot(now)}
-        phi, queue, served = merge(reports)
-        epoch = max(self._lineage[0], r.lineage[0], *(s.epoch for s in reports.values())) + 1
-        queue = [q for q in queue if q != self.robot and q in self._live]
-        tok = Token(
-            epoch=epoch,
-            seq=0,
-            phi=phi,
-            queue=queue,
-            holder=self.robot,
-            t=now,
-            served=served,
-            origin=self.robot,
-        )
-        self._lineage, self._round, self._dropped = lineage_of(tok), None, None
-        self._token, self._next_repeat = tok, None
-        self._accepted.append(key_of(tok))
-        self._settle_until = now + self.config.regen_delay
-        self._announce = Regenerated(epoch=epoch, origin=self.robot, phi=phi, t=now)
-        self._next_announce = now + self.config.regen_delay
-        self.regenerated += 1
-        self._merge_pending()
-        self._fold(tok)
-        self._believe(self.robot, key_of(tok))
-        voters = ", ".join(sorted(reports))
-        return [Log(f"regenerated {key_of(tok)} from {voters}"), Broadcast(self._announce)]
 
     def __repr__(self) -> str:
         tok = self._token

@@ -152,6 +152,7 @@ class _Host:
     relied: list[tuple[float, str]] = field(default_factory=list)  # commits using `pending`
     pending_at_crash: list[list[float]] | None = None
     think: float | None = None  # auto mode: want again this long after arriving
+    withdrawn: list[list[list[float]]] = field(default_factory=list)  # since last commit
 
 
 class MemNet:
@@ -189,13 +190,16 @@ class MemNet:
             )
             for r in robots
         }
+        for r, h in self.hosts.items():  # every robot published where it parks
+            for other in robots:
+                if other != r:
+                    h.node.on_committed(other, phi[other], 0, 0, offsets[r])
         self._cuts: list[tuple[list[frozenset[str]], float, float]] = []
         self._checked = self.config.regenerate or self.config.commit_rule
         self.violations: list[tuple[float, tuple[str, ...]]] = []
         self.epoch_violations: list[tuple[float, Lineage, tuple[str, ...]]] = []
         self.stale_commits: list[tuple[float, str, str]] = []
         """(t, committer, other): the committer planned against a stale entry of other."""
-        self.late_commits: list[tuple[float, str]] = []
         self.gaps: list[tuple[float, str, str]] = []
         """(t, committer, dead): planned against the update of a robot that died while it
         was on offer, before the start of that update was reserved (see PROTOCOL.md)."""
@@ -545,8 +549,6 @@ class MemNet:
         self.commits.append((self.now, me, a.epoch, a.seq))
         if traj is None:
             return
-        if a.late:
-            self.late_commits.append((self.now, me))
         seen = host.granted_phi or {}
         for other, h in self.hosts.items():
             if other == me:
@@ -554,22 +556,26 @@ class MemNet:
             entry = seen.get(other)
             if _same(entry, h.physical):
                 continue  # we planned against what it does
-            if h.used_phi is not None and h.used_phi.get(me) == traj:
+            if h.used_phi is not None and _same(h.used_phi.get(me), traj):
                 continue  # it planned against this update (it used the token after us)
+            ghost = other + GHOST in seen  # its start is reserved too
             if h.pending is not None and _same(entry, h.pending):
-                h.relied.append((self.now, me))  # fine unless it is withdrawn
+                if not ghost:
+                    h.relied.append((self.now, me))  # fine unless it is withdrawn
                 continue
+            if ghost and any(_same(entry, w) for w in h.withdrawn):
+                continue  # withdrawn, but we avoided both its start and the update
             dead_on_offer = h.crashed and _same(entry, h.pending_at_crash)
-            if dead_on_offer and other + GHOST in seen:
+            if dead_on_offer and ghost:
                 continue  # dead while on offer: both its start and its update are reserved
             (self.gaps if dead_on_offer else self.stale_commits).append((self.now, me, other))
-        host.physical, host.used_phi, host.pending = traj, seen, None
+        host.physical, host.used_phi, host.pending, host.withdrawn = traj, seen, None, []
         if host.pending_pos is not None:
             host.pos = host.pending_pos
         if host.think is not None:
             self.want(me, max(self.now, traj[-1][0] - host.offset) + host.think)
             host.think = None
-        if self.config.regenerate:
+        if self._checked:  # the trajectory topic: confirms the commit to the others
             data = (me, traj, a.epoch, a.seq)
             for other in self.hosts:
                 if other != me:
@@ -584,6 +590,8 @@ class MemNet:
     def _withdrawn(self, host: _Host) -> None:
         for t, committer in host.relied:
             self.stale_commits.append((t, committer, host.node.robot))
+        if host.pending is not None:
+            host.withdrawn.append(host.pending)
         host.pending, host.relied, host.think = None, [], None
         host.granted_phi = None
         self.want(host.node.robot, self.now)
