@@ -238,7 +238,9 @@ class Recovery(CommitRule):
         """``lin`` is a concurrent regeneration of our epoch while ours is in use: it wins
         only over an unused token, so declare both dead (a new round merges them)."""
         mine = self._lineage
-        if lin[0] != mine[0] or lin <= mine or self._engaged != mine:
+        if not self.config.regenerate or lin[0] != mine[0] or lin <= mine:
+            return None
+        if self._engaged != mine:
             return None
         self.forks += 1
         return [Log(f"{lin} competes with {mine}, which is in use"), *self._declare_dead(lin, now)]
@@ -351,9 +353,9 @@ class Recovery(CommitRule):
     def _snapshot(self, now: float) -> Snapshot:
         r = self._round
         assert r is not None
-        d = self._dropped if self._dropped is not None else None
+        d = self._dropped
         if d is not None and lineage_of(d) != r.lineage:
-            d = None
+            d = None  # we dropped it for another lineage's sake
         return Snapshot(
             robot=self.robot,
             epoch=r.lineage[0],
