@@ -2,7 +2,9 @@
 
 Inputs: ``handle_task`` (a task arrives), ``handle_token`` (the robot now holds the token
 with Φ, every robot's trajectory), ``handle_plan`` (the planner's answer), ``handle_timer``
-(time has passed). Each returns a list of actions for the driver to carry out:
+(time has passed); with the token protocol's commit rule also ``handle_withdrawn`` (the
+released plan was not committed: stay put, plan again) and ``handle_revoked`` (the grant
+became void while planning). Each returns a list of actions for the driver to carry out:
 :class:`RequestToken`, :class:`Plan`, :class:`Commit`, :class:`ReleaseToken`, :class:`Emit`.
 ``now`` is always passed in. The fast simulation and the Zenoh agent process drive this
 same class.
@@ -53,6 +55,8 @@ class Plan:
     t_min: float
     t_depart: float
     reserved: tuple[Trajectory, ...]
+    n: int = 0
+    """Which request this is: answers to an older one are ignored."""
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,9 @@ class AgentCore:
         self._counter = 0
         self._pending: Plan | None = None
         self._task_ids: set[str] = set()
+        self._plans = 0
+        self._task: Task | None = None  # the task of ``current``
+        self._before: tuple[Trajectory, str] | None = None  # trajectory, endpoint before it
 
     # ------------------------------------------------------------------ inputs
     def handle_task(self, task: Task, now: float) -> list[Action]:
@@ -161,7 +168,7 @@ class AgentCore:
                 continue
             rec.start = self.at
             rec.token_granted = now
-            self.current = rec
+            self.current, self._task = rec, task
             self.records.append(rec)
             self._window = (
                 self.config.delta if self.config.adaptive else self.config.planning_window
@@ -171,12 +178,18 @@ class AgentCore:
         self.phase = "idle"
         return [*out, ReleaseToken(self._phi)]
 
-    def handle_plan(self, traj: Trajectory | None, now: float) -> list[Action]:
-        """The planner answered (``None``: no plan in time): commit, or retry later."""
+    def handle_plan(
+        self, traj: Trajectory | None, now: float, n: int | None = None
+    ) -> list[Action]:
+        """The planner answered (``None``: no plan in time): commit, or retry later.
+
+        ``n``: the :attr:`Plan.n` answered; an answer to a superseded request is ignored.
+        """
         rec = self.current
-        if self.phase != "planning" or rec is None:
+        if self.phase != "planning" or rec is None or self._pending is None:
             return []
-        assert self._pending is not None
+        if n is not None and n != self._pending.n:
+            return []
         late = traj is not None and now > self._pending.t_depart + 1e-9
         if traj is None or late:
             rec.replans += 1
@@ -188,6 +201,7 @@ class AgentCore:
         rec.departure = self._pending.t_depart
         rec.arrival = traj.arrival_time
         traj = _continue(self.trajectory, traj, now)
+        self._before = (self.trajectory, self.at)
         self.trajectory = traj
         self._phi[self.robot] = traj
         self.at = rec.goal
@@ -207,11 +221,44 @@ class AgentCore:
             out.append(Emit(self._event("departed", now, rec)))
         if self._departed and now >= self.trajectory.arrival_time - 1e-9:
             out.append(Emit(self._event("arrived", now, rec)))
-            self.current = None
+            self.current, self._task, self._before = None, None, None
             self.phase = "idle"
             if self.queue:
                 out += self._want_token(now)
         return out
+
+    def handle_withdrawn(
+        self, previous: Trajectory | None, reason: str, now: float
+    ) -> list[Action]:
+        """The plan just released was not committed: the robot stays on ``previous`` (its
+        last committed trajectory; None: the one before the plan) and plans the task again."""
+        rec, task = self.current, self._task
+        if self.phase != "moving" or rec is None or task is None or self._before is None:
+            return []
+        traj, at = self._before
+        self.trajectory = previous if previous is not None else traj
+        self.at = rec.start or at
+        return self._requeue(rec, task, f"withdrawn: {reason}", now)
+
+    def handle_revoked(self, reason: str, now: float) -> list[Action]:
+        """The token granted for planning is void: drop the plan, wait for the token again."""
+        rec, task = self.current, self._task
+        if self.phase != "planning" or rec is None or task is None:
+            return []
+        return self._requeue(rec, task, f"revoked: {reason}", now)
+
+    def _requeue(self, rec: TaskRecord, task: Task, reason: str, now: float) -> list[Action]:
+        """Put the current task back at the head of the queue and ask for the token."""
+        self._phi[self.robot] = self.trajectory
+        rec.replans += 1
+        rec.departure = rec.arrival = rec.token_granted = None
+        if rec in self.records:
+            self.records.remove(rec)
+        self.current, self._task, self._pending, self._before = None, None, None, None
+        self._departed = True
+        self.queue.appendleft((task, rec))
+        ev = self._event("replanned", now, rec, reason)
+        return [Emit(ev), *self._want_token(now)]
 
     def handle_trajectory(self, robot: str, traj: Trajectory) -> None:
         """Another robot published a trajectory (keeps the early destination check fresh)."""
@@ -246,7 +293,8 @@ class AgentCore:
             # a retry always departs strictly later than the attempt it replaces
             t_depart = max(t_depart, self._pending.t_depart + d)
         reserved = tuple(t for r, t in sorted(self._phi.items()) if r != self.robot)
-        self._pending = Plan(rec.start, rec.goal, t_min, t_depart, reserved)
+        self._plans += 1
+        self._pending = Plan(rec.start, rec.goal, t_min, t_depart, reserved, self._plans)
         return self._pending
 
     def _next_window(self) -> float:

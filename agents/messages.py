@@ -60,6 +60,9 @@ class TrajectoryMsg(BaseModel):
     radius: float
     knots: list[tuple[float, float, float]]
     task_id: str | None = None
+    epoch: int = Field(default=0, ge=0, description="token version that committed it")
+    seq: int = Field(default=0, ge=0)
+    origin: str = Field(default="", max_length=64, description="lineage origin")
 
 
 class Poses(BaseModel):
@@ -75,7 +78,7 @@ class TokenLog(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     robot: str
-    kind: Literal["grant", "release", "handover"]
+    kind: Literal["grant", "release", "handover", "regenerated"]
     t: float
     epoch: int = 0
     seq: int = 0

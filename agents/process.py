@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import signal
 import sys
 import time
@@ -33,9 +34,9 @@ from agents.core import (
     RequestToken,
 )
 from agents.journal import Journal
-from agents.keys import Keys, check_name
+from agents.keys import Keys, check_name, robot_of
 from agents.messages import Event, Task, TokenLog, TrajectoryMsg
-from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json
+from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
 from agents.zbus import Bus, open_bus, zenoh_config
 from planner.envjson import load_environment
 from planner.terp import TerpParams, TerpPlanner
@@ -45,7 +46,10 @@ from token_protocol.messages import (
     Handover,
     HandoverAck,
     ProtocolError,
+    Regenerated,
+    Snapshot,
     TokenRequest,
+    TokenSeen,
     decode,
     encode,
 )
@@ -67,6 +71,14 @@ class AgentProcessConfig(BaseModel):
     genesis: bool = Field(default=False, description="create the token (one agent per fleet)")
     lease_ms: int = Field(default=2000, ge=500, description="Zenoh lease: liveliness timeout")
     ack_timeout: float = Field(default=0.5, gt=0, description="handover ack timeout (wall s)")
+    fault_tolerant: bool = Field(
+        default=True,
+        description="regenerate a lost token and depart only on committed plans "
+        "(docs/PROTOCOL.md); off: the plain protocol of issue 5",
+    )
+    regen_delay: float = Field(
+        default=0.5, gt=0, description="quiet period and settle time of regeneration (wall s)"
+    )
     state_dir: str | None = Field(
         default=None, description="folder for the task journal (none: tasks live in memory)"
     )
@@ -93,8 +105,21 @@ class AgentProcess:
             ack_timeout=cfg.ack_timeout * cfg.speed,
             take_margin=0.25 * cfg.ack_timeout * cfg.speed,
             request_repeat=1.0 * cfg.speed,
+            regen_delay=cfg.regen_delay * cfg.speed,
+            regenerate=cfg.fault_tolerant,
+            commit_rule=cfg.fault_tolerant,
         )
-        self.token = tp.TokenNode(self.robot, tcfg, clock.now(), genesis=cfg.genesis)
+        journal = Path(cfg.state_dir) / f"{cfg.fleet}-{self.robot}.json" if cfg.state_dir else None
+        fresh = journal is None or not journal.exists()
+        # a fresh robot stands at --start (its entry in regeneration snapshots and what it
+        # keeps if its first plan is withdrawn); after a restart Φ will say where it is
+        parked = self.core.trajectory.to_wire() if fresh else None
+        self.token = tp.TokenNode(
+            self.robot, tcfg, clock.now(), genesis=cfg.genesis, trajectory=parked
+        )
+        # the released plan waits here for its verdict (commit rule): trajectory, task, departure
+        self._unpublished: tuple[Trajectory, str | None, float | None] | None = None
+        self._regenerated = 0
         self.joined = False
         self.wake = asyncio.Event()
         self.stop = asyncio.Event()
@@ -102,11 +127,7 @@ class AgentProcess:
         self._grant_t: float | None = None
         self._handover_started: dict[str, float] = {}
         self.alive_peers: set[str] = set()
-        self.journal = (
-            Journal(Path(cfg.state_dir) / f"{cfg.fleet}-{self.robot}.json")
-            if cfg.state_dir
-            else None
-        )
+        self.journal = Journal(journal) if journal is not None else None
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:
@@ -116,6 +137,7 @@ class AgentProcess:
         self.bus.queryable(k.task(self.robot), self._on_task_query)
         self.bus.queryable(k.status(self.robot), self._on_status)
         self.bus.subscribe(k.token_request, self._on_token_request)
+        self.bus.subscribe(k.all_trajectories, self._on_trajectory)
         self.bus.queryable(k.token_handover(self.robot), self._on_handover)
         self.bus.alive(k.alive(self.robot))
         self.bus.watch_alive(k.all_alive, self._on_alive)
@@ -181,18 +203,41 @@ class AgentProcess:
             "queue": [rec.task_id for _, rec in self.core.queue],
             "token": self.token.state.value,
             "epoch": self.token.newest_epoch,
+            "regenerated": self.token.regenerated,
         }
 
     # ------------------------------------------------------------ token glue
     def _on_token_request(self, key: str, data: bytes) -> None:
+        """Any broadcast of the protocol: requests, beacons, snapshots, regenerations."""
         try:
             msg = decode(data)
         except ProtocolError:
             return
-        # only robots whose liveliness token we see take part (a forged or stale request
+        # only robots whose liveliness token we see take part (a forged or stale message
         # from a robot that is not alive is ignored; access control is the real guard)
-        if isinstance(msg, TokenRequest) and msg.robot in self.alive_peers:
-            self._token_actions(self.token.on_request(msg, self.clock.now()))
+        sender = _sender(msg)
+        if sender is None or sender not in self.alive_peers:
+            return
+        self._token_actions(self.token.on_broadcast(msg, self.clock.now()))
+
+    def _on_trajectory(self, key: str, data: bytes) -> None:
+        """Another robot's commit: the token node keeps it for regeneration (and drops
+        that robot's ghost); the core keeps it for its destination check."""
+        try:
+            msg = unpack(data, TrajectoryMsg)
+        except WireError:
+            return
+        if msg.robot == self.robot or msg.robot != robot_of(key):
+            return
+        knots = [list(k) for k in msg.knots]
+        now = self.clock.now()
+        try:
+            acts = self.token.on_committed(
+                msg.robot, knots, msg.epoch, msg.seq, now, origin=msg.origin
+            )
+        except (ValueError, tp.StateError):
+            return
+        self._token_actions(acts)
 
     def _on_handover(self, key: str, data: bytes, reply: Any) -> None:
         try:
@@ -226,8 +271,13 @@ class AgentProcess:
             self.alive_peers.add(robot)
         else:
             self.alive_peers.discard(robot)
-        if not alive and robot != self.robot:
-            self._token_actions(self.token.on_peer_gone(robot, self.clock.now()))
+        if robot == self.robot:
+            return
+        now = self.clock.now()
+        if alive:
+            self._token_actions(self.token.on_peer_alive(robot, now))
+        else:
+            self._token_actions(self.token.on_peer_gone(robot, now))
 
     async def _handover(self, recipient: str, msg: Any) -> None:
         t0 = time.perf_counter()
@@ -269,6 +319,14 @@ class AgentProcess:
                 asyncio.ensure_future(self._handover(a.recipient, a.msg))
             elif isinstance(a, tp.Granted):
                 self._granted(a.token)
+            elif isinstance(a, tp.Committed):
+                self._committed(a)
+            elif isinstance(a, tp.Withdrawn):
+                self._withdrawn(a)
+            elif isinstance(a, tp.Revoked):
+                self._revoked(a)
+            elif isinstance(a, tp.Log):
+                print(f"{self.robot} {self.clock.now():.3f}: {a.text}", file=sys.stderr)
             elif isinstance(a, tp.Passed):
                 ms = self._handover_started.pop(a.recipient, None)
                 log = TokenLog(
@@ -280,21 +338,51 @@ class AgentProcess:
                     handover_ms=ms,
                 )
                 self.bus.put(self.keys.token_log, pack(log))
+        if self.token.regenerated != self._regenerated:
+            self._regenerated = self.token.regenerated
+            self._log("regenerated", self.token.newest_epoch, 0)
         self.wake.set()
+
+    def _log(self, kind: str, epoch: int, seq: int) -> None:
+        log = TokenLog(robot=self.robot, kind=kind, t=self.clock.now(), epoch=epoch, seq=seq)  # type: ignore[arg-type]
+        self.bus.put(self.keys.token_log, pack(log))
+
+    def _committed(self, a: tp.Committed) -> None:
+        """The released plan is held by a live peer: depart on it, tell the fleet."""
+        if self._unpublished is None:
+            return
+        traj, task_id, departure = self._unpublished
+        self._unpublished = None
+        self._commit(traj, self.clock.now(), task_id, departure, a.epoch, a.seq)
+
+    def _withdrawn(self, a: tp.Withdrawn) -> None:
+        """The released plan is not committed: stay where the robot is, plan again."""
+        joining = self._unpublished is not None and self._unpublished[1] is None
+        self._unpublished = None
+        now = self.clock.now()
+        prev = Trajectory.from_wire(a.trajectory) if a.trajectory else None
+        print(f"{self.robot} {now:.3f}: plan withdrawn: {a.reason}", file=sys.stderr)
+        if self.core.phase == "moving":
+            self._core_actions(self.core.handle_withdrawn(prev, a.reason, now))
+        elif joining:  # the join itself: take the token once more
+            self.joined = False
+            self._token_actions(self.token.want(now))
+
+    def _revoked(self, a: tp.Revoked) -> None:
+        """The grant is void (a newer lineage exists): drop the plan; never release it."""
+        self._log("release", a.epoch, a.seq)
+        self._core_actions(self.core.handle_revoked(a.reason, self.clock.now()))
 
     def _granted(self, token: Any) -> None:
         now = self.clock.now()
-        self.bus.put(
-            self.keys.token_log,
-            pack(TokenLog(robot=self.robot, kind="grant", t=now, epoch=token.epoch, seq=token.seq)),
-        )
+        self._log("grant", token.epoch, token.seq)
         phi = self._phi(token)
         if not self.joined:
             mine = phi.get(self.robot)
             if mine is None:
                 x, y = self.env.endpoint_position(self.cfg.start)
                 mine = Trajectory.stationary(x, y, now)
-                self._commit(mine, now, None)  # the world learns where it stands
+                self._publish_later(mine, None, None)  # the world learns where it stands
             else:  # a restart: Φ says where this robot is (or will stop); nothing new
                 self.core.at = self._endpoint_at(mine.goal) or self.core.at
             self.core.trajectory = mine
@@ -303,7 +391,7 @@ class AgentProcess:
             self._emit(Event(robot=self.robot, kind="joined", t=now, goal=self.core.at))
             self._replay_journal(mine, now)
             if self.core.phase != "waiting":
-                self._release(phi)
+                self._release(phi, depart_by=math.inf)
                 return
         self._core_actions(self.core.handle_token(phi, now))
 
@@ -336,27 +424,37 @@ class AgentProcess:
                 return name
         return None
 
-    def _release(self, phi: dict[str, Trajectory]) -> None:
-        mine = phi.get(self.robot, self.core.trajectory)
-        now = self.clock.now()
+    def _release(self, phi: dict[str, Trajectory], depart_by: float | None = None) -> None:
+        """Release the token with this robot's Φ entry (only if it changed)."""
         tok = self.token.token
-        self.bus.put(
-            self.keys.token_log,
-            pack(
-                TokenLog(
-                    robot=self.robot,
-                    kind="release",
-                    t=now,
-                    epoch=self.token.newest_epoch,
-                    seq=tok.seq if tok is not None else 0,
-                )
-            ),
-        )
-        self._token_actions(self.token.release({self.robot: mine.to_wire()}, now))
+        if self.token.state is not tp.State.USING or tok is None:
+            return  # the grant was revoked meanwhile: nothing to release
+        mine = phi.get(self.robot, self.core.trajectory).to_wire()
+        now = self.clock.now()
+        self._log("release", tok.epoch, tok.seq)
+        update = {} if tok.phi.get(self.robot) == mine else {self.robot: mine}
+        if not update:
+            self._unpublished = None
+        self._token_actions(self.token.release(update, now, depart_by=depart_by))
 
     # ------------------------------------------------------------ core glue
+    def _publish_later(
+        self, traj: Trajectory, task_id: str | None, departure: float | None
+    ) -> None:
+        """Publish at once, or (commit rule) once the token node reports it committed."""
+        if self.cfg.fault_tolerant:
+            self._unpublished = (traj, task_id, departure)
+        else:
+            self._commit(traj, self.clock.now(), task_id, departure)
+
     def _commit(
-        self, traj: Trajectory, now: float, task_id: str | None, departure: float | None = None
+        self,
+        traj: Trajectory,
+        now: float,
+        task_id: str | None,
+        departure: float | None = None,
+        epoch: int = 0,
+        seq: int = 0,
     ) -> None:
         """Publish a committed trajectory; ``departure`` is when the new plan sets off."""
         if departure is None:
@@ -373,6 +471,9 @@ class AgentProcess:
             radius=self.env.robot.radius,
             knots=[(k[0], k[1], k[2]) for k in traj.to_wire()],
             task_id=task_id,
+            epoch=epoch,
+            seq=seq,
+            origin=self.token.lineage[1] if epoch == self.token.lineage[0] else "",
         )
         self.bus.put(self.keys.trajectory(self.robot), pack(msg))
 
@@ -392,14 +493,13 @@ class AgentProcess:
                 asyncio.ensure_future(self._plan(a))
             elif isinstance(a, Commit):
                 rec = self.core.current
-                self._commit(
-                    a.trajectory,
-                    self.clock.now(),
-                    rec.task_id if rec else None,
-                    rec.departure if rec else None,
+                self._publish_later(
+                    a.trajectory, rec.task_id if rec else None, rec.departure if rec else None
                 )
             elif isinstance(a, ReleaseToken):
-                self._release(a.phi)
+                rec = self.core.current
+                moving = self.core.phase == "moving" and rec is not None
+                self._release(a.phi, rec.departure if moving and rec else None)
         self.wake.set()
 
     async def _plan(self, p: Plan) -> None:
@@ -409,7 +509,18 @@ class AgentProcess:
         traj = await asyncio.to_thread(
             self.planner.plan, s, g, p.t_min, p.t_depart, p.reserved, deadline
         )
-        self._core_actions(self.core.handle_plan(traj, self.clock.now()))
+        self._core_actions(self.core.handle_plan(traj, self.clock.now(), p.n))
+
+
+def _sender(msg: Any) -> str | None:
+    """The robot that broadcast ``msg`` (None: not a broadcast message)."""
+    if isinstance(msg, (TokenRequest, Snapshot)):
+        return msg.robot
+    if isinstance(msg, Regenerated):
+        return msg.origin
+    if isinstance(msg, TokenSeen):
+        return msg.holder
+    return None
 
 
 async def run(cfg: AgentProcessConfig) -> None:

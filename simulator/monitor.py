@@ -110,6 +110,8 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
     def on_alive(key: str, is_alive: bool) -> None:
         robot = key.rsplit("/", 1)[-1]
         (alive.add if is_alive else alive.discard)(robot)
+        if not is_alive:
+            publish(core.on_robot_gone(robot, clock.now()))
 
     def on_task(key: str, data: bytes) -> None:
         # a task for a robot that is not in the fleet: nobody else would answer it

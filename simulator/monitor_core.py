@@ -53,8 +53,9 @@ class MonitorCore:
     radius: dict[str, float] = field(default_factory=dict)
     tasks: dict[tuple[str, str], TaskState] = field(default_factory=dict)
     alerts: list[Alert] = field(default_factory=list)
-    holds: dict[str, float] = field(default_factory=dict)
-    intervals: list[tuple[str, float, float]] = field(default_factory=list)
+    holds: dict[str, tuple[int, float]] = field(default_factory=dict)
+    intervals: list[tuple[str, int, float, float]] = field(default_factory=list)
+    regenerations: int = 0
     overlap_tol: float = 1e-3
     handover_ms: list[float] = field(default_factory=list)
     collided: set[tuple[str, str]] = field(default_factory=set)
@@ -152,33 +153,47 @@ class MonitorCore:
         return []
 
     def on_token_log(self, log: TokenLog) -> list[Alert]:
-        """Grant/release announcements: holding intervals must not overlap.
+        """Grant/release announcements: holding intervals of one epoch must not overlap.
 
         Intervals are compared by their shared-clock times, not by arrival order (the
-        recipient's grant may reach the monitor before the sender's release).
+        recipient's grant may reach the monitor before the sender's release). A token of a
+        newer epoch (regenerated after a holder was lost) may overlap the lost holder's
+        interval: that holder's grant is void, and the protocol never commits its plan.
         """
-        out: list[Alert] = []
         if log.kind == "handover":
             if log.handover_ms is not None:
                 self.handover_ms.append(log.handover_ms)
+        elif log.kind == "regenerated":
+            self.regenerations += 1
         elif log.kind == "grant":
-            self.holds[log.robot] = log.t
+            self.holds[log.robot] = (log.epoch, log.t)
         else:
-            since = self.holds.pop(log.robot, None)
-            if since is None:
-                return out
-            cur = (log.robot, since, log.t)
-            others = self.intervals + [(r, s, float("inf")) for r, s in self.holds.items()]
-            for other, s, e in others:
-                if other != log.robot and max(since, s) < min(log.t, e) - self.overlap_tol:
-                    out.append(self._alert(
-                        "token-overlap", max(since, s), [log.robot, other],
-                        f"{log.robot} held the token {since:.3f}-{log.t:.3f} s, {other} "
-                        f"{s:.3f}-{e:.3f} s",
-                    ))  # fmt: skip
-            self.intervals.append(cur)
-            if len(self.intervals) > 200:
-                del self.intervals[:100]
+            return self._close(log.robot, log.t)
+        return []
+
+    def on_robot_gone(self, robot: str, t: float) -> list[Alert]:
+        """Liveliness lost ``robot``: whatever it held, it holds no more."""
+        return self._close(robot, t)
+
+    def _close(self, robot: str, t: float) -> list[Alert]:
+        held = self.holds.pop(robot, None)
+        if held is None:
+            return []
+        epoch, since = held
+        out: list[Alert] = []
+        others = self.intervals + [(r, ep, s, float("inf")) for r, (ep, s) in self.holds.items()]
+        for other, ep, s, e in others:
+            if other == robot or ep != epoch:
+                continue
+            if max(since, s) < min(t, e) - self.overlap_tol:
+                out.append(self._alert(
+                    "token-overlap", max(since, s), [robot, other],
+                    f"{robot} held the token (epoch {epoch}) {since:.3f}-{t:.3f} s, {other} "
+                    f"{s:.3f}-{e:.3f} s",
+                ))  # fmt: skip
+        self.intervals.append((robot, epoch, since, t))
+        if len(self.intervals) > 200:
+            del self.intervals[:100]
         return out
 
     def check_deadlines(self, now: float) -> list[Alert]:
@@ -226,6 +241,7 @@ class MonitorCore:
             "missed_deadlines": kinds.count("missed-deadline"),
             "window_violations": kinds.count("window-violation"),
             "token_overlaps": kinds.count("token-overlap"),
+            "token_regenerations": self.regenerations,
             "rejected_tasks": kinds.count("rejected-task"),
             "trajectories": self.trajectories,
             "handovers": len(hand),

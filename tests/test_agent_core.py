@@ -170,3 +170,59 @@ def test_plan_after_arrival_is_not_prefixed():
     out = a.handle_plan(straight(p), 2.1)
     (commit,) = [x for x in out if isinstance(x, Commit)]
     assert commit.trajectory.start_time == pytest.approx(2.0)
+
+
+def test_withdrawn_plan_keeps_the_robot_put_and_replans_the_same_task():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
+    parked = a.trajectory
+    a.handle_task(Task(goal="E1", task_id="t1"), 0.0)
+    a.handle_task(Task(goal="E2", task_id="t2"), 0.0)
+    p = plan_of(a.handle_token({}, 1.0))
+    a.handle_plan(straight(p), 1.1)
+    assert (a.phase, a.at) == ("moving", "E1")
+    out = a.handle_withdrawn(None, "not committed before departure", 3.5)
+    assert kinds(out) == ["replanned", "RequestToken"]
+    assert "withdrawn" in (out[0].event.reason or "")
+    assert (a.phase, a.at, a.trajectory) == ("waiting", "E0", parked)
+    assert a.next_timer() is None  # no departure or arrival of the withdrawn plan
+    assert [rec.task_id for _, rec in a.queue] == ["t1", "t2"]  # same task first
+    p2 = plan_of(a.handle_token({}, 4.0))
+    assert (p2.start, p2.goal, p2.t_min) == ("E0", "E1", 4.0)
+    assert [r.task_id for r in a.records] == ["t1"]  # one record per task, not two
+    assert a.records[0].replans == 1
+
+
+def test_withdrawn_uses_the_committed_trajectory_the_token_names():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
+    a.handle_task(Task(goal="E1"), 0.0)
+    a.handle_plan(straight(plan_of(a.handle_token({}, 1.0))), 1.1)
+    known = Trajectory.stationary(0.0, 0.0, 0.5)
+    a.handle_withdrawn(known, "lineage dropped", 2.0)
+    assert a.trajectory is known
+
+
+def test_revoked_grant_drops_the_plan_and_ignores_its_late_answer():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
+    a.handle_task(Task(goal="E1", task_id="t1"), 0.0)
+    old = plan_of(a.handle_token({}, 1.0))
+    out = a.handle_revoked("lineage (1, 'r2') supersedes it", 1.2)
+    assert kinds(out) == ["replanned", "RequestToken"] and a.phase == "waiting"
+    new = plan_of(a.handle_token({}, 2.0))
+    assert new.n != old.n
+    # the planner thread of the void grant answers late: ignored
+    assert a.handle_plan(straight(old), 2.1, n=old.n) == []
+    assert a.phase == "planning"
+    assert kinds(a.handle_plan(straight(new), 2.2, n=new.n)) == [
+        "planned",
+        "Commit",
+        "ReleaseToken",
+    ]
+
+
+def test_withdrawn_and_revoked_outside_their_phase_do_nothing():
+    a = AgentCore("r1", EP, "E0")
+    assert a.handle_withdrawn(None, "x", 0.0) == []
+    assert a.handle_revoked("x", 0.0) == []
+    a.handle_task(Task(goal="E1"), 0.0)
+    plan_of(a.handle_token({}, 1.0))
+    assert a.handle_withdrawn(None, "x", 1.0) == []  # planning, nothing released yet

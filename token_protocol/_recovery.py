@@ -118,6 +118,7 @@ class Recovery(CommitRule):
         if robot != self.robot:
             self._live.add(robot)
             self._members.add(robot)
+            self._suspects.discard(robot)  # back (after a partition or a restart)
             if self._believed is not None and self._believed[0] == robot:
                 self._quiet_until = None  # it is back before we declared anything
         return []
