@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -78,6 +79,12 @@ class AgentProcessConfig(BaseModel):
     )
     regen_delay: float = Field(
         default=0.5, gt=0, description="quiet period and settle time of regeneration (wall s)"
+    )
+    think: float = Field(
+        default=0.0,
+        ge=0,
+        description="fault injection: hold each grant this long (fleet s) before planning, "
+        "like a slow planner; tests use it to kill or freeze a robot while it holds the token",
     )
     state_dir: str | None = Field(
         default=None, description="folder for the task journal (none: tasks live in memory)"
@@ -217,12 +224,16 @@ class AgentProcess:
         # from a robot that is not alive is ignored; access control is the real guard)
         sender = _sender(msg)
         if sender is None or sender not in self.alive_peers:
+            self._trace(f"ignored {type(msg).__name__} of {sender}")
             return
+        self._trace(f"got {msg!r}"[:300])
         self._token_actions(self.token.on_broadcast(msg, self.clock.now()))
+        self._trace(f"now {self.token!r}")
 
     def _on_trajectory(self, key: str, data: bytes) -> None:
         """Another robot's commit: the token node keeps it for regeneration (and drops
         that robot's ghost); the core keeps it for its destination check."""
+        self._trace(f"trajectory on {key}")
         try:
             msg = unpack(data, TrajectoryMsg)
         except WireError:
@@ -313,6 +324,7 @@ class AgentProcess:
 
     def _token_actions(self, actions: list[Any]) -> None:
         for a in actions:
+            self._trace(_brief(a))
             if isinstance(a, tp.Broadcast):
                 self.bus.put(self.keys.token_request, encode(a.msg))
             elif isinstance(a, tp.SendHandover):
@@ -342,6 +354,10 @@ class AgentProcess:
             self._regenerated = self.token.regenerated
             self._log("regenerated", self.token.newest_epoch, 0)
         self.wake.set()
+
+    def _trace(self, text: str) -> None:
+        if TRACE:
+            print(f"{self.robot} {self.clock.now():.3f}: {text}", file=sys.stderr)
 
     def _log(self, kind: str, epoch: int, seq: int) -> None:
         log = TokenLog(robot=self.robot, kind=kind, t=self.clock.now(), epoch=epoch, seq=seq)  # type: ignore[arg-type]
@@ -393,7 +409,21 @@ class AgentProcess:
             if self.core.phase != "waiting":
                 self._release(phi, depart_by=math.inf)
                 return
+        if self.cfg.think > 0:
+            wall = self.cfg.think / self.cfg.speed
+            asyncio.get_running_loop().call_later(wall, self._think_done, token, phi)
+            return
         self._core_actions(self.core.handle_token(phi, now))
+
+    def _think_done(self, token: Any, phi: dict[str, Trajectory]) -> None:
+        """The thinking time of a grant is over: plan, unless the grant became void."""
+        held = self.token.token
+        self._trace(f"think done {self.token!r}")
+        if self.token.state is not tp.State.USING or held is None:
+            return
+        if (held.epoch, held.origin, held.seq) != (token.epoch, token.origin, token.seq):
+            return
+        self._core_actions(self.core.handle_token(phi, self.clock.now()))
 
     def _replay_journal(self, mine: Trajectory, now: float) -> None:
         """After a restart: finish tasks done meanwhile, queue the others again."""
@@ -433,6 +463,7 @@ class AgentProcess:
         now = self.clock.now()
         self._log("release", tok.epoch, tok.seq)
         update = {} if tok.phi.get(self.robot) == mine else {self.robot: mine}
+        self._trace(f"release {tok.version} queue {tok.queue}")
         if not update:
             self._unpublished = None
         self._token_actions(self.token.release(update, now, depart_by=depart_by))
@@ -512,6 +543,21 @@ class AgentProcess:
         self._core_actions(self.core.handle_plan(traj, self.clock.now(), p.n))
 
 
+TRACE = bool(os.environ.get("COBRA_TRACE"))
+"""``COBRA_TRACE=1``: print every token action to stderr (the agent's log)."""
+
+
+def _brief(a: Any) -> str:
+    """One line about a token action, for the trace."""
+    if isinstance(a, (tp.Broadcast, tp.SendHandover)):
+        m = a.msg
+        to = f" to {a.recipient}" if isinstance(a, tp.SendHandover) else ""
+        return f"{type(a).__name__}{to} {type(m).__name__} epoch {getattr(m, 'epoch', '')}"
+    if isinstance(a, tp.Granted):
+        return f"Granted {a.token.version} queue {a.token.queue} served {a.token.served}"
+    return repr(a)[:200]
+
+
 def _sender(msg: Any) -> str | None:
     """The robot that broadcast ``msg`` (None: not a broadcast message)."""
     if isinstance(msg, (TokenRequest, Snapshot)):
@@ -559,6 +605,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--genesis", action="store_true")
     p.add_argument("--lease-ms", type=int, default=2000)
     p.add_argument("--state-dir", default=None, help="keep a task journal here")
+    p.add_argument("--think", type=float, default=0.0, help="fault injection: see --help")
+    p.add_argument(
+        "--plain-token",
+        action="store_true",
+        help="no regeneration and no commit rule (the issue-5 protocol, for comparison)",
+    )
     a = p.parse_args(argv)
     try:
         cfg = AgentProcessConfig(
@@ -566,7 +618,8 @@ def main(argv: list[str] | None = None) -> int:
             connect=a.connect or ["tcp/127.0.0.1:7447"],
             epoch=a.epoch if a.epoch is not None else time.time(), speed=a.speed,
             window=a.window, adaptive=a.adaptive, delta=a.delta, genesis=a.genesis,
-            lease_ms=a.lease_ms, state_dir=a.state_dir,
+            lease_ms=a.lease_ms, state_dir=a.state_dir, think=a.think,
+            fault_tolerant=not a.plain_token,
         )  # fmt: skip
         env = load_environment(cfg.env)
         if cfg.start not in env.endpoints:

@@ -60,7 +60,8 @@ class Children:
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
         """Start ``args`` as child ``name``, output to ``logdir/name.log``."""
-        log = open(self.logdir / f"{name}.log", "wb")  # noqa: SIM115 - lives with the child
+        # append: a restarted child keeps the log of its predecessor
+        log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - lives with the child
         p = subprocess.Popen(
             args,
             stdout=log,

@@ -19,9 +19,6 @@ from agents.messages import Event
 from agents.wire import from_json
 from agents.zbus import open_bus, zenoh_config
 
-SPEED = 4.0
-STARTS = {"r0": "E0", "r1": "E20", "r2": "E40", "r3": "E60", "r4": "E80"}
-
 ROOT = Path(__file__).resolve().parents[1]
 SPEED = 4.0
 STARTS = {"r0": "E0", "r1": "E20", "r2": "E40", "r3": "E60", "r4": "E80"}
@@ -75,8 +72,9 @@ class Fleet:
             state_dir=self.state,
         )
 
-    def restart(self, robot: str) -> None:
-        """Start agent ``robot`` again, as the launcher first did (same id and start)."""
+    def restart(self, robot: str, *extra: str) -> None:
+        """Start agent ``robot`` again, as the launcher first did (same id and start),
+        with ``extra`` arguments."""
         from deploy.local import PY
 
         args = [
@@ -99,6 +97,7 @@ class Fleet:
             repr(SPEED),
             "--state-dir",
             str(self.state),
+            *extra,
         ]
         self.kids.start(robot, args)
 

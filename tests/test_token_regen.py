@@ -329,3 +329,32 @@ def test_one_fault_under_message_loss_is_safe_and_everyone_is_served(knobs: dict
     assert_safe(m, cut=frozenset(m.hosts) if fault == "router" else frozenset())
     assert m.outstanding() == [] and len(m.lineages()) == 1
     assert m.regenerations <= 2
+
+
+def test_a_restarted_holder_that_asks_for_the_token_has_lost_it() -> None:
+    """Liveliness may see a restarted holder back before its loss was declared; its
+    request shows it holds nothing, so the token is declared lost after the quiet period,
+    unless news of the token comes first."""
+    from token_protocol.core import Broadcast, TokenNode
+    from token_protocol.messages import Snapshot
+
+    def observer() -> TokenNode:
+        b = TokenNode("r1", CFG, 0.0, peers=["r0", "r2"])
+        b.on_token_seen("r0", 0, 5, 1.0)  # r0 accepted version 5: it holds the token
+        b.on_peer_gone("r0", 2.0)  # its process is killed ...
+        b.on_peer_alive("r0", 2.1)  # ... and restarted before the quiet period ends
+        assert b.handle_timer(3.0) == []  # "back before we declared anything"
+        return b
+
+    b = observer()
+    fresh = TokenRequest(robot="r0", epoch=0, req_id=9000, t=3.0)
+    b.on_request(fresh, 3.0)
+    assert b.get_timer() == 3.0 + CFG.regen_delay
+    out = b.handle_timer(3.0 + CFG.regen_delay)
+    assert any(isinstance(a, Broadcast) and isinstance(a.msg, Snapshot) for a in out)
+    assert b.regenerating
+
+    b = observer()  # the same, but the token shows up elsewhere meanwhile: no alarm
+    b.on_request(fresh, 3.0)
+    b.on_token_seen("r2", 0, 6, 3.1)
+    assert b.handle_timer(3.0 + CFG.regen_delay) == [] and not b.regenerating

@@ -78,6 +78,7 @@ class NodeState:
         self._live: set[str] = set(peers) - {robot}
         self._members: set[str] = {robot} | self._live
         self._believed: tuple[str, Key] | None = None
+        self._holder_back = False  # the believed holder vanished and came back since
         self._quiet_until: float | None = None
         self._round: Round | None = None
         self._dropped: Token | None = None

@@ -116,11 +116,13 @@ class Recovery(CommitRule):
 
     def _on_peer_alive(self, robot: str) -> list[Action]:
         if robot != self.robot:
+            back = robot not in self._live
             self._live.add(robot)
             self._members.add(robot)
             self._suspects.discard(robot)  # back (after a partition or a restart)
             if self._believed is not None and self._believed[0] == robot:
                 self._quiet_until = None  # it is back before we declared anything
+                self._holder_back = self._holder_back or back
         return []
 
     def _on_token_seen(
@@ -201,6 +203,18 @@ class Recovery(CommitRule):
                 out.append(Log(f"holder {robot} gone; declaring the token lost if quiet"))
         return out + self._maybe_regenerate(now)
 
+    def _holder_asks(self, robot: str, now: float) -> list[Action]:
+        """The robot believed to hold the token vanished, came back and asks for it: it does
+        not hold it (it was restarted before its loss was declared). Unless news of the
+        token arrives meanwhile, declare the token lost after ``regen_delay``."""
+        b = self._believed
+        if not self.config.regenerate or b is None or b[0] != robot or not self._holder_back:
+            return []  # (a holder that never left may ask while it hands the token over)
+        if self._round is not None or self._quiet_until is not None:
+            return []
+        self._quiet_until = now + self.config.regen_delay
+        return [Log(f"{robot}, believed to hold the token, asks for it; lost if quiet")]
+
     def _recovery_times(self) -> list[float]:
         times = [self._quiet_until, self._settle_until, self._decide_at]
         if self._round is not None:
@@ -268,6 +282,8 @@ class Recovery(CommitRule):
         if self._believed is not None and key < self._believed[1]:
             return
         fresh = self._believed is None or key > self._believed[1]
+        if self._believed is None or self._believed[0] != holder:
+            self._holder_back = False
         self._believed = (holder, key)
         if fresh and (holder == self.robot or holder in self._live):
             self._quiet_until = None  # the token is alive after all

@@ -414,6 +414,7 @@ class TokenNode(Recovery):
         elif msg.epoch < self._lineage[0] and self.config.regenerate:
             out += self._reannounce(now)
         if not self.is_holder:
+            out += self._holder_asks(msg.robot, now)
             old = self._pending.get(msg.robot)
             if old is None or msg.req_id > old.req_id:  # a newer want counts from now
                 self._pending.pop(msg.robot, None)

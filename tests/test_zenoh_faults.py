@@ -1,0 +1,179 @@
+"""Faults over real Zenoh: the token holder killed while planning, the holder frozen, the
+recipient killed during a handover. Each time the fleet must regenerate the token, lose
+no accepted task and never collide (the fixture checks the monitor's report at the end).
+
+``--think`` (fault injection) makes a robot hold its grant for a while before planning,
+so that a test can hit it while it holds the token.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import time
+
+import pytest
+from fleetutil import SPEED, Events, Fleet, fleet_fixture, submit
+
+from agents.messages import TokenLog
+from agents.wire import unpack
+from agents.zbus import Bus, open_bus, zenoh_config
+
+pytestmark = pytest.mark.integration
+
+fleet = pytest.fixture(scope="module")(fleet_fixture)
+HOLDING = ("using", "idle-holder", "handing-over")
+
+
+class TokenWatch:
+    """The token log: grants and regenerations, with the wall time they were seen."""
+
+    def __init__(self) -> None:
+        self.logs: list[tuple[float, TokenLog]] = []
+
+    def __call__(self, key: str, data: bytes) -> None:
+        self.logs.append((time.time(), unpack(data, TokenLog)))
+
+    def regenerations_after(self, t: float) -> list[tuple[float, TokenLog]]:
+        return [(w, log) for w, log in self.logs if w >= t and log.kind == "regenerated"]
+
+
+async def status(bus: Bus, fleet: Fleet, robot: str) -> dict | None:
+    replies = await bus.get(fleet.keys.status(robot), None, timeout=1.0)
+    return json.loads(replies[0]) if replies else None
+
+
+async def wait_status(bus: Bus, fleet: Fleet, robot: str, pred, timeout: float) -> dict:
+    end = time.time() + timeout
+    seen: list[str] = []
+    st = None
+    while time.time() < end:
+        st = await status(bus, fleet, robot)
+        if st is not None and (not seen or seen[-1] != st["token"]):
+            seen.append(st["token"])
+        if st is not None and pred(st):
+            return st
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"{robot}: status never matched; token states {seen}, last {st}")
+
+
+async def holder(bus: Bus, fleet: Fleet) -> str | None:
+    for r in sorted(fleet_robots(fleet)):
+        st = await status(bus, fleet, r)
+        if st is not None and st["token"] in HOLDING:
+            return r
+    return None
+
+
+def fleet_robots(fleet: Fleet) -> list[str]:
+    return [n for n in fleet.kids.procs if n.startswith("r") and n != "router"]
+
+
+async def restart_joined(bus: Bus, fleet: Fleet, robot: str, *extra: str) -> None:
+    fleet.restart(robot, *extra)
+    await wait_status(bus, fleet, robot, lambda s: s["joined"], 60)
+
+
+async def open_watch(fleet: Fleet) -> tuple[Bus, Events, TokenWatch]:
+    bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
+    ev, tw = Events(), TokenWatch()
+    bus.subscribe(fleet.keys.all_events, ev)
+    bus.subscribe(fleet.keys.token_log, tw)
+    await asyncio.sleep(0.3)
+    return bus, ev, tw
+
+
+def done(ev: Events, tid: str):
+    return lambda e: e.task_id == tid and e.kind == "arrived"
+
+
+async def test_killed_holder_during_planning_is_replaced(fleet: Fleet) -> None:
+    bus, ev, tw = await open_watch(fleet)
+    try:
+        fleet.kids.procs["r1"].send_signal(signal.SIGTERM)
+        fleet.kids.procs["r1"].wait(timeout=20)
+        await restart_joined(bus, fleet, "r1", "--think", str(8.0))  # holds grants 2 s wall
+        await submit(bus, fleet, "r1", b'{"goal": "E30", "task_id": "k-holder"}')
+        await wait_status(bus, fleet, "r1", lambda s: s["token"] == "using", 30)
+        t_kill = time.time()
+        fleet.kids.procs["r1"].send_signal(signal.SIGKILL)
+        fleet.kids.procs["r1"].wait(timeout=10)
+        # the others regenerate the token and keep working
+        await submit(bus, fleet, "r2", b'{"goal": "E44", "task_id": "k-after"}')
+        await ev.wait_for(done(ev, "k-after"), 90)
+        regen = tw.regenerations_after(t_kill)
+        assert regen, "no regeneration after the holder was killed"
+        took = (regen[0][0] - t_kill) * SPEED
+        print(f"killed holder: regenerated {took:.2f} fleet s after the kill")
+        # the killed robot comes back and finishes the task it had accepted
+        await restart_joined(bus, fleet, "r1")
+        await ev.wait_for(done(ev, "k-holder"), 120)
+    finally:
+        bus.close()
+
+
+async def test_frozen_holder_is_replaced_and_rejoins(fleet: Fleet) -> None:
+    bus, ev, tw = await open_watch(fleet)
+    try:
+        await submit(bus, fleet, "r3", b'{"goal": "E62", "task_id": "f-warm"}')
+        await ev.wait_for(done(ev, "f-warm"), 90)
+        victim = await holder(bus, fleet)
+        assert victim is not None, "nobody holds the token"
+        other = next(r for r in ("r0", "r2", "r4") if r != victim)
+        proc = fleet.kids.procs[victim]
+        t_freeze = time.time()
+        proc.send_signal(signal.SIGSTOP)
+        try:
+            await submit(bus, fleet, other, b'{"goal": "E8", "task_id": "f-during"}')
+            await ev.wait_for(lambda e: e.task_id == "f-during" and e.kind == "planned", 60)
+            regen = tw.regenerations_after(t_freeze)
+            assert regen, "the frozen holder's token was not regenerated"
+            print(f"frozen holder {victim}: regenerated {regen[0][0] - t_freeze:.2f} wall s later")
+        finally:
+            proc.send_signal(signal.SIGCONT)
+        # thawed, it learns the new epoch and takes tasks again
+        newest = max(log.epoch for _, log in tw.logs)
+        await wait_status(bus, fleet, victim, lambda s: s["epoch"] >= newest, 30)
+        goal = {"r0": "E2", "r1": "E22", "r2": "E42", "r3": "E64", "r4": "E82"}[victim]
+        body = json.dumps({"goal": goal, "task_id": "f-after"}).encode()
+        await submit(bus, fleet, victim, body)
+        await ev.wait_for(done(ev, "f-after"), 120)
+        await ev.wait_for(done(ev, "f-during"), 120)
+    finally:
+        bus.close()
+
+
+async def test_recipient_killed_during_handover(fleet: Fleet) -> None:
+    bus, ev, tw = await open_watch(fleet)
+    try:
+        # r4 gets a long lease, so that while it is stopped liveliness still reports it
+        # and r0 offers it the token; r0 holds its grant for 2 s wall, r4 asks meanwhile
+        for robot, extra in (("r4", ("--lease-ms", "15000")), ("r0", ("--think", "8.0"))):
+            fleet.kids.procs[robot].send_signal(signal.SIGTERM)
+            fleet.kids.procs[robot].wait(timeout=20)
+            await restart_joined(bus, fleet, robot, *extra)
+        await submit(bus, fleet, "r0", b'{"goal": "E4", "task_id": "h-sender"}')
+        await wait_status(bus, fleet, "r0", lambda s: s["token"] == "using", 30)
+        await submit(bus, fleet, "r4", b'{"goal": "E84", "task_id": "h-recipient"}')
+        await asyncio.sleep(0.3)  # its request is out
+        r4 = fleet.kids.procs["r4"]
+        r4.send_signal(signal.SIGSTOP)
+        await wait_status(bus, fleet, "r0", lambda s: s["token"] == "handing-over", 30)
+        t_kill = time.time()
+        r4.send_signal(signal.SIGKILL)  # dies while the handover to it is in flight
+        r4.wait(timeout=10)
+        # the token is not lost: r0 takes it back, another robot gets it and works
+        await submit(bus, fleet, "r2", b'{"goal": "E46", "task_id": "h-other"}')
+        await ev.wait_for(done(ev, "h-other"), 90)
+        await ev.wait_for(done(ev, "h-sender"), 120)
+        # the sender took its token back: nothing was lost, so nothing was regenerated
+        assert tw.regenerations_after(t_kill) == []
+        await restart_joined(bus, fleet, "r4")
+        await ev.wait_for(done(ev, "h-recipient"), 120)
+        # r0 without thinking again, for the fixture's clean shutdown
+        fleet.kids.procs["r0"].send_signal(signal.SIGTERM)
+        fleet.kids.procs["r0"].wait(timeout=20)
+        await restart_joined(bus, fleet, "r0")
+    finally:
+        bus.close()
