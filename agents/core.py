@@ -129,6 +129,7 @@ class AgentCore:
         self._pending: Plan | None = None
         self._task_ids: set[str] = set()
         self._plans = 0
+        self._asked_at = self.t0
         self._task: Task | None = None  # the task of ``current``
         self._before: tuple[Trajectory, str] | None = None  # trajectory, endpoint before it
 
@@ -167,6 +168,8 @@ class AgentCore:
                 out.append(Emit(self._event("rejected", now, rec, rec.rejected)))
                 continue
             rec.start = self.at
+            if rec.token_requested is None:  # the head was rejected: this one asked too
+                rec.token_requested = self._asked_at
             rec.token_granted = now
             self.current, self._task = rec, task
             self.records.append(rec)
@@ -275,10 +278,12 @@ class AgentCore:
 
     # ----------------------------------------------------------------- helpers
     def _want_token(self, now: float) -> list[Action]:
+        """Ask for the token for the task at the head of the queue (its token wait starts
+        now; tasks behind it wait for their robot, not for the token)."""
         self.phase = "waiting"
-        for _, rec in self.queue:
-            if rec.token_requested is None:
-                rec.token_requested = now
+        self._asked_at = now
+        if self.queue and self.queue[0][1].token_requested is None:
+            self.queue[0][1].token_requested = now
         return [RequestToken()]
 
     def _plan(self, now: float) -> Plan:

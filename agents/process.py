@@ -38,7 +38,7 @@ from agents.journal import Journal
 from agents.keys import Keys, check_name, robot_of
 from agents.messages import Event, Task, TokenLog, TrajectoryMsg
 from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
-from agents.zbus import Bus, open_bus, zenoh_config
+from agents.zbus import Bus, client_config, open_bus
 from planner.envjson import load_environment
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
@@ -572,7 +572,7 @@ def _sender(msg: Any) -> str | None:
 async def run(cfg: AgentProcessConfig) -> None:
     """Run one agent until SIGTERM/SIGINT."""
     clock = SharedClock(cfg.epoch, cfg.speed)
-    conf = zenoh_config("client", connect=cfg.connect, lease_ms=cfg.lease_ms)
+    conf = client_config("agent", cfg.connect, lease_ms=cfg.lease_ms)
     bus = await open_bus(conf)
     agent = AgentProcess(cfg, bus, clock)
     loop = asyncio.get_running_loop()

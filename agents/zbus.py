@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 from collections.abc import Awaitable, Callable
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -31,6 +33,10 @@ def zenoh_config(
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    # Zenoh 1.x enables shared memory by default: every process then maps the 16 MB pool
+    # of every peer it received from, so RSS grew with the fleet (router ~1 GB at 50
+    # robots). Our messages are small and SHM does not cross hosts: off.
+    c.insert_json5("transport/shared_memory/enabled", "false")
     if connect:
         c.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
@@ -41,6 +47,23 @@ def zenoh_config(
     for k, v in (extra or {}).items():
         c.insert_json5(k, json.dumps(v))
     return c
+
+
+CREDS_ENV = "COBRA_ZENOH_CREDS"
+"""Environment variable: a folder with ``users.txt`` (``deploy/secure``); when set, every
+COBRA process connects with user/password of its role to an access-controlled router."""
+
+
+def client_config(role: str, connect: list[str], lease_ms: int | None = None) -> zenoh.Config:
+    """The client config of a COBRA process of ``role`` (agent, operator, monitor, viewer):
+    plain, or authenticated as ``role`` when ``$COBRA_ZENOH_CREDS`` names a credentials
+    folder (see :mod:`deploy.secure`)."""
+    creds = os.environ.get(CREDS_ENV)
+    if not creds:
+        return zenoh_config("client", connect=connect, lease_ms=lease_ms)
+    from deploy.secure import secure_config  # the secure configs live with the deployment
+
+    return secure_config(role, connect=connect, creds_dir=Path(creds), lease_ms=lease_ms)
 
 
 class Bus:

@@ -105,7 +105,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_view(args: argparse.Namespace) -> int:
     """Serve the live view until Ctrl-C."""
     from agents.keys import Keys
-    from agents.zbus import open_bus, zenoh_config
+    from agents.zbus import client_config, open_bus
     from viz.live import LiveView
 
     try:
@@ -118,7 +118,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     connect = args.connect or ["tcp/127.0.0.1:7447"]
 
     async def run() -> None:
-        bus = await open_bus(zenoh_config("client", connect=connect))
+        bus = await open_bus(client_config("viewer", connect))
         view = LiveView(env)
         view.attach(bus.subscribe, keys)
         try:

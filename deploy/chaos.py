@@ -7,9 +7,11 @@ Runs the thesis task stream for ``--duration`` seconds of fleet time, killing (S
 random agent every ``--kill-every`` s — the current token holder half of the time — and
 restarting it 2 s later with the same id; with ``--freeze`` every other fault is a
 SIGSTOP of 3 s instead. Then stops issuing tasks, lets the accepted ones finish, and
-prints: faults injected, regenerations (new token epochs), the longest token outage (the
-longest gap between token grants while some robot waited), tasks accepted / completed /
-lost, and collisions. Exit 0 only when nothing was lost and nothing collided.
+prints: faults injected, regenerations, how long after a fault of the holder the token was
+regenerated (fleet s), the longest token wait of any task (request to grant, fleet s: the
+longest outage a robot saw, queueing included), tasks accepted / completed / lost, robots
+that completed nothing, and collisions. Exit 0 only when nothing was lost, nothing collided
+and every robot completed tasks.
 """
 
 from __future__ import annotations
@@ -32,34 +34,34 @@ from agents.clock import SharedClock  # noqa: E402
 from agents.keys import Keys  # noqa: E402
 from agents.messages import Event, TokenLog  # noqa: E402
 from agents.wire import WireError, unpack  # noqa: E402
-from agents.zbus import Bus, open_bus, zenoh_config  # noqa: E402
+from agents.zbus import Bus, client_config, open_bus  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from deploy.local import PY, Children, spawn_fleet  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 
 
 class Watch:
-    """What the chaos run observes on the bus: tasks, grants, epochs."""
+    """What the chaos run observes on the bus: tasks, token waits, regenerations."""
 
     def __init__(self, clock: SharedClock) -> None:
         self.clock = clock
         self.accepted: set[str] = set()
         self.completed: set[str] = set()
-        self.waiting: dict[str, float] = {}  # task → accepted at, until planned
+        self.done_by: dict[str, int] = {}
         self.epochs: set[int] = {0}
-        self.last_grant = clock.now()
-        self.longest_outage = 0.0
+        self.longest_wait = 0.0
+        self.regenerated: list[float] = []
+        self.faults: list[tuple[float, str, str, bool]] = []  # t, kind, victim, was holder
 
     def on_event(self, ev: Event) -> None:
         tid = f"{ev.robot}/{ev.task_id}"
         if ev.kind == "accepted":
             self.accepted.add(tid)
-            self.waiting[tid] = ev.t
-        elif ev.kind == "planned":
-            self.waiting.pop(tid, None)
-        elif ev.kind == "arrived" and tid in self.accepted:
+        elif ev.kind == "planned" and ev.token_wait is not None:
+            self.longest_wait = max(self.longest_wait, ev.token_wait)
+        elif ev.kind == "arrived" and tid in self.accepted and tid not in self.completed:
             self.completed.add(tid)
-            self.waiting.pop(tid, None)
+            self.done_by[ev.robot] = self.done_by.get(ev.robot, 0) + 1
 
     def on_token(self, key: str, data: bytes) -> None:
         try:
@@ -67,18 +69,29 @@ class Watch:
         except WireError:
             return
         self.epochs.add(log.epoch)
-        if log.kind == "grant":
-            self.tick(log.t)
-            self.last_grant = log.t
+        if log.kind == "regenerated":
+            self.regenerated.append(log.t)
 
-    def tick(self, now: float) -> None:
-        """Update the longest outage: time since the last grant while someone waits."""
-        if self.waiting:
-            since = max(self.last_grant, min(self.waiting.values()))
-            self.longest_outage = max(self.longest_outage, now - since)
+    def recovery(self) -> list[float]:
+        """For each fault of a holder: fleet seconds until the next regeneration."""
+        out = []
+        for t, _, _, holder in self.faults:
+            after = [r - t for r in self.regenerated if r >= t]
+            if holder and after:
+                out.append(min(after))
+        return out
 
 
 async def _holder(bus: Bus, keys: Keys, robots: list[str]) -> str | None:
+    """The robot holding the token (three scans: the token moves while we look)."""
+    for _ in range(3):
+        found = await _scan(bus, keys, robots)
+        if found is not None:
+            return found
+    return None
+
+
+async def _scan(bus: Bus, keys: Keys, robots: list[str]) -> str | None:
     for r in robots:
         try:
             replies = await bus.get(keys.status(r), None, timeout=0.3)
@@ -115,7 +128,7 @@ async def chaos(a: argparse.Namespace) -> int:
         spawn_fleet(
             kids, a.env, starts, connect, epoch, a.speed, a.fleet, report_path, state_dir=state
         )
-        bus = await open_bus(zenoh_config("client", connect=[connect]))
+        bus = await open_bus(client_config("operator", [connect]))
         watch = Watch(clock)
         disp = Dispatcher(
             bus,
@@ -139,16 +152,18 @@ async def chaos(a: argparse.Namespace) -> int:
         n = 0
         while clock.now() < t_end:
             await asyncio.sleep(0.2)
-            watch.tick(clock.now())
             if clock.now() >= next_fault:
                 next_fault += a.kill_every
                 n += 1
                 victim = await _holder(bus, keys, robots) if rng.random() < 0.5 else None
                 if victim is not None:
                     faults["holder"] += 1
+                was_holder = victim is not None
                 victim = victim or rng.choice(robots)
                 proc = kids.procs[victim]
-                if a.freeze and n % 2 == 0:
+                kind = "freeze" if a.freeze and n % 2 == 0 else "kill"
+                watch.faults.append((clock.now(), kind, victim, was_holder))
+                if kind == "freeze":
                     faults["freeze"] += 1
                     proc.send_signal(signal.SIGSTOP)
                     await asyncio.sleep(3.0 / a.speed)  # 3 s of fleet time
@@ -198,7 +213,6 @@ async def chaos(a: argparse.Namespace) -> int:
         drain_end = time.time() + a.drain
         while watch.accepted - watch.completed and time.time() < drain_end:
             await asyncio.sleep(0.5)
-            watch.tick(clock.now())
         bus.put(keys.control, b'{"cmd": "stop"}')
         for _ in range(100):
             if report_path.exists():
@@ -210,10 +224,17 @@ async def chaos(a: argparse.Namespace) -> int:
         kids.stop_all()
     rep: dict[str, Any] = json.loads(report_path.read_text()) if report_path.exists() else {}
     lost = sorted(watch.accepted - watch.completed)
+    rec = sorted(watch.recovery())
+    idle = sorted(set(starts) - set(watch.done_by))
     out = {
         "faults": faults,
-        "regenerations": len(watch.epochs) - 1,
-        "longest_token_outage_s": round(watch.longest_outage, 2),
+        "regenerations": len(watch.regenerated),
+        "holder_fault_to_regeneration_s": {
+            "median": round(rec[len(rec) // 2], 2) if rec else None,
+            "max": round(rec[-1], 2) if rec else None,
+        },
+        "longest_token_wait_s": round(watch.longest_wait, 2),
+        "robots_without_a_completed_task": idle,
         "tasks_accepted": len(watch.accepted),
         "tasks_completed": len(watch.completed),
         "tasks_lost": len(lost),
@@ -224,7 +245,7 @@ async def chaos(a: argparse.Namespace) -> int:
     print(json.dumps(out, indent=1))
     if a.report:
         Path(a.report).write_text(json.dumps(out | {"monitor": rep}, indent=1))
-    return 0 if not lost and rep.get("collisions") == 0 else 1
+    return 0 if not lost and rep.get("collisions") == 0 and not idle else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -244,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speed", type=float, default=1.0)
     p.add_argument("--port", type=int, default=7457)
     p.add_argument("--fleet", default="chaos")
-    p.add_argument("--drain", type=float, default=120.0, help="wall s to let tasks finish")
+    p.add_argument("--drain", type=float, default=300.0, help="wall s to let tasks finish")
     p.add_argument("--logdir", default=None)
     p.add_argument("--report", default=None)
     a = p.parse_args(argv)

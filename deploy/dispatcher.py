@@ -3,6 +3,10 @@
 Every robot gets ``tasks`` relocation tasks in turn, each to a random endpoint that is
 nobody's current destination; the first after a random delay in [0, ``first_delay``] s of
 fleet time once every robot has joined, the next when the robot reports ``arrived``.
+
+A robot that restarts keeps its accepted tasks (its journal), so it gets a new task on
+rejoining only if it has none; a task sent while it was down was never accepted and is
+sent again (same id).
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ class Dispatcher:
     issued: int = 0
 
     def __post_init__(self) -> None:
+        self.sent: dict[str, dict[str, dict[str, str]]] = {r: {} for r in self.starts}
+        self.open: dict[str, set[str]] = {r: set() for r in self.starts}
         self.rng = np.random.default_rng(self.seed)
         self.destination = dict(self.starts)
         self.remaining = {r: self.tasks for r in self.starts}
@@ -61,22 +67,40 @@ class Dispatcher:
             self.on_event(ev)
         if ev.robot not in self.starts:
             return
+        tid = ev.task_id or ""
         if ev.kind == "joined":
             if ev.robot in self.joined and self.dispatch and self.all_joined.is_set():
-                self.issue(ev.robot)  # a restarted robot: a task sent while it was down is gone
+                self._rejoined(ev.robot)
             self.joined.add(ev.robot)
             if ev.goal:
                 self.destination[ev.robot] = ev.goal
             if self.joined >= set(self.starts):
                 self.all_joined.set()
+        elif ev.kind == "accepted":
+            self.sent[ev.robot].pop(tid, None)
+            self.open[ev.robot].add(tid)
         elif ev.kind == "arrived":
+            if tid not in self.open[ev.robot]:
+                return  # a repeated report
+            self.open[ev.robot].discard(tid)
             self.arrived += 1
             if self.dispatch:
                 self.issue(ev.robot)
             if self.arrived >= self.total:
                 self.done.set()
         elif ev.kind == "rejected":
+            if (ev.reason or "").startswith("duplicate task id"):
+                return  # a task we sent again had been accepted after all
             self.rejected += 1
+            self.sent[ev.robot].pop(tid, None)
+            self.open[ev.robot].discard(tid)
+
+    def _rejoined(self, robot: str) -> None:
+        """A restarted robot: resend what it never accepted; a new task if it has none."""
+        for task in self.sent[robot].values():
+            self.bus.put(self.keys.task(robot), json.dumps(task).encode())
+        if not self.sent[robot] and not self.open[robot]:
+            self.issue(robot)
 
     def issue(self, robot: str) -> None:
         """Send ``robot`` its next task, if it has one left."""
@@ -90,6 +114,7 @@ class Dispatcher:
         self.remaining[robot] -= 1
         self.issued += 1
         task = {"goal": goal, "task_id": f"{robot}-t{k}"}
+        self.sent[robot][task["task_id"]] = task
         self.bus.put(self.keys.task(robot), json.dumps(task).encode())
 
     async def run(self) -> None:

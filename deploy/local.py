@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 from agents.clock import SharedClock  # noqa: E402
 from agents.keys import Keys  # noqa: E402
 from agents.messages import Event  # noqa: E402
-from agents.zbus import open_bus, zenoh_config  # noqa: E402
+from agents.zbus import CREDS_ENV, client_config, open_bus  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
@@ -51,6 +51,11 @@ def _pdeathsig() -> None:
         pass
 
 
+CHILD_ENV = {"MALLOC_ARENA_MAX": "2"}
+"""Defaults for the children's environment (the caller's environment wins): two malloc
+arenas instead of one per thread keeps each agent's resident memory smaller."""
+
+
 class Children:
     """Child processes with log files; all stopped on exit."""
 
@@ -64,6 +69,7 @@ class Children:
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - lives with the child
         p = subprocess.Popen(
             args,
+            env=CHILD_ENV | dict(os.environ),
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -149,7 +155,9 @@ def spawn_fleet(
         repr(speed),
     ]
     if start_router:
-        kids.start("router", [PY, "-m", "deploy.router", "--listen", connect])
+        router = [PY, "-m", "deploy.router", "--listen", connect]
+        creds = os.environ.get(CREDS_ENV)
+        kids.start("router", router + (["--secure", creds] if creds else []))
         time.sleep(0.5)
     kids.start("world", [PY, "-m", "simulator.world", *common])
     kids.start(
@@ -228,6 +236,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
     p.add_argument("--view", action="store_true", help="serve a live web view of the fleet")
     p.add_argument("--view-port", type=int, default=0, help="live view HTTP port (0: any free)")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="user/password and access control (deploy/secure): fresh credentials in the "
+        "log folder; every child connects with its role",
+    )
     return p.parse_args(argv)
 
 
@@ -252,9 +266,14 @@ async def launch(a: argparse.Namespace) -> int:
     clock = SharedClock(epoch, a.speed)
     keys = Keys(a.fleet)
     report_path = logdir / "monitor-report.json"
+    if a.secure:
+        from deploy.secure import make_credentials
+
+        make_credentials(logdir / "creds")
+        os.environ[CREDS_ENV] = str(logdir / "creds")  # inherited by every child
     print(
         f"cobra fleet: {a.robots} robots on {env.name}, {a.tasks} tasks each, speed "
-        f"{a.speed:g}x; logs in {logdir}",
+        f"{a.speed:g}x; logs in {logdir}" + (" (secure)" if a.secure else ""),
         flush=True,
     )
     try:
@@ -274,7 +293,7 @@ async def launch(a: argparse.Namespace) -> int:
             record=a.record,
             state_dir=logdir / "state",
         )
-        bus = await open_bus(zenoh_config("client", connect=[connect]))
+        bus = await open_bus(client_config("operator", [connect]))
         if a.view:
             from viz.live import LiveView
 

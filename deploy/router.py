@@ -25,9 +25,25 @@ def main(argv: list[str] | None = None) -> int:
         help="endpoint to listen on (repeatable), default tcp/127.0.0.1:7447",
     )
     p.add_argument("--config", default=None, help="a Zenoh JSON5 config file instead")
+    p.add_argument(
+        "--secure",
+        default=None,
+        metavar="CREDS_DIR",
+        help="authenticate with CREDS_DIR/users.txt and apply deploy/secure's access control",
+    )
     a = p.parse_args(argv)
     if a.config:
         conf = zenoh.Config.from_file(a.config)
+    elif a.secure:
+        from pathlib import Path
+
+        from deploy.secure import router_config
+
+        try:
+            conf = router_config(a.listen or ["tcp/127.0.0.1:7447"], Path(a.secure))
+        except (OSError, ValueError) as exc:
+            print(f"router: error: {exc}", file=sys.stderr)
+            return 2
     else:
         conf = zenoh_config("router", listen=a.listen or ["tcp/127.0.0.1:7447"])
     stop = threading.Event()

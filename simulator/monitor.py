@@ -26,7 +26,7 @@ from agents.clock import SharedClock
 from agents.keys import Keys, robot_of
 from agents.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
 from agents.wire import WireError, from_json, pack, to_json, unpack
-from agents.zbus import open_bus, zenoh_config
+from agents.zbus import client_config, open_bus
 from planner.envjson import load_environment
 from simulator.metrics import base_duration, shortest_lengths
 from simulator.monitor_core import MonitorCore
@@ -68,7 +68,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         window=cfg.window,
         t0_of=lambda s, g: base_duration(env, s, g),
     )
-    bus = await open_bus(zenoh_config("client", connect=cfg.connect))
+    bus = await open_bus(client_config("monitor", cfg.connect))
     stop = asyncio.Event()
     recorder = None
     if cfg.record:

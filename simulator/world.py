@@ -19,7 +19,7 @@ from agents.clock import SharedClock
 from agents.keys import Keys, robot_of
 from agents.messages import Poses, TrajectoryMsg
 from agents.wire import WireError, pack, unpack
-from agents.zbus import open_bus, zenoh_config
+from agents.zbus import client_config, open_bus
 from planner.trajectory import Trajectory
 
 
@@ -52,7 +52,7 @@ async def run(cfg: WorldConfig) -> None:
     """Run the world until SIGTERM/SIGINT."""
     keys = Keys(cfg.fleet)
     clock = SharedClock(cfg.epoch, cfg.speed)
-    bus = await open_bus(zenoh_config("client", connect=cfg.connect))
+    bus = await open_bus(client_config("agent", cfg.connect))
     world = World()
 
     def on_traj(key: str, data: bytes) -> None:

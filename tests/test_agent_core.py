@@ -226,3 +226,20 @@ def test_withdrawn_and_revoked_outside_their_phase_do_nothing():
     a.handle_task(Task(goal="E1"), 0.0)
     plan_of(a.handle_token({}, 1.0))
     assert a.handle_withdrawn(None, "x", 1.0) == []  # planning, nothing released yet
+
+
+def test_token_wait_of_a_queued_task_starts_when_its_robot_asks_for_it():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
+    a.handle_task(Task(goal="E1", task_id="t1"), 0.0)
+    a.handle_task(Task(goal="E2", task_id="t2"), 0.0)  # queued behind t1
+    p = plan_of(a.handle_token({}, 1.0))
+    traj = straight(p)
+    a.handle_plan(traj, 1.1)
+    a.handle_timer(p.t_depart)
+    assert kinds(a.handle_timer(traj.arrival_time)) == ["arrived", "RequestToken"]
+    out = a.handle_token({}, traj.arrival_time + 0.25)  # granted 0.25 s after it asked
+    (planned,) = [x for x in out if isinstance(x, Plan)]
+    t1, t2 = a.records
+    assert t1.token_granted - t1.token_requested == pytest.approx(1.0)
+    # not the whole trip of t1: the robot only asked for t2's token once it arrived
+    assert t2.token_granted - t2.token_requested == pytest.approx(0.25)

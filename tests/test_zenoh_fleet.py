@@ -116,7 +116,9 @@ async def test_callbacks_run_on_the_loop_and_get_off_it(fleet: Fleet) -> None:
         bus.close()
 
 
-def test_local_launcher_runs_the_dispatched_stream(tmp_path: Path) -> None:
+def test_local_launcher_runs_the_dispatched_stream_secured(tmp_path: Path) -> None:
+    """The launcher with --secure: every child authenticates with its role's password at
+    a router with access control (the plain path is what every other fleet test runs)."""
     port = free_port()
     report = tmp_path / "run.json"
     cmd = [
@@ -142,6 +144,7 @@ def test_local_launcher_runs_the_dispatched_stream(tmp_path: Path) -> None:
         str(report),
         "--logdir",
         str(tmp_path / "logs"),
+        "--secure",
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -151,6 +154,7 @@ def test_local_launcher_runs_the_dispatched_stream(tmp_path: Path) -> None:
     assert rep["window_violations"] == 0 and rep["token_overlaps"] == 0
     assert rep["handovers"] >= 10
     assert "tasks        : 10/10 completed" in proc.stdout
+    assert "(secure)" in proc.stdout and (tmp_path / "logs" / "creds" / "users.txt").exists()
     assert not leftovers(f"l{port}") and not leftovers(f":{port}")
 
 

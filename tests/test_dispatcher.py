@@ -1,0 +1,66 @@
+"""The dispatcher's bookkeeping, with a recording bus (no Zenoh)."""
+
+from __future__ import annotations
+
+import json
+
+from agents.clock import SharedClock
+from agents.keys import Keys
+from agents.messages import Event
+from agents.wire import to_json
+from deploy.dispatcher import Dispatcher
+
+
+class Bus:
+    def __init__(self) -> None:
+        self.puts: list[tuple[str, dict]] = []
+        self.handler = None
+
+    def subscribe(self, key, handler) -> None:  # noqa: ANN001
+        self.handler = handler
+
+    def put(self, key: str, data: bytes) -> None:
+        self.puts.append((key, json.loads(data)))
+
+
+def make() -> tuple[Dispatcher, Bus]:
+    bus = Bus()
+    d = Dispatcher(bus, Keys("t"), SharedClock(0.0, 1.0), ["E0", "E1", "E2", "E3", "E4"],
+                   {"a": "E0", "b": "E1"}, tasks=5)  # fmt: skip
+    d.start()
+    for r in ("a", "b"):
+        d._on_event("", to_json(Event(robot=r, kind="joined", t=0.0, goal=d.starts[r])))
+    return d, bus
+
+
+def ev(d: Dispatcher, robot: str, kind: str, tid: str, reason: str | None = None) -> None:
+    e = Event(robot=robot, kind=kind, t=1.0, task_id=tid, reason=reason)  # type: ignore[arg-type]
+    d._on_event("", to_json(e))
+
+
+def test_a_restarted_robot_with_accepted_tasks_gets_no_extra_task() -> None:
+    d, bus = make()
+    d.issue("a")
+    ev(d, "a", "accepted", "a-t1")
+    n = len(bus.puts)
+    ev(d, "a", "joined", "")  # restarted: its journal still has a-t1
+    assert len(bus.puts) == n
+    ev(d, "a", "arrived", "a-t1")
+    assert bus.puts[-1][1]["task_id"] == "a-t2"  # the next one on arrival
+    ev(d, "a", "arrived", "a-t1")  # a repeated report issues nothing more
+    assert bus.puts[-1][1]["task_id"] == "a-t2" and d.arrived == 1
+
+
+def test_a_task_sent_while_the_robot_was_down_is_sent_again() -> None:
+    d, bus = make()
+    d.issue("b")  # b is down: nobody accepts it
+    ev(d, "b", "joined", "")
+    assert [p[1]["task_id"] for p in bus.puts] == ["b-t1", "b-t1"]
+    ev(d, "b", "rejected", "b-t1", reason="duplicate task id 'b-t1'")  # it had it after all
+    assert d.rejected == 0
+
+
+def test_a_restarted_robot_without_tasks_gets_a_new_one() -> None:
+    d, bus = make()
+    ev(d, "a", "joined", "")
+    assert [p[1]["task_id"] for p in bus.puts] == ["a-t1"]
