@@ -78,7 +78,7 @@ class AgentProcessConfig(BaseModel):
         "(docs/PROTOCOL.md); off: the plain protocol of issue 5",
     )
     regen_delay: float = Field(
-        default=0.5, gt=0, description="quiet period and settle time of regeneration (wall s)"
+        default=0.3, gt=0, description="quiet period and settle time of regeneration (wall s)"
     )
     think: float = Field(
         default=0.0,
@@ -604,6 +604,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--delta", type=float, default=0.65)
     p.add_argument("--genesis", action="store_true")
     p.add_argument("--lease-ms", type=int, default=2000)
+    p.add_argument("--regen-delay", type=float, default=0.3, help="regeneration quiet time (s)")
     p.add_argument("--state-dir", default=None, help="keep a task journal here")
     p.add_argument("--think", type=float, default=0.0, help="fault injection: see --help")
     p.add_argument(
@@ -619,7 +620,7 @@ def main(argv: list[str] | None = None) -> int:
             epoch=a.epoch if a.epoch is not None else time.time(), speed=a.speed,
             window=a.window, adaptive=a.adaptive, delta=a.delta, genesis=a.genesis,
             lease_ms=a.lease_ms, state_dir=a.state_dir, think=a.think,
-            fault_tolerant=not a.plain_token,
+            fault_tolerant=not a.plain_token, regen_delay=a.regen_delay,
         )  # fmt: skip
         env = load_environment(cfg.env)
         if cfg.start not in env.endpoints:
