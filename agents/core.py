@@ -31,6 +31,10 @@ from dataclasses import dataclass, field
 from agents.messages import Event, Task
 from planner.trajectory import Trajectory
 
+RESERVED = "@"
+"""A Φ key with this in it is a reservation, not a robot (the token protocol's ghosts,
+``robot@start``): planners avoid it, but it is nobody's destination."""
+
 
 @dataclass(frozen=True)
 class AgentConfig:
@@ -130,6 +134,7 @@ class AgentCore:
         self._task_ids: set[str] = set()
         self._plans = 0
         self._asked_at = self.t0
+        self._retry_at: float | None = None
         self._task: Task | None = None  # the task of ``current``
         self._before: tuple[Trajectory, str] | None = None  # trajectory, endpoint before it
 
@@ -160,7 +165,15 @@ class AgentCore:
         self._phi = dict(phi)
         out: list[Action] = []
         while self.queue:
-            task, rec = self.queue.popleft()
+            task, rec = self.queue[0]
+            holder = self._reservation_at(task.goal)
+            if holder is not None:  # not a destination: a start reserved for a moment
+                self.phase = "idle"
+                self._retry_at = now + self.config.planning_window
+                reason = f"goal {task.goal} is reserved while {holder} confirms its departure"
+                return [*out, Emit(self._event("replanned", now, rec, reason)),
+                        ReleaseToken(self._phi)]  # fmt: skip
+            self.queue.popleft()
             owner = self._destination_owner(task.goal)
             if owner is not None:
                 self.records.append(rec)
@@ -216,6 +229,10 @@ class AgentCore:
     def handle_timer(self, now: float) -> list[Action]:
         """Time has passed: report departure and arrival; start the next task."""
         out: list[Action] = []
+        if self._retry_at is not None and now >= self._retry_at - 1e-9:
+            self._retry_at = None
+            if self.phase == "idle" and self.queue:
+                out += self._want_token(now)
         rec = self.current
         if self.phase != "moving" or rec is None:
             return out
@@ -270,6 +287,8 @@ class AgentCore:
 
     def next_timer(self) -> float | None:
         """When ``handle_timer`` should next be called (None: nothing scheduled)."""
+        if self._retry_at is not None:
+            return self._retry_at
         if self.phase != "moving" or self.current is None:
             return None
         if not self._departed and self.current.departure is not None:
@@ -306,10 +325,21 @@ class AgentCore:
         w, full = self._window, self.config.planning_window
         return min(full, 2 * w) if self.config.adaptive else full
 
+    def _reservation_at(self, goal: str) -> str | None:
+        """The robot whose start Φ reserves at ``goal`` (a key ``robot@...``: the token
+        protocol keeps a robot's start until it confirms it departed), if any."""
+        gx, gy = self.endpoints[goal]
+        for r, t in sorted(self._phi.items()):
+            if RESERVED in r:
+                x, y = t.goal
+                if abs(x - gx) < 1e-6 and abs(y - gy) < 1e-6:
+                    return r.split(RESERVED, 1)[0]
+        return None
+
     def _destination_owner(self, goal: str) -> str | None:
         gx, gy = self.endpoints[goal]
         for r, t in sorted(self._phi.items()):
-            if r != self.robot:
+            if r != self.robot and RESERVED not in r:
                 x, y = t.goal
                 if abs(x - gx) < 1e-6 and abs(y - gy) < 1e-6:
                     return r

@@ -47,6 +47,8 @@ class Dispatcher:
     def __post_init__(self) -> None:
         self.sent: dict[str, dict[str, dict[str, str]]] = {r: {} for r in self.starts}
         self.open: dict[str, set[str]] = {r: set() for r in self.starts}
+        self.previous: dict[str, str] = {}
+        self.serial = {r: 0 for r in self.starts}
         self.rng = np.random.default_rng(self.seed)
         self.destination = dict(self.starts)
         self.remaining = {r: self.tasks for r in self.starts}
@@ -92,8 +94,13 @@ class Dispatcher:
             if (ev.reason or "").startswith("duplicate task id"):
                 return  # a task we sent again had been accepted after all
             self.rejected += 1
-            self.sent[ev.robot].pop(tid, None)
+            task = self.sent[ev.robot].pop(tid, None)
             self.open[ev.robot].discard(tid)
+            if task is not None and self.dispatch:
+                # the robot stays where it was going; it gets another task instead
+                self.destination[ev.robot] = self.previous.get(ev.robot, self.starts[ev.robot])
+                self.remaining[ev.robot] += 1
+                self.issue(ev.robot)
 
     def _rejoined(self, robot: str) -> None:
         """A restarted robot: resend what it never accepted; a new task if it has none."""
@@ -109,8 +116,10 @@ class Dispatcher:
         taken = set(self.destination.values())
         free = [e for e in self.endpoints if e not in taken]
         goal = free[int(self.rng.integers(len(free)))]
+        self.previous[robot] = self.destination[robot]
         self.destination[robot] = goal
-        k = self.tasks - self.remaining[robot] + 1
+        self.serial[robot] += 1
+        k = self.serial[robot]
         self.remaining[robot] -= 1
         self.issued += 1
         task = {"goal": goal, "task_id": f"{robot}-t{k}"}

@@ -243,3 +243,17 @@ def test_token_wait_of_a_queued_task_starts_when_its_robot_asks_for_it():
     assert t1.token_granted - t1.token_requested == pytest.approx(1.0)
     # not the whole trip of t1: the robot only asked for t2's token once it arrived
     assert t2.token_granted - t2.token_requested == pytest.approx(0.25)
+
+
+def test_a_goal_reserved_by_a_ghost_is_retried_not_rejected():
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
+    a.handle_task(Task(goal="E1", task_id="t1"), 0.0)
+    ghost = {"r2@start": Trajectory.stationary(5.0, 0.0, 0.0)}  # r2 leaving E1
+    out = a.handle_token(ghost, 1.0)
+    assert kinds(out) == ["replanned", "ReleaseToken"]
+    assert "reserved while r2 confirms" in (out[0].event.reason or "")
+    assert [rec.task_id for _, rec in a.queue] == ["t1"] and a.phase == "idle"
+    assert a.next_timer() == pytest.approx(4.0)
+    assert kinds(a.handle_timer(4.0)) == ["RequestToken"]
+    p = plan_of(a.handle_token({}, 4.5))  # the ghost is gone: plan as usual
+    assert p.goal == "E1"

@@ -64,3 +64,15 @@ def test_a_restarted_robot_without_tasks_gets_a_new_one() -> None:
     d, bus = make()
     ev(d, "a", "joined", "")
     assert [p[1]["task_id"] for p in bus.puts] == ["a-t1"]
+
+
+def test_a_rejected_task_is_replaced_and_its_goal_freed() -> None:
+    d, bus = make()
+    d.issue("a")
+    first = bus.puts[-1][1]
+    ev(d, "a", "rejected", first["task_id"], reason="goal is the destination of robot b")
+    again = bus.puts[-1][1]
+    assert again["task_id"] == "a-t2" and d.remaining["a"] == 4  # still 5 tasks for a
+    assert d.destination["a"] == again["goal"]
+    # the rejected goal is not blocked for the others any more (unless it is a's new one)
+    assert first["goal"] not in set(d.destination.values()) - {again["goal"]}
