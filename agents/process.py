@@ -130,7 +130,7 @@ class AgentProcess:
         self.joined = False
         self.wake = asyncio.Event()
         self.stop = asyncio.Event()
-        self._decoded: dict[tuple[str, int], Trajectory] = {}
+        self._decoded: dict[str, tuple[Any, Trajectory]] = {}
         self._grant_t: float | None = None
         self._handover_started: dict[str, float] = {}
         self.alive_peers: set[str] = set()
@@ -309,15 +309,17 @@ class AgentProcess:
         self._token_actions(self.token.on_no_reply(recipient, now, sent_at=msg.sent_at))
 
     def _phi(self, token: Any) -> dict[str, Trajectory]:
-        """Φ as trajectories; unchanged entries keep their objects (the planner caches them)."""
+        """Φ as trajectories; unchanged entries keep their objects (the planner caches them).
+
+        The wire decoder gives equal entries the same list object, so identity tells
+        an unchanged entry (a changed or re-decoded one is simply converted again).
+        """
         out: dict[str, Trajectory] = {}
-        fresh: dict[tuple[str, int], Trajectory] = {}
+        fresh: dict[str, tuple[Any, Trajectory]] = {}
         for robot, knots in token.phi.items():
-            key = (robot, hash(json.dumps(knots)))
-            tr = self._decoded.get(key)
-            if tr is None:
-                tr = Trajectory.from_wire(knots)
-            fresh[key] = tr
+            hit = self._decoded.get(robot)
+            tr = hit[1] if hit is not None and hit[0] is knots else Trajectory.from_wire(knots)
+            fresh[robot] = (knots, tr)
             out[robot] = tr
         self._decoded = fresh  # only the current entries: bounded memory
         return out

@@ -24,7 +24,10 @@ tuples (newer is larger), so two regenerations of the same epoch are ordered by 
 ``[t, x, y]`` triples (needed for compaction). ``served[robot]`` is the ``req_id`` of that
 robot's last granted request, so repeated or delayed copies of an old request are ignored.
 
-:func:`encode` packs ``{"type": <class name>, "body": <fields>}`` with msgpack;
+:func:`encode` packs ``{"type": <class name>, "body": <fields>}`` with msgpack. In a
+``Token`` (also inside a ``Handover``) each Φ entry travels as raw bytes, little-endian
+float64 ``t, x, y`` per knot (24 bytes a knot), not as nested lists: a 50-robot token
+then decodes several times faster. Lists are still accepted there.
 :func:`decode` validates strictly (no type coercion) and raises :class:`ProtocolError`
 with a one-line reason on anything else: bytes that are not msgpack, a wrong envelope,
 an unknown type, a field of the wrong type, or more than :data:`MAX_MESSAGE_BYTES`.
@@ -35,7 +38,8 @@ from __future__ import annotations
 from typing import Annotated, Any, Final, TypeAlias, cast
 
 import msgpack
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 MAX_MESSAGE_BYTES: Final = 1 << 20
 """Largest accepted encoded message (1 MiB), on both encode and decode."""
@@ -193,12 +197,90 @@ _TYPES: Final[dict[str, type[_Message]]] = {
 }
 
 
+_F8: Final = np.dtype("<f8")
+_CACHE_MAX: Final = 512
+"""Φ entries remembered by the wire caches (a few MB; more than a 200-robot token)."""
+_packed: dict[int, tuple[list[list[float]], bytes]] = {}
+_unpacked: dict[bytes, list[list[float]]] = {}
+_KNOTS: Final[TypeAdapter[list[list[float]]]] = TypeAdapter(WireTrajectory)
+_KEY: Final[TypeAdapter[str]] = TypeAdapter(RobotId)
+
+
+def pack_knots(knots: list[list[float]]) -> bytes:
+    """One Φ entry as bytes (cached per list object: unchanged entries cost nothing)."""
+    hit = _packed.get(id(knots))
+    if hit is not None and hit[0] is knots:
+        return hit[1]
+    data = np.asarray(knots, dtype=_F8).tobytes()
+    if len(_packed) >= _CACHE_MAX:
+        _packed.clear()
+    _packed[id(knots)] = (knots, data)  # keeping ``knots`` keeps its id from being reused
+    return data
+
+
+def unpack_knots(data: object, where: str) -> list[list[float]]:
+    """A Φ entry from the wire (bytes, or a list of knots); :class:`ProtocolError` if bad.
+
+    Equal bytes give the same list object, so unchanged entries are not decoded again.
+    """
+    if not isinstance(data, bytes):
+        try:
+            return _KNOTS.validate_python(data, strict=True)
+        except ValidationError as exc:
+            raise ProtocolError(f"bad Token: {where}: {_one_line(exc)}") from None
+    hit = _unpacked.get(data)
+    if hit is not None:
+        return hit
+    if not data or len(data) % (3 * _F8.itemsize):
+        raise ProtocolError(f"bad Token: {where}: {len(data)} bytes is no whole number of knots")
+    arr = np.frombuffer(data, dtype=_F8).reshape(-1, 3)
+    if not np.isfinite(arr).all():
+        raise ProtocolError(f"bad Token: {where}: a knot is not finite")
+    knots: list[list[float]] = arr.tolist()
+    if len(_unpacked) >= _CACHE_MAX:
+        _unpacked.clear()
+    _unpacked[data] = knots
+    if len(_packed) >= _CACHE_MAX:
+        _packed.clear()
+    _packed[id(knots)] = (knots, data)
+    return knots
+
+
+def _phi_to_wire(phi: Phi) -> dict[str, bytes]:
+    return {robot: pack_knots(knots) for robot, knots in phi.items()}
+
+
+def _phi_from_wire(raw: object) -> Phi:
+    if not isinstance(raw, dict):
+        raise ProtocolError(f"bad Token: phi is a {type(raw).__name__}, expected a map")
+    phi: Phi = {}
+    for robot, knots in raw.items():
+        try:
+            key = _KEY.validate_python(robot, strict=True)
+        except ValidationError as exc:
+            raise ProtocolError(f"bad Token: phi key: {_one_line(exc)}") from None
+        phi[key] = unpack_knots(knots, f"phi.{key:.40}")
+    return phi
+
+
+def _body(msg: Message) -> dict[str, Any]:
+    if isinstance(msg, Handover):
+        body = msg.model_dump(mode="python", exclude={"token": {"phi"}})
+        body["token"]["phi"] = _phi_to_wire(msg.token.phi)
+        return body
+    if isinstance(msg, Token):
+        body = msg.model_dump(mode="python", exclude={"phi"})
+        body["phi"] = _phi_to_wire(msg.phi)
+        return body
+    return msg.model_dump(mode="python")
+
+
 def encode(msg: Message) -> bytes:
     """Pack ``msg`` as a msgpack envelope ``{"type": ..., "body": ...}``."""
     name = type(msg).__name__
     if _TYPES.get(name) is not type(msg):
         raise ProtocolError(f"cannot encode {name}: not a protocol message")
-    data: bytes = msgpack.packb({"type": name, "body": msg.model_dump(mode="python")})
+    data: bytes = msgpack.packb({"type": name, "body": _body(msg)})
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError(f"{name} is {len(data)} bytes, over the {MAX_MESSAGE_BYTES} limit")
     return data
@@ -229,8 +311,21 @@ def decode(data: bytes) -> Message:
         raise ProtocolError(f"unknown message type {name!r:.60}")
     if not isinstance(body, dict):
         raise ProtocolError(f"{name} body is a {type(body).__name__}, expected a map")
+    # Φ of a token is checked on its own (bytes or lists), then put into the validated model
+    tok = body.get("token") if cls is Handover else body if cls is Token else None
+    raw = None
+    if isinstance(tok, dict) and "phi" in tok:
+        tok = dict(tok)
+        raw = tok.pop("phi")
+        body = {**body, "token": tok} if cls is Handover else tok
     try:
         msg = cls.model_validate(body, strict=True)
     except ValidationError as exc:
         raise ProtocolError(f"bad {name}: {_one_line(exc)}") from None
+    if raw is not None:
+        phi = _phi_from_wire(raw)
+        if isinstance(msg, Handover):
+            msg = msg.model_copy(update={"token": msg.token.model_copy(update={"phi": phi})})
+        elif isinstance(msg, Token):
+            msg = msg.model_copy(update={"phi": phi})
     return cast(Message, msg)

@@ -1,0 +1,91 @@
+"""The token protocol's wire format: Φ entries of a token travel as packed float64."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from token_protocol.messages import (
+    Handover,
+    ProtocolError,
+    Token,
+    decode,
+    encode,
+    pack_knots,
+    unpack_knots,
+)
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+knots = st.lists(st.lists(finite, min_size=3, max_size=3), min_size=1, max_size=20)
+
+
+def handover(phi: dict[str, list[list[float]]]) -> Handover:
+    tok = Token(epoch=2, seq=7, phi=phi, queue=["b"], holder="a", t=1.0, served={"b": 3})
+    return Handover(token=tok, sender="c", sent_at=1.0, take_by=1.4)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.dictionaries(st.sampled_from(["a", "b", "c", "r1@start"]), knots, max_size=4))
+def test_round_trip_is_exact(phi: dict[str, list[list[float]]]) -> None:
+    ho = handover(phi)
+    back = decode(encode(ho))
+    assert back == ho  # every float bit for bit, and every other field
+    assert decode(encode(ho.token)) == ho.token
+
+
+def test_entries_travel_as_24_bytes_a_knot() -> None:
+    ho = handover({"a": [[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]]})
+    env = msgpack.unpackb(encode(ho))
+    raw = env["body"]["token"]["phi"]["a"]
+    assert isinstance(raw, bytes) and len(raw) == 48
+    assert struct.unpack("<6d", raw) == (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
+
+
+def test_nested_lists_are_still_accepted() -> None:
+    ho = handover({"a": [[0.0, 1.0, 2.0]]})
+    env = msgpack.unpackb(encode(ho))
+    env["body"]["token"]["phi"]["a"] = [[0.0, 1.0, 2.0]]
+    assert decode(msgpack.packb(env)) == ho
+
+
+def mangle(value: object) -> bytes:
+    env = msgpack.unpackb(encode(handover({"a": [[0.0, 1.0, 2.0]]})))
+    env["body"]["token"]["phi"]["a"] = value
+    return msgpack.packb(env)
+
+
+@pytest.mark.parametrize(
+    ("value", "why"),
+    [
+        (b"", "no whole number of knots"),
+        (b"\x00" * 25, "no whole number of knots"),
+        (struct.pack("<3d", 0.0, math.nan, 1.0), "not finite"),
+        (struct.pack("<3d", 0.0, math.inf, 1.0), "not finite"),
+        ([[0.0, 1.0]], "phi.a"),
+        ("text", "phi.a"),
+    ],
+)
+def test_bad_entries_get_a_one_line_reason(value: object, why: str) -> None:
+    with pytest.raises(ProtocolError, match=why) as err:
+        decode(mangle(value))
+    assert "\n" not in str(err.value)
+
+
+def test_a_bad_key_is_refused() -> None:
+    env = msgpack.unpackb(encode(handover({"a": [[0.0, 1.0, 2.0]]})))
+    env["body"]["token"]["phi"] = {"": env["body"]["token"]["phi"]["a"]}
+    with pytest.raises(ProtocolError, match="phi key"):
+        decode(msgpack.packb(env))
+
+
+def test_equal_entries_decode_to_one_object_and_pack_from_the_cache() -> None:
+    k = [[0.5, 1.0, 2.0], [1.5, 2.0, 2.0]]
+    data = pack_knots(k)
+    first, second = unpack_knots(data, "x"), unpack_knots(bytes(data), "x")
+    assert first == k and first is second  # unchanged entries are not decoded twice
+    assert pack_knots(first) == data
