@@ -43,6 +43,8 @@ class AgentConfig:
     planning_window: float = 3.0
     adaptive: bool = False
     delta: float = 0.65
+    keep_records: int | None = None
+    """Keep only this many task records (None: all; a long-running agent needs a bound)."""
 
 
 @dataclass(frozen=True)
@@ -176,7 +178,7 @@ class AgentCore:
             self.queue.popleft()
             owner = self._destination_owner(task.goal)
             if owner is not None:
-                self.records.append(rec)
+                self._record(rec)
                 rec.rejected = f"goal {task.goal} is the destination of robot {owner}"
                 out.append(Emit(self._event("rejected", now, rec, rec.rejected)))
                 continue
@@ -185,7 +187,7 @@ class AgentCore:
                 rec.token_requested = self._asked_at
             rec.token_granted = now
             self.current, self._task = rec, task
-            self.records.append(rec)
+            self._record(rec)
             self._window = (
                 self.config.delta if self.config.adaptive else self.config.planning_window
             )
@@ -345,9 +347,24 @@ class AgentCore:
                     return r
         return None
 
+    def _record(self, rec: TaskRecord) -> None:
+        self.records.append(rec)
+        keep = self.config.keep_records
+        if keep is not None and len(self.records) > 2 * keep:
+            del self.records[:-keep]
+
+    def finished(self, n: int = 50) -> list[str]:
+        """Ids of the last ``n`` tasks this robot completed (newest last)."""
+        done = [
+            r.task_id
+            for r in self.records
+            if r.rejected is None and r.arrival is not None and r is not self.current
+        ]
+        return done[-n:]
+
     def _reject(self, rec: TaskRecord, reason: str, now: float) -> list[Action]:
         rec.rejected = reason
-        self.records.append(rec)
+        self._record(rec)
         return [Emit(self._event("rejected", now, rec, reason))]
 
     def _event(self, kind: str, now: float, rec: TaskRecord, reason: str | None = None) -> Event:

@@ -102,7 +102,9 @@ class AgentProcess:
         self.env = load_environment(cfg.env)
         self.robot = check_name("robot", cfg.id)
         ep = {n: self.env.endpoint_position(n) for n in self.env.endpoint_names}
-        acfg = AgentConfig(planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta)
+        acfg = AgentConfig(
+            planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta, keep_records=200
+        )
         self.core = AgentCore(self.robot, ep, cfg.start, acfg, t0=clock.now())
         self.planner = TerpPlanner(
             self.env.roadmap, TerpParams(cfg.delta, self.env.robot.radius, self.env.robot.vmax)
@@ -208,6 +210,8 @@ class AgentProcess:
             "phase": self.core.phase,
             "at": self.core.at,
             "queue": [rec.task_id for _, rec in self.core.queue],
+            "current": self.core.current.task_id if self.core.current else None,
+            "finished": self.core.finished(),
             "token": self.token.state.value,
             "epoch": self.token.newest_epoch,
             "regenerated": self.token.regenerated,
@@ -327,7 +331,14 @@ class AgentProcess:
     def _token_actions(self, actions: list[Any]) -> None:
         for a in actions:
             self._trace(_brief(a))
-            if isinstance(a, tp.Broadcast):
+            if isinstance(a, tp.Broadcast) and isinstance(a.msg, TokenSeen):
+                # a beacon for fault recovery only: sent a moment after the ack, so that
+                # the whole fleet waking up for it does not delay the ack's way back
+                data = encode(a.msg)
+                asyncio.get_running_loop().call_later(
+                    BEACON_DELAY, self.bus.put, self.keys.token_request, data
+                )
+            elif isinstance(a, tp.Broadcast):
                 self.bus.put(self.keys.token_request, encode(a.msg))
             elif isinstance(a, tp.SendHandover):
                 asyncio.ensure_future(self._handover(a.recipient, a.msg))
@@ -545,6 +556,9 @@ class AgentProcess:
         self._core_actions(self.core.handle_plan(traj, self.clock.now(), p.n))
 
 
+BEACON_DELAY = 0.02
+"""Wall seconds between accepting the token and broadcasting the ``TokenSeen`` beacon
+(far below the regeneration quiet period, which the beacon would cut short)."""
 TRACE = bool(os.environ.get("COBRA_TRACE"))
 """``COBRA_TRACE=1``: print every token action to stderr (the agent's log)."""
 

@@ -32,6 +32,13 @@ def register(sub: Any) -> None:
     p.add_argument("--json", dest="json_out", default=None, help="write results as JSON here")
     p.set_defaults(func=cmd_planner)
 
+    h = bsub.add_parser("handover", help="token handover between two processes over Zenoh")
+    h.add_argument("--robots", type=int, default=50, help="trajectories in Φ")
+    h.add_argument("--knots", type=int, default=60, help="knots per trajectory")
+    h.add_argument("--samples", type=int, default=300)
+    h.add_argument("--port", type=int, default=7471, help="port of the router it starts")
+    h.set_defaults(func=cmd_handover)
+
     w = bsub.add_parser("sweep", help="the COBRA-vs-ORCA evaluation over robot counts and seeds")
     w.add_argument("--env", required=True, help="built-in name or .xml/.json path")
     w.add_argument(
@@ -90,6 +97,24 @@ def _bar(done: int, total: int, label: str) -> None:
     end = "\n" if done == total else ""
     sys.stderr.write(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total}{end}")
     sys.stderr.flush()
+
+
+def cmd_handover(args: argparse.Namespace) -> int:
+    """Time token handovers between two idle processes (the floor under the fleet's)."""
+    import asyncio
+
+    from agents.handover_bench import bench
+
+    if args.robots < 1 or args.knots < 1 or args.samples < 10:
+        raise UserError("need --robots >= 1, --knots >= 1, --samples >= 10")
+    r = asyncio.run(bench(args.robots, args.knots, args.samples, args.port))
+    print(
+        f"handover, Φ of {args.robots} x {args.knots} knots ({r['bytes'] / 1024:.0f} KiB): "
+        f"send -> ack p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms; "
+        f"encode {r['encode_ms']:.3f} ms, decode {r['decode_ms']:.3f} ms "
+        f"({args.samples} handovers)"
+    )
+    return 0
 
 
 def cmd_planner(args: argparse.Namespace) -> int:

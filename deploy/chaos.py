@@ -91,6 +91,25 @@ async def _holder(bus: Bus, keys: Keys, robots: list[str]) -> str | None:
     return None
 
 
+async def _finished_unseen(bus: Bus, keys: Keys, watch: Watch) -> list[str]:
+    """Accepted tasks whose ``arrived`` we did not see but whose robot reports them
+    finished (its events were sent while the router was down); counted as completed."""
+    found: list[str] = []
+    for robot in sorted({t.split("/", 1)[0] for t in watch.accepted - watch.completed}):
+        try:
+            replies = await bus.get(keys.status(robot), None, timeout=2.0)
+        except Exception:  # noqa: BLE001 - a robot down
+            continue
+        if not replies:
+            continue
+        done = set(json.loads(replies[0]).get("finished", []))
+        for tid in sorted(watch.accepted - watch.completed):
+            if tid.split("/", 1)[0] == robot and tid.split("/", 1)[1] in done:
+                watch.completed.add(tid)
+                found.append(tid)
+    return found
+
+
 async def _scan(bus: Bus, keys: Keys, robots: list[str]) -> str | None:
     for r in robots:
         try:
@@ -124,6 +143,7 @@ async def chaos(a: argparse.Namespace) -> int:
         flush=True,
     )
     faults = {"kill": 0, "freeze": 0, "router": 0, "holder": 0}
+    missed: list[str] = []
     try:
         spawn_fleet(
             kids, a.env, starts, connect, epoch, a.speed, a.fleet, report_path, state_dir=state
@@ -213,6 +233,8 @@ async def chaos(a: argparse.Namespace) -> int:
         drain_end = time.time() + a.drain
         while watch.accepted - watch.completed and time.time() < drain_end:
             await asyncio.sleep(0.5)
+        # events sent while the router was down never reached us: ask the robots
+        missed = await _finished_unseen(bus, keys, watch)
         bus.put(keys.control, b'{"cmd": "stop"}')
         for _ in range(100):
             if report_path.exists():
@@ -238,6 +260,7 @@ async def chaos(a: argparse.Namespace) -> int:
         "tasks_accepted": len(watch.accepted),
         "tasks_completed": len(watch.completed),
         "tasks_lost": len(lost),
+        "completed_but_event_missed": len(missed),
         "lost": lost[:20],
         "collisions": rep.get("collisions"),
         "token_overlaps": rep.get("token_overlaps"),

@@ -1,0 +1,142 @@
+"""The token handover path alone, between two processes over a Zenoh router.
+
+``cobra bench handover --robots 50 --knots 60 --samples 300``: a router, a responder
+process serving ``token/handover/b`` as an agent does (decode the ``Handover``, reply
+an encoded ``HandoverAck``), and this process as the sender. It times send → ack as the
+agent does (``Bus.get`` in a worker thread), with a Φ of ``robots`` trajectories of
+``knots`` knots of which one changes per handover, as in a fleet. So it gives the floor
+under the fleet's handover figure: serialisation, two Zenoh hops through the router and
+the thread handovers, with no other process competing for the CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import random
+import statistics
+import subprocess
+import sys
+import time
+
+from agents.keys import Keys
+from agents.zbus import Bus, open_bus, zenoh_config
+from token_protocol.messages import (
+    Handover,
+    HandoverAck,
+    ProtocolError,
+    Token,
+    decode,
+    encode,
+)
+
+FLEET = "hbench"
+
+
+def _phi(robots: int, knots: int, rng: random.Random) -> dict[str, list[list[float]]]:
+    return {f"r{i}": _traj(knots, rng) for i in range(robots)}
+
+
+def _traj(knots: int, rng: random.Random) -> list[list[float]]:
+    t0 = rng.uniform(0, 100)
+    return [[t0 + 0.65 * k, rng.uniform(0, 50), rng.uniform(0, 50)] for k in range(knots)]
+
+
+async def serve(connect: str) -> None:
+    """The responder: answer every handover with an ack, as an agent does."""
+    bus = await open_bus(zenoh_config("client", connect=[connect]))
+
+    def on_handover(key: str, data: bytes, reply) -> None:  # type: ignore[no-untyped-def]
+        try:
+            msg = decode(data)
+        except ProtocolError:
+            return
+        if isinstance(msg, Handover):
+            tok = msg.token
+            reply(encode(HandoverAck(robot="b", epoch=tok.epoch, seq=tok.seq, accepted=True)))
+
+    bus.queryable(Keys(FLEET).token_handover("b"), on_handover)
+    print("ready", flush=True)
+    try:
+        await asyncio.Event().wait()
+    finally:
+        bus.close()
+
+
+async def _measure(bus: Bus, robots: int, knots: int, samples: int) -> dict[str, float]:
+    rng = random.Random(1)
+    phi = _phi(robots, knots, rng)
+    key = Keys(FLEET).token_handover("b")
+    lat, enc, dec = [], [], []
+    tok = Token(epoch=0, seq=0, phi=phi, holder="b", t=0.0)
+    for i in range(samples + 20):  # the first 20 warm up
+        # one entry changes per handover; the others are the same objects, as in an agent
+        # (a token arrives by decode and leaves by ``model_copy`` with the own entry new)
+        new = {**tok.phi, f"r{i % robots}": _traj(knots, rng)}
+        tok = tok.model_copy(update={"phi": new, "seq": i})
+        t0 = time.perf_counter()
+        data = encode(Handover(token=tok, sender="a", sent_at=0.0, take_by=1.0))
+        t1 = time.perf_counter()
+        decode(data)  # what the recipient pays, timed here on its own
+        t2 = time.perf_counter()
+        s0 = time.perf_counter()
+        replies = await bus.get(key, data, timeout=2.0)
+        ms = (time.perf_counter() - s0) * 1000
+        if not replies:
+            raise RuntimeError("the responder did not answer")
+        if i >= 20:
+            lat.append(ms)
+            enc.append((t1 - t0) * 1000)
+            dec.append((t2 - t1) * 1000)
+    q = statistics.quantiles(lat, n=100)
+    return {
+        "bytes": len(data),
+        "p50_ms": statistics.median(lat),
+        "p99_ms": q[98],
+        "encode_ms": statistics.median(enc),
+        "decode_ms": statistics.median(dec),
+    }
+
+
+async def bench(robots: int, knots: int, samples: int, port: int) -> dict[str, float]:
+    """Start router and responder, time ``samples`` handovers, stop both."""
+    connect = f"tcp/127.0.0.1:{port}"
+    py = sys.executable
+    router = subprocess.Popen([py, "-m", "deploy.router", "--listen", connect])
+    responder = None
+    try:
+        await asyncio.sleep(1.0)
+        responder = subprocess.Popen(
+            [py, "-m", "agents.handover_bench", "--serve", connect],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert responder.stdout is not None
+        await asyncio.to_thread(responder.stdout.readline)
+        bus = await open_bus(zenoh_config("client", connect=[connect]))
+        try:
+            await asyncio.sleep(0.5)
+            return await _measure(bus, robots, knots, samples)
+        finally:
+            bus.close()
+    finally:
+        for p in (responder, router):
+            if p is not None:
+                p.terminate()
+                p.wait(timeout=10)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m agents.handover_bench --serve ENDPOINT`` (the responder)."""
+    p = argparse.ArgumentParser(prog="python -m agents.handover_bench")
+    p.add_argument("--serve", required=True)
+    a = p.parse_args(argv)
+    try:
+        asyncio.run(serve(a.serve))
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
