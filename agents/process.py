@@ -331,14 +331,7 @@ class AgentProcess:
     def _token_actions(self, actions: list[Any]) -> None:
         for a in actions:
             self._trace(_brief(a))
-            if isinstance(a, tp.Broadcast) and isinstance(a.msg, TokenSeen):
-                # a beacon for fault recovery only: sent a moment after the ack, so that
-                # the whole fleet waking up for it does not delay the ack's way back
-                data = encode(a.msg)
-                asyncio.get_running_loop().call_later(
-                    BEACON_DELAY, self.bus.put, self.keys.token_request, data
-                )
-            elif isinstance(a, tp.Broadcast):
+            if isinstance(a, tp.Broadcast):
                 self.bus.put(self.keys.token_request, encode(a.msg))
             elif isinstance(a, tp.SendHandover):
                 asyncio.ensure_future(self._handover(a.recipient, a.msg))
@@ -556,9 +549,6 @@ class AgentProcess:
         self._core_actions(self.core.handle_plan(traj, self.clock.now(), p.n))
 
 
-BEACON_DELAY = 0.02
-"""Wall seconds between accepting the token and broadcasting the ``TokenSeen`` beacon
-(far below the regeneration quiet period, which the beacon would cut short)."""
 TRACE = bool(os.environ.get("COBRA_TRACE"))
 """``COBRA_TRACE=1``: print every token action to stderr (the agent's log)."""
 
