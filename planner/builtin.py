@@ -15,17 +15,21 @@ grid (1.3 m), anchored so that endpoints sit on grid vertices 0.6 m from walls a
 Every site is a well-formed infrastructure for the default body (r = 0.5 m): endpoints
 stand in rows with a free lane 1.3 m away (a parked body blocks what is within 2r = 1 m),
 doors lie on grid columns two columns from any corridor endpoint, and dock endpoints sit
-in 1.1 m deep bays off the dock lane. Generated environments are cached per process:
-treat them as read-only.
+in 1.1 m deep bays off the dock lane. Generated environments are cached per process
+(treat them as read-only) and per host: :func:`builtin` writes each site once as project
+JSON to ``<cache>/env/`` (keyed by the generator's source code) and later loads that file,
+which spares every agent process the roadmap build and the geometry library.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 from collections.abc import Callable
 from functools import cache
+from pathlib import Path
 
 from planner.environment import EnvError, Environment, Point, RobotSpec
-from planner.roadmap_build import build_grid_roadmap
 
 #: Grid spacing of the COBRA evaluation (m).
 SPACING = 1.3
@@ -55,6 +59,8 @@ def _make(
     origin: Point = (MARGIN, MARGIN),
 ) -> Environment:
     """Build the roadmap and wrap everything as ``builtin:<name>``; endpoints are E0, E1, …"""
+    from planner.roadmap_build import build_grid_roadmap  # (needs shapely: only when building)
+
     rm = build_grid_roadmap(boundary, obstacles, ROBOT.radius, SPACING, endpoints, origin=origin)
     env = Environment(
         name=name,
@@ -204,4 +210,39 @@ def builtin(name: str) -> Environment:
     except KeyError:
         known = ", ".join(BUILTIN)
         raise EnvError(f"unknown built-in environment {name!r} (known: {known})") from None
-    return factory()
+    return _host_cached(name, factory)
+
+
+def cache_file(name: str) -> Path:
+    """Where the host cache keeps built-in ``name`` (the key changes with the generator)."""
+    from planner.conflicts import cache_dir
+
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256(name.encode())
+    for part in ("builtin.py", "roadmap_build.py", "environment.py", "envjson.py"):
+        h.update((here / part).read_bytes())
+    return cache_dir() / "env" / f"{name}-{h.hexdigest()[:16]}.json"
+
+
+@cache
+def _host_cached(name: str, factory: Callable[[], Environment]) -> Environment:
+    from planner.envjson import load_env_json, save_env_json
+
+    path = cache_file(name)
+    if path.exists():
+        try:
+            return load_env_json(path, source=f"builtin:{name}", trusted=True)
+        except EnvError:
+            pass  # damaged: build it again
+    env = factory()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        save_env_json(env, tmp)
+        os.replace(tmp, path)  # atomic: concurrent agents see all of it or nothing
+        for old in path.parent.glob(f"{name}-*.json"):
+            if old != path:
+                old.unlink(missing_ok=True)  # written by an older generator
+    except OSError:
+        pass  # no writable cache: build it each time
+    return env

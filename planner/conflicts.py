@@ -24,8 +24,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import shapely
-from shapely import STRtree
 
 from planner.environment import Roadmap
 
@@ -110,6 +108,8 @@ def sync_distance(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray
 
 def _geoms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Shapely geometries: points where a == b, two-point line strings otherwise."""
+    import shapely  # (lazy: only building a table needs it, loading the cache does not)
+
     same = np.all(a == b, axis=1)
     out = np.empty(len(a), dtype=object)
     if same.any():
@@ -126,6 +126,8 @@ class ElementIndex:
     def __init__(self, elements: Elements) -> None:
         self.elements = elements
         self.geoms = _geoms(elements.a, elements.b)
+        from shapely import STRtree
+
         self.tree = STRtree(self.geoms)
 
     def near_segments(self, a: np.ndarray, b: np.ndarray, contact: float) -> np.ndarray:

@@ -17,11 +17,10 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from shapely.geometry import Polygon
-from shapely.validation import explain_validity
 
 if TYPE_CHECKING:
     import networkx as nx
+    from shapely.geometry import Polygon
 
 Point = tuple[float, float]
 
@@ -133,6 +132,8 @@ class Environment:
 
     def free_space(self, inflate: float = 0.0) -> Polygon:
         """The workspace minus obstacles; with ``inflate`` > 0, shrunk by that margin."""
+        from shapely.geometry import Polygon  # (lazy: agents load cached sites without it)
+
         free = Polygon(self.boundary)
         for ob in self.obstacles:
             free = free.difference(Polygon(ob))
@@ -142,6 +143,9 @@ class Environment:
 
     def validate(self) -> None:
         """Raise :class:`EnvError` with a one-line reason if the environment is malformed."""
+        from shapely.geometry import Polygon
+        from shapely.validation import explain_validity
+
         where = self.source or self.name
         if len(self.boundary) < 3:
             raise EnvError(f"{where}: boundary needs at least 3 points")

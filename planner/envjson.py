@@ -91,8 +91,14 @@ def _first_error(exc: ValidationError) -> str:
     return f"{loc}: {err['msg']}"
 
 
-def load_env_json(path: str | Path) -> Environment:
-    """Load an environment JSON file; :class:`EnvError` with a one-line reason if bad."""
+def load_env_json(
+    path: str | Path, *, source: str | None = None, trusted: bool = False
+) -> Environment:
+    """Load an environment JSON file; :class:`EnvError` with a one-line reason if bad.
+
+    ``source`` overrides the recorded source (default: the path); ``trusted`` skips the
+    geometric validation (for files this project wrote after validating them).
+    """
     p = Path(path)
     try:
         raw = json.loads(p.read_text())
@@ -125,9 +131,10 @@ def load_env_json(path: str | Path) -> Environment:
         roadmap=Roadmap(names, [f.vertices[n] for n in names], edges),
         endpoints=endpoints,
         robot=RobotSpec(radius=f.robot.radius, vmax=f.robot.vmax),
-        source=str(p),
+        source=source or str(p),
     )
-    env.validate()
+    if not trusted:
+        env.validate()
     return env
 
 

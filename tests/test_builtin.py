@@ -115,3 +115,30 @@ def test_unknown_name_lists_the_known_ones():
         builtin("garage")
     for name in NAMES:
         assert name in str(exc.value)
+
+
+def test_built_in_sites_are_cached_per_host(tmp_path, monkeypatch) -> None:
+    """The first load writes the site as project JSON; later loads read it back, equal to
+    the generated one, without building (and so without the geometry library)."""
+    import numpy as np
+
+    from planner import builtin as b
+
+    monkeypatch.setenv("COBRA_CACHE_DIR", str(tmp_path))
+    stale = b.cache_file("hall").with_name("hall-0000000000000000.json")
+    stale.parent.mkdir(parents=True)
+    stale.write_text("{}")
+    built = b._host_cached.__wrapped__("hall", b.hall)
+    path = b.cache_file("hall")
+    assert path.exists() and not stale.exists()  # older generators' files are removed
+
+    def no_build():
+        raise AssertionError("built again although the host cache has it")
+
+    loaded = b._host_cached.__wrapped__("hall", no_build)
+    assert loaded.source == "builtin:hall" and loaded.name == built.name
+    assert np.array_equal(loaded.roadmap.pos, built.roadmap.pos)
+    assert np.array_equal(loaded.roadmap.edges, built.roadmap.edges)
+    assert loaded.endpoints == built.endpoints and loaded.robot == built.robot
+    path.write_text("not json")  # a damaged cache is rebuilt, not an error
+    assert b._host_cached.__wrapped__("hall", b.hall).roadmap.n_vertices == built.roadmap.n_vertices
