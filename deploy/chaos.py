@@ -231,10 +231,13 @@ async def chaos(a: argparse.Namespace) -> int:
                 kids.start("router", [PY, "-m", "deploy.router", "--listen", connect])
         disp.dispatch = False  # no new tasks; let the accepted ones finish
         drain_end = time.time() + a.drain
+        next_ask = time.time() + 10.0
         while watch.accepted - watch.completed and time.time() < drain_end:
             await asyncio.sleep(0.5)
-        # events sent while the router was down never reached us: ask the robots
-        missed = await _finished_unseen(bus, keys, watch)
+            if time.time() >= next_ask:  # events sent while the router was down are gone
+                next_ask = time.time() + 10.0
+                missed += await _finished_unseen(bus, keys, watch)
+        missed += await _finished_unseen(bus, keys, watch)
         bus.put(keys.control, b'{"cmd": "stop"}')
         for _ in range(100):
             if report_path.exists():
