@@ -211,7 +211,7 @@ class AgentProcess:
             "at": self.core.at,
             "queue": [rec.task_id for _, rec in self.core.queue],
             "current": self.core.current.task_id if self.core.current else None,
-            "finished": self.core.finished(),
+            "finished": self.journal.finished if self.journal else self.core.finished(),
             "token": self.token.state.value,
             "epoch": self.token.newest_epoch,
             "regenerated": self.token.regenerated,
@@ -516,7 +516,7 @@ class AgentProcess:
 
     def _emit(self, ev: Event) -> None:
         if self.journal is not None and ev.kind in ("arrived", "rejected"):
-            self.journal.done(ev.task_id)
+            self.journal.done(ev.task_id, finished=ev.kind == "arrived")
         self.bus.put(self.keys.events(self.robot), to_json(ev))
 
     def _core_actions(self, actions: list[Action]) -> None:

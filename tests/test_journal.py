@@ -25,3 +25,18 @@ def test_garbage_file_starts_empty(tmp_path):
     assert j.pending() == []
     j.add("x", {"goal": "E3"}, 0.0)
     assert [t["task_id"] for t in Journal(p).pending()] == ["x"]
+
+
+def test_finished_ids_survive_a_restart_and_are_bounded(tmp_path):
+    from agents.journal import KEEP_FINISHED
+
+    p = tmp_path / "r3.json"
+    j = Journal(p)
+    for i in range(KEEP_FINISHED + 5):
+        j.add(f"t{i}", {"goal": "E1"}, float(i))
+        j.done(f"t{i}")
+    j.add("bad", {"goal": "E9"}, 0.0)
+    j.done("bad", finished=False)  # rejected: not finished
+    again = Journal(p)
+    assert again.finished[-1] == f"t{KEEP_FINISHED + 4}" and "bad" not in again.finished
+    assert len(again.finished) == KEEP_FINISHED and again.pending() == []
