@@ -78,6 +78,8 @@ class Dispatcher:
                 self.destination[ev.robot] = ev.goal
             if self.joined >= set(self.starts):
                 self.all_joined.set()
+        elif ev.kind == "departed":
+            self.previous.pop(ev.robot, None)  # it has left where it stood
         elif ev.kind == "accepted":
             self.sent[ev.robot].pop(tid, None)
             self.open[ev.robot].add(tid)
@@ -94,9 +96,9 @@ class Dispatcher:
             if (ev.reason or "").startswith("duplicate task id"):
                 return  # a task we sent again had been accepted after all
             self.rejected += 1
-            task = self.sent[ev.robot].pop(tid, None)
-            self.open[ev.robot].discard(tid)
-            if task is not None and self.dispatch:
+            ours = self.sent[ev.robot].pop(tid, None) is not None or tid in self.open[ev.robot]
+            self.open[ev.robot].discard(tid)  # (a queued task may be rejected at its grant)
+            if ours and self.dispatch:
                 # the robot stays where it was going; it gets another task instead
                 self.destination[ev.robot] = self.previous.get(ev.robot, self.starts[ev.robot])
                 self.remaining[ev.robot] += 1
@@ -113,7 +115,8 @@ class Dispatcher:
         """Send ``robot`` its next task, if it has one left."""
         if self.remaining[robot] <= 0:
             return
-        taken = set(self.destination.values())
+        # nobody's destination, nor where a robot stands until it departs for its new one
+        taken = set(self.destination.values()) | set(self.previous.values())
         free = [e for e in self.endpoints if e not in taken]
         goal = free[int(self.rng.integers(len(free)))]
         self.previous[robot] = self.destination[robot]

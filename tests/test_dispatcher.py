@@ -76,3 +76,26 @@ def test_a_rejected_task_is_replaced_and_its_goal_freed() -> None:
     assert d.destination["a"] == again["goal"]
     # the rejected goal is not blocked for the others any more (unless it is a's new one)
     assert first["goal"] not in set(d.destination.values()) - {again["goal"]}
+
+
+def test_a_queued_task_rejected_at_its_grant_is_replaced_too() -> None:
+    d, bus = make()
+    d.issue("a")
+    tid = bus.puts[-1][1]["task_id"]
+    ev(d, "a", "accepted", tid)
+    ev(d, "a", "rejected", tid, reason="goal E3 is the destination of robot b")
+    assert bus.puts[-1][1]["task_id"] == "a-t2" and d.remaining["a"] == 4
+
+
+def test_where_a_robot_stands_is_not_given_away_before_it_departs() -> None:
+    d, bus = make()  # a stands at E0, b at E1
+    d.issue("a")
+    ev(d, "a", "accepted", "a-t1")
+    goal = bus.puts[-1][1]["goal"]
+    d._on_event("", to_json(Event(robot="a", kind="arrived", t=2.0, task_id="a-t1")))
+    second = bus.puts[-1][1]["goal"]  # a's next task, while a still stands at ``goal``
+    assert goal in d.previous.values()
+    d.issue("b")
+    assert bus.puts[-1][1]["goal"] not in {goal, second}
+    ev(d, "a", "departed", "a-t2")
+    assert goal not in d.previous.values()
