@@ -18,6 +18,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -228,16 +229,16 @@ class AgentProcess:
         # from a robot that is not alive is ignored; access control is the real guard)
         sender = _sender(msg)
         if sender is None or sender not in self.alive_peers:
-            self._trace(f"ignored {type(msg).__name__} of {sender}")
+            self._trace(lambda: f"ignored {type(msg).__name__} of {sender}")
             return
-        self._trace(f"got {msg!r}"[:300])
+        self._trace(lambda: f"got {msg!r}"[:300])
         self._token_actions(self.token.on_broadcast(msg, self.clock.now()))
-        self._trace(f"now {self.token!r}")
+        self._trace(lambda: f"now {self.token!r}")
 
     def _on_trajectory(self, key: str, data: bytes) -> None:
         """Another robot's commit: the token node keeps it for regeneration (and drops
         that robot's ghost); the core keeps it for its destination check."""
-        self._trace(f"trajectory on {key}")
+        self._trace(lambda: f"trajectory on {key}")
         try:
             msg = unpack(data, TrajectoryMsg)
         except WireError:
@@ -330,7 +331,7 @@ class AgentProcess:
 
     def _token_actions(self, actions: list[Any]) -> None:
         for a in actions:
-            self._trace(_brief(a))
+            self._trace(lambda a=a: _brief(a))
             if isinstance(a, tp.Broadcast):
                 self.bus.put(self.keys.token_request, encode(a.msg))
             elif isinstance(a, tp.SendHandover):
@@ -361,9 +362,10 @@ class AgentProcess:
             self._log("regenerated", self.token.newest_epoch, 0)
         self.wake.set()
 
-    def _trace(self, text: str) -> None:
+    def _trace(self, text: Callable[[], str]) -> None:
+        """Trace line (``COBRA_TRACE=1``); ``text`` is only formatted when tracing."""
         if TRACE:
-            print(f"{self.robot} {self.clock.now():.3f}: {text}", file=sys.stderr)
+            print(f"{self.robot} {self.clock.now():.3f}: {text()}", file=sys.stderr)
 
     def _log(self, kind: str, epoch: int, seq: int) -> None:
         log = TokenLog(robot=self.robot, kind=kind, t=self.clock.now(), epoch=epoch, seq=seq)  # type: ignore[arg-type]
@@ -424,7 +426,7 @@ class AgentProcess:
     def _think_done(self, token: Any, phi: dict[str, Trajectory]) -> None:
         """The thinking time of a grant is over: plan, unless the grant became void."""
         held = self.token.token
-        self._trace(f"think done {self.token!r}")
+        self._trace(lambda: f"think done {self.token!r}")
         if self.token.state is not tp.State.USING or held is None:
             return
         if (held.epoch, held.origin, held.seq) != (token.epoch, token.origin, token.seq):
@@ -469,7 +471,7 @@ class AgentProcess:
         now = self.clock.now()
         self._log("release", tok.epoch, tok.seq)
         update = {} if tok.phi.get(self.robot) == mine else {self.robot: mine}
-        self._trace(f"release {tok.version} queue {tok.queue}")
+        self._trace(lambda: f"release {tok.version} queue {tok.queue}")
         if not update:
             self._unpublished = None
         self._token_actions(self.token.release(update, now, depart_by=depart_by))

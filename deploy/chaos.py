@@ -36,7 +36,7 @@ from agents.messages import Event, TokenLog  # noqa: E402
 from agents.wire import WireError, unpack  # noqa: E402
 from agents.zbus import Bus, client_config, open_bus  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
-from deploy.local import PY, Children, spawn_fleet  # noqa: E402
+from deploy.local import Children, agent_args, router_args, spawn_fleet  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 
 
@@ -195,27 +195,9 @@ async def chaos(a: argparse.Namespace) -> int:
                     await asyncio.sleep(2.0)
                     kids.start(
                         victim,
-                        [
-                            PY,
-                            "-m",
-                            "agents",
-                            "--id",
-                            victim,
-                            "--env",
-                            a.env,
-                            "--start",
-                            starts[victim],
-                            "--fleet",
-                            a.fleet,
-                            "--connect",
-                            connect,
-                            "--epoch",
-                            repr(epoch),
-                            "--speed",
-                            repr(a.speed),
-                            "--state-dir",
-                            str(state),
-                        ],
+                        agent_args(
+                            victim, starts[victim], a.env, connect, epoch, a.speed, a.fleet, state
+                        ),
                     )
                 print(
                     f"  t={clock.now():6.1f} s faults {faults} tasks done "
@@ -228,7 +210,7 @@ async def chaos(a: argparse.Namespace) -> int:
                 kids.procs["router"].send_signal(signal.SIGKILL)
                 kids.procs["router"].wait()
                 await asyncio.sleep(1.0)
-                kids.start("router", [PY, "-m", "deploy.router", "--listen", connect])
+                kids.start("router", router_args(connect))
         disp.dispatch = False  # no new tasks; let the accepted ones finish
         drain_end = time.time() + a.drain
         next_ask = time.time() + 10.0

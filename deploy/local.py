@@ -22,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -144,20 +145,9 @@ def spawn_fleet(
     state_dir: Path | None = None,
 ) -> None:
     """Start router (optional), world, monitor and one agent per ``starts`` entry."""
-    common = [
-        "--fleet",
-        fleet,
-        "--connect",
-        connect,
-        "--epoch",
-        repr(epoch),
-        "--speed",
-        repr(speed),
-    ]
+    common = _common(fleet, connect, epoch, speed)
     if start_router:
-        router = [PY, "-m", "deploy.router", "--listen", connect]
-        creds = os.environ.get(CREDS_ENV)
-        kids.start("router", router + (["--secure", creds] if creds else []))
+        kids.start("router", router_args(connect))
         time.sleep(0.5)
     kids.start("world", [PY, "-m", "simulator.world", *common])
     kids.start(
@@ -179,29 +169,40 @@ def spawn_fleet(
         ],
     )
     for i, (robot, start) in enumerate(starts.items()):
-        args = [
-            PY,
-            "-m",
-            "agents",
-            "--id",
-            robot,
-            "--env",
-            env,
-            "--start",
-            start,
-            *common,
-            "--window",
-            repr(window),
-            "--delta",
-            repr(delta),
-        ]
-        if adaptive:
-            args.append("--adaptive")
-        if i == 0:
-            args.append("--genesis")
-        if state_dir is not None:
-            args += ["--state-dir", str(state_dir)]
+        extra = ["--window", repr(window), "--delta", repr(delta)]
+        extra += ["--adaptive"] if adaptive else []
+        extra += ["--genesis"] if i == 0 else []
+        args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
         kids.start(robot, args)
+
+
+def _common(fleet: str, connect: str, epoch: float, speed: float) -> list[str]:
+    return ["--fleet", fleet, "--connect", connect, "--epoch", repr(epoch), "--speed", repr(speed)]
+
+
+def router_args(connect: str) -> list[str]:
+    """Command line of our router on ``connect`` (secured when ``$COBRA_ZENOH_CREDS`` is set)."""
+    creds = os.environ.get(CREDS_ENV)
+    return [PY, "-m", "deploy.router", "--listen", connect, *(["--secure", creds] if creds else [])]
+
+
+def agent_args(
+    robot: str,
+    start: str,
+    env: str,
+    connect: str,
+    epoch: float,
+    speed: float,
+    fleet: str,
+    state_dir: Path | None = None,
+    extra: Sequence[str] = (),
+) -> list[str]:
+    """Command line of agent ``robot`` (as first started, or restarted with the same id)."""
+    args = [PY, "-m", "agents", "--id", robot, "--env", env, "--start", start]
+    args += _common(fleet, connect, epoch, speed)
+    if state_dir is not None:
+        args += ["--state-dir", str(state_dir)]
+    return args + list(extra)
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:

@@ -75,30 +75,12 @@ class Fleet:
     def restart(self, robot: str, *extra: str) -> None:
         """Start agent ``robot`` again, as the launcher first did (same id and start),
         with ``extra`` arguments."""
-        from deploy.local import PY
+        from deploy.local import agent_args
 
-        args = [
-            PY,
-            "-m",
-            "agents",
-            "--id",
-            robot,
-            "--env",
-            "warehouse",
-            "--start",
-            STARTS[robot],
-            "--fleet",
-            self.fleet,
-            "--connect",
-            self.connect,
-            "--epoch",
-            repr(self.epoch),
-            "--speed",
-            repr(SPEED),
-            "--state-dir",
-            str(self.state),
-            *extra,
-        ]
+        args = agent_args(
+            robot, STARTS[robot], "warehouse", self.connect, self.epoch, SPEED, self.fleet,
+            self.state, extra,
+        )  # fmt: skip
         self.kids.start(robot, args)
 
     def monitor_report(self) -> dict | None:
@@ -116,9 +98,9 @@ class Fleet:
 
     def restart_router(self) -> None:
         """Start the router again on the same endpoint."""
-        from deploy.local import PY
+        from deploy.local import router_args
 
-        self.kids.start("router", [PY, "-m", "deploy.router", "--listen", self.connect])
+        self.kids.start("router", router_args(self.connect))
 
     def stop(self) -> dict[str, int | None]:
         self.kids.stop_all(grace=8.0)
