@@ -3,7 +3,7 @@
 ``cobra bench handover --robots 50 --knots 60 --samples 300``: a router, a responder
 process serving ``token/handover/b`` as an agent does (decode the ``Handover``, reply
 an encoded ``HandoverAck``), and this process as the sender. It times send → ack as the
-agent does (``Bus.get`` in a worker thread), with a Φ of ``robots`` trajectories of
+agent does (``Bus.get``, replies by callback), with a Φ of ``robots`` trajectories of
 ``knots`` knots of which one changes per handover, as in a fleet. So it gives the floor
 under the fleet's handover figure: serialisation, two Zenoh hops through the router and
 the thread handovers, with no other process competing for the CPU.
@@ -80,7 +80,7 @@ async def _measure(bus: Bus, robots: int, knots: int, samples: int) -> dict[str,
         decode(data)  # what the recipient pays, timed here on its own
         t2 = time.perf_counter()
         s0 = time.perf_counter()
-        replies = await bus.get(key, data, timeout=2.0)
+        replies = await bus.get(key, data, timeout=2.0, first=True)
         ms = (time.perf_counter() - s0) * 1000
         if not replies:
             raise RuntimeError("the responder did not answer")

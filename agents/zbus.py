@@ -1,10 +1,17 @@
 """Thin asyncio adapter over a Zenoh session (eclipse-zenoh 1.x has no asyncio API).
 
 Zenoh runs callbacks on its own threads, one at a time: they never block here, they only
-hand the sample to the event loop with ``loop.call_soon_threadsafe``. ``session.get`` is
-iterated in a worker thread (``asyncio.to_thread``), never on the loop. A query handed to
-the loop is always finished with ``query.drop()`` so the querier does not wait out its
-timeout.
+hand the sample to the event loop with ``loop.call_soon_threadsafe``. They run *directly*
+on Zenoh's network thread (``zenoh.handlers.Callback(..., indirect=False)``): the
+default (``indirect=True``) adds a Python thread per subscriber or queryable and one more
+thread hop per message, which costs memory and latency in every agent. A direct callback
+waits for the GIL while the loop computes; that is harmless, since it only posts to the
+loop, and zenoh-python releases the GIL in every blocking call (``put``, ``reply``,
+``get``), so the loop and the network thread cannot deadlock.
+
+``get`` also uses a callback (replies and the end of the query are posted to the loop),
+so no worker thread ever blocks on a query. A query handed to the loop is always
+finished with ``query.drop()`` so the querier does not wait out its timeout.
 """
 
 from __future__ import annotations
@@ -19,6 +26,11 @@ from typing import Any
 import zenoh
 
 Handler = Callable[[str, bytes], None]
+
+
+def direct(cb: Callable[[Any], Any], drop: Callable[[], Any] | None = None) -> Any:
+    """``cb`` as a Zenoh handler that runs on Zenoh's own thread (no extra Python thread)."""
+    return zenoh.handlers.Callback(cb, drop, indirect=False)
 
 
 def zenoh_config(
@@ -74,6 +86,10 @@ class Bus:
         self.loop = loop
         self._decl: list[Any] = []
 
+    def post(self, fn: Callable[..., None], *args: Any) -> None:
+        """Run ``fn(*args)`` on the loop (callable from any thread)."""
+        self._post(fn, *args)
+
     def _post(self, fn: Callable[..., None], *args: Any) -> None:
         try:
             self.loop.call_soon_threadsafe(fn, *args)
@@ -86,7 +102,19 @@ class Bus:
         def cb(sample: zenoh.Sample) -> None:
             self._post(handler, str(sample.key_expr), sample.payload.to_bytes())
 
-        self._decl.append(self.session.declare_subscriber(key, cb))
+        self._decl.append(self.session.declare_subscriber(key, direct(cb)))
+
+    def subscribe_raw(self, key: str, sink: Handler) -> None:
+        """Call ``sink(key, payload)`` on *Zenoh's thread* for every sample on ``key``.
+
+        For sinks that only queue the sample (see :mod:`agents.inbox`) and decide
+        themselves whether to wake the loop: ``sink`` must be quick and never block.
+        """
+
+        def cb(sample: zenoh.Sample) -> None:
+            sink(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._decl.append(self.session.declare_subscriber(key, direct(cb)))
 
     def queryable(
         self, key: str, handler: Callable[[str, bytes, Callable[[bytes], None]], None]
@@ -120,23 +148,35 @@ class Bus:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             self._post(run, query, str(query.key_expr), payload)
 
-        self._decl.append(self.session.declare_queryable(key, cb))
+        self._decl.append(self.session.declare_queryable(key, direct(cb)))
 
     def put(self, key: str, payload: bytes) -> None:
         """Publish ``payload`` on ``key``."""
         self.session.put(key, payload)
 
-    async def get(self, selector: str, payload: bytes | None, timeout: float) -> list[bytes]:
-        """Query ``selector``; the ok replies' payloads (blocking part in a thread)."""
+    async def get(
+        self, selector: str, payload: bytes | None, timeout: float, first: bool = False
+    ) -> list[bytes]:
+        """Query ``selector``: the ok replies' payloads, once the query is finished (or,
+        with ``first``, as soon as one ok reply is in). Nothing blocks: replies and the
+        end of the query come as callbacks and are posted to the loop."""
+        fut: asyncio.Future[list[bytes]] = self.loop.create_future()
+        out: list[bytes] = []
 
-        def run() -> list[bytes]:
-            out = []
-            for r in self.session.get(selector, payload=payload, timeout=timeout):
-                if r.ok is not None:
-                    out.append(r.ok.payload.to_bytes())
-            return out
+        def finish() -> None:
+            if not fut.done():
+                fut.set_result(list(out))
 
-        return await asyncio.to_thread(run)
+        def on_reply(r: zenoh.Reply) -> None:
+            if r.ok is not None:
+                out.append(r.ok.payload.to_bytes())
+                if first:
+                    self._post(finish)
+
+        self.session.get(
+            selector, direct(on_reply, lambda: self._post(finish)), payload=payload, timeout=timeout
+        )
+        return await fut
 
     def alive(self, key: str) -> Any:
         """Declare a liveliness token on ``key`` (kept until close)."""
@@ -151,7 +191,9 @@ class Bus:
             alive = sample.kind == zenoh.SampleKind.PUT
             self._post(handler, str(sample.key_expr), alive)
 
-        self._decl.append(self.session.liveliness().declare_subscriber(key, cb, history=True))
+        self._decl.append(
+            self.session.liveliness().declare_subscriber(key, direct(cb), history=True)
+        )
 
     def close(self) -> None:
         """Undeclare everything and close the session (a process must not exit without)."""

@@ -80,39 +80,45 @@ async def test_bad_tasks_are_rejected_and_the_agent_keeps_working(fleet: Fleet) 
         bus.close()
 
 
-async def test_callbacks_run_on_the_loop_and_get_off_it(fleet: Fleet) -> None:
+async def test_callbacks_run_on_the_loop_and_get_never_blocks_it(fleet: Fleet) -> None:
     import threading
 
     bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
+    real = await open_bus(zenoh_config("client", connect=[fleet.connect]))
     loop_thread = threading.get_ident()
     seen: list[int] = []
+    raw: list[int] = []
     got = asyncio.Event()
 
     def handler(key: str, data: bytes) -> None:
         seen.append(threading.get_ident())
         got.set()
 
-    get_threads: list[int] = []
-    real_get = bus.session.get
-
-    def spy(*a, **k):
-        get_threads.append(threading.get_ident())
-        return real_get(*a, **k)
-
-    bus.session = type(
-        "S", (), {"get": staticmethod(spy), "put": bus.session.put, "close": bus.session.close}
-    )()
+    pending: list = []
     try:
-        real = await open_bus(zenoh_config("client", connect=[fleet.connect]))
         real.subscribe(fleet.keys.root + "/test/ping", handler)
+        real.subscribe_raw(
+            fleet.keys.root + "/test/ping", lambda k, d: raw.append(threading.get_ident())
+        )
+        # the queryable's handler runs on this loop and keeps the query open
+        real.queryable(fleet.keys.root + "/test/held", lambda k, d, reply: pending.append(reply))
         await asyncio.sleep(0.3)
         bus.put(fleet.keys.root + "/test/ping", b"x")
         await asyncio.wait_for(got.wait(), timeout=10)
-        assert seen and all(t == loop_thread for t in seen)
-        await bus.get(fleet.keys.status("r3"), None, timeout=2.0)
-        assert get_threads and all(t != loop_thread for t in get_threads)
-        real.close()
+        assert seen and all(t == loop_thread for t in seen)  # handlers: on the loop
+        assert raw and all(t != loop_thread for t in raw)  # raw sinks: on Zenoh's thread
+        # if ``get`` blocked the loop, the held query could never reach its handler on
+        # this loop, nor be answered from it: the get would come back empty at its timeout
+        asking = asyncio.ensure_future(bus.get(fleet.keys.root + "/test/held", None, timeout=8.0))
+        for _ in range(400):
+            if pending:
+                break
+            await asyncio.sleep(0.02)
+        assert pending, "the query never reached its handler on the loop"
+        pending[0](b"answer")
+        assert await asyncio.wait_for(asking, timeout=10) == [b"answer"]
     finally:
+        real.close()
         bus.close()
 
 
