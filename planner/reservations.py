@@ -43,8 +43,13 @@ class Occupancy:
     park_block: np.ndarray
 
 
-def _qkey(ax: float, ay: float, bx: float, by: float) -> tuple[int, int, int, int]:
-    return (round(ax / _Q), round(ay / _Q), round(bx / _Q), round(by / _Q))
+_M = 1 << 32  # quantised coordinates are far below 2**31 (214 km at _Q)
+
+
+def _qkey(ax: float, ay: float, bx: float, by: float) -> int:
+    """The quantised directed segment a -> b as one int (one object: the table of every
+    element's key is ~1 MB smaller than with 4-tuples)."""
+    return ((round(ax / _Q) * _M + round(ay / _Q)) * _M + round(bx / _Q)) * _M + round(by / _Q)
 
 
 class StepMapper:
@@ -55,9 +60,10 @@ class StepMapper:
         self.delta = delta
         self.radius = radius
         el = table.elements
-        self.keys: dict[tuple[int, int, int, int], int] = {}
-        for x, (a, b) in enumerate(zip(el.a.tolist(), el.b.tolist(), strict=True)):
-            self.keys.setdefault(_qkey(a[0], a[1], b[0], b[1]), x)  # directed: a -> b
+        self.keys: dict[int, int] = {}
+        for x in range(el.n):  # row by row: no transient lists of every coordinate
+            (ax, ay), (bx, by) = el.a[x].tolist(), el.b[x].tolist()
+            self.keys.setdefault(_qkey(ax, ay, bx, by), x)  # directed: a -> b
         self._index: ElementIndex | None = None
         self._cache: dict[tuple[int, float], tuple[Trajectory, Occupancy]] = {}
 
@@ -79,6 +85,11 @@ class StepMapper:
             self._cache.clear()
         self._cache[key] = (traj, occ)
         return occ
+
+    def retain(self, live: list[tuple[Trajectory, float]]) -> None:
+        """Forget every cached occupancy but those of ``live`` (trajectory, radius)."""
+        keep = {(id(t), r) for t, r in live}
+        self._cache = {k: v for k, v in self._cache.items() if k in keep}
 
     def _map(self, traj: Trajectory, radius: float) -> Occupancy:
         d = self.delta

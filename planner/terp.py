@@ -67,14 +67,15 @@ class TerpPlanner:
         self.mapper = StepMapper(self.table, p.delta, p.radius)
         el = self.table.elements
         self._k = [int(k) for k in el.k.tolist()]
-        # per vertex: (neighbour, k, element ids of the k pieces in walking order)
-        self._nbrs: list[list[tuple[int, int, tuple[int, ...]]]] = []
+        # per vertex: (neighbour, k, element ids of the k pieces in walking order); the
+        # pieces of one direction are consecutive ids, so a range holds them (small)
+        self._nbrs: list[list[tuple[int, int, range]]] = []
         for v in range(self.roadmap.n_vertices):
             out = []
             for w, j in sorted(self.roadmap.adj[v]):
                 k = self._k[j]
-                fwd = v < w
-                out.append((w, k, tuple(el.piece(j, i, fwd) for i in range(k))))
+                first = el.piece(j, 0, v < w)
+                out.append((w, k, range(first, first + k)))
             self._nbrs.append(out)
         self._h: dict[int, list[int]] = {}
 
@@ -103,9 +104,12 @@ class TerpPlanner:
     def occupancies(self, reserved: Iterable[Reserved]) -> list[Occupancy]:
         """Map reserved trajectories (with their radius, default ours) to the step grid."""
         out = []
+        live = []
         for r in reserved:
             traj, rad = r if isinstance(r, tuple) else (r, self.params.radius)
             out.append(self.mapper.occupancy(traj, rad))
+            live.append((traj, rad))
+        self.mapper.retain(live)  # Φ of the last plan only: memory stays bounded by |Φ|
         return out
 
     def plan(

@@ -204,3 +204,18 @@ def test_property_random_reservations(seed, k):
         assert first_conflict(tr, r, 0.4, 0.4) is None
     assert tr.goal == pytest.approx(tuple(rm.pos[-1]))
     assert math.isclose(tr.start_time, 0.0)
+
+
+def test_occupancy_cache_keeps_only_the_last_plans_reservations():
+    rm, ix = build([(x, 0) for x in range(6)], [(i, i + 1) for i in range(5)])
+    planner = TerpPlanner(rm, P1)
+    a = Trajectory([(0, 0, 0), (2, 2, 0)])
+    b = Trajectory([(0, 5, 0), (1, 4, 0)])
+    planner.plan(ix[(3, 0)], ix[(3, 0)], 0.0, 0.0, [a, b])
+    assert len(planner.mapper._cache) == 2
+    c = Trajectory([(0, 5, 0), (1, 5, 0)])
+    planner.plan(ix[(3, 0)], ix[(3, 0)], 0.0, 0.0, [b, c])  # a left Φ: forgotten
+    kept = [t for t, _ in planner.mapper._cache.values()]
+    assert len(kept) == 2 and any(t is b for t in kept) and any(t is c for t in kept)
+    hit = planner.mapper.occupancy(b, P1.radius)
+    assert hit is planner.mapper.occupancy(b, P1.radius)  # still served from the cache

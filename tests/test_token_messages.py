@@ -89,3 +89,20 @@ def test_equal_entries_decode_to_one_object_and_pack_from_the_cache() -> None:
     first, second = unpack_knots(data, "x"), unpack_knots(bytes(data), "x")
     assert first == k and first is second  # unchanged entries are not decoded twice
     assert pack_knots(first) == data
+
+
+def test_the_wire_caches_hold_the_last_whole_phi_only() -> None:
+    from token_protocol import messages as m
+
+    a, b, c = ([[float(i), 1.0, 2.0], [i + 1.0, 2.0, 2.0]] for i in range(3))
+    first = decode(encode(handover({"a": a, "b": b})))
+    assert isinstance(first, Handover)
+    # a token leaves an agent by ``model_copy``, which keeps the entries' objects
+    tok = first.token.model_copy(update={"phi": {"b": first.token.phi["b"], "c": c}})
+    second = decode(encode(first.model_copy(update={"token": tok})))
+    assert isinstance(second, Handover)
+    assert second.token.phi["b"] is first.token.phi["b"]  # unchanged: not decoded again
+    assert sorted(map(sorted, m._unpacked.values())) == sorted(
+        map(sorted, second.token.phi.values())
+    )
+    assert len(m._packed) == len(m._unpacked) == 2  # "a" is gone from both caches

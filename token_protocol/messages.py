@@ -199,7 +199,9 @@ _TYPES: Final[dict[str, type[_Message]]] = {
 
 _F8: Final = np.dtype("<f8")
 _CACHE_MAX: Final = 512
-"""Φ entries remembered by the wire caches (a few MB; more than a 200-robot token)."""
+"""Bound on the wire caches between two whole-Φ encodes or decodes (more than a 200-robot
+token); each whole Φ packed or unpacked then resets both caches to its own entries, so a
+long run does not keep every trajectory it ever saw (about 15 kB each)."""
 _packed: dict[int, tuple[list[list[float]], bytes]] = {}
 _unpacked: dict[bytes, list[list[float]]] = {}
 _KNOTS: Final[TypeAdapter[list[list[float]]]] = TypeAdapter(WireTrajectory)
@@ -246,8 +248,19 @@ def unpack_knots(data: object, where: str) -> list[list[float]]:
     return knots
 
 
+def _retain(pairs: list[tuple[list[list[float]], bytes]]) -> None:
+    """Keep only these (knots, bytes) entries in both caches: the live Φ."""
+    _packed.clear()
+    _unpacked.clear()
+    for knots, data in pairs:
+        _packed[id(knots)] = (knots, data)
+        _unpacked[data] = knots
+
+
 def _phi_to_wire(phi: Phi) -> dict[str, bytes]:
-    return {robot: pack_knots(knots) for robot, knots in phi.items()}
+    out = {robot: pack_knots(knots) for robot, knots in phi.items()}
+    _retain([(knots, out[robot]) for robot, knots in phi.items()])
+    return out
 
 
 def _phi_from_wire(raw: object) -> Phi:
@@ -260,6 +273,7 @@ def _phi_from_wire(raw: object) -> Phi:
         except ValidationError as exc:
             raise ProtocolError(f"bad Token: phi key: {_one_line(exc)}") from None
         phi[key] = unpack_knots(knots, f"phi.{key:.40}")
+    _retain([(phi[r], d) for r, d in raw.items() if isinstance(d, bytes)])
     return phi
 
 
