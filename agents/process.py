@@ -35,6 +35,7 @@ from agents.core import (
     ReleaseToken,
     RequestToken,
 )
+from agents.inbox import Inbox
 from agents.journal import Journal
 from agents.keys import Keys, check_name, robot_of
 from agents.messages import Event, Task, TokenLog, TrajectoryMsg
@@ -92,6 +93,10 @@ class AgentProcessConfig(BaseModel):
     )
 
 
+_CALM = (tp.State.NONE, tp.State.WAITING)
+"""Token states in which beacons and trajectories may wait in the inbox."""
+
+
 class AgentProcess:
     """Glue between the cores and Zenoh (see module docstring)."""
 
@@ -137,6 +142,7 @@ class AgentProcess:
         self._grant_t: float | None = None
         self._handover_started: dict[str, float] = {}
         self.alive_peers: set[str] = set()
+        self.inbox = Inbox()  # beacons and trajectories, handled late while idle
         self.journal = Journal(journal) if journal is not None else None
 
     # ------------------------------------------------------------ wiring
@@ -146,8 +152,12 @@ class AgentProcess:
         self.bus.subscribe(k.task(self.robot), self._on_task_put)
         self.bus.queryable(k.task(self.robot), self._on_task_query)
         self.bus.queryable(k.status(self.robot), self._on_status)
-        self.bus.subscribe(k.token_request, self._on_token_request)
-        self.bus.subscribe(k.all_trajectories, self._on_trajectory)
+        self.bus.subscribe_raw(
+            k.token_request, lambda key, data: self._received("broadcast", key, data)
+        )
+        self.bus.subscribe_raw(
+            k.all_trajectories, lambda key, data: self._received("trajectory", key, data)
+        )
         self.bus.queryable(k.token_handover(self.robot), self._on_handover)
         self.bus.alive(k.alive(self.robot))
         self.bus.watch_alive(k.all_alive, self._on_alive)
@@ -156,6 +166,7 @@ class AgentProcess:
     async def timers(self) -> None:
         """Fire the cores' timers."""
         while not self.stop.is_set():
+            self._drain()
             now = self.clock.now()
             self._core_actions(self.core.handle_timer(now))
             self._token_actions(self.token.handle_timer(now))
@@ -175,6 +186,7 @@ class AgentProcess:
             return None, str(exc)
 
     def _submit(self, data: bytes) -> dict[str, Any]:
+        self._drain()
         now = self.clock.now()
         task, why = self._parse_task(data)
         if task is None:
@@ -219,7 +231,21 @@ class AgentProcess:
         }
 
     # ------------------------------------------------------------ token glue
-    def _on_token_request(self, key: str, data: bytes) -> None:
+    def _received(self, kind: str, key: str, data: bytes) -> None:
+        """On Zenoh's thread: queue a broadcast or trajectory; wake the loop if it must
+        handle it now (:mod:`agents.inbox`)."""
+        if self.inbox.push(kind, key, data, self.clock.now()):
+            self.bus.post(self._drain)
+
+    def _drain(self) -> None:
+        """Handle every queued message in arrival order, each at its arrival time."""
+        for it in self.inbox.drain():
+            if it.kind == "broadcast":
+                self._on_token_request(it.key, it.data, it.now)
+            else:
+                self._on_trajectory(it.key, it.data, it.now)
+
+    def _on_token_request(self, key: str, data: bytes, now: float) -> None:
         """Any broadcast of the protocol: requests, beacons, snapshots, regenerations."""
         try:
             msg = decode(data)
@@ -232,10 +258,10 @@ class AgentProcess:
             self._trace(lambda: f"ignored {type(msg).__name__} of {sender}")
             return
         self._trace(lambda: f"got {msg!r}"[:300])
-        self._token_actions(self.token.on_broadcast(msg, self.clock.now()))
+        self._token_actions(self.token.on_broadcast(msg, now))
         self._trace(lambda: f"now {self.token!r}")
 
-    def _on_trajectory(self, key: str, data: bytes) -> None:
+    def _on_trajectory(self, key: str, data: bytes, now: float) -> None:
         """Another robot's commit: the token node keeps it for regeneration (and drops
         that robot's ghost); the core keeps it for its destination check."""
         self._trace(lambda: f"trajectory on {key}")
@@ -246,7 +272,6 @@ class AgentProcess:
         if msg.robot == self.robot or msg.robot != robot_of(key):
             return
         knots = [list(k) for k in msg.knots]
-        now = self.clock.now()
         try:
             acts = self.token.on_committed(
                 msg.robot, knots, msg.epoch, msg.seq, now, origin=msg.origin
@@ -256,6 +281,7 @@ class AgentProcess:
         self._token_actions(acts)
 
     def _on_handover(self, key: str, data: bytes, reply: Any) -> None:
+        self._drain()
         try:
             msg = decode(data)
             if not isinstance(msg, Handover):
@@ -282,6 +308,7 @@ class AgentProcess:
         self._token_actions([a for a in actions if not isinstance(a, tp.Reply)])
 
     def _on_alive(self, key: str, alive: bool) -> None:
+        self._drain()
         robot = key.rsplit("/", 1)[-1]
         if alive:
             self.alive_peers.add(robot)
@@ -298,8 +325,12 @@ class AgentProcess:
     async def _handover(self, recipient: str, msg: Any) -> None:
         t0 = time.perf_counter()
         replies = await self.bus.get(
-            self.keys.token_handover(recipient), encode(msg), timeout=self.cfg.ack_timeout
+            self.keys.token_handover(recipient),
+            encode(msg),
+            timeout=self.cfg.ack_timeout,
+            first=True,
         )
+        self._drain()
         now = self.clock.now()
         for data in replies:
             try:
@@ -360,6 +391,8 @@ class AgentProcess:
         if self.token.regenerated != self._regenerated:
             self._regenerated = self.token.regenerated
             self._log("regenerated", self.token.newest_epoch, 0)
+        st = self.token.state
+        self.inbox.urgent = self._unpublished is not None or st not in _CALM
         self.wake.set()
 
     def _trace(self, text: Callable[[], str]) -> None:

@@ -307,6 +307,19 @@ def _one_line(err: ValidationError) -> str:
     return f"{loc}: {first['msg']}{more}".replace("\n", " ")
 
 
+def peek_type(data: bytes) -> str | None:
+    """The envelope's ``type`` without decoding the body (None if it is not readable)."""
+    u = msgpack.Unpacker()
+    u.feed(data[:64])  # "type" is the first field: the name is within the first bytes
+    try:
+        if u.read_map_header() < 1 or u.unpack() != "type":
+            return None
+        name = u.unpack()
+    except Exception:  # noqa: BLE001 - anything unreadable is simply "unknown"
+        return None
+    return name if isinstance(name, str) else None
+
+
 def decode(data: bytes) -> Message:
     """Unpack and strictly validate one message; :class:`ProtocolError` on anything bad."""
     if not isinstance(data, bytes | bytearray | memoryview):
