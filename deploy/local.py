@@ -57,6 +57,13 @@ CHILD_ENV = {"MALLOC_ARENA_MAX": "2"}
 arenas instead of one per thread keeps each agent's resident memory smaller."""
 
 
+OBSERVER_NICE = 5
+"""How much lower the CPU priority of world and monitor is than the agents'. They observe
+and are off the robots' control path; on a shared host (50 agents on 2 cores) their checks
+of each new trajectory otherwise compete with the next token handover. Deployed, they run
+on machines of their own."""
+
+
 class Children:
     """Child processes with log files; all stopped on exit."""
 
@@ -64,8 +71,15 @@ class Children:
         self.logdir = logdir
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
-    def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
-        """Start ``args`` as child ``name``, output to ``logdir/name.log``."""
+    def start(self, name: str, args: list[str], nice: int = 0) -> subprocess.Popen[bytes]:
+        """Start ``args`` as child ``name``, output to ``logdir/name.log``; ``nice`` lowers
+        its CPU priority by that much."""
+
+        def pre() -> None:
+            _pdeathsig()
+            if nice:
+                os.nice(nice)
+
         # append: a restarted child keeps the log of its predecessor
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - lives with the child
         p = subprocess.Popen(
@@ -74,7 +88,7 @@ class Children:
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
-            preexec_fn=_pdeathsig,
+            preexec_fn=pre,
         )
         self.procs[name] = p
         return p
@@ -143,13 +157,15 @@ def spawn_fleet(
     start_router: bool = True,
     record: str | None = None,
     state_dir: Path | None = None,
+    observer_nice: int = OBSERVER_NICE,
 ) -> None:
-    """Start router (optional), world, monitor and one agent per ``starts`` entry."""
+    """Start router (optional), world, monitor and one agent per ``starts`` entry; world
+    and monitor run ``observer_nice`` below the agents' CPU priority."""
     common = _common(fleet, connect, epoch, speed)
     if start_router:
         kids.start("router", router_args(connect))
         time.sleep(0.5)
-    kids.start("world", [PY, "-m", "simulator.world", *common])
+    kids.start("world", [PY, "-m", "simulator.world", *common], nice=observer_nice)
     kids.start(
         "monitor",
         [
@@ -167,6 +183,7 @@ def spawn_fleet(
             str(report_path),
             *(["--record", str(Path(record).resolve())] if record else []),
         ],
+        nice=observer_nice,
     )
     for i, (robot, start) in enumerate(starts.items()):
         extra = ["--window", repr(window), "--delta", repr(delta)]
@@ -232,6 +249,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="first tasks come after a random delay in [0, this] s",
     )
     p.add_argument("--timeout", type=float, default=600.0, help="give up after this fleet time")
+    p.add_argument(
+        "--observer-nice",
+        type=int,
+        default=OBSERVER_NICE,
+        help="world and monitor run this much lower in CPU priority than the agents (0: same)",
+    )
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
     p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
@@ -243,7 +266,10 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="user/password and access control (deploy/secure): fresh credentials in the "
         "log folder; every child connects with its role",
     )
-    return p.parse_args(argv)
+    a = p.parse_args(argv)
+    if not 0 <= a.observer_nice <= 19:
+        p.error(f"--observer-nice must be between 0 and 19, not {a.observer_nice}")
+    return a
 
 
 async def launch(a: argparse.Namespace) -> int:
@@ -293,6 +319,7 @@ async def launch(a: argparse.Namespace) -> int:
             start_router=not a.connect,
             record=a.record,
             state_dir=logdir / "state",
+            observer_nice=a.observer_nice,
         )
         bus = await open_bus(client_config("operator", [connect]))
         if a.view:
