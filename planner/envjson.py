@@ -143,9 +143,9 @@ def load_environment(spec: str, radius: float | None = None) -> Environment:
 
     ``radius`` (m) overrides the body radius. Raises :class:`EnvError` on bad input.
     """
-    from planner.icaps import load_icaps_xml
-
     if spec.lower().endswith(".xml"):
+        from planner.icaps import load_icaps_xml  # xml only when needed (~1 MB per agent)
+
         env = load_icaps_xml(spec, radius=radius)
     elif spec.lower().endswith(".json"):
         env = load_env_json(spec)
