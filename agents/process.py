@@ -12,6 +12,7 @@ reports ``joined``.
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import math
 import os
@@ -616,6 +617,11 @@ async def run(cfg: AgentProcessConfig) -> None:
     conf = client_config("agent", cfg.connect, lease_ms=cfg.lease_ms)
     bus = await open_bus(conf)
     agent = AgentProcess(cfg, bus, clock)
+    # modules, site and planner tables live as long as the process: out of the cyclic
+    # collector's reach, so a full collection scans only what came later (it scanned
+    # ~40 k objects, tens of ms on a busy host, at random moments such as a handover)
+    gc.collect()
+    gc.freeze()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, agent.stop.set)
