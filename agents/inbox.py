@@ -4,14 +4,15 @@ Every token handover makes two broadcasts that every robot receives: the new hol
 ``TokenSeen`` beacon and, once it is committed, the previous holder's trajectory. When 50
 robots share 2 cores, waking 50 event loops for them at the same moment is what delays
 the next handover (the recipient waits for a core behind the others; BENCHMARKS.md, #5).
-A robot that neither holds the token nor waits for a verdict on its own plan gains
-nothing from handling them at once.
+A robot that neither wants nor holds the token, and awaits no verdict on its own plan,
+gains nothing from handling them at once.
 
 So the Zenoh callback (on Zenoh's thread) only appends the message with its arrival time
 to the inbox; ``push`` says whether the loop must handle the inbox now. It must when the
-robot is *urgent* (holder, handing over, or a released plan waits for its verdict), and
-for every message that is not deferrable (snapshots and regenerations: the regeneration
-round counts on every robot's prompt vote; anything unreadable is not deferrable either).
+robot is *urgent* (waiting for the token, holder, handing over, or a released plan waits
+for its verdict), and for every message that is not deferrable (snapshots and
+regenerations: a regeneration round counts on every robot's prompt vote; anything
+unreadable is not deferrable either).
 Otherwise the loop drains the inbox before it handles any other input and at its next
 timer tick (at most 0.25 s later, at a phase of its own, so the fleet's work is spread).
 

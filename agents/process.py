@@ -56,6 +56,7 @@ from token_protocol.messages import (
     TokenSeen,
     decode,
     encode,
+    remember_knots,
 )
 
 
@@ -94,8 +95,10 @@ class AgentProcessConfig(BaseModel):
     )
 
 
-_CALM = (tp.State.NONE, tp.State.WAITING)
-"""Token states in which beacons and trajectories may wait in the inbox."""
+_CALM = (tp.State.NONE,)
+"""Token states in which beacons and trajectories may wait in the inbox. Not ``waiting``:
+a handover may come at any moment, and its ack should not wait behind the inbox (which is
+drained first); few robots wait at a time, so keeping them prompt costs little."""
 
 
 class AgentProcess:
@@ -273,6 +276,7 @@ class AgentProcess:
         if msg.robot == self.robot or msg.robot != robot_of(key):
             return
         knots = [list(k) for k in msg.knots]
+        remember_knots(knots)  # the next token that carries it decodes it from the cache
         try:
             acts = self.token.on_committed(
                 msg.robot, knots, msg.epoch, msg.seq, now, origin=msg.origin

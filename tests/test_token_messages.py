@@ -6,6 +6,7 @@ import math
 import struct
 
 import msgpack
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -106,3 +107,24 @@ def test_the_wire_caches_hold_the_last_whole_phi_only() -> None:
         map(sorted, second.token.phi.values())
     )
     assert len(m._packed) == len(m._unpacked) == 2  # "a" is gone from both caches
+
+
+def test_a_remembered_entry_is_decoded_from_the_cache_and_bad_ones_are_not() -> None:
+    from token_protocol.messages import remember_knots
+
+    k = [[0.25, 3.0, 4.0], [1.25, 3.0, 5.0]]
+    from token_protocol import messages as m
+
+    data = encode(handover({"a": [list(x) for x in k]}))  # the sender, elsewhere:
+    m._packed.clear()  # this process (the recipient) has not seen the entry
+    m._unpacked.clear()
+    remember_knots(k)  # e.g. from its owner's trajectory publication
+    got = decode(data)
+    assert isinstance(got, Handover) and got.token.phi["a"] is k
+    bad = [[0.0, float("nan"), 1.0]]
+    remember_knots(bad)  # never served: a token carrying NaN is still refused
+    env = msgpack.unpackb(encode(handover({"a": [[0.0, 0.0, 1.0]]})))
+    env["body"]["token"]["phi"]["a"] = np.asarray(bad, dtype="<f8").tobytes()
+    with pytest.raises(ProtocolError, match="not finite"):
+        decode(msgpack.packb(env))
+    remember_knots([[1.0, 2.0]])  # wrong shape: ignored, no error

@@ -248,6 +248,27 @@ def unpack_knots(data: object, where: str) -> list[list[float]]:
     return knots
 
 
+def remember_knots(knots: list[list[float]]) -> None:
+    """A Φ entry known from elsewhere (its owner's trajectory publication): a token that
+    carries it later decodes it from the cache. Bounded like the caches (the next whole
+    Φ keeps only its own entries)."""
+    try:
+        arr = np.asarray(knots, dtype=_F8)
+    except (TypeError, ValueError):
+        return
+    if arr.ndim != 2 or arr.shape[1] != 3 or not len(arr) or not np.isfinite(arr).all():
+        return  # only what ``unpack_knots`` would accept may be served from the cache
+    data = arr.tobytes()
+    if data in _unpacked:
+        return
+    if len(_unpacked) >= _CACHE_MAX:
+        _unpacked.clear()
+    if len(_packed) >= _CACHE_MAX:
+        _packed.clear()
+    _unpacked[data] = knots
+    _packed[id(knots)] = (knots, data)
+
+
 def _retain(pairs: list[tuple[list[list[float]], bytes]]) -> None:
     """Keep only these (knots, bytes) entries in both caches: the live Φ."""
     _packed.clear()
