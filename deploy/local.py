@@ -453,6 +453,12 @@ def _summary(rep: dict[str, Any]) -> None:
         f"p99 {f(rep['token_handover_p99_ms'], '{:.2f}')} ms, mean wait "
         f"{f(rep['mean_token_wait_ms'])} ms"
     )
+    if rep.get("handovers_after_join"):
+        print(
+            f"  after join : {rep['handovers_after_join']} handovers, "
+            f"p50 {f(rep['token_handover_after_join_p50_ms'], '{:.2f}')} ms, "
+            f"p99 {f(rep['token_handover_after_join_p99_ms'], '{:.2f}')} ms"
+        )
     if travel:
         print(f"prolongation : travel mean {np.mean(travel):.2f} s")
     ag = rep.get("agents") or {}

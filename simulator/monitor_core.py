@@ -58,6 +58,9 @@ class MonitorCore:
     regenerations: int = 0
     overlap_tol: float = 1e-3
     handover_ms: list[float] = field(default_factory=list)
+    handover_at: list[float] = field(default_factory=list)  # fleet time of each handover_ms
+    joined: set[str] = field(default_factory=set)
+    all_joined_t: float | None = None  # when the last of ``robots`` robots joined
     collided: set[tuple[str, str]] = field(default_factory=set)
     pose_collided: set[tuple[str, str]] = field(default_factory=set)
     trajectories: int = 0
@@ -125,6 +128,11 @@ class MonitorCore:
     def on_event(self, ev: Event) -> list[Alert]:
         """Task events from the robots."""
         key = (ev.robot, ev.task_id or "")
+        if ev.kind == "joined":
+            self.joined.add(ev.robot)
+            if self.all_joined_t is None and len(self.joined) >= self.robots:
+                self.all_joined_t = ev.t
+            return []
         if ev.kind == "accepted":
             dl = ev.deadline if ev.deadline is not None else self.default_deadline(ev.t)
             self.tasks[key] = TaskState(ev.robot, ev.task_id or "", ev.goal or "", ev.t, dl)
@@ -163,6 +171,7 @@ class MonitorCore:
         if log.kind == "handover":
             if log.handover_ms is not None:
                 self.handover_ms.append(log.handover_ms)
+                self.handover_at.append(log.t)
         elif log.kind == "regenerated":
             self.regenerations += 1
         elif log.kind == "grant":
@@ -232,6 +241,11 @@ class MonitorCore:
         waits = [r["token_wait"] for r in rows if r["token_wait"] is not None]
         kinds = [a.kind for a in self.alerts]
         hand = sorted(self.handover_ms)
+        j = self.all_joined_t
+        run = sorted(
+            ms for ms, t in zip(self.handover_ms, self.handover_at, strict=True)
+            if j is not None and t >= j
+        )  # fmt: skip
         return {
             "tasks_total": len(rows),
             "tasks_completed": sum(1 for r in rows if r["arrival"] is not None),
@@ -247,6 +261,10 @@ class MonitorCore:
             "handovers": len(hand),
             "token_handover_p50_ms": _pct(hand, 50),
             "token_handover_p99_ms": _pct(hand, 99),
+            # the same after every robot joined (start-up: 50 processes importing at once)
+            "handovers_after_join": len(run),
+            "token_handover_after_join_p50_ms": _pct(run, 50),
+            "token_handover_after_join_p99_ms": _pct(run, 99),
             "mean_token_wait_ms": statistics.fmean(waits) * 1000 if waits else None,
             "tasks": rows,
             "alerts": [a.model_dump() for a in self.alerts],

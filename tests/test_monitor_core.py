@@ -110,3 +110,19 @@ def test_pose_overlap():
     assert m.on_poses(Poses(t=1.0, poses={"a": (0.0, 0.0), "b": (1.2, 0.0)})) == []
     (p,) = m.on_poses(Poses(t=2.0, poses={"a": (0.0, 0.0), "b": (0.9, 0.0)}))
     assert p.kind == "pose-collision"
+
+
+def test_handover_figures_after_every_robot_joined_are_reported_apart():
+    m = core()  # two robots
+    m.on_token_log(TokenLog(robot="a", kind="handover", t=1.0, handover_ms=40.0))
+    m.on_event(Event(robot="a", kind="joined", t=1.5))
+    m.on_token_log(TokenLog(robot="b", kind="handover", t=2.0, handover_ms=30.0))
+    m.on_event(Event(robot="b", kind="joined", t=2.5))  # the fleet is complete from here
+    m.on_token_log(TokenLog(robot="a", kind="handover", t=3.0, handover_ms=2.0))
+    m.on_token_log(TokenLog(robot="b", kind="handover", t=4.0, handover_ms=4.0))
+    m.on_event(Event(robot="b", kind="joined", t=5.0))  # a rejoin changes nothing
+    rep = m.report(10.0)
+    assert rep["handovers"] == 4 and rep["token_handover_p50_ms"] == 17.0
+    assert rep["handovers_after_join"] == 2
+    assert rep["token_handover_after_join_p50_ms"] == 3.0
+    assert abs(rep["token_handover_after_join_p99_ms"] - 3.98) < 1e-9
