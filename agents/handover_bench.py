@@ -63,7 +63,9 @@ async def serve(connect: str) -> None:
         bus.close()
 
 
-async def _measure(bus: Bus, robots: int, knots: int, samples: int) -> dict[str, float]:
+async def _measure(
+    bus: Bus, robots: int, knots: int, samples: int, gap: float = 0.0
+) -> dict[str, float]:
     rng = random.Random(1)
     phi = _phi(robots, knots, rng)
     key = Keys(FLEET).token_handover("b")
@@ -82,6 +84,8 @@ async def _measure(bus: Bus, robots: int, knots: int, samples: int) -> dict[str,
         s0 = time.perf_counter()
         replies = await bus.get(key, data, timeout=2.0, first=True)
         ms = (time.perf_counter() - s0) * 1000
+        if gap:
+            await asyncio.sleep(gap)  # idle, as between two handovers of a fleet
         if not replies:
             raise RuntimeError("the responder did not answer")
         if i >= 20:
@@ -98,8 +102,10 @@ async def _measure(bus: Bus, robots: int, knots: int, samples: int) -> dict[str,
     }
 
 
-async def bench(robots: int, knots: int, samples: int, port: int) -> dict[str, float]:
-    """Start router and responder, time ``samples`` handovers, stop both."""
+async def bench(
+    robots: int, knots: int, samples: int, port: int, gap: float = 0.0
+) -> dict[str, float]:
+    """Start router and responder, time ``samples`` handovers ``gap`` s apart, stop both."""
     connect = f"tcp/127.0.0.1:{port}"
     py = sys.executable
     router = subprocess.Popen([py, "-m", "deploy.router", "--listen", connect])
@@ -116,7 +122,7 @@ async def bench(robots: int, knots: int, samples: int, port: int) -> dict[str, f
         bus = await open_bus(zenoh_config("client", connect=[connect]))
         try:
             await asyncio.sleep(0.5)
-            return await _measure(bus, robots, knots, samples)
+            return await _measure(bus, robots, knots, samples, gap)
         finally:
             bus.close()
     finally:

@@ -37,6 +37,12 @@ def register(sub: Any) -> None:
     h.add_argument("--knots", type=int, default=60, help="knots per trajectory")
     h.add_argument("--samples", type=int, default=300)
     h.add_argument("--port", type=int, default=7471, help="port of the router it starts")
+    h.add_argument(
+        "--gap-ms",
+        type=float,
+        default=0.0,
+        help="idle time between handovers (in a fleet a plan lies between two: try 50)",
+    )
     h.set_defaults(func=cmd_handover)
 
     w = bsub.add_parser("sweep", help="the COBRA-vs-ORCA evaluation over robot counts and seeds")
@@ -105,14 +111,14 @@ def cmd_handover(args: argparse.Namespace) -> int:
 
     from agents.handover_bench import bench
 
-    if args.robots < 1 or args.knots < 1 or args.samples < 10:
-        raise UserError("need --robots >= 1, --knots >= 1, --samples >= 10")
-    r = asyncio.run(bench(args.robots, args.knots, args.samples, args.port))
+    if args.robots < 1 or args.knots < 1 or args.samples < 10 or not 0 <= args.gap_ms <= 10000:
+        raise UserError("need --robots >= 1, --knots >= 1, --samples >= 10, 0 <= --gap-ms <= 10000")
+    r = asyncio.run(bench(args.robots, args.knots, args.samples, args.port, args.gap_ms / 1000))
     print(
         f"handover, Φ of {args.robots} x {args.knots} knots ({r['bytes'] / 1024:.0f} KiB): "
         f"send -> ack p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms; "
         f"encode {r['encode_ms']:.3f} ms, decode {r['decode_ms']:.3f} ms "
-        f"({args.samples} handovers)"
+        f"({args.samples} handovers, {args.gap_ms:g} ms apart)"
     )
     return 0
 
