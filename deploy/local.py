@@ -38,6 +38,8 @@ from agents.zbus import CREDS_ENV, client_config, open_bus  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
+from simulator.monitor import READY as MONITOR_READY  # noqa: E402
+from simulator.world import READY as WORLD_READY  # noqa: E402
 
 PY = sys.executable
 
@@ -92,6 +94,18 @@ class Children:
         )
         self.procs[name] = p
         return p
+
+    def wait_ready(self, name: str, marker: str, timeout: float = 120.0) -> None:
+        """Wait until child ``name`` printed ``marker`` in its log; RuntimeError if it died
+        or took longer than ``timeout`` s."""
+        log = self.logdir / f"{name}.log"
+        end = time.monotonic() + timeout
+        while marker not in log.read_text(errors="replace"):
+            if self.procs[name].poll() is not None:
+                raise RuntimeError(f"{name} exited during start-up (see {log})")
+            if time.monotonic() > end:
+                raise RuntimeError(f"{name} was not ready after {timeout:.0f} s (see {log})")
+            time.sleep(0.1)
 
     def dead(self) -> list[str]:
         """Children that exited."""
@@ -185,6 +199,10 @@ def spawn_fleet(
         ],
         nice=observer_nice,
     )
+    # the robots publish from their first second on (joins): the observers must listen
+    kids.wait_ready("world", WORLD_READY)
+    kids.wait_ready("monitor", MONITOR_READY)
+    time.sleep(0.2)  # their subscriptions reach the router
     for i, (robot, start) in enumerate(starts.items()):
         extra = ["--window", repr(window), "--delta", repr(delta)]
         extra += ["--adaptive"] if adaptive else []
@@ -477,6 +495,9 @@ def main(argv: list[str] | None = None) -> int:
     except EnvError as exc:
         print(f"local.py: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # a child that could not start (its log says why)
+        print(f"local.py: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("\ninterrupted; children stopped", file=sys.stderr)
         return 130

@@ -57,6 +57,10 @@ def longest_path_s(env_spec: str) -> float:
     return best / env.robot.vmax
 
 
+READY = "monitor: ready"
+"""Printed (stderr) once subscribed: from then on no robot's message is missed."""
+
+
 async def run(cfg: MonitorConfig) -> dict[str, object]:
     """Run until stopped; returns (and writes) the report."""
     keys = Keys(cfg.fleet)
@@ -137,6 +141,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
             pass
 
     bus.subscribe(keys.control, on_control)
+    print(READY, file=sys.stderr, flush=True)  # the launcher starts the robots after this
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)

@@ -48,6 +48,10 @@ class World:
         return Poses(t=t, poses={r: tr.position(t) for r, tr in sorted(self.trajectories.items())})
 
 
+READY = "world: ready"
+"""Printed (stderr) once subscribed: from then on no trajectory is missed."""
+
+
 async def run(cfg: WorldConfig) -> None:
     """Run the world until SIGTERM/SIGINT."""
     keys = Keys(cfg.fleet)
@@ -64,6 +68,7 @@ async def run(cfg: WorldConfig) -> None:
         _ = robot_of(key)
 
     bus.subscribe(keys.all_trajectories, on_traj)
+    print(READY, file=sys.stderr, flush=True)  # the launcher starts the robots after this
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
