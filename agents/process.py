@@ -84,6 +84,14 @@ class AgentProcessConfig(BaseModel):
     regen_delay: float = Field(
         default=0.3, gt=0, description="quiet period and settle time of regeneration (wall s)"
     )
+    beacon_delay: float = Field(
+        default=0.01,
+        ge=0,
+        le=0.1,
+        description="a new holder's TokenSeen (and any broadcast after it) goes out this much "
+        "later (wall s), after the ack has reached the sender: the beacon wakes every "
+        "robot's Zenoh thread, which would otherwise compete with the ack for the CPU",
+    )
     think: float = Field(
         default=0.0,
         ge=0,
@@ -144,9 +152,13 @@ class AgentProcess:
         self.stop = asyncio.Event()
         self._decoded: dict[str, tuple[Any, Trajectory]] = {}
         self._grant_t: float | None = None
-        self._handover_started: dict[str, float] = {}
+        self._handover_started: dict[str, float] = {}  # recipient -> send-to-ack ms
+        # recipient -> seq of a token passed (on its beacon) before its ack was in: every
+        # handover is timed by its ack, not only those whose ack beat the beacon
+        self._passed_early: dict[str, int] = {}
         self.alive_peers: set[str] = set()
         self.inbox = Inbox()  # beacons and trajectories, handled late while idle
+        self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
         self.journal = Journal(journal) if journal is not None else None
 
     # ------------------------------------------------------------ wiring
@@ -344,9 +356,17 @@ class AgentProcess:
                 continue
             if not isinstance(ack, HandoverAck):
                 continue
-            self._handover_started[recipient] = (time.perf_counter() - t0) * 1000
+            ms = (time.perf_counter() - t0) * 1000
+            self._handover_started[recipient] = ms
             self._token_actions(self.token.on_ack(ack, now))
+            seq = self._passed_early.pop(recipient, None)
+            if seq is not None:  # passed on the recipient's beacon, which outran this ack
+                self._handover_started.pop(recipient, None)
+                self._log_handover(seq, ms)
             return
+        seq = self._passed_early.pop(recipient, None)
+        if seq is not None:
+            self._log_handover(seq, None)  # passed (beacon), but the ack never came: untimed
         self._token_actions(self.token.on_no_reply(recipient, now, sent_at=msg.sent_at))
 
     def _phi(self, token: Any) -> dict[str, Trajectory]:
@@ -369,7 +389,7 @@ class AgentProcess:
         for a in actions:
             self._trace(lambda a=a: _brief(a))
             if isinstance(a, tp.Broadcast):
-                self.bus.put(self.keys.token_request, encode(a.msg))
+                self._broadcast(a.msg)
             elif isinstance(a, tp.SendHandover):
                 asyncio.ensure_future(self._handover(a.recipient, a.msg))
             elif isinstance(a, tp.Granted):
@@ -384,21 +404,44 @@ class AgentProcess:
                 print(f"{self.robot} {self.clock.now():.3f}: {a.text}", file=sys.stderr)
             elif isinstance(a, tp.Passed):
                 ms = self._handover_started.pop(a.recipient, None)
-                log = TokenLog(
-                    robot=self.robot,
-                    kind="handover",
-                    t=self.clock.now(),
-                    epoch=self.token.newest_epoch,
-                    seq=a.seq,
-                    handover_ms=ms,
-                )
-                self.bus.put(self.keys.token_log, pack(log))
+                if ms is None:  # the recipient's beacon came before its ack: time the ack
+                    self._passed_early[a.recipient] = a.seq
+                else:
+                    self._log_handover(a.seq, ms)
         if self.token.regenerated != self._regenerated:
             self._regenerated = self.token.regenerated
             self._log("regenerated", self.token.newest_epoch, 0)
         st = self.token.state
         self.inbox.urgent = self._unpublished is not None or st not in _CALM
         self.wake.set()
+
+    def _log_handover(self, seq: int, ms: float | None) -> None:
+        """Tell the monitor about a passed token and its send -> ack time."""
+        log = TokenLog(
+            robot=self.robot,
+            kind="handover",
+            t=self.clock.now(),
+            epoch=self.token.newest_epoch,
+            seq=seq,
+            handover_ms=ms,
+        )
+        self.bus.put(self.keys.token_log, pack(log))
+
+    def _broadcast(self, msg: Any) -> None:
+        """Put a broadcast; a beacon (and whatever follows it) waits ``beacon_delay``."""
+        data = encode(msg)
+        if self._held_back is not None:  # keep the order of broadcasts
+            self._held_back.append(data)
+        elif isinstance(msg, TokenSeen) and self.cfg.beacon_delay > 0:
+            self._held_back = [data]
+            asyncio.get_running_loop().call_later(self.cfg.beacon_delay, self._flush_broadcasts)
+        else:
+            self.bus.put(self.keys.token_request, data)
+
+    def _flush_broadcasts(self) -> None:
+        held, self._held_back = self._held_back or [], None
+        for data in held:
+            self.bus.put(self.keys.token_request, data)
 
     def _trace(self, text: Callable[[], str]) -> None:
         """Trace line (``COBRA_TRACE=1``); ``text`` is only formatted when tracing."""
@@ -659,6 +702,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--state-dir", default=None, help="keep a task journal here")
     p.add_argument("--think", type=float, default=0.0, help="fault injection: see --help")
     p.add_argument(
+        "--beacon-delay", type=float, default=0.01, help="delay of a new holder's beacon (wall s)"
+    )
+    p.add_argument(
         "--plain-token",
         action="store_true",
         help="no regeneration and no commit rule (the issue-5 protocol, for comparison)",
@@ -672,6 +718,7 @@ def main(argv: list[str] | None = None) -> int:
             window=a.window, adaptive=a.adaptive, delta=a.delta, genesis=a.genesis,
             lease_ms=a.lease_ms, state_dir=a.state_dir, think=a.think,
             fault_tolerant=not a.plain_token, regen_delay=a.regen_delay,
+            beacon_delay=a.beacon_delay,
         )  # fmt: skip
         env = load_environment(cfg.env)
         if cfg.start not in env.endpoints:

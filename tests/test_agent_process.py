@@ -1,0 +1,122 @@
+"""The agent process's glue without Zenoh: a recording bus stands in for the session."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Any
+
+import pytest
+
+from agents.clock import SharedClock
+from agents.process import AgentProcess, AgentProcessConfig
+from planner.envjson import load_environment
+from token_protocol.messages import TokenRequest, TokenSeen, peek_type
+
+
+class RecordingBus:
+    """Records every put; nothing is sent anywhere."""
+
+    def __init__(self) -> None:
+        self.puts: list[tuple[str, bytes]] = []
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.puts.append((key, payload))
+
+    def post(self, fn: Any, *args: Any) -> None:
+        asyncio.get_running_loop().call_soon(fn, *args)
+
+
+def agent(**kw: Any) -> tuple[AgentProcess, RecordingBus]:
+    start = load_environment("hall").endpoint_names[0]
+    cfg = AgentProcessConfig(id="r1", env="hall", start=start, fleet="t", **kw)
+    bus = RecordingBus()
+    return AgentProcess(cfg, bus, SharedClock(time.time(), 1.0)), bus  # type: ignore[arg-type]
+
+
+def _types(bus: RecordingBus) -> list[str | None]:
+    return [peek_type(d) for k, d in bus.puts if k.endswith("token/request")]
+
+
+async def test_a_beacon_and_what_follows_it_go_out_later_in_order() -> None:
+    ap, bus = agent(beacon_delay=0.05)
+    ap._broadcast(TokenSeen(holder="r1", epoch=0, origin="", seq=4, t=1.0))
+    ap._broadcast(TokenRequest(robot="r1", epoch=0, req_id=2, t=1.0))
+    assert _types(bus) == []  # held back: the ack travels first
+    await asyncio.sleep(0.2)
+    assert _types(bus) == ["TokenSeen", "TokenRequest"]
+    ap._broadcast(TokenRequest(robot="r1", epoch=0, req_id=3, t=2.0))
+    assert _types(bus) == ["TokenSeen", "TokenRequest", "TokenRequest"]  # nothing held: at once
+
+
+async def test_without_a_beacon_delay_broadcasts_go_out_at_once() -> None:
+    ap, bus = agent(beacon_delay=0.0)
+    ap._broadcast(TokenSeen(holder="r1", epoch=0, origin="", seq=4, t=1.0))
+    assert _types(bus) == ["TokenSeen"]
+
+
+async def test_an_idle_robot_keeps_beacons_for_later_and_handles_them_in_order() -> None:
+    ap, bus = agent()
+    ap.alive_peers.update({"r1", "r2"})
+    ap.inbox.urgent = False  # neither wants nor holds the token
+    seen = []
+    ap._on_token_request = lambda key, data, now: seen.append((peek_type(data), now))  # type: ignore[method-assign]
+    from token_protocol.messages import encode
+
+    ap._received(
+        "broadcast",
+        "t/token/request",
+        encode(TokenSeen(holder="r2", epoch=0, origin="", seq=1, t=1.0)),
+    )
+    ap._received(
+        "broadcast", "t/token/request", encode(TokenRequest(robot="r2", epoch=0, req_id=1, t=1.0))
+    )
+    await asyncio.sleep(0.05)
+    assert seen == []  # the loop was not woken
+    ap._drain()
+    assert [t for t, _ in seen] == ["TokenSeen", "TokenRequest"]
+    assert seen[0][1] <= seen[1][1]  # each at its arrival time
+
+
+def test_a_bad_beacon_delay_is_refused() -> None:
+    with pytest.raises(ValueError, match="beacon_delay"):
+        agent(beacon_delay=5.0)
+
+
+def _handover_logs(bus: RecordingBus) -> list[tuple[int, float | None]]:
+    from agents.messages import TokenLog
+    from agents.wire import unpack
+
+    logs = [unpack(d, TokenLog) for k, d in bus.puts if k.endswith("token/log")]
+    return [(g.seq, g.handover_ms) for g in logs if g.kind == "handover"]
+
+
+async def test_every_handover_is_timed_by_its_ack_also_when_the_beacon_came_first() -> None:
+    from token_protocol import core as tp
+    from token_protocol.messages import Handover, HandoverAck, Token, encode
+
+    ap, bus = agent()
+    ack = encode(HandoverAck(robot="r2", epoch=0, seq=5, accepted=True))
+
+    async def get(*a: Any, **k: Any) -> list[bytes]:
+        await asyncio.sleep(0.01)
+        return [ack]
+
+    bus.get = get  # type: ignore[attr-defined]
+    offer = Handover(
+        token=Token(epoch=0, seq=5, phi={}, holder="r2", t=1.0),
+        sender="r1",
+        sent_at=1.0,
+        take_by=1.3,
+    )
+    # the beacon names the offered version before the ack is in: Passed, not yet timed
+    ap.token.on_ack = lambda msg, now: []  # type: ignore[method-assign]
+    ap._token_actions([tp.Passed(recipient="r2", seq=5)])
+    assert _handover_logs(bus) == []
+    await ap._handover("r2", offer)
+    ((seq, ms),) = _handover_logs(bus)
+    assert seq == 5 and ms is not None and ms >= 10.0  # timed by the ack
+    # the usual order: the ack passes the token
+    ap.token.on_ack = lambda msg, now: [tp.Passed(recipient="r2", seq=7)]  # type: ignore[method-assign]
+    await ap._handover("r2", offer)
+    assert [s for s, m in _handover_logs(bus) if m is not None] == [5, 7]
