@@ -94,29 +94,37 @@ async def test_callbacks_run_on_the_loop_and_get_never_blocks_it(fleet: Fleet) -
         seen.append(threading.get_ident())
         got.set()
 
-    pending: list = []
+    held: list = []  # queries kept open by the loop (raw Zenoh: Bus.queryable would finish them)
     try:
         real.subscribe(fleet.keys.root + "/test/ping", handler)
         real.subscribe_raw(
             fleet.keys.root + "/test/ping", lambda k, d: raw.append(threading.get_ident())
         )
-        # the queryable's handler runs on this loop and keeps the query open
-        real.queryable(fleet.keys.root + "/test/held", lambda k, d, reply: pending.append(reply))
+        decl = real.session.declare_queryable(
+            fleet.keys.root + "/test/held", lambda q: real.post(held.append, q)
+        )
         await asyncio.sleep(0.3)
         bus.put(fleet.keys.root + "/test/ping", b"x")
         await asyncio.wait_for(got.wait(), timeout=10)
-        assert seen and all(t == loop_thread for t in seen)  # handlers: on the loop
-        assert raw and all(t != loop_thread for t in raw)  # raw sinks: on Zenoh's thread
-        # if ``get`` blocked the loop, the held query could never reach its handler on
-        # this loop, nor be answered from it: the get would come back empty at its timeout
-        asking = asyncio.ensure_future(bus.get(fleet.keys.root + "/test/held", None, timeout=8.0))
-        for _ in range(400):
-            if pending:
+        for _ in range(200):
+            if raw:
                 break
             await asyncio.sleep(0.02)
-        assert pending, "the query never reached its handler on the loop"
-        pending[0](b"answer")
+        assert seen and all(t == loop_thread for t in seen)  # handlers: on the loop
+        assert raw and all(t != loop_thread for t in raw)  # raw sinks: on Zenoh's thread
+        # if ``get`` blocked the loop, the held query could never reach this loop, nor be
+        # answered from it: the get would come back empty at its timeout
+        asking = asyncio.ensure_future(bus.get(fleet.keys.root + "/test/held", None, timeout=8.0))
+        for _ in range(400):
+            if held:
+                break
+            await asyncio.sleep(0.02)
+        assert held, "the query never reached the loop"
+        q = held[0]
+        q.reply(q.key_expr, b"answer")
+        q.drop()
         assert await asyncio.wait_for(asking, timeout=10) == [b"answer"]
+        decl.undeclare()
     finally:
         real.close()
         bus.close()
