@@ -47,6 +47,9 @@ class Watch:
         self.clock = clock
         self.accepted: set[str] = set()
         self.completed: set[str] = set()
+        # accepted, then refused by its robot with a reason (e.g. the goal became another
+        # robot's destination): answered, not lost; the dispatcher issues a replacement
+        self.refused: dict[str, str] = {}
         self.done_by: dict[str, int] = {}
         self.epochs: set[int] = {0}
         self.longest_wait = 0.0
@@ -57,6 +60,9 @@ class Watch:
         tid = f"{ev.robot}/{ev.task_id}"
         if ev.kind == "accepted":
             self.accepted.add(tid)
+        elif ev.kind == "rejected" and tid in self.accepted and tid not in self.completed:
+            self.accepted.discard(tid)
+            self.refused[tid] = ev.reason or ""
         elif ev.kind == "planned" and ev.token_wait is not None:
             self.longest_wait = max(self.longest_wait, ev.token_wait)
         elif ev.kind == "arrived" and tid in self.accepted and tid not in self.completed:
@@ -244,6 +250,8 @@ async def chaos(a: argparse.Namespace) -> int:
         "robots_without_a_completed_task": idle,
         "tasks_accepted": len(watch.accepted),
         "tasks_completed": len(watch.completed),
+        "tasks_refused_after_accept": len(watch.refused),
+        "refused": dict(sorted(watch.refused.items())[:20]),
         "tasks_lost": len(lost),
         "completed_but_event_missed": len(missed),
         "lost": lost[:20],
