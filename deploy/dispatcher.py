@@ -73,11 +73,7 @@ class Dispatcher:
         if ev.kind == "joined":
             if ev.robot in self.joined and self.dispatch and self.all_joined.is_set():
                 self._rejoined(ev.robot)
-            self.joined.add(ev.robot)
-            if ev.goal:
-                self.destination[ev.robot] = ev.goal
-            if self.joined >= set(self.starts):
-                self.all_joined.set()
+            self._joined(ev.robot, ev.goal)
         elif ev.kind == "departed":
             self.previous.pop(ev.robot, None)  # it has left where it stood
         elif ev.kind == "accepted":
@@ -129,9 +125,35 @@ class Dispatcher:
         self.sent[robot][task["task_id"]] = task
         self.bus.put(self.keys.task(robot), json.dumps(task).encode())
 
+    def _joined(self, robot: str, at: str | None) -> None:
+        self.joined.add(robot)
+        if at:
+            self.destination[robot] = at
+        if self.joined >= set(self.starts):
+            self.all_joined.set()
+
+    async def poll_joins(self, period: float = 1.0) -> None:
+        """Until every robot has joined, ask the others' status: a robot that joined
+        before this dispatcher listened (its ``joined`` event is gone) counts too."""
+        while not self.all_joined.is_set():
+            for robot in sorted(set(self.starts) - self.joined):
+                try:
+                    replies = await self.bus.get(self.keys.status(robot), None, timeout=period)
+                    status = json.loads(replies[0]) if replies else {}
+                except (ValueError, IndexError, RuntimeError):
+                    continue
+                if isinstance(status, dict) and status.get("joined") is True:
+                    at = status.get("at")
+                    self._joined(robot, at if isinstance(at, str) else None)
+            await asyncio.sleep(period)
+
     async def run(self) -> None:
         """Wait for every robot, then issue first tasks after their random delays."""
-        await self.all_joined.wait()
+        polling = asyncio.ensure_future(self.poll_joins())
+        try:
+            await self.all_joined.wait()
+        finally:
+            polling.cancel()
         if not self.dispatch:
             return
         t0 = self.clock.now()

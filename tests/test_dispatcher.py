@@ -99,3 +99,26 @@ def test_where_a_robot_stands_is_not_given_away_before_it_departs() -> None:
     assert bus.puts[-1][1]["goal"] not in {goal, second}
     ev(d, "a", "departed", "a-t2")
     assert goal not in d.previous.values()
+
+
+async def test_robots_that_joined_before_the_dispatcher_listened_are_found_by_status() -> None:
+    import asyncio
+
+    bus = Bus()
+    d = Dispatcher(bus, Keys("t"), SharedClock(0.0, 1.0), ["E0", "E1", "E2", "E3", "E4"],
+                   {"a": "E0", "b": "E1"}, tasks=5)  # fmt: skip
+    d.start()  # no joined event arrives: both joined before it listened
+    status = {"a": {"joined": True, "at": "E3"}, "b": {"joined": False}}
+
+    async def get(key: str, payload: object, timeout: float) -> list[bytes]:
+        robot = key.split("/")[-2]
+        return [json.dumps(status[robot]).encode()]
+
+    bus.get = get  # type: ignore[attr-defined]
+    poll = asyncio.ensure_future(d.poll_joins(period=0.01))
+    await asyncio.sleep(0.1)
+    assert d.joined == {"a"} and d.destination["a"] == "E3" and not d.all_joined.is_set()
+    status["b"] = {"joined": True, "at": "E4"}
+    await asyncio.wait_for(d.all_joined.wait(), timeout=5)
+    await asyncio.wait_for(poll, timeout=5)  # it stops by itself
+    assert d.joined == {"a", "b"} and d.destination["b"] == "E4"
