@@ -658,6 +658,11 @@ def _sender(msg: Any) -> str | None:
     return None
 
 
+def ready_line(robot: str) -> str:
+    """What agent ``robot`` prints (stderr) once it listens and has asked to join."""
+    return f"agent {robot}: ready"
+
+
 async def run(cfg: AgentProcessConfig) -> None:
     """Run one agent until SIGTERM/SIGINT."""
     clock = SharedClock(cfg.epoch, cfg.speed)
@@ -674,6 +679,7 @@ async def run(cfg: AgentProcessConfig) -> None:
         loop.add_signal_handler(sig, agent.stop.set)
     try:
         agent.start()
+        print(ready_line(cfg.id), file=sys.stderr, flush=True)  # for launchers
         timers = asyncio.ensure_future(agent.timers())
         await agent.stop.wait()
         timers.cancel()

@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 from agents.clock import SharedClock  # noqa: E402
 from agents.keys import Keys  # noqa: E402
 from agents.messages import Event  # noqa: E402
+from agents.process import ready_line  # noqa: E402
 from agents.zbus import CREDS_ENV, client_config, open_bus  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from planner.environment import EnvError  # noqa: E402
@@ -64,6 +65,13 @@ OBSERVER_NICE = 5
 and are off the robots' control path; on a shared host (50 agents on 2 cores) their checks
 of each new trajectory otherwise compete with the next token handover. Deployed, they run
 on machines of their own."""
+
+
+STARTING = 4
+"""Agents starting up at once. Start-up (imports, site, planner tables) is CPU-bound, so
+starting 50 at once on 2 cores is not faster than 4 at a time, but it made the first
+robots join through the token while 50 processes competed for the CPU (the slowest
+handovers of a run)."""
 
 
 class Children:
@@ -203,12 +211,17 @@ def spawn_fleet(
     kids.wait_ready("world", WORLD_READY)
     kids.wait_ready("monitor", MONITOR_READY)
     time.sleep(0.2)  # their subscriptions reach the router
+    starting: list[str] = []  # at most STARTING agents start up at once
     for i, (robot, start) in enumerate(starts.items()):
+        while len(starting) >= STARTING:
+            first = starting.pop(0)
+            kids.wait_ready(first, ready_line(first))
         extra = ["--window", repr(window), "--delta", repr(delta)]
         extra += ["--adaptive"] if adaptive else []
         extra += ["--genesis"] if i == 0 else []
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
         kids.start(robot, args)
+        starting.append(robot)
 
 
 def _common(fleet: str, connect: str, epoch: float, speed: float) -> list[str]:
