@@ -126,10 +126,15 @@ async def bench(
         finally:
             bus.close()
     finally:
-        for p in (responder, router):
-            if p is not None:
-                p.terminate()
+        procs = [p for p in (responder, router) if p is not None]
+        for p in procs:
+            p.terminate()
+        for p in procs:  # never leave a router behind (it would hold the port)
+            try:
                 p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 def main(argv: list[str] | None = None) -> int:
