@@ -88,9 +88,6 @@ class Bus:
 
     def post(self, fn: Callable[..., None], *args: Any) -> None:
         """Run ``fn(*args)`` on the loop (callable from any thread)."""
-        self._post(fn, *args)
-
-    def _post(self, fn: Callable[..., None], *args: Any) -> None:
         try:
             self.loop.call_soon_threadsafe(fn, *args)
         except RuntimeError:
@@ -98,11 +95,7 @@ class Bus:
 
     def subscribe(self, key: str, handler: Handler) -> None:
         """Call ``handler(key, payload)`` on the loop for every sample on ``key``."""
-
-        def cb(sample: zenoh.Sample) -> None:
-            self._post(handler, str(sample.key_expr), sample.payload.to_bytes())
-
-        self._decl.append(self.session.declare_subscriber(key, direct(cb)))
+        self.subscribe_raw(key, lambda k, data: self.post(handler, k, data))
 
     def subscribe_raw(self, key: str, sink: Handler) -> None:
         """Call ``sink(key, payload)`` on *Zenoh's thread* for every sample on ``key``.
@@ -146,7 +139,7 @@ class Bus:
 
         def cb(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            self._post(run, query, str(query.key_expr), payload)
+            self.post(run, query, str(query.key_expr), payload)
 
         self._decl.append(self.session.declare_queryable(key, direct(cb)))
 
@@ -171,10 +164,10 @@ class Bus:
             if r.ok is not None:
                 out.append(r.ok.payload.to_bytes())
                 if first:
-                    self._post(finish)
+                    self.post(finish)
 
         self.session.get(
-            selector, direct(on_reply, lambda: self._post(finish)), payload=payload, timeout=timeout
+            selector, direct(on_reply, lambda: self.post(finish)), payload=payload, timeout=timeout
         )
         return await fut
 
@@ -189,7 +182,7 @@ class Bus:
 
         def cb(sample: zenoh.Sample) -> None:
             alive = sample.kind == zenoh.SampleKind.PUT
-            self._post(handler, str(sample.key_expr), alive)
+            self.post(handler, str(sample.key_expr), alive)
 
         self._decl.append(
             self.session.liveliness().declare_subscriber(key, direct(cb), history=True)

@@ -214,10 +214,20 @@ def pack_knots(knots: list[list[float]]) -> bytes:
     if hit is not None and hit[0] is knots:
         return hit[1]
     data = np.asarray(knots, dtype=_F8).tobytes()
+    _remember(knots, data, decoded=False)
+    return data
+
+
+def _remember(knots: list[list[float]], data: bytes, decoded: bool = True) -> None:
+    """Cache an entry for packing (by list object) and, if ``decoded``, for unpacking (by
+    bytes); each cache is cleared when full."""
     if len(_packed) >= _CACHE_MAX:
         _packed.clear()
     _packed[id(knots)] = (knots, data)  # keeping ``knots`` keeps its id from being reused
-    return data
+    if decoded:
+        if len(_unpacked) >= _CACHE_MAX:
+            _unpacked.clear()
+        _unpacked[data] = knots
 
 
 def unpack_knots(data: object, where: str) -> list[list[float]]:
@@ -239,12 +249,7 @@ def unpack_knots(data: object, where: str) -> list[list[float]]:
     if not np.isfinite(arr).all():
         raise ProtocolError(f"bad Token: {where}: a knot is not finite")
     knots: list[list[float]] = arr.tolist()
-    if len(_unpacked) >= _CACHE_MAX:
-        _unpacked.clear()
-    _unpacked[data] = knots
-    if len(_packed) >= _CACHE_MAX:
-        _packed.clear()
-    _packed[id(knots)] = (knots, data)
+    _remember(knots, data)
     return knots
 
 
@@ -259,14 +264,8 @@ def remember_knots(knots: list[list[float]]) -> None:
     if arr.ndim != 2 or arr.shape[1] != 3 or not len(arr) or not np.isfinite(arr).all():
         return  # only what ``unpack_knots`` would accept may be served from the cache
     data = arr.tobytes()
-    if data in _unpacked:
-        return
-    if len(_unpacked) >= _CACHE_MAX:
-        _unpacked.clear()
-    if len(_packed) >= _CACHE_MAX:
-        _packed.clear()
-    _unpacked[data] = knots
-    _packed[id(knots)] = (knots, data)
+    if data not in _unpacked:
+        _remember(knots, data)
 
 
 def _retain(pairs: list[tuple[list[list[float]], bytes]]) -> None:
@@ -274,8 +273,7 @@ def _retain(pairs: list[tuple[list[list[float]], bytes]]) -> None:
     _packed.clear()
     _unpacked.clear()
     for knots, data in pairs:
-        _packed[id(knots)] = (knots, data)
-        _unpacked[data] = knots
+        _remember(knots, data)
 
 
 def _phi_to_wire(phi: Phi) -> dict[str, bytes]:
