@@ -28,7 +28,7 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from agents.messages import Event, Task
+from fleet.messages import Event, Task
 from planner.trajectory import Trajectory
 
 RESERVED = "@"

@@ -1,6 +1,6 @@
 """The robot agent process: the sans-IO :class:`AgentCore` and :class:`TokenNode` over Zenoh.
 
-One asyncio loop; Zenoh callbacks are handed to it (:mod:`agents.zbus`). Planning runs in a
+One asyncio loop; Zenoh callbacks are handed to it (:mod:`fleet.bus`). Planning runs in a
 worker thread with the departure as its deadline. Order on commit: publish the trajectory,
 then release the token. On start the agent *joins*: it takes the token once to put its
 parked position into Φ (or, after a restart, to learn where Φ says it is), and only then
@@ -25,7 +25,6 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from agents.clock import SharedClock
 from agents.core import (
     Action,
     AgentConfig,
@@ -38,10 +37,11 @@ from agents.core import (
 )
 from agents.inbox import Inbox
 from agents.journal import Journal
-from agents.keys import Keys, check_name, robot_of
-from agents.messages import Event, Task, TokenLog, TrajectoryMsg
-from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
-from agents.zbus import Bus, client_config, open_bus
+from fleet.bus import Bus, client_config, open_bus
+from fleet.clock import SharedClock
+from fleet.keys import Keys, check_name, robot_of
+from fleet.messages import Event, Task, TokenLog, TrajectoryMsg
+from fleet.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
 from planner.envjson import load_environment
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory

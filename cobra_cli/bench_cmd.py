@@ -109,7 +109,7 @@ def cmd_handover(args: argparse.Namespace) -> int:
     """Time token handovers between two idle processes (the floor under the fleet's)."""
     import asyncio
 
-    from agents.handover_bench import bench
+    from deploy.handover_bench import bench
 
     if args.robots < 1 or args.knots < 1 or args.samples < 10 or not 0 <= args.gap_ms <= 10000:
         raise UserError("need --robots >= 1, --knots >= 1, --samples >= 10, 0 <= --gap-ms <= 10000")

@@ -104,8 +104,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_view(args: argparse.Namespace) -> int:
     """Serve the live view until Ctrl-C."""
-    from agents.keys import Keys
-    from agents.zbus import client_config, open_bus
+    from fleet.bus import client_config, open_bus
+    from fleet.keys import Keys
     from viz.live import LiveView
 
     try:

@@ -30,13 +30,13 @@ from typing import Any
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.clock import SharedClock  # noqa: E402
-from agents.keys import Keys  # noqa: E402
-from agents.messages import Event, TokenLog  # noqa: E402
-from agents.wire import WireError, unpack  # noqa: E402
-from agents.zbus import Bus, client_config, open_bus  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from deploy.local import Children, agent_args, router_args, spawn_fleet  # noqa: E402
+from fleet.bus import Bus, client_config, open_bus  # noqa: E402
+from fleet.clock import SharedClock  # noqa: E402
+from fleet.keys import Keys  # noqa: E402
+from fleet.messages import Event, TokenLog  # noqa: E402
+from fleet.wire import WireError, unpack  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 
 

@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.clock import SharedClock
-from agents.keys import Keys
-from agents.messages import Event
-from agents.wire import WireError, from_json
-from agents.zbus import Bus
+from fleet.bus import Bus
+from fleet.clock import SharedClock
+from fleet.keys import Keys
+from fleet.messages import Event
+from fleet.wire import WireError, from_json
 
 
 @dataclass

@@ -31,12 +31,12 @@ if __package__ in (None, ""):  # run as a script: make the project importable
 
 import numpy as np  # noqa: E402
 
-from agents.clock import SharedClock  # noqa: E402
-from agents.keys import Keys  # noqa: E402
-from agents.messages import Event  # noqa: E402
 from agents.process import ready_line  # noqa: E402
-from agents.zbus import CREDS_ENV, client_config, open_bus  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
+from fleet.bus import CREDS_ENV, client_config, open_bus  # noqa: E402
+from fleet.clock import SharedClock  # noqa: E402
+from fleet.keys import Keys  # noqa: E402
+from fleet.messages import Event  # noqa: E402
 from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402

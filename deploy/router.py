@@ -12,7 +12,7 @@ import threading
 
 import zenoh
 
-from agents.zbus import zenoh_config
+from fleet.bus import zenoh_config
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,7 +28,7 @@ from agents.core import (
     ReleaseToken,
     RequestToken,
 )
-from agents.messages import Event
+from fleet.messages import Event
 from planner.collision import check_all
 from planner.environment import Environment
 from planner.terp import TerpParams, TerpPlanner

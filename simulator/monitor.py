@@ -22,11 +22,11 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from agents.clock import SharedClock
-from agents.keys import Keys, robot_of
-from agents.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
-from agents.wire import WireError, from_json, pack, to_json, unpack
-from agents.zbus import client_config, open_bus
+from fleet.bus import client_config, open_bus
+from fleet.clock import SharedClock
+from fleet.keys import Keys, robot_of
+from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
+from fleet.wire import WireError, from_json, pack, to_json, unpack
 from planner.envjson import load_environment
 from simulator.metrics import base_duration, shortest_lengths
 from simulator.monitor_core import MonitorCore

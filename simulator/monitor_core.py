@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
+from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
 from planner.collision import first_conflict
 from planner.trajectory import Trajectory
 

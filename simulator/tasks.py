@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.messages import Task
+from fleet.messages import Task
 from planner.environment import Environment
 
 

@@ -15,11 +15,11 @@ import sys
 
 from pydantic import BaseModel, Field
 
-from agents.clock import SharedClock
-from agents.keys import Keys, robot_of
-from agents.messages import Poses, TrajectoryMsg
-from agents.wire import WireError, pack, unpack
-from agents.zbus import client_config, open_bus
+from fleet.bus import client_config, open_bus
+from fleet.clock import SharedClock
+from fleet.keys import Keys, robot_of
+from fleet.messages import Poses, TrajectoryMsg
+from fleet.wire import WireError, pack, unpack
 from planner.trajectory import Trajectory
 
 

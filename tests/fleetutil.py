@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from agents.keys import Keys
-from agents.messages import Event
-from agents.wire import from_json
-from agents.zbus import open_bus, zenoh_config
+from fleet.bus import open_bus, zenoh_config
+from fleet.keys import Keys
+from fleet.messages import Event
+from fleet.wire import from_json
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEED = 4.0

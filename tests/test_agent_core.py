@@ -13,7 +13,7 @@ from agents.core import (
     ReleaseToken,
     RequestToken,
 )
-from agents.messages import Task
+from fleet.messages import Task
 from planner.trajectory import Trajectory
 
 EP = {"E0": (0.0, 0.0), "E1": (5.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 5.0)}

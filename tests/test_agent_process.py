@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from agents.clock import SharedClock
 from agents.process import AgentProcess, AgentProcessConfig
+from fleet.clock import SharedClock
 from planner.envjson import load_environment
 from token_protocol.messages import TokenRequest, TokenSeen, peek_type
 
@@ -84,8 +84,8 @@ def test_a_bad_beacon_delay_is_refused() -> None:
 
 
 def _handover_logs(bus: RecordingBus) -> list[tuple[int, float | None]]:
-    from agents.messages import TokenLog
-    from agents.wire import unpack
+    from fleet.messages import TokenLog
+    from fleet.wire import unpack
 
     logs = [unpack(d, TokenLog) for k, d in bus.puts if k.endswith("token/log")]
     return [(g.seq, g.handover_ms) for g in logs if g.kind == "handover"]

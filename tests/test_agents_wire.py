@@ -7,10 +7,10 @@ import math
 import msgpack
 import pytest
 
-from agents.clock import SharedClock
-from agents.keys import Keys, check_name, robot_of
-from agents.messages import Event, Task, TrajectoryMsg
-from agents.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
+from fleet.clock import SharedClock
+from fleet.keys import Keys, check_name, robot_of
+from fleet.messages import Event, Task, TrajectoryMsg
+from fleet.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
 from planner.trajectory import Trajectory
 from simulator.world import World
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from agents.clock import SharedClock
-from agents.messages import Event
 from deploy.chaos import Watch
+from fleet.clock import SharedClock
+from fleet.messages import Event
 
 
 def test_a_task_refused_after_acceptance_is_answered_not_lost() -> None:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 
-from agents.clock import SharedClock
-from agents.keys import Keys
-from agents.messages import Event
-from agents.wire import to_json
 from deploy.dispatcher import Dispatcher
+from fleet.clock import SharedClock
+from fleet.keys import Keys
+from fleet.messages import Event
+from fleet.wire import to_json
 
 
 class Bus:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from agents.messages import Event, Poses, TokenLog, TrajectoryMsg
+from fleet.messages import Event, Poses, TokenLog, TrajectoryMsg
 from simulator.monitor_core import MonitorCore
 
 

@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from agents.keys import Keys
 from deploy.secure import HERE, ROLES, make_credentials, router_config, secure_config
+from fleet.keys import Keys
 from token_protocol.messages import TokenRequest, encode
 
 pytestmark = pytest.mark.integration
@@ -203,7 +203,7 @@ def test_a_viewer_cannot_fake_a_robot(s: dict[str, zenoh.Session]) -> None:
                 if r.ok:
                     seen.add(str(r.ok.key_expr).rsplit("/", 1)[-1])
         assert seen == {"r4"}
-        watched = Inbox()  # as agents.zbus.Bus.watch_alive: a subscriber with history
+        watched = Inbox()  # as fleet.bus.Bus.watch_alive: a subscriber with history
         watch = (
             s["agent"]
             .liveliness()

@@ -15,7 +15,7 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from agents.keys import Keys
+from fleet.keys import Keys
 from planner.builtin import builtin
 from viz.chromium import find_chromium, run_chromium
 from viz.live import LiveView

@@ -7,8 +7,8 @@ import gzip
 import msgpack
 import pytest
 
-from agents.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
 from cobra_cli.main import main
+from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
 from planner.builtin import builtin
 from planner.trajectory import Trajectory
 from simulator.fastsim import SimConfig, run_cobra

@@ -16,9 +16,9 @@ import time
 import pytest
 from fleetutil import SPEED, Events, Fleet, fleet_fixture, submit
 
-from agents.messages import TokenLog
-from agents.wire import unpack
-from agents.zbus import Bus, open_bus, zenoh_config
+from fleet.bus import Bus, open_bus, zenoh_config
+from fleet.messages import TokenLog
+from fleet.wire import unpack
 
 pytestmark = pytest.mark.integration
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from fleetutil import ROOT, SPEED, Events, Fleet, fleet_fixture, free_port, leftovers, submit
 
-from agents.zbus import open_bus, zenoh_config
+from fleet.bus import open_bus, zenoh_config
 
 pytestmark = pytest.mark.integration
 

@@ -18,7 +18,7 @@ from fleetutil import STARTS, Events, Fleet, fleet_fixture
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agents.zbus import open_bus, zenoh_config
+from fleet.bus import open_bus, zenoh_config
 
 pytestmark = pytest.mark.integration
 

@@ -2,7 +2,7 @@
 
 :class:`LiveView` keeps the latest world poses, committed trajectories, task events, token
 grants/releases and monitor alerts (handlers take ``(key, payload)`` and run on the
-caller's asyncio loop, see ``agents.zbus``) and serves, on ``http://127.0.0.1:PORT``
+caller's asyncio loop, see ``fleet.bus``) and serves, on ``http://127.0.0.1:PORT``
 (stdlib ``http.server`` in a daemon thread):
 
 * ``/`` the page (SVG drawing, polls ``state.json`` five times a second),

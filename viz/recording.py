@@ -46,7 +46,7 @@ class Commit(_Model):
 
 
 class RecEvent(_Model):
-    """A task event (the fields of ``agents.messages.Event``)."""
+    """A task event (the fields of ``fleet.messages.Event``)."""
 
     robot: str
     kind: str
@@ -153,7 +153,7 @@ def read_recording(path: str | Path) -> Recording:
 class Recorder:
     """Builds a :class:`Recording` from the messages a monitor sees.
 
-    :meth:`add` takes the pydantic messages of ``agents.messages`` (``TrajectoryMsg``,
+    :meth:`add` takes the pydantic messages of ``fleet.messages`` (``TrajectoryMsg``,
     ``Event``, ``TokenLog``, ``Alert``) by duck typing; ``Poses`` and others are ignored.
     """
 

@@ -89,7 +89,7 @@ def secure_config(
     lease_ms: int | None = None,
 ) -> zenoh.Config:
     """A client of identity ``role`` connecting to ``connect``, its password read from
-    ``creds_dir/users.txt``; ``lease_ms`` as in :func:`agents.zbus.zenoh_config`."""
+    ``creds_dir/users.txt``; ``lease_ms`` as in :func:`fleet.bus.zenoh_config`."""
     if role not in ROLES:
         raise ValueError(f"unknown role {role!r}: one of {', '.join(ROLES)}")
     passwords = read_credentials(creds_dir)

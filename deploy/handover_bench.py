@@ -19,8 +19,8 @@ import subprocess
 import sys
 import time
 
-from agents.keys import Keys
-from agents.zbus import Bus, open_bus, zenoh_config
+from fleet.bus import Bus, open_bus, zenoh_config
+from fleet.keys import Keys
 from token_protocol.messages import (
     Handover,
     HandoverAck,
@@ -113,7 +113,7 @@ async def bench(
     try:
         await asyncio.sleep(1.0)
         responder = subprocess.Popen(
-            [py, "-m", "agents.handover_bench", "--serve", connect],
+            [py, "-m", "deploy.handover_bench", "--serve", connect],
             stdout=subprocess.PIPE,
             text=True,
         )
@@ -138,8 +138,8 @@ async def bench(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m agents.handover_bench --serve ENDPOINT`` (the responder)."""
-    p = argparse.ArgumentParser(prog="python -m agents.handover_bench")
+    """``python -m deploy.handover_bench --serve ENDPOINT`` (the responder)."""
+    p = argparse.ArgumentParser(prog="python -m deploy.handover_bench")
     p.add_argument("--serve", required=True)
     a = p.parse_args(argv)
     try:
