@@ -30,10 +30,22 @@ from dataclasses import dataclass, field
 
 from fleet.messages import Event, Task
 from planner.trajectory import Trajectory
+from token_protocol import ghost_owner
 
-RESERVED = "@"
-"""A Φ key with this in it is a reservation, not a robot (the token protocol's ghosts,
-``robot@start``): planners avoid it, but it is nobody's destination."""
+EPS_POS = 1e-6
+"""Two positions closer than this (m, per axis) are the same spot."""
+
+
+def endpoint_at(endpoints: Mapping[str, tuple[float, float]], p: tuple[float, float]) -> str | None:
+    """The endpoint at position ``p`` (None: ``p`` is at no endpoint)."""
+    for name, q in endpoints.items():
+        if _same_spot(p, q):
+            return name
+    return None
+
+
+def _same_spot(a: tuple[float, float], b: tuple[float, float]) -> bool:
+    return abs(a[0] - b[0]) < EPS_POS and abs(a[1] - b[1]) < EPS_POS
 
 
 @dataclass(frozen=True)
@@ -282,6 +294,12 @@ class AgentCore:
         ev = self._event("replanned", now, rec, reason)
         return [Emit(ev), *self._want_token(now)]
 
+    def handle_join(self, trajectory: Trajectory) -> None:
+        """The robot joins the fleet following ``trajectory`` (Φ's entry after a restart,
+        or where it parks): it stands, or will stop, at that trajectory's goal."""
+        self.trajectory = trajectory
+        self.at = endpoint_at(self.endpoints, trajectory.goal) or self.at
+
     def handle_trajectory(self, robot: str, traj: Trajectory) -> None:
         """Another robot published a trajectory (keeps the early destination check fresh)."""
         if robot != self.robot:
@@ -328,22 +346,18 @@ class AgentCore:
         return min(full, 2 * w) if self.config.adaptive else full
 
     def _reservation_at(self, goal: str) -> str | None:
-        """The robot whose start Φ reserves at ``goal`` (a key ``robot@...``: the token
-        protocol keeps a robot's start until it confirms it departed), if any."""
-        gx, gy = self.endpoints[goal]
+        """The robot whose start Φ reserves at ``goal`` (a ghost key: the token protocol
+        keeps a robot's start until it confirms it departed), if any."""
         for r, t in sorted(self._phi.items()):
-            if RESERVED in r:
-                x, y = t.goal
-                if abs(x - gx) < 1e-6 and abs(y - gy) < 1e-6:
-                    return r.split(RESERVED, 1)[0]
+            owner = ghost_owner(r)
+            if owner is not None and _same_spot(t.goal, self.endpoints[goal]):
+                return owner
         return None
 
     def _destination_owner(self, goal: str) -> str | None:
-        gx, gy = self.endpoints[goal]
         for r, t in sorted(self._phi.items()):
-            if r != self.robot and RESERVED not in r:
-                x, y = t.goal
-                if abs(x - gx) < 1e-6 and abs(y - gy) < 1e-6:
+            if r != self.robot and ghost_owner(r) is None:
+                if _same_spot(t.goal, self.endpoints[goal]):
                     return r
         return None
 

@@ -1,11 +1,13 @@
-"""A small local journal of accepted tasks, so a killed agent loses none.
+"""The robot's journal of accepted tasks, so a killed agent loses none.
 
-One JSON file per robot: the tasks accepted and not yet finished, in order. Written
-atomically (temporary file, fsync, rename) on every change. On restart the agent reads it
-back: a task whose goal is where Φ says the robot already stands (it finished the move
-while the agent was down) is reported done; the others are queued again. The ids of the
-last :data:`KEEP_FINISHED` finished tasks are kept too, so that the robot can still say
-which tasks it finished after a restart (its events may have been lost meanwhile).
+:class:`Journal` is pure state: the tasks accepted and not yet finished, in order, and the
+ids of the last :data:`KEEP_FINISHED` finished tasks (the robot can still say which tasks
+it finished after a restart, though its events may have been lost meanwhile). The robot
+core changes it and asks its driver to persist it (:class:`agents.robot.Persist`); the
+Zenoh agent writes it with :func:`write_journal` (one JSON file per robot, atomically:
+temporary file, fsync, rename) and reads it back on restart with :func:`read_journal`.
+On restart a task whose goal is where Φ says the robot already stands (it finished the
+move while the agent was down) is reported done; the others are queued again.
 """
 
 from __future__ import annotations
@@ -20,41 +22,58 @@ KEEP_FINISHED = 50
 
 
 class Journal:
-    """Pending tasks of one robot, persisted in ``path``."""
+    """Pending and recently finished tasks of one robot (no I/O)."""
 
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+    def __init__(self, data: dict[str, Any] | None = None) -> None:
         self.tasks: dict[str, dict[str, Any]] = {}
         self.finished: list[str] = []
-        if self.path.exists():
+        if data:
             try:
-                data = json.loads(self.path.read_text())
                 self.tasks = {t["task_id"]: t for t in data.get("tasks", [])}
                 self.finished = [str(t) for t in data.get("finished", [])][-KEEP_FINISHED:]
-            except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            except (KeyError, TypeError, AttributeError):
                 self.tasks, self.finished = {}, []  # unreadable: start empty, don't crash
 
     def add(self, task_id: str, task: dict[str, Any], issued: float) -> None:
         """Remember an accepted task."""
         self.tasks[task_id] = {"task_id": task_id, "task": task, "issued": issued}
-        self._write()
 
-    def done(self, task_id: str | None, finished: bool = True) -> None:
-        """Forget a finished (or, ``finished=False``, rejected) task."""
-        if task_id is not None and self.tasks.pop(task_id, None) is not None:
-            if finished:
-                self.finished = [*self.finished, task_id][-KEEP_FINISHED:]
-            self._write()
+    def done(self, task_id: str | None, finished: bool = True) -> bool:
+        """Forget a finished (or, ``finished=False``, rejected) task; True if it changed."""
+        if task_id is None or self.tasks.pop(task_id, None) is None:
+            return False
+        if finished:
+            self.finished = [*self.finished, task_id][-KEEP_FINISHED:]
+        return True
 
     def pending(self) -> list[dict[str, Any]]:
         """Accepted, unfinished tasks in acceptance order."""
         return list(self.tasks.values())
 
-    def _write(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(".tmp")
-        with open(tmp, "w") as f:
-            json.dump({"tasks": list(self.tasks.values()), "finished": self.finished}, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.path)
+    def data(self) -> dict[str, Any]:
+        """What to persist (JSON-serialisable)."""
+        return {"tasks": list(self.tasks.values()), "finished": list(self.finished)}
+
+
+def read_journal(path: str | Path) -> Journal | None:
+    """The journal persisted in ``path`` (None: no such file; unreadable: empty)."""
+    p = Path(path)
+    if not p.exists():
+        return None
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return Journal()
+    return Journal(data if isinstance(data, dict) else None)
+
+
+def write_journal(path: str | Path, data: dict[str, Any]) -> None:
+    """Persist journal ``data`` atomically."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, p)

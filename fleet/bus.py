@@ -27,6 +27,11 @@ import zenoh
 
 Handler = Callable[[str, bytes], None]
 
+PORT = 7447
+"""The default port of a fleet's Zenoh router."""
+ROUTER = f"tcp/127.0.0.1:{PORT}"
+"""The default router endpoint (a fleet on this machine)."""
+
 
 def direct(cb: Callable[[Any], Any], drop: Callable[[], Any] | None = None) -> Any:
     """``cb`` as a Zenoh handler that runs on Zenoh's own thread (no extra Python thread)."""

@@ -30,12 +30,15 @@ from planner.trajectory import Trajectory
 
 Reserved = Trajectory | tuple[Trajectory, float]
 
+DELTA = 0.65
+"""The default time step δ (s) of the built-in sites (the ICAPS files bring their own)."""
+
 
 @dataclass(frozen=True)
 class TerpParams:
     """Planner parameters: time step δ (s), body radius (m), top speed (m/s)."""
 
-    delta: float = 0.65
+    delta: float = DELTA
     radius: float = 0.5
     vmax: float = 1.0
 

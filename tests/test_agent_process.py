@@ -57,10 +57,9 @@ async def test_without_a_beacon_delay_broadcasts_go_out_at_once() -> None:
 
 async def test_an_idle_robot_keeps_beacons_for_later_and_handles_them_in_order() -> None:
     ap, bus = agent()
-    ap.alive_peers.update({"r1", "r2"})
     ap.inbox.urgent = False  # neither wants nor holds the token
     seen = []
-    ap._on_token_request = lambda key, data, now: seen.append((peek_type(data), now))  # type: ignore[method-assign]
+    ap.node.on_broadcast = lambda msg, now: seen.append((type(msg).__name__, now)) or []  # type: ignore[method-assign]
     from token_protocol.messages import encode
 
     ap._received(
@@ -91,16 +90,15 @@ def _handover_logs(bus: RecordingBus) -> list[tuple[int, float | None]]:
     return [(g.seq, g.handover_ms) for g in logs if g.kind == "handover"]
 
 
-async def test_every_handover_is_timed_by_its_ack_also_when_the_beacon_came_first() -> None:
-    from token_protocol import core as tp
+async def test_every_accepted_handover_is_timed_by_its_ack() -> None:
     from token_protocol.messages import Handover, HandoverAck, Token, encode
 
     ap, bus = agent()
-    ack = encode(HandoverAck(robot="r2", epoch=0, seq=5, accepted=True))
+    replies = [encode(HandoverAck(robot="r2", epoch=0, seq=5, accepted=True))]
 
     async def get(*a: Any, **k: Any) -> list[bytes]:
         await asyncio.sleep(0.01)
-        return [ack]
+        return replies
 
     bus.get = get  # type: ignore[attr-defined]
     offer = Handover(
@@ -109,14 +107,27 @@ async def test_every_handover_is_timed_by_its_ack_also_when_the_beacon_came_firs
         sent_at=1.0,
         take_by=1.3,
     )
-    # the beacon names the offered version before the ack is in: Passed, not yet timed
-    ap.token.on_ack = lambda msg, now: []  # type: ignore[method-assign]
-    ap._token_actions([tp.Passed(recipient="r2", seq=5)])
-    assert _handover_logs(bus) == []
     await ap._handover("r2", offer)
     ((seq, ms),) = _handover_logs(bus)
     assert seq == 5 and ms is not None and ms >= 10.0  # timed by the ack
-    # the usual order: the ack passes the token
-    ap.token.on_ack = lambda msg, now: [tp.Passed(recipient="r2", seq=7)]  # type: ignore[method-assign]
+    replies[:] = [encode(HandoverAck(robot="r2", epoch=0, seq=5, accepted=False, reason="busy"))]
     await ap._handover("r2", offer)
-    assert [s for s, m in _handover_logs(bus) if m is not None] == [5, 7]
+    replies[:] = []  # no answer
+    await ap._handover("r2", offer)
+    assert len(_handover_logs(bus)) == 1  # refusals and silence are no handovers
+
+
+def test_the_command_line_is_generated_from_the_config(capsys: pytest.CaptureFixture) -> None:
+    from agents.process import main
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    for flag in ("--regen-delay", "--beacon-delay", "--state-dir", "--think", "--delta"):
+        assert flag in text
+    assert "plain" not in text  # one token protocol
+    assert main(["--id", "r1", "--start", "NOPE", "--env", "hall"]) == 2
+    assert main(["--id", "r1", "--start", "E1", "--env", "hall", "--speed", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and err[0].startswith("agent: error: --start")
+    assert err[1].startswith("agent: error: --speed")

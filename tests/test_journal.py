@@ -1,42 +1,46 @@
-"""The agent's task journal survives a restart and an unreadable file."""
+"""The robot's task journal: pure state, persisted atomically, survives garbage."""
 
 from __future__ import annotations
 
-from agents.journal import Journal
+from agents.journal import KEEP_FINISHED, Journal, read_journal, write_journal
 
 
 def test_round_trip_and_order(tmp_path):
-    j = Journal(tmp_path / "r1.json")
+    p = tmp_path / "r1.json"
+    assert read_journal(p) is None
+    j = Journal()
     j.add("a", {"goal": "E1", "task_id": "a"}, 1.0)
     j.add("b", {"goal": "E2", "task_id": "b"}, 2.0)
-    j.done("a")
-    again = Journal(tmp_path / "r1.json")
+    assert j.done("a")
+    write_journal(p, j.data())
+    again = read_journal(p)
+    assert again is not None
     assert [t["task_id"] for t in again.pending()] == ["b"]
     assert again.pending()[0]["task"] == {"goal": "E2", "task_id": "b"}
-    again.done("missing")  # harmless
-    again.done("b")
-    assert Journal(tmp_path / "r1.json").pending() == []
+    assert not again.done("missing")  # harmless
+    assert again.done("b")
+    write_journal(p, again.data())
+    assert read_journal(p).pending() == []
 
 
 def test_garbage_file_starts_empty(tmp_path):
     p = tmp_path / "r2.json"
     p.write_text("{not json")
-    j = Journal(p)
-    assert j.pending() == []
-    j.add("x", {"goal": "E3"}, 0.0)
-    assert [t["task_id"] for t in Journal(p).pending()] == ["x"]
+    j = read_journal(p)
+    assert j is not None and j.pending() == []
+    p.write_text('{"tasks": 5}')
+    assert read_journal(p).pending() == []
 
 
-def test_finished_ids_survive_a_restart_and_are_bounded(tmp_path):
-    from agents.journal import KEEP_FINISHED
-
-    p = tmp_path / "r3.json"
-    j = Journal(p)
+def test_finished_ids_are_bounded_and_rejections_are_not_finished(tmp_path):
+    j = Journal()
     for i in range(KEEP_FINISHED + 5):
         j.add(f"t{i}", {"goal": "E1"}, float(i))
         j.done(f"t{i}")
     j.add("bad", {"goal": "E9"}, 0.0)
     j.done("bad", finished=False)  # rejected: not finished
-    again = Journal(p)
+    p = tmp_path / "r3.json"
+    write_journal(p, j.data())
+    again = read_journal(p)
     assert again.finished[-1] == f"t{KEEP_FINISHED + 4}" and "bad" not in again.finished
     assert len(again.finished) == KEEP_FINISHED and again.pending() == []

@@ -6,9 +6,9 @@ from collections.abc import Callable
 
 import msgpack
 import pytest
+from transitions import TABLE, reached
 
-from token_protocol import core
-from token_protocol._state import BASE_TRANSITIONS, Event, State, StateError, check
+from token_protocol._state import Event, State, StateError, check
 from token_protocol.core import (
     Action,
     Broadcast,
@@ -29,6 +29,7 @@ from token_protocol.messages import (
     ProtocolError,
     Token,
     TokenRequest,
+    TokenSeen,
     decode,
     encode,
 )
@@ -53,12 +54,18 @@ def request(robot: str, req_id: int = 1, t: float = 0.0) -> TokenRequest:
     return TokenRequest(robot=robot, epoch=0, req_id=req_id, t=t)
 
 
-def holder(robot: str = "a", now: float = 0.0, phi: dict | None = None) -> TokenNode:
-    return TokenNode(robot, CFG, now, genesis=True, phi=phi)
+def holder(
+    robot: str = "a", now: float = 0.0, phi: dict | None = None, peers: str = ""
+) -> TokenNode:
+    return TokenNode(robot, CFG, now, genesis=True, phi=phi, peers=tuple(peers))
 
 
-def using(robot: str = "a", queue: str = "") -> TokenNode:
-    node = holder(robot)
+MANY = "bcdefg"
+"""Peers enough that losing one or two keeps a majority (else a holder yields its token)."""
+
+
+def using(robot: str = "a", queue: str = "", peers: str = "") -> TokenNode:
+    node = holder(robot, peers=peers)
     one(node.want(0.0), Granted)
     for r in queue:
         assert node.on_request(request(r), 0.0) == []
@@ -290,12 +297,14 @@ def test_holder_ignores_requests_it_already_served() -> None:
 # -- release ----------------------------------------------------------------------------
 
 
-def test_release_merges_own_entry_compacts_and_keeps_the_token_idle() -> None:
+def test_release_merges_own_entry_compacts_and_keeps_the_update_pending() -> None:
     a = holder(phi={"a": [[0.0, 0.0, 0.0]], "b": [[0.0, 5.0, 5.0], [2.0, 6.0, 6.0]]})
     a.want(0.0)
-    assert a.release({"a": [[3.0, 0.0, 0.0], [4.0, 1.0, 1.0]]}, 3.0) == []
+    mine = [[3.0, 0.0, 0.0], [9.0, 0.0, 0.0], [10.0, 1.0, 1.0]]  # departs at 9.0
+    assert a.release({"a": mine}, 3.0) == []  # no live peer to witness it (yet)
     assert a.state is State.IDLE and a.token is not None and a.token.seq == 1
-    assert a.token.phi == {"a": [[3.0, 0.0, 0.0], [4.0, 1.0, 1.0]], "b": [[2.0, 6.0, 6.0]]}
+    assert a.token.phi == {"a": mine, "b": [[2.0, 6.0, 6.0]]}
+    assert a.pending_update == mine  # not committed: the robot must not depart on it
 
 
 def test_release_hands_the_token_to_the_queue_head() -> None:
@@ -341,10 +350,11 @@ def test_waiting_recipient_acks_then_gets_the_token() -> None:
     assert a.state is State.NONE and a.token is None and a.last_token == ho.token
 
 
-def test_recipient_that_does_not_want_it_keeps_it_idle() -> None:
+def test_recipient_that_does_not_want_it_keeps_it_idle_and_says_so() -> None:
     b = TokenNode("b")
     out = b.on_handover(offer(holder(), "b"), 0.1)
-    assert len(out) == 1 and reply(out).accepted and b.state is State.IDLE
+    assert reply(out).accepted and b.state is State.IDLE
+    assert isinstance(one(out, Broadcast).msg, TokenSeen)  # the beacon: b holds it now
 
 
 def test_recipient_that_does_not_want_it_passes_it_on() -> None:
@@ -502,7 +512,7 @@ def test_an_ack_for_an_earlier_attempt_still_counts() -> None:
 
 
 def test_peer_gone_drops_it_from_the_queue() -> None:
-    a = using(queue="bc")
+    a = using(queue="bc", peers=MANY)
     assert a.on_peer_gone("b", 0.1) == [] and a.token is not None and a.token.queue == ["c"]
     assert one(a.release({}, 0.2), SendHandover).recipient == "c"
     b = TokenNode("b")
@@ -512,7 +522,7 @@ def test_peer_gone_drops_it_from_the_queue() -> None:
 
 
 def test_peer_gone_during_handover_stops_retries_and_takes_the_token_back() -> None:
-    a = using(queue="bc")
+    a = using(queue="bc", peers=MANY)
     one(a.release({}, 0.0), SendHandover)
     assert of(a.on_peer_gone("b", 0.1), SendHandover) == []
     assert a.state is State.HANDING_OVER  # an ack already on its way is still honoured
@@ -521,14 +531,14 @@ def test_peer_gone_during_handover_stops_retries_and_takes_the_token_back() -> N
 
 
 def test_peer_gone_after_the_deadline_gives_up_at_once() -> None:
-    a = holder()
+    a = holder(peers=MANY)
     offer(a, "b", now=0.0)
     a.on_peer_gone("b", 0.7)
     assert a.state is State.IDLE
 
 
 def test_an_ack_after_peer_gone_is_still_honoured() -> None:
-    a = holder()
+    a = holder(peers=MANY)
     ho = offer(a, "b")
     a.on_peer_gone("b", 0.1)
     assert a.on_ack(ack(ho), 0.2) == [Passed("b", ho.token.seq)]
@@ -646,8 +656,10 @@ def _scenes() -> dict[str, Scene]:
         node.want(0.0)
         return node, None
 
-    def handing(wants: bool = False, queue: str = "") -> tuple[TokenNode, Handover | None]:
-        node = using(queue="b" + queue)
+    def handing(
+        wants: bool = False, queue: str = "", peers: str = ""
+    ) -> tuple[TokenNode, Handover | None]:
+        node = using(queue="b" + queue, peers=peers)
         ho = one(node.release({}, 0.0), SendHandover).msg
         if wants:
             node.want(0.0)
@@ -667,6 +679,8 @@ def _scenes() -> dict[str, Scene]:
         "handing": handing,
         "handing, wants": lambda: handing(wants=True),
         "handing, queue": lambda: handing(queue="c"),
+        "handing, many peers": lambda: handing(peers=MANY),
+        "handing, wants, many peers": lambda: handing(wants=True, peers=MANY),
     }
 
 
@@ -720,28 +734,13 @@ def _stimuli() -> dict[str, Stimulus]:
     }
 
 
-def test_every_transition_in_the_table_is_reached(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every (state, input, next state) of the base table happens in some scene, and no other
-    (the fault-tolerance entries: tests/test_token_regen.py)."""
-    seen: set[tuple[State, Event, State]] = set()
-    recording = [False]
+def pairs() -> tuple[list[Callable[[], object]], list[Callable[[object], object]]]:
+    """This file's scenes and stimuli for the shared coverage check (test_token_transitions)."""
+    scenes = [lambda s=s: s() for s in _scenes().values()]
+    stimuli = [lambda x, st=st: st(*x) for st in _stimuli().values()]  # type: ignore[misc]
+    return scenes, stimuli  # type: ignore[return-value]
 
-    def record(src: State, event: Event, dst: State) -> None:
-        check(src, event, dst)
-        if recording[0]:
-            seen.add((src, event, dst))
 
-    monkeypatch.setattr(core, "check", record)
-    for scene in _scenes().values():
-        for stimulus in _stimuli().values():
-            node, ho = scene()
-            recording[0] = True
-            try:
-                stimulus(node, ho)
-            except StateError:
-                pass  # usage errors (release while not using, ...) change nothing
-            recording[0] = False
-    table = {(s, e, d) for (s, e), dsts in BASE_TRANSITIONS.items() for d in dsts}
-    missing = sorted((s.value, e.value, d.value) for s, e, d in table - seen)
-    assert not missing, f"table entries no scene reaches: {missing}"
-    assert seen <= table
+def test_the_handover_scenes_stay_inside_the_table() -> None:
+    seen = reached(*pairs())
+    assert seen <= TABLE and len(seen) > 40

@@ -8,10 +8,10 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import pytest
+from transitions import TABLE, reached
 
-from token_protocol import core
 from token_protocol._regen import departure, merge
-from token_protocol._state import FAULT_TRANSITIONS, Event, State, check
+from token_protocol._state import State
 from token_protocol.core import (
     GHOST,
     Action,
@@ -41,7 +41,7 @@ from token_protocol.messages import (
     encode,
 )
 
-FT = TokenConfig(regenerate=True, commit_rule=True)
+FT = TokenConfig()
 PEERS = ("a", "b", "c", "d", "e")
 PREV = [[0.0, 0.0, 0.0]]
 
@@ -207,14 +207,6 @@ def test_an_idle_release_hands_the_token_to_a_witness() -> None:
         ho = one(n.release({robot: traj(0.0, 10.0)}, 0.0), SendHandover)
         assert ho.recipient == witness and ho.msg.token.queue == []
         assert of(n.on_ack(ack(ho.msg), 0.1), Committed)
-
-
-def test_without_the_commit_rule_an_idle_release_keeps_the_token() -> None:
-    a = using(cfg=TokenConfig())
-    assert a.release({"a": traj(0.0, 1.0)}, 0.0) == [] and a.state is State.IDLE
-    assert a.get_timer() is None  # no deadline: it commits with the next handover, if any
-    ho = one(a.on_request(request("b"), 5.0), SendHandover).msg
-    assert of(a.on_ack(ack(ho), 5.1), Committed) == [Committed("a", 0, ho.token.seq)]
 
 
 def test_alone_the_update_is_withdrawn_before_its_departure() -> None:
@@ -682,24 +674,11 @@ def _stimuli() -> dict[str, Stimulus]:
     }
 
 
-def test_every_fault_transition_is_reached(monkeypatch: pytest.MonkeyPatch) -> None:
-    seen: set[tuple[State, Event, State]] = set()
-    recording = [False]
+def pairs() -> tuple[list[Callable[[], object]], list[Callable[[object], object]]]:
+    """This file's scenes and stimuli for the shared coverage check (test_token_transitions)."""
+    return list(_scenes().values()), list(_stimuli().values())  # type: ignore[arg-type]
 
-    def record(src: State, event: Event, dst: State) -> None:
-        check(src, event, dst)
-        if recording[0]:
-            seen.add((src, event, dst))
 
-    monkeypatch.setattr(core, "check", record)
-    for scene in _scenes().values():
-        for stimulus in _stimuli().values():
-            n = scene()
-            recording[0] = True
-            try:
-                stimulus(n)
-            except core.StateError:
-                pass
-            recording[0] = False
-    missing = sorted((s.value, e.value, d.value) for s, e, d in FAULT_TRANSITIONS - seen)
-    assert not missing, f"fault transitions no scene reaches: {missing}"
+def test_the_recovery_scenes_stay_inside_the_table() -> None:
+    seen = reached(*pairs())
+    assert seen <= TABLE and len(seen) > 20

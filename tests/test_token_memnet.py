@@ -17,9 +17,9 @@ import random
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from tokennet import AgentPlan, Hook, MemNet, NetConfig
 
 from token_protocol.core import TokenConfig
-from token_protocol.memnet import AgentPlan, Hook, MemNet, NetConfig
 from token_protocol.messages import Handover
 
 CFG = TokenConfig()

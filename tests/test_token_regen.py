@@ -17,12 +17,12 @@ import random
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from tokennet import AgentPlan, MemNet, NetConfig
 
 from token_protocol.core import State, TokenConfig
-from token_protocol.memnet import AgentPlan, MemNet, NetConfig
 from token_protocol.messages import Handover, Regenerated, TokenRequest
 
-CFG = TokenConfig(regenerate=True, commit_rule=True)
+CFG = TokenConfig()
 AGENT = AgentPlan(lead=1.0)
 LEASE = 2.0
 STOP = 12.0  # robots keep asking until then

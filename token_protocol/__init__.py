@@ -2,7 +2,7 @@
 
 ``messages``: pydantic models and the msgpack envelope; ``core``: :class:`TokenNode`,
 one state machine per robot, with regeneration of lost tokens and the commit rule;
-``memnet``: an in-memory network for tests and simulation. The protocol and its
+The in-memory network is :mod:`simulator.vnet`. The protocol and its
 guarantees: ``docs/PROTOCOL.md``. The Zenoh binding is ``agents.process``.
 """
 
@@ -15,6 +15,7 @@ from token_protocol.core import (
     Granted,
     Log,
     Passed,
+    Recreated,
     Reply,
     Revoked,
     SendHandover,
@@ -22,6 +23,8 @@ from token_protocol.core import (
     TokenNode,
     Withdrawn,
     compact,
+    ghost_key,
+    ghost_owner,
 )
 from token_protocol.messages import (
     MAX_MESSAGE_BYTES,
@@ -53,6 +56,7 @@ __all__ = [
     "HandoverAck",
     "Log",
     "Passed",
+    "Recreated",
     "ProtocolError",
     "Regenerated",
     "Reply",
@@ -68,6 +72,8 @@ __all__ = [
     "TokenSeen",
     "Withdrawn",
     "compact",
+    "ghost_key",
+    "ghost_owner",
     "decode",
     "encode",
 ]

@@ -19,7 +19,18 @@ from token_protocol.messages import (
 TRAJECTORY: TypeAdapter[list[list[float]]] = TypeAdapter(WireTrajectory)
 """Validates one wire trajectory."""
 GHOST = "@start"
-"""Suffix of the Φ key reserving the start of a robot's unconfirmed update (commit rule)."""
+"""Suffix of the Φ key reserving the start of a robot's unconfirmed update (commit rule).
+The only definition: everything else asks :func:`ghost_key` and :func:`ghost_owner`."""
+
+
+def ghost_key(robot: str) -> str:
+    """The Φ key of ``robot``'s ghost (the reserved start of its unconfirmed update)."""
+    return robot + GHOST
+
+
+def ghost_owner(key: str) -> str | None:
+    """The robot whose ghost Φ key ``key`` is (None: ``key`` names a robot)."""
+    return key[: -len(GHOST)] if key.endswith(GHOST) else None
 
 
 @dataclass(frozen=True)
@@ -35,8 +46,6 @@ class TokenConfig:
     ``keep`` (0.0): :func:`compact` parks trajectories that ended before ``now - keep``.
     ``regen_delay`` (0.5): quiet period before a lost token's lineage is declared dead,
     snapshot repeat period, and how long a regenerated token settles before use.
-    ``regenerate`` (False): regenerate lost tokens (needs ``on_peer_alive`` fed).
-    ``commit_rule`` (False): witnesses for idle releases and commit deadlines.
     """
 
     ack_timeout: float = 0.5
@@ -45,8 +54,6 @@ class TokenConfig:
     request_repeat: float = 1.0
     keep: float = 0.0
     regen_delay: float = 0.5
-    regenerate: bool = False
-    commit_rule: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 < self.take_margin < self.ack_timeout:
@@ -134,6 +141,14 @@ class Revoked:
 
 
 @dataclass(frozen=True)
+class Recreated:
+    """This node regenerated the lost token as lineage ``(epoch, origin)``."""
+
+    epoch: int
+    origin: str
+
+
+@dataclass(frozen=True)
 class Log:
     """Something worth a log line (give-ups, refusals, forks)."""
 
@@ -141,7 +156,16 @@ class Log:
 
 
 Action: TypeAlias = (
-    Broadcast | SendHandover | Reply | Granted | Passed | Committed | Withdrawn | Revoked | Log
+    Broadcast
+    | SendHandover
+    | Reply
+    | Granted
+    | Passed
+    | Committed
+    | Withdrawn
+    | Revoked
+    | Recreated
+    | Log
 )
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from token_protocol._base import GHOST, Action, Log, Withdrawn
+from token_protocol._base import Action, Log, Withdrawn, ghost_key, ghost_owner
 from token_protocol._node import NodeState
 from token_protocol._regen import lineage_of
 from token_protocol.messages import Token
@@ -23,15 +23,13 @@ class CommitRule(NodeState):
         A sender whose ack is lost (partition, or its crash before it reads the ack) never
         learns that its update was taken and stays where the update starts.
         """
-        if not self.config.commit_rule:
-            return tok
         phi = dict(tok.phi)
         if sender is not None and sender != self.robot:
             knots = phi.get(sender)
             if knots is not None and len(knots) > 1 and self._confirmed.get(sender) != knots:
-                phi.setdefault(sender + GHOST, [list(knots[0])])
-        for key in [k for k in phi if k.endswith(GHOST)]:
-            owner = key[: -len(GHOST)]
+                phi.setdefault(ghost_key(sender), [list(knots[0])])
+        for key in [k for k in phi if ghost_owner(k) is not None]:
+            owner = ghost_owner(key)
             if owner == self.robot or self._confirmed.get(owner) == phi.get(owner, []):
                 del phi[key]
         return tok.model_copy(update={"phi": phi}) if phi != tok.phi else tok

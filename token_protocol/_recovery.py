@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-from token_protocol._base import TRAJECTORY, Action, Broadcast, Log, Revoked, Withdrawn
+from token_protocol._base import (
+    TRAJECTORY,
+    Action,
+    Broadcast,
+    Log,
+    Recreated,
+    Revoked,
+    Withdrawn,
+)
 from token_protocol._commit import CommitRule
 from token_protocol._node import Round
 from token_protocol._regen import Key, Knots, Lineage, key_of, lineage_of, merge
@@ -143,7 +151,7 @@ class Recovery(CommitRule):
         if f is not None:
             if holder == f.recipient and seq == tok.seq:  # as good as its ack
                 out += self._passed(f, now)
-        elif seq >= tok.seq and self.config.regenerate:
+        elif seq >= tok.seq:
             # someone else holds this lineage at our version or later: an ack was lost or
             # late and the token forked; let regeneration merge both branches
             self.forks += 1
@@ -164,7 +172,7 @@ class Recovery(CommitRule):
         return []
 
     def _on_snapshot(self, msg: Snapshot, now: float) -> list[Action]:
-        if not self.config.regenerate or msg.robot == self.robot:
+        if msg.robot == self.robot:
             return []
         self._members.add(msg.robot)
         lin = (msg.epoch, msg.origin)
@@ -208,7 +216,7 @@ class Recovery(CommitRule):
         not hold it (it was restarted before its loss was declared). Unless news of the
         token arrives meanwhile, declare the token lost after ``regen_delay``."""
         b = self._believed
-        if not self.config.regenerate or b is None or b[0] != robot or not self._holder_back:
+        if b is None or b[0] != robot or not self._holder_back:
             return []  # (a holder that never left may ask while it hands the token over)
         if self._round is not None or self._quiet_until is not None:
             return []
@@ -223,17 +231,16 @@ class Recovery(CommitRule):
 
     def _recovery_timer(self, now: float) -> list[Action]:
         out: list[Action] = []
-        if self.config.regenerate:
-            if self._quiet_until is not None and now >= self._quiet_until:
-                self._quiet_until = None
-                out += self._declare_dead(self._lineage, now)
-            r = self._round
-            if r is not None and now >= r.next_repeat:
-                r.next_repeat = now + self.config.regen_delay
-                out.append(Broadcast(self._snapshot(now)))
-            self._decide_at = None
-            if self._ready(now):
-                out += self._regenerate(now)
+        if self._quiet_until is not None and now >= self._quiet_until:
+            self._quiet_until = None
+            out += self._declare_dead(self._lineage, now)
+        r = self._round
+        if r is not None and now >= r.next_repeat:
+            r.next_repeat = now + self.config.regen_delay
+            out.append(Broadcast(self._snapshot(now)))
+        self._decide_at = None
+        if self._ready(now):
+            out += self._regenerate(now)
         if self._settle_until is not None and now >= self._settle_until:
             self._settle_until = None
             self._engaged = self._lineage
@@ -253,7 +260,7 @@ class Recovery(CommitRule):
         """``lin`` is a concurrent regeneration of our epoch while ours is in use: it wins
         only over an unused token, so declare both dead (a new round merges them)."""
         mine = self._lineage
-        if not self.config.regenerate or lin[0] != mine[0] or lin <= mine:
+        if lin[0] != mine[0] or lin <= mine:
             return None
         if self._engaged != mine:
             return None
@@ -396,7 +403,7 @@ class Recovery(CommitRule):
         majority of members (voters repeat every ``regen_delay``; a node that was paused
         must not act on the snapshots it buffered meanwhile)."""
         r = self._round
-        if r is None or not self.config.regenerate or self._token is not None:
+        if r is None or self._token is not None:
             return False
         horizon = now - 2 * self.config.regen_delay
         fresh = {name for name, snap in r.reports.items() if snap.t >= horizon}
@@ -434,4 +441,8 @@ class Recovery(CommitRule):
         self._fold(tok)
         self._believe(self.robot, key_of(tok))
         voters = ", ".join(sorted(reports))
-        return [Log(f"regenerated {key_of(tok)} from {voters}"), Broadcast(self._announce)]
+        return [
+            Log(f"regenerated {key_of(tok)} from {voters}"),
+            Recreated(epoch, self.robot),
+            Broadcast(self._announce),
+        ]

@@ -7,10 +7,10 @@ transition against it (as h11 does with its ``_state`` table), so the table in t
 the table is a usage error (``release`` while not using, ``cancel`` while using), raised
 before any state changes.
 
-:data:`FAULT_TRANSITIONS` lists the entries that only regeneration and the commit rule
-(``TokenConfig.regenerate`` / ``commit_rule``) can reach: yielding a stale token on news
-of a newer lineage or on a dead-lineage snapshot, regenerating on a timer, serving once a
-regenerated token has settled. The base table is :data:`BASE_TRANSITIONS`.
+The table is built in two parts for reading: the handover (``_table``) and recovery
+(``_fault_table``: yielding a stale token on news of a newer lineage or on a dead-lineage
+snapshot, regenerating on a timer, serving once a regenerated token has settled). The
+specification in words is ``docs/PROTOCOL.md``.
 """
 
 from __future__ import annotations
@@ -124,16 +124,8 @@ def _union(
     return out
 
 
-BASE_TRANSITIONS: Final[dict[tuple[State, Event], frozenset[State]]] = _table()
-TRANSITIONS: Final[dict[tuple[State, Event], frozenset[State]]] = _union(
-    BASE_TRANSITIONS, _fault_table()
-)
-FAULT_TRANSITIONS: Final[frozenset[tuple[State, Event, State]]] = frozenset(
-    (s, e, d)
-    for (s, e), dsts in TRANSITIONS.items()
-    for d in dsts - BASE_TRANSITIONS.get((s, e), frozenset())
-)
-"""Entries of :data:`TRANSITIONS` that only regeneration and the commit rule reach."""
+TRANSITIONS: Final[dict[tuple[State, Event], frozenset[State]]] = _union(_table(), _fault_table())
+"""Every allowed transition: ``(state, input)`` -> the states a node may be in next."""
 
 
 def check(src: State, event: Event, dst: State) -> None:

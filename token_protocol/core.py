@@ -184,12 +184,15 @@ from token_protocol._base import (
     Granted,
     Log,
     Passed,
+    Recreated,
     Reply,
     Revoked,
     SendHandover,
     TokenConfig,
     Withdrawn,
     compact,
+    ghost_key,
+    ghost_owner,
 )
 from token_protocol._node import Flight, Update
 from token_protocol._recovery import Recovery
@@ -206,6 +209,7 @@ __all__ = [
     "Granted",
     "Log",
     "Passed",
+    "Recreated",
     "Reply",
     "Revoked",
     "SendHandover",
@@ -215,6 +219,8 @@ __all__ = [
     "TokenNode",
     "Withdrawn",
     "compact",
+    "ghost_key",
+    "ghost_owner",
 ]
 
 
@@ -392,8 +398,8 @@ class TokenNode(Recovery):
             mine = self._committed.get(self.robot)
             prev = mine[0] if mine is not None else tok.phi.get(self.robot)
             phi[self.robot] = knots
-            phi.pop(self.robot + GHOST, None)  # we are back: no need to reserve our start
-            if depart_by is None and self.config.commit_rule:
+            phi.pop(ghost_key(self.robot), None)  # we are back: no need to reserve our start
+            if depart_by is None:
                 depart_by = departure(knots)
             self._update = Update(knots, prev, lineage_of(tok), tok.seq + 1, depart_by)
         tok = tok.model_copy(update={"phi": phi, "seq": tok.seq + 1, "t": now})
@@ -411,7 +417,7 @@ class TokenNode(Recovery):
             self._lineage = (msg.epoch, "")
             if self._token is not None:
                 out += self._drop(f"{msg.robot} asks under epoch {msg.epoch}", now)
-        elif msg.epoch < self._lineage[0] and self.config.regenerate:
+        elif msg.epoch < self._lineage[0]:
             out += self._reannounce(now)
         if not self.is_holder:
             out += self._holder_asks(msg.robot, now)
@@ -474,9 +480,8 @@ class TokenNode(Recovery):
         self._fold(self._token)
         self._believe(self.robot, k)
         out.insert(0, Reply(HandoverAck(robot=self.robot, epoch=v[0], seq=v[1], accepted=True)))
-        if self.config.regenerate:
-            seen = TokenSeen(holder=self.robot, epoch=v[0], origin=tok.origin, seq=v[1], t=now)
-            out.append(Broadcast(seen))
+        seen = TokenSeen(holder=self.robot, epoch=v[0], origin=tok.origin, seq=v[1], t=now)
+        out.append(Broadcast(seen))
         return out + (self._grant(now) if self._wants else self._serve(now))
 
     def _on_ack(self, msg: HandoverAck, now: float) -> list[Action]:
@@ -523,7 +528,7 @@ class TokenNode(Recovery):
                 out += self._give_up(f, now)
             else:
                 out.append(Log(f"{robot} gone: no more retries, token back at {f.deadline:.3f}"))
-        return out + (self._recovery_on_gone(robot, now) if self.config.regenerate else [])
+        return out + self._recovery_on_gone(robot, now)
 
     def _on_timer(self, now: float) -> list[Action]:
         out: list[Action] = []
@@ -546,11 +551,11 @@ class TokenNode(Recovery):
     def _grant(self, now: float) -> list[Action]:
         """Give the held token to the local agent (it is this node's turn)."""
         out: list[Action] = []
-        if self._update is not None and self.config.commit_rule:
+        if self._update is not None:
             out += self._withdraw(now, "granted again before it was committed")
         tok = self._held()
         mine = self._committed.get(self.robot)
-        if self.config.commit_rule and mine is not None and tok.phi.get(self.robot) != mine[0]:
+        if mine is not None and tok.phi.get(self.robot) != mine[0]:
             # the token has an update of ours we withdrew (its ack was lost): we know better
             tok = tok.model_copy(update={"phi": {**tok.phi, self.robot: mine[0]}})
         tok = self._haunt(tok)
@@ -570,7 +575,7 @@ class TokenNode(Recovery):
         if not tok.queue:
             if self._wants:
                 return self._grant(now)
-            if self._update is None or not self.config.commit_rule:
+            if self._update is None:
                 return []
             if self._update_late(now):
                 return self._withdraw(now, "not committed before departure")
@@ -641,8 +646,7 @@ class TokenNode(Recovery):
         if reason == "stale-epoch":  # our lineage is superseded or declared dead
             out: list[Action] = [Log(f"{r} refused {f.msg.token.version}: stale-epoch")]
             out += self._drop("refused as stale", now)
-            if self.config.regenerate:
-                out += self._declare_dead(lineage_of(f.msg.token), now)
+            out += self._declare_dead(lineage_of(f.msg.token), now)
             return out
         count = self._expired.get(r, 0) + 1
         back = [r] if reason == "expired" and count <= self.config.retries else []

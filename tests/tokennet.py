@@ -1,43 +1,26 @@
-"""An in-memory network and discrete-event scheduler for :class:`TokenNode` fleets.
+"""Token-protocol fleets for the tests: bare :class:`TokenNode` s with stand-in agents on
+the in-memory network (:mod:`simulator.vnet`, which delivers, delays, loses and cuts).
 
-For tests and the fast simulation: N nodes on a virtual clock, each with a tiny agent
-that asks for the token, holds it a while and releases it with a new trajectory.
-
-Delivery (:class:`NetConfig`, seeded): each message is lost with probability ``drop``
-(handover replies with ``drop_reply`` instead: keep it 0 for the safety precondition A in
-:mod:`token_protocol.core`), sent twice with probability ``duplicate``, delayed uniformly
-in ``delay = (min, max)`` (replies in ``delay_reply`` if given); a directed link delivers
-in order unless the message is picked (probability ``reorder``) to overtake. Messages go
-through :func:`encode`/:func:`decode` unless ``wire=False``. Each node's clock is off
-the virtual time by a fixed amount drawn from ``[-skew, skew]``.
-
-Handovers are queries, as in Zenoh: the request goes to the recipient, whose
-:class:`Reply` goes back; the query closes ``query_timeout`` after it was sent (default
-the nodes' ``ack_timeout``), replies after that are discarded, and if none came the
-sender gets ``on_no_reply`` (unless ``report_no_reply=False``: nodes then rely on their
-own timers). Events at the same instant run replies first, then timers, then agents.
-
-Faults: :meth:`MemNet.crash` stops a node for good (messages to it are dropped; those it
-sent before are still delivered unless ``crash_drops_in_flight``), optionally telling the
-others ``on_peer_gone`` after a lease; :meth:`MemNet.freeze` pauses it (its inputs queue
-up and are handled in arrival order when it resumes, with the clock at resume time), and
-with ``gone_after`` its lease expires (others get ``on_peer_gone``, then ``on_peer_alive``
-when it resumes); :meth:`MemNet.partition` cuts the links between groups of nodes for a
-while (a router restart: every node alone), with liveliness lost after ``gone_after``.
-Every node starts knowing every other as alive (``peers``).
+Each node's stand-in agent asks for the token, holds it a while and releases it with a
+random trajectory (the real robot over the same network is :mod:`simulator.netsim`).
+Messages go through :func:`encode`/:func:`decode` unless ``wire=False``. Handovers are
+queries: the recipient's :class:`Reply` goes back; the query closes ``query_timeout``
+after it was sent (default the nodes' ``ack_timeout``), and if no reply came the sender
+gets ``on_no_reply`` (unless ``report_no_reply=False``: nodes then rely on their own
+timers). Every node starts knowing every other as alive (``peers``).
 
 Agents: a node's agent departs on its released trajectory only on :class:`Committed`;
 with ``AgentPlan.lead > 0`` a trajectory waits ``lead`` s at its start before moving (the
 commit window, see the commit rule in :mod:`token_protocol.core`). :class:`Withdrawn`
-makes it want again; :class:`Revoked` drops its plan. With ``regenerate``, each commit is
-also published to the others' ``on_committed`` (lossy, like the trajectory topic).
+makes it want again; :class:`Revoked` drops its plan. Each commit is also published to
+the others' ``on_committed`` (lossy, like the trajectory topic).
 
-Checks: after every event the live (not crashed) nodes in a holder state are counted; more
-than one is recorded in :attr:`MemNet.violations` (with regeneration a frozen stale holder
-counts too; :attr:`MemNet.epoch_violations` records two *using* nodes of the same
-lineage). :attr:`MemNet.enqueued` lists robots in the order they were appended to the
-token's queue and :attr:`MemNet.handed` the order of accepted handovers (FIFO: equal when
-no offer fails). The collision oracle: when a robot's update commits, every other robot
+Checks: after every event the live (not crashed) nodes in a holder state are counted;
+more than one is recorded in :attr:`MemNet.violations` (a frozen stale holder counts
+too; :attr:`MemNet.epoch_violations` records two *using* nodes of the same lineage).
+:attr:`MemNet.enqueued` lists robots in the order they were appended to the token's
+queue and :attr:`MemNet.handed` the order of accepted handovers (FIFO: equal when no
+offer fails). The collision oracle: when a robot's update commits, every other robot
 must be following (or about to commit) the trajectory the committer planned against,
 i.e. the one in the Φ it was granted; :attr:`MemNet.stale_commits` records every
 exception, and a planned-against update that is later withdrawn.
@@ -45,17 +28,14 @@ exception, and a planned-against update that is later withdrawn.
 
 from __future__ import annotations
 
-import heapq
-import itertools
-import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import cast
 
+from simulator.vnet import NetConfig, Query, VirtualNet
 from token_protocol._regen import Lineage
 from token_protocol.core import (
-    GHOST,
     Action,
     Broadcast,
     Committed,
@@ -68,6 +48,7 @@ from token_protocol.core import (
     TokenConfig,
     TokenNode,
     Withdrawn,
+    ghost_key,
 )
 from token_protocol.messages import (
     BroadcastMessage,
@@ -75,30 +56,13 @@ from token_protocol.messages import (
     HandoverAck,
     Message,
     Phi,
-    TokenRequest,
     decode,
     encode,
 )
 
+__all__ = ["AgentPlan", "Grant", "Hook", "MemNet", "NetConfig"]
+
 Hook = Callable[["MemNet", str, str, Handover], None]
-
-
-@dataclass(frozen=True)
-class NetConfig:
-    """Network knobs (probabilities and seconds); see the module docstring."""
-
-    seed: int = 0
-    drop: float = 0.0
-    drop_reply: float = 0.0
-    duplicate: float = 0.0
-    reorder: float = 0.0
-    delay: tuple[float, float] = (0.001, 0.01)
-    delay_reply: tuple[float, float] | None = None
-    skew: float = 0.0
-    query_timeout: float | None = None
-    report_no_reply: bool = True
-    wire: bool = True
-    crash_drops_in_flight: bool = False
 
 
 @dataclass(frozen=True)
@@ -110,7 +74,7 @@ class AgentPlan:
     travel: tuple[float, float] = (0.5, 3.0)
     think: tuple[float, float] = (0.0, 0.5)
     knots: int = 6
-    lead: float = 0.0
+    lead: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -124,24 +88,10 @@ class Grant:
 
 
 @dataclass
-class _Query:
-    sender: str
-    recipient: str
-    msg: Handover
-    closes: float
-    replied: bool = False
-    closed: bool = False
-
-
-@dataclass
 class _Host:
     node: TokenNode
     pos: tuple[float, float]
-    offset: float = 0.0
-    crashed: bool = False
-    frozen: int = 0  # nesting depth of freezes
-    buffer: list[Callable[[], None]] = field(default_factory=list)
-    wakes: set[float] = field(default_factory=set)
+    net: VirtualNet
     auto_until: float | None = None
     wanted_at: float | None = None
     physical: list[list[float]] | None = None  # the trajectory its vehicle follows
@@ -153,6 +103,10 @@ class _Host:
     pending_at_crash: list[list[float]] | None = None
     think: float | None = None  # auto mode: want again this long after arriving
     withdrawn: list[list[list[float]]] = field(default_factory=list)  # since last commit
+
+    @property
+    def crashed(self) -> bool:
+        return self.net.hosts[self.node.robot].crashed
 
 
 class MemNet:
@@ -170,22 +124,18 @@ class MemNet:
         self.config = config if config is not None else TokenConfig()
         self.net = net if net is not None else NetConfig()
         self.agent = agent if agent is not None else AgentPlan()
-        self.now = 0.0
-        self._rng = random.Random(self.net.seed)
-        self._heap: list[tuple[float, int, int, str | None, Callable[[], None]]] = []
-        self._order = itertools.count()
-        self._links: dict[tuple[str, str], float] = {}
-        self._timeout = self.net.query_timeout or self.config.ack_timeout
+        self.vnet = VirtualNet(robots, self.net, self.config.ack_timeout)
+        self.vnet.liveliness = self._liveliness
+        self._rng = self.vnet.rng
         first = genesis if genesis is not None else robots[0]
         spots = {r: (float(2 * i), 0.0) for i, r in enumerate(robots)}
         phi = {r: [[0.0, x, y]] for r, (x, y) in spots.items()}
-        skew = self.net.skew
-        offsets = {r: self._rng.uniform(-skew, skew) if skew else 0.0 for r in robots}
+        offsets = {r: self.vnet.hosts[r].offset for r in robots}
         self.hosts: dict[str, _Host] = {
             r: _Host(
                 TokenNode(r, self.config, offsets[r], genesis=r == first, phi=phi, peers=robots),
                 spots[r],
-                offsets[r],
+                self.vnet,
                 physical=phi[r],
             )
             for r in robots
@@ -194,8 +144,6 @@ class MemNet:
             for other in robots:
                 if other != r:
                     h.node.on_committed(other, phi[other], 0, 0, offsets[r])
-        self._cuts: list[tuple[list[frozenset[str]], float, float]] = []
-        self._checked = self.config.regenerate or self.config.commit_rule
         self.violations: list[tuple[float, tuple[str, ...]]] = []
         self.epoch_violations: list[tuple[float, Lineage, tuple[str, ...]]] = []
         self.stale_commits: list[tuple[float, str, str]] = []
@@ -209,15 +157,24 @@ class MemNet:
         self.enqueued: list[str] = []
         self.logs: list[tuple[float, str, str]] = []
         self.max_token_bytes = 0
-        self.delivered = 0
         self.send_hooks: list[Hook] = []
         """Called as ``hook(net, sender, recipient, handover)`` when a handover is sent."""
+
+    @property
+    def now(self) -> float:
+        """The virtual time."""
+        return self.vnet.now
+
+    @property
+    def delivered(self) -> int:
+        """Messages delivered so far."""
+        return self.vnet.delivered
 
     # -- scripting ------------------------------------------------------------------
 
     def want(self, robot: str, at: float) -> None:
         """The agent of ``robot`` wants the token at time ``at``."""
-        self._at(at, robot, partial(self._want, self.hosts[robot]), prio=2)
+        self.vnet.at(at, robot, partial(self._want, self.hosts[robot]), prio=2)
 
     def auto(self, robot: str, start: float, until: float) -> None:
         """``robot`` wants the token at ``start`` and again after each use, until ``until``."""
@@ -230,23 +187,11 @@ class MemNet:
         if at <= self.now:
             self._crash(robot, gone_after)
         else:
-            self._at(at, None, partial(self._crash, robot, gone_after))
+            self.vnet.at(at, None, partial(self._crash, robot, gone_after))
 
     def freeze(self, robot: str, at: float, until: float, gone_after: float | None = None) -> None:
-        """Pause ``robot`` from ``at`` (now, if not later) to ``until``. If it lasts longer
-        than ``gone_after``, the others get ``on_peer_gone`` then, and ``on_peer_alive``
-        at ``until`` (its lease expired); without it, no liveliness change."""
-        start = max(at, self.now)
-        if at <= self.now:
-            self._set_frozen(robot, True)
-        else:
-            self._at(at, None, partial(self._set_frozen, robot, True))
-        self._at(until, None, partial(self._set_frozen, robot, False))
-        if gone_after is not None and until - start > gone_after:
-            for other, h in self.hosts.items():
-                if other != robot:
-                    self._at(start + gone_after, other, partial(self._gone, h, robot))
-                    self._at(until, other, partial(self._alive, h, robot))
+        """Pause ``robot`` (see :meth:`simulator.vnet.VirtualNet.freeze`)."""
+        self.vnet.freeze(robot, at, until, gone_after)
 
     def partition(
         self,
@@ -255,36 +200,12 @@ class MemNet:
         until: float,
         gone_after: float | None = None,
     ) -> None:
-        """Cut the links between ``groups`` (robots not listed form one more group) from
-        ``at`` to ``until``; messages crossing a cut are lost. After ``gone_after`` each side
-        gets ``on_peer_gone`` for the other, and ``on_peer_alive`` at ``until``."""
-        sets = [frozenset(g) for g in groups]
-        rest = frozenset(self.hosts) - frozenset().union(*sets)
-        if rest:
-            sets.append(rest)
-        start = max(at, self.now)
-        self._cuts.append((sets, start, until))
-        if gone_after is None or until - start <= gone_after:
-            return
-        for a in self.hosts:
-            for b, h in self.hosts.items():
-                if self._apart(sets, a, b):
-                    self._at(start + gone_after, b, partial(self._gone, h, a))
-                    self._at(until, b, partial(self._alive, h, a))
+        """Cut the links between ``groups`` (see :meth:`simulator.vnet.VirtualNet.partition`)."""
+        self.vnet.partition(groups, at, until, gone_after)
 
     def run_until(self, t_end: float) -> None:
         """Process every event up to virtual time ``t_end``."""
-        while self._heap and self._heap[0][0] <= t_end:
-            t, _, _, target, fn = heapq.heappop(self._heap)
-            self.now = max(self.now, t)
-            host = self.hosts[target] if target is not None else None
-            if host is not None and host.crashed:
-                continue
-            if host is not None and host.frozen:
-                host.buffer.append(fn)
-                continue
-            fn()
-        self.now = max(self.now, t_end)
+        self.vnet.run_until(t_end)
 
     # -- observation ----------------------------------------------------------------
 
@@ -316,18 +237,14 @@ class MemNet:
     # -- internals ------------------------------------------------------------------
 
     def _clock(self, host: _Host) -> float:
-        """What ``host``'s clock reads now."""
-        return self.now + host.offset
-
-    def _at(self, t: float, target: str | None, fn: Callable[[], None], prio: int = 1) -> None:
-        heapq.heappush(self._heap, (max(t, self.now), prio, next(self._order), target, fn))
+        return self.vnet.clock(host.node.robot)
 
     def _step(
         self,
         host: _Host,
         call: Callable[[], list[Action]],
         handover: Handover | None = None,
-        query: _Query | None = None,
+        query: Query | None = None,
     ) -> None:
         node = host.node
         before = list(node.token.queue) if node.token is not None else []
@@ -347,14 +264,12 @@ class MemNet:
         self.enqueued += [r for r in offered + queue if r not in before]
         self._apply(host, actions, query)
         t = node.get_timer()
-        if t is not None and t not in host.wakes:
-            host.wakes.add(t)
-            self._at(t - host.offset, node.robot, partial(self._wake, host, t))
+        if t is not None:
+            self.vnet.wake(node.robot, t, partial(self._wake, host))
         holders = tuple(self.holders())
         if len(holders) > 1 and (not self.violations or self.violations[-1][1] != holders):
             self.violations.append((self.now, holders))
-        if self._checked:
-            self._check_using()
+        self._check_using()
 
     def _check_using(self) -> None:
         using: dict[Lineage, list[str]] = {}
@@ -366,23 +281,18 @@ class MemNet:
             if len(rs) > 1:
                 self.epoch_violations.append((self.now, lin, tuple(rs)))
 
-    def _apply(self, host: _Host, actions: list[Action], query: _Query | None) -> None:
+    def _apply(self, host: _Host, actions: list[Action], query: Query | None) -> None:
         me = host.node.robot
         for a in actions:
             if isinstance(a, Broadcast):
-                data = self._pack(a.msg)
-                for other in self.hosts:
-                    if other != me:
-                        self._send(me, other, data, self._on_broadcast, self.net.drop)
+                self.vnet.broadcast(me, self._pack(a.msg), self._on_broadcast)
             elif isinstance(a, SendHandover):
                 self._open_query(me, a)
             elif isinstance(a, Reply):
                 assert query is not None, "Reply outside a handover query"
                 if a.msg.accepted and a.msg.reason is None:
                     self.handed.append(me)
-                deliver = partial(self._on_ack, query)
-                delay = self.net.delay_reply or self.net.delay
-                self._send(me, query.sender, self._pack(a.msg), deliver, self.net.drop_reply, delay)
+                self.vnet.reply(query, self._pack(a.msg))
             elif isinstance(a, Granted):
                 self._granted(host, a)
             elif isinstance(a, Committed):
@@ -399,91 +309,45 @@ class MemNet:
     def _pack(self, msg: Message) -> Message | bytes:
         return encode(msg) if self.net.wire else msg
 
-    def _send(
-        self,
-        src: str,
-        dst: str,
-        data: object,
-        deliver: Callable[[str, Message], None],
-        drop: float,
-        delay: tuple[float, float] | None = None,
-    ) -> None:
-        rng = self._rng
-        if rng.random() < drop or self._cut(src, dst):
-            return
-        for _ in range(2 if rng.random() < self.net.duplicate else 1):
-            t = self.now + rng.uniform(*(delay or self.net.delay))
-            if rng.random() >= self.net.reorder:
-                t = max(t, self._links.get((src, dst), 0.0))
-                self._links[src, dst] = t
-            self._at(t, dst, partial(self._arrive, src, dst, data, deliver), prio=0)
-
-    def _arrive(
-        self, src: str, dst: str, data: object, deliver: Callable[[str, Message], None]
-    ) -> None:
-        if self.net.crash_drops_in_flight and self.hosts[src].crashed:
-            return
-        if self._cut(src, dst):
-            return
-        self.delivered += 1
-        deliver(dst, decode(data) if isinstance(data, bytes) else data)  # type: ignore[arg-type]
-
     @staticmethod
-    def _apart(groups: list[frozenset[str]], a: str, b: str) -> bool:
-        return not any(a in g and b in g for g in groups)
+    def _unpack(data: object) -> Message:
+        return decode(data) if isinstance(data, bytes) else cast(Message, data)
 
-    def _cut(self, src: str, dst: str) -> bool:
-        return any(
-            start <= self.now < until and self._apart(groups, src, dst)
-            for groups, start, until in self._cuts
-        )
-
-    def _on_request(self, dst: str, msg: Message) -> None:
-        assert isinstance(msg, TokenRequest)
+    def _on_broadcast(self, dst: str, data: object) -> None:
         host = self.hosts[dst]
-        self._step(host, partial(host.node.on_request, msg, self._clock(host)))
-
-    def _on_broadcast(self, dst: str, msg: Message) -> None:
-        host = self.hosts[dst]
-        call = partial(host.node.on_broadcast, cast(BroadcastMessage, msg), self._clock(host))
-        self._step(host, call)
+        msg = cast(BroadcastMessage, self._unpack(data))
+        self._step(host, partial(host.node.on_broadcast, msg, self._clock(host)))
 
     def _open_query(self, sender: str, a: SendHandover) -> None:
         data = encode(a.msg)
         self.max_token_bytes = max(self.max_token_bytes, len(data))
-        q = _Query(sender, a.recipient, a.msg, self.now + self._timeout)
         for hook in list(self.send_hooks):
             hook(self, sender, a.recipient, a.msg)
-        if a.recipient in self.hosts:
-            payload = data if self.net.wire else a.msg
-            deliver = partial(self._on_handover, q)
-            self._send(sender, a.recipient, payload, deliver, self.net.drop)
-        self._at(q.closes, sender, partial(self._close, q))
+        payload = data if self.net.wire else a.msg
+        self.vnet.query(sender, a.recipient, payload, self._on_handover, self._on_ack, self._close)
 
-    def _on_handover(self, q: _Query, dst: str, msg: Message) -> None:
+    def _on_handover(self, q: Query) -> None:
+        msg = self._unpack(q.payload)
         assert isinstance(msg, Handover)
-        host = self.hosts[dst]
+        host = self.hosts[q.recipient]
         self._step(host, partial(host.node.on_handover, msg, self._clock(host)), msg, q)
 
-    def _on_ack(self, q: _Query, dst: str, msg: Message) -> None:
+    def _on_ack(self, q: Query, data: object) -> None:
+        msg = self._unpack(data)
         assert isinstance(msg, HandoverAck)
-        if q.closed:
-            return
-        q.replied = True
-        host = self.hosts[dst]
+        host = self.hosts[q.sender]
         self._step(host, partial(host.node.on_ack, msg, self._clock(host)))
 
-    def _close(self, q: _Query) -> None:
-        q.closed = True
+    def _close(self, q: Query) -> None:
         if not q.replied and self.net.report_no_reply:
             host = self.hosts[q.sender]
+            msg = self._unpack(q.payload)
+            assert isinstance(msg, Handover)
             now = self._clock(host)
-            call = partial(host.node.on_no_reply, q.recipient, now, sent_at=q.msg.sent_at)
+            call = partial(host.node.on_no_reply, q.recipient, now, sent_at=msg.sent_at)
             self._step(host, call)
 
-    def _wake(self, host: _Host, t: float) -> None:
-        host.wakes.discard(t)
-        now = max(self._clock(host), t)  # not a rounding error before the node's timer
+    def _wake(self, host: _Host, now: float) -> None:
         self._step(host, partial(host.node.handle_timer, now))
 
     def _want(self, host: _Host) -> None:
@@ -498,7 +362,7 @@ class MemNet:
         host.wanted_at = None
         host.granted_phi = a.token.phi
         hold = self._rng.uniform(*self.agent.hold)
-        self._at(self.now + hold, host.node.robot, partial(self._release, host), prio=2)
+        self.vnet.at(self.now + hold, host.node.robot, partial(self._release, host), prio=2)
 
     def _release(self, host: _Host) -> None:
         if host.node.state is not State.USING:
@@ -514,27 +378,21 @@ class MemNet:
         if lead > 0:
             traj.insert(0, [now, x0, y0])
         host.pending, host.pending_pos, host.relied = traj, (x1, y1), []
-        if not self._checked:
-            host.pos = (x1, y1)
         robot = host.node.robot
         self._step(host, partial(host.node.release, {robot: traj}, now))
         if host.auto_until is not None and self.now < host.auto_until:
-            think = rng.uniform(*self.agent.think)
-            if self._checked:  # like AgentCore: ask again once arrived (or withdrawn)
-                host.think = think
-            else:
-                self.want(robot, self.now + think)
+            host.think = rng.uniform(*self.agent.think)  # asks again once arrived (or withdrawn)
 
     def _crash(self, robot: str, gone_after: float | None) -> None:
         host = self.hosts[robot]
-        host.crashed, host.buffer = True, []
         host.pending_at_crash = host.pending
-        if gone_after is None:
-            return
-        for other, h in self.hosts.items():
-            if other != robot:
-                call = partial(self._gone, h, robot)
-                self._at(self.now + gone_after, other, call)
+        self.vnet.crash(robot, self.now, gone_after)
+
+    def _liveliness(self, observer: str, robot: str, alive: bool) -> None:
+        if alive:
+            self._alive(self.hosts[observer], robot)
+        else:
+            self._gone(self.hosts[observer], robot)
 
     def _gone(self, host: _Host, robot: str) -> None:
         self._step(host, partial(host.node.on_peer_gone, robot, self._clock(host)))
@@ -558,7 +416,7 @@ class MemNet:
                 continue  # we planned against what it does
             if h.used_phi is not None and _same(h.used_phi.get(me), traj):
                 continue  # it planned against this update (it used the token after us)
-            ghost = other + GHOST in seen  # its start is reserved too
+            ghost = ghost_key(other) in seen  # its start is reserved too
             if h.pending is not None and _same(entry, h.pending):
                 if not ghost:
                     h.relied.append((self.now, me))  # fine unless it is withdrawn
@@ -573,13 +431,10 @@ class MemNet:
         if host.pending_pos is not None:
             host.pos = host.pending_pos
         if host.think is not None:
-            self.want(me, max(self.now, traj[-1][0] - host.offset) + host.think)
+            self.want(me, max(self.now, traj[-1][0] - self.vnet.hosts[me].offset) + host.think)
             host.think = None
-        if self._checked:  # the trajectory topic: confirms the commit to the others
-            data = (me, traj, a.epoch, a.seq)
-            for other in self.hosts:
-                if other != me:
-                    self._send(me, other, data, self._on_committed_msg, self.net.drop)
+        data = (me, traj, a.epoch, a.seq)  # the trajectory topic: confirms it to the others
+        self.vnet.broadcast(me, data, self._on_committed_msg)
 
     def _on_committed_msg(self, dst: str, data: object) -> None:
         robot, traj, epoch, seq = cast(tuple[str, list[list[float]], int, int], data)
@@ -595,12 +450,6 @@ class MemNet:
         host.pending, host.relied, host.think = None, [], None
         host.granted_phi = None
         self.want(host.node.robot, self.now)
-
-    def _set_frozen(self, robot: str, frozen: bool) -> None:
-        host = self.hosts[robot]
-        host.frozen += 1 if frozen else -1
-        while host.buffer and not host.crashed and not host.frozen:
-            host.buffer.pop(0)()
 
 
 def _same(entry: list[list[float]] | None, physical: list[list[float]] | None) -> bool:

@@ -1,0 +1,466 @@
+"""One robot as a sans-IO state machine: :class:`RobotNode`.
+
+A node joins the robot's COBRA logic (:class:`agents.core.AgentCore`), its end of the
+distributed token (:class:`token_protocol.core.TokenNode`) and its task journal
+(:class:`agents.journal.Journal`). Inputs are method calls with ``now`` (fleet seconds)
+passed in; each returns a list of :data:`RobotAction` for the driver to carry out. It
+never reads a clock, sleeps, or does I/O; the Zenoh agent (:mod:`agents.process`), the
+fast simulation over the in-memory network (:mod:`simulator.netsim`) and the tests drive
+this same class.
+
+Inputs: :meth:`start` (ask to join), :meth:`submit` (a task, as bytes or a
+:class:`~fleet.messages.Task`), :meth:`on_broadcast` (a token-protocol broadcast),
+:meth:`on_trajectory` (another robot's committed trajectory), :meth:`on_handover` (a
+handover query for this robot; answered by the first action's :class:`Reply`),
+:meth:`on_ack` (the answer to this robot's handover query, or None: no answer),
+:meth:`on_peer` (liveliness), :meth:`on_plan` (the planner's answer), :meth:`handle_timer`
+(at :meth:`next_timer`).
+
+Actions: :class:`Publish` (an event, a committed trajectory or a token log, on this
+robot's keys), ``token_protocol`` :class:`~token_protocol.core.Broadcast` and
+:class:`~token_protocol.core.SendHandover` (the driver sends them and feeds the reply to
+:meth:`on_ack`), :class:`~agents.core.Plan` (run the planner, answer with
+:meth:`on_plan`), :class:`Persist` (write the journal), :class:`Note` (a log line).
+
+What it decides (the protocol and its safety argument: ``docs/PROTOCOL.md``):
+
+- **Joining.** At the first grant the robot puts its parked position into Φ, or, after a
+  restart, learns from Φ where it is (or will stop); only then it reports ``joined`` and
+  replays its journal.
+- **Publishing only on Committed.** A released plan is published, and the robot departs
+  on it, only once the token node reports it held by a live peer (the commit rule);
+  :class:`~token_protocol.core.Withdrawn` puts the robot back on its previous trajectory
+  and plans the task again; :class:`~token_protocol.core.Revoked` drops the plan.
+- **Who takes part.** Broadcasts and handovers count only from robots whose liveliness
+  token this robot sees.
+- **Departure** of a committed trajectory: :func:`departure_of`, the one definition.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeAlias
+
+from agents.core import (
+    Action,
+    AgentConfig,
+    AgentCore,
+    Commit,
+    Emit,
+    Plan,
+    ReleaseToken,
+    RequestToken,
+)
+from agents.journal import Journal
+from fleet.messages import Event, Task, TokenLog, TrajectoryMsg
+from fleet.wire import MAX_PAYLOAD, WireError, from_json
+from planner.trajectory import Trajectory
+from token_protocol import core as tp
+from token_protocol._regen import departure as _departure
+from token_protocol._regen import key_of
+from token_protocol.messages import (
+    BroadcastMessage,
+    Handover,
+    HandoverAck,
+    Regenerated,
+    Snapshot,
+    Token,
+    TokenRequest,
+    TokenSeen,
+)
+
+
+@dataclass(frozen=True)
+class Publish:
+    """Publish ``msg`` on this robot's key for ``topic`` (events as JSON, the rest msgpack)."""
+
+    topic: Literal["events", "trajectory", "token_log"]
+    msg: Event | TrajectoryMsg | TokenLog
+
+
+@dataclass(frozen=True)
+class Persist:
+    """Write the journal (``data``: JSON-serialisable) before anything else happens."""
+
+    data: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Note:
+    """A line for the robot's log."""
+
+    text: str
+
+
+RobotAction: TypeAlias = Publish | Persist | Note | tp.Broadcast | tp.SendHandover | tp.Reply | Plan
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """A robot's settings, in fleet time (s): its logic, its token protocol, its body.
+
+    ``think``: fault injection, hold each grant this long before planning (a slow planner).
+    """
+
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    token: tp.TokenConfig = field(default_factory=tp.TokenConfig)
+    radius: float = 0.5
+    think: float = 0.0
+
+
+def departure_of(traj: Trajectory) -> float:
+    """When ``traj`` leaves its start (its end if it never moves)."""
+    t = _departure(traj.to_wire())
+    return traj.end_time if t is None else t
+
+
+def sender_of(msg: BroadcastMessage) -> str:
+    """The robot that broadcast ``msg``."""
+    if isinstance(msg, (TokenRequest, Snapshot)):
+        return msg.robot
+    if isinstance(msg, Regenerated):
+        return msg.origin
+    assert isinstance(msg, TokenSeen)
+    return msg.holder
+
+
+@dataclass
+class _Unpublished:
+    """A released plan waiting for its verdict (commit rule)."""
+
+    trajectory: Trajectory
+    task_id: str | None
+    departure: float | None
+
+
+class RobotNode:
+    """One robot (see the module docstring)."""
+
+    def __init__(
+        self,
+        robot: str,
+        endpoints: Mapping[str, tuple[float, float]],
+        start: str,
+        config: RobotConfig,
+        now: float,
+        *,
+        genesis: bool = False,
+        journal: Journal | None = None,
+        restarted: bool = False,
+        peers: tuple[str, ...] = (),
+    ) -> None:
+        """``journal``: the robot's journal (None: tasks live in memory only);
+        ``restarted``: the robot ran before under this name (its journal existed), so Φ
+        says where it is; ``peers``: robots known alive at start."""
+        self.robot = robot
+        self.endpoints = dict(endpoints)
+        self.config = config
+        self.start_endpoint = start
+        self.core = AgentCore(robot, self.endpoints, start, config.agent, t0=now)
+        # a fresh robot stands at its start (its entry in regeneration snapshots and what
+        # it keeps if its first plan is withdrawn); after a restart Φ will say where it is
+        parked = None if restarted else self.core.trajectory.to_wire()
+        self.token = tp.TokenNode(
+            robot, config.token, now, genesis=genesis, trajectory=parked, peers=peers
+        )
+        self.journal = journal
+        self.joined = False
+        self.alive: set[str] = set(peers) | {robot}
+        self._unpublished: _Unpublished | None = None
+        self._decoded: dict[str, tuple[Any, Trajectory]] = {}
+        self._think: tuple[tuple[int, str, int], float, dict[str, Trajectory]] | None = None
+
+    # ---------------------------------------------------------------- observation
+    @property
+    def urgent(self) -> bool:
+        """The robot must handle every message at once (it wants or holds the token, or a
+        released plan waits for its verdict); else beacons and trajectories may wait."""
+        return self._unpublished is not None or self.token.state is not tp.State.NONE
+
+    def next_timer(self) -> float | None:
+        """When :meth:`handle_timer` must be called next (None: nothing scheduled)."""
+        times = [self.core.next_timer(), self.token.get_timer()]
+        if self._think is not None:
+            times.append(self._think[1])
+        due = [t for t in times if t is not None]
+        return min(due) if due else None
+
+    def status(self) -> dict[str, Any]:
+        """What an operator wants to know about this robot."""
+        core = self.core
+        return {
+            "robot": self.robot,
+            "joined": self.joined,
+            "phase": core.phase,
+            "at": core.at,
+            "queue": [rec.task_id for _, rec in core.queue],
+            "current": core.current.task_id if core.current else None,
+            "finished": self.journal.finished if self.journal else core.finished(),
+            "token": self.token.state.value,
+            "epoch": self.token.newest_epoch,
+            "regenerated": self.token.regenerated,
+        }
+
+    # ---------------------------------------------------------------- inputs
+    def start(self, now: float) -> list[RobotAction]:
+        """Ask for the token once to join the fleet."""
+        return self._token_actions(self.token.want(now), now)
+
+    def submit(self, task: bytes | Task, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
+        """A task arrives (JSON bytes or a model): the answer for its sender, and actions."""
+        if isinstance(task, bytes):
+            try:
+                task = from_json(task, Task, limit=MAX_PAYLOAD)
+            except WireError as exc:
+                ev = Event(robot=self.robot, kind="rejected", t=now, reason=f"bad task: {exc}")
+                return {"accepted": False, "reason": ev.reason}, [Publish("events", ev)]
+        actions = self.core.handle_task(task, now)
+        for a in actions:
+            if isinstance(a, Emit) and a.event.kind == "rejected":
+                answer = {"accepted": False, "reason": a.event.reason, "task_id": a.event.task_id}
+                return answer, self._core_actions(actions, now)
+        tid = next(
+            a.event.task_id for a in actions if isinstance(a, Emit) and a.event.kind == "accepted"
+        )
+        out: list[RobotAction] = []
+        if self.journal is not None and tid is not None:
+            self.journal.add(tid, task.model_dump(exclude_none=True) | {"task_id": tid}, now)
+            out.append(Persist(self.journal.data()))
+        return {"accepted": True, "task_id": tid}, out + self._core_actions(actions, now)
+
+    def on_broadcast(self, msg: BroadcastMessage, now: float) -> list[RobotAction]:
+        """A broadcast of the token protocol (requests, beacons, snapshots, regenerations);
+        ignored unless its sender is alive (access control is the real guard)."""
+        if sender_of(msg) not in self.alive:
+            return []
+        return self._token_actions(self.token.on_broadcast(msg, now), now)
+
+    def on_trajectory(self, msg: TrajectoryMsg, now: float) -> list[RobotAction]:
+        """Another robot's commit: the token node keeps it for regeneration (and drops that
+        robot's ghost)."""
+        if msg.robot == self.robot:
+            return []
+        knots = [list(k) for k in msg.knots]
+        try:
+            acts = self.token.on_committed(
+                msg.robot, knots, msg.epoch, msg.seq, now, origin=msg.origin
+            )
+        except (ValueError, tp.StateError):
+            return []
+        return self._token_actions(acts, now)
+
+    def on_handover(self, msg: Handover, now: float) -> list[RobotAction]:
+        """A handover query for this robot: the first action is its answer."""
+        if msg.sender not in self.alive:
+            why = f"bad handover: sender {msg.sender!r} is not alive in this fleet"
+            ack = HandoverAck(robot=self.robot, epoch=0, seq=0, accepted=False, reason=why)
+            return [tp.Reply(ack)]
+        actions = self.token.on_handover(msg, now)
+        replies = [a for a in actions if isinstance(a, tp.Reply)]
+        rest = [a for a in actions if not isinstance(a, tp.Reply)]
+        return [*replies, *self._token_actions(rest, now)]
+
+    def on_ack(
+        self, recipient: str, ack: HandoverAck | None, sent_at: float, now: float
+    ) -> list[RobotAction]:
+        """The answer to this robot's handover query to ``recipient`` (None: none came)."""
+        if ack is None:
+            return self._token_actions(self.token.on_no_reply(recipient, now, sent_at=sent_at), now)
+        return self._token_actions(self.token.on_ack(ack, now), now)
+
+    def on_peer(self, robot: str, alive: bool, now: float) -> list[RobotAction]:
+        """Liveliness: ``robot`` appeared or vanished."""
+        if alive:
+            self.alive.add(robot)
+        else:
+            self.alive.discard(robot)
+        if robot == self.robot:
+            return []
+        if alive:
+            return self._token_actions(self.token.on_peer_alive(robot, now), now)
+        return self._token_actions(self.token.on_peer_gone(robot, now), now)
+
+    def on_plan(self, traj: Trajectory | None, n: int, now: float) -> list[RobotAction]:
+        """The planner's answer to :class:`Plan` number ``n`` (None: no plan in time)."""
+        return self._core_actions(self.core.handle_plan(traj, now, n), now)
+
+    def handle_timer(self, now: float) -> list[RobotAction]:
+        """Time has passed: the logic's, the token's and the thinking time's timers."""
+        out = self._core_actions(self.core.handle_timer(now), now)
+        out += self._token_actions(self.token.handle_timer(now), now)
+        th = self._think
+        if th is not None and now >= th[1]:
+            self._think = None
+            held = self.token.token
+            if self.token.state is tp.State.USING and held is not None and key_of(held) == th[0]:
+                out += self._core_actions(self.core.handle_token(th[2], now), now)
+        return out
+
+    # ---------------------------------------------------------------- token side
+    def _token_actions(self, actions: list[tp.Action], now: float) -> list[RobotAction]:
+        out: list[RobotAction] = []
+        for a in actions:
+            if isinstance(a, (tp.Broadcast, tp.SendHandover)):
+                out.append(a)
+            elif isinstance(a, tp.Granted):
+                out += self._granted(a.token, now)
+            elif isinstance(a, tp.Committed):
+                out += self._committed(a, now)
+            elif isinstance(a, tp.Withdrawn):
+                out += self._withdrawn(a, now)
+            elif isinstance(a, tp.Revoked):
+                out.append(self._log("release", a.epoch, a.seq, now))
+                out += self._core_actions(self.core.handle_revoked(a.reason, now), now)
+            elif isinstance(a, tp.Recreated):
+                out.append(self._log("regenerated", a.epoch, 0, now))
+            elif isinstance(a, tp.Log):
+                out.append(Note(a.text))
+            # Passed and Reply: nothing for the robot (a Reply only comes from on_handover)
+        return out
+
+    def _granted(self, token: Token, now: float) -> list[RobotAction]:
+        out: list[RobotAction] = [self._log("grant", token.epoch, token.seq, now)]
+        phi = self._phi(token)
+        if not self.joined:
+            mine = phi.get(self.robot)
+            if mine is None:  # the world learns where it stands
+                x, y = self.endpoints[self.start_endpoint]
+                mine = Trajectory.stationary(x, y, now)
+                self._unpublished = _Unpublished(mine, None, None)
+            self.core.handle_join(mine)
+            phi[self.robot] = mine
+            self.joined = True
+            ev = Event(robot=self.robot, kind="joined", t=now, goal=self.core.at)
+            out.append(Publish("events", ev))
+            out += self._replay_journal(mine, now)
+            if self.core.phase != "waiting":
+                return out + self._release(phi, now, depart_by=math.inf)
+        if self.config.think > 0:
+            self._think = (key_of(token), now + self.config.think, phi)
+            return out
+        return out + self._core_actions(self.core.handle_token(phi, now), now)
+
+    def _committed(self, a: tp.Committed, now: float) -> list[RobotAction]:
+        """The released plan is held by a live peer: depart on it, tell the fleet."""
+        u = self._unpublished
+        if u is None:
+            return []
+        self._unpublished = None
+        return [self._publish(u, now, a.epoch, a.seq)]
+
+    def _withdrawn(self, a: tp.Withdrawn, now: float) -> list[RobotAction]:
+        """The released plan is not committed: stay where the robot is, plan again."""
+        joining = self._unpublished is not None and self._unpublished.task_id is None
+        self._unpublished = None
+        prev = Trajectory.from_wire(a.trajectory) if a.trajectory else None
+        out: list[RobotAction] = [Note(f"plan withdrawn: {a.reason}")]
+        if self.core.phase == "moving":
+            out += self._core_actions(self.core.handle_withdrawn(prev, a.reason, now), now)
+        elif joining:  # the join itself: take the token once more
+            self.joined = False
+            out += self._token_actions(self.token.want(now), now)
+        return out
+
+    def _release(
+        self, phi: dict[str, Trajectory], now: float, depart_by: float | None = None
+    ) -> list[RobotAction]:
+        """Release the token with this robot's Φ entry (only if it changed)."""
+        tok = self.token.token
+        if self.token.state is not tp.State.USING or tok is None:
+            return []  # the grant was revoked meanwhile: nothing to release
+        mine = phi.get(self.robot, self.core.trajectory).to_wire()
+        out: list[RobotAction] = [self._log("release", tok.epoch, tok.seq, now)]
+        update = {} if tok.phi.get(self.robot) == mine else {self.robot: mine}
+        if not update:
+            self._unpublished = None
+        return out + self._token_actions(self.token.release(update, now, depart_by=depart_by), now)
+
+    def _phi(self, token: Token) -> dict[str, Trajectory]:
+        """Φ as trajectories; unchanged entries keep their objects (the planner caches them).
+
+        The wire decoder gives equal entries the same list object, so identity tells an
+        unchanged entry (a changed or re-decoded one is simply converted again).
+        """
+        out: dict[str, Trajectory] = {}
+        fresh: dict[str, tuple[Any, Trajectory]] = {}
+        for robot, knots in token.phi.items():
+            hit = self._decoded.get(robot)
+            tr = hit[1] if hit is not None and hit[0] is knots else Trajectory.from_wire(knots)
+            fresh[robot] = (knots, tr)
+            out[robot] = tr
+        self._decoded = fresh  # only the current entries: bounded memory
+        return out
+
+    # ---------------------------------------------------------------- logic side
+    def _core_actions(self, actions: list[Action], now: float) -> list[RobotAction]:
+        out: list[RobotAction] = []
+        for a in actions:
+            if isinstance(a, Emit):
+                out += self._emit(a.event)
+            elif isinstance(a, RequestToken):
+                if self.joined:
+                    out += self._token_actions(self.token.want(now), now)
+            elif isinstance(a, Plan):
+                out.append(a)
+            elif isinstance(a, Commit):
+                rec = self.core.current
+                self._unpublished = _Unpublished(
+                    a.trajectory, rec.task_id if rec else None, rec.departure if rec else None
+                )
+            elif isinstance(a, ReleaseToken):
+                rec = self.core.current
+                moving = self.core.phase == "moving" and rec is not None
+                out += self._release(a.phi, now, rec.departure if moving and rec else None)
+        return out
+
+    def _replay_journal(self, mine: Trajectory, now: float) -> list[RobotAction]:
+        """After a restart: finish tasks done meanwhile, queue the others again."""
+        if self.journal is None:
+            return []
+        out: list[RobotAction] = []
+        for entry in self.journal.pending():
+            task = Task.model_validate(entry["task"])
+            if task.goal == self.core.at and mine.arrival_time <= now:
+                ev = Event(
+                    robot=self.robot,
+                    kind="arrived",
+                    t=now,
+                    task_id=task.task_id,
+                    goal=task.goal,
+                    reason="finished while the agent was down",
+                )
+                out += self._emit(ev)
+                continue
+            acts = self.core.handle_task(task, now)
+            out += self._core_actions([a for a in acts if not isinstance(a, RequestToken)], now)
+        return out
+
+    def _emit(self, ev: Event) -> list[RobotAction]:
+        out: list[RobotAction] = []
+        if self.journal is not None and ev.kind in ("arrived", "rejected"):
+            if self.journal.done(ev.task_id, finished=ev.kind == "arrived"):
+                out.append(Persist(self.journal.data()))
+        return [*out, Publish("events", ev)]
+
+    def _publish(self, u: _Unpublished, now: float, epoch: int, seq: int) -> Publish:
+        """The committed trajectory for the fleet (world, monitor, the other robots)."""
+        traj = u.trajectory
+        lineage = self.token.lineage
+        msg = TrajectoryMsg(
+            robot=self.robot,
+            t_commit=now,
+            departure=u.departure if u.departure is not None else departure_of(traj),
+            radius=self.config.radius,
+            knots=[(k[0], k[1], k[2]) for k in traj.to_wire()],
+            task_id=u.task_id,
+            epoch=epoch,
+            seq=seq,
+            origin=lineage[1] if epoch == lineage[0] else "",
+        )
+        return Publish("trajectory", msg)
+
+    def _log(self, kind: str, epoch: int, seq: int, now: float) -> Publish:
+        log = TokenLog(robot=self.robot, kind=kind, t=now, epoch=epoch, seq=seq)  # type: ignore[arg-type]
+        return Publish("token_log", log)

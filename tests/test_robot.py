@@ -1,0 +1,197 @@
+"""The robot core without I/O: two :class:`RobotNode` s wired by hand, message by message."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from agents.core import Plan
+from agents.journal import Journal
+from agents.robot import Note, Persist, Publish, RobotConfig, RobotNode, departure_of
+from fleet.messages import Event, Task, TrajectoryMsg
+from planner.trajectory import Trajectory
+from token_protocol import core as tp
+from token_protocol.messages import TokenRequest
+
+EP = {"E1": (0.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 10.0), "E4": (10.0, 10.0)}
+CFG = RobotConfig()
+
+
+class Wire:
+    """Two or more nodes; every action is carried out at once (no loss, no delay)."""
+
+    def __init__(self, **starts: str) -> None:
+        names = tuple(starts)
+        self.nodes = {
+            r: RobotNode(r, EP, s, CFG, 0.0, genesis=i == 0, peers=names)
+            for i, (r, s) in enumerate(starts.items())
+        }
+        self.published: list[tuple[str, Any]] = []
+        self.plans: dict[str, Plan] = {}
+        self.persisted: dict[str, dict] = {}
+        self.mute: set[str] = set()  # robots whose answers and broadcasts are lost
+
+    def run(self, robot: str, actions: list, now: float) -> None:
+        for a in actions:
+            if isinstance(a, Publish):
+                self.published.append((robot, a.msg))
+                if isinstance(a.msg, TrajectoryMsg):
+                    for other, n in self.nodes.items():
+                        if other != robot:
+                            self.run(other, n.on_trajectory(a.msg, now), now)
+            elif isinstance(a, tp.Broadcast):
+                if robot in self.mute:
+                    continue
+                for other, n in self.nodes.items():
+                    if other != robot:
+                        self.run(other, n.on_broadcast(a.msg, now), now)
+            elif isinstance(a, tp.SendHandover):
+                out = self.nodes[a.recipient].on_handover(a.msg, now)
+                reply = out[0]
+                assert isinstance(reply, tp.Reply)
+                self.run(a.recipient, out[1:], now)
+                if a.recipient not in self.mute:  # else: lost; the sender's timer retries
+                    acts = self.nodes[robot].on_ack(a.recipient, reply.msg, a.msg.sent_at, now)
+                    self.run(robot, acts, now)
+            elif isinstance(a, Plan):
+                self.plans[robot] = a
+            elif isinstance(a, Persist):
+                self.persisted[robot] = a.data
+
+    def start(self) -> None:
+        for r, n in self.nodes.items():
+            self.run(r, n.start(0.0), 0.0)
+
+    def tick(self, robot: str, now: float) -> None:
+        self.run(robot, self.nodes[robot].handle_timer(now), now)
+
+    def events(self, robot: str, kind: str) -> list[Event]:
+        return [
+            m for r, m in self.published if r == robot and isinstance(m, Event) and m.kind == kind
+        ]
+
+    def trajectories(self, robot: str) -> list[TrajectoryMsg]:
+        return [m for r, m in self.published if r == robot and isinstance(m, TrajectoryMsg)]
+
+    def answer(self, robot: str, now: float) -> Trajectory:
+        """Answer the robot's plan request with a straight move departing on time."""
+        p = self.plans.pop(robot)
+        (x0, y0), (x1, y1) = EP[p.start], EP[p.goal]
+        traj = Trajectory([(p.t_min, x0, y0), (p.t_depart, x0, y0), (p.t_depart + 10.0, x1, y1)])
+        self.run(robot, self.nodes[robot].on_plan(traj, p.n, now), now)
+        return traj
+
+
+def test_both_robots_join_with_their_parked_positions_in_phi() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    for r in "ab":
+        assert w.nodes[r].joined and w.events(r, "joined")
+    assert w.events("b", "joined")[0].goal == "E2"
+    tok = next(n.token.token for n in w.nodes.values() if n.token.token is not None)
+    assert tok.phi["a"][-1][1:] == [0.0, 0.0] and tok.phi["b"][-1][1:] == [10.0, 0.0]
+    assert w.trajectories("a") == w.trajectories("b") == []  # nothing new to tell
+
+
+def test_a_plan_is_published_only_once_a_live_peer_holds_it() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    b = w.nodes["b"]
+    answer, acts = b.submit(b'{"goal": "E4", "task_id": "t1"}', 1.0)
+    assert answer == {"accepted": True, "task_id": "t1"}
+    w.run("b", acts, 1.0)
+    assert "b" in w.plans and w.plans["b"].t_depart >= 1.0 + CFG.agent.planning_window - 1e-9
+    before = len(w.trajectories("b"))
+    w.mute.add("a")  # a takes the token but its ack is lost: no verdict yet
+    traj = w.answer("b", 1.5)
+    assert len(w.trajectories("b")) == before  # released, not committed: nothing published
+    w.mute.clear()
+    for t in (2.0, 2.5, 3.0):  # retries of the same version are acked (a remembers it)
+        w.tick("b", t)
+    (msg,) = w.trajectories("b")[before:]
+    assert msg.knots[-1][1:] == (10.0, 10.0) and msg.task_id == "t1"
+    assert msg.departure == departure_of(traj) and msg.seq > 0
+    assert w.events("b", "planned") and b.status()["phase"] == "moving"
+
+
+def test_a_withdrawn_plan_leaves_the_robot_where_it_was_and_plans_again() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    b = w.nodes["b"]
+    w.run("b", b.submit(Task(goal="E3", task_id="t2"), 1.0)[1], 1.0)
+    w.mute.add("a")  # every answer lost: b never learns that a took its update
+    w.answer("b", 1.5)
+    t = 1.5
+    while t < 4.5:  # past the departure: the verdict comes too late
+        t += 0.25
+        w.tick("b", t)
+    assert [e.reason for e in w.events("b", "replanned")][-1].startswith("withdrawn")
+    assert b.core.at == "E2" and b.core.phase in ("waiting", "planning")
+    assert not [m for m in w.trajectories("b") if m.task_id == "t2"]
+
+
+def test_strangers_are_ignored_and_their_handovers_refused() -> None:
+    w = Wire(a="E1", b="E2")
+    a = w.nodes["a"]
+    assert a.on_broadcast(TokenRequest(robot="zz", epoch=0, req_id=1, t=0.0), 0.0) == []
+    w.start()
+    tok = Token(epoch=0, seq=50, phi={}, holder="b", t=1.0)
+    forged = Handover(token=tok, sender="zz", sent_at=1.0, take_by=1.2)
+    (reply,) = w.nodes["b"].on_handover(forged, 1.0)
+    assert isinstance(reply, tp.Reply) and not reply.msg.accepted
+    assert "not alive" in (reply.msg.reason or "")
+
+
+def test_bad_tasks_get_a_one_line_reason_and_nothing_is_queued() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    for data, why in ((b"{nope", "malformed JSON"), (b'{"goal": "E9"}', "not an endpoint")):
+        answer, acts = w.nodes["b"].submit(data, 1.0)
+        assert not answer["accepted"] and why in answer["reason"]
+        assert "\n" not in answer["reason"]
+        assert [a.msg.kind for a in acts if isinstance(a, Publish)] == ["rejected"]
+    assert w.nodes["b"].status()["queue"] == []
+
+
+def test_accepted_tasks_are_persisted_and_replayed_after_a_restart() -> None:
+    w = Wire(a="E1", b="E2")
+    w.nodes["b"] = RobotNode("b", EP, "E2", CFG, 0.0, journal=Journal(), peers=("a", "b"))
+    w.start()
+    w.run("b", w.nodes["b"].submit(b'{"goal": "E4", "task_id": "k1"}', 1.0)[1], 1.0)
+    w.run("b", w.nodes["b"].submit(b'{"goal": "E3", "task_id": "k2"}', 1.0)[1], 1.0)
+    saved = w.persisted["b"]
+    assert [t["task_id"] for t in saved["tasks"]] == ["k1", "k2"]
+    w.answer("b", 1.5)
+    for t in (2.0, 2.5):
+        w.tick("b", t)
+    assert w.trajectories("b")[-1].task_id == "k1"
+    # b dies after departing; Φ (held by a) says it ends at E4. A new b with the journal:
+    nb = RobotNode(
+        "b", EP, "E2", CFG, 30.0, journal=Journal(saved), restarted=True, peers=("a", "b")
+    )
+    w.nodes["b"] = nb
+    w.run("b", nb.start(30.0), 30.0)
+    assert nb.joined and nb.core.at == "E4"
+    done = [e for e in w.events("b", "arrived") if e.task_id == "k1"]
+    assert done and done[0].reason == "finished while the agent was down"
+    assert [t["task_id"] for t in w.persisted["b"]["tasks"]] == ["k2"]
+    assert w.persisted["b"]["finished"] == ["k1"] and nb.status()["current"] == "k2"
+
+
+def test_a_slow_planner_holds_the_grant_until_its_thinking_time_is_over() -> None:
+    slow = RobotConfig(think=2.0)
+    w = Wire(a="E1", b="E2")
+    w.nodes["b"] = RobotNode("b", EP, "E2", slow, 0.0, peers=("a", "b"))
+    w.start()
+    w.run("b", w.nodes["b"].submit(b'{"goal": "E4"}', 1.0)[1], 1.0)
+    assert "b" not in w.plans and w.nodes["b"].next_timer() == 3.0
+    w.tick("b", 3.0)
+    assert "b" in w.plans
+
+
+def test_status_and_notes() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    st = w.nodes["a"].status()
+    assert st["robot"] == "a" and st["joined"] and st["at"] == "E1" and st["epoch"] == 0
+    assert set(st) >= {"phase", "queue", "current", "finished", "token", "regenerated"}
+    assert all(isinstance(n.text, str) for n in (Note("x"),))
