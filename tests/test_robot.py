@@ -10,7 +10,7 @@ from agents.robot import Note, Persist, Publish, RobotConfig, RobotNode, departu
 from fleet.messages import Event, Task, TrajectoryMsg
 from planner.trajectory import Trajectory
 from token_protocol import core as tp
-from token_protocol.messages import TokenRequest
+from token_protocol.messages import Handover, Token, TokenRequest
 
 EP = {"E1": (0.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 10.0), "E4": (10.0, 10.0)}
 CFG = RobotConfig()
