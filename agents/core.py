@@ -305,6 +305,10 @@ class AgentCore:
         if robot != self.robot:
             self._phi[robot] = traj
 
+    def knows(self, task_id: str | None) -> bool:
+        """A task with this id was accepted already."""
+        return task_id is not None and task_id in self._task_ids
+
     def next_timer(self) -> float | None:
         """When ``handle_timer`` should next be called (None: nothing scheduled)."""
         if self._retry_at is not None:

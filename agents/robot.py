@@ -126,6 +126,34 @@ def sender_of(msg: BroadcastMessage) -> str:
     return msg.holder
 
 
+class TrajectoryCache:
+    """Φ entries as :class:`Trajectory` objects, reused while an entry is unchanged (the
+    planner's caches are keyed by trajectory object).
+
+    The wire decoder gives equal entries the same list object, so identity tells an
+    unchanged entry. One cache per process: robots simulated in one process share it.
+    """
+
+    KEEP = 3
+    """Versions remembered per robot (robots may hold Φ of slightly different ages)."""
+
+    def __init__(self) -> None:
+        self._seen: dict[str, list[tuple[Any, Trajectory]]] = {}
+
+    def convert(self, phi: Mapping[str, Any]) -> dict[str, Trajectory]:
+        """Φ (wire knots by robot) as trajectories."""
+        out: dict[str, Trajectory] = {}
+        for robot, knots in phi.items():
+            seen = self._seen.setdefault(robot, [])
+            hit = next((tr for k, tr in seen if k is knots), None)
+            if hit is None:
+                hit = Trajectory.from_wire(knots)
+                seen.insert(0, (knots, hit))
+                del seen[self.KEEP :]
+            out[robot] = hit
+        return out
+
+
 @dataclass
 class _Unpublished:
     """A released plan waiting for its verdict (commit rule)."""
@@ -150,10 +178,12 @@ class RobotNode:
         journal: Journal | None = None,
         restarted: bool = False,
         peers: tuple[str, ...] = (),
+        trajectories: TrajectoryCache | None = None,
     ) -> None:
         """``journal``: the robot's journal (None: tasks live in memory only);
         ``restarted``: the robot ran before under this name (its journal existed), so Φ
-        says where it is; ``peers``: robots known alive at start."""
+        says where it is; ``peers``: robots known alive at start; ``trajectories``: the
+        process's decoded Φ entries (shared by robots simulated in one process)."""
         self.robot = robot
         self.endpoints = dict(endpoints)
         self.config = config
@@ -169,7 +199,7 @@ class RobotNode:
         self.joined = False
         self.alive: set[str] = set(peers) | {robot}
         self._unpublished: _Unpublished | None = None
-        self._decoded: dict[str, tuple[Any, Trajectory]] = {}
+        self._trajectories = trajectories if trajectories is not None else TrajectoryCache()
         self._think: tuple[tuple[int, str, int], float, dict[str, Trajectory]] | None = None
 
     # ---------------------------------------------------------------- observation
@@ -378,20 +408,8 @@ class RobotNode:
         return out + self._token_actions(self.token.release(update, now, depart_by=depart_by), now)
 
     def _phi(self, token: Token) -> dict[str, Trajectory]:
-        """Φ as trajectories; unchanged entries keep their objects (the planner caches them).
-
-        The wire decoder gives equal entries the same list object, so identity tells an
-        unchanged entry (a changed or re-decoded one is simply converted again).
-        """
-        out: dict[str, Trajectory] = {}
-        fresh: dict[str, tuple[Any, Trajectory]] = {}
-        for robot, knots in token.phi.items():
-            hit = self._decoded.get(robot)
-            tr = hit[1] if hit is not None and hit[0] is knots else Trajectory.from_wire(knots)
-            fresh[robot] = (knots, tr)
-            out[robot] = tr
-        self._decoded = fresh  # only the current entries: bounded memory
-        return out
+        """Φ as trajectories; unchanged entries keep their objects."""
+        return self._trajectories.convert(token.phi)
 
     # ---------------------------------------------------------------- logic side
     def _core_actions(self, actions: list[Action], now: float) -> list[RobotAction]:
@@ -422,6 +440,8 @@ class RobotNode:
         out: list[RobotAction] = []
         for entry in self.journal.pending():
             task = Task.model_validate(entry["task"])
+            if self.core.knows(task.task_id):
+                continue  # accepted before the robot joined: queued already
             if task.goal == self.core.at and mine.arrival_time <= now:
                 ev = Event(
                     robot=self.robot,

@@ -69,6 +69,7 @@ class ThesisTasks:
         self.total = sum(self.remaining.values())
         self._names = names
         self._before = dict(self._start)
+        self._reissued: dict[str, int] = {}
 
     @classmethod
     def from_config(cls, env: Environment, cfg: StreamConfig) -> ThesisTasks:
@@ -109,11 +110,19 @@ class ThesisTasks:
         self.destination[robot] = goal
         k = self.remaining[robot]
         self.remaining[robot] -= 1
-        return Task(goal=goal, task_id=f"{robot}-t{k}")
+        again = self._reissued.get(robot)
+        return Task(goal=goal, task_id=f"{robot}-t{k}" + (f"-r{again}" if again else ""))
 
     def destination_before(self, robot: str) -> str:
         """Where ``robot`` was headed before its latest task (the task's start)."""
         return self._before[robot]
+
+    def reissue(self, robot: str) -> None:
+        """``robot`` refused its latest task (a stale view of the destinations, after a
+        fault): it is owed another one, as a dispatcher would replace it."""
+        self.destination[robot] = self._before[robot]
+        self.remaining[robot] += 1
+        self._reissued[robot] = self._reissued.get(robot, 0) + 1
 
     def on_arrival(self, robot: str, now: float) -> bool | None:
         """A task was completed; True if ``robot`` gets another one now."""

@@ -195,3 +195,13 @@ def test_status_and_notes() -> None:
     assert st["robot"] == "a" and st["joined"] and st["at"] == "E1" and st["epoch"] == 0
     assert set(st) >= {"phase", "queue", "current", "finished", "token", "regenerated"}
     assert all(isinstance(n.text, str) for n in (Note("x"),))
+
+
+def test_a_task_accepted_before_joining_is_not_replayed_as_a_duplicate() -> None:
+    w = Wire(a="E1", b="E2")
+    w.nodes["b"] = RobotNode("b", EP, "E2", CFG, 0.0, journal=Journal(), peers=("a", "b"))
+    w.run("b", w.nodes["b"].submit(b'{"goal": "E4", "task_id": "early"}', 0.0)[1], 0.0)
+    w.start()  # b joins with the task in its journal and in its queue
+    assert w.events("b", "rejected") == []
+    assert [t["task_id"] for t in w.persisted["b"]["tasks"]] == ["early"]
+    assert w.nodes["b"].status()["current"] == "early"

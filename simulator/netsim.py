@@ -1,0 +1,460 @@
+"""The fleet as it is deployed, in one process: :class:`agents.robot.RobotNode` s over the
+in-memory network (:mod:`simulator.vnet`), on a virtual clock, with faults.
+
+Every robot is the same core the Zenoh agent drives: its token protocol, commit rule,
+regeneration and journal all run; only the transport is simulated. The thesis task
+stream (:mod:`simulator.tasks`) hands each robot its tasks; TERP plans in-process (with
+``planning_cost="measured"`` its wall time is charged to the virtual clock). Bodies follow
+the trajectories their robots published (a killed robot's body finishes its last one);
+at the end every executed motion is checked pairwise with the exact judge
+(:func:`planner.collision.check_all`). Collisions are reported, not raised: under faults
+they are findings (see ``docs/PROTOCOL.md``).
+
+Faults (:class:`Faults`, from ``--faults``, rates per robot and simulated minute, drawn
+with the run's seed): ``kill:R[/D]`` kills a robot and restarts it with its journal ``D``
+s later (default 5 s); ``freeze:R[/D]`` pauses it for ``D`` s (default 3 s); ``blip:D[@R]``
+cuts one robot off the network for ``D`` s (default rate 0.05) without it losing its
+liveliness unless ``D`` exceeds the lease; ``loss:P``, ``dup:P``, ``reorder:P`` and
+``delay:A-Bms`` shape every message. The liveliness lease is ``lease`` (2 s).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+from agents.core import AgentConfig, Plan, TaskRecord
+from agents.journal import Journal
+from agents.robot import (
+    Note,
+    Persist,
+    Publish,
+    RobotAction,
+    RobotConfig,
+    RobotNode,
+    TrajectoryCache,
+)
+from fleet.messages import Event, TokenLog, TrajectoryMsg
+from fleet.wire import pack, unpack
+from planner.collision import check_all
+from planner.environment import Environment
+from planner.terp import TerpParams, TerpPlanner
+from planner.trajectory import Trajectory
+from simulator.fastsim import SimConfig
+from simulator.metrics import RunResult, executed_trajectories, task_rows
+from simulator.tasks import ThesisTasks
+from simulator.vnet import NetConfig, Query, VirtualNet
+from token_protocol import core as tp
+from token_protocol.messages import HandoverAck, decode, encode
+
+
+class FaultError(ValueError):
+    """A ``--faults`` specification that cannot be read (one line)."""
+
+
+@dataclass(frozen=True)
+class Faults:
+    """What goes wrong, per robot and simulated minute (see the module docstring)."""
+
+    kill: float = 0.0
+    restart_after: float = 5.0
+    freeze: float = 0.0
+    freeze_for: float = 3.0
+    blip: float = 0.0
+    blip_for: float = 1.5
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    delay: tuple[float, float] = (0.001, 0.01)
+
+    @classmethod
+    def parse(cls, spec: str) -> Faults:
+        """``kill:0.05,blip:1.5s`` and the like; :class:`FaultError` on anything else."""
+        kw: dict[str, Any] = {}
+        for part in (p.strip() for p in spec.split(",") if p.strip()):
+            name, _, value = part.partition(":")
+            try:
+                if name in ("kill", "freeze"):
+                    rate, _, dur = value.partition("/")
+                    kw[name] = _rate(rate)
+                    if dur:
+                        kw["restart_after" if name == "kill" else "freeze_for"] = _seconds(dur)
+                elif name == "blip":
+                    dur, _, rate = value.partition("@")
+                    kw["blip_for"] = _seconds(dur)
+                    kw["blip"] = _rate(rate) if rate else 0.05
+                elif name in ("loss", "dup", "reorder"):
+                    p = float(value)
+                    if not 0.0 <= p <= 1.0:
+                        raise ValueError
+                    kw["duplicate" if name == "dup" else name] = p
+                elif name == "delay":
+                    lo, _, hi = value.removesuffix("ms").partition("-")
+                    a, b = float(lo) / 1000.0, float(hi or lo) / 1000.0
+                    if not 0.0 <= a <= b:
+                        raise ValueError
+                    kw["delay"] = (a, b)
+                else:
+                    raise FaultError(
+                        f"unknown fault {name!r} (kill, freeze, blip, loss, dup, reorder, delay)"
+                    )
+            except (ValueError, TypeError) as exc:
+                if isinstance(exc, FaultError):
+                    raise
+                raise FaultError(f"bad fault {part!r}: see the examples in --help") from None
+        return cls(**kw)
+
+
+def _rate(text: str) -> float:
+    r = float(text)
+    if not 0.0 <= r <= 60.0 or not math.isfinite(r):
+        raise ValueError
+    return r
+
+
+def _seconds(text: str) -> float:
+    s = float(text.removesuffix("s"))
+    if not 0.0 < s <= 3600.0:
+        raise ValueError
+    return s
+
+
+@dataclass
+class NetSimConfig(SimConfig):
+    """A simulated fleet over the in-memory network (the task stream, COBRA's settings,
+    then the network's)."""
+
+    faults: Faults = field(default_factory=Faults)
+    lease: float = 2.0
+    """Liveliness timeout (s): how long a silent robot stays alive to the others."""
+    wire: bool = True
+    """Encode every message as on Zenoh (msgpack), as a check of the codecs."""
+    token: tp.TokenConfig = field(default_factory=lambda: tp.TokenConfig(regen_delay=0.3))
+
+
+@dataclass
+class NetSimReport:
+    """What the faults did (besides the :class:`RunResult`)."""
+
+    kills: int = 0
+    freezes: int = 0
+    blips: int = 0
+    regenerations: int = 0
+    handovers: int = 0
+    rejected: int = 0
+    collisions: list[tuple[str, str, float, float]] = field(default_factory=list)
+    messages: int = 0
+
+
+class _Fleet:
+    """The simulation's state and its event handlers (one run)."""
+
+    def __init__(self, env: Environment, cfg: NetSimConfig, planner: TerpPlanner) -> None:
+        self.env, self.cfg, self.planner = env, cfg, planner
+        self.tasks = ThesisTasks.from_config(env, cfg)
+        self.robots = list(self.tasks.robots)
+        f = cfg.faults
+        net = NetConfig(
+            seed=cfg.seed,
+            drop=f.loss,
+            duplicate=f.duplicate,
+            reorder=f.reorder,
+            delay=f.delay,
+            wire=cfg.wire,
+        )
+        self.net = VirtualNet(self.robots, net, cfg.token.ack_timeout)
+        self.net.liveliness = self._liveliness
+        self.endpoints = {n: env.endpoint_position(n) for n in env.endpoint_names}
+        acfg = AgentConfig(cfg.window, cfg.adaptive, cfg.delta, keep_records=None)
+        self.rcfg = RobotConfig(agent=acfg, token=cfg.token, radius=env.robot.radius)
+        self.nodes: dict[str, RobotNode] = {}
+        self.shared = TrajectoryCache()  # one process: the planner's caches hit across robots
+        self.incarnation = dict.fromkeys(self.robots, 0)
+        self.journals: dict[str, dict[str, Any]] = {}
+        self.committed: dict[str, list[Trajectory]] = {r: [] for r in self.robots}
+        self.records: dict[str, dict[str, TaskRecord]] = {r: {} for r in self.robots}
+        self.waiting: dict[str, list[Any]] = {r: [] for r in self.robots}  # tasks for the dead
+        self.events: list[Event] = []
+        self.report = NetSimReport()
+        for i, r in enumerate(self.robots):
+            self.nodes[r] = RobotNode(
+                r,
+                self.endpoints,
+                self.tasks.start_of(r),
+                self.rcfg,
+                0.0,
+                genesis=i == 0,
+                journal=Journal(),
+                peers=tuple(self.robots),
+                trajectories=self.shared,
+            )
+            self._note("start", robot=r, t=0.0, knots=self.nodes[r].core.trajectory.to_wire())
+
+    # -- plumbing -----------------------------------------------------------------------
+    def _note(self, kind: str, **data: Any) -> None:
+        if self.cfg.record is not None:
+            self.cfg.record.append({"kind": kind, **data})
+
+    def _pack(self, msg: Any) -> Any:
+        if not self.cfg.wire:
+            return msg
+        return pack(msg) if isinstance(msg, TrajectoryMsg) else encode(msg)
+
+    @staticmethod
+    def _unpack(data: Any, trajectory: bool = False) -> Any:
+        if not isinstance(data, bytes):
+            return data
+        return unpack(data, TrajectoryMsg) if trajectory else decode(data)
+
+    def _now(self, robot: str) -> float:
+        return self.net.clock(robot)
+
+    def step(self, robot: str, actions: list[RobotAction]) -> None:
+        """Carry out ``robot``'s actions, then arm its timer."""
+        node = self.nodes[robot]
+        now = self._now(robot)
+        for a in actions:
+            if isinstance(a, Publish):
+                self._publish(robot, a.msg, now)
+            elif isinstance(a, Persist):
+                self.journals[robot] = a.data
+            elif isinstance(a, tp.Broadcast):
+                self.net.broadcast(robot, self._pack(a.msg), self._on_broadcast)
+            elif isinstance(a, tp.SendHandover):
+                self._handover(robot, a)
+            elif isinstance(a, Plan):
+                self._plan(robot, a, now)
+            elif isinstance(a, Note):
+                pass
+        t = node.next_timer()
+        if t is not None:
+            inc = self.incarnation[robot]
+            self.net.wake(robot, t, partial(self._timer, robot, inc))
+
+    def _timer(self, robot: str, inc: int, now: float) -> None:
+        if self.incarnation[robot] == inc:
+            self.step(robot, self.nodes[robot].handle_timer(now))
+
+    def _publish(self, robot: str, msg: Any, now: float) -> None:
+        if isinstance(msg, Event):
+            self._event(robot, msg, now)
+        elif isinstance(msg, TrajectoryMsg):
+            traj = Trajectory(msg.knots)
+            self.committed[robot].append(traj)  # the body follows it from now on
+            self._note("commit", robot=robot, t=now, knots=traj.to_wire())
+            self.net.broadcast(robot, self._pack(msg), self._on_trajectory)
+        elif isinstance(msg, TokenLog):
+            if msg.kind in ("grant", "release"):
+                self._note(msg.kind, robot=robot, t=now)
+            elif msg.kind == "regenerated":
+                self.report.regenerations += 1
+
+    def _event(self, robot: str, ev: Event, now: float) -> None:
+        self.events.append(ev)
+        self._note("event", event=ev.model_dump(exclude_none=True))
+        if ev.kind == "arrived":
+            if self.tasks.on_arrival(robot, now):
+                self.net.at(self.net.now, None, partial(self._issue, robot), prio=2)
+        elif ev.kind == "rejected" and ev.task_id is not None:
+            self.report.rejected += 1
+            self.tasks.reissue(robot)  # as the dispatcher does: a new task for the robot
+            self.net.at(self.net.now + 1.0, None, partial(self._issue, robot), prio=2)
+
+    def _on_broadcast(self, dst: str, data: Any) -> None:
+        self.step(dst, self.nodes[dst].on_broadcast(self._unpack(data), self._now(dst)))
+
+    def _on_trajectory(self, dst: str, data: Any) -> None:
+        msg = self._unpack(data, trajectory=True)
+        self.step(dst, self.nodes[dst].on_trajectory(msg, self._now(dst)))
+
+    def _handover(self, sender: str, a: tp.SendHandover) -> None:
+        inc = self.incarnation[sender]
+        answered = [False]
+
+        def deliver(q: Query) -> None:
+            actions = self.nodes[q.recipient].on_handover(
+                self._unpack(q.payload), self._now(q.recipient)
+            )
+            reply = actions[0]
+            assert isinstance(reply, tp.Reply)
+            if reply.msg.accepted and reply.msg.reason is None:
+                self.report.handovers += 1
+            self.net.reply(q, self._pack(reply.msg))
+            self.step(q.recipient, actions[1:])
+
+        def on_reply(q: Query, data: Any) -> None:
+            if answered[0] or self.incarnation[sender] != inc:
+                return
+            answered[0] = True  # the first reply finishes the query, as in the adapter
+            ack = self._unpack(data)
+            assert isinstance(ack, HandoverAck)
+            node = self.nodes[sender]
+            self.step(sender, node.on_ack(q.recipient, ack, a.msg.sent_at, self._now(sender)))
+
+        def closed(q: Query) -> None:
+            if answered[0] or self.incarnation[sender] != inc:
+                return
+            node = self.nodes[sender]
+            self.step(sender, node.on_ack(q.recipient, None, a.msg.sent_at, self._now(sender)))
+
+        self.net.query(sender, a.recipient, self._pack(a.msg), deliver, on_reply, closed)
+
+    def _plan(self, robot: str, p: Plan, now: float) -> None:
+        s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
+        budget = max(0.05, p.t_depart - now)
+        t0 = time.perf_counter()
+        traj = self.planner.plan(
+            s, g, p.t_min, p.t_depart, p.reserved, deadline=time.monotonic() + budget
+        )
+        cost = time.perf_counter() - t0 if self.cfg.planning_cost == "measured" else 0.0
+        inc = self.incarnation[robot]
+
+        def done() -> None:
+            if self.incarnation[robot] == inc:
+                self.step(robot, self.nodes[robot].on_plan(traj, p.n, self._now(robot)))
+
+        self.net.at(self.net.now + cost, robot, done, prio=2)
+
+    def _issue(self, robot: str) -> None:
+        task = self.tasks.issue(robot, self.net.now)
+        if task is None:
+            return
+        if self.net.hosts[robot].crashed:
+            self.waiting[robot].append(task)  # the dispatcher retries once it is back
+            return
+        _, actions = self.nodes[robot].submit(task, self._now(robot))
+        self.step(robot, actions)
+
+    def _liveliness(self, observer: str, robot: str, alive: bool) -> None:
+        node = self.nodes[observer]
+        self.step(observer, node.on_peer(robot, alive, self._now(observer)))
+
+    # -- faults -------------------------------------------------------------------------
+    def schedule_faults(self) -> None:
+        f, rng, horizon = self.cfg.faults, self.net.rng, self.cfg.max_time
+        for kind, rate in (("kill", f.kill), ("freeze", f.freeze), ("blip", f.blip)):
+            if rate <= 0:
+                continue
+            for r in self.robots:
+                t = rng.expovariate(rate / 60.0)
+                while t < horizon:
+                    self.net.at(t, None, partial(self._fault, kind, r))
+                    t += rng.expovariate(rate / 60.0)
+
+    def _fault(self, kind: str, robot: str) -> None:
+        host, f, now = self.net.hosts[robot], self.cfg.faults, self.net.now
+        if host.crashed or host.frozen or self.tasks.all_done():
+            return
+        if kind == "kill":
+            self.report.kills += 1
+            self._retire(robot)
+            self.net.crash(robot, now, gone_after=0.05)  # a killed process's token vanishes
+            self.net.at(now + f.restart_after, None, partial(self._restart, robot))
+        elif kind == "freeze":
+            self.report.freezes += 1
+            self.net.freeze(robot, now, now + f.freeze_for, gone_after=self.cfg.lease)
+        else:
+            self.report.blips += 1
+            self.net.partition([[robot]], now, now + f.blip_for, gone_after=self.cfg.lease)
+
+    def _retire(self, robot: str) -> None:
+        """Keep the task records of the incarnation that dies."""
+        for rec in self.nodes[robot].core.records:
+            old = self.records[robot].get(rec.task_id)
+            if old is None or rec.departure is not None or old.departure is None:
+                self.records[robot][rec.task_id] = rec
+        self.incarnation[robot] += 1
+
+    def _restart(self, robot: str) -> None:
+        self.net.revive(robot)
+        now = self._now(robot)
+        alive = tuple(r for r in self.robots if not self.net.hosts[r].crashed)
+        node = RobotNode(
+            robot,
+            self.endpoints,
+            self.tasks.start_of(robot),
+            self.rcfg,
+            now,
+            journal=Journal(self.journals.get(robot)),
+            restarted=True,
+            peers=alive,
+            trajectories=self.shared,
+        )
+        self.nodes[robot] = node
+        for other in alive:
+            if other != robot:
+                self.net.at(
+                    self.net.now + 0.01, other, partial(self._liveliness, other, robot, True)
+                )
+        self.step(robot, node.start(now))
+        for task in self.waiting[robot]:
+            self.step(robot, node.submit(task, now)[1])
+        self.waiting[robot] = []
+
+    # -- the run ------------------------------------------------------------------------
+    def run(self) -> None:
+        for r in self.robots:
+            self.step(r, self.nodes[r].start(0.0))
+        for t, r in self.tasks.first_issues():
+            self.net.at(t, None, partial(self._issue, r), prio=2)
+        self.schedule_faults()
+        t, stop = 0.0, self.cfg.max_time
+        while t < stop and not self.tasks.all_done() and not self.net.idle():
+            t = min(stop, t + 1.0)
+            self.net.run_until(t)
+
+    def all_records(self) -> dict[str, list[TaskRecord]]:
+        out: dict[str, list[TaskRecord]] = {}
+        for r in self.robots:
+            recs = dict(self.records[r])
+            for rec in self.nodes[r].core.records:
+                old = recs.get(rec.task_id)
+                if old is None or rec.departure is not None or old.departure is None:
+                    recs[rec.task_id] = rec
+            out[r] = list(recs.values())
+        return out
+
+
+def run_netsim(
+    env: Environment, cfg: NetSimConfig, planner: TerpPlanner | None = None
+) -> tuple[RunResult, NetSimReport]:
+    """Simulate the deployed fleet once; collisions are counted, not raised."""
+    wall0 = time.perf_counter()
+    params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
+    if planner is None or planner.params != params:
+        planner = TerpPlanner(env.roadmap, params)
+    fleet = _Fleet(env, cfg, planner)
+    fleet.run()
+    rows = task_rows(env, fleet.all_records())
+    executed = executed_trajectories(
+        {r: Trajectory.stationary(0, 0) for r in fleet.robots},
+        fleet.committed,
+        fleet.tasks.start_positions(),
+    )
+    collisions = check_all(executed, env.robot.radius) if cfg.check_collisions else []
+    report = fleet.report
+    report.collisions = list(collisions)
+    report.messages = fleet.net.delivered
+    done = fleet.tasks.all_done()
+    result = RunResult(
+        method="cobra-adaptive" if cfg.adaptive else "cobra",
+        env=env.name,
+        robots=cfg.robots,
+        seed=cfg.seed,
+        success=done and not collisions,
+        tasks=rows,
+        makespan=max((r["arrival"] for r in rows if r["arrival"] is not None), default=0.0),
+        collisions=len(collisions),
+        near_collisions=0,
+        wall_s=time.perf_counter() - wall0,
+        handovers=report.handovers,
+    )
+    if cfg.record is not None:
+        cfg.record.extend(
+            {"kind": "trajectories", "robot": r, "trajectories": [t.to_wire() for t in ts]}
+            for r, ts in fleet.committed.items()
+        )
+    return result, report
