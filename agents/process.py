@@ -104,9 +104,8 @@ class AgentProcess:
         self.robot = check_name("robot", cfg.id)
         env = load_environment(cfg.env)
         self.env = env
-        self.planner = TerpPlanner(
-            env.roadmap, TerpParams(cfg.delta, env.robot.radius, env.robot.vmax)
-        )
+        params = TerpParams(cfg.delta, env.robot.radius, env.robot.vmax)
+        self.planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
         self.journal_path = (
             Path(cfg.state_dir) / f"{cfg.fleet}-{self.robot}.json" if cfg.state_dir else None
         )

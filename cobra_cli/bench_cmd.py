@@ -67,6 +67,7 @@ def register(sub: Any) -> None:
         default="measured",
         help="charge measured planning time to the virtual clock, or none",
     )
+    network_args(w)
     w.add_argument("--reference", default=None, help="reference results CSV to overlay")
     w.add_argument("--out", required=True, help="output folder")
     w.add_argument("--jobs", type=int, default=2)
@@ -83,6 +84,36 @@ def register(sub: Any) -> None:
     g.add_argument("--title", default="")
     g.add_argument("--out", required=True, help="output PNG")
     g.set_defaults(func=cmd_plot)
+
+
+def network_args(p: argparse.ArgumentParser) -> None:
+    """``--network`` and ``--faults`` (shared by ``cobra sim`` and ``cobra bench sweep``)."""
+    p.add_argument(
+        "--network",
+        choices=["local", "memnet"],
+        default="local",
+        help="local: one in-process FIFO token (fastest); memnet: every robot runs its own "
+        "token protocol (the deployed RobotNode) over an in-memory network",
+    )
+    p.add_argument(
+        "--faults",
+        default="",
+        help="with --network memnet, what goes wrong, per robot and minute: kill:R[/RESTART_S], "
+        "freeze:R[/S], blip:S[@R], loss:P, dup:P, reorder:P, delay:A-Bms "
+        "(e.g. kill:0.05,blip:1.5s)",
+    )
+
+
+def check_network(args: argparse.Namespace) -> None:
+    """One-line errors for ``--network``/``--faults``."""
+    from simulator.netsim import FaultError, Faults
+
+    if args.faults and args.network != "memnet":
+        raise UserError("--faults needs --network memnet")
+    try:
+        Faults.parse(args.faults)
+    except FaultError as exc:
+        raise UserError(f"--faults: {exc}") from None
 
 
 def _counts(text: str) -> list[int]:
@@ -204,6 +235,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         )
     if args.seeds < 1 or args.jobs < 1:
         raise UserError("--seeds and --jobs must be at least 1")
+    check_network(args)
     env = load_environment(args.env)
     for n in counts:
         if n > len(env.endpoints):
@@ -218,7 +250,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.reference and not Path(args.reference).is_file():
         raise UserError(f"{args.reference}: no such reference CSV")
     specs = [
-        RunSpec(args.env, m, n, s, delta, args.instances, args.planning_cost)
+        RunSpec(
+            args.env, m, n, s, delta, args.instances, args.planning_cost,
+            network=args.network, faults=args.faults,
+        )  # fmt: skip
         for m in methods
         for n in counts
         for s in range(1, args.seeds + 1)

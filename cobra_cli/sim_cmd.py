@@ -6,8 +6,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from cobra_cli.bench_cmd import check_network, network_args
 from cobra_cli.main import UserError
 from planner.envjson import load_environment
+from planner.terp import DELTA
 
 
 def register(sub: Any) -> None:
@@ -19,9 +21,10 @@ def register(sub: Any) -> None:
     p.add_argument("--tasks", type=int, default=4, help="tasks per robot")
     p.add_argument("--adaptive", action="store_true", help="adaptive planning window")
     p.add_argument("--window", type=float, default=3.0, help="planning window w (s)")
-    p.add_argument("--delta", type=float, default=None, help="time step δ (default 0.65 s)")
+    p.add_argument("--delta", type=float, default=None, help=f"time step δ (default {DELTA} s)")
     p.add_argument("--planning-cost", choices=["measured", "zero"], default="measured")
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
+    network_args(p)
     p.add_argument("--record", default=None, help="write a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
     p.set_defaults(func=cmd_sim)
@@ -40,9 +43,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise UserError(f"--robots must be 1..{len(env.endpoints)} for {env.name}")
     if args.tasks < 0 or args.window < 0 or args.max_time <= 0:
         raise UserError("--tasks and --window must be >= 0 and --max-time positive")
-    delta = args.delta if args.delta is not None else 0.65
+    delta = args.delta if args.delta is not None else DELTA
     if delta <= 0:
         raise UserError("--delta must be positive")
+    check_network(args)
     entries: list[dict[str, Any]] = []
     cfg = SimConfig(
         robots=args.robots,
@@ -56,7 +60,17 @@ def cmd_sim(args: argparse.Namespace) -> int:
         check_collisions=False,
         record=entries,
     )
-    res = run_cobra(env, cfg)
+    report = None
+    if args.network == "memnet":
+        from dataclasses import fields
+
+        from simulator.netsim import Faults, NetSimConfig, run_netsim
+
+        base = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
+        print(f"{args.robots} robots over the in-memory network; faults: {args.faults or 'none'}")
+        res, report = run_netsim(env, NetSimConfig(**base, faults=Faults.parse(args.faults)))
+    else:
+        res = run_cobra(env, cfg)
     # the exact judge, as run_cobra would, but kept as alerts in the recording
     starts = {
         e["robot"]: (e["knots"][0][1], e["knots"][0][2]) for e in entries if e["kind"] == "start"
@@ -78,6 +92,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
         f"{done}/{len(res.tasks)} tasks, makespan {res.makespan:.1f} s, "
         f"{res.handovers} handovers, {len(collisions)} collisions, wall {res.wall_s:.2f} s"
     )
+    if report is not None:
+        print(
+            f"faults: {report.kills} kills, {report.freezes} freezes, {report.blips} blips; "
+            f"{report.regenerations} regenerations, {report.rejected} tasks refused and "
+            f"replaced, {report.messages} messages delivered"
+        )
     if args.record:
         meta = {
             "robots": args.robots, "seed": args.seed, "tasks_per_robot": args.tasks,

@@ -65,7 +65,7 @@ def bench_planner(
         raise ValueError(f"{robots} robots need {robots} endpoints; {env.name} has {len(names)}")
     rng = np.random.default_rng(seed)
     params = TerpParams(delta=delta, radius=env.robot.radius, vmax=env.robot.vmax)
-    planner = TerpPlanner(env.roadmap, params)
+    planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
     ep = [env.endpoints[n] for n in names]
     at = [int(x) for x in rng.choice(len(ep), size=robots, replace=False)]
     trajs = {

@@ -17,8 +17,7 @@ from __future__ import annotations
 
 import heapq
 import math
-import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,10 +55,15 @@ class PlanStats:
 
 @dataclass
 class TerpPlanner:
-    """TERP for one roadmap and parameter set; keeps tables and heuristics between plans."""
+    """TERP for one roadmap and parameter set; keeps tables and heuristics between plans.
+
+    ``clock`` (seconds, e.g. ``time.monotonic``) is the driver's: the planner reads no
+    clock of its own; without one, plans take no ``deadline`` and time nothing.
+    """
 
     roadmap: Roadmap
     params: TerpParams
+    clock: Callable[[], float] | None = None
     table: ConflictTable = field(init=False)
     mapper: StepMapper = field(init=False)
     stats: PlanStats = field(default_factory=PlanStats)
@@ -115,6 +119,9 @@ class TerpPlanner:
         self.mapper.retain(live)  # Φ of the last plan only: memory stays bounded by |Φ|
         return out
 
+    def _now(self) -> float:
+        return self.clock() if self.clock is not None else 0.0
+
     def plan(
         self,
         start: int,
@@ -126,20 +133,22 @@ class TerpPlanner:
     ) -> Trajectory | None:
         """Optimal trajectory from ``start`` (at ``t_min``) to ``goal`` avoiding ``reserved``.
 
-        ``deadline`` is a :func:`time.monotonic` instant; past it the plan returns None.
+        ``deadline`` is an instant of :attr:`clock`; past it the plan returns None.
         """
+        if deadline is not None and self.clock is None:
+            raise ValueError("TerpPlanner: a deadline needs a clock")
         d = self.params.delta
-        t0 = time.perf_counter()
+        t0 = self._now()
         s0 = math.floor(t_min / d + 1e-9)
         s_dep = max(s0, math.ceil(max(t_depart, t_min) / d - 1e-9))
         tab = build_step_table(self.table, self.occupancies(reserved), s0)
-        t1 = time.perf_counter()
+        t1 = self._now()
         self.stats = PlanStats(table_s=t1 - t0, horizon_steps=tab.horizon - s0)
-        if deadline is not None and time.monotonic() > deadline:
+        if deadline is not None and t1 > deadline:
             self.stats.result = "deadline"
             return None
         steps = self._search(start, goal, s0, s_dep, tab, deadline)
-        self.stats.search_s = time.perf_counter() - t1
+        self.stats.search_s = self._now() - t1
         if steps is None:
             return None
         return self._trajectory(steps, t_min)
@@ -194,7 +203,7 @@ class TerpPlanner:
             if v == goal and s >= goal_free:
                 st.expanded, st.result = expanded, "ok"
                 return self._unwind(parent, kv)
-            if deadline is not None and expanded & 255 == 0 and time.monotonic() > deadline:
+            if deadline is not None and expanded & 255 == 0 and self._now() > deadline:
                 st.expanded, st.result = expanded, "deadline"
                 return None
             # wait one step (only useful while blocking still changes)
@@ -272,12 +281,14 @@ def _drop_waits(knots: list[tuple[float, float, float]]) -> list[tuple[float, fl
 _PLANNERS: dict[tuple[str, TerpParams], TerpPlanner] = {}
 
 
-def planner_for(roadmap: Roadmap, params: TerpParams) -> TerpPlanner:
+def planner_for(
+    roadmap: Roadmap, params: TerpParams, clock: Callable[[], float] | None = None
+) -> TerpPlanner:
     """A cached :class:`TerpPlanner` for this roadmap geometry and parameters."""
     key = (roadmap.fingerprint(), params)
     p = _PLANNERS.get(key)
     if p is None or p.roadmap is not roadmap:
-        p = TerpPlanner(roadmap, params)
+        p = TerpPlanner(roadmap, params, clock)
         _PLANNERS[key] = p
     return p
 
@@ -291,17 +302,20 @@ def plan_best_response(
     reserved: Iterable[Reserved],
     params: TerpParams | None = None,
     deadline: float | None = None,
+    clock: Callable[[], float] | None = None,
 ) -> Trajectory | None:
     """Best-response trajectory (see module docstring); None if none or past ``deadline``.
 
     ``start``/``goal`` are vertex ids or names; ``reserved`` are the other robots'
-    trajectories (optionally paired with their radius); ``deadline`` is a
-    :func:`time.monotonic` instant.
+    trajectories (optionally paired with their radius); ``deadline`` is an instant of
+    ``clock`` (needed with a deadline).
     """
     p = params or TerpParams()
     s = roadmap.index[start] if isinstance(start, str) else int(start)
     g = roadmap.index[goal] if isinstance(goal, str) else int(goal)
-    return planner_for(roadmap, p).plan(s, g, t_min, t_depart, reserved, deadline)
+    planner = planner_for(roadmap, p, clock)
+    planner.clock = clock if clock is not None else planner.clock
+    return planner.plan(s, g, t_min, t_depart, reserved, deadline)
 
 
 def path_steps(traj: Trajectory, delta: float) -> np.ndarray:

@@ -61,7 +61,7 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
     wall0 = time.perf_counter()
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
-        planner = TerpPlanner(env.roadmap, params)
+        planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
     tasks = ThesisTasks.from_config(env, cfg)
     ep_pos = {n: env.endpoint_position(n) for n in env.endpoint_names}
     acfg = AgentConfig(planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta)

@@ -425,7 +425,7 @@ def run_netsim(
     wall0 = time.perf_counter()
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
-        planner = TerpPlanner(env.roadmap, params)
+        planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
     fleet = _Fleet(env, cfg, planner)
     fleet.run()
     rows = task_rows(env, fleet.all_records())

@@ -56,6 +56,11 @@ class RunSpec:
     instances: str | None = None
     planning_cost: str = "measured"
     max_time: float = 600.0
+    network: str = "local"
+    """``local``: the in-process FIFO token (fast); ``memnet``: the robots' own token
+    protocol over the in-memory network (:mod:`simulator.netsim`)."""
+    faults: str = ""
+    """With ``memnet``: what goes wrong (:class:`simulator.netsim.Faults`)."""
 
 
 @cache
@@ -68,7 +73,8 @@ def _planner(spec: str, delta: float) -> Any:
     from planner.terp import TerpParams, TerpPlanner
 
     env = _env(spec)
-    return TerpPlanner(env.roadmap, TerpParams(delta, env.robot.radius, env.robot.vmax))
+    params = TerpParams(delta, env.robot.radius, env.robot.vmax)
+    return TerpPlanner(env.roadmap, params, clock=time.monotonic)
 
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
@@ -103,7 +109,10 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
                 planning_cost=spec.planning_cost,  # type: ignore[arg-type]
                 max_time=spec.max_time,
             )
-            res = run_cobra(env, cfg, _planner(spec.env, spec.delta))
+            if spec.network == "memnet":
+                res = _run_memnet(env, cfg, spec)
+            else:
+                res = run_cobra(env, cfg, _planner(spec.env, spec.delta))
     except CollisionError as exc:
         error = str(exc)
         summary = {
@@ -196,6 +205,25 @@ def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             "wall_s": sum(float(r["summary"].get("wall_s") or 0) for r in rs),
         })  # fmt: skip
     return out
+
+
+def _run_memnet(env: Environment, cfg: Any, spec: RunSpec) -> Any:
+    """One COBRA run over the in-memory network; collisions raise as in the fast one."""
+    from dataclasses import fields
+
+    from simulator.fastsim import CollisionError
+    from simulator.netsim import Faults, NetSimConfig, run_netsim
+
+    base = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
+    ncfg = NetSimConfig(**base, faults=Faults.parse(spec.faults))
+    res, report = run_netsim(env, ncfg, _planner(spec.env, spec.delta))
+    if report.collisions:
+        a, b, t, d = report.collisions[0]
+        raise CollisionError(
+            f"{len(report.collisions)} collisions in {env.name} with {cfg.robots} robots, "
+            f"seed {cfg.seed} over memnet: first {a} and {b} at t={t:.3f} s, distance {d:.3f} m"
+        )
+    return res
 
 
 def sweep(

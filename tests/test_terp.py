@@ -83,7 +83,7 @@ def test_waits_for_parked_robot_to_leave_goal():
 def test_goal_blocked_forever_returns_none_fast():
     rm, ix = build([(0, 0), (1, 0), (2, 0), (3, 0)], [(0, 1), (1, 2), (2, 3)])
     parked = Trajectory.stationary(3.0, 0.0, 0.0)
-    planner = TerpPlanner(rm, P1)
+    planner = TerpPlanner(rm, P1, clock=time.monotonic)
     assert planner.plan(ix[(0, 0)], ix[(3, 0)], 0.0, 0.0, [parked]) is None
     assert planner.stats.result == "goal blocked forever"
     assert planner.stats.expanded == 0  # decided before any search
@@ -109,7 +109,7 @@ def grid(n: int, spacing: float = 1.0) -> Roadmap:
 
 def test_deadline_respected():
     rm = grid(40)
-    planner = TerpPlanner(rm, P1)
+    planner = TerpPlanner(rm, P1, clock=time.monotonic)
     # the goal is occupied until t = 600 s, so the search has many states to go through
     reserved = [Trajectory([(0, 39.0, 39.0), (600, 39.0, 39.0), (603, 36.0, 39.0)])]
     tr = planner.plan(0, 40 * 40 - 1, 0.0, 0.0, reserved, deadline=time.monotonic() - 0.001)
@@ -191,7 +191,7 @@ def test_property_random_reservations(seed, k):
         t0 = float(rng.uniform(0, 3))
         dur = max(0.5, float(np.hypot(*(q - p))) / float(rng.uniform(0.3, 1.0)))
         reserved.append(Trajectory([(t0, p[0], p[1]), (t0 + dur, q[0], q[1])]))
-    planner = TerpPlanner(rm, P1)
+    planner = TerpPlanner(rm, P1, clock=time.monotonic)
     tr = planner.plan(0, rm.n_vertices - 1, 0.0, 0.0, reserved)
     if tr is None:
         assert planner.stats.result in {
@@ -208,7 +208,7 @@ def test_property_random_reservations(seed, k):
 
 def test_occupancy_cache_keeps_only_the_last_plans_reservations():
     rm, ix = build([(x, 0) for x in range(6)], [(i, i + 1) for i in range(5)])
-    planner = TerpPlanner(rm, P1)
+    planner = TerpPlanner(rm, P1, clock=time.monotonic)
     a = Trajectory([(0, 0, 0), (2, 2, 0)])
     b = Trajectory([(0, 5, 0), (1, 4, 0)])
     planner.plan(ix[(3, 0)], ix[(3, 0)], 0.0, 0.0, [a, b])
