@@ -36,7 +36,9 @@ def register(sub: Any) -> None:
     h.add_argument("--robots", type=int, default=50, help="trajectories in Φ")
     h.add_argument("--knots", type=int, default=60, help="knots per trajectory")
     h.add_argument("--samples", type=int, default=300)
-    h.add_argument("--port", type=int, default=7471, help="port of the router it starts")
+    h.add_argument(
+        "--port", type=int, default=0, help="port of the router it starts (0: any free port)"
+    )
     h.add_argument(
         "--gap-ms",
         type=float,
@@ -251,8 +253,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"{args.reference}: no such reference CSV")
     specs = [
         RunSpec(
-            args.env, m, n, s, delta, args.instances, args.planning_cost,
-            network=args.network, faults=args.faults,
+            args.env,
+            m,
+            n,
+            s,
+            delta,
+            args.instances,
+            args.planning_cost,
+            network=args.network,
+            faults=args.faults,
         )  # fmt: skip
         for m in methods
         for n in counts

@@ -105,13 +105,22 @@ async def _measure(
 async def bench(
     robots: int, knots: int, samples: int, port: int, gap: float = 0.0
 ) -> dict[str, float]:
-    """Start router and responder, time ``samples`` handovers ``gap`` s apart, stop both."""
-    connect = f"tcp/127.0.0.1:{port}"
+    """Start router and responder, time ``samples`` handovers ``gap`` s apart, stop both
+    (port 0: the router takes a free one)."""
+    from deploy.router import READY
+
     py = sys.executable
-    router = subprocess.Popen([py, "-m", "deploy.router", "--listen", connect])
+    listen = f"tcp/127.0.0.1:{port}"
+    router = subprocess.Popen(
+        [py, "-m", "deploy.router", "--listen", listen], stdout=subprocess.PIPE, text=True
+    )
     responder = None
     try:
-        await asyncio.sleep(1.0)
+        assert router.stdout is not None
+        line = await asyncio.to_thread(router.stdout.readline)
+        if READY not in line:
+            raise RuntimeError(f"the router could not start on {listen}")
+        connect = line.split(READY, 1)[1].split(",")[0].strip()
         responder = subprocess.Popen(
             [py, "-m", "deploy.handover_bench", "--serve", connect],
             stdout=subprocess.PIPE,

@@ -33,7 +33,8 @@ import numpy as np  # noqa: E402
 
 from agents.process import ready_line  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
-from fleet.bus import CREDS_ENV, client_config, open_bus  # noqa: E402
+from deploy.router import READY as ROUTER_READY  # noqa: E402
+from fleet.bus import CREDS_ENV, PORT, client_config, open_bus  # noqa: E402
 from fleet.clock import SharedClock  # noqa: E402
 from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Event  # noqa: E402
@@ -180,13 +181,13 @@ def spawn_fleet(
     record: str | None = None,
     state_dir: Path | None = None,
     observer_nice: int = OBSERVER_NICE,
-) -> None:
+) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
-    and monitor run ``observer_nice`` below the agents' CPU priority."""
-    common = _common(fleet, connect, epoch, speed)
+    and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
+    endpoint (with ``start_router`` and port 0, the free port the router took)."""
     if start_router:
-        kids.start("router", router_args(connect))
-        time.sleep(0.5)
+        connect = start_router_on(kids, connect)
+    common = _common(fleet, connect, epoch, speed)
     kids.start("world", [PY, "-m", "simulator.world", *common], nice=observer_nice)
     kids.start(
         "monitor",
@@ -222,6 +223,26 @@ def spawn_fleet(
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
         kids.start(robot, args)
         starting.append(robot)
+    return connect
+
+
+def start_router_on(kids: Children, listen: str, name: str = "router") -> str:
+    """Start our router on ``listen`` and wait until it listens; returns its endpoint
+    (port 0: the free port it took, so no one races for a port). RuntimeError if it
+    cannot start (say, the port is taken)."""
+    log = kids.logdir / f"{name}.log"
+    seen = log.read_text(errors="replace").count(ROUTER_READY) if log.exists() else 0
+    kids.start(name, router_args(listen))
+    end = time.monotonic() + 30.0
+    while True:
+        lines = [ln for ln in log.read_text(errors="replace").splitlines() if ROUTER_READY in ln]
+        if len(lines) > seen:
+            return lines[-1].split(ROUTER_READY, 1)[1].split(",")[0].strip()
+        if kids.procs[name].poll() is not None:
+            raise RuntimeError(f"the router could not start on {listen} (see {log})")
+        if time.monotonic() > end:
+            raise RuntimeError(f"the router did not listen after 30 s (see {log})")
+        time.sleep(0.05)
 
 
 def _common(fleet: str, connect: str, epoch: float, speed: float) -> list[str]:
@@ -269,7 +290,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--report", default=None, help="write the summary as JSON here")
     p.add_argument("--no-dispatch", action="store_true", help="inject tasks yourself")
     p.add_argument("--connect", default=None, help="use this router instead of starting one")
-    p.add_argument("--port", type=int, default=7447, help="port of the router we start")
+    p.add_argument(
+        "--port", type=int, default=PORT, help="port of the router we start (0: any free port)"
+    )
     p.add_argument("--window", type=float, default=3.0)
     p.add_argument("--adaptive", action="store_true")
     p.add_argument("--delta", type=float, default=0.65)
@@ -335,7 +358,7 @@ async def launch(a: argparse.Namespace) -> int:
         flush=True,
     )
     try:
-        spawn_fleet(
+        connect = spawn_fleet(
             kids,
             a.env,
             starts,
@@ -352,6 +375,8 @@ async def launch(a: argparse.Namespace) -> int:
             state_dir=logdir / "state",
             observer_nice=a.observer_nice,
         )
+        if not a.connect:
+            print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)
         bus = await open_bus(client_config("operator", [connect]))
         if a.view:
             from viz.live import LiveView

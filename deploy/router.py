@@ -1,6 +1,9 @@
 """A Zenoh router started from Python (no separate binary to install).
 
 python -m deploy.router --listen tcp/127.0.0.1:7447
+
+Port 0 listens on a free port: the ready line (:data:`READY` and the endpoints) names it,
+so whoever starts a router never races another process for a port.
 """
 
 from __future__ import annotations
@@ -12,7 +15,10 @@ import threading
 
 import zenoh
 
-from fleet.bus import zenoh_config
+from fleet.bus import ROUTER, listening, zenoh_config
+
+READY = "router listening on"
+"""The start of the line the router prints once it listens; the endpoints follow."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
         "--listen",
         action="append",
         default=None,
-        help="endpoint to listen on (repeatable), default tcp/127.0.0.1:7447",
+        help=f"endpoint to listen on (repeatable; port 0: any free port), default {ROUTER}",
     )
     p.add_argument("--config", default=None, help="a Zenoh JSON5 config file instead")
     p.add_argument(
@@ -40,12 +46,14 @@ def main(argv: list[str] | None = None) -> int:
         from deploy.secure import router_config
 
         try:
-            conf = router_config(a.listen or ["tcp/127.0.0.1:7447"], Path(a.secure))
+            conf = router_config(a.listen or [ROUTER], Path(a.secure))
         except (OSError, ValueError) as exc:
             print(f"router: error: {exc}", file=sys.stderr)
             return 2
     else:
-        conf = zenoh_config("router", listen=a.listen or ["tcp/127.0.0.1:7447"])
+        conf = zenoh_config("router", listen=a.listen or [ROUTER])
+    if not a.config:
+        conf.insert_json5("adminspace/enabled", "true")  # to read back the port it got
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -54,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
         print(f"router: cannot start: {exc}", file=sys.stderr)
         return 2
-    print(f"router listening on {', '.join(a.listen or ['tcp/127.0.0.1:7447'])}", flush=True)
+    where = listening(session) or a.listen or [ROUTER]
+    print(f"{READY} {', '.join(where)}", flush=True)
     try:
         stop.wait()
     finally:

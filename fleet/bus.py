@@ -66,6 +66,15 @@ def zenoh_config(
     return c
 
 
+def listening(session: zenoh.Session) -> list[str]:
+    """The endpoints a router session really listens on (a ``:0`` port resolved), read
+    from its own admin space (``adminspace/enabled`` in its config)."""
+    for reply in session.get(f"@/{session.info.zid()}/router", timeout=5.0):
+        if reply.ok is not None:
+            return [str(x) for x in json.loads(reply.ok.payload.to_bytes()).get("locators", [])]
+    return []
+
+
 CREDS_ENV = "COBRA_ZENOH_CREDS"
 """Environment variable: a folder with ``users.txt`` (``deploy/secure``); when set, every
 COBRA process connects with user/password of its role to an access-controlled router."""

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import os
 import signal
-import socket
 import sys
 import time
 from pathlib import Path
@@ -24,10 +24,12 @@ SPEED = 4.0
 STARTS = {"r0": "E0", "r1": "E20", "r2": "E40", "r3": "E60", "r4": "E80"}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def unique(prefix: str) -> str:
+    """A fleet name no other run uses (processes are found by it, see :func:`leftovers`)."""
+    return f"{prefix}{os.getpid()}x{next(_COUNT)}"
+
+
+_COUNT = itertools.count()
 
 
 def leftovers(tag: str) -> list[str]:
@@ -52,19 +54,18 @@ class Fleet:
         sys.path.insert(0, str(ROOT))
         from deploy.local import Children, spawn_fleet
 
-        self.port = free_port()
-        self.fleet = f"t{self.port}"
-        self.connect = f"tcp/127.0.0.1:{self.port}"
+        self.fleet = unique("t")
         self.keys = Keys(self.fleet)
         self.kids = Children(tmp)
         self.report = tmp / "report.json"
         self.epoch = time.time()
         self.state = tmp / "state"
-        spawn_fleet(
+        # the router takes a free port itself and says which: no race for a port
+        self.connect = spawn_fleet(
             self.kids,
             "warehouse",
             STARTS,
-            self.connect,
+            "tcp/127.0.0.1:0",
             self.epoch,
             SPEED,
             self.fleet,
@@ -98,9 +99,9 @@ class Fleet:
 
     def restart_router(self) -> None:
         """Start the router again on the same endpoint."""
-        from deploy.local import router_args
+        from deploy.local import start_router_on
 
-        self.kids.start("router", router_args(self.connect))
+        start_router_on(self.kids, self.connect)
 
     def stop(self) -> dict[str, int | None]:
         self.kids.stop_all(grace=8.0)

@@ -9,7 +9,6 @@ first, then the denied message still has not arrived ``QUIET`` s later.
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -19,6 +18,7 @@ import pytest
 import zenoh
 
 from deploy.secure import HERE, ROLES, make_credentials, router_config, secure_config
+from fleet.bus import listening
 from fleet.keys import Keys
 from token_protocol.messages import TokenRequest, encode
 
@@ -27,13 +27,6 @@ pytestmark = pytest.mark.integration
 K = Keys("sec")
 QUIET = 0.5  # how long a denied message must stay undelivered after the control arrived
 TIMEOUT = 5.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 class Inbox:
@@ -62,10 +55,11 @@ def creds(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def endpoint(creds: Path) -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = zenoh.open(router_config([ep], creds))
+    conf = router_config(["tcp/127.0.0.1:0"], creds)  # a free port, read back below
+    conf.insert_json5("adminspace/enabled", "true")
+    router = zenoh.open(conf)
     try:
-        yield ep
+        yield listening(router)[0]
     finally:
         router.close()
 

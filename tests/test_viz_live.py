@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -22,12 +22,6 @@ from viz.live import LiveView
 from viz.recording import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def get(url: str) -> tuple[int, bytes]:
@@ -91,23 +85,23 @@ def markers(dom: str) -> dict[str, tuple[float, float]]:
 def test_live_page_shows_moving_robots_during_a_real_run(tmp_path):
     if find_chromium() is None:
         pytest.skip("chromium is not installed (apt-get install chromium): browser test skipped")
-    port, view_port = free_port(), free_port()
+    fleet = f"v{os.getpid()}"
     rec = tmp_path / "run.cobra"
     cmd = [
         sys.executable, str(ROOT / "deploy" / "local.py"), "--env", "warehouse", "--robots", "4",
-        "--tasks", "2", "--speed", "4", "--seed", "2", "--first-delay", "2", "--port", str(port),
-        "--fleet", f"v{port}", "--view", "--view-port", str(view_port), "--record", str(rec),
+        "--tasks", "2", "--speed", "4", "--seed", "2", "--first-delay", "2", "--port", "0",
+        "--fleet", fleet, "--view", "--view-port", "0", "--record", str(rec),
         "--logdir", str(tmp_path / "logs"),
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    url = f"http://127.0.0.1:{view_port}/"
     try:
         assert proc.stdout is not None
         line = ""
         while "live view:" not in line:
             line = proc.stdout.readline()
             assert line, "deploy/local.py ended before printing the live view URL"
-        assert line.strip().endswith(url)
+        url = line.split("live view:", 1)[1].strip()  # the server took a free port
+        assert re.fullmatch(r"http://127\.0\.0\.1:\d+/", url), url
         # wait (over HTTP) until the fleet is up and somebody is on the move
         end = time.time() + 60
         while time.time() < end:

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from fleetutil import ROOT, SPEED, Events, Fleet, fleet_fixture, free_port, leftovers, submit
+from fleetutil import ROOT, SPEED, Events, Fleet, fleet_fixture, leftovers, submit, unique
 
 from fleet.bus import open_bus, zenoh_config
 
@@ -133,7 +133,7 @@ async def test_callbacks_run_on_the_loop_and_get_never_blocks_it(fleet: Fleet) -
 def test_local_launcher_runs_the_dispatched_stream_secured(tmp_path: Path) -> None:
     """The launcher with --secure: every child authenticates with its role's password at
     a router with access control (the plain path is what every other fleet test runs)."""
-    port = free_port()
+    name = unique("l")
     report = tmp_path / "run.json"
     cmd = [
         sys.executable,
@@ -151,9 +151,9 @@ def test_local_launcher_runs_the_dispatched_stream_secured(tmp_path: Path) -> No
         "--first-delay",
         "4",
         "--port",
-        str(port),
+        "0",
         "--fleet",
-        f"l{port}",
+        name,
         "--report",
         str(report),
         "--logdir",
@@ -169,7 +169,7 @@ def test_local_launcher_runs_the_dispatched_stream_secured(tmp_path: Path) -> No
     assert rep["handovers"] >= 10
     assert "tasks        : 10/10 completed" in proc.stdout
     assert "(secure)" in proc.stdout and (tmp_path / "logs" / "creds" / "users.txt").exists()
-    assert not leftovers(f"l{port}") and not leftovers(f":{port}")
+    assert not leftovers(name)
 
 
 async def test_killed_agent_restarts_and_works_again(fleet: Fleet) -> None:
