@@ -29,6 +29,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from fleet.messages import Event, Task
+from planner.terp import DELTA
 from planner.trajectory import Trajectory
 from token_protocol import ghost_owner
 
@@ -54,7 +55,7 @@ class AgentConfig:
 
     planning_window: float = 3.0
     adaptive: bool = False
-    delta: float = 0.65
+    delta: float = DELTA
     keep_records: int | None = None
     """Keep only this many task records (None: all; a long-running agent needs a bound)."""
 

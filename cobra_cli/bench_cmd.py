@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from cobra_cli.main import UserError
-from planner.envjson import load_environment
+from planner.envjson import default_delta, load_environment
 
 
 def register(sub: Any) -> None:
@@ -26,7 +26,7 @@ def register(sub: Any) -> None:
         "--delta",
         type=float,
         default=None,
-        help="time step δ in s (default 0.65; 0.54 for the ICAPS files)",
+        help="time step δ in s (default: the site's, see planner.envjson.default_delta)",
     )
     p.add_argument("--radius", type=float, default=None, help="body radius in m")
     p.add_argument("--json", dest="json_out", default=None, help="write results as JSON here")
@@ -61,7 +61,7 @@ def register(sub: Any) -> None:
         "--delta",
         type=float,
         default=None,
-        help="time step δ in s (default: the instance file's, else 0.65)",
+        help="time step δ in s (default: the instance file's, else the site's)",
     )
     w.add_argument(
         "--planning-cost",
@@ -167,7 +167,7 @@ def cmd_planner(args: argparse.Namespace) -> int:
     delta = (
         args.delta
         if args.delta is not None
-        else (0.54 if args.env.lower().endswith(".xml") else 0.65)
+        else default_delta(args.env)
     )
     for n in counts:
         if n > len(env.endpoints):
@@ -248,7 +248,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if delta is None:
             delta = insts[0].timestep
     if delta is None:
-        delta = 0.54 if args.env.lower().endswith(".xml") else 0.65
+        delta = default_delta(args.env)
     if args.reference and not Path(args.reference).is_file():
         raise UserError(f"{args.reference}: no such reference CSV")
     specs = [

@@ -115,7 +115,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise UserError("--port must be 0..65535")
     env = _env(args.env) if args.env else None
-    connect = args.connect or ["tcp/127.0.0.1:7447"]
+    from fleet.bus import ROUTER
+
+    connect = args.connect or [ROUTER]
 
     async def run() -> None:
         bus = await open_bus(client_config("viewer", connect))

@@ -21,6 +21,7 @@ import time
 
 from fleet.bus import Bus, open_bus, zenoh_config
 from fleet.keys import Keys
+from planner.terp import DELTA
 from token_protocol.messages import (
     Handover,
     HandoverAck,
@@ -39,7 +40,7 @@ def _phi(robots: int, knots: int, rng: random.Random) -> dict[str, list[list[flo
 
 def _traj(knots: int, rng: random.Random) -> list[list[float]]:
     t0 = rng.uniform(0, 100)
-    return [[t0 + 0.65 * k, rng.uniform(0, 50), rng.uniform(0, 50)] for k in range(knots)]
+    return [[t0 + DELTA * k, rng.uniform(0, 50), rng.uniform(0, 50)] for k in range(knots)]
 
 
 async def serve(connect: str) -> None:

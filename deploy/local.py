@@ -40,6 +40,7 @@ from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Event  # noqa: E402
 from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
+from planner.terp import DELTA  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402
 from simulator.world import READY as WORLD_READY  # noqa: E402
 
@@ -175,7 +176,7 @@ def spawn_fleet(
     fleet: str,
     report_path: Path,
     window: float = 3.0,
-    delta: float = 0.65,
+    delta: float = DELTA,
     adaptive: bool = False,
     start_router: bool = True,
     record: str | None = None,
@@ -295,7 +296,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--window", type=float, default=3.0)
     p.add_argument("--adaptive", action="store_true")
-    p.add_argument("--delta", type=float, default=0.65)
+    p.add_argument("--delta", type=float, default=DELTA, help="TERP time step δ (s)")
     p.add_argument(
         "--first-delay",
         type=float,

@@ -20,7 +20,7 @@ import numpy as np
 
 from planner.collision import first_conflict
 from planner.environment import Environment
-from planner.terp import TerpParams, TerpPlanner
+from planner.terp import DELTA, TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 
 
@@ -55,7 +55,7 @@ def bench_planner(
     robots: int,
     samples: int = 100,
     seed: int = 1,
-    delta: float = 0.65,
+    delta: float = DELTA,
     window: float = 3.0,
     progress: Callable[[int, int], None] | None = None,
 ) -> BenchResult:

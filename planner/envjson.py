@@ -138,6 +138,17 @@ def load_env_json(
     return env
 
 
+ICAPS_DELTA = 0.54
+"""The time step δ (s) the 2015 study used with its ``.xml`` sites."""
+
+
+def default_delta(spec: str) -> float:
+    """The time step δ (s) for the site ``spec`` names (the study's for its files)."""
+    from planner.terp import DELTA
+
+    return ICAPS_DELTA if spec.lower().endswith(".xml") else DELTA
+
+
 def load_environment(spec: str, radius: float | None = None) -> Environment:
     """An environment by built-in name, ICAPS ``.xml`` path or project ``.json`` path.
 

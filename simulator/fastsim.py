@@ -31,7 +31,7 @@ from agents.core import (
 from fleet.messages import Event
 from planner.collision import check_all
 from planner.environment import Environment
-from planner.terp import TerpParams, TerpPlanner
+from planner.terp import DELTA, TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 from simulator.metrics import RunResult, executed_trajectories, task_rows
 from simulator.tasks import StreamConfig, ThesisTasks
@@ -46,7 +46,7 @@ class CollisionError(AssertionError):
 class SimConfig(StreamConfig):
     """One simulated COBRA run (the task stream, then COBRA's own settings). Times in s."""
 
-    delta: float = 0.65
+    delta: float = DELTA
     window: float = 3.0
     adaptive: bool = False
     planning_cost: Literal["measured", "zero"] = "measured"

@@ -22,7 +22,8 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from fleet.bus import client_config, open_bus
+from fleet.bus import ROUTER, client_config, open_bus
+from fleet.cli import ConfigError, add_model_args, model_from_args
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
 from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
@@ -35,15 +36,15 @@ from simulator.monitor_core import MonitorCore
 class MonitorConfig(BaseModel):
     """Monitor process settings."""
 
-    fleet: str = "demo"
-    connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    env: str = "warehouse"
-    robots: int = Field(default=1, ge=1, description="fleet size n for the Lemma-34 bound")
+    fleet: str = Field(default="demo", description="fleet name")
+    connect: list[str] = Field(default_factory=lambda: [ROUTER], description="Zenoh router")
+    env: str = Field(description="built-in site or site file")
+    robots: int = Field(ge=1, description="fleet size n for the Lemma-34 bound")
     window: float = Field(default=3.0, ge=0, description="planning window w (s)")
-    epoch: float = 0.0
-    speed: float = Field(default=1.0, gt=0)
-    report: str | None = None
-    record: str | None = None
+    epoch: float = Field(description="shared clock epoch (Unix s)")
+    speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
+    report: str | None = Field(default=None, description="write the report (JSON) here")
+    record: str | None = Field(default=None, description="write a recording (.cobra) here")
 
 
 def longest_path_s(env_spec: str) -> float:
@@ -180,27 +181,12 @@ def _write_recording(recorder: Any, alerts: list[Alert], path: str, now: float) 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
     p = argparse.ArgumentParser(prog="python -m simulator.monitor", description=__doc__)
-    p.add_argument("--fleet", default="demo")
-    p.add_argument("--connect", action="append", default=None)
-    p.add_argument("--env", required=True)
-    p.add_argument("--robots", type=int, required=True)
-    p.add_argument("--window", type=float, default=3.0)
-    p.add_argument("--epoch", type=float, required=True)
-    p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--report", default=None)
-    p.add_argument("--record", default=None, help="write a recording of the run (.cobra)")
-    a = p.parse_args(argv)
-    cfg = MonitorConfig(
-        fleet=a.fleet,
-        connect=a.connect or ["tcp/127.0.0.1:7447"],
-        env=a.env,
-        robots=a.robots,
-        window=a.window,
-        epoch=a.epoch,
-        speed=a.speed,
-        report=a.report,
-        record=a.record,
-    )
+    add_model_args(p, MonitorConfig)
+    try:
+        cfg = model_from_args(MonitorConfig, p.parse_args(argv))
+    except ConfigError as exc:
+        print(f"monitor: error: {exc}", file=sys.stderr)
+        return 2
     asyncio.run(run(cfg))
     return 0
 

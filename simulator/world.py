@@ -15,7 +15,8 @@ import sys
 
 from pydantic import BaseModel, Field
 
-from fleet.bus import client_config, open_bus
+from fleet.bus import ROUTER, client_config, open_bus
+from fleet.cli import ConfigError, add_model_args, model_from_args
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
 from fleet.messages import Poses, TrajectoryMsg
@@ -26,10 +27,10 @@ from planner.trajectory import Trajectory
 class WorldConfig(BaseModel):
     """World process settings."""
 
-    fleet: str = "demo"
-    connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    epoch: float = 0.0
-    speed: float = Field(default=1.0, gt=0)
+    fleet: str = Field(default="demo", description="fleet name")
+    connect: list[str] = Field(default_factory=lambda: [ROUTER], description="Zenoh router")
+    epoch: float = Field(description="shared clock epoch (Unix s)")
+    speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
     rate_hz: float = Field(default=10.0, gt=0, description="pose publications per second")
 
 
@@ -88,19 +89,12 @@ async def run(cfg: WorldConfig) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
     p = argparse.ArgumentParser(prog="python -m simulator.world", description=__doc__)
-    p.add_argument("--fleet", default="demo")
-    p.add_argument("--connect", action="append", default=None)
-    p.add_argument("--epoch", type=float, required=True)
-    p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--rate", type=float, default=10.0, help="poses per second")
-    a = p.parse_args(argv)
-    cfg = WorldConfig(
-        fleet=a.fleet,
-        connect=a.connect or ["tcp/127.0.0.1:7447"],
-        epoch=a.epoch,
-        speed=a.speed,
-        rate_hz=a.rate,
-    )
+    add_model_args(p, WorldConfig)
+    try:
+        cfg = model_from_args(WorldConfig, p.parse_args(argv))
+    except ConfigError as exc:
+        print(f"world: error: {exc}", file=sys.stderr)
+        return 2
     asyncio.run(run(cfg))
     return 0
 
