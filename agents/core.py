@@ -222,6 +222,8 @@ class AgentCore:
         if n is not None and n != self._pending.n:
             return []
         late = traj is not None and now > self._pending.t_depart + 1e-9
+        if traj is None and self._hopeless(self._pending):
+            return self._give_back(rec, now)
         if traj is None or late:
             rec.replans += 1
             reason = "planning finished after departure" if late else "no plan before departure"
@@ -345,6 +347,27 @@ class AgentCore:
         self._plans += 1
         self._pending = Plan(rec.start, rec.goal, t_min, t_depart, reserved, self._plans)
         return self._pending
+
+    def _hopeless(self, p: Plan) -> bool:
+        """No plan departing this late exists: every other robot is parked by then, so
+        Φ itself must block this robot (a trajectory through where it stands, or its
+        goal taken for good; only an inconsistent Φ does that, see docs/PROTOCOL.md)."""
+        parked = max((t.end_time for t in p.reserved), default=p.t_min)
+        return p.t_depart > max(parked, p.t_min) + self.config.planning_window
+
+    def _give_back(self, rec: TaskRecord, now: float) -> list[Action]:
+        """Holding the token cannot help: release it, keep the task, ask again later."""
+        task = self._task
+        assert task is not None
+        rec.replans += 1
+        self.current, self._task, self._pending = None, None, None
+        if rec in self.records:
+            self.records.remove(rec)
+        self.queue.appendleft((task, rec))
+        self.phase = "idle"
+        self._retry_at = now + self.config.planning_window
+        reason = "no plan exists against Φ (it blocks this robot); the token goes on"
+        return [Emit(self._event("replanned", now, rec, reason)), ReleaseToken(self._phi)]
 
     def _next_window(self) -> float:
         w, full = self._window, self.config.planning_window

@@ -164,11 +164,7 @@ def cmd_planner(args: argparse.Namespace) -> int:
     if args.samples < 1:
         raise UserError("--samples must be at least 1")
     env = load_environment(args.env, radius=args.radius)
-    delta = (
-        args.delta
-        if args.delta is not None
-        else default_delta(args.env)
-    )
+    delta = args.delta if args.delta is not None else default_delta(args.env)
     for n in counts:
         if n > len(env.endpoints):
             raise UserError(f"{n} robots need {n} endpoints; {env.name} has {len(env.endpoints)}")
@@ -300,7 +296,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             if row["method"].startswith("cobra"):
                 tasks.append(
                     {
-                        k: (float(v) if v not in ("", None) and k in _NUM else v)
+                        k: (None if v in ("", None) else float(v) if k in _NUM else v)
                         for k, v in row.items()
                     }
                 )

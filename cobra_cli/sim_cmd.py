@@ -98,6 +98,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
             f"{report.regenerations} regenerations, {report.rejected} tasks refused and "
             f"replaced, {report.messages} messages delivered"
         )
+        if report.jumps:
+            r, t, d = report.jumps[0]
+            print(
+                f"{len(report.jumps)} trajectories did not start where their robot stood "
+                f"(first {r} at t={t:.1f} s, {d:.2f} m off: a stale Φ after a fault)"
+            )
     if args.record:
         meta = {
             "robots": args.robots, "seed": args.seed, "tasks_per_robot": args.tasks,

@@ -147,6 +147,9 @@ class NetSimReport:
     rejected: int = 0
     collisions: list[tuple[str, str, float, float]] = field(default_factory=list)
     messages: int = 0
+    jumps: list[tuple[str, float, float]] = field(default_factory=list)
+    """(robot, t, m): a committed trajectory did not start where the body was (a robot
+    restarted with a wrong idea of where it stands); the body is taken to jump."""
 
 
 class _Fleet:
@@ -243,7 +246,14 @@ class _Fleet:
             self._event(robot, msg, now)
         elif isinstance(msg, TrajectoryMsg):
             traj = Trajectory(msg.knots)
-            self.committed[robot].append(traj)  # the body follows it from now on
+            past = self.committed[robot]
+            if past:
+                t0 = traj.start_time
+                (x, y), (u, v) = past[-1].position(t0), traj.position(t0)
+                gap = ((x - u) ** 2 + (y - v) ** 2) ** 0.5
+                if gap > 1e-6:
+                    self.report.jumps.append((robot, t0, gap))
+            past.append(traj)  # the body follows it from now on
             self._note("commit", robot=robot, t=now, knots=traj.to_wire())
             self.net.broadcast(robot, self._pack(msg), self._on_trajectory)
         elif isinstance(msg, TokenLog):

@@ -257,3 +257,23 @@ def test_a_goal_reserved_by_a_ghost_is_retried_not_rejected():
     assert kinds(a.handle_timer(4.0)) == ["RequestToken"]
     p = plan_of(a.handle_token({}, 4.5))  # the ghost is gone: plan as usual
     assert p.goal == "E1"
+
+
+def test_a_robot_that_phi_blocks_gives_the_token_back_and_tries_later():
+    """Once every other robot is parked, a plan that still fails never will succeed:
+    holding the token forever would stall the fleet (and, with zero planning cost, the
+    simulation's clock)."""
+    a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
+    a.handle_task(Task(goal="E1", task_id="k"), 0.0)
+    through_us = Trajectory([(0.0, 10.0, 0.0), (8.0, 0.0, 0.0), (13.0, 0.0, 5.0)])
+    out = a.handle_token({"r2": through_us}, 0.0)
+    fails = 0
+    while "ReleaseToken" not in kinds(out):
+        p = plan_of(out)
+        out = a.handle_plan(None, 0.0, p.n)
+        fails += 1
+        assert fails < 100
+    assert p.t_depart > 13.0 + 3.0  # it gave up only past the last reserved motion
+    assert "no plan exists" in out[0].event.reason and a.phase == "idle"
+    assert [rec.task_id for _, rec in a.queue] == ["k"]  # the task is kept
+    assert kinds(a.handle_timer(2.0)) == [] and kinds(a.handle_timer(3.0)) == ["RequestToken"]

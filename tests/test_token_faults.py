@@ -457,7 +457,7 @@ def test_a_stale_holder_yields_to_an_announcement() -> None:
 
 def test_concurrent_regenerations_the_higher_lineage_wins() -> None:
     a = regenerated("a")
-    ann_a = a._announce
+    ann_a = a.recovery.announcement
     out = a.on_regenerated(Regenerated(epoch=1, origin="b", t=2.0), 2.0)
     assert a.state is State.NONE and a.yielded == 1 and a.lineage == (1, "b")
     assert of(out, Log)

@@ -1,178 +1,27 @@
 """The distributed token as a sans-IO state machine: one :class:`TokenNode` per robot.
 
-Inputs are method calls (``want``, ``cancel``, ``release``, ``on_request``,
-``on_handover``, ``on_ack``, ``on_no_reply``, ``on_peer_gone``, ``handle_timer``; for
-fault tolerance also ``on_peer_alive``, ``on_token_seen``, ``on_committed``,
-``on_snapshot``, ``on_regenerated``, or ``on_broadcast`` for any broadcast message), each
-with ``now`` (seconds on the shared clock); each returns a list of actions for the
-binding: :class:`Broadcast` a message, :class:`SendHandover` as a query, :class:`Reply`
-to the query being handled, :class:`Granted` (the local agent holds the token),
-:class:`Passed`, :class:`Committed` / :class:`Withdrawn` (the fate of the agent's own Φ
-update), :class:`Revoked` (a grant became void), :class:`Log`. :meth:`TokenNode.get_timer`
-says when to call ``handle_timer`` next, as in aioquic. Nothing here reads a clock, sleeps
-or does I/O.
+Inputs are method calls, each with ``now`` (seconds on the shared clock); each returns a
+list of actions for the binding (:mod:`token_protocol._base`: :class:`Broadcast`,
+:class:`SendHandover`, :class:`Reply`, :class:`Granted`, :class:`Passed`,
+:class:`Committed`, :class:`Withdrawn`, :class:`Revoked`, :class:`Recreated`,
+:class:`Log`). :meth:`TokenNode.get_timer` says when to call ``handle_timer`` next, as in
+aioquic. Nothing here reads a clock, sleeps or does I/O.
 
-Token versions. ``(epoch, seq)`` identifies one copy of the token. ``seq`` grows on every
-release and on every new recipient the token is offered to, so each version is offered
-to one recipient only; retries of an offer repeat the same version. A recipient's answer
-is a function of the version (it remembers its decisions), so every copy and retry of an
-offer gets the same answer. ``epoch`` changes only when a lost token is regenerated; a
-token's lineage is ``(epoch, origin)`` (``origin``: the regenerator, ``""`` for genesis)
-and a node refuses tokens of a lineage older than the newest it adopted, or of one it
-declared dead, with reason ``stale-epoch``.
+The node does the handover itself and owns two parts, as aioquic's connection owns its
+loss recovery: the commit rule (:class:`~token_protocol._commit.CommitRule`: the pending
+update, ghosts, witnesses, commit deadlines) and recovery
+(:class:`~token_protocol._recovery.Recovery`: liveliness, membership, beacons,
+regeneration). The parts keep their own state and change the node's only through its
+:class:`~token_protocol._node.Owner` methods.
 
-Transitions (states: none, waiting, using, idle-holder, handing-over; "holder" means
-using or idle-holder; ``wants`` is the local agent's pending wish, kept across states;
-the machine-checked version of this table is :data:`token_protocol._state.TRANSITIONS`)
-
-============== ============= ======================================= ====================
-state          input         condition -> actions                    next state
-============== ============= ======================================= ====================
-none           want          Broadcast(request)                      waiting
-waiting        timer         every request_repeat: Broadcast again   waiting
-waiting        cancel        stop asking                             none
-none, waiting  on_request    remember it in ``pending``              same
-none, waiting  on_handover   fresh, addressed here, now <= take_by:  waiting: using;
-                             Reply(ack ok), merge ``pending`` into   none: idle-holder or
-                             the queue; Granted if wanted, else      handing-over
-                             hand on to the queue head or keep idle
-any            on_handover   version already accepted: Reply(ok),    same
-                             no second grant
-any            on_handover   stale epoch/seq, misaddressed, expired  same
-                             (now > take_by), busy (we hold or hand
-                             over a token): Reply(refused, reason)
-idle-holder    want          Granted (queue is empty when idle)      using
-idle-holder    on_request    new requester: queue it, SendHandover   handing-over
-using          on_request    new requester: append to token.queue    using
-using          release       merge own Φ entry, seq+1, compact;      handing-over
-                             queue non-empty: SendHandover(head)
-using          release       queue empty: keep the token             idle-holder
-handing-over   on_ack        accepted: Passed(recipient, seq)        none / waiting
-handing-over   on_handover   newer version of the same epoch: the    as for none/waiting
-                             token came back, so the recipient took
-                             it: Passed, then accept or refuse it
-                             as above
-handing-over   on_ack        refused: requeue (reason ``expired``,   handing-over / using /
-                             at most ``retries`` times) or suspect;  idle-holder
-                             take the token back, serve next
-handing-over   on_no_reply,  attempts left: SendHandover again,      handing-over
-               timer         same version, fresh take_by
-handing-over   on_no_reply,  no attempts left, once the last         handing-over / using /
-               timer         attempt's deadline (sent_at +           idle-holder
-                             ack_timeout) has passed: suspect it,
-                             take the token back, serve next
-handing-over   on_peer_gone  recipient: no more retries; take the    handing-over / using /
-                             token back at the attempt's deadline    idle-holder
-holder         on_peer_gone  drop the robot from the queue           same
-idle-holder    on_ack        late ok for the version we hold: the    none
-                             recipient has it after all, yield
-handing-over   want, cancel, as in none/waiting (kept for when it    handing-over
-               on_request    takes the token back)
-any            other         no-op (repeated want, stray acks,       same
-                             unknown peers, early timers)
-============== ============= ======================================= ====================
-
-Taking the token back (refusal, give-up) serves the queue again; a node that wants the
-token then either gets it (queue empty) or queues itself at the tail. ``release`` while
-not using and ``cancel`` while using raise :class:`StateError` and change nothing.
-
-Safety: at most one node is a holder at any time (with regeneration: at most one node uses
-each lineage, and a node holding a superseded lineage can no longer commit anything; see
-``docs/PROTOCOL.md``), provided that
-
-A. no HandoverAck is lost: each is delivered to the handover's sender (unless that
-   sender crashed), also when the recipient crashes right after sending it;
-B. every HandoverAck arrives within ``d_ack`` of being sent, with
-   ``d_ack + 2 * eps < take_margin``, where ``eps`` bounds each node's clock error
-   against the shared clock;
-C. the binding keeps a handover query open until ``sent_at + ack_timeout`` and feeds a
-   node its inputs in arrival order (an ack that arrived before a deadline is handled
-   before the timer or ``on_no_reply`` for that deadline), also after a pause;
-D. exactly one node starts with ``genesis=True``, and a node restarted under the same
-   name waits ``ack_timeout`` before handling handovers.
-
-Everything else may be lost, duplicated, reordered or delayed without bound: a handover
-that arrives after ``take_by`` is refused, and ``on_peer_gone`` may even be wrong. Why:
-an attempt is accepted only by ``take_by = sent_at + ack_timeout - take_margin`` (on the
-recipient's clock), so by A and B its ack reaches the sender before the sender's deadline
-``sent_at + ack_timeout``; the sender takes the token back only after a refusal (final:
-the answer is per version) or after the deadline of its last attempt with no ack, i.e.
-when no attempt was accepted; a newer version of the token coming back to it proves the
-acceptance even before the ack arrives. A can't be weakened to "acks may be lost" with a
-one-phase handover: a sender that never hears from a recipient cannot tell "not
-received" from "accepted, ack lost", and must keep the token to not lose it. If A fails
-anyway, a late ok lets an idle sender yield, and the fork is counted in
-:attr:`TokenNode.forks`.
-
-Liveness and FIFO: robots are served in the order they are appended to the token's queue
-(at the holder when their request reaches it, or, for requests seen by a node before it
-gets the token, when it accepts the token, after the entries already queued). A waiting
-node repeats its request, so with independent losses below 1 every request reaches a
-holder and is served, unless the token dies with a crashed holder (then regeneration,
-below). A recipient that never answers or dies costs at most ``retries + 1`` attempts of
-``ack_timeout``; the token stays with the sender.
-
-Commit rule (``TokenConfig.commit_rule``). ``release`` with the robot's own entry makes a
-*pending update*; the robot must not depart on it before :class:`Committed`, which is
-emitted when a recipient acknowledges a handover carrying it (or the token comes back,
-or the recipient's beacon says it took that version), i.e. once a live peer holds it. An
-idle holder with a pending update hands the token to a *witness* (a live peer) for that.
-Offers carrying the update must be taken by ``departure - take_margin`` (``departure``:
-when the trajectory leaves its start, or ``release(..., depart_by=)``), so the verdict is
-due before departure; with no verdict by then, or one handled too late (the node was
-paused), :class:`Withdrawn` tells the agent to stay on its previous trajectory. A
-recipient that takes an update its owner has not yet confirmed (``on_committed``, fed
-from the owner's trajectory publication) also reserves where the update starts (a
-*ghost* entry ``robot + GHOST`` in Φ), so an owner whose ack was lost, or who died or was
-paused before reading it, is covered whether or not it departed; a node cut off from
-every peer never commits. At a grant a node puts back its own committed entry in Φ.
-
-Regeneration (``TokenConfig.regenerate``). Every accepted token is announced with a
-:class:`TokenSeen` beacon, so nodes know the holder. When the believed holder is reported
-gone (or any peer, by a node waiting for a token it never heard of), a node waits
-``regen_delay`` without news of the token, then declares the lineage dead: it drops any
-token of that lineage (and never accepts one again) and broadcasts a :class:`Snapshot` of
-what it knows (its own committed trajectory, the newest entry it saw for each robot, the
-token it dropped), repeated every ``regen_delay``; nodes that receive a snapshot do the
-same, and so do a holder that loses contact with a majority of the members (every robot
-ever seen) and a holder that hears a beacon of another copy of its lineage (a fork). The
-smallest live robot id regenerates, at a timer, once it has a fresh snapshot (sent within
-``2 * regen_delay``) of every live peer and of a majority of members: lineage
-``(newest + 1, itself)``, ``seq`` 0, Φ from :func:`token_protocol._regen.merge`; it
-broadcasts :class:`Regenerated` and keeps the token idle for ``regen_delay`` before
-serving, so a concurrent regeneration is settled before anyone uses either: the higher
-lineage wins over an unused token (the loser drops it and counts it in ``yielded``), and
-a node that already uses one lineage declares a same-epoch competitor dead (a new round
-merges both). Messages of older lineages are answered with the announcement; a holder of
-an older lineage that learns of a newer one drops its token (:class:`Revoked` if in use,
-:class:`Withdrawn` for a pending update). Preconditions and the argument:
-``docs/PROTOCOL.md``.
-
-Fault-tolerance transitions (only with ``regenerate`` / ``commit_rule``; the
-machine-checked set is :data:`token_protocol._state.FAULT_TRANSITIONS`):
-
-============== ============= ======================================= ====================
-state          input         condition -> actions                    next state
-============== ============= ======================================= ====================
-holder,        snapshot,     the lineage is declared dead or a newer none / waiting
-handing-over   regenerated,  one exists: drop the token (Revoked if  (using: waiting)
-               token_seen,   using, Withdrawn for a pending update),
-               request,      re-request if wanted
-               peer_gone     (peer_gone: lost the majority)
-idle-holder,   handover      a newer lineage: drop ours, then as     as for none/waiting
-using                        for none/waiting
-none, waiting  timer         quiet period over: declare dead;        same / idle-holder
-                             candidate with all votes: regenerate
-idle-holder    want          settling: remember the wish             idle-holder
-idle-holder    timer         settled: serve; deadline: Withdrawn     idle-holder /
-                                                                     handing-over / using
-any            peer_alive,   bookkeeping (live set, committed map)   same
-               committed
-============== ============= ======================================= ====================
+The specification (messages, the transition table in words, preconditions and the safety
+argument) is ``docs/PROTOCOL.md``; the machine-checked table is
+:data:`token_protocol._state.TRANSITIONS`, against which every input is checked.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 
 from token_protocol._base import (
@@ -194,11 +43,22 @@ from token_protocol._base import (
     ghost_key,
     ghost_owner,
 )
-from token_protocol._node import Flight, Update
+from token_protocol._commit import CommitRule
+from token_protocol._node import Flight
 from token_protocol._recovery import Recovery
-from token_protocol._regen import departure, key_of, lineage_of
+from token_protocol._regen import Key, Lineage, departure, key_of, lineage_of
 from token_protocol._state import HOLDER_STATES, Event, State, StateError, check
-from token_protocol.messages import Handover, HandoverAck, Token, TokenRequest, TokenSeen
+from token_protocol.messages import (
+    BroadcastMessage,
+    Entry,
+    Handover,
+    HandoverAck,
+    Regenerated,
+    Snapshot,
+    Token,
+    TokenRequest,
+    TokenSeen,
+)
 
 __all__ = [
     "GHOST",
@@ -223,9 +83,12 @@ __all__ = [
     "ghost_owner",
 ]
 
+MEMORY = 32
+"""Versions remembered for duplicate acks and late-ack detection."""
 
-class TokenNode(Recovery):
-    """The token protocol of one robot (see the module docstring for the state table)."""
+
+class TokenNode:
+    """The token protocol of one robot (specification: ``docs/PROTOCOL.md``)."""
 
     def __init__(
         self,
@@ -241,14 +104,35 @@ class TokenNode(Recovery):
         """``peers``: robots alive at start (else learnt from ``on_peer_alive``);
         ``trajectory``: the one this robot follows now (its parked position), its own
         entry in regeneration snapshots until its first commit."""
-        super().__init__(robot, config, now, peers)
+        self.robot = robot
+        self.config = config if config is not None else TokenConfig()
+        self._token: Token | None = None  # held (holder) or in flight (handing over)
+        self._flight: Flight | None = None
+        self._using = False
+        self._wants = False
+        self._req: TokenRequest | None = None
+        self._next_req = max(0, int(now * 1000))  # grows across restarts on a shared clock
+        self._next_repeat: float | None = None
+        self._pending: dict[str, TokenRequest] = {}
+        self._suspects: set[str] = set()
+        self._expired: dict[str, int] = {}
+        self._decided: tuple[Key, str] | None = None  # last refused version, reason
+        self._accepted: deque[Key] = deque(maxlen=MEMORY)
+        self._given_up: deque[tuple[str, Key]] = deque(maxlen=MEMORY)
+        self._forks = 0
+        self.last_token: Token | None = None
+        """The last token this node held or passed."""
+        self.yielded = 0
+        """Tokens dropped because their lineage was superseded or declared dead."""
+        self.commit = CommitRule(robot, self.config)
+        self.recovery = Recovery(self, peers)
         if trajectory is not None:
-            self._committed[robot] = (TRAJECTORY.validate_python(trajectory), (0, "", 0))
+            self.recovery.remember_own(TRAJECTORY.validate_python(trajectory), (0, "", 0))
         if genesis:
             self._token = Token(epoch=0, seq=0, phi=dict(phi or {}), holder=robot, t=now)
             self._accepted.append(key_of(self._token))
-            self._believed = (robot, key_of(self._token))
-            self._fold(self._token)
+            self.recovery.believe(robot, key_of(self._token))
+            self.recovery.fold(self._token)
 
     # -- observation ----------------------------------------------------------------
 
@@ -272,9 +156,19 @@ class TokenNode(Recovery):
         return self._token
 
     @property
+    def flight(self) -> Flight | None:
+        """The handover in progress, if any."""
+        return self._flight
+
+    @property
     def wants(self) -> bool:
         """True while the local agent wants the token and has not been granted it."""
         return self._wants
+
+    @property
+    def request(self) -> TokenRequest | None:
+        """This node's current request, while it wants the token."""
+        return self._req
 
     @property
     def suspects(self) -> frozenset[str]:
@@ -287,18 +181,71 @@ class TokenNode(Recovery):
         return tuple(self._pending)
 
     @property
+    def pending_update(self) -> list[list[float]] | None:
+        """The agent's released Φ entry while it is neither committed nor withdrawn."""
+        return self.commit.pending
+
+    @property
+    def lineage(self) -> Lineage:
+        """The newest lineage ``(epoch, origin)`` this node adopted."""
+        return self.recovery.lineage
+
+    @property
     def newest_epoch(self) -> int:
         """The newest token epoch this node has seen."""
-        return self._lineage[0]
+        return self.recovery.lineage[0]
+
+    @property
+    def live(self) -> frozenset[str]:
+        """Peers liveliness reports alive."""
+        return frozenset(self.recovery.live)
+
+    @property
+    def members(self) -> frozenset[str]:
+        """Every robot ever known, this one included (majorities count these)."""
+        return frozenset(self.recovery.members)
+
+    @property
+    def believed_holder(self) -> str | None:
+        """Who this node believes holds the token (or receives it)."""
+        return self.recovery.believed_holder
+
+    @property
+    def committed(self) -> dict[str, Entry]:
+        """Each robot's newest known trajectory; this robot's is the one it follows."""
+        return self.recovery.entries()
+
+    @property
+    def regenerating(self) -> bool:
+        """True while this node has declared a lineage dead and no newer one is known."""
+        return self.recovery.regenerating
+
+    @property
+    def settling(self) -> bool:
+        """True while a token regenerated here waits before serving."""
+        return self.recovery.settle_until is not None
+
+    @property
+    def regenerated(self) -> int:
+        """Tokens this node regenerated."""
+        return self.recovery.regenerated
+
+    @property
+    def forks(self) -> int:
+        """Forks noticed: late acks of a recipient given up on, beacons of a second copy,
+        competing regenerations of a lineage in use."""
+        return self._forks + self.recovery.forks
 
     def get_timer(self) -> float | None:
         """When ``handle_timer`` must be called next (None: no timer)."""
-        times = []
+        times = self.recovery.times()
         if self._flight is not None:
             times.append(self._flight.deadline)
         if self._next_repeat is not None:
             times.append(self._next_repeat)
-        times += self._recovery_times() + self._commit_times()
+        due = self.commit.due(self._token, self._flight is None and not self._using)
+        if due is not None:
+            times.append(due)
         return min(times) if times else None
 
     # -- inputs ---------------------------------------------------------------------
@@ -323,8 +270,8 @@ class TokenNode(Recovery):
         """The local agent is done: merge its own Φ entry, compact, serve the queue.
 
         With the own entry, the update is pending until :class:`Committed` or
-        :class:`Withdrawn`; ``depart_by`` (default with ``commit_rule``: when the
-        trajectory leaves its start) is the deadline of the verdict.
+        :class:`Withdrawn`; ``depart_by`` (default: when the trajectory leaves its start)
+        is the deadline of the verdict.
         """
         if self.state is not State.USING:
             raise StateError(f"{self.robot}: release() while {self.state.value}")
@@ -359,9 +306,116 @@ class TokenNode(Recovery):
         """Liveliness says ``robot`` vanished."""
         return self._fire(Event.PEER_GONE, lambda: self._on_peer_gone(robot, now))
 
+    def on_peer_alive(self, robot: str, now: float) -> list[Action]:
+        """Liveliness says ``robot`` is alive (also for every peer already alive at start)."""
+        return self._fire(Event.PEER_ALIVE, lambda: self.recovery.on_peer_alive(robot))
+
+    def on_token_seen(
+        self, holder: str, epoch: int, seq: int, now: float, *, origin: str | None = None
+    ) -> list[Action]:
+        """News that ``holder`` has version ``(epoch, seq)`` (a beacon or the token log);
+        ``origin`` None: that of the newest lineage if the epoch matches it, else ``""``."""
+        return self._fire(
+            Event.TOKEN_SEEN, lambda: self.recovery.on_token_seen(holder, epoch, seq, now, origin)
+        )
+
+    def on_committed(
+        self,
+        robot: str,
+        knots: list[list[float]],
+        epoch: int,
+        seq: int,
+        now: float,
+        *,
+        origin: str | None = None,
+    ) -> list[Action]:
+        """``robot`` itself says it committed ``knots`` in version ``(epoch, seq)`` (its
+        trajectory publication): remembered for regeneration, and its ghost is dropped."""
+        return self._fire(
+            Event.COMMITTED, lambda: self._on_committed(robot, knots, epoch, seq, origin)
+        )
+
+    def on_snapshot(self, msg: Snapshot, now: float) -> list[Action]:
+        """A peer declared a lineage dead and reports what it knows."""
+        return self._fire(Event.SNAPSHOT, lambda: self.recovery.on_snapshot(msg, now))
+
+    def on_regenerated(self, msg: Regenerated, now: float) -> list[Action]:
+        """A peer announces a regenerated lineage."""
+        return self._fire(Event.REGENERATED, lambda: self.recovery.on_regenerated(msg, now))
+
+    def on_broadcast(self, msg: BroadcastMessage, now: float) -> list[Action]:
+        """Any message from the broadcast channel, dispatched by type."""
+        if isinstance(msg, TokenRequest):
+            return self.on_request(msg, now)
+        if isinstance(msg, Snapshot):
+            return self.on_snapshot(msg, now)
+        if isinstance(msg, Regenerated):
+            return self.on_regenerated(msg, now)
+        if isinstance(msg, TokenSeen):
+            return self.on_token_seen(msg.holder, msg.epoch, msg.seq, now, origin=msg.origin)
+        raise TypeError(f"not a broadcast message: {type(msg).__name__}")
+
     def handle_timer(self, now: float) -> list[Action]:
-        """Time has passed: request repeats, handover deadlines (see :meth:`get_timer`)."""
+        """Time has passed: request repeats, handover and commit deadlines, recovery."""
         return self._fire(Event.TIMER, lambda: self._on_timer(now))
+
+    # -- what the parts may ask of the node (token_protocol._node.Owner) ----------------
+
+    def drop(self, reason: str, now: float) -> list[Action]:
+        """Yield the held or in-flight token: its lineage is superseded or dead."""
+        tok = self._token
+        if tok is None:
+            return []
+        self.yielded += 1
+        self.last_token = tok
+        self.recovery.on_dropped(tok)
+        out: list[Action] = [Log(f"yielding {key_of(tok)}: {reason}")]
+        if self._using:
+            self._using, self._wants = False, True
+            out.append(Revoked(tok.epoch, tok.seq, reason))
+        out += self.commit.dropped(reason)
+        self._token = self._flight = None
+        return out + self.ask(now)
+
+    def ask(self, now: float) -> list[Action]:
+        """(Re-)broadcast this node's request under the newest epoch, if it wants."""
+        if not self._wants or self._token is not None:
+            return []
+        epoch = self.recovery.lineage[0]
+        if self._req is None:
+            self._req = TokenRequest(robot=self.robot, epoch=epoch, req_id=self._next_req, t=now)
+            self._next_req += 1
+        else:
+            self._req = self._req.model_copy(update={"t": now, "epoch": epoch})
+        self._next_repeat = now + self.config.request_repeat
+        return [Broadcast(self._req)]
+
+    def serve(self, now: float) -> list[Action]:
+        """Idle holder: queue the requests seen meanwhile, then serve."""
+        self._merge_pending()
+        return self._serve(now)
+
+    def passed(self, f: Flight, now: float) -> list[Action]:
+        """The recipient of ``f`` has the token: this node no longer holds it."""
+        self._flight, self._token = None, None
+        self.last_token = f.msg.token
+        self._expired.pop(f.recipient, None)
+        k = key_of(f.msg.token)
+        self.recovery.believe(f.recipient, k)
+        verdict, mine = self.commit.verdict(k, now)
+        if mine is not None:
+            self.recovery.remember_own(mine, k)
+        return [Passed(f.recipient, f.msg.token.seq), *verdict]
+
+    def install(self, tok: Token) -> None:
+        """Hold the regenerated token ``tok`` (idle, settling)."""
+        self._token, self._next_repeat = tok, None
+        self._accepted.append(key_of(tok))
+        self._merge_pending()
+
+    def forgive(self, robot: str) -> None:
+        """``robot`` is back: no longer a suspect."""
+        self._suspects.discard(robot)
 
     # -- handlers -------------------------------------------------------------------
 
@@ -376,11 +430,11 @@ class TokenNode(Recovery):
             return []
         self._wants = True
         self._req = TokenRequest(
-            robot=self.robot, epoch=self._lineage[0], req_id=self._next_req, t=now
+            robot=self.robot, epoch=self.recovery.lineage[0], req_id=self._next_req, t=now
         )
         self._next_req += 1
         if self.state is State.IDLE:
-            return [] if self._settle_until is not None else self._grant(now)
+            return [] if self.settling else self._grant(now)
         self._next_repeat = now + self.config.request_repeat
         return [Broadcast(self._req)]
 
@@ -395,13 +449,13 @@ class TokenNode(Recovery):
         phi = dict(tok.phi)
         if self.robot in phi_update:
             knots = TRAJECTORY.validate_python(phi_update[self.robot])
-            mine = self._committed.get(self.robot)
-            prev = mine[0] if mine is not None else tok.phi.get(self.robot)
+            mine = self.recovery.own()
+            prev = mine if mine is not None else tok.phi.get(self.robot)
             phi[self.robot] = knots
             phi.pop(ghost_key(self.robot), None)  # we are back: no need to reserve our start
             if depart_by is None:
                 depart_by = departure(knots)
-            self._update = Update(knots, prev, lineage_of(tok), tok.seq + 1, depart_by)
+            self.commit.released(knots, prev, lineage_of(tok), tok.seq + 1, depart_by)
         tok = tok.model_copy(update={"phi": phi, "seq": tok.seq + 1, "t": now})
         self._token = compact(tok, now, self.config.keep)
         self._using = False
@@ -410,17 +464,9 @@ class TokenNode(Recovery):
     def _on_request(self, msg: TokenRequest, now: float) -> list[Action]:
         if msg.robot == self.robot:
             return []
-        self._members.add(msg.robot)
         self._suspects.discard(msg.robot)
-        out: list[Action] = []
-        if msg.epoch > self._lineage[0]:  # a newer epoch exists: ours is stale
-            self._lineage = (msg.epoch, "")
-            if self._token is not None:
-                out += self._drop(f"{msg.robot} asks under epoch {msg.epoch}", now)
-        elif msg.epoch < self._lineage[0]:
-            out += self._reannounce(now)
+        out = self.recovery.on_request(msg, now)
         if not self.is_holder:
-            out += self._holder_asks(msg.robot, now)
             old = self._pending.get(msg.robot)
             if old is None or msg.req_id > old.req_id:  # a newer want counts from now
                 self._pending.pop(msg.robot, None)
@@ -444,11 +490,8 @@ class TokenNode(Recovery):
 
         if tok.holder != self.robot or msg.sender == self.robot:
             return refuse("misaddressed", remember=False)
-        self._members.add(msg.sender)
-        if lin < self._lineage or self._is_dead(lin):
-            return refuse("stale-epoch", remember=False)
-        clash = self._sibling(lin, now)
-        if clash is not None:
+        fresh, clash = self.recovery.offered(lin, msg.sender, now)
+        if not fresh:
             return [*refuse("stale-epoch", remember=False), *clash]
         if k in self._accepted:
             dup = HandoverAck(
@@ -464,21 +507,19 @@ class TokenNode(Recovery):
         f = self._flight
         if f is not None and lin == lineage_of(f.msg.token) and k > key_of(f.msg.token):
             # the token came back before our recipient's ack: it must have accepted
-            out += self._passed(f, now)
+            out += self.passed(f, now)
         if self._token is not None and lineage_of(self._token) < lin:
-            out += self._drop(f"{msg.sender} offers the newer lineage {lin}", now)
+            out += self.drop(f"{msg.sender} offers the newer lineage {lin}", now)
         if self._token is not None:
             return [*refuse("busy", remember=True), *out]
         if now > msg.take_by:
             return [*refuse("expired", remember=True), *out]
         self._accepted.append(k)
-        self._engaged = lin
-        self._token = self._haunt(tok, msg.sender)
-        if lin > self._lineage:
-            out += self._adopt(lin, now)
+        self._token = self.commit.haunt(tok, msg.sender)
+        out += self.recovery.taken(self._token, now)
         self._merge_pending()
-        self._fold(self._token)
-        self._believe(self.robot, k)
+        self.recovery.fold(self._token)
+        self.recovery.believe(self.robot, k)
         out.insert(0, Reply(HandoverAck(robot=self.robot, epoch=v[0], seq=v[1], accepted=True)))
         seen = TokenSeen(holder=self.robot, epoch=v[0], origin=tok.origin, seq=v[1], t=now)
         out.append(Broadcast(seen))
@@ -490,9 +531,9 @@ class TokenNode(Recovery):
         if f is not None and msg.robot == f.recipient and v == f.msg.token.version:
             if not msg.accepted:
                 return self._refused(f, msg.reason or "refused", now)
-            return self._passed(f, now)
+            return self.passed(f, now)
         if msg.accepted and any(r == msg.robot and g[0::2] == v for r, g in self._given_up):
-            self.forks += 1
+            self._forks += 1
             text = f"fork: {msg.robot} had taken {v} after we gave up on it"
             if self.state is State.IDLE and self._held().version == v:
                 self.last_token, self._token = self._token, None
@@ -511,7 +552,6 @@ class TokenNode(Recovery):
     def _on_peer_gone(self, robot: str, now: float) -> list[Action]:
         if robot == self.robot:
             return []
-        self._live.discard(robot)
         self._pending.pop(robot, None)
         self._expired.pop(robot, None)
         self._suspects.add(robot)
@@ -528,7 +568,17 @@ class TokenNode(Recovery):
                 out += self._give_up(f, now)
             else:
                 out.append(Log(f"{robot} gone: no more retries, token back at {f.deadline:.3f}"))
-        return out + self._recovery_on_gone(robot, now)
+        return out + self.recovery.on_peer_gone(robot, now)
+
+    def _on_committed(
+        self, robot: str, knots: list[list[float]], epoch: int, seq: int, origin: str | None
+    ) -> list[Action]:
+        valid = self.recovery.on_committed(robot, knots, epoch, seq, origin)
+        if valid is not None:
+            self.commit.confirm(robot, valid)
+            if self._token is not None and self._flight is None:
+                self._token = self.commit.haunt(self._token)
+        return []
 
     def _on_timer(self, now: float) -> list[Action]:
         out: list[Action] = []
@@ -536,10 +586,15 @@ class TokenNode(Recovery):
         if f is not None and now >= f.deadline:
             out += self._attempt_failed(f, now)
         if self._next_repeat is not None and now >= self._next_repeat and self._req is not None:
-            self._req = self._req.model_copy(update={"t": now, "epoch": self._lineage[0]})
+            epoch = self.recovery.lineage[0]
+            self._req = self._req.model_copy(update={"t": now, "epoch": epoch})
             self._next_repeat = now + self.config.request_repeat
             out.append(Broadcast(self._req))
-        return out + self._recovery_timer(now) + self._commit_timer(now)
+        out += self.recovery.on_timer(now)
+        due = self.commit.due(self._token, self._flight is None and not self._using)
+        if due is not None and now >= due:
+            out += self._withdraw(now, "not committed before departure")
+        return out
 
     # -- helpers --------------------------------------------------------------------
 
@@ -548,17 +603,21 @@ class TokenNode(Recovery):
             raise StateError(f"{self.robot}: no token here")
         return self._token
 
+    def _withdraw(self, now: float, reason: str) -> list[Action]:
+        self._token, out = self.commit.withdraw(self._token, now, reason)
+        return out
+
     def _grant(self, now: float) -> list[Action]:
         """Give the held token to the local agent (it is this node's turn)."""
         out: list[Action] = []
-        if self._update is not None:
+        if self.commit.update is not None:
             out += self._withdraw(now, "granted again before it was committed")
         tok = self._held()
-        mine = self._committed.get(self.robot)
-        if mine is not None and tok.phi.get(self.robot) != mine[0]:
+        mine = self.recovery.own()
+        if mine is not None and tok.phi.get(self.robot) != mine:
             # the token has an update of ours we withdrew (its ack was lost): we know better
-            tok = tok.model_copy(update={"phi": {**tok.phi, self.robot: mine[0]}})
-        tok = self._haunt(tok)
+            tok = tok.model_copy(update={"phi": {**tok.phi, self.robot: mine}})
+        tok = self.commit.haunt(tok)
         served = dict(tok.served)
         if self._req is not None:
             served[self.robot] = self._req.req_id
@@ -570,16 +629,16 @@ class TokenNode(Recovery):
     def _serve(self, now: float) -> list[Action]:
         """Holder, not using: grant locally, hand to the queue head, or stay idle."""
         tok = self._held()
-        if self._settle_until is not None:
+        if self.settling:
             return []
         if not tok.queue:
             if self._wants:
                 return self._grant(now)
-            if self._update is None:
+            if self.commit.update is None:
                 return []
-            if self._update_late(now):
+            if self.commit.late(now):
                 return self._withdraw(now, "not committed before departure")
-            witness = self._witness()
+            witness = self.commit.witness(self.robot, self.recovery.live - self._suspects)
             return [] if witness is None else self._offer(witness, [], now)
         head, rest = tok.queue[0], tok.queue[1:]
         if self._wants:
@@ -589,36 +648,17 @@ class TokenNode(Recovery):
     def _offer(self, recipient: str, queue: list[str], now: float) -> list[Action]:
         if self._wants and self._next_repeat is None:  # keep asking (settled, or stale)
             self._next_repeat = now + self.config.request_repeat
-        tok = self._haunt(self._held())
+        tok = self.commit.haunt(self._held())
         update = {"seq": tok.seq + 1, "queue": queue, "holder": recipient, "t": now}
         self._token = tok.model_copy(update=update)
         return self._attempt(recipient, self._token, 0, now)
-
-    def _passed(self, f: Flight, now: float) -> list[Action]:
-        self._flight, self._token = None, None
-        self.last_token = f.msg.token
-        self._expired.pop(f.recipient, None)
-        k = key_of(f.msg.token)
-        self._believe(f.recipient, k)
-        out: list[Action] = [Passed(f.recipient, f.msg.token.seq)]
-        u = self._update
-        if u is not None and u.lineage == k[:2]:
-            self._update = None
-            if u.depart_by is not None and now > u.depart_by:  # we were paused: too late
-                reason = "the verdict came after departure; the start stays reserved"
-                out.append(Withdrawn(self.robot, u.lineage[0], u.seq, u.prev, reason))
-            else:
-                self._committed[self.robot] = (u.knots, k)
-                out.append(Committed(self.robot, k[0], k[2]))
-        return out
 
     def _attempt(self, recipient: str, token: Token, attempt: int, now: float) -> list[Action]:
         out: list[Action] = []
         take_by = now + self.config.take_window
         deadline = now + self.config.ack_timeout
-        u = self._update
-        if u is not None and u.depart_by is not None and lineage_of(token) == u.lineage:
-            cap = u.depart_by - self.config.take_margin
+        cap = self.commit.cap(token)
+        if cap is not None:
             if cap <= now:
                 out += self._withdraw(now, "not committed before departure")
                 token = self._held()
@@ -645,9 +685,8 @@ class TokenNode(Recovery):
         r = f.recipient
         if reason == "stale-epoch":  # our lineage is superseded or declared dead
             out: list[Action] = [Log(f"{r} refused {f.msg.token.version}: stale-epoch")]
-            out += self._drop("refused as stale", now)
-            out += self._declare_dead(lineage_of(f.msg.token), now)
-            return out
+            out += self.drop("refused as stale", now)
+            return out + self.recovery.declare_dead(lineage_of(f.msg.token), now)
         count = self._expired.get(r, 0) + 1
         back = [r] if reason == "expired" and count <= self.config.retries else []
         if back:

@@ -1,0 +1,97 @@
+"""The deployed robot (RobotNode) over the in-memory network: a fleet in one process."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from planner.envjson import load_environment
+from simulator.fastsim import SimConfig, run_cobra
+from simulator.netsim import FaultError, Faults, NetSimConfig, run_netsim
+
+
+def test_fault_specs_are_read_and_bad_ones_get_one_line() -> None:
+    f = Faults.parse("kill:0.05/8,blip:1.5s@0.2,freeze:0.1,loss:0.02,dup:0.1,delay:1-20ms")
+    assert (f.kill, f.restart_after, f.blip, f.blip_for) == (0.05, 8.0, 0.2, 1.5)
+    assert f.freeze == 0.1 and f.freeze_for == 3.0 and f.loss == 0.02 and f.duplicate == 0.1
+    assert f.delay == (0.001, 0.02) and Faults.parse("") == Faults()
+    assert Faults.parse("blip:2s").blip == 0.05
+    for bad in ("kil:1", "kill:x", "loss:2", "blip:0s", "delay:5-1ms", "kill:-1"):
+        with pytest.raises(FaultError) as e:
+            Faults.parse(bad)
+        assert "\n" not in str(e.value)
+
+
+def test_without_faults_the_fleet_does_what_the_fast_simulation_does() -> None:
+    env = load_environment("warehouse")
+    cfg = dict(robots=8, seed=3, tasks_per_robot=3, planning_cost="zero")
+    fast = run_cobra(env, SimConfig(**cfg))  # type: ignore[arg-type]
+    res, rep = run_netsim(env, NetSimConfig(**cfg))  # type: ignore[arg-type]
+    assert res.success and res.collisions == 0 and rep.collisions == [] and rep.jumps == []
+    assert len([t for t in res.tasks if t["arrival"] is not None]) == 24
+    assert rep.handovers >= 24 and rep.kills == rep.blips == rep.regenerations == 0
+    # the same task stream and planner; only the token's handovers take time now
+    a = fast.summary()["mean_travel_prolongation_s"]
+    b = res.summary()["mean_travel_prolongation_s"]
+    assert abs(a - b) < 1.0
+
+
+STORM = dict(robots=12, seed=5, tasks_per_robot=4, planning_cost="zero", max_time=400.0)
+"""A fleet under a storm of faults: every robot killed about every two minutes (back 3 s
+later) and cut off for a second as often."""
+
+
+def _storm() -> tuple[object, object, list[dict]]:
+    env = load_environment("warehouse")
+    record: list[dict] = []
+    cfg = NetSimConfig(**STORM, faults=Faults.parse("kill:0.5/3,blip:1.0s@0.5"), record=record)  # type: ignore[arg-type]
+    res, rep = run_netsim(env, cfg)
+    return res, rep, record
+
+
+def test_kills_and_blips_lose_no_task_and_every_executed_motion_is_judged() -> None:
+    from planner.collision import check_all
+    from planner.trajectory import Trajectory
+    from simulator.metrics import executed_trajectories
+
+    res, rep, record = _storm()
+    assert rep.kills >= 10 and rep.blips >= 10 and rep.regenerations >= 1
+    done = {t["task_id"] for t in res.tasks if t["arrival"] is not None}
+    assert len(done) == 48  # the journals kept every accepted task across the kills
+    # the judge saw exactly the motion the bodies executed (recomputed here from the record)
+    parts: dict[str, list[Trajectory]] = {}
+    starts = {}
+    for e in record:
+        if e["kind"] == "start":
+            starts[e["robot"]] = tuple(e["knots"][0][1:])
+            parts.setdefault(e["robot"], [])
+        elif e["kind"] == "commit":
+            parts[e["robot"]].append(Trajectory(e["knots"]))
+    final = {r: Trajectory.stationary(0, 0) for r in parts}
+    executed = executed_trajectories(final, parts, starts)  # type: ignore[arg-type]
+    assert check_all(executed, 0.5) == rep.collisions
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 13: a regenerated token can lack commits of robots cut off or killed "
+    "meanwhile (here r6's last two), so robots plan against stale trajectories",
+)
+def test_kills_and_blips_never_lead_to_a_collision() -> None:
+    _, rep, _ = _storm()
+    assert rep.collisions == []
+
+
+def test_cobra_sim_over_memnet_from_the_command_line(tmp_path) -> None:
+    def cobra(*args: str) -> subprocess.CompletedProcess[str]:
+        cmd = [sys.executable, "-m", "cobra_cli", "sim", "--env", "hall", *args]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+    ok = cobra("--robots", "4", "--tasks", "2", "--network", "memnet", "--faults", "blip:1s@1")
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert "over the in-memory network" in ok.stdout and "blips" in ok.stdout
+    bad = cobra("--robots", "4", "--network", "memnet", "--faults", "kill:lots")
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
+    assert "bad fault 'kill:lots'" in bad.stderr
