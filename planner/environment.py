@@ -38,10 +38,14 @@ class RobotSpec:
 
 
 class Roadmap:
-    """Undirected roadmap graph with integer vertex ids, names and coordinates.
+    """Roadmap graph with integer vertex ids, names and coordinates.
 
     ``pos[i]`` is the position of vertex ``i`` in metres; ``edges[j] = (u, v)`` with
-    ``u < v``; ``lengths[j]`` is the Euclidean edge length.
+    ``u < v``; ``lengths[j]`` is the Euclidean edge length. Edges are two-way unless
+    listed in ``oneway`` as ``(from, to)``: ``oneway_from[j]`` is then the only vertex edge
+    ``j`` may be entered from. ``adj[v]`` lists the (neighbour, edge) pairs one can move
+    to from ``v``; ``radj[v]`` those one can arrive from (the same lists without one-way
+    edges).
     """
 
     def __init__(
@@ -49,6 +53,7 @@ class Roadmap:
         names: Sequence[str],
         positions: Sequence[Point] | np.ndarray,
         edges: Iterable[tuple[int, int]],
+        oneway: Iterable[tuple[int, int]] = (),
     ) -> None:
         self.names: list[str] = list(names)
         self.pos: np.ndarray = np.asarray(positions, dtype=float).reshape(-1, 2)
@@ -58,7 +63,11 @@ class Roadmap:
             raise EnvError("roadmap: vertex names are not unique")
         self.index: dict[str, int] = {n: i for i, n in enumerate(self.names)}
         seen: set[tuple[int, int]] = set()
-        for u, v in edges:
+        directed: dict[tuple[int, int], set[int]] = {}
+        for u, v in oneway:
+            if u != v:
+                directed.setdefault((min(u, v), max(u, v)), set()).add(u)
+        for u, v in list(edges) + list(directed):
             if u == v:
                 continue
             if not (0 <= u < len(self.names) and 0 <= v < len(self.names)):
@@ -67,10 +76,29 @@ class Roadmap:
         self.edges: np.ndarray = np.array(sorted(seen), dtype=np.int64).reshape(-1, 2)
         d = self.pos[self.edges[:, 1]] - self.pos[self.edges[:, 0]]
         self.lengths: np.ndarray = np.hypot(d[:, 0], d[:, 1])
+        #: edge id -> the vertex a one-way edge starts at (two-way edges are absent)
+        self.oneway_from: dict[int, int] = {}
         self.adj: list[list[tuple[int, int]]] = [[] for _ in self.names]
+        self.radj: list[list[tuple[int, int]]] = self.adj
+        if directed:
+            self.radj = [[] for _ in self.names]
         for j, (u, v) in enumerate(self.edges.tolist()):
-            self.adj[u].append((v, j))
-            self.adj[v].append((u, j))
+            src = directed.get((u, v), {u, v})
+            if len(src) == 1:
+                self.oneway_from[j] = next(iter(src))
+            for a, b in ((u, v), (v, u)):
+                if a in src:
+                    self.adj[a].append((b, j))
+                    if directed:
+                        self.radj[b].append((a, j))
+
+    def oneway_pairs(self) -> list[tuple[int, int]]:
+        """The one-way edges as (from, to) vertex pairs."""
+        out = []
+        for j, a in sorted(self.oneway_from.items()):
+            u, v = self.edges[j].tolist()
+            out.append((a, v if a == u else u))
+        return out
 
     @property
     def n_vertices(self) -> int:
@@ -98,6 +126,8 @@ class Roadmap:
         h = hashlib.sha256()
         h.update(np.ascontiguousarray(np.round(self.pos, 6)).tobytes())
         h.update(np.ascontiguousarray(self.edges).tobytes())
+        if self.oneway_from:
+            h.update(repr(sorted(self.oneway_from.items())).encode())
         return h.hexdigest()[:20]
 
 

@@ -8,7 +8,11 @@ Format (version 1, SI units; documented in docs/ENVIRONMENTS.md)::
      "obstacles": [[[x, y], ...], ...],
      "vertices": {"V0": [x, y], ...},
      "edges": [["V0", "V1"], ...],
-     "endpoints": {"E0": "V0", ...}}
+     "endpoints": {"E0": "V0", ...},
+     "oneway": [["V3", "V4"], ...]}
+
+``oneway`` (optional) lists edges that may be driven only from the first vertex to the
+second; every other edge is two-way.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from planner.environment import EnvError, Environment, Roadmap, RobotSpec
+from planner.sites import SiteOptions, is_site_file, load_site, parse_spec
 
 XY = tuple[float, float]
 
@@ -44,6 +49,7 @@ class EnvFile(BaseModel):
     vertices: dict[str, XY]
     edges: list[tuple[str, str]]
     endpoints: dict[str, str]
+    oneway: list[tuple[str, str]] = Field(default_factory=list)
 
     @field_validator("boundary", "vertices", "obstacles")
     @classmethod
@@ -65,7 +71,7 @@ class EnvFile(BaseModel):
 def to_json_dict(env: Environment) -> dict[str, object]:
     """The JSON-ready form of ``env``."""
     rm = env.roadmap
-    return {
+    out: dict[str, object] = {
         "format": "cobra-fleet-env",
         "version": 1,
         "name": env.name,
@@ -78,6 +84,9 @@ def to_json_dict(env: Environment) -> dict[str, object]:
         "edges": [[rm.names[u], rm.names[v]] for u, v in rm.edges.tolist()],
         "endpoints": {e: rm.names[v] for e, v in env.endpoints.items()},
     }
+    if rm.oneway_from:
+        out["oneway"] = [[rm.names[a], rm.names[b]] for a, b in rm.oneway_pairs()]
+    return out
 
 
 def save_env_json(env: Environment, path: str | Path) -> None:
@@ -119,6 +128,11 @@ def load_env_json(
         if a not in index or b not in index:
             raise EnvError(f"{p}: edge {a}-{b} names a vertex that is not in 'vertices'")
         edges.append((index[a], index[b]))
+    oneway = []
+    for a, b in f.oneway:
+        if a not in index or b not in index:
+            raise EnvError(f"{p}: one-way edge {a}-{b} names a vertex that is not in 'vertices'")
+        oneway.append((index[a], index[b]))
     endpoints = {}
     for e, v in f.endpoints.items():
         if v not in index:
@@ -128,7 +142,7 @@ def load_env_json(
         name=f.name,
         boundary=[(float(q[0]), float(q[1])) for q in f.boundary],
         obstacles=[[(float(q[0]), float(q[1])) for q in ob] for ob in f.obstacles],
-        roadmap=Roadmap(names, [f.vertices[n] for n in names], edges),
+        roadmap=Roadmap(names, [f.vertices[n] for n in names], edges, oneway),
         endpoints=endpoints,
         robot=RobotSpec(radius=f.robot.radius, vmax=f.robot.vmax),
         source=source or str(p),
@@ -138,11 +152,23 @@ def load_env_json(
     return env
 
 
-def load_environment(spec: str, radius: float | None = None) -> Environment:
-    """An environment by built-in name, ICAPS ``.xml`` path or project ``.json`` path.
+def load_environment(
+    spec: str, radius: float | None = None, options: SiteOptions | None = None
+) -> Environment:
+    """An environment by built-in name, ICAPS ``.xml``, project ``.json`` or site file.
 
+    Site files (Open-RMF building / nav graph YAML, map_server YAML, MovingAI ``.map``) go
+    through :mod:`planner.sites`, with ``options`` and any ``FILE#key=value,...`` suffix.
     ``radius`` (m) overrides the body radius. Raises :class:`EnvError` on bad input.
     """
+    path, extra = parse_spec(spec)
+    if extra or options is not None or is_site_file(path):
+        opts = (options or SiteOptions()).with_(**extra)
+        if radius is not None:
+            opts = opts.with_(radius=radius)
+        if not is_site_file(path):
+            raise EnvError(f"{spec}: site options apply to .yaml and .map files only")
+        return load_site(path, opts).env
     if spec.lower().endswith(".xml"):
         from planner.icaps import load_icaps_xml  # xml only when needed (~1 MB per agent)
 
@@ -155,7 +181,9 @@ def load_environment(spec: str, radius: float | None = None) -> Environment:
         if spec in BUILTIN:
             env = builtin(spec)
         elif Path(spec).exists():
-            raise EnvError(f"{spec}: unknown file type (expected .xml or .json)")
+            raise EnvError(
+                f"{spec}: unknown file type (expected .xml, .json, .building.yaml, .yaml or .map)"
+            )
         else:
             known = ", ".join(sorted(BUILTIN))
             raise EnvError(f"{spec}: not a built-in environment ({known}) nor an existing file")

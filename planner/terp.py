@@ -77,6 +77,11 @@ class TerpPlanner:
                 first = el.piece(j, 0, v < w)
                 out.append((w, k, range(first, first + k)))
             self._nbrs.append(out)
+        # per vertex: (predecessor, k) over the edges one can arrive by (one-way lanes)
+        self._preds: list[list[tuple[int, int]]] = [
+            [(w, self._k[j]) for w, j in sorted(self.roadmap.radj[v])]
+            for v in range(self.roadmap.n_vertices)
+        ]
         self._h: dict[int, list[int]] = {}
 
     def heuristic(self, goal: int) -> list[int]:
@@ -93,7 +98,7 @@ class TerpPlanner:
             if done[v]:
                 continue
             done[v] = True
-            for w, k, _ in self._nbrs[v]:
+            for w, k in self._preds[v]:
                 nd = d + k
                 if dist[w] < 0 or nd < dist[w]:
                     dist[w] = nd

@@ -9,7 +9,8 @@ Method: every vertex and edge gets its set of blocking endpoints. Elements block
 nobody form the free graph F, contracted into its connected components. For a pair (a, b)
 the usable graph is F plus the elements whose blockers are a subset of {a, b}; a search on
 that small graph decides the pair. Failing pairs are explained by the endpoints blocking a
-least-blocked path between them.
+least-blocked path between them. With one-way edges the pair is decided by two searches
+(a to b and b to a) along the permitted directions on the usable graph.
 """
 
 from __future__ import annotations
@@ -120,7 +121,11 @@ def check_well_formed(
     failing: list[tuple[int, int]] = []
     for ia in range(len(ev)):
         for ib in range(ia + 1, len(ev)):
-            if not _joinable(ia, ib, ev, vb, edges, by_blockers, node):
+            if rm.oneway_from:
+                ok = _reaches(ia, ib, ev, vb, ebl, rm.adj) and _reaches(ib, ia, ev, vb, ebl, rm.adj)
+            else:
+                ok = _joinable(ia, ib, ev, vb, edges, by_blockers, node)
+            if not ok:
                 failing.append((ia, ib))
     failures = [
         PairFailure(
@@ -173,6 +178,32 @@ def _joinable(
             if y == dst:
                 return True
             if y not in seen:
+                seen.add(y)
+                queue.append(y)
+    return False
+
+
+def _reaches(
+    ia: int,
+    ib: int,
+    ev: np.ndarray,
+    vb: list[set[int]],
+    ebl: list[set[int]],
+    adj: list[list[tuple[int, int]]],
+) -> bool:
+    """On a roadmap with one-way edges: can endpoint ``ia`` drive to ``ib`` unblocked?"""
+    allowed = {ia, ib}
+    a, b = int(ev[ia]), int(ev[ib])
+    if not (vb[a] <= allowed and vb[b] <= allowed):
+        return False
+    seen = {a}
+    queue = deque([a])
+    while queue:
+        x = queue.popleft()
+        if x == b:
+            return True
+        for y, j in adj[x]:
+            if y not in seen and ebl[j] <= allowed and vb[y] <= allowed:
                 seen.add(y)
                 queue.append(y)
     return False
