@@ -3,6 +3,11 @@
     python deploy/local.py --env warehouse --robots 20 --tasks 4 --speed 2 --seed 1 \
         [--report out.json] [--no-dispatch] [--connect tcp/host:7447] \
         [--record run.cobra] [--summary-png tasks.png] [--view [--view-port 8080]]
+    python deploy/local.py --env office.building.yaml --fleet-config tinyRobot_config.yaml
+
+A site file (Open-RMF building or nav graph, map_server map, MovingAI grid) is imported
+once, with ``--endpoints auto`` (as many of its spots as stay well-formed), and handed to
+every child as project JSON in the log folder; tasks name the site's own waypoints.
 
 Starts a Zenoh router (Python, router mode) unless ``--connect`` names one, then the world,
 the monitor and N agent processes (``r0`` … ``r{N-1}``, ``r0`` creates the token), waits
@@ -261,6 +266,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--env", default="warehouse")
+    p.add_argument(
+        "--fleet-config", default=None, help="Open-RMF fleet config for a site file (footprint)"
+    )
     p.add_argument("--robots", type=int, default=10)
     p.add_argument("--tasks", type=int, default=4, help="tasks per robot")
     p.add_argument("--speed", type=float, default=1.0, help="fleet clock speed factor")
@@ -303,8 +311,33 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     return a
 
 
+def import_site(spec: str, fleet_config: str | None, logdir: Path) -> str:
+    """A site file's import (well-formed endpoints) saved as JSON in ``logdir``; its path.
+
+    Built-in names and .xml/.json files are returned unchanged.
+    """
+    from planner.envjson import save_env_json
+    from planner.sites import SiteOptions, is_site_file, load_site, parse_spec
+
+    path, extra = parse_spec(spec)
+    if not is_site_file(path):
+        if fleet_config:
+            raise EnvError("--fleet-config applies to site files (.yaml, .map) only")
+        return spec
+    opts = SiteOptions(fleet_config=fleet_config, endpoints="auto").with_(**extra)
+    imp = load_site(path, opts)
+    for note in imp.notes:
+        print(f"site: {note}", flush=True)
+    out = logdir / "site.json"
+    save_env_json(imp.env, out)
+    return str(out)
+
+
 async def launch(a: argparse.Namespace) -> int:
     """Run the fleet; returns the exit status."""
+    logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-run-"))
+    logdir.mkdir(parents=True, exist_ok=True)
+    a.env = import_site(a.env, a.fleet_config, logdir)
     env = load_environment(a.env)
     if not 1 <= a.robots <= len(env.endpoints):
         raise EnvError(f"--robots must be 1..{len(env.endpoints)} for {env.name}")
@@ -316,8 +349,6 @@ async def launch(a: argparse.Namespace) -> int:
         f"r{i}": names[int(k)]
         for i, k in enumerate(rng.choice(len(names), size=a.robots, replace=False))
     }
-    logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-run-"))
-    logdir.mkdir(parents=True, exist_ok=True)
     kids = Children(logdir)
     connect = a.connect or f"tcp/127.0.0.1:{a.port}"
     epoch = time.time()

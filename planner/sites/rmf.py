@@ -11,7 +11,8 @@ aligns an overlay image), fiducials, crowd_sim; lifts are not supported yet (lan
 per level). Nav-graph YAML (``building_map_generator nav``): ``levels.L.vertices`` as
 [x, y, {name, flags}] in metres and ``levels.L.lanes`` as [from, to, params], one entry per
 direction. Endpoints: named waypoints and every vertex flagged as parking spot, charger,
-holding point, pickup dispenser or drop-off ingestor.
+holding point, pickup dispenser or drop-off ingestor; with ``endpoints=auto`` only as many
+of them as :func:`planner.doctor.fix_endpoints` keeps well-formed.
 """
 
 from __future__ import annotations
@@ -222,6 +223,24 @@ def _assemble(
     return env
 
 
+def _finish(env: Environment, opts: SiteOptions, notes: list[str]) -> SiteImport:
+    """``endpoints=auto``: keep as many of the file's endpoints as stay well-formed."""
+    if opts.endpoints is None:
+        return SiteImport(env, notes)
+    if opts.endpoints != "auto":
+        raise EnvError(
+            f"{env.source}: building files name their own endpoints; --endpoints takes 'auto'"
+        )
+    from planner.doctor import fix_endpoints
+
+    res = fix_endpoints(env)
+    notes.append(
+        f"endpoints auto: kept {len(res.kept)} of {len(res.original)} "
+        f"(dropped {', '.join(d.name for d in res.dropped) or 'none'})"
+    )
+    return SiteImport(res.env, notes)
+
+
 def _wall_rect(p: Point, q: Point) -> list[Point]:
     """A rectangle WALL thick along the segment p-q (including the ends' half-thickness)."""
     d = np.subtract(q, p) / math.dist(p, q) * WALL / 2
@@ -298,7 +317,7 @@ def load_building(path: str | Path, opts: SiteOptions) -> SiteImport:
     robot = _robot(opts, notes)
     lanes = _lanes(where, lv, graph, nav=False)
     name = f"{raw.get('name', p.stem)}-{level}-g{graph}"
-    return SiteImport(_assemble(where, name, verts, lanes, walls, robot, notes), notes)
+    return _finish(_assemble(where, name, verts, lanes, walls, robot, notes), opts, notes)
 
 
 def load_navgraph(path: str | Path, opts: SiteOptions) -> SiteImport:
@@ -328,4 +347,4 @@ def load_navgraph(path: str | Path, opts: SiteOptions) -> SiteImport:
         raise EnvError(f"{where}: no lanes")
     robot = _robot(opts, notes)
     name = f"{raw.get('building_name', p.stem)}-{level}"
-    return SiteImport(_assemble(where, name, verts, lanes, [], robot, notes), notes)
+    return _finish(_assemble(where, name, verts, lanes, [], robot, notes), opts, notes)

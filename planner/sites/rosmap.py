@@ -1,15 +1,16 @@
 """ROS ``map_server`` occupancy maps (``map.yaml`` + PGM image) as environments.
 
 YAML keys read: ``image`` (path relative to the YAML), ``resolution`` (m per pixel),
-``origin`` [x, y, yaw] (the lower-left pixel's corner in metres; yaw must be 0, as
+``origin`` [x, y, yaw] (the lower-left pixel's corner in metres; a yaw is ignored, as
 map_server and most of ROS ignore it), ``negate``, ``occupied_thresh``, ``free_thresh``;
 ``mode`` is taken as trinary. A pixel of value v (maxval m) has occupancy
 p = (m - v) / m (p = v / m when ``negate``); p > occupied_thresh is occupied, p <
 free_thresh free, anything between unknown, which is treated as occupied.
 
-Occupied and unknown pixels become obstacles (merged rectangles, then their union with holes
-filled); the roadmap comes from :func:`planner.roadmap_build.build_grid_roadmap` over the free
-space inflated by the body radius (the generator of the built-in sites). Endpoints: a YAML of
+The free pixels are merged into polygons; the largest connected free region is the
+workspace (its outline the boundary, its holes the obstacles); the roadmap comes from
+:func:`planner.roadmap_build.build_grid_roadmap` over the free space inflated by the body
+radius (the generator of the built-in sites). Endpoints: a YAML of
 named poses in metres (map frame) or chosen automatically.
 """
 
@@ -143,16 +144,26 @@ def load_rosmap(path: str | Path, opts: SiteOptions) -> SiteImport:
     if not radius > 0:
         raise EnvError(f"{p}: radius must be positive")
     spacing = opts.spacing or max(1.3, 2.6 * radius)
-    boundary = [(ox, oy), (ox + w * res, oy), (ox + w * res, oy + h * res), (ox, oy + h * res)]
-    rects = blocked_rectangles(~free, res, (ox, oy))
-    obstacles: list[list[tuple[float, float]]] = []
-    if rects:
-        union = shapely.union_all([Polygon(r) for r in rects])
-        for part in shapely.get_parts(union).tolist():
-            ring = shapely.get_coordinates(part.exterior)[:-1]
-            obstacles.append([(float(x), float(y)) for x, y in ring])
+    # the free pixels as polygons; the largest connected region is the workspace, its
+    # holes the obstacles (islands of free space cut off from it are left out)
+    rects = blocked_rectangles(free, res, (ox, oy))
+    parts = shapely.get_parts(shapely.union_all([Polygon(r) for r in rects])).tolist()
+    main = max(parts, key=lambda g: g.area)
+    if len(parts) > 1:
+        notes.append(f"{len(parts) - 1} free regions cut off from the largest one are left out")
+    boundary = [(float(x), float(y)) for x, y in shapely.get_coordinates(main.exterior)[:-1]]
+    obstacles = [
+        [(float(x), float(y)) for x, y in shapely.get_coordinates(ring)[:-1]]
+        for ring in main.interiors
+    ]
     given = read_named_points(opts.endpoints) if opts.endpoints not in (None, "auto") else {}
-    rm = build_grid_roadmap(boundary, obstacles, radius, spacing, list(given.values()))
+    try:
+        rm = build_grid_roadmap(boundary, obstacles, radius, spacing, list(given.values()))
+    except EnvError as exc:
+        msg = str(exc)
+        for i, name in enumerate(given):  # name the pose instead of its index
+            msg = msg.replace(f"extra point {i} ", f"endpoint {name} ", 1)
+        raise EnvError(f"{p}: {msg}") from None
     notes.append(f"{w} x {h} pixels of {res:g} m; roadmap spacing {spacing:g} m")
     if given:
         endpoints = {name: i for i, name in enumerate(given)}
