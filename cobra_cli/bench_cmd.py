@@ -206,8 +206,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError("--seeds and --jobs must be at least 1")
     env = load_environment(args.env)
     for n in counts:
-        if n > len(env.endpoints):
-            raise UserError(f"{n} robots need {n} endpoints; {env.name} has {len(env.endpoints)}")
+        if n >= len(env.endpoints):  # the task stream needs a free endpoint to send to
+            raise UserError(
+                f"{n} robots need {n + 1} endpoints; {env.name} has {len(env.endpoints)}"
+            )
     delta = args.delta
     if args.instances:
         insts = load_instances(args.instances)

@@ -101,20 +101,28 @@ def register(sub: Any) -> None:
     f.set_defaults(func=cmd_fix)
 
 
+def _json_or_notes(
+    as_json: bool, report: Any, elapsed: float, notes: list[str], width: int
+) -> bool:
+    """Print ``report()`` with time and notes as JSON (True), or just the notes (False)."""
+    if as_json:
+        d = report()
+        d["seconds"] = round(elapsed, 3)
+        d["notes"] = notes
+        print(json.dumps(d, indent=1))
+        return True
+    for n in notes:
+        print(f"{'note':<{width}}: {n}")
+    return False
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     """Print the well-formedness report; 0 when well-formed, 1 when not."""
     t0 = time.perf_counter()
     env, notes = load_with_notes(args)
     rep = check_well_formed(env)
     elapsed = time.perf_counter() - t0
-    if args.json:
-        d = rep.to_dict()
-        d["seconds"] = round(elapsed, 3)
-        d["notes"] = notes
-        print(json.dumps(d, indent=1))
-    else:
-        for n in notes:
-            print(f"note        : {n}")
+    if not _json_or_notes(args.json, rep.to_dict, elapsed, notes, 12):
         print(f"environment : {rep.environment}")
         print(f"radius      : {rep.radius:g} m")
         print(f"vertices    : {rep.vertices}")
@@ -189,14 +197,7 @@ def cmd_fix(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t0
     if args.png:
         _draw_fix(env, res, args.png, True)
-    if args.json:
-        d = res.to_dict()
-        d["seconds"] = round(elapsed, 3)
-        d["notes"] = notes
-        print(json.dumps(d, indent=1))
-    else:
-        for n in notes:
-            print(f"note    : {n}")
+    if not _json_or_notes(args.json, res.to_dict, elapsed, notes, 8):
         print(f"site    : {env.source or env.name}")
         print(f"kept    : {len(res.kept)} of {len(res.original)} endpoints: {', '.join(res.kept)}")
         print(f"dropped : {len(res.dropped)}")

@@ -36,8 +36,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from viz.recording import RecAlert, from_fastsim, write_recording
 
     env = load_environment(args.env)
-    if not 1 <= args.robots <= len(env.endpoints):
-        raise UserError(f"--robots must be 1..{len(env.endpoints)} for {env.name}")
+    if not 1 <= args.robots < len(env.endpoints):  # a task needs a free endpoint
+        raise UserError(f"--robots must be 1..{len(env.endpoints) - 1} for {env.name}")
     if args.tasks < 0 or args.window < 0 or args.max_time <= 0:
         raise UserError("--tasks and --window must be >= 0 and --max-time positive")
     delta = args.delta if args.delta is not None else 0.65
