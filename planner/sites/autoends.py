@@ -52,23 +52,26 @@ def choose_endpoints(
         _, lab = connected_components(g, directed=False)
         return np.where(cnt_v == 0, lab, -1)
 
-    def reach(s: int, lab: np.ndarray) -> set[int]:
-        """Labels of free components that endpoint vertex ``s`` reaches alone."""
+    def reach(s: int) -> tuple[set[int], set[int]]:
+        """(free vertices endpoint ``s`` reaches through what it alone blocks, vertices
+        looked at on the way)."""
         mine = {s}
         found: set[int] = set()
         seen = {s}
+        touched = {s}
         queue = deque([s])
         while queue:
             x = queue.popleft()
             for y, j in adj[x]:
+                touched.add(y)
                 if y in seen or not who_e.get(j, set()) <= mine:
                     continue
-                if lab[y] >= 0:
-                    found.add(int(lab[y]))
+                if cnt_v[y] == 0:
+                    found.add(y)
                 elif who_v.get(y, set()) <= mine:
                     seen.add(y)
                     queue.append(y)
-        return found
+        return found, touched
 
     def apply(i: int, sign: int) -> None:
         s = int(cand[i])
@@ -79,22 +82,43 @@ def choose_endpoints(
             cnt_e[j] += sign
             (who_e.setdefault(j, set()).add if sign > 0 else who_e[j].discard)(s)
 
+    # per chosen endpoint: the free vertices it reaches and the vertices its search saw;
+    # a new endpoint only changes the searches whose seen vertices it blocks
+    frontier: dict[int, set[int]] = {}
+    seen_by: dict[int, set[int]] = {}
+    watch: dict[int, set[int]] = {}  # vertex -> chosen endpoints whose search saw it
     for i in range(len(cand)):
         c = int(cand[i])
         if cnt_v[c] > 0:
             continue  # a chosen endpoint blocks this spot (and vice versa)
         apply(i, +1)
+        hit = set(vblk[i].tolist()) | set(edges[eblk[i]].ravel().tolist())
+        redo = {s for v in hit for s in watch.get(v, ())}
+        new: dict[int, tuple[set[int], set[int]]] = {s: reach(s) for s in redo | {c}}
         lab = labels()
-        common: set[int] | None = None
-        for s in [*chosen, c]:
-            got = reach(s, lab)
-            common = got if common is None else common & got
-            if not common:
-                break
-        if common:
-            chosen.append(c)
-            if len(chosen) >= max_count:
-                break
-        else:
+        owners: list[int] = []
+        verts: list[int] = []
+        for k, s in enumerate([*chosen, c]):
+            f = new[s][0] if s in new else frontier[s]
+            owners.extend([k] * len(f))
+            verts.extend(f)
+        ok = False
+        if verts:
+            o = np.asarray(owners, dtype=np.int64)
+            lv = lab[np.asarray(verts, dtype=np.int64)]
+            pairs = np.unique(o * (nv + 1) + lv)
+            per_label = np.bincount(pairs % (nv + 1))
+            ok = bool(per_label.max() == len(chosen) + 1)
+        if not ok:
             apply(i, -1)
+            continue
+        for s, (f, seen) in new.items():
+            for v in seen_by.get(s, ()):
+                watch[v].discard(s)
+            frontier[s], seen_by[s] = f, seen
+            for v in seen:
+                watch.setdefault(v, set()).add(s)
+        chosen.append(c)
+        if len(chosen) >= max_count:
+            break
     return chosen
