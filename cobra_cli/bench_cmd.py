@@ -18,7 +18,11 @@ def register(sub: Any) -> None:
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", required=True)
     p = bsub.add_parser("planner", help="time TERP best responses on realistic tokens")
-    p.add_argument("--env", required=True, help="built-in name or .xml/.json path")
+    p.add_argument(
+        "--env",
+        required=True,
+        help="built-in name, .xml/.json path or site file (FILE#key=value,...: ENVIRONMENTS.md)",
+    )
     p.add_argument("--robots", default="10,30,50", help="comma-separated robot counts")
     p.add_argument("--samples", type=int, default=100, help="timed plans per robot count")
     p.add_argument("--seed", type=int, default=1)
@@ -46,7 +50,11 @@ def register(sub: Any) -> None:
     h.set_defaults(func=cmd_handover)
 
     w = bsub.add_parser("sweep", help="the COBRA-vs-ORCA evaluation over robot counts and seeds")
-    w.add_argument("--env", required=True, help="built-in name or .xml/.json path")
+    w.add_argument(
+        "--env",
+        required=True,
+        help="built-in name, .xml/.json path or site file (FILE#key=value,...: ENVIRONMENTS.md)",
+    )
     w.add_argument(
         "--instances",
         default=None,

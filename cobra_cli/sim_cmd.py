@@ -13,7 +13,11 @@ from planner.envjson import load_environment
 def register(sub: Any) -> None:
     """Register ``sim``."""
     p = sub.add_parser("sim", help="one fast simulated COBRA run (record it, summarise it)")
-    p.add_argument("--env", required=True, help="built-in name or .xml/.json path")
+    p.add_argument(
+        "--env",
+        required=True,
+        help="built-in name, .xml/.json path or site file (FILE#key=value,...: ENVIRONMENTS.md)",
+    )
     p.add_argument("--robots", type=int, required=True)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--tasks", type=int, default=4, help="tasks per robot")
