@@ -127,6 +127,33 @@ def test_one_way_dead_end_is_not_well_formed() -> None:
     assert not rep.well_formed  # c can be reached but not left
 
 
+def test_building_lanes_near_walls_noted(tmp_path: Path) -> None:
+    f = building(tmp_path / "s.building.yaml")
+    assert not any(
+        "within the body radius" in n for n in load_site(f, SiteOptions(radius=0.3)).notes
+    )
+    notes = load_site(f, SiteOptions(radius=2.5)).notes  # the wall runs 2 m north of a
+    assert any(
+        "3 lanes pass within the body radius of a wall: a-v1, a-v3, v1-c" in n for n in notes
+    )
+
+
+def test_show_and_deploy_import(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from deploy.local import import_site
+
+    f = building(tmp_path / "s.building.yaml")
+    assert main(["env", "show", str(f), "--radius", "0.3", "--out", str(tmp_path / "s.png")]) == 0
+    assert (tmp_path / "s.png").stat().st_size > 0
+    cfg = tmp_path / "fleet.yaml"
+    cfg.write_text("rmf_fleet:\n  profile: {footprint: 0.3}\n")
+    out = import_site(str(f), str(cfg), tmp_path)
+    env = load_env_json(out)
+    assert sorted(env.endpoints) == ["a", "c"] and env.robot.radius == 0.3
+    assert import_site("warehouse", None, tmp_path) == "warehouse"
+    with pytest.raises(EnvError, match="site files"):
+        import_site("warehouse", str(cfg), tmp_path)
+
+
 def test_building_lifts_reported(tmp_path: Path) -> None:
     f = building(tmp_path / "s.building.yaml", lifts={"lift1": {"x": 1}})
     imp = load_site(f, SiteOptions(radius=0.3))

@@ -207,6 +207,11 @@ def _assemble(
     if one_way:
         notes.append(f"{len(one_way)} one-way lanes")
     obstacles = [_wall_rect(p, q) for p, q in walls if math.dist(p, q) > 1e-9]
+    close = _lanes_near_walls(rm, obstacles, robot.radius)
+    if close:
+        notes.append(
+            f"{len(close)} lanes pass within the body radius of a wall: " + ", ".join(close[:5])
+        )
     pts = np.array([v[0] for v in verts] + [p for w in walls for p in w], dtype=float)
     x0, y0 = pts.min(axis=0) - MARGIN
     x1, y1 = pts.max(axis=0) + MARGIN
@@ -239,6 +244,19 @@ def _finish(env: Environment, opts: SiteOptions, notes: list[str]) -> SiteImport
         f"(dropped {', '.join(d.name for d in res.dropped) or 'none'})"
     )
     return SiteImport(res.env, notes)
+
+
+def _lanes_near_walls(rm: Roadmap, walls: list[list[Point]], radius: float) -> list[str]:
+    """Lanes (``a-b``) a disc of ``radius`` cannot drive without touching a wall."""
+    if not walls or not rm.n_edges:
+        return []
+    import shapely
+    from shapely.geometry import Polygon
+
+    tree = shapely.STRtree([Polygon(w) for w in walls])
+    lines = shapely.linestrings(rm.pos[rm.edges])
+    hit = np.unique(tree.query(lines, predicate="dwithin", distance=radius)[0])
+    return [f"{rm.names[rm.edges[j, 0]]}-{rm.names[rm.edges[j, 1]]}" for j in hit.tolist()]
 
 
 def _wall_rect(p: Point, q: Point) -> list[Point]:
