@@ -18,7 +18,11 @@ def register(sub: Any) -> None:
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", required=True)
     p = bsub.add_parser("planner", help="time TERP best responses on realistic tokens")
-    p.add_argument("--env", required=True, help="built-in name or .xml/.json path")
+    p.add_argument(
+        "--env",
+        required=True,
+        help="built-in name, .xml/.json path or site file (FILE#key=value,...: ENVIRONMENTS.md)",
+    )
     p.add_argument("--robots", default="10,30,50", help="comma-separated robot counts")
     p.add_argument("--samples", type=int, default=100, help="timed plans per robot count")
     p.add_argument("--seed", type=int, default=1)
@@ -48,7 +52,11 @@ def register(sub: Any) -> None:
     h.set_defaults(func=cmd_handover)
 
     w = bsub.add_parser("sweep", help="the COBRA-vs-ORCA evaluation over robot counts and seeds")
-    w.add_argument("--env", required=True, help="built-in name or .xml/.json path")
+    w.add_argument(
+        "--env",
+        required=True,
+        help="built-in name, .xml/.json path or site file (FILE#key=value,...: ENVIRONMENTS.md)",
+    )
     w.add_argument(
         "--instances",
         default=None,
@@ -236,8 +244,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     check_network(args)
     env = load_environment(args.env)
     for n in counts:
-        if n > len(env.endpoints):
-            raise UserError(f"{n} robots need {n} endpoints; {env.name} has {len(env.endpoints)}")
+        if n >= len(env.endpoints):  # the task stream needs a free endpoint to send to
+            raise UserError(
+                f"{n} robots need {n + 1} endpoints; {env.name} has {len(env.endpoints)}"
+            )
     delta = args.delta
     if args.instances:
         insts = load_instances(args.instances)

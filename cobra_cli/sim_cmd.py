@@ -15,7 +15,11 @@ from planner.terp import DELTA
 def register(sub: Any) -> None:
     """Register ``sim``."""
     p = sub.add_parser("sim", help="one fast simulated COBRA run (record it, summarise it)")
-    p.add_argument("--env", required=True, help="built-in name or .xml/.json path")
+    p.add_argument(
+        "--env",
+        required=True,
+        help="built-in name, .xml/.json path or site file (FILE#key=value,...: ENVIRONMENTS.md)",
+    )
     p.add_argument("--robots", type=int, required=True)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--tasks", type=int, default=4, help="tasks per robot")
@@ -39,8 +43,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from viz.recording import RecAlert, from_fastsim, write_recording
 
     env = load_environment(args.env)
-    if not 1 <= args.robots <= len(env.endpoints):
-        raise UserError(f"--robots must be 1..{len(env.endpoints)} for {env.name}")
+    if not 1 <= args.robots < len(env.endpoints):  # a task needs a free endpoint
+        raise UserError(f"--robots must be 1..{len(env.endpoints) - 1} for {env.name}")
     if args.tasks < 0 or args.window < 0 or args.max_time <= 0:
         raise UserError("--tasks and --window must be >= 0 and --max-time positive")
     delta = args.delta if args.delta is not None else DELTA
