@@ -29,6 +29,7 @@ def register(sub: Any) -> None:
         help="time step δ in s (default 0.65; 0.54 for the ICAPS files)",
     )
     p.add_argument("--radius", type=float, default=None, help="body radius in m")
+    p.add_argument("--planner", default="terp,sipp", help="comma-separated: terp, sipp")
     p.add_argument("--json", dest="json_out", default=None, help="write results as JSON here")
     p.set_defaults(func=cmd_planner)
 
@@ -55,6 +56,9 @@ def register(sub: Any) -> None:
     w.add_argument("--robots", default="1,5,10,15,20,30,40,50")
     w.add_argument("--seeds", type=int, default=10, help="seeds 1..N per robot count")
     w.add_argument("--methods", default="cobra,orca", help="cobra, cobra-adaptive, orca")
+    w.add_argument(
+        "--planner", default="terp", help="COBRA's planner(s), comma-separated: terp, sipp"
+    )
     w.add_argument(
         "--delta",
         type=float,
@@ -95,6 +99,16 @@ def _counts(text: str) -> list[int]:
     return out
 
 
+def _planners(text: str) -> list[str]:
+    from planner.planners import PLANNERS
+
+    out = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in out if x not in PLANNERS]
+    if bad or not out:
+        raise UserError(f"--planner: choose from {', '.join(PLANNERS)}, got {text!r}")
+    return out
+
+
 def _bar(done: int, total: int, label: str) -> None:
     if not sys.stderr.isatty() and done != total and done % 25:
         return
@@ -128,6 +142,7 @@ def cmd_planner(args: argparse.Namespace) -> int:
     from planner.bench import bench_planner
 
     counts = _counts(args.robots)
+    planners = _planners(args.planner)
     if args.samples < 1:
         raise UserError("--samples must be at least 1")
     env = load_environment(args.env, radius=args.radius)
@@ -145,24 +160,27 @@ def cmd_planner(args: argparse.Namespace) -> int:
         f"{len(env.endpoints)} endpoints, r={env.robot.radius:g} m, δ={delta:g} s"
     )
     print(
-        f"{'robots':>6} {'plans':>6} {'p50 ms':>8} {'p95 ms':>8} {'max ms':>8} "
+        f"{'planner':>7} {'robots':>6} {'plans':>6} {'p50 ms':>8} {'p95 ms':>8} {'max ms':>8} "
         f"{'mean ms':>8} {'expanded':>9} {'fail':>5} {'coll':>5}"
     )
     t_all = time.perf_counter()
     for n in counts:
-        r = bench_planner(
-            env,
-            n,
-            samples=args.samples,
-            seed=args.seed,
-            delta=delta,
-            progress=lambda d, t, n=n: _bar(d, t, f"{n} robots"),
-        )
-        results.append(r)
-        print(
-            f"{r.robots:>6} {r.plans:>6} {r.p50_ms:>8.1f} {r.p95_ms:>8.1f} {r.max_ms:>8.1f} "
-            f"{r.mean_ms:>8.1f} {r.expanded_p50:>9.0f} {r.failures:>5} {r.collisions:>5}"
-        )
+        for name in planners:
+            r = bench_planner(
+                env,
+                n,
+                samples=args.samples,
+                seed=args.seed,
+                delta=delta,
+                progress=lambda d, t, n=n, name=name: _bar(d, t, f"{name} {n} robots"),
+                planner=name,
+            )
+            results.append((name, r))
+            print(
+                f"{name:>7} {r.robots:>6} {r.plans:>6} {r.p50_ms:>8.1f} {r.p95_ms:>8.1f} "
+                f"{r.max_ms:>8.1f} {r.mean_ms:>8.1f} {r.expanded_p50:>9.0f} {r.failures:>5} "
+                f"{r.collisions:>5}"
+            )
     out = {
         "env": env.name,
         "source": env.source,
@@ -170,12 +188,12 @@ def cmd_planner(args: argparse.Namespace) -> int:
         "radius": env.robot.radius,
         "seed": args.seed,
         "wall_s": round(time.perf_counter() - t_all, 2),
-        "results": [r.to_dict() for r in results],
+        "results": [{"planner": name} | r.to_dict() for name, r in results],
     }
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(out, indent=1))
         print(f"wrote {args.json_out}")
-    bad = sum(r.collisions for r in results)
+    bad = sum(r.collisions for _, r in results)
     if bad:
         print(
             f"cobra: error: {bad} planned trajectories collide under the exact check",
@@ -195,6 +213,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from viz.plots import plot_evaluation, plot_run_summary
 
     counts = _counts(args.robots)
+    planners = _planners(args.planner)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
@@ -218,8 +237,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.reference and not Path(args.reference).is_file():
         raise UserError(f"{args.reference}: no such reference CSV")
     specs = [
-        RunSpec(args.env, m, n, s, delta, args.instances, args.planning_cost)
+        RunSpec(args.env, m, n, s, delta, args.instances, args.planning_cost, planner=pl)
         for m in methods
+        for pl in (planners if m != "orca" else ["terp"])
         for n in counts
         for s in range(1, args.seeds + 1)
     ]
@@ -263,13 +283,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if tasks:
         plot_run_summary(tasks, out / "tasks.png", title=f"{env.name}: COBRA tasks")
     print(
-        f"{'method':>14} {'robots':>6} {'success':>8} {'travel s':>9} {'total s':>8} "
-        f"{'plan ms':>8} {'p95 ms':>7} {'wait ms':>8} {'coll':>5}"
+        f"{'method':>14} {'planner':>7} {'robots':>6} {'success':>8} {'touch s':>8} "
+        f"{'rest s':>7} {'total s':>8} {'plan ms':>8} {'p95 ms':>7} {'wait ms':>8} {'coll':>5}"
     )
     for g in summary["groups"]:
         print(
-            f"{g['method']:>14} {g['robots']:>6} {100 * g['success_rate']:>7.0f}% "
-            f"{_f(g['mean_travel_prolongation_s']):>9} {_f(g['mean_total_prolongation_s']):>8} "
+            f"{g['method']:>14} {g.get('planner', 'terp'):>7} {g['robots']:>6} "
+            f"{100 * g['success_rate']:>7.0f}% {_f(g.get('mean_touch_prolongation_s')):>8} "
+            f"{_f(g['mean_travel_prolongation_s']):>7} {_f(g['mean_total_prolongation_s']):>8} "
             f"{_f(g['mean_plan_ms']):>8} {_f(g['p95_plan_ms']):>7} "
             f"{_f(g['mean_token_wait_ms']):>8} {g['collisions']:>5}"
         )
@@ -286,6 +307,7 @@ _NUM = {
     "arrival",
     "t0",
     "travel_prolongation",
+    "touch_prolongation",
     "total_prolongation",
 }
 
@@ -322,29 +344,35 @@ def cmd_table(args: argparse.Namespace) -> int:
     groups = _groups(args.summaries)
     ref = read_reference(args.reference) if args.reference else {}
     head = (
-        "| method | robots | runs | success | travel prolong. s (sd) | total prolong. s "
-        "| plan ms mean / p95 | token wait ms |"
+        "| method | planner | robots | runs | success | first touch s (sd) | at rest s (sd) "
+        "| total prolong. s | plan ms p50 / p95 / max | token wait ms |"
     )
     if ref:
-        head += " ref. success | ref. travel prolong. s | ref. plan ms | ref. wait ms |"
+        head += (
+            " ref. success | ref. first touch s (avgProlongT) | ref. at rest s (avgProlongR) "
+            "| ref. plan ms | ref. wait ms |"
+        )
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
-    for g in sorted(groups, key=lambda g: (g["method"], g["robots"])):
+    for g in sorted(groups, key=lambda g: (g["method"], g.get("planner", ""), g["robots"])):
         row = (
-            f"| {g['method']} | {g['robots']} | {g['runs']} | {100 * g['success_rate']:.0f}% "
+            f"| {g['method']} | {g.get('planner', 'terp')} | {g['robots']} | {g['runs']} "
+            f"| {100 * g['success_rate']:.0f}% "
+            f"| {_f(g.get('mean_touch_prolongation_s'))} ({_f(g.get('sd_touch_prolongation_s'))}) "
             f"| {_f(g['mean_travel_prolongation_s'])} ({_f(g['sd_travel_prolongation_s'])}) "
             f"| {_f(g['mean_total_prolongation_s'])} "
-            f"| {_f(g['mean_plan_ms'])} / {_f(g['p95_plan_ms'])} "
+            f"| {_f(g.get('p50_plan_ms'))} / {_f(g['p95_plan_ms'])} / {_f(g.get('max_plan_ms'))} "
             f"| {_f(g['mean_token_wait_ms'])} |"
         )
         if ref:
             r = ref.get(g["method"], {}).get(g["robots"])
             if r is None:
-                row += " - | - | - | - |"
+                row += " - | - | - | - | - |"
             else:
                 row += (
                     f" {100 * r['success_rate']:.0f}% | {r['prolong_s']:.2f} "
-                    f"({r['prolong_sd_s']:.2f}) | {r['plan_ms']:.0f} | {r['wait_ms']:.0f} |"
+                    f"({r['prolong_sd_s']:.2f}) | {r['rest_s']:.2f} ({r['rest_sd_s']:.2f}) "
+                    f"| {r['plan_ms']:.0f} | {r['wait_ms']:.0f} |"
                 )
         print(row)
     return 0

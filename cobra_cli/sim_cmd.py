@@ -21,6 +21,7 @@ def register(sub: Any) -> None:
     p.add_argument("--window", type=float, default=3.0, help="planning window w (s)")
     p.add_argument("--delta", type=float, default=None, help="time step δ (default 0.65 s)")
     p.add_argument("--planning-cost", choices=["measured", "zero"], default="measured")
+    p.add_argument("--planner", choices=["terp", "sipp"], default="terp", help="best response")
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
     p.add_argument("--record", default=None, help="write a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
@@ -56,7 +57,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         check_collisions=False,
         record=entries,
     )
-    res = run_cobra(env, cfg)
+    from planner.planners import make_planner
+    from planner.terp import TerpParams
+
+    params = TerpParams(delta=delta, radius=env.robot.radius, vmax=env.robot.vmax)
+    res = run_cobra(env, cfg, make_planner(args.planner, env.roadmap, params))  # type: ignore[arg-type]
     # the exact judge, as run_cobra would, but kept as alerts in the recording
     starts = {
         e["robot"]: (e["knots"][0][1], e["knots"][0][2]) for e in entries if e["kind"] == "start"

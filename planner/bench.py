@@ -20,7 +20,8 @@ import numpy as np
 
 from planner.collision import first_conflict
 from planner.environment import Environment
-from planner.terp import TerpParams, TerpPlanner
+from planner.planners import make_planner
+from planner.terp import TerpParams
 from planner.trajectory import Trajectory
 
 
@@ -58,6 +59,7 @@ def bench_planner(
     delta: float = 0.65,
     window: float = 3.0,
     progress: Callable[[int, int], None] | None = None,
+    planner: str = "terp",
 ) -> BenchResult:
     """Run the benchmark for ``robots`` robots; returns the timing figures."""
     names = env.endpoint_names
@@ -65,7 +67,7 @@ def bench_planner(
         raise ValueError(f"{robots} robots need {robots} endpoints; {env.name} has {len(names)}")
     rng = np.random.default_rng(seed)
     params = TerpParams(delta=delta, radius=env.robot.radius, vmax=env.robot.vmax)
-    planner = TerpPlanner(env.roadmap, params)
+    pl = make_planner(planner, env.roadmap, params)
     ep = [env.endpoints[n] for n in names]
     at = [int(x) for x in rng.choice(len(ep), size=robots, replace=False)]
     trajs = {
@@ -89,7 +91,7 @@ def bench_planner(
         goal = free[int(rng.integers(len(free)))]
         others = [trajs[j] for j in range(robots) if j != i]
         t0 = time.perf_counter()
-        tr = planner.plan(
+        tr = pl.plan(
             ep[dest[i]], ep[goal], now, now + window, others, deadline=time.monotonic() + 30.0
         )
         dt = time.perf_counter() - t0
@@ -105,8 +107,8 @@ def bench_planner(
         heapq.heappush(events, (tr.arrival_time + float(rng.uniform(0, 2)), i))
         if n_plan >= robots:
             times.append(dt * 1000)
-            expanded.append(planner.stats.expanded)
-            tables.append(planner.stats.table_s * 1000)
+            expanded.append(pl.stats.expanded)
+            tables.append(pl.stats.table_s * 1000)
         if progress:
             progress(n_plan + 1, total)
     return BenchResult(

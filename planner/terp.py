@@ -60,6 +60,11 @@ class TerpPlanner:
     table: ConflictTable = field(init=False)
     mapper: StepMapper = field(init=False)
     stats: PlanStats = field(default_factory=PlanStats)
+    reference_cost: bool = False
+    """The 2015 study's cost instead of the arrival step: waiting at the goal is free
+    (``FreeOnTargetWaitExtension``) and every step of motion costs ``1 + motion_penalty``
+    (``ControlEffortWrapper(0.01)``). Same blocking tables, so exactly as safe."""
+    motion_penalty: float = 0.01
 
     def __post_init__(self) -> None:
         p = self.params
@@ -174,15 +179,20 @@ class TerpPlanner:
         def key(v: int, s: int) -> int:
             return (min(s, H) - s0) * nv + v
 
-        g0 = s_dep
-        f0 = max(g0 + h[start], goal_free)
-        # heap entries: (f, -g, vertex, step, parent key); parents fixed when popped
-        heap: list[tuple[int, int, int, int, int]] = [(f0, -g0, start, s_dep, -1)]
+        # cost g in steps: arrival step (default), or the reference cost (free waits at the
+        # goal, motions cost 1 + penalty per step); f never below the goal's free step
+        ref = self.reference_cost
+        pen = 1.0 + self.motion_penalty if ref else 1.0
+        f_min = 0 if ref else goal_free
+        g0: float = s_dep
+        f0 = max(g0 + pen * h[start], f_min)
+        # heap entries: (f, -step, vertex, step, parent key, g); parents fixed when popped
+        heap: list[tuple[float, int, int, int, int, float]] = [(f0, -s_dep, start, s_dep, -1, g0)]
         parent: dict[int, tuple[int, int, int]] = {}
         seen: set[int] = {key(start, s_dep)}
         expanded = 0
         while heap:
-            _, _, v, s, pk = heapq.heappop(heap)
+            _, _, v, s, pk, g = heapq.heappop(heap)
             kv = key(v, s)
             if kv in parent:
                 continue
@@ -198,9 +208,10 @@ class TerpPlanner:
             if s < H and not dense[(s * n + v) - base]:
                 s1 = s + 1
                 k1 = key(v, s1)
-                if k1 not in seen:
+                if ref or k1 not in seen:
                     seen.add(k1)
-                    heapq.heappush(heap, (max(s1 + h[v], goal_free), -s1, v, s1, kv))
+                    g1 = g if ref and v == goal else g + 1
+                    heapq.heappush(heap, (max(g1 + pen * h[v], f_min), -s1, v, s1, kv, g1))
             for w, k, pieces in nbrs[v]:
                 hw = h[w]
                 if hw < 0:
@@ -220,13 +231,14 @@ class TerpPlanner:
                     continue
                 s1 = s + k
                 k1 = key(w, s1)
-                if s1 < H:
+                if s1 < H and not ref:
                     if k1 in seen:
                         continue
                     seen.add(k1)
                 elif k1 in parent:
                     continue
-                heapq.heappush(heap, (max(s1 + hw, goal_free), -s1, w, s1, kv))
+                g1 = g + pen * k
+                heapq.heappush(heap, (max(g1 + pen * hw, f_min), -s1, w, s1, kv, g1))
         st.expanded, st.result = expanded, "no path"
         return None
 

@@ -141,10 +141,10 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
             break
 
     records = {r: a.records for r, a in agents.items()}
-    rows = task_rows(env, records)
     executed = executed_trajectories(
         {r: a.trajectory for r, a in agents.items()}, committed, tasks.start_positions()
     )
+    rows = task_rows(env, records, executed)
     collisions = check_all(executed, env.robot.radius) if cfg.check_collisions else []
     result = RunResult(
         method="cobra-adaptive" if cfg.adaptive else "cobra",

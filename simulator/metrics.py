@@ -1,9 +1,11 @@
 """Per-task and per-run metrics, with the reference CSV's definitions.
 
 t0 = shortest roadmap path length / v_max (no discretisation); travel prolongation =
-arrival − departure − t0 (the reference's ``avgProlongT``); total prolongation = arrival −
-issue − t0; planning window = departure − issue (``avgPWindow``); token wait = grant −
-request (``avgWait``).
+arrival at rest − departure − t0 (the reference's ``avgProlongR``); touch prolongation =
+the first instant the robot is at its goal − departure − t0 (the reference's
+``avgProlongT``, which samples that instant every agent tick, ~100 ms; ours is exact);
+total prolongation = arrival − issue − t0; planning window = departure − issue
+(``avgPWindow``); token wait = grant − request (``avgWait``).
 """
 
 from __future__ import annotations
@@ -53,10 +55,28 @@ def base_duration(env: Environment, start: str, goal: str) -> float:
     return d / env.robot.vmax
 
 
+def first_touch(traj: Trajectory, goal: tuple[float, float], t_from: float) -> float | None:
+    """The first instant ≥ ``t_from`` at which ``traj`` is exactly at ``goal`` (1 µm)."""
+    g = np.asarray(goal, dtype=float)
+    for t0, t1, p0, p1 in traj.pieces(t_from, max(t_from, traj.end_time)):
+        a, b = np.asarray(p0), np.asarray(p1)
+        d = b - a
+        dd = float(d @ d)
+        u = 0.0 if dd == 0.0 else min(max(float((g - a) @ d) / dd, 0.0), 1.0)
+        if float(np.hypot(*(a + u * d - g))) <= 1e-6:
+            return t0 + u * (t1 - t0)
+    return traj.end_time if np.hypot(*(np.asarray(traj.goal) - g)) <= 1e-6 else None
+
+
 def task_rows(
-    env: Environment, records: Mapping[str, Sequence[TaskRecord]]
+    env: Environment,
+    records: Mapping[str, Sequence[TaskRecord]],
+    executed: Mapping[str, Trajectory] | None = None,
 ) -> list[dict[str, Any]]:
-    """One row per task (rejected ones included, with their reason)."""
+    """One row per task (rejected ones included, with their reason).
+
+    With the robots' ``executed`` trajectories, rows also get the first-touch prolongation.
+    """
     rows = []
     for robot, recs in sorted(records.items()):
         for r in recs:
@@ -67,6 +87,12 @@ def task_rows(
                 if r.token_granted is not None and r.token_requested is not None
                 else None
             )
+            touch = None
+            if done and executed is not None and robot in executed:
+                assert r.departure is not None and r.arrival is not None and t0 is not None
+                t_touch = first_touch(executed[robot], env.endpoint_position(r.goal), r.departure)
+                if t_touch is not None:
+                    touch = min(t_touch, r.arrival) - r.departure - t0
             rows.append(
                 {
                     "robot": robot,
@@ -82,6 +108,7 @@ def task_rows(
                     "arrival": r.arrival,
                     "t0": t0,
                     "travel_prolongation": (r.arrival - r.departure - t0) if done else None,
+                    "touch_prolongation": touch,
                     "total_prolongation": (r.arrival - r.issued - t0) if done else None,
                     "rejected": r.rejected,
                 }
@@ -163,6 +190,7 @@ class RunResult:
             "mean_window_s": _mean(self.column("window")),
             "mean_travel_prolongation_s": _mean(self.column("travel_prolongation")),
             "sd_travel_prolongation_s": _sd(self.column("travel_prolongation")),
+            "mean_touch_prolongation_s": _mean(self.column("touch_prolongation")),
             "mean_total_prolongation_s": _mean(self.column("total_prolongation")),
             "wall_s": self.wall_s,
         }

@@ -137,6 +137,7 @@ def run_orca(env: Environment, cfg: OrcaConfig) -> RunResult:
                 arr = t
                 row["arrival"] = arr
                 row["travel_prolongation"] = arr - float(row["departure"]) - float(row["t0"])
+                row["touch_prolongation"] = row["travel_prolongation"]  # ORCA: one instant
                 row["total_prolongation"] = arr - float(row["issued"]) - float(row["t0"])
                 rows.append(row)
                 goal_of[rob] = None

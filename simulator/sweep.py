@@ -1,8 +1,9 @@
 """The COBRA-vs-ORCA evaluation sweep: many seeded runs, CSV/JSON outputs, progress.
 
-One run = (environment, method, robot count, seed). Methods: ``cobra`` (fixed 3 s planning
-window), ``cobra-adaptive`` and ``orca``. Runs go to a process pool (``jobs``); every worker
-loads the environment and the planner tables once (tables come from the on-disk cache).
+One run = (environment, method, planner, robot count, seed). Methods: ``cobra`` (fixed 3 s
+planning window), ``cobra-adaptive`` and ``orca``; COBRA's planner is ``terp`` or ``sipp``.
+Runs go to a process pool (``jobs``); every worker loads the environment and the planner
+tables once (tables come from the on-disk cache).
 
 Outputs in ``out``: ``runs.csv`` (one row per run; the reference CSV's columns, in ms, then
 ours), ``tasks.csv`` (one row per task), ``summary.json`` (one group per env/method/robots).
@@ -34,13 +35,13 @@ REF_COLUMNS = [
     "varPWindow", "avgProlongT", "varProlongT", "avgProlongR", "varProlongR", "makespan",
 ]  # fmt: skip
 OUR_COLUMNS = [
-    "method", "success", "tasks", "tasks_completed", "collisions", "near_collisions",
+    "method", "planner", "success", "tasks", "tasks_completed", "collisions", "near_collisions",
     "mean_total_prolongation_s", "handovers", "wall_s", "error",
 ]  # fmt: skip
 TASK_COLUMNS = [
-    "env", "method", "robots", "seed", "robot", "task_id", "start", "goal", "issued",
+    "env", "method", "planner", "robots", "seed", "robot", "task_id", "start", "goal", "issued",
     "token_wait", "plan_ms", "replans", "window", "departure", "arrival", "t0",
-    "travel_prolongation", "total_prolongation", "rejected",
+    "travel_prolongation", "touch_prolongation", "total_prolongation", "rejected",
 ]  # fmt: skip
 
 
@@ -56,6 +57,7 @@ class RunSpec:
     instances: str | None = None
     planning_cost: str = "measured"
     max_time: float = 600.0
+    planner: str = "terp"
 
 
 @cache
@@ -64,11 +66,12 @@ def _env(spec: str) -> Environment:
 
 
 @cache
-def _planner(spec: str, delta: float) -> Any:
-    from planner.terp import TerpParams, TerpPlanner
+def _planner(spec: str, delta: float, name: str = "terp") -> Any:
+    from planner.planners import make_planner
+    from planner.terp import TerpParams
 
     env = _env(spec)
-    return TerpPlanner(env.roadmap, TerpParams(delta, env.robot.radius, env.robot.vmax))
+    return make_planner(name, env.roadmap, TerpParams(delta, env.robot.radius, env.robot.vmax))
 
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
@@ -103,7 +106,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
                 planning_cost=spec.planning_cost,  # type: ignore[arg-type]
                 max_time=spec.max_time,
             )
-            res = run_cobra(env, cfg, _planner(spec.env, spec.delta))
+            res = run_cobra(env, cfg, _planner(spec.env, spec.delta, spec.planner))
     except CollisionError as exc:
         error = str(exc)
         summary = {
@@ -156,42 +159,56 @@ def ref_row(run: dict[str, Any]) -> dict[str, Any]:
         "avgBase": base[0], "varBase": base[1], "avgWait": wait[0], "varWait": wait[1],
         "avgPlan": _ms(plan)[0], "varPlan": _ms(plan)[1],
         "avgPWindow": _ms(col("window"))[0], "varPWindow": _ms(col("window"))[1],
-        "avgProlongT": _ms(col("travel_prolongation"))[0],
-        "varProlongT": _ms(col("travel_prolongation"))[1],
+        "avgProlongT": _ms(col("touch_prolongation"))[0],
+        "varProlongT": _ms(col("touch_prolongation"))[1],
         "avgProlongR": _ms(col("travel_prolongation"))[0],
         "varProlongR": _ms(col("travel_prolongation"))[1],
         "makespan": round(float(s.get("makespan") or 0) * 1000),
     }  # fmt: skip
     for k in OUR_COLUMNS:
         row[k] = run["error"] if k == "error" else s.get(k, spec.get(k, ""))
+    row["planner"] = _planner_of(run)
     return row
+
+
+def _run_order(r: dict[str, Any]) -> tuple[str, str, int, int]:
+    return (r["spec"]["method"], _planner_of(r), r["spec"]["robots"], r["spec"]["seed"])
+
+
+def _planner_of(run: dict[str, Any]) -> str:
+    """The planner of a run ("-" for ORCA, which plans nothing)."""
+    return "-" if run["spec"]["method"] == "orca" else str(run["spec"].get("planner", "terp"))
 
 
 def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """summary.json groups: one per (env, method, robots)."""
     by: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
     for r in runs:
-        key = (r["summary"]["env"], r["spec"]["method"], r["spec"]["robots"])
+        key = (r["summary"]["env"], r["spec"]["method"], _planner_of(r), r["spec"]["robots"])
         by.setdefault(key, []).append(r)
     out = []
-    for (env, method, robots), rs in sorted(by.items()):
+    for (env, method, planner, robots), rs in sorted(by.items()):
         tasks = [t for r in rs for t in r["tasks"]]
 
         def col(k: str, ts: list[dict[str, Any]] = tasks) -> list[float]:
             return [float(t[k]) for t in ts if t.get(k) is not None]
 
-        plan, travel = col("plan_ms"), col("travel_prolongation")
+        plan, travel, touch = col("plan_ms"), col("travel_prolongation"), col("touch_prolongation")
         mean = lambda xs: statistics.fmean(xs) if xs else None  # noqa: E731
         out.append({
-            "env": env, "method": method, "robots": robots, "runs": len(rs),
+            "env": env, "method": method, "planner": planner, "robots": robots, "runs": len(rs),
             "success_rate": sum(1 for r in rs if r["summary"]["success"]) / len(rs),
             "collisions": sum(int(r["summary"].get("collisions") or 0) for r in rs),
             "near_collisions": sum(int(r["summary"].get("near_collisions") or 0) for r in rs),
             "mean_plan_ms": mean(plan),
+            "p50_plan_ms": float(np.percentile(plan, 50)) if plan else None,
             "p95_plan_ms": float(np.percentile(plan, 95)) if plan else None,
+            "max_plan_ms": max(plan) if plan else None,
             "mean_token_wait_ms": (mean(col("token_wait")) or 0.0) * 1000,
             "mean_travel_prolongation_s": mean(travel),
             "sd_travel_prolongation_s": statistics.pstdev(travel) if len(travel) > 1 else None,
+            "mean_touch_prolongation_s": mean(touch),
+            "sd_touch_prolongation_s": statistics.pstdev(touch) if len(touch) > 1 else None,
             "mean_total_prolongation_s": mean(col("total_prolongation")),
             "wall_s": sum(float(r["summary"].get("wall_s") or 0) for r in rs),
         })  # fmt: skip
@@ -226,7 +243,7 @@ def sweep(
     finally:
         if pool is not None:
             pool.terminate()
-    runs.sort(key=lambda r: (r["spec"]["method"], r["spec"]["robots"], r["spec"]["seed"]))
+    runs.sort(key=_run_order)
     with open(out / "runs.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=REF_COLUMNS + OUR_COLUMNS, delimiter=";")
         w.writeheader()
@@ -241,6 +258,7 @@ def sweep(
                     {
                         "env": r["summary"]["env"],
                         "method": r["spec"]["method"],
+                        "planner": _planner_of(r),
                         "robots": r["spec"]["robots"],
                         "seed": r["spec"]["seed"],
                     }

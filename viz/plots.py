@@ -25,12 +25,16 @@ def read_reference(path: str | Path) -> dict[str, dict[int, dict[str, float]]]:
     out: dict[str, dict[int, dict[str, float]]] = {}
     for alg, by_n in rows.items():
         out[alg] = {}
+        rk = "T" if alg == "orca" else "R"
         for n, rs in sorted(by_n.items()):
             out[alg][n] = {
                 "runs": len(rs),
                 "success_rate": sum(r["status"] == "SUCCESS" for r in rs) / len(rs),
                 "prolong_s": statistics.fmean(float(r["avgProlongT"]) for r in rs) / 1000,
                 "prolong_sd_s": statistics.fmean(float(r["varProlongT"]) for r in rs) / 1000,
+                # at rest (avgProlongR); the study's own R script uses T for ORCA
+                "rest_s": statistics.fmean(float(r[f"avgProlong{rk}"]) for r in rs) / 1000,
+                "rest_sd_s": statistics.fmean(float(r[f"varProlong{rk}"]) for r in rs) / 1000,
                 "plan_ms": statistics.fmean(float(r["avgPlan"]) for r in rs),
                 "wait_ms": statistics.fmean(float(r["avgWait"]) for r in rs),
             }
@@ -43,22 +47,24 @@ def plot_evaluation(
     reference: str | Path | None = None,
     title: str = "",
 ) -> Path:
-    """Success rate, travel prolongation (± sd) and planning time vs number of robots."""
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), dpi=110)
+    """Success rate, first-touch and at-rest prolongation (± sd), planning time vs robots."""
+    fig, axes = plt.subplots(1, 4, figsize=(18, 4.2), dpi=110)
     by: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for g in groups:
-        by[g["method"]].append(g)
+        pl = g.get("planner", "terp")
+        by[g["method"] if pl in ("terp", "-") else f"{g['method']} ({pl})"].append(g)
     ref = read_reference(reference) if reference else {}
     for method, gs in sorted(by.items()):
         gs = sorted(gs, key=lambda g: g["robots"])
         n = [g["robots"] for g in gs]
         c = COLORS.get(method, None)
         axes[0].plot(n, [100 * g["success_rate"] for g in gs], "o-", color=c, label=method)
-        pro = [g["mean_travel_prolongation_s"] or 0.0 for g in gs]
-        sd = [g["sd_travel_prolongation_s"] or 0.0 for g in gs]
-        axes[1].errorbar(n, pro, yerr=sd, fmt="o-", color=c, capsize=3, label=method)
+        for ax, key in ((axes[1], "touch"), (axes[2], "travel")):
+            pro = [g.get(f"mean_{key}_prolongation_s") or 0.0 for g in gs]
+            sd = [g.get(f"sd_{key}_prolongation_s") or 0.0 for g in gs]
+            ax.errorbar(n, pro, yerr=sd, fmt="o-", color=c, capsize=3, label=method)
         if method != "orca":
-            axes[2].plot(n, [g["mean_plan_ms"] or 0.0 for g in gs], "o-", color=c, label=method)
+            axes[3].plot(n, [g["mean_plan_ms"] or 0.0 for g in gs], "o-", color=c, label=method)
     for alg, by_n in sorted(ref.items()):
         n = sorted(by_n)
         c = COLORS.get(alg, None)
@@ -66,26 +72,29 @@ def plot_evaluation(
         axes[0].plot(
             n, [100 * by_n[k]["success_rate"] for k in n], "s--", color=c, alpha=0.5, label=lab
         )
-        axes[1].errorbar(
-            n,
-            [by_n[k]["prolong_s"] for k in n],
-            yerr=[by_n[k]["prolong_sd_s"] for k in n],
-            fmt="s--",
-            color=c,
-            alpha=0.45,
-            capsize=3,
-            label=lab,
-        )
+        for ax, key in ((axes[1], "prolong"), (axes[2], "rest")):
+            ax.errorbar(
+                n,
+                [by_n[k][f"{key}_s"] for k in n],
+                yerr=[by_n[k][f"{key}_sd_s"] for k in n],
+                fmt="s--",
+                color=c,
+                alpha=0.45,
+                capsize=3,
+                label=lab,
+            )
         if alg != "orca":
-            axes[2].plot(n, [by_n[k]["plan_ms"] for k in n], "s--", color=c, alpha=0.5, label=lab)
+            axes[3].plot(n, [by_n[k]["plan_ms"] for k in n], "s--", color=c, alpha=0.5, label=lab)
     means = [g["mean_travel_prolongation_s"] for g in groups if g["mean_travel_prolongation_s"]]
-    means += [v["prolong_s"] for by_n in ref.values() for v in by_n.values()]
+    means += [v["rest_s"] for by_n in ref.values() for v in by_n.values()]
     if means:
-        axes[1].set_ylim(min(0.0, min(means) - 1.0), max(means) * 1.5 + 1.0)
+        for ax in axes[1:3]:
+            ax.set_ylim(min(0.0, min(means) - 1.0), max(means) * 1.5 + 1.0)
     axes[0].set(xlabel="robots", ylabel="success rate [%]", ylim=(-5, 105))
-    axes[1].set(xlabel="robots", ylabel="travel prolongation [s] (bars: sd over tasks)")
-    axes[2].set(xlabel="robots", ylabel="planning time per task [ms]")
-    axes[2].set_yscale("log")
+    axes[1].set(xlabel="robots", ylabel="prolongation to first touch [s] (ref: avgProlongT)")
+    axes[2].set(xlabel="robots", ylabel="prolongation to rest at goal [s] (ref: avgProlongR)")
+    axes[3].set(xlabel="robots", ylabel="planning time per task [ms]")
+    axes[3].set_yscale("log")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)

@@ -1,0 +1,55 @@
+"""The choice of best-response planner: ``make_planner("terp" | "sipp", roadmap, params)``.
+
+Both planners share one interface: ``plan(start, goal, t_min, t_depart, reserved,
+deadline=None) -> Trajectory | None`` with vertex ids, plus ``params`` and ``stats``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Final, Protocol
+
+from planner.environment import Roadmap
+from planner.terp import PlanStats, Reserved, TerpParams, TerpPlanner
+from planner.trajectory import Trajectory
+
+PLANNERS: Final[tuple[str, ...]] = ("terp", "sipp")
+"""Planner names accepted by :func:`make_planner` (and ``--planner`` on the CLI)."""
+
+DEFAULT_PLANNER: Final[str] = "terp"
+"""The planner used when none is named."""
+
+
+class BestResponsePlanner(Protocol):
+    """What the simulator and the agents need from a planner."""
+
+    roadmap: Roadmap
+    params: TerpParams
+    stats: PlanStats
+
+    def plan(
+        self,
+        start: int,
+        goal: int,
+        t_min: float,
+        t_depart: float,
+        reserved: Iterable[Reserved],
+        deadline: float | None = None,
+    ) -> Trajectory | None:
+        """Best response from ``start`` to ``goal`` avoiding ``reserved``."""
+        ...
+
+
+def make_planner(
+    name: str, roadmap: Roadmap, params: TerpParams, *, reference_cost: bool = False
+) -> BestResponsePlanner:
+    """A new planner by name; ``reference_cost`` selects TERP's 2015-study cost."""
+    if name == "terp":
+        return TerpPlanner(roadmap, params, reference_cost=reference_cost)
+    if name == "sipp":
+        if reference_cost:
+            raise ValueError("planner: --reference-cost is a TERP option")
+        from planner.sipp import SippPlanner
+
+        return SippPlanner(roadmap, params)
+    raise ValueError(f"planner: unknown planner {name!r} (choose from {', '.join(PLANNERS)})")

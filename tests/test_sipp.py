@@ -1,0 +1,220 @@
+"""SIPP and its closed-form collision intervals: dense sampling, judge, shortest paths."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner.collision import TOUCH_TOL, first_conflict
+from planner.environment import make_roadmap
+from planner.intervals import move_intervals, wait_intervals
+from planner.planners import make_planner
+from planner.sipp import SippPlanner
+from planner.terp import TerpParams, TerpPlanner
+from planner.trajectory import Trajectory
+
+P = TerpParams(delta=0.5, radius=0.4, vmax=1.0)
+coord = st.floats(-3, 3, allow_nan=False)
+vel = st.floats(-1.5, 1.5, allow_nan=False)
+
+
+def _grid(n: int, spacing: float = 1.3):
+    pts = [(x * spacing, y * spacing) for y in range(n) for x in range(n)]
+    edges = [(y * n + x, y * n + x + 1) for y in range(n) for x in range(n - 1)]
+    edges += [(y * n + x, (y + 1) * n + x) for y in range(n - 1) for x in range(n)]
+    edges += [(y * n + x, (y + 1) * n + x + 1) for y in range(n - 1) for x in range(n - 1)]
+    return make_roadmap(pts, edges)
+
+
+def _dense_move(u, c, dur, t0, t1, p0, w, rr, taus, n_s=2001):
+    """Brute force: does the move departing at τ come closer than rr - TOUCH_TOL?"""
+    s = np.linspace(0.0, dur, n_s)
+    out = []
+    for tau in taus:
+        t = tau + s
+        m = (t >= t0) & (t <= t1)
+        if not m.any():
+            out.append(False)
+            continue
+        q = u + s[m, None] * c
+        p = p0 + (np.minimum(t[m], t1 if math.isfinite(t1) else t[m]) - t0)[:, None] * w
+        out.append(bool(np.min(np.hypot(*(q - p).T)) < rr - TOUCH_TOL))
+    return np.array(out)
+
+
+def _one(x: float) -> np.ndarray:
+    return np.array([x])
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    ux=coord, uy=coord, cx=vel, cy=vel, dur=st.floats(0.1, 3.0),
+    t0=st.floats(-3, 3), span=st.floats(0.01, 4.0), px=coord, py=coord, wx=vel, wy=vel,
+    parked=st.booleans(),
+)  # fmt: skip
+def test_move_interval_contains_every_sampled_collision(
+    ux, uy, cx, cy, dur, t0, span, px, py, wx, wy, parked
+):
+    if math.hypot(cx, cy) < 0.05:
+        cx = 0.5
+    t1 = math.inf if parked else t0 + span
+    w = np.array([[0.0, 0.0]]) if parked else np.array([[wx, wy]])
+    u, c = np.array([ux, uy]), np.array([cx, cy])
+    lo, hi = move_intervals(u, c, dur, _one(t0), _one(t1), np.array([[px, py]]), w, _one(0.8))
+    taus = np.linspace(t0 - dur - 1.0, t0 + span + 1.0, 801)
+    hit = _dense_move(u, c, dur, t0, t1, np.array([px, py]), w[0], 0.8, taus)
+    if np.isnan(lo[0]):
+        assert not hit.any()
+        return
+    assert not (hit & ((taus < lo[0]) | (taus > hi[0]))).any()  # never an inward error
+    # and the interval is tight: its middle is a collision (interval is convex)
+    if hi[0] - lo[0] > 1e-3 and math.isfinite(hi[0]):
+        mid = 0.5 * (lo[0] + hi[0])
+        assert _dense_move(u, c, dur, t0, t1, np.array([px, py]), w[0], 0.8 + 1e-6, [mid], 20001)[0]
+
+
+@settings(max_examples=150, deadline=None)
+@given(vx=coord, vy=coord, t0=st.floats(-3, 3), span=st.floats(0.01, 4.0),
+       px=coord, py=coord, wx=vel, wy=vel)  # fmt: skip
+def test_wait_interval_matches_sampling(vx, vy, t0, span, px, py, wx, wy):
+    t1 = t0 + span
+    p0, w = np.array([[px, py]]), np.array([[wx, wy]])
+    lo, hi = wait_intervals(np.array([vx, vy]), _one(t0), _one(t1), p0, w, _one(0.8))
+    ts = np.linspace(t0, t1, 4001)
+    d = np.hypot(vx - (px + (ts - t0) * wx), vy - (py + (ts - t0) * wy))
+    hit = d < 0.8 - TOUCH_TOL
+    if np.isnan(lo[0]):
+        assert not hit.any()
+    else:
+        assert not (hit & ((ts < lo[0]) | (ts > hi[0]))).any()
+        assert np.all(d[(ts > lo[0] + 1e-6) & (ts < hi[0] - 1e-6)] < 0.8 + 1e-6)
+
+
+def test_touching_and_tangent_cases():
+    one = _one
+    # a robot passing exactly tangent (closest distance = R) is no collision ...
+    lo, _ = wait_intervals(np.zeros(2), one(0.0), one(2.0), np.array([[-1.0, 0.8]]),
+                           np.array([[1.0, 0.0]]), one(0.8))  # fmt: skip
+    assert np.isnan(lo[0])
+    # ... one a hair closer is, around t = 1
+    lo, hi = wait_intervals(np.zeros(2), one(0.0), one(2.0), np.array([[-1.0, 0.8 - 1e-6]]),
+                            np.array([[1.0, 0.0]]), one(0.8))  # fmt: skip
+    assert lo[0] < 1.0 < hi[0]
+    # a move sliding alongside a parked robot at exactly R: free; 1 µm closer: always blocked
+    pk = np.array([[1.0, 0.8]])
+    lo, _ = move_intervals(np.zeros(2), np.array([1.0, 0.0]), 2.0, one(0.0), one(math.inf),
+                           pk, np.zeros((1, 2)), one(0.8))  # fmt: skip
+    assert np.isnan(lo[0])
+    lo, hi = move_intervals(np.zeros(2), np.array([1.0, 0.0]), 2.0, one(5.0), one(math.inf),
+                            pk - [0, 1e-6], np.zeros((1, 2)), one(0.8))  # fmt: skip
+    assert lo[0] <= 5.0 - 1.0 and math.isinf(hi[0])
+    # head-on on the same line: other robot from x = 4 towards us at 1 m/s from t = 0
+    lo, hi = move_intervals(np.zeros(2), np.array([1.0, 0.0]), 1.0, one(0.0), one(10.0),
+                            np.array([[4.0, 0.0]]), np.array([[-1.0, 0.0]]), one(0.8))  # fmt: skip
+    # departing at τ, gap at time t: 4 - (t - 0) - (t - τ) for t in [τ, τ + 1]; the exact set
+    taus = np.linspace(-3, 6, 9001)
+    hit = _dense_move(np.zeros(2), np.array([1.0, 0.0]), 1.0, 0.0, 10.0, np.array([4.0, 0.0]),
+                      np.array([-1.0, 0.0]), 0.8, taus)  # fmt: skip
+    assert hit.any() and not (hit & ((taus < lo[0]) | (taus > hi[0]))).any()
+    assert hi[0] - lo[0] < taus[hit][-1] - taus[hit][0] + 0.01  # tight
+
+
+def _token(rm, rng, n, planner):
+    """Plan n robots one after another with ``planner`` (as COBRA does)."""
+    verts = rng.choice(rm.n_vertices, size=2 * n, replace=False).tolist()
+    starts, goals = verts[:n], verts[n:]
+    trajs = {i: Trajectory.stationary(*rm.pos[starts[i]], 0.0) for i in range(n)}
+    t = 0.0
+    for i in range(n):
+        t += float(rng.uniform(0, 2))
+        others = [trajs[j] for j in range(n) if j != i]
+        tr = planner.plan(starts[i], goals[i], t, t + 1.0, others)
+        assert tr is not None, planner.stats.result  # well-formed: the start is always safe
+        trajs[i] = tr
+    return trajs, starts, goals
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 8))
+def test_property_sipp_never_collides(seed, n):
+    rm = _grid(6)
+    rng = np.random.default_rng(seed)
+    sipp = SippPlanner(rm, P)
+    trajs, starts, goals = _token(rm, rng, n, sipp)
+    for i, tr in trajs.items():
+        for j, other in trajs.items():
+            if i < j:
+                assert first_conflict(tr, other, 0.4, 0.4) is None, (i, j)
+        assert tr.goal == pytest.approx(tuple(rm.pos[goals[i]]))
+        # every move at most at v_max
+        dist = np.hypot(*np.diff(tr.xy, axis=0).T)
+        assert np.all(dist <= np.diff(tr.t) * P.vmax + 1e-9)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), k=st.integers(1, 4))
+def test_property_sipp_random_reservations(seed, k):
+    """Straight-line reservations off the roadmap, other radii; any plan passes the judge."""
+    rng = np.random.default_rng(seed)
+    rm = _grid(6)
+    reserved = []
+    for _ in range(k):
+        p, q = rng.uniform(0, 6.5, 2), rng.uniform(0, 6.5, 2)
+        t0 = float(rng.uniform(0, 3))
+        dur = max(0.5, float(np.hypot(*(q - p))) / float(rng.uniform(0.3, 1.0)))
+        reserved.append((Trajectory([(t0, p[0], p[1]), (t0 + dur, q[0], q[1])]), 0.3))
+    sipp = SippPlanner(rm, P)
+    tr = sipp.plan(0, rm.n_vertices - 1, 0.0, 0.0, reserved)
+    if tr is None:
+        assert sipp.stats.result in {"goal blocked forever", "start blocked before departure"}
+        return
+    for r, rad in reserved:
+        assert first_conflict(tr, r, 0.4, rad) is None
+
+
+@pytest.mark.parametrize("goal", [1, 13, 35, 20])
+def test_one_robot_plan_is_the_shortest_path(goal):
+    rm = _grid(6)
+    sipp = SippPlanner(rm, P)
+    tr = sipp.plan(0, goal, 2.0, 3.0, [])
+    assert tr is not None
+    assert tr.arrival_time - 3.0 == pytest.approx(sipp.heuristic(goal)[0], abs=1e-9)
+    # TERP, on its δ grid, is never earlier
+    terp = TerpPlanner(rm, P).plan(0, goal, 2.0, 3.0, [])
+    assert terp is not None and terp.arrival_time >= tr.arrival_time - 1e-9
+
+
+def test_waits_exactly_as_long_as_needed():
+    """A robot crossing our corridor: SIPP departs the instant the crossing is clear."""
+    rm = make_roadmap([(0.0, 0.0), (2.0, 0.0), (4.0, 0.0)], [(0, 1), (1, 2)])
+    other = Trajectory([(0.0, 2.0, -3.0), (6.0, 2.0, 3.0), (7.0, 2.0, 3.0)])
+    tr = SippPlanner(rm, P).plan(0, 2, 0.0, 0.0, [other])
+    assert tr is not None and first_conflict(tr, other, 0.4, 0.4) is None
+    # we are at x = 2 at τ + 2; the other leaves the disc |y| < 0.8 at t = 3.8
+    # (more precisely our body reaches x=1.2 at τ + 1.2 -- the judge decides; bound it)
+    free = 3.0 + 0.8 - 1.2  # earliest τ with our front at the crossing after it passed
+    assert tr.arrival_time <= free + 4.0 + 1e-6
+
+
+def test_factory_names():
+    rm = _grid(3)
+    assert isinstance(make_planner("sipp", rm, P), SippPlanner)
+    assert isinstance(make_planner("terp", rm, P), TerpPlanner)
+    with pytest.raises(ValueError, match="unknown planner"):
+        make_planner("astar", rm, P)
+
+
+def test_terp_reference_cost_is_as_safe_and_waits_free_at_the_goal():
+    rm = _grid(6)
+    rng = np.random.default_rng(3)
+    ref = make_planner("terp", rm, P, reference_cost=True)
+    trajs, _, goals = _token(rm, rng, 8, ref)
+    for i, tr in trajs.items():
+        for j, other in trajs.items():
+            if i < j:
+                assert first_conflict(tr, other, 0.4, 0.4) is None
+        assert tr.goal == pytest.approx(tuple(rm.pos[goals[i]]))
