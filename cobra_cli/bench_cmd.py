@@ -174,6 +174,7 @@ def cmd_planner(args: argparse.Namespace) -> int:
                 delta=delta,
                 progress=lambda d, t, n=n, name=name: _bar(d, t, f"{name} {n} robots"),
                 planner=name,
+                compare="terp" if name == "sipp" and "terp" in planners else None,
             )
             results.append((name, r))
             print(
@@ -181,6 +182,12 @@ def cmd_planner(args: argparse.Namespace) -> int:
                 f"{r.max_ms:>8.1f} {r.mean_ms:>8.1f} {r.expanded_p50:>9.0f} {r.failures:>5} "
                 f"{r.collisions:>5}"
             )
+            if r.compared:
+                print(
+                    f"{'':>7} sipp arrives no later than terp on the same Φ in {r.no_later}/"
+                    f"{r.compared} plans ({100 * r.no_later / r.compared:.1f}%), "
+                    f"mean {r.mean_gain_s:.2f} s earlier"
+                )
     out = {
         "env": env.name,
         "source": env.source,

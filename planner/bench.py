@@ -39,6 +39,12 @@ class BenchResult:
     table_p50_ms: float
     failures: int
     collisions: int
+    compared: int = 0
+    """Plans also made by the ``compare`` planner on the same Φ."""
+    no_later: int = 0
+    """Of those, how many arrive (at rest) no later than the compare planner's."""
+    mean_gain_s: float = float("nan")
+    """Mean of (compare planner's arrival - ours) over the compared plans."""
 
     def to_dict(self) -> dict[str, float | int]:
         """JSON-ready dictionary (keys kept stable for tools)."""
@@ -60,14 +66,21 @@ def bench_planner(
     window: float = 3.0,
     progress: Callable[[int, int], None] | None = None,
     planner: str = "terp",
+    compare: str | None = None,
 ) -> BenchResult:
-    """Run the benchmark for ``robots`` robots; returns the timing figures."""
+    """Run the benchmark for ``robots`` robots; returns the timing figures.
+
+    With ``compare``, every timed plan is made again by that planner on the same Φ (not
+    timed, not committed) and the arrivals are compared.
+    """
     names = env.endpoint_names
     if robots > len(names):
         raise ValueError(f"{robots} robots need {robots} endpoints; {env.name} has {len(names)}")
     rng = np.random.default_rng(seed)
     params = TerpParams(delta=delta, radius=env.robot.radius, vmax=env.robot.vmax)
     pl = make_planner(planner, env.roadmap, params)
+    other = make_planner(compare, env.roadmap, params) if compare else None
+    gains: list[float] = []
     ep = [env.endpoints[n] for n in names]
     at = [int(x) for x in rng.choice(len(ep), size=robots, replace=False)]
     trajs = {
@@ -90,10 +103,9 @@ def bench_planner(
         free = [e for e in range(len(ep)) if e not in taken]
         goal = free[int(rng.integers(len(free)))]
         others = [trajs[j] for j in range(robots) if j != i]
+        start = ep[dest[i]]
         t0 = time.perf_counter()
-        tr = pl.plan(
-            ep[dest[i]], ep[goal], now, now + window, others, deadline=time.monotonic() + 30.0
-        )
+        tr = pl.plan(start, ep[goal], now, now + window, others, deadline=time.monotonic() + 30.0)
         dt = time.perf_counter() - t0
         if tr is None:
             failures += 1
@@ -105,6 +117,10 @@ def bench_planner(
         trajs[i] = tr
         dest[i] = goal
         heapq.heappush(events, (tr.arrival_time + float(rng.uniform(0, 2)), i))
+        if n_plan >= robots and other is not None:
+            ref = other.plan(start, ep[goal], now, now + window, others)
+            if ref is not None:
+                gains.append(ref.arrival_time - tr.arrival_time)
         if n_plan >= robots:
             times.append(dt * 1000)
             expanded.append(pl.stats.expanded)
@@ -122,4 +138,7 @@ def bench_planner(
         table_p50_ms=_pct(tables, 50),
         failures=failures,
         collisions=collisions,
+        compared=len(gains),
+        no_later=sum(1 for g in gains if g >= -1e-9),
+        mean_gain_s=statistics.fmean(gains) if gains else float("nan"),
     )

@@ -57,7 +57,7 @@ def _roots(a: F, b: F, c: F) -> tuple[F, F]:
     # cancellation-free pair: q = -(b + sign(b) sq); roots q/a and c/q
     q = -(b + np.copysign(sq, b))
     r_a = q / aa
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         r_b = np.where(q != 0.0, c / np.where(q != 0.0, q, 1.0), r_a)
     r1, r2 = np.minimum(r_a, r_b), np.maximum(r_a, r_b)
     nan = np.full_like(r1, np.nan)
@@ -96,71 +96,57 @@ def move_intervals(u: F, c: F, dur: F | float, t0: F, t1: F, p0: F, w: F, rr: F)
     Shapes as in :func:`wait_intervals`; ``u`` and ``c`` are (2,) or (n, 2) (one move per
     piece), ``dur`` a number or (n,).
     """
-    u = np.broadcast_to(u, p0.shape)
-    c = np.broadcast_to(c, p0.shape)
-    dur = np.broadcast_to(np.asarray(dur, dtype=np.float64), t0.shape)
     r = np.maximum(rr - _SLACK, 0.0)
     r2 = r * r
+    D = np.broadcast_to(np.asarray(dur, dtype=np.float64), t0.shape)
     tail = np.isinf(t1)
-    t1f = np.where(tail, t0, t1)  # tails are handled separately below
+    t1f = np.where(tail, t0, t1)  # tails are finished separately below
     w = np.where(tail[:, None], 0.0, w)
-    e = u - p0  # relative position when τ + s = t0 and s = 0 ...
-    cc = _dot(c, c)
-    big = np.inf
-    lo = np.full(t0.shape, big)
-    hi = np.full(t0.shape, -big)
-
-    def take(tau: F, ok: NDArray[np.bool_]) -> None:
-        nonlocal lo, hi
-        ok = ok & np.isfinite(tau)
-        lo = np.where(ok, np.minimum(lo, tau), lo)
-        hi = np.where(ok, np.maximum(hi, tau), hi)
-
-    A = e + t0[:, None] * w
+    e = u - p0  # y at (s = 0, τ = t0): the other at p0, we at u
+    e1 = e - (t1f - t0)[:, None] * w  # y at (s = 0, τ = t1)
+    A = e + t0[:, None] * w  # y(s, τ) = A + s B - τ w
     B = c - w
-
-    def q(s: F | float, tau: F) -> F:
-        y = A + np.asarray(s)[..., None] * B - tau[:, None] * w
-        return np.asarray(_dot(y, y) - r2, dtype=np.float64)
-
-    # corners of the parallelogram 0 ≤ s ≤ D, t0 ≤ τ + s ≤ t1
+    A1 = A + D[:, None] * B  # y(D, τ) = A1 - τ w
+    ww, cc = _dot(w, w), _dot(c, c) + np.zeros_like(t0)
+    # the four sides: s = 0, s = D (parameter τ), τ + s = t0, τ + s = t1 (parameter s)
+    qa = np.stack((ww, ww, cc, cc))
+    qb = np.stack((-_dot(A, w), -_dot(A1, w), _dot(e, c), _dot(e1, c)))
+    qc = np.stack((_dot(A, A), _dot(A1, A1), _dot(e, e), _dot(e1, e1))) - r2
+    x1, x2 = _roots(qa, qb, qc)
     zero = np.zeros_like(t0)
-    for s, tau in ((zero, t0), (zero, t1f), (dur, t0 - dur), (dur, t1f - dur)):
-        take(tau, q(s, tau) <= 0.0)
-    # sides s = 0 and s = D: y = A' - τ w, τ ∈ [t0 - s, t1 - s]
-    ww = _dot(w, w)
-    for s in (zero, dur):
-        a2 = A + s[:, None] * B
-        x1, x2 = _roots(ww, -_dot(a2, w), _dot(a2, a2) - r2)
-        for x in (x1, x2):
-            take(x, (x >= t0 - s) & (x <= t1f - s))
-    # sides τ + s = t0 and τ + s = t1: y = (u - p(t_k)) + s c, s ∈ [0, D]
-    for tk in (t0, t1f):
-        ek = u - (p0 + (tk - t0)[:, None] * w)
-        x1, x2 = _roots(cc, _dot(ek, c), _dot(ek, ek) - r2)
-        for x in (x1, x2):
-            take(tk - x, (x >= 0.0) & (x <= dur))
-    # interior extremes of τ: y ⟂ B, |y| = r, solve [B, -w] (s, τ) = y - A
+    xlo = np.stack((t0, t0 - D, zero, zero))
+    xhi = np.stack((t1f, t1f - D, D, D))
+    sgn = np.array([1.0, 1.0, -1.0, -1.0])[:, None]
+    off = np.stack((zero, zero, t0, t1f))
+    cand = [off + sgn * x1, off + sgn * x2]
+    ok = [(x1 >= xlo) & (x1 <= xhi), (x2 >= xlo) & (x2 <= xhi)]
+    # corners (0, t0), (0, t1), (D, t0 - D), (D, t1 - D): q from the side coefficients
+    q_end = qc[2:] + 2.0 * D * qb[2:] + D * D * cc
+    cand.append(np.stack((t0, t1f, t0 - D, t1f - D)))
+    ok.append(np.vstack((qc[2:], q_end)) <= 0.0)
+    # interior extremes of τ: y ⟂ B, |y| = r; solve [B, -w] (s, τ) = y - A (Cramer)
     bb = _dot(B, B)
-    det = -(B[:, 0] * w[:, 1] - B[:, 1] * w[:, 0])
-    nb = np.sqrt(np.where(bb > 0.0, bb, 1.0))
-    perp = np.stack((-B[:, 1], B[:, 0]), axis=1) / nb[:, None]
+    det = B[:, 1] * w[:, 0] - B[:, 0] * w[:, 1]
     good = (bb > 0.0) & (det != 0.0)
     dsafe = np.where(good, det, 1.0)
+    k = r / np.sqrt(np.where(bb > 0.0, bb, 1.0))
     for sign in (1.0, -1.0):
-        rhs = sign * r[:, None] * perp - A
-        # Cramer: s = (rhs x (-w)) / det, τ = (B x rhs) / det
-        s = (rhs[:, 0] * -w[:, 1] - rhs[:, 1] * -w[:, 0]) / dsafe
-        tau = (B[:, 0] * rhs[:, 1] - B[:, 1] * rhs[:, 0]) / dsafe
-        take(tau, good & (s >= 0.0) & (s <= dur) & (tau + s >= t0) & (tau + s <= t1f))
-    # parked pieces: [t0 - s_last, inf) where s_last = last s in [0, D] inside the disc
-    x1, x2 = _roots(cc, _dot(e, c), _dot(e, e) - r2)
-    ed = e + dur[:, None] * c
-    end_in = _dot(ed, ed) - r2 <= 0.0
-    s_last = np.where(end_in, dur, x2)
-    hit = tail & (end_in | ((x2 >= 0.0) & (x1 <= dur)))
-    lo = np.where(tail, np.where(hit, t0 - s_last, big), lo)
-    hi = np.where(tail, np.where(hit, np.inf, -big), hi)
+        rx = -sign * k * B[:, 1] - A[:, 0]
+        ry = sign * k * B[:, 0] - A[:, 1]
+        s = (rx * -w[:, 1] + ry * w[:, 0]) / dsafe
+        tau = (B[:, 0] * ry - B[:, 1] * rx) / dsafe
+        cand.append(tau[None, :])
+        ok.append((good & (s >= 0.0) & (s <= D) & (tau + s >= t0) & (tau + s <= t1f))[None, :])
+    tau_all = np.vstack(cand)
+    ok_all = np.vstack(ok) & np.isfinite(tau_all)
+    lo = np.where(ok_all, tau_all, np.inf).min(axis=0)
+    hi = np.where(ok_all, tau_all, -np.inf).max(axis=0)
+    # parked pieces: [t0 - s_last, inf), s_last = the last s in [0, D] inside the disc
+    end_in = q_end[0] <= 0.0
+    s_last = np.where(end_in, D, x2[2])
+    hit = tail & (end_in | ((x2[2] >= 0.0) & (x1[2] <= D)))
+    lo = np.where(tail, np.where(hit, t0 - s_last, np.inf), lo)
+    hi = np.where(tail, np.where(hit, np.inf, -np.inf), hi)
     empty = ~(lo <= hi)
     lo, hi = _widen(lo, hi)
     return np.where(empty, np.nan, lo), np.where(empty, np.nan, hi)

@@ -86,14 +86,19 @@ class _Grouped:
         ok = ~np.isnan(lo)
         ids, lo, hi = ids[ok], lo[ok], hi[ok]
         order = np.lexsort((lo, ids))
-        self.ids = ids[order]
-        self.lo = lo[order]
-        self.hi = hi[order]
+        self._by: dict[int, list[tuple[float, float]]] = {}
+        for i, a, b in zip(
+            ids[order].tolist(), lo[order].tolist(), hi[order].tolist(), strict=True
+        ):
+            self._by.setdefault(i, []).append((a, b))
+        self._merged: dict[int, list[tuple[float, float]]] = {}
 
     def merged(self, i: int) -> list[tuple[float, float]]:
         """The union of the intervals of id ``i``, as sorted disjoint closed intervals."""
-        a, b = np.searchsorted(self.ids, [i, i + 1]).tolist()
-        return _merge(zip(self.lo[a:b].tolist(), self.hi[a:b].tolist(), strict=True))
+        m = self._merged.get(i)
+        if m is None:
+            m = self._merged[i] = _merge(self._by.get(i, ()))
+        return m
 
 
 def _merge(pairs: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:

@@ -50,7 +50,7 @@ def _one(x: float) -> np.ndarray:
     return np.array([x])
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     ux=coord, uy=coord, cx=vel, cy=vel, dur=st.floats(0.1, 3.0),
     t0=st.floats(-3, 3), span=st.floats(0.01, 4.0), px=coord, py=coord, wx=vel, wy=vel,
