@@ -29,7 +29,7 @@ def register(sub: Any) -> None:
         help="time step δ in s (default 0.65; 0.54 for the ICAPS files)",
     )
     p.add_argument("--radius", type=float, default=None, help="body radius in m")
-    p.add_argument("--planner", default="terp,sipp", help="comma-separated: terp, sipp")
+    p.add_argument("--planner", default="terp,sipp", help="comma-separated: terp, terp-ref, sipp")
     p.add_argument("--json", dest="json_out", default=None, help="write results as JSON here")
     p.set_defaults(func=cmd_planner)
 
@@ -57,7 +57,9 @@ def register(sub: Any) -> None:
     w.add_argument("--seeds", type=int, default=10, help="seeds 1..N per robot count")
     w.add_argument("--methods", default="cobra,orca", help="cobra, cobra-adaptive, orca")
     w.add_argument(
-        "--planner", default="terp", help="COBRA's planner(s), comma-separated: terp, sipp"
+        "--planner",
+        default="terp",
+        help="COBRA's planner(s), comma-separated: terp, terp-ref, sipp",
     )
     w.add_argument(
         "--delta",

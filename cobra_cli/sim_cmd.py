@@ -21,7 +21,12 @@ def register(sub: Any) -> None:
     p.add_argument("--window", type=float, default=3.0, help="planning window w (s)")
     p.add_argument("--delta", type=float, default=None, help="time step δ (default 0.65 s)")
     p.add_argument("--planning-cost", choices=["measured", "zero"], default="measured")
-    p.add_argument("--planner", choices=["terp", "sipp"], default="terp", help="best response")
+    p.add_argument(
+        "--planner",
+        choices=["terp", "terp-ref", "sipp"],
+        default="terp",
+        help="best response: TERP, TERP with the 2015 study's cost, or continuous-time SIPP",
+    )
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
     p.add_argument("--record", default=None, help="write a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")

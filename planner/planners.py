@@ -1,4 +1,7 @@
-"""The choice of best-response planner: ``make_planner("terp" | "sipp", roadmap, params)``.
+"""The choice of best-response planner: ``make_planner(name, roadmap, params)``.
+
+``terp`` = TERP (arrival step, δ grid); ``terp-ref`` = TERP with the 2015 study's cost
+(free waiting at the goal, 1% motion penalty); ``sipp`` = continuous-time SIPP.
 
 Both planners share one interface: ``plan(start, goal, t_min, t_depart, reserved,
 deadline=None) -> Trajectory | None`` with vertex ids, plus ``params`` and ``stats``.
@@ -13,7 +16,7 @@ from planner.environment import Roadmap
 from planner.terp import PlanStats, Reserved, TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 
-PLANNERS: Final[tuple[str, ...]] = ("terp", "sipp")
+PLANNERS: Final[tuple[str, ...]] = ("terp", "terp-ref", "sipp")
 """Planner names accepted by :func:`make_planner` (and ``--planner`` on the CLI)."""
 
 DEFAULT_PLANNER: Final[str] = "terp"
@@ -44,8 +47,8 @@ def make_planner(
     name: str, roadmap: Roadmap, params: TerpParams, *, reference_cost: bool = False
 ) -> BestResponsePlanner:
     """A new planner by name; ``reference_cost`` selects TERP's 2015-study cost."""
-    if name == "terp":
-        return TerpPlanner(roadmap, params, reference_cost=reference_cost)
+    if name in ("terp", "terp-ref"):
+        return TerpPlanner(roadmap, params, reference_cost=reference_cost or name == "terp-ref")
     if name == "sipp":
         if reference_cost:
             raise ValueError("planner: --reference-cost is a TERP option")

@@ -211,10 +211,31 @@ def test_factory_names():
 def test_terp_reference_cost_is_as_safe_and_waits_free_at_the_goal():
     rm = _grid(6)
     rng = np.random.default_rng(3)
-    ref = make_planner("terp", rm, P, reference_cost=True)
+    ref = make_planner("terp-ref", rm, P)
+    assert isinstance(ref, TerpPlanner) and ref.reference_cost
     trajs, _, goals = _token(rm, rng, 8, ref)
     for i, tr in trajs.items():
         for j, other in trajs.items():
             if i < j:
                 assert first_conflict(tr, other, 0.4, 0.4) is None
         assert tr.goal == pytest.approx(tuple(rm.pos[goals[i]]))
+
+
+def _first_touch(tr: Trajectory, goal: tuple[float, float]) -> float:
+    return min(float(t) for t, (x, y) in zip(tr.t, tr.xy, strict=True) if (x, y) == goal)
+
+
+def test_terp_reference_cost_touches_the_goal_early_and_steps_aside():
+    """The goal is crossed at t ≈ 9: the 2015 cost goes there at once, waits for free and
+    dodges; the default cost waits at the start and arrives once, later."""
+    rm = make_roadmap([(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 0.0)], [(0, 1), (1, 2), (2, 3)])
+    other = Trajectory([(4.0, 2.0, -5.0), (14.0, 2.0, 5.0)])
+    plain = make_planner("terp", rm, P).plan(0, 2, 0.0, 0.0, [other])
+    ref = make_planner("terp-ref", rm, P).plan(0, 2, 0.0, 0.0, [other])
+    assert plain is not None and ref is not None
+    for tr in (plain, ref):
+        assert first_conflict(tr, other, 0.4, 0.4) is None
+    assert _first_touch(ref, (2.0, 0.0)) == pytest.approx(2.0)
+    assert _first_touch(plain, (2.0, 0.0)) == pytest.approx(plain.arrival_time)
+    assert plain.arrival_time > 8.0
+    assert ref.arrival_time >= plain.arrival_time - 1e-9  # not a better arrival at rest
