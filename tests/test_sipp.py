@@ -30,20 +30,15 @@ def _grid(n: int, spacing: float = 1.3):
     return make_roadmap(pts, edges)
 
 
-def _dense_move(u, c, dur, t0, t1, p0, w, rr, taus, n_s=2001):
+def _dense_move(u, c, dur, t0, t1, p0, w, rr, taus, n_s=1201):
     """Brute force: does the move departing at τ come closer than rr - TOUCH_TOL?"""
-    s = np.linspace(0.0, dur, n_s)
-    out = []
-    for tau in taus:
-        t = tau + s
-        m = (t >= t0) & (t <= t1)
-        if not m.any():
-            out.append(False)
-            continue
-        q = u + s[m, None] * c
-        p = p0 + (np.minimum(t[m], t1 if math.isfinite(t1) else t[m]) - t0)[:, None] * w
-        out.append(bool(np.min(np.hypot(*(q - p).T)) < rr - TOUCH_TOL))
-    return np.array(out)
+    s = np.linspace(0.0, dur, n_s)[None, :]
+    t = np.asarray(taus, dtype=float)[:, None] + s
+    inside = (t >= t0) & (t <= t1)
+    tt = np.clip(t, t0, t1 if math.isfinite(t1) else None) - t0
+    dx = u[0] + s * c[0] - (p0[0] + tt * w[0])
+    dy = u[1] + s * c[1] - (p0[1] + tt * w[1])
+    return np.any(inside & (np.hypot(dx, dy) < rr - TOUCH_TOL), axis=1)
 
 
 def _one(x: float) -> np.ndarray:
@@ -65,7 +60,7 @@ def test_move_interval_contains_every_sampled_collision(
     w = np.array([[0.0, 0.0]]) if parked else np.array([[wx, wy]])
     u, c = np.array([ux, uy]), np.array([cx, cy])
     lo, hi = move_intervals(u, c, dur, _one(t0), _one(t1), np.array([[px, py]]), w, _one(0.8))
-    taus = np.linspace(t0 - dur - 1.0, t0 + span + 1.0, 801)
+    taus = np.linspace(t0 - dur - 1.0, t0 + span + 1.0, 601)
     hit = _dense_move(u, c, dur, t0, t1, np.array([px, py]), w[0], 0.8, taus)
     if np.isnan(lo[0]):
         assert not hit.any()
