@@ -13,7 +13,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-COLORS = {"cobra": "#1f77b4", "cobra-adaptive": "#2ca02c", "orca": "#d62728"}
+COLORS = {
+    "cobra": "#1f77b4",
+    "cobra-adaptive": "#2ca02c",
+    "orca": "#d62728",
+    "cobra (sipp)": "#9467bd",
+    "cobra (terp-ref)": "#ff7f0e",
+    "cobra-adaptive (sipp)": "#8c564b",
+}
 
 
 def read_reference(path: str | Path) -> dict[str, dict[int, dict[str, float]]]:
@@ -54,6 +61,7 @@ def plot_evaluation(
         pl = g.get("planner", "terp")
         by[g["method"] if pl in ("terp", "-") else f"{g['method']} ({pl})"].append(g)
     ref = read_reference(reference) if reference else {}
+    ref = {alg: v for alg, v in ref.items() if any(g["method"] == alg for g in groups)}
     for method, gs in sorted(by.items()):
         gs = sorted(gs, key=lambda g: g["robots"])
         n = [g["robots"] for g in gs]
