@@ -35,6 +35,7 @@ from planner.terp import PlanStats, Reserved, TerpParams
 from planner.trajectory import Trajectory
 
 _INF = math.inf
+_PREFETCH = 24  # heap entries whose vertices get their out-edges in the same batch
 
 
 @dataclass
@@ -265,10 +266,11 @@ class SippPlanner:
         return _Grouped(vi, lo, hi)
 
     def _out_edges(
-        self, ph: _Pieces, pgrid: tuple[np.ndarray, np.ndarray, np.ndarray], v: int
+        self, ph: _Pieces, pgrid: tuple[np.ndarray, np.ndarray, np.ndarray], vs: list[int]
     ) -> _Grouped:
-        """Unsafe departures of every edge out of ``v`` (grouped by directed edge id)."""
-        d_all = self._out[v]
+        """Unsafe departures of every edge out of the vertices ``vs`` (by directed edge id);
+        one numpy batch for several vertices: its fixed cost dominates for one."""
+        d_all = np.concatenate([self._out[v] for v in vs])
         eb_all = self._ebox[d_all // 2]
         qi, pi = self._pairs(pgrid, eb_all)
         b, eb = ph.box[pi], eb_all[qi]
@@ -343,7 +345,11 @@ class SippPlanner:
             end_i = ints[i][1]
             edges = out.get(v)
             if edges is None:
-                edges = out[v] = self._out_edges(ph, pgrid, v)
+                # prefetch: vertices near the top of the heap are likely expanded next
+                batch = [v] + list({e[2] for e in heap[:_PREFETCH] if e[2] not in out} - {v})
+                edges = self._out_edges(ph, pgrid, batch)
+                for x in batch:
+                    out[x] = edges
             for w, dur in self._nbrs[v]:
                 hw = h[w]
                 if math.isinf(hw):
