@@ -38,3 +38,25 @@ def test_trajectory_message_keeps_knot_times():
         )  # fmt: skip
         back = unpack(pack(m), TrajectoryMsg)
         assert Trajectory.from_wire([list(k) for k in back.knots]) == tr
+
+
+def test_recording_keeps_sipp_knots(tmp_path):
+    """cobra sim --planner sipp --record: the replayed commits are the planned knots."""
+    from planner.envjson import load_environment
+    from planner.planners import make_planner
+    from simulator.fastsim import SimConfig, run_cobra
+    from viz.recording import from_fastsim, read_recording, write_recording
+
+    env = load_environment("hall")
+    entries: list = []
+    cfg = SimConfig(robots=3, seed=2, tasks_per_robot=2, planning_cost="zero", record=entries)
+    params = TerpParams(cfg.delta, env.robot.radius, env.robot.vmax)
+    run_cobra(env, cfg, make_planner("sipp", env.roadmap, params))
+    planned = [e["knots"] for e in entries if e["kind"] == "commit"]
+    assert planned
+    rec = from_fastsim(entries, "hall", env.name, env.robot.radius, {})
+    path = write_recording(tmp_path / "r.cobra", rec)
+    replayed = [[list(k) for k in c.knots] for c in read_recording(path).commits]
+    # the recording also holds each robot's start as a one-knot commit
+    assert [k for k in replayed if len(k) > 1] == [k for k in planned if len(k) > 1]
+    assert any(abs(k[0] / cfg.delta - round(k[0] / cfg.delta)) > 1e-6 for p in planned for k in p)
