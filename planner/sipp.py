@@ -14,6 +14,13 @@ with g = the earliest arrival time in it. A successor through edge u→w into sa
 goal (consistent), goal = the goal vertex in its last safe interval, which never ends
 (free forever). Optimal and complete in the same sense as TERP: earliest arrival at rest.
 
+Bookkeeping: Φ is flattened into pieces (a reserved robot stands at its first point before
+its start and at its last forever after its end). Wait intervals of every vertex near Φ come
+in one numpy batch per plan (uniform grid over the roadmap's vertices); move intervals are
+computed when a vertex is expanded, for all its out-edges and those of the vertices near the
+top of the heap in one batch (a grid over Φ's pieces finds the nearby ones). The planner
+keeps no state between plans but the heuristics (per goal).
+
 Every returned plan is checked with the independent judge (:mod:`planner.collision`); a
 plan that fails it (a defect) is refused (``stats.result = "judge"``).
 """
@@ -157,7 +164,6 @@ class SippPlanner:
         lo = np.minimum(rm.pos[e[:, 0]], rm.pos[e[:, 1]])
         hi = np.maximum(rm.pos[e[:, 0]], rm.pos[e[:, 1]])
         self._cell = max(1.0, float(np.median(rm.lengths)) if len(e) else 1.0)
-        self._egrid = self._grid(lo, hi)
         self._vgrid = self._grid(rm.pos, rm.pos)
         self._ebox = np.hstack((lo, hi))
         self._out = [
