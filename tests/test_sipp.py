@@ -128,7 +128,10 @@ def _token(rm, rng, n, planner):
         t += float(rng.uniform(0, 2))
         others = [trajs[j] for j in range(n) if j != i]
         tr = planner.plan(starts[i], goals[i], t, t + 1.0, others)
-        assert tr is not None, planner.stats.result  # well-formed: the start is always safe
+        if tr is None:  # random vertices of a grid are no well-formed infrastructure:
+            assert planner.stats.result == "no path"  # parked robots may cut it
+            goals[i] = starts[i]  # stays parked
+            continue
         trajs[i] = tr
     return trajs, starts, goals
 
@@ -140,6 +143,7 @@ def test_property_sipp_never_collides(seed, n):
     rng = np.random.default_rng(seed)
     sipp = SippPlanner(rm, P)
     trajs, starts, goals = _token(rm, rng, n, sipp)
+    assert sum(goals[i] != starts[i] for i in range(n)) >= n // 2  # mostly planned, not parked
     for i, tr in trajs.items():
         for j, other in trajs.items():
             if i < j:
@@ -165,7 +169,10 @@ def test_property_sipp_random_reservations(seed, k):
     sipp = SippPlanner(rm, P)
     tr = sipp.plan(0, rm.n_vertices - 1, 0.0, 0.0, reserved)
     if tr is None:
-        assert sipp.stats.result in {"goal blocked forever", "start blocked before departure"}
+        # parked bodies may cut the grid; a body that appears later beside the start counts
+        # as standing there from the plan's start on (conservative)
+        assert sipp.stats.result in {"goal blocked forever", "start blocked before departure",
+                                     "no path"}  # fmt: skip
         return
     for r, rad in reserved:
         assert first_conflict(tr, r, 0.4, rad) is None
