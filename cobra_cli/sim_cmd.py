@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,12 @@ def register(sub: Any) -> None:
     p.add_argument("--window", type=float, default=3.0, help="planning window w (s)")
     p.add_argument("--delta", type=float, default=None, help=f"time step δ (default {DELTA} s)")
     p.add_argument("--planning-cost", choices=["measured", "zero"], default="measured")
+    p.add_argument(
+        "--planner",
+        choices=["terp", "terp-ref", "sipp"],
+        default="terp",
+        help="best response: TERP, TERP with the 2015 study's cost, or continuous-time SIPP",
+    )
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
     network_args(p)
     p.add_argument("--record", default=None, help="write a recording here (.cobra)")
@@ -64,6 +71,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         check_collisions=False,
         record=entries,
     )
+    from planner.planners import make_planner
+    from planner.terp import TerpParams
+
+    params = TerpParams(delta=delta, radius=env.robot.radius, vmax=env.robot.vmax)
+    planner = make_planner(args.planner, env.roadmap, params, clock=time.monotonic)
     report = None
     if args.network == "memnet":
         from dataclasses import fields
@@ -72,9 +84,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
         base = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
         print(f"{args.robots} robots over the in-memory network; faults: {args.faults or 'none'}")
-        res, report = run_netsim(env, NetSimConfig(**base, faults=Faults.parse(args.faults)))
+        ncfg = NetSimConfig(**base, faults=Faults.parse(args.faults))
+        res, report = run_netsim(env, ncfg, planner)  # type: ignore[arg-type]
     else:
-        res = run_cobra(env, cfg)
+        res = run_cobra(env, cfg, planner)  # type: ignore[arg-type]
     # the exact judge, as run_cobra would, but kept as alerts in the recording
     starts = {
         e["robot"]: (e["knots"][0][1], e["knots"][0][2]) for e in entries if e["kind"] == "start"

@@ -7,7 +7,7 @@ A-D of :mod:`token_protocol.core` hold as in test_token_memnet.py (acks never dr
 ``delay + 2 skew < take_margin``) except where a test cuts links on purpose.
 
 Checked after every run (``assert_safe``): no two *using* nodes of one lineage, and the
-collision oracle of :mod:`token_protocol.memnet`: whenever an update commits, the robot
+collision oracle of :mod:`tokennet`: whenever an update commits, the robot
 planned against what every other robot follows (or is about to commit).
 """
 
