@@ -67,6 +67,11 @@ def register(sub: Any) -> None:
         default="measured",
         help="charge measured planning time to the virtual clock, or none",
     )
+    w.add_argument(
+        "--orca-async",
+        action="store_true",
+        help="ORCA: emulate the original's one thread per robot (jittered dt, stale neighbours)",
+    )
     w.add_argument("--reference", default=None, help="reference results CSV to overlay")
     w.add_argument("--out", required=True, help="output folder")
     w.add_argument("--jobs", type=int, default=2)
@@ -218,7 +223,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.reference and not Path(args.reference).is_file():
         raise UserError(f"{args.reference}: no such reference CSV")
     specs = [
-        RunSpec(args.env, m, n, s, delta, args.instances, args.planning_cost)
+        RunSpec(
+            args.env, m, n, s, delta, args.instances, args.planning_cost, orca_async=args.orca_async
+        )
         for m in methods
         for n in counts
         for s in range(1, args.seeds + 1)

@@ -1,11 +1,23 @@
-"""ORCA baseline with RVO2 (PyPI ``pyrvo``), under the same robots, tasks and timing rules.
+"""ORCA baseline with RVO2 (PyPI ``pyrvo``), as the 2015 study ran it.
 
-Parameters as in the original study: neighbour distance 10 m, at most 50 neighbours, time
-horizon 5 s (agents) and 1 s (obstacles), agent radius r + 2 cm, goal tolerance 6 cm,
-control step 0.1 s. The preferred velocity points, at v_max, along the shortest roadmap
-path from the robot's current position to its goal, recomputed every control step: the
-robot heads for the visible roadmap vertex near it that minimises (distance to it + roadmap
-distance from it to the goal), or straight for the goal when that is visible and closer.
+The rules follow ``ORCAAgent.java`` of mcapino/cobra-icaps2015 and
+``util.GraphBasedOptimalPolicyController`` of mcapino/orca (quoted in docs/EVALUATION.md):
+
+- RVO2 settings: neighbour distance 10 m, at most 50 neighbours, time horizon 5 s (agents)
+  and 1 s (obstacles), agent radius r + 2 cm, goal tolerance 6 cm, control step 0.1 s.
+- Guidance (preferred velocity): among the roadmap vertices v with 0.1 du < d(p, v) ≤
+  longest edge + 1 du (1 du = 2 cm) that are visible from p with clearance r − 1 du, the one
+  with the lowest d(p, v) + D(v) (D: roadmap distance from v to the goal) gives the
+  direction, at v_max; none visible: straight at the goal. When the goal is nearer than one
+  step at that speed, the speed is scaled to dist/dt (the last step lands on the goal).
+- A robot keeps steering to its last goal after its last task (it stays an RVO agent and
+  slides back onto its dock after being pushed); before its first task it wants to stand.
+- Stepping: by default all agents step together every 0.1 s. ``async_steps`` emulates the
+  original's one thread per agent (sleep 100 ms, then step over the measured dt): each agent
+  ticks on its own clock, dt = step + U(0, async_jitter), first tick at U(0, step), on a
+  grid of ``async_slot``; an agent reads the others' positions as they were at their last
+  tick (up to one tick stale). The jitter is seeded (the run's seed), so runs repeat.
+
 A run fails when some robot has not finished after ``max_time`` (10 min) of simulated time.
 Near-collisions (centre distance < 2r at a control step) are counted.
 """
@@ -14,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +36,10 @@ from shapely.geometry import Polygon, polygon
 from planner.environment import Environment
 from simulator.metrics import RunResult, base_duration, shortest_lengths
 from simulator.tasks import StreamConfig, ThesisTasks
+
+DU = 0.02  # the original's distance unit, m
+
+Observer = Callable[[float, dict[str, tuple[float, float]]], None]
 
 
 @dataclass
@@ -36,7 +53,9 @@ class OrcaConfig(StreamConfig):
     time_horizon_obst: float = 1.0
     radius_margin: float = 0.02
     goal_tolerance: float = 0.06
-    lookaround: float = 2.5
+    async_steps: bool = False
+    async_jitter: float = 0.02
+    async_slot: float = 0.01
 
 
 def _ring(points: list[tuple[float, float]], ccw: bool) -> list[list[float]]:
@@ -45,27 +64,59 @@ def _ring(points: list[tuple[float, float]], ccw: bool) -> list[list[float]]:
 
 
 class _Guide:
-    """Preferred-velocity guidance along the roadmap towards a goal vertex."""
+    """The original's graph-based policy: the best visible vertex within the search radius."""
 
-    def __init__(self, env: Environment, cell: float) -> None:
+    def __init__(self, env: Environment, sim: pyrvo.RVOSimulator) -> None:
         self.env = env
+        self.sim = sim
         self.pos = env.roadmap.pos
-        self.cell = cell
+        self.radius = float(env.roadmap.lengths.max(initial=0.0)) + DU
+        self.clearance = max(env.robot.radius - DU, 0.0)
         self.buckets: dict[tuple[int, int], list[int]] = {}
         for i, (x, y) in enumerate(self.pos.tolist()):
-            self.buckets.setdefault((int(x // cell), int(y // cell)), []).append(i)
+            self.buckets.setdefault(self._cell(x, y), []).append(i)
+        self._values: dict[str, np.ndarray] = {}
 
-    def near(self, p: np.ndarray) -> np.ndarray:
-        cx, cy = int(p[0] // self.cell), int(p[1] // self.cell)
-        out: list[int] = []
+    def _cell(self, x: float, y: float) -> tuple[int, int]:
+        return int(math.floor(x / self.radius)), int(math.floor(y / self.radius))
+
+    def values(self, goal: str) -> np.ndarray:
+        """D(v): roadmap distance between every vertex and the goal (inf: unreachable)."""
+        hit = self._values.get(goal)
+        if hit is None:
+            hit = np.asarray(shortest_lengths(self.env, self.env.endpoint_vertex(goal)))
+            self._values[goal] = hit
+        return hit
+
+    def direction(self, p: np.ndarray, goal: str) -> np.ndarray:
+        """Unit direction towards the best vertex (or straight at the goal)."""
+        cx, cy = self._cell(float(p[0]), float(p[1]))
+        cand: list[int] = []
         for dx in (-1, 0, 1):
             for dy in (-1, 0, 1):
-                out += self.buckets.get((cx + dx, cy + dy), [])
-        return np.asarray(out, dtype=np.int64)
+                cand += self.buckets.get((cx + dx, cy + dy), [])
+        if cand:
+            idx = np.asarray(cand, dtype=np.int64)
+            d = np.hypot(*(self.pos[idx] - p).T)
+            score = d + self.values(goal)[idx]
+            keep = (d > 0.1 * DU) & (d <= self.radius) & np.isfinite(score)
+            idx, d, score = idx[keep], d[keep], score[keep]
+            pl = [float(p[0]), float(p[1])]
+            for k in np.argsort(score, kind="stable").tolist():
+                q = self.pos[idx[k]]
+                if self.sim.query_visibility(pl, [float(q[0]), float(q[1])], self.clearance):
+                    return np.asarray((q - p) / d[k])
+        gp = np.asarray(self.env.endpoint_position(goal))
+        v = gp - p
+        n = float(math.hypot(*v))
+        return v / n if n > 0 else np.zeros(2)
 
 
-def run_orca(env: Environment, cfg: OrcaConfig) -> RunResult:
-    """Simulate one ORCA run with the thesis task stream."""
+def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None) -> RunResult:
+    """Simulate one ORCA run with the thesis task stream.
+
+    ``observer(t, positions)`` is called at every tick (tests use it to follow robots).
+    """
     wall0 = time.perf_counter()
     r = env.robot.radius
     vmax = env.robot.vmax
@@ -84,19 +135,28 @@ def run_orca(env: Environment, cfg: OrcaConfig) -> RunResult:
         sim.add_obstacle(_ring(ob, ccw=True))
     sim.add_obstacle(_ring(env.boundary, ccw=False))  # clockwise: robots stay inside
     sim.process_obstacles()
+    robots = tasks.robots
     ids = {}
-    for rob in tasks.robots:
+    for rob in robots:
         x, y = env.endpoint_position(tasks.start_of(rob))
         ids[rob] = sim.add_agent([x, y])
-    guide = _Guide(env, cfg.lookaround)
+    guide = _Guide(env, sim)
     pending = sorted((t, rob) for t, rob in tasks.first_issues())
-    goal_of: dict[str, str | None] = {rob: None for rob in tasks.robots}
+    steer: dict[str, str | None] = {rob: None for rob in robots}  # the goal a robot steers to
+    busy: dict[str, bool] = {rob: False for rob in robots}
     rows: list[dict[str, object]] = []
     current: dict[str, dict[str, object]] = {}
-    near_pairs: set[tuple[int, int, int]] = set()
+    near_pairs: set[tuple[int, int]] = set()
     near = 0
+    # tick clocks: synchronous, or one per agent (the original's threads)
+    rng = np.random.default_rng([cfg.seed, 0x0CA])
+    slot = cfg.async_slot if cfg.async_steps else cfg.step
+    if cfg.async_steps:
+        next_tick = {rob: _on_grid(float(rng.uniform(0, cfg.step)), slot) for rob in robots}
+    else:
+        next_tick = dict.fromkeys(robots, 0.0)
+    last_tick: dict[str, float | None] = dict.fromkeys(robots, None)
     t = 0.0
-    steps = 0
     while t <= cfg.max_time and not tasks.all_done():
         while pending and pending[0][0] <= t + 1e-9:
             _, rob = pending.pop(0)
@@ -104,62 +164,49 @@ def run_orca(env: Environment, cfg: OrcaConfig) -> RunResult:
             if task is None:
                 continue
             start = tasks.destination_before(rob)
-            goal_of[rob] = task.goal
-            current[rob] = {
-                "robot": rob,
-                "task_id": task.task_id,
-                "start": start,
-                "goal": task.goal,
-                "issued": t,
-                "token_wait": 0.0,
-                "plan_ms": 0.0,
-                "replans": 0,
-                "window": 0.0,
-                "departure": t,
-                "arrival": None,
-                "t0": base_duration(env, start, task.goal),
-                "travel_prolongation": None,
-                "total_prolongation": None,
-                "rejected": None,
-            }
-        positions = np.array([sim.get_agent_position(ids[rob]).to_tuple() for rob in tasks.robots])
-        for k, rob in enumerate(tasks.robots):
-            g = goal_of[rob]
-            aid = ids[rob]
-            if g is None:
-                sim.set_agent_pref_velocity(aid, [0.0, 0.0])
-                continue
-            gp = np.asarray(env.endpoint_position(g))
-            p = positions[k]
-            dist = float(np.hypot(*(gp - p)))
-            if dist < cfg.goal_tolerance:
-                row = current.pop(rob)
-                arr = t
-                row["arrival"] = arr
-                row["travel_prolongation"] = arr - float(row["departure"]) - float(row["t0"])
-                row["total_prolongation"] = arr - float(row["issued"]) - float(row["t0"])
-                rows.append(row)
-                goal_of[rob] = None
-                sim.set_agent_pref_velocity(aid, [0.0, 0.0])
-                if tasks.on_arrival(rob, t):
-                    pending.append((t + cfg.step, rob))
-                    pending.sort()
-                continue
-            sim.set_agent_pref_velocity(aid, _pref(sim, guide, env, p, gp, g, r, vmax, cfg))
-        # near-collisions at this control step
-        if len(positions) > 1:
-            d = np.hypot(*(positions[:, None, :] - positions[None, :, :]).transpose(2, 0, 1))
-            iu = np.triu_indices(len(positions), 1)
-            close = np.flatnonzero(d[iu] < 2 * r - 1e-9)
-            for c in close.tolist():
-                pair = (int(iu[0][c]), int(iu[1][c]), 0)
-                if pair not in near_pairs:
-                    near += 1
-                near_pairs.add(pair)
-            near_pairs &= {(int(iu[0][c]), int(iu[1][c]), 0) for c in close.tolist()}
-        sim.do_step()
-        t = round(t + cfg.step, 9)
-        steps += 1
+            steer[rob] = task.goal
+            busy[rob] = True
+            current[rob] = _row(env, rob, task.task_id, start, task.goal, t)
+        ticking = [rob for rob in robots if next_tick[rob] <= t + 1e-9]
+        positions = np.array([sim.get_agent_position(ids[rob]).to_tuple() for rob in robots])
+        k_of = {rob: k for k, rob in enumerate(robots)}
+        dts: dict[str, float] = {}
+        for rob in ticking:
+            p = positions[k_of[rob]]
+            g = steer[rob]
+            if busy[rob] and g is not None:
+                gp = np.asarray(env.endpoint_position(g))
+                if float(np.hypot(*(gp - p))) < cfg.goal_tolerance:
+                    row = current.pop(rob)
+                    row["arrival"] = t
+                    row["travel_prolongation"] = t - float(row["departure"]) - float(row["t0"])
+                    row["total_prolongation"] = t - float(row["issued"]) - float(row["t0"])
+                    rows.append(row)
+                    busy[rob] = False
+                    if tasks.on_arrival(rob, t):
+                        pending.append((t + cfg.step, rob))
+                        pending.sort()
+            lt = last_tick[rob]
+            last_tick[rob] = t
+            if cfg.async_steps:
+                dt_next = cfg.step + float(rng.uniform(0, cfg.async_jitter))
+                next_tick[rob] = _on_grid(t + dt_next, slot)
+            else:
+                next_tick[rob] = round(t + cfg.step, 9)
+            if lt is None:
+                continue  # the original's first tick only notes the time
+            dt = t - lt
+            dts[rob] = dt
+            sim.set_agent_pref_velocity(ids[rob], _pref(guide, env, p, g, vmax, dt))
+        if observer is not None:
+            observer(
+                t,
+                {rob: (float(p[0]), float(p[1])) for rob, p in zip(robots, positions, strict=True)},
+            )
+        near += _count_near(positions, r, near_pairs)
+        if dts:
+            _advance(sim, ids, robots, positions, dts, slot)
+        t = round(t + slot, 9)
     rows.extend(current.values())
     done = tasks.all_done()
     return RunResult(
@@ -176,42 +223,83 @@ def run_orca(env: Environment, cfg: OrcaConfig) -> RunResult:
     )
 
 
-def _pref(
+def _on_grid(t: float, slot: float) -> float:
+    return round(math.ceil(t / slot - 1e-9) * slot, 9)
+
+
+def _row(
+    env: Environment, rob: str, task_id: str, start: str, goal: str, t: float
+) -> dict[str, object]:
+    return {
+        "robot": rob,
+        "task_id": task_id,
+        "start": start,
+        "goal": goal,
+        "issued": t,
+        "token_wait": 0.0,
+        "plan_ms": 0.0,
+        "replans": 0,
+        "window": 0.0,
+        "departure": t,
+        "arrival": None,
+        "t0": base_duration(env, start, goal),
+        "travel_prolongation": None,
+        "total_prolongation": None,
+        "rejected": None,
+    }
+
+
+def _count_near(positions: np.ndarray, r: float, pairs: set[tuple[int, int]]) -> int:
+    """New pairs closer than 2r (a pair counts again only after it separated)."""
+    if len(positions) < 2:
+        return 0
+    d = np.hypot(*(positions[:, None, :] - positions[None, :, :]).transpose(2, 0, 1))
+    iu = np.triu_indices(len(positions), 1)
+    close = {(int(iu[0][c]), int(iu[1][c])) for c in np.flatnonzero(d[iu] < 2 * r - 1e-9)}
+    new = len(close - pairs)
+    pairs.clear()
+    pairs |= close
+    return new
+
+
+def _advance(
     sim: pyrvo.RVOSimulator,
-    guide: _Guide,
-    env: Environment,
-    p: np.ndarray,
-    gp: np.ndarray,
-    goal: str,
-    r: float,
-    vmax: float,
-    cfg: OrcaConfig,
+    ids: dict[str, int],
+    robots: list[str],
+    positions: np.ndarray,
+    dts: dict[str, float],
+    slot: float,
+) -> None:
+    """Step the ticking agents over their own dt; the others stay where they were."""
+    if len(dts) == len(robots) and all(abs(dt - slot) < 1e-9 for dt in dts.values()):
+        sim.set_time_step(slot)
+        sim.do_step()
+        return
+    vel = {rob: sim.get_agent_velocity(ids[rob]).to_tuple() for rob in robots}
+    sim.set_time_step(float(np.mean(list(dts.values()))))
+    sim.do_step()
+    for k, rob in enumerate(robots):
+        aid = ids[rob]
+        dt = dts.get(rob)
+        if dt is None:
+            sim.set_agent_position(aid, [float(positions[k][0]), float(positions[k][1])])
+            sim.set_agent_velocity(aid, list(vel[rob]))
+        else:
+            v = sim.get_agent_velocity(aid).to_tuple()
+            sim.set_agent_position(
+                aid, [float(positions[k][0] + v[0] * dt), float(positions[k][1] + v[1] * dt)]
+            )
+
+
+def _pref(
+    guide: _Guide, env: Environment, p: np.ndarray, goal: str | None, vmax: float, dt: float
 ) -> list[float]:
-    """Preferred velocity towards the goal along the roadmap (see module docstring)."""
-    to_goal = gp - p
-    dist = float(math.hypot(*to_goal))
-    if dist <= vmax * cfg.step:
-        v = to_goal / cfg.step
-        return [float(v[0]), float(v[1])]
-    D = shortest_lengths(env, env.endpoint_vertex(goal))
-    cand = guide.near(p)
-    best = None
-    if dist < cfg.lookaround and sim.query_visibility(list(p), list(gp), r):
-        best = gp
-    else:
-        if len(cand):
-            dv = np.hypot(*(guide.pos[cand] - p).T)
-            score = dv + np.asarray([D[c] for c in cand.tolist()])
-            for c in cand[np.argsort(score, kind="stable")].tolist():
-                q = guide.pos[c]
-                if float(np.hypot(*(q - p))) < 0.05:
-                    continue  # on the vertex: aim at the next one
-                if sim.query_visibility(list(p), list(q), r):
-                    best = q
-                    break
-    if best is None:
-        best = gp
-    dvec = best - p
-    n = float(math.hypot(*dvec)) or 1.0
-    v = dvec / n * vmax
+    """Preferred velocity (see the module docstring)."""
+    if goal is None:
+        return [0.0, 0.0]
+    v = guide.direction(p, goal) * vmax
+    gp = np.asarray(env.endpoint_position(goal))
+    dist = float(math.hypot(*(gp - p)))
+    if dt > 0 and dist <= dt * vmax:
+        v = v / vmax * (dist / dt)
     return [float(v[0]), float(v[1])]

@@ -27,6 +27,7 @@ import numpy as np
 from planner.environment import Environment
 from planner.envjson import load_environment
 from planner.icaps import find_instance, load_instances, start_endpoints
+from simulator.tasks import docks_without_starts
 
 REF_COLUMNS = [
     "env", "instance", "nagents", "radius", "seed", "timestep", "maxtime", "alg", "status",
@@ -56,6 +57,7 @@ class RunSpec:
     instances: str | None = None
     planning_cost: str = "measured"
     max_time: float = 600.0
+    orca_async: bool = False
 
 
 @cache
@@ -77,11 +79,12 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     from simulator.orca import OrcaConfig, run_orca
 
     env = _env(spec.env)
-    starts = None
+    starts = destinations = None
     instance = spec.seed
     if spec.instances:
         inst = find_instance(load_instances(spec.instances), spec.robots, spec.seed)
         starts = start_endpoints(env, inst)
+        destinations = docks_without_starts(env, starts)  # the instance files' docks
         instance = inst.instance
     error = ""
     t0 = time.perf_counter()
@@ -90,7 +93,12 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
             res = run_orca(
                 env,
                 OrcaConfig(
-                    robots=spec.robots, seed=spec.seed, starts=starts, max_time=spec.max_time
+                    robots=spec.robots,
+                    seed=spec.seed,
+                    starts=starts,
+                    destinations=destinations,
+                    max_time=spec.max_time,
+                    async_steps=spec.orca_async,
                 ),
             )
         else:
@@ -100,6 +108,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
                 delta=spec.delta,
                 adaptive=spec.method == "cobra-adaptive",
                 starts=starts,
+                destinations=destinations,
                 planning_cost=spec.planning_cost,  # type: ignore[arg-type]
                 max_time=spec.max_time,
             )

@@ -3,6 +3,8 @@
 N robots at distinct endpoints; each is assigned ``tasks_per_robot`` relocation tasks in
 turn, each to a random endpoint that is nobody's current destination. The first task comes
 after a random delay in [0, 30 s]; the next one when the previous destination is reached.
+``destinations`` limits the endpoints a task may go to; the 2015 study's instances draw them
+from the docks that are no robot's start (see :func:`docks_without_starts`).
 A ``script`` (robot → list of goals) replaces the random goals, for scenario tests.
 """
 
@@ -27,6 +29,13 @@ class StreamConfig:
     first_task_max_delay: float = 30.0
     starts: list[str] | None = None
     script: dict[str, list[str]] | None = None
+    destinations: list[str] | None = None
+
+
+def docks_without_starts(env: Environment, starts: list[str]) -> list[str]:
+    """The original instances' task docks: every endpoint except the robots' starts."""
+    taken = set(starts)
+    return [n for n in env.endpoint_names if n not in taken]
 
 
 class ThesisTasks:
@@ -41,6 +50,7 @@ class ThesisTasks:
         first_max_delay: float = 30.0,
         starts: list[str] | None = None,
         script: dict[str, list[str]] | None = None,
+        destinations: list[str] | None = None,
     ) -> None:
         names = env.endpoint_names
         if robots > len(names):
@@ -67,6 +77,15 @@ class ThesisTasks:
         }
         self.completed = 0
         self.total = sum(self.remaining.values())
+        if destinations is not None:
+            unknown_d = sorted(set(destinations) - set(names))
+            if unknown_d:
+                raise ValueError(f"unknown destination endpoint {unknown_d[0]!r}")
+            if len(set(destinations)) < robots:
+                raise ValueError(
+                    f"{robots} robots need {robots} destinations; {len(set(destinations))} given"
+                )
+            names = list(dict.fromkeys(destinations))
         self._names = names
         self._before = dict(self._start)
 
@@ -81,6 +100,7 @@ class ThesisTasks:
             cfg.first_task_max_delay,
             cfg.starts,
             cfg.script,
+            cfg.destinations,
         )
 
     def start_of(self, robot: str) -> str:

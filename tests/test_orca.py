@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from planner.environment import Environment, RobotSpec, make_roadmap
 from simulator.orca import OrcaConfig, run_orca
 
@@ -57,3 +59,104 @@ def test_unfinished_run_fails():
     )
     res = run_orca(env, cfg)
     assert not res.success
+
+
+def corridor_room() -> Environment:
+    """open_room with a dock C in the middle of the W–E line and a far corner dock F."""
+    env = open_room()
+    idx = {tuple(p): i for i, p in enumerate(env.roadmap.pos.tolist())}
+    env.endpoints.update({"C": idx[(5.0, 3.0)], "F": idx[(10.0, 0.0)]})
+    return env
+
+
+def test_finished_robot_returns_to_its_dock_after_being_pushed():
+    env = corridor_room()
+    # r0 parks on C (its last task); r1 drives W -> E straight through it, then away to F
+    cfg = OrcaConfig(
+        robots=2,
+        seed=1,
+        first_task_max_delay=0.0,
+        starts=["N", "W"],
+        script={"r0": ["C"], "r1": ["E", "F"]},
+    )
+    c = np.asarray(env.endpoint_position("C"))
+    seen: list[tuple[float, float]] = []  # (t, r0's distance from C)
+
+    def watch(t: float, pos: dict[str, tuple[float, float]]) -> None:
+        seen.append((t, float(np.hypot(*(np.asarray(pos["r0"]) - c)))))
+
+    res = run_orca(env, cfg, observer=watch)
+    assert res.success
+    r0 = next(t for t in res.tasks if t["robot"] == "r0")
+    parked = [d for t, d in seen if t > float(r0["arrival"])]
+    assert max(parked) > 0.2  # it was pushed off its dock while parked
+    assert parked[-1] < 0.06  # and slid back onto it before the run ended
+
+
+def test_task_destinations_exclude_start_docks(reference):
+    from planner.envjson import load_environment
+    from planner.icaps import find_instance, load_instances, start_endpoints
+    from simulator.tasks import ThesisTasks, docks_without_starts
+
+    env = load_environment(str(reference / "envs" / "warehouse-r25.xml"))
+    inst = find_instance(load_instances(str(reference / "instances" / "warehouse-r25.json")), 30, 1)
+    starts = start_endpoints(env, inst)
+    docks = docks_without_starts(env, starts)
+    assert len(docks) == 130 - 30  # as many as the original instance file lists
+    tasks = ThesisTasks(env, 30, 1, tasks_per_robot=4, starts=starts, destinations=docks)
+    goals = []
+    for _ in range(4):
+        for rob in tasks.robots:
+            task = tasks.issue(rob, 0.0)
+            assert task is not None
+            goals.append(task.goal)
+    assert not set(goals) & set(starts)
+    # without the rule some goal lands on a start dock: the rule is what keeps them out
+    free = ThesisTasks(env, 30, 1, tasks_per_robot=4, starts=starts)
+    drawn = [free.issue(rob, 0.0) for _ in range(4) for rob in free.robots]
+    assert {t.goal for t in drawn if t is not None} & set(starts)
+
+
+def test_sweep_runs_use_the_destination_rule(reference, monkeypatch):
+    import simulator.orca as orca
+    from simulator.sweep import RunSpec, run_one
+
+    seen = {}
+
+    def fake(env, cfg, observer=None):
+        seen["cfg"] = cfg
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(orca, "run_orca", fake)
+    spec = RunSpec(
+        str(reference / "envs" / "empty-hall-r25.xml"),
+        "orca",
+        10,
+        1,
+        0.54,
+        str(reference / "instances" / "empty-hall-r25.json"),
+    )
+    try:
+        run_one(spec)
+    except RuntimeError:
+        pass
+    cfg = seen["cfg"]
+    assert len(cfg.destinations) == 118 - 10
+    assert not set(cfg.destinations) & set(cfg.starts)
+
+
+def test_async_stepping_is_seeded_and_reaches_goals():
+    env = open_room()
+    cfg = OrcaConfig(
+        robots=2,
+        seed=3,
+        first_task_max_delay=0.0,
+        starts=["W", "E"],
+        script={"r0": ["E"], "r1": ["W"]},
+        async_steps=True,
+    )
+    a, b = run_orca(env, cfg), run_orca(env, cfg)
+    assert a.success and b.success
+    assert [t["arrival"] for t in a.tasks] == [t["arrival"] for t in b.tasks]
+    sync = run_orca(env, OrcaConfig(**{**cfg.__dict__, "async_steps": False}))
+    assert [t["arrival"] for t in a.tasks] != [t["arrival"] for t in sync.tasks]
