@@ -55,7 +55,7 @@ class OrcaConfig(StreamConfig):
     goal_tolerance: float = 0.06
     async_steps: bool = False
     async_jitter: float = 0.02
-    async_slot: float = 0.01
+    async_slot: float = 0.02
 
 
 def _ring(points: list[tuple[float, float]], ccw: bool) -> list[list[float]]:
@@ -275,7 +275,7 @@ def _advance(
         sim.set_time_step(slot)
         sim.do_step()
         return
-    vel = {rob: sim.get_agent_velocity(ids[rob]).to_tuple() for rob in robots}
+    vel = {rob: sim.get_agent_velocity(ids[rob]).to_tuple() for rob in robots if rob not in dts}
     sim.set_time_step(float(np.mean(list(dts.values()))))
     sim.do_step()
     for k, rob in enumerate(robots):
