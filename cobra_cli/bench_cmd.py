@@ -77,6 +77,10 @@ def register(sub: Any) -> None:
     w.add_argument("--jobs", type=int, default=2)
     w.set_defaults(func=cmd_sweep)
 
+    from cobra_cli import batch_cmd
+
+    batch_cmd.register_bench(bsub)
+
     t = bsub.add_parser("table", help="markdown table from sweep summaries (+ the reference)")
     t.add_argument("summaries", nargs="+", help="summary.json files of sweeps")
     t.add_argument("--reference", default=None, help="reference results CSV")

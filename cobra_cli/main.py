@@ -15,12 +15,13 @@ class UserError(Exception):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from cobra_cli import bench_cmd, env_cmd, sim_cmd, viz_cmd
+    from cobra_cli import batch_cmd, bench_cmd, env_cmd, sim_cmd, viz_cmd
 
     p = argparse.ArgumentParser(prog="cobra", description="COBRA fleet command line")
     sub = p.add_subparsers(dest="command", required=True)
     env_cmd.register(sub)
     bench_cmd.register(sub)
+    batch_cmd.register(sub)
     sim_cmd.register(sub)
     viz_cmd.register(sub)
     return p
