@@ -76,6 +76,7 @@ class _Guide:
         for i, (x, y) in enumerate(self.pos.tolist()):
             self.buckets.setdefault(self._cell(x, y), []).append(i)
         self._values: dict[str, np.ndarray] = {}
+        self._cells: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def _cell(self, x: float, y: float) -> tuple[int, int]:
         return int(math.floor(x / self.radius)), int(math.floor(y / self.radius))
@@ -88,24 +89,32 @@ class _Guide:
             self._values[goal] = hit
         return hit
 
+    def _near(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """Vertex ids and positions in the 3×3 cells around (x, y) (cached per cell)."""
+        c = self._cell(x, y)
+        hit = self._cells.get(c)
+        if hit is None:
+            ids: list[int] = []
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    ids += self.buckets.get((c[0] + dx, c[1] + dy), [])
+            idx = np.asarray(ids, dtype=np.int64)
+            hit = (idx, self.pos[idx])
+            self._cells[c] = hit
+        return hit
+
     def direction(self, p: np.ndarray, goal: str) -> np.ndarray:
         """Unit direction towards the best vertex (or straight at the goal)."""
-        cx, cy = self._cell(float(p[0]), float(p[1]))
-        cand: list[int] = []
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                cand += self.buckets.get((cx + dx, cy + dy), [])
-        if cand:
-            idx = np.asarray(cand, dtype=np.int64)
-            d = np.hypot(*(self.pos[idx] - p).T)
+        idx, q = self._near(float(p[0]), float(p[1]))
+        if len(idx):
+            d = np.hypot(q[:, 0] - p[0], q[:, 1] - p[1])
             score = d + self.values(goal)[idx]
-            keep = (d > 0.1 * DU) & (d <= self.radius) & np.isfinite(score)
-            idx, d, score = idx[keep], d[keep], score[keep]
+            keep = np.flatnonzero((d > 0.1 * DU) & (d <= self.radius) & np.isfinite(score))
             pl = [float(p[0]), float(p[1])]
-            for k in np.argsort(score, kind="stable").tolist():
-                q = self.pos[idx[k]]
-                if self.sim.query_visibility(pl, [float(q[0]), float(q[1])], self.clearance):
-                    return np.asarray((q - p) / d[k])
+            for k in keep[np.argsort(score[keep], kind="stable")].tolist():
+                qk = q[k]
+                if self.sim.query_visibility(pl, [float(qk[0]), float(qk[1])], self.clearance):
+                    return np.asarray((qk - p) / d[k])
         gp = np.asarray(self.env.endpoint_position(goal))
         v = gp - p
         n = float(math.hypot(*v))
@@ -203,7 +212,8 @@ def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None
                 t,
                 {rob: (float(p[0]), float(p[1])) for rob, p in zip(robots, positions, strict=True)},
             )
-        near += _count_near(positions, r, near_pairs)
+        if not cfg.async_steps or abs(t / cfg.step - round(t / cfg.step)) < 1e-6:
+            near += _count_near(positions, r, near_pairs)  # at every control step
         if dts:
             _advance(sim, ids, robots, positions, dts, slot)
         t = round(t + slot, 9)
