@@ -18,7 +18,6 @@ s on (infinite if a parked body covers it for ever).
 from __future__ import annotations
 
 import heapq
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -135,7 +134,7 @@ def plan_penalized(
     while heap:
         _, _, g, ov, v, s, pk = heapq.heappop(heap)
         if v < 0:
-            steps = _unwind(parent, pk)
+            steps = tp._unwind(parent, pk)
             traj = tp._trajectory(steps, 0.0)
             return PenaltyResult(traj, ov, steps[-1][1])
         kv = key(v, s)
@@ -186,13 +185,3 @@ def _push(
     if g1 < best.get(k1, float("inf")) - 1e-12:
         best[k1] = g1
         heapq.heappush(heap, (g1 + h1, -s1, g1, ov, v, s1, kv))
-
-
-def _unwind(parent: dict[int, tuple[int, int, int]], kv: int) -> Sequence[tuple[int, int]]:
-    out = []
-    while kv != -1:
-        pk, v, s = parent[kv]
-        out.append((v, s))
-        kv = pk
-    out.reverse()
-    return out
