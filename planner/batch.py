@@ -218,7 +218,9 @@ def solve_kpm(
         if tr is not None:
             fixed.append(tr)
     out = _finish(tp, "kpm", names, pairs, final, [names[i] for i in idx], t0)
-    rounds.append(_round_info(len(rounds), float("inf"), [final[x] for x in names], [0] * n))
+    last = _round_info(len(rounds), float("inf"), [final[x] for x in names], [0] * n)
+    last["conflicts"], last["success"] = out.conflicts, float(out.success)  # before fallback
+    rounds.append(last)
     pp = _finish(tp, "pp", names, pairs, _pp(tp, pairs, idx), out.order, t0)
     if pp.success and (not out.success or (pp.sum_of_costs or 0) < (out.sum_of_costs or 0)):
         out.trajectories, out.conflicts, out.fallback = pp.trajectories, pp.conflicts, True

@@ -68,6 +68,7 @@ def test_kpm_is_collision_free_and_never_worse_than_pp_on_its_order(site):
         pairs = pairs_of(env, 16, seed)
         kpm = solve_kpm(tp, pairs, KpmParams(k=2))
         assert kpm.success
+        assert kpm.rounds[-1]["success"] == 1.0 and kpm.rounds[-1]["conflicts"] == 0  # last round
         trajs = {n: t for n, t in kpm.trajectories.items() if t is not None}
         assert check_all(trajs, env.robot.radius) == []  # the exact judge, independently
         order = [int(n[1:]) for n in kpm.order]
