@@ -72,6 +72,12 @@ def register(sub: Any) -> None:
         action="store_true",
         help="ORCA: emulate the original's one thread per robot (jittered dt, stale neighbours)",
     )
+    w.add_argument(
+        "--orca-visibility",
+        choices=["rvo", "java"],
+        default="rvo",
+        help="ORCA guidance visibility: RVO2's exact capsule, or the Java's buffered polygons",
+    )
     w.add_argument("--reference", default=None, help="reference results CSV to overlay")
     w.add_argument("--out", required=True, help="output folder")
     w.add_argument("--jobs", type=int, default=2)
@@ -228,7 +234,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"{args.reference}: no such reference CSV")
     specs = [
         RunSpec(
-            args.env, m, n, s, delta, args.instances, args.planning_cost, orca_async=args.orca_async
+            args.env,
+            m,
+            n,
+            s,
+            delta,
+            args.instances,
+            args.planning_cost,
+            orca_async=args.orca_async,
+            orca_visibility=args.orca_visibility,
         )
         for m in methods
         for n in counts

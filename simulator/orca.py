@@ -12,6 +12,10 @@ The rules follow ``ORCAAgent.java`` of mcapino/cobra-icaps2015 and
   step at that speed, the speed is scaled to dist/dt (the last step lands on the goal).
 - A robot keeps steering to its last goal after its last task (it stays an RVO agent and
   slides back onto its dock after being pushed); before its first task it wants to stand.
+- Visibility (``visibility``): ``"rvo"`` (default) asks RVO2's ``queryVisibility`` with
+  radius r − 1 du; ``"java"`` follows the Java more closely: obstacles buffered by r − 1 du
+  with 3 segments a quarter circle (JTS ``buffer(d, 3)`` in trajectorytools), visible = the
+  segment crosses no buffered outline; the boundary never blocks.
 - Stepping: by default all agents step together every 0.1 s. ``async_steps`` emulates the
   original's one thread per agent (sleep 100 ms, then step over the measured dt): each agent
   ticks on its own clock, dt = step + U(0, async_jitter), first tick at U(0, step), on a
@@ -31,7 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pyrvo
-from shapely.geometry import Polygon, polygon
+from shapely.geometry import LineString, MultiLineString, Polygon, polygon
+from shapely.prepared import prep
 
 from planner.environment import Environment
 from simulator.metrics import RunResult, base_duration, shortest_lengths
@@ -56,6 +61,7 @@ class OrcaConfig(StreamConfig):
     async_steps: bool = False
     async_jitter: float = 0.02
     async_slot: float = 0.02
+    visibility: str = "rvo"  # "rvo": RVO2's queryVisibility; "java": the Java's buffered polygons
 
 
 def _ring(points: list[tuple[float, float]], ccw: bool) -> list[list[float]]:
@@ -66,9 +72,25 @@ def _ring(points: list[tuple[float, float]], ccw: bool) -> list[list[float]]:
 class _Guide:
     """The original's graph-based policy: the best visible vertex within the search radius."""
 
-    def __init__(self, env: Environment, sim: pyrvo.RVOSimulator) -> None:
+    def __init__(self, env: Environment, sim: pyrvo.RVOSimulator, visibility: str = "rvo") -> None:
         self.env = env
         self.sim = sim
+        self._rings = None
+        if visibility == "java":
+            # the Java: obstacles JTS-buffered by r - 1 du with 3 segments a quarter circle,
+            # visible = the segment crosses no buffered outline (the boundary, buffered
+            # outwards, never blocks)
+            inflate = max(env.robot.radius - DU, 0.0)
+            outlines = [
+                list(Polygon(ob).buffer(inflate, quad_segs=3).exterior.coords)
+                for ob in env.obstacles
+            ]
+            self._rings = prep(MultiLineString(outlines)) if outlines else None
+            self._java = True
+        elif visibility != "rvo":
+            raise ValueError(f"unknown ORCA visibility rule {visibility!r}")
+        else:
+            self._java = False
         self.pos = env.roadmap.pos
         self.radius = float(env.roadmap.lengths.max(initial=0.0)) + DU
         self.clearance = max(env.robot.radius - DU, 0.0)
@@ -103,6 +125,11 @@ class _Guide:
             self._cells[c] = hit
         return hit
 
+    def _visible(self, a: list[float], b: list[float]) -> bool:
+        if self._java:
+            return self._rings is None or not self._rings.intersects(LineString([a, b]))
+        return bool(self.sim.query_visibility(a, b, self.clearance))
+
     def direction(self, p: np.ndarray, goal: str) -> np.ndarray:
         """Unit direction towards the best vertex (or straight at the goal)."""
         idx, q = self._near(float(p[0]), float(p[1]))
@@ -113,7 +140,7 @@ class _Guide:
             pl = [float(p[0]), float(p[1])]
             for k in keep[np.argsort(score[keep], kind="stable")].tolist():
                 qk = q[k]
-                if self.sim.query_visibility(pl, [float(qk[0]), float(qk[1])], self.clearance):
+                if self._visible(pl, [float(qk[0]), float(qk[1])]):
                     return np.asarray((qk - p) / d[k])
         gp = np.asarray(self.env.endpoint_position(goal))
         v = gp - p
@@ -149,7 +176,7 @@ def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None
     for rob in robots:
         x, y = env.endpoint_position(tasks.start_of(rob))
         ids[rob] = sim.add_agent([x, y])
-    guide = _Guide(env, sim)
+    guide = _Guide(env, sim, cfg.visibility)
     pending = sorted((t, rob) for t, rob in tasks.first_issues())
     steer: dict[str, str | None] = {rob: None for rob in robots}  # the goal a robot steers to
     busy: dict[str, bool] = {rob: False for rob in robots}

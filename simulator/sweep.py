@@ -58,6 +58,7 @@ class RunSpec:
     planning_cost: str = "measured"
     max_time: float = 600.0
     orca_async: bool = False
+    orca_visibility: str = "rvo"
 
 
 @cache
@@ -99,6 +100,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
                     destinations=destinations,
                     max_time=spec.max_time,
                     async_steps=spec.orca_async,
+                    visibility=spec.orca_visibility,
                 ),
             )
         else:

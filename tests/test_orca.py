@@ -160,3 +160,22 @@ def test_async_stepping_is_seeded_and_reaches_goals():
     assert [t["arrival"] for t in a.tasks] == [t["arrival"] for t in b.tasks]
     sync = run_orca(env, OrcaConfig(**{**cfg.__dict__, "async_steps": False}))
     assert [t["arrival"] for t in a.tasks] != [t["arrival"] for t in sync.tasks]
+
+
+def test_java_visibility_tests_only_crossings_of_the_buffered_outline():
+    import pyrvo
+
+    from simulator.orca import _Guide, _ring
+
+    env = open_room()
+    env.obstacles.append([(4.0, 1.0), (6.0, 1.0), (6.0, 2.0), (4.0, 2.0)])
+    sim = pyrvo.RVOSimulator()
+    sim.add_obstacle(_ring(env.obstacles[-1], ccw=True))
+    sim.process_obstacles()
+    rvo, java = _Guide(env, sim, "rvo"), _Guide(env, sim, "java")
+    through, clear = ([3.0, 1.5], [7.0, 1.5]), ([3.0, 4.0], [7.0, 4.0])
+    inside = ([5.0, 2.2], [5.1, 2.25])  # 0.2 m above the side: within r - 1 du, crosses nothing
+    for g in (rvo, java):
+        assert not g._visible(*through)
+        assert g._visible(*clear)
+    assert java._visible(*inside)  # the Java's test: no crossing, no block
