@@ -15,7 +15,9 @@ The rules follow ``ORCAAgent.java`` of mcapino/cobra-icaps2015 and
 - Visibility (``visibility``): ``"rvo"`` (default) asks RVO2's ``queryVisibility`` with
   radius r − 1 du; ``"java"`` follows the Java more closely: obstacles buffered by r − 1 du
   with 3 segments a quarter circle (JTS ``buffer(d, 3)`` in trajectorytools), visible = the
-  segment crosses no buffered outline; the boundary never blocks.
+  segment crosses no buffered outline; the boundary never blocks. It frees the robots that
+  the default rule leaves oscillating by a vertex, but in crowds it does far worse than the
+  reference (docs/EVALUATION.md), so it is not the default.
 - Stepping: by default all agents step together every 0.1 s. ``async_steps`` emulates the
   original's one thread per agent (sleep 100 ms, then step over the measured dt): each agent
   ticks on its own clock, dt = step + U(0, async_jitter), first tick at U(0, step), on a
