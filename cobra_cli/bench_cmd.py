@@ -84,10 +84,25 @@ def register(sub: Any) -> None:
         help="charge measured planning time to the virtual clock, or none",
     )
     network_args(w)
+    w.add_argument(
+        "--orca-async",
+        action="store_true",
+        help="ORCA: emulate the original's one thread per robot (jittered dt, stale neighbours)",
+    )
+    w.add_argument(
+        "--orca-visibility",
+        choices=["rvo", "java"],
+        default="rvo",
+        help="ORCA guidance visibility: RVO2's exact capsule, or the Java's buffered polygons",
+    )
     w.add_argument("--reference", default=None, help="reference results CSV to overlay")
     w.add_argument("--out", required=True, help="output folder")
     w.add_argument("--jobs", type=int, default=2)
     w.set_defaults(func=cmd_sweep)
+
+    from cobra_cli import batch_cmd
+
+    batch_cmd.register_bench(bsub)
 
     t = bsub.add_parser("table", help="markdown table from sweep summaries (+ the reference)")
     t.add_argument("summaries", nargs="+", help="summary.json files of sweeps")
@@ -297,6 +312,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             planner=pl,
             network=args.network,
             faults=args.faults,
+            orca_async=args.orca_async,
+            orca_visibility=args.orca_visibility,
         )  # fmt: skip
         for m in methods
         for pl in (planners if m != "orca" else ["terp"])

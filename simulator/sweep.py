@@ -28,6 +28,7 @@ import numpy as np
 from planner.environment import Environment
 from planner.envjson import load_environment
 from planner.icaps import find_instance, load_instances, start_endpoints
+from simulator.tasks import docks_without_starts
 
 REF_COLUMNS = [
     "env", "instance", "nagents", "radius", "seed", "timestep", "maxtime", "alg", "status",
@@ -63,6 +64,8 @@ class RunSpec:
     faults: str = ""
     """With ``memnet``: what goes wrong (:class:`simulator.netsim.Faults`)."""
     planner: str = "terp"
+    orca_async: bool = False
+    orca_visibility: str = "rvo"
 
 
 @cache
@@ -86,11 +89,12 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     from simulator.orca import OrcaConfig, run_orca
 
     env = _env(spec.env)
-    starts = None
+    starts = destinations = None
     instance = spec.seed
     if spec.instances:
         inst = find_instance(load_instances(spec.instances), spec.robots, spec.seed)
         starts = start_endpoints(env, inst)
+        destinations = docks_without_starts(env, starts)  # the instance files' docks
         instance = inst.instance
     error = ""
     t0 = time.perf_counter()
@@ -99,7 +103,13 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
             res = run_orca(
                 env,
                 OrcaConfig(
-                    robots=spec.robots, seed=spec.seed, starts=starts, max_time=spec.max_time
+                    robots=spec.robots,
+                    seed=spec.seed,
+                    starts=starts,
+                    destinations=destinations,
+                    max_time=spec.max_time,
+                    async_steps=spec.orca_async,
+                    visibility=spec.orca_visibility,
                 ),
             )
         else:
@@ -109,6 +119,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
                 delta=spec.delta,
                 adaptive=spec.method == "cobra-adaptive",
                 starts=starts,
+                destinations=destinations,
                 planning_cost=spec.planning_cost,  # type: ignore[arg-type]
                 max_time=spec.max_time,
             )
