@@ -128,16 +128,16 @@ async def test_fleet_survives_and_still_works(fleet: Fleet) -> None:
         bus.close()
 
 
-_SESSIONS: dict[int, zenoh.Session] = {}
+_SESSIONS: dict[str, zenoh.Session] = {}
 
 
 @pytest.fixture(scope="module")
 def session_for():
     def get(f: Fleet) -> zenoh.Session:
-        s = _SESSIONS.get(f.port)
+        s = _SESSIONS.get(f.connect)
         if s is None:
             s = zenoh.open(zenoh_config("client", connect=[f.connect]))
-            _SESSIONS[f.port] = s
+            _SESSIONS[f.connect] = s
         return s
 
     yield get
