@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import importlib.util
 import json
 import pkgutil
 import subprocess
@@ -14,8 +15,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 CORES = [
-    *(f"planner.{m.name}" for m in pkgutil.iter_modules([str(ROOT / "planner")])),
-    *(f"token_protocol.{m.name}" for m in pkgutil.iter_modules([str(ROOT / "token_protocol")])),
+    *(m.name for m in pkgutil.walk_packages([str(ROOT / "planner")], "planner.")),
+    *(m.name for m in pkgutil.walk_packages([str(ROOT / "token_protocol")], "token_protocol.")),
     "agents.core",
     "agents.robot",
     "agents.journal",
@@ -52,7 +53,9 @@ def test_the_core_modules_import_neither_zenoh_nor_asyncio() -> None:
 
 def test_no_core_module_names_zenoh_or_asyncio_in_its_imports() -> None:
     for name in CORES:
-        tree = ast.parse((ROOT / (name.replace(".", "/") + ".py")).read_text())
+        spec = importlib.util.find_spec(name)
+        assert spec is not None and spec.origin is not None, name
+        tree = ast.parse(Path(spec.origin).read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
