@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.collision import first_conflict
+from planner.drivenclock import DrivenClock
 from planner.environment import Roadmap
 from planner.intervals import F, move_intervals, wait_intervals
 from planner.terp import PlanStats, Reserved, TerpParams
@@ -136,7 +137,7 @@ def _complement(unsafe: list[tuple[float, float]], t_from: float) -> list[tuple[
 
 
 @dataclass
-class SippPlanner:
+class SippPlanner(DrivenClock):
     """SIPP for one roadmap; ``params.delta`` is unused (there is no time grid)."""
 
     roadmap: Roadmap
@@ -233,9 +234,6 @@ class SippPlanner:
         self._h[goal] = dist
         return dist
 
-    def _now(self) -> float:
-        return self.clock() if self.clock is not None else 0.0
-
     def plan(
         self,
         start: int,
@@ -246,8 +244,7 @@ class SippPlanner:
         deadline: float | None = None,
     ) -> Trajectory | None:
         """Earliest-arrival trajectory (same contract as :meth:`TerpPlanner.plan`)."""
-        if deadline is not None and self.clock is None:
-            raise ValueError("SippPlanner: a deadline needs a clock")
+        self._check_deadline(deadline)
         t_start = self._now()
         reserved = list(reserved)
         ph = _pieces(reserved, self.params.radius, t_min)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.conflicts import ConflictTable, conflict_table
+from planner.drivenclock import DrivenClock
 from planner.environment import Roadmap
 from planner.reservations import Occupancy, StepMapper, StepTable, build_step_table
 from planner.trajectory import Trajectory
@@ -54,7 +55,7 @@ class PlanStats:
 
 
 @dataclass
-class TerpPlanner:
+class TerpPlanner(DrivenClock):
     """TERP for one roadmap and parameter set; keeps tables and heuristics between plans.
 
     ``clock`` (seconds, e.g. ``time.monotonic``) is the driver's: the planner reads no
@@ -129,9 +130,6 @@ class TerpPlanner:
         self.mapper.retain(live)  # Φ of the last plan only: memory stays bounded by |Φ|
         return out
 
-    def _now(self) -> float:
-        return self.clock() if self.clock is not None else 0.0
-
     def plan(
         self,
         start: int,
@@ -145,8 +143,7 @@ class TerpPlanner:
 
         ``deadline`` is an instant of :attr:`clock`; past it the plan returns None.
         """
-        if deadline is not None and self.clock is None:
-            raise ValueError("TerpPlanner: a deadline needs a clock")
+        self._check_deadline(deadline)
         d = self.params.delta
         t0 = self._now()
         s0 = math.floor(t_min / d + 1e-9)
