@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import types
 import typing
 from typing import Any, TypeVar
@@ -65,3 +66,15 @@ def model_from_args(model: type[M], ns: argparse.Namespace, **given: Any) -> M:
         e = exc.errors()[0]
         where = "--" + ".".join(map(str, e["loc"])).replace("_", "-")
         raise ConfigError(f"{where}: {e['msg']}") from None
+
+
+def config_or_exit(model: type[M], prog: str, doc: str | None, argv: list[str] | None) -> M | None:
+    """Parse ``argv`` into ``model`` for the program ``prog``; a bad setting is printed as
+    one line (``prog: error: ...``) and gives None."""
+    p = argparse.ArgumentParser(prog=f"python -m {prog}", description=doc)
+    add_model_args(p, model)
+    try:
+        return model_from_args(model, p.parse_args(argv))
+    except ConfigError as exc:
+        print(f"{prog.rsplit('.', 1)[-1]}: error: {exc}", file=sys.stderr)
+        return None

@@ -12,7 +12,6 @@ holders. Alerts go to ``cobra/<fleet>/monitor/alerts`` (JSON); on SIGTERM/SIGINT
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import signal
@@ -23,7 +22,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from fleet.bus import ROUTER, client_config, open_bus
-from fleet.cli import ConfigError, add_model_args, model_from_args
+from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
 from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
@@ -180,12 +179,8 @@ def _write_recording(recorder: Any, alerts: list[Alert], path: str, now: float) 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
-    p = argparse.ArgumentParser(prog="python -m simulator.monitor", description=__doc__)
-    add_model_args(p, MonitorConfig)
-    try:
-        cfg = model_from_args(MonitorConfig, p.parse_args(argv))
-    except ConfigError as exc:
-        print(f"monitor: error: {exc}", file=sys.stderr)
+    cfg = config_or_exit(MonitorConfig, "simulator.monitor", __doc__, argv)
+    if cfg is None:
         return 2
     asyncio.run(run(cfg))
     return 0

@@ -8,7 +8,6 @@ It is the only source of positions: it publishes ``Poses`` (msgpack) on
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import signal
 import sys
@@ -16,7 +15,7 @@ import sys
 from pydantic import BaseModel, Field
 
 from fleet.bus import ROUTER, client_config, open_bus
-from fleet.cli import ConfigError, add_model_args, model_from_args
+from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
 from fleet.messages import Poses, TrajectoryMsg
@@ -88,12 +87,8 @@ async def run(cfg: WorldConfig) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
-    p = argparse.ArgumentParser(prog="python -m simulator.world", description=__doc__)
-    add_model_args(p, WorldConfig)
-    try:
-        cfg = model_from_args(WorldConfig, p.parse_args(argv))
-    except ConfigError as exc:
-        print(f"world: error: {exc}", file=sys.stderr)
+    cfg = config_or_exit(WorldConfig, "simulator.world", __doc__, argv)
+    if cfg is None:
         return 2
     asyncio.run(run(cfg))
     return 0
