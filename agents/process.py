@@ -32,7 +32,8 @@ from fleet.keys import Keys, check_name, robot_of
 from fleet.messages import TokenLog, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
 from planner.envjson import load_environment
-from planner.terp import DELTA, TerpParams, TerpPlanner
+from planner.planners import DEFAULT_PLANNER, PLANNERS, make_planner
+from planner.terp import DELTA, TerpParams
 from token_protocol import core as tp
 from token_protocol.messages import (
     Handover,
@@ -61,6 +62,9 @@ class AgentProcessConfig(BaseModel):
     window: float = Field(default=3.0, gt=0, description="planning window w (fleet s)")
     adaptive: bool = Field(default=False, description="adaptive planning window")
     delta: float = Field(default=DELTA, gt=0, description="TERP time step δ (s)")
+    planner: str = Field(
+        default=DEFAULT_PLANNER, description=f"best-response planner: {', '.join(PLANNERS)}"
+    )
     genesis: bool = Field(default=False, description="create the token (one robot per fleet)")
     lease_ms: int = Field(default=2000, ge=500, description="Zenoh lease: liveliness timeout")
     ack_timeout: float = Field(default=0.5, gt=0, description="handover ack timeout (wall s)")
@@ -105,7 +109,7 @@ class AgentProcess:
         env = load_environment(cfg.env)
         self.env = env
         params = TerpParams(cfg.delta, env.robot.radius, env.robot.vmax)
-        self.planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
+        self.planner = make_planner(cfg.planner, env.roadmap, params, clock=time.monotonic)
         self.journal_path = (
             Path(cfg.state_dir) / f"{cfg.fleet}-{self.robot}.json" if cfg.state_dir else None
         )
@@ -336,6 +340,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = model_from_args(AgentProcessConfig, a, epoch=a.epoch or time.time())
         env = load_environment(cfg.env)
+        if cfg.planner not in PLANNERS:
+            raise ValueError(f"--planner {cfg.planner!r}: choose from {', '.join(PLANNERS)}")
         if cfg.start not in env.endpoints:
             raise ValueError(f"--start {cfg.start!r} is not an endpoint of {env.name}")
         check_name("robot", cfg.id)

@@ -111,7 +111,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     )
     if report is not None:
         print(
-            f"faults: {report.kills} kills, {report.freezes} freezes, {report.blips} blips; "
+            f"faults: {report.kills} kills, {report.freezes} freezes, {report.blips} blips, "
+            f"{report.splits} splits; "
             f"{report.regenerations} regenerations, {report.rejected} tasks refused and "
             f"replaced, {report.messages} messages delivered"
         )

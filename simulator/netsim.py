@@ -14,8 +14,10 @@ Faults (:class:`Faults`, from ``--faults``, rates per robot and simulated minute
 with the run's seed): ``kill:R[/D]`` kills a robot and restarts it with its journal ``D``
 s later (default 5 s); ``freeze:R[/D]`` pauses it for ``D`` s (default 3 s); ``blip:D[@R]``
 cuts one robot off the network for ``D`` s (default rate 0.05) without it losing its
-liveliness unless ``D`` exceeds the lease; ``loss:P``, ``dup:P``, ``reorder:P`` and
-``delay:A-Bms`` shape every message. The liveliness lease is ``lease`` (2 s).
+liveliness unless ``D`` exceeds the lease; ``split:D[@R]`` cuts the fleet into two random
+halves for ``D`` s (R per minute for the whole fleet, default 0.2); ``loss:P``,
+``dup:P``, ``reorder:P`` and ``delay:A-Bms`` shape every message. The liveliness lease
+is ``lease`` (2 s).
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class Faults:
     freeze_for: float = 3.0
     blip: float = 0.0
     blip_for: float = 1.5
+    split: float = 0.0
+    split_for: float = 5.0
     loss: float = 0.0
     duplicate: float = 0.0
     reorder: float = 0.0
@@ -82,10 +86,10 @@ class Faults:
                     kw[name] = _rate(rate)
                     if dur:
                         kw["restart_after" if name == "kill" else "freeze_for"] = _seconds(dur)
-                elif name == "blip":
+                elif name in ("blip", "split"):
                     dur, _, rate = value.partition("@")
-                    kw["blip_for"] = _seconds(dur)
-                    kw["blip"] = _rate(rate) if rate else 0.05
+                    kw[f"{name}_for"] = _seconds(dur)
+                    kw[name] = _rate(rate) if rate else (0.05 if name == "blip" else 0.2)
                 elif name in ("loss", "dup", "reorder"):
                     p = float(value)
                     if not 0.0 <= p <= 1.0:
@@ -99,7 +103,8 @@ class Faults:
                     kw["delay"] = (a, b)
                 else:
                     raise FaultError(
-                        f"unknown fault {name!r} (kill, freeze, blip, loss, dup, reorder, delay)"
+                        f"unknown fault {name!r} "
+                        "(kill, freeze, blip, split, loss, dup, reorder, delay)"
                     )
             except (ValueError, TypeError) as exc:
                 if isinstance(exc, FaultError):
@@ -142,6 +147,7 @@ class NetSimReport:
     kills: int = 0
     freezes: int = 0
     blips: int = 0
+    splits: int = 0
     regenerations: int = 0
     handovers: int = 0
     rejected: int = 0
@@ -353,10 +359,21 @@ class _Fleet:
                 while t < horizon:
                     self.net.at(t, None, partial(self._fault, kind, r))
                     t += rng.expovariate(rate / 60.0)
+        t = rng.expovariate(f.split / 60.0) if f.split > 0 else horizon
+        while t < horizon:  # a rate for the whole fleet
+            self.net.at(t, None, partial(self._fault, "split", self.robots[0]))
+            t += rng.expovariate(f.split / 60.0)
 
     def _fault(self, kind: str, robot: str) -> None:
         host, f, now = self.net.hosts[robot], self.cfg.faults, self.net.now
-        if host.crashed or host.frozen or self.tasks.all_done():
+        if self.tasks.all_done():
+            return
+        if kind == "split":
+            self.report.splits += 1
+            half = self.net.rng.sample(self.robots, len(self.robots) // 2)
+            self.net.partition([half], now, now + f.split_for, gone_after=self.cfg.lease)
+            return
+        if host.crashed or host.frozen:
             return
         if kind == "kill":
             self.report.kills += 1

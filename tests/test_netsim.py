@@ -18,7 +18,8 @@ def test_fault_specs_are_read_and_bad_ones_get_one_line() -> None:
     assert f.freeze == 0.1 and f.freeze_for == 3.0 and f.loss == 0.02 and f.duplicate == 0.1
     assert f.delay == (0.001, 0.02) and Faults.parse("") == Faults()
     assert Faults.parse("blip:2s").blip == 0.05
-    for bad in ("kil:1", "kill:x", "loss:2", "blip:0s", "delay:5-1ms", "kill:-1"):
+    assert (Faults.parse("split:4s@1").split, Faults.parse("split:4s").split_for) == (1.0, 4.0)
+    for bad in ("kil:1", "kill:x", "loss:2", "blip:0s", "delay:5-1ms", "kill:-1", "split:x"):
         with pytest.raises(FaultError) as e:
             Faults.parse(bad)
         assert "\n" not in str(e.value)
@@ -95,3 +96,14 @@ def test_cobra_sim_over_memnet_from_the_command_line(tmp_path) -> None:
     bad = cobra("--robots", "4", "--network", "memnet", "--faults", "kill:lots")
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
     assert "bad fault 'kill:lots'" in bad.stderr
+
+
+def test_a_split_fleet_is_judged_too() -> None:
+    env = load_environment("hall")
+    cfg = NetSimConfig(
+        robots=8, seed=2, tasks_per_robot=3, planning_cost="zero", max_time=300.0,
+        faults=Faults.parse("split:4s@2"),
+    )  # fmt: skip
+    res, rep = run_netsim(env, cfg)
+    assert rep.splits >= 3 and res.tasks  # the fleet was cut in halves, and went on
+    assert res.collisions == len(rep.collisions)
