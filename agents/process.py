@@ -209,11 +209,9 @@ class AgentProcess:
             why = f"bad handover: {exc}"[:200]
             reply(encode(HandoverAck(robot=self.robot, epoch=0, seq=0, accepted=False, reason=why)))
             return
-        actions = self.node.on_handover(msg, self.clock.now())
-        first = actions[0]
-        assert isinstance(first, tp.Reply), "a handover is answered first"
-        reply(encode(first.msg))
-        self._do(actions[1:])
+        now = self.clock.now()
+        reply(encode(self.node.on_handover(msg, now)))  # the ack first: the sender waits
+        self._do(self.node.after_handover(now))
 
     def _on_alive(self, key: str, alive: bool) -> None:
         self._drain()

@@ -11,7 +11,8 @@ this same class.
 Inputs: :meth:`start` (ask to join), :meth:`submit` (a task, as bytes or a
 :class:`~fleet.messages.Task`), :meth:`on_broadcast` (a token-protocol broadcast),
 :meth:`on_trajectory` (another robot's committed trajectory), :meth:`on_handover` (a
-handover query for this robot; answered by the first action's :class:`Reply`),
+handover query for this robot: returns the answer to send at once, then
+:meth:`after_handover` gives what follows),
 :meth:`on_ack` (the answer to this robot's handover query, or None: no answer),
 :meth:`on_peer` (liveliness), :meth:`on_plan` (the planner's answer), :meth:`handle_timer`
 (at :meth:`next_timer`).
@@ -201,6 +202,7 @@ class RobotNode:
         self._unpublished: _Unpublished | None = None
         self._trajectories = trajectories if trajectories is not None else TrajectoryCache()
         self._think: tuple[tuple[int, str, int], float, dict[str, Trajectory]] | None = None
+        self._after_handover: list[tp.Action] = []
 
     # ---------------------------------------------------------------- observation
     @property
@@ -281,16 +283,23 @@ class RobotNode:
             return []
         return self._token_actions(acts, now)
 
-    def on_handover(self, msg: Handover, now: float) -> list[RobotAction]:
-        """A handover query for this robot: the first action is its answer."""
+    def on_handover(self, msg: Handover, now: float) -> HandoverAck:
+        """A handover query for this robot: only its answer, so that the driver sends it
+        at once; then it must call :meth:`after_handover` for the rest (taking the token,
+        planning), which the answer need not wait for."""
         if msg.sender not in self.alive:
             why = f"bad handover: sender {msg.sender!r} is not alive in this fleet"
-            ack = HandoverAck(robot=self.robot, epoch=0, seq=0, accepted=False, reason=why)
-            return [tp.Reply(ack)]
+            return HandoverAck(robot=self.robot, epoch=0, seq=0, accepted=False, reason=why)
         actions = self.token.on_handover(msg, now)
-        replies = [a for a in actions if isinstance(a, tp.Reply)]
-        rest = [a for a in actions if not isinstance(a, tp.Reply)]
-        return [*replies, *self._token_actions(rest, now)]
+        reply = actions[0]
+        assert isinstance(reply, tp.Reply), "the token node answers a handover first"
+        self._after_handover = actions[1:]
+        return reply.msg
+
+    def after_handover(self, now: float) -> list[RobotAction]:
+        """What follows the answer to a handover (see :meth:`on_handover`)."""
+        rest, self._after_handover = self._after_handover, []
+        return self._token_actions(rest, now)
 
     def on_ack(
         self, recipient: str, ack: HandoverAck | None, sent_at: float, now: float

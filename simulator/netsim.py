@@ -291,15 +291,12 @@ class _Fleet:
         answered = [False]
 
         def deliver(q: Query) -> None:
-            actions = self.nodes[q.recipient].on_handover(
-                self._unpack(q.payload), self._now(q.recipient)
-            )
-            reply = actions[0]
-            assert isinstance(reply, tp.Reply)
-            if reply.msg.accepted and reply.msg.reason is None:
+            node, now = self.nodes[q.recipient], self._now(q.recipient)
+            ack = node.on_handover(self._unpack(q.payload), now)
+            if ack.accepted and ack.reason is None:
                 self.report.handovers += 1
-            self.net.reply(q, self._pack(reply.msg))
-            self.step(q.recipient, actions[1:])
+            self.net.reply(q, self._pack(ack))
+            self.step(q.recipient, node.after_handover(now))
 
         def on_reply(q: Query, data: Any) -> None:
             if answered[0] or self.incarnation[sender] != inc:

@@ -131,3 +131,19 @@ def test_the_command_line_is_generated_from_the_config(capsys: pytest.CaptureFix
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and err[0].startswith("agent: error: --start")
     assert err[1].startswith("agent: error: --speed")
+
+
+async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None:
+    """The sender waits for the ack: granting (Φ, planning) comes after it went out."""
+    from token_protocol.messages import Handover, Token, encode
+
+    ap, bus = agent()
+    order: list[str] = []
+    ap.node.alive.add("r2")
+    real_after = ap.node.after_handover
+    ap.node.after_handover = lambda now: order.append("after") or real_after(now)  # type: ignore[method-assign]
+    tok = Token(epoch=0, seq=5, phi={}, holder="r1", t=ap.clock.now())
+    now = ap.clock.now()
+    offer = Handover(token=tok, sender="r2", sent_at=now, take_by=now + 5.0)
+    ap._on_handover("t/token/handover/r1", encode(offer), lambda data: order.append("reply"))
+    assert order == ["reply", "after"]

@@ -45,12 +45,10 @@ class Wire:
                     if other != robot:
                         self.run(other, n.on_broadcast(a.msg, now), now)
             elif isinstance(a, tp.SendHandover):
-                out = self.nodes[a.recipient].on_handover(a.msg, now)
-                reply = out[0]
-                assert isinstance(reply, tp.Reply)
-                self.run(a.recipient, out[1:], now)
+                ack = self.nodes[a.recipient].on_handover(a.msg, now)
+                self.run(a.recipient, self.nodes[a.recipient].after_handover(now), now)
                 if a.recipient not in self.mute:  # else: lost; the sender's timer retries
-                    acts = self.nodes[robot].on_ack(a.recipient, reply.msg, a.msg.sent_at, now)
+                    acts = self.nodes[robot].on_ack(a.recipient, ack, a.msg.sent_at, now)
                     self.run(robot, acts, now)
             elif isinstance(a, Plan):
                 self.plans[robot] = a
@@ -136,9 +134,9 @@ def test_strangers_are_ignored_and_their_handovers_refused() -> None:
     w.start()
     tok = Token(epoch=0, seq=50, phi={}, holder="b", t=1.0)
     forged = Handover(token=tok, sender="zz", sent_at=1.0, take_by=1.2)
-    (reply,) = w.nodes["b"].on_handover(forged, 1.0)
-    assert isinstance(reply, tp.Reply) and not reply.msg.accepted
-    assert "not alive" in (reply.msg.reason or "")
+    ack = w.nodes["b"].on_handover(forged, 1.0)
+    assert not ack.accepted and "not alive" in (ack.reason or "")
+    assert w.nodes["b"].after_handover(1.0) == []
 
 
 def test_bad_tasks_get_a_one_line_reason_and_nothing_is_queued() -> None:
