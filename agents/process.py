@@ -234,10 +234,10 @@ class AgentProcess:
             if isinstance(m, HandoverAck):
                 ack = m
                 break
+        ms = (time.perf_counter() - t0) * 1000  # send -> ack read, before we act on it
         now = self.clock.now()
         self._do(self.node.on_ack(recipient, ack, msg.sent_at, now))
         if ack is not None and ack.accepted and (ack.epoch, ack.seq) == msg.token.version:
-            ms = (time.perf_counter() - t0) * 1000  # every handover is timed by its ack
             log = TokenLog(robot=self.robot, kind="handover", t=now, epoch=ack.epoch,
                            seq=ack.seq, handover_ms=ms)  # fmt: skip
             self.bus.put(self.keys.token_log, pack(log))
