@@ -45,6 +45,7 @@ from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Event  # noqa: E402
 from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
+from planner.planners import DEFAULT_PLANNER, PLANNERS  # noqa: E402
 from planner.terp import DELTA  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402
 from simulator.world import READY as WORLD_READY  # noqa: E402
@@ -183,6 +184,7 @@ def spawn_fleet(
     window: float = 3.0,
     delta: float = DELTA,
     adaptive: bool = False,
+    planner: str = DEFAULT_PLANNER,
     start_router: bool = True,
     record: str | None = None,
     state_dir: Path | None = None,
@@ -223,7 +225,7 @@ def spawn_fleet(
         while len(starting) >= STARTING:
             first = starting.pop(0)
             kids.wait_ready(first, ready_line(first))
-        extra = ["--window", repr(window), "--delta", repr(delta)]
+        extra = ["--window", repr(window), "--delta", repr(delta), "--planner", planner]
         extra += ["--adaptive"] if adaptive else []
         extra += ["--genesis"] if i == 0 else []
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
@@ -304,6 +306,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--window", type=float, default=3.0)
     p.add_argument("--adaptive", action="store_true")
+    p.add_argument(
+        "--planner",
+        choices=PLANNERS,
+        default=DEFAULT_PLANNER,
+        help="every robot's best-response planner",
+    )
     p.add_argument("--delta", type=float, default=DELTA, help="TERP time step δ (s)")
     p.add_argument(
         "--first-delay",
@@ -402,6 +410,7 @@ async def launch(a: argparse.Namespace) -> int:
             window=a.window,
             delta=a.delta,
             adaptive=a.adaptive,
+            planner=a.planner,
             start_router=not a.connect,
             record=a.record,
             state_dir=logdir / "state",
