@@ -78,13 +78,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
     planner = make_planner(args.planner, env.roadmap, params, clock=time.monotonic)
     report = None
     if args.network == "memnet":
-        from dataclasses import fields
-
         from simulator.netsim import Faults, NetSimConfig, run_netsim
 
-        base = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
         print(f"{args.robots} robots over the in-memory network; faults: {args.faults or 'none'}")
-        ncfg = NetSimConfig(**base, faults=Faults.parse(args.faults))
+        ncfg = NetSimConfig.from_sim(cfg, Faults.parse(args.faults))
         res, report = run_netsim(env, ncfg, planner)  # type: ignore[arg-type]
     else:
         res = run_cobra(env, cfg, planner)  # type: ignore[arg-type]

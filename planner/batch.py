@@ -21,7 +21,6 @@ of shortest-path durations, every robot alone, at v_max on the continuous roadma
 from __future__ import annotations
 
 import heapq
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -136,14 +135,14 @@ def _finish(
     done = {n: t for n, t in trajs.items() if t is not None}
     conflicts = len(check_all(done, tp.params.radius)) if len(done) > 1 else 0
     full = {n: trajs.get(n) for n in names}
-    return BatchResult(method, full, order, time.perf_counter() - t0, lb, conflicts)
+    return BatchResult(method, full, order, tp.now() - t0, lb, conflicts)
 
 
 def solve_pp(
     tp: TerpPlanner, pairs: Sequence[tuple[int, int]], order: Sequence[int] | None = None
 ) -> BatchResult:
     """Prioritized planning in ``order`` (default: robot index order)."""
-    t0 = time.perf_counter()
+    t0 = tp.now()
     validate_pairs(tp.roadmap.n_vertices, pairs)
     names = [f"r{i}" for i in range(len(pairs))]
     idx = list(range(len(pairs))) if order is None else list(order)
@@ -169,7 +168,7 @@ def solve_kpm(
     tp: TerpPlanner, pairs: Sequence[tuple[int, int]], params: KpmParams | None = None
 ) -> BatchResult:
     """The k-step penalty method (see the module docstring)."""
-    t0 = time.perf_counter()
+    t0 = tp.now()
     p = params or KpmParams()
     if p.k < 0 or p.w0 <= 0 or p.growth < 1:
         raise BatchError("kPM needs k ≥ 0, w0 > 0 and growth ≥ 1")
@@ -225,7 +224,7 @@ def solve_kpm(
     if pp.success and (not out.success or (pp.sum_of_costs or 0) < (out.sum_of_costs or 0)):
         out.trajectories, out.conflicts, out.fallback = pp.trajectories, pp.conflicts, True
     out.rounds = rounds
-    out.runtime_s = time.perf_counter() - t0
+    out.runtime_s = tp.now() - t0
     return out
 
 

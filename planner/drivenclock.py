@@ -11,7 +11,8 @@ class DrivenClock:
 
     clock: Callable[[], float] | None
 
-    def _now(self) -> float:
+    def now(self) -> float:
+        """The driver's clock (0 without one)."""
         return self.clock() if self.clock is not None else 0.0
 
     def _check_deadline(self, deadline: float | None) -> None:

@@ -245,12 +245,12 @@ class SippPlanner(DrivenClock):
     ) -> Trajectory | None:
         """Earliest-arrival trajectory (same contract as :meth:`TerpPlanner.plan`)."""
         self._check_deadline(deadline)
-        t_start = self._now()
+        t_start = self.now()
         reserved = list(reserved)
         ph = _pieces(reserved, self.params.radius, t_min)
-        self.stats = PlanStats(table_s=self._now() - t_start)
+        self.stats = PlanStats(table_s=self.now() - t_start)
         path = self._search(start, goal, t_min, max(t_min, t_depart), ph, deadline)
-        self.stats.search_s = self._now() - t_start - self.stats.table_s
+        self.stats.search_s = self.now() - t_start - self.stats.table_s
         if path is None:
             return None
         traj = self._trajectory(path, t_min)
@@ -348,7 +348,7 @@ class SippPlanner(DrivenClock):
             if v == goal and math.isinf(ints[i][1]):
                 st.expanded, st.result = expanded, "ok"
                 return self._unwind(parent, key)
-            if deadline is not None and expanded & 63 == 0 and self._now() > deadline:
+            if deadline is not None and expanded & 63 == 0 and self.now() > deadline:
                 st.expanded, st.result = expanded, "deadline"
                 return None
             end_i = ints[i][1]

@@ -145,17 +145,17 @@ class TerpPlanner(DrivenClock):
         """
         self._check_deadline(deadline)
         d = self.params.delta
-        t0 = self._now()
+        t0 = self.now()
         s0 = math.floor(t_min / d + 1e-9)
         s_dep = max(s0, math.ceil(max(t_depart, t_min) / d - 1e-9))
         tab = build_step_table(self.table, self.occupancies(reserved), s0)
-        t1 = self._now()
+        t1 = self.now()
         self.stats = PlanStats(table_s=t1 - t0, horizon_steps=tab.horizon - s0)
         if deadline is not None and t1 > deadline:
             self.stats.result = "deadline"
             return None
         steps = self._search(start, goal, s0, s_dep, tab, deadline)
-        self.stats.search_s = self._now() - t1
+        self.stats.search_s = self.now() - t1
         if steps is None:
             return None
         return self._trajectory(steps, t_min)
@@ -215,7 +215,7 @@ class TerpPlanner(DrivenClock):
             if v == goal and s >= goal_free:
                 st.expanded, st.result = expanded, "ok"
                 return self._unwind(parent, kv)
-            if deadline is not None and expanded & 255 == 0 and self._now() > deadline:
+            if deadline is not None and expanded & 255 == 0 and self.now() > deadline:
                 st.expanded, st.result = expanded, "deadline"
                 return None
             # wait one step (only useful while blocking still changes)
@@ -304,6 +304,8 @@ def planner_for(
     if p is None or p.roadmap is not roadmap:
         p = TerpPlanner(roadmap, params, clock)
         _PLANNERS[key] = p
+    elif clock is not None:
+        p.clock = clock
     return p
 
 
@@ -327,9 +329,7 @@ def plan_best_response(
     p = params or TerpParams()
     s = roadmap.index[start] if isinstance(start, str) else int(start)
     g = roadmap.index[goal] if isinstance(goal, str) else int(goal)
-    planner = planner_for(roadmap, p, clock)
-    planner.clock = clock if clock is not None else planner.clock
-    return planner.plan(s, g, t_min, t_depart, reserved, deadline)
+    return planner_for(roadmap, p, clock).plan(s, g, t_min, t_depart, reserved, deadline)
 
 
 def path_steps(traj: Trajectory, delta: float) -> np.ndarray:

@@ -73,7 +73,7 @@ def run_batch(env: Environment, spec: BatchSpec) -> dict[str, Any]:
         raise BatchError(f"unknown method {spec.method!r}; choose from {', '.join(METHODS)}")
     starts, goals = make_pairs(env, spec)
     params = TerpParams(spec.delta, env.robot.radius, env.robot.vmax)
-    tp = planner_for(env.roadmap, params)
+    tp = planner_for(env.roadmap, params, clock=time.monotonic)
     pairs = [
         (env.endpoint_vertex(s), env.endpoint_vertex(g)) for s, g in zip(starts, goals, strict=True)
     ]

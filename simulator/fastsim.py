@@ -146,28 +146,54 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
     )
     rows = task_rows(env, records, executed)
     collisions = check_all(executed, env.robot.radius) if cfg.check_collisions else []
-    result = RunResult(
+    done = tasks.all_done() and all(r["arrival"] is not None for r in rows)
+    result = cobra_result(env, cfg, rows, len(collisions), done, wall0, token.handovers)
+    record_trajectories(cfg, committed)
+    if collisions:
+        raise collision_error(env, cfg, collisions)
+    return result
+
+
+def cobra_result(
+    env: Environment,
+    cfg: SimConfig,
+    rows: list[dict[str, Any]],
+    collisions: int,
+    success: bool,
+    wall0: float,
+    handovers: int,
+) -> RunResult:
+    """The :class:`RunResult` of one COBRA run (fast or over the in-memory network)."""
+    return RunResult(
         method="cobra-adaptive" if cfg.adaptive else "cobra",
         env=env.name,
         robots=cfg.robots,
         seed=cfg.seed,
-        success=tasks.all_done() and all(r["arrival"] is not None for r in rows),
+        success=success,
         tasks=rows,
         makespan=max((r["arrival"] for r in rows if r["arrival"] is not None), default=0.0),
-        collisions=len(collisions),
+        collisions=collisions,
         near_collisions=0,
         wall_s=time.perf_counter() - wall0,
-        handovers=token.handovers,
+        handovers=handovers,
     )
+
+
+def record_trajectories(cfg: SimConfig, committed: dict[str, list[Trajectory]]) -> None:
+    """End a recording (``cfg.record``) with every robot's committed trajectories."""
     if cfg.record is not None:
         cfg.record.extend(
             {"kind": "trajectories", "robot": r, "trajectories": [t.to_wire() for t in ts]}
             for r, ts in committed.items()
         )
-    if collisions:
-        a, b, t, d = collisions[0]
-        raise CollisionError(
-            f"{len(collisions)} collisions in {env.name} with {cfg.robots} robots, seed "
-            f"{cfg.seed}: first {a} and {b} at t={t:.3f} s, distance {d:.3f} m"
-        )
-    return result
+
+
+def collision_error(
+    env: Environment, cfg: SimConfig, collisions: list[tuple[str, str, float, float]], how: str = ""
+) -> CollisionError:
+    """The error of a run whose executed trajectories collide (``how``: e.g. over memnet)."""
+    a, b, t, d = collisions[0]
+    return CollisionError(
+        f"{len(collisions)} collisions in {env.name} with {cfg.robots} robots, seed "
+        f"{cfg.seed}{how}: first {a} and {b} at t={t:.3f} s, distance {d:.3f} m"
+    )

@@ -45,7 +45,7 @@ from planner.collision import check_all
 from planner.environment import Environment
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
-from simulator.fastsim import SimConfig
+from simulator.fastsim import SimConfig, cobra_result, record_trajectories
 from simulator.metrics import RunResult, executed_trajectories, task_rows
 from simulator.tasks import ThesisTasks
 from simulator.vnet import NetConfig, Query, VirtualNet
@@ -138,6 +138,13 @@ class NetSimConfig(SimConfig):
     wire: bool = True
     """Encode every message as on Zenoh (msgpack), as a check of the codecs."""
     token: tp.TokenConfig = field(default_factory=lambda: tp.TokenConfig(regen_delay=0.3))
+
+    @classmethod
+    def from_sim(cls, cfg: SimConfig, faults: Faults) -> NetSimConfig:
+        """The same run as ``cfg`` (task stream, COBRA settings) over the network."""
+        from dataclasses import fields
+
+        return cls(**{f.name: getattr(cfg, f.name) for f in fields(cfg)}, faults=faults)
 
 
 @dataclass
@@ -462,23 +469,7 @@ def run_netsim(
     report = fleet.report
     report.collisions = list(collisions)
     report.messages = fleet.net.delivered
-    done = fleet.tasks.all_done()
-    result = RunResult(
-        method="cobra-adaptive" if cfg.adaptive else "cobra",
-        env=env.name,
-        robots=cfg.robots,
-        seed=cfg.seed,
-        success=done and not collisions,
-        tasks=rows,
-        makespan=max((r["arrival"] for r in rows if r["arrival"] is not None), default=0.0),
-        collisions=len(collisions),
-        near_collisions=0,
-        wall_s=time.perf_counter() - wall0,
-        handovers=report.handovers,
-    )
-    if cfg.record is not None:
-        cfg.record.extend(
-            {"kind": "trajectories", "robot": r, "trajectories": [t.to_wire() for t in ts]}
-            for r, ts in fleet.committed.items()
-        )
+    done = fleet.tasks.all_done() and not collisions
+    result = cobra_result(env, cfg, rows, len(collisions), done, wall0, report.handovers)
+    record_trajectories(cfg, fleet.committed)
     return result, report

@@ -237,20 +237,13 @@ def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def _run_memnet(env: Environment, cfg: Any, spec: RunSpec) -> Any:
     """One COBRA run over the in-memory network; collisions raise as in the fast one."""
-    from dataclasses import fields
-
-    from simulator.fastsim import CollisionError
+    from simulator.fastsim import collision_error
     from simulator.netsim import Faults, NetSimConfig, run_netsim
 
-    base = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
-    ncfg = NetSimConfig(**base, faults=Faults.parse(spec.faults))
+    ncfg = NetSimConfig.from_sim(cfg, Faults.parse(spec.faults))
     res, report = run_netsim(env, ncfg, _planner(spec.env, spec.delta, spec.planner))
     if report.collisions:
-        a, b, t, d = report.collisions[0]
-        raise CollisionError(
-            f"{len(report.collisions)} collisions in {env.name} with {cfg.robots} robots, "
-            f"seed {cfg.seed} over memnet: first {a} and {b} at t={t:.3f} s, distance {d:.3f} m"
-        )
+        raise collision_error(env, cfg, report.collisions, " over memnet")
     return res
 
 

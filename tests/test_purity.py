@@ -67,10 +67,12 @@ def test_no_core_module_names_zenoh_or_asyncio_in_its_imports() -> None:
 
 
 def test_the_planner_reads_no_clock_of_its_own() -> None:
+    import planner.batch as batch
+    import planner.sipp as sipp
     import planner.terp as terp
     from planner.envjson import load_environment
 
-    assert "time" not in vars(terp)
+    assert all("time" not in vars(m) for m in (terp, sipp, batch))
     env = load_environment("hall")
     no_clock = terp.TerpPlanner(env.roadmap, terp.TerpParams())
     with pytest.raises(ValueError, match="needs a clock"):
