@@ -6,8 +6,10 @@ it finished after a restart, though its events may have been lost meanwhile). Th
 core changes it and asks its driver to persist it (:class:`agents.robot.Persist`); the
 Zenoh agent writes it with :func:`write_journal` (one JSON file per robot, atomically:
 temporary file, fsync, rename) and reads it back on restart with :func:`read_journal`.
-On restart a task whose goal is where Φ says the robot already stands (it finished the
-move while the agent was down) is reported done; the others are queued again.
+It also keeps the last trajectory the robot departed on, written before it departs: a
+restarted robot takes its position from there, never from Φ alone. On restart a task
+whose goal is where that trajectory ends (it finished the move while the agent was down)
+is reported done; the others are queued again.
 """
 
 from __future__ import annotations
@@ -27,12 +29,19 @@ class Journal:
     def __init__(self, data: dict[str, Any] | None = None) -> None:
         self.tasks: dict[str, dict[str, Any]] = {}
         self.finished: list[str] = []
+        self.trajectory: list[list[float]] | None = None
+        """The last trajectory the robot departed on (``[[t, x, y], ...]``): where its body
+        is or will stop, written before it departs."""
         if data:
             try:
                 self.tasks = {t["task_id"]: t for t in data.get("tasks", [])}
                 self.finished = [str(t) for t in data.get("finished", [])][-KEEP_FINISHED:]
-            except (KeyError, TypeError, AttributeError):
+                traj = data.get("trajectory")
+                if traj is not None:
+                    self.trajectory = [[float(v) for v in k[:3]] for k in traj if len(k) >= 3] or None
+            except (KeyError, TypeError, AttributeError, ValueError):
                 self.tasks, self.finished = {}, []  # unreadable: start empty, don't crash
+                self.trajectory = None
 
     def add(self, task_id: str, task: dict[str, Any], issued: float) -> None:
         """Remember an accepted task."""
@@ -46,13 +55,20 @@ class Journal:
             self.finished = [*self.finished, task_id][-KEEP_FINISHED:]
         return True
 
+    def depart(self, knots: list[list[float]]) -> None:
+        """The robot departs on ``knots`` (persist before it moves)."""
+        self.trajectory = [list(k) for k in knots]
+
     def pending(self) -> list[dict[str, Any]]:
         """Accepted, unfinished tasks in acceptance order."""
         return list(self.tasks.values())
 
     def data(self) -> dict[str, Any]:
         """What to persist (JSON-serialisable)."""
-        return {"tasks": list(self.tasks.values()), "finished": list(self.finished)}
+        data: dict[str, Any] = {"tasks": list(self.tasks.values()), "finished": list(self.finished)}
+        if self.trajectory is not None:
+            data["trajectory"] = self.trajectory
+        return data
 
 
 def read_journal(path: str | Path) -> Journal | None:

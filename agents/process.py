@@ -36,14 +36,19 @@ from planner.planners import DEFAULT_PLANNER, PLANNERS, make_planner
 from planner.terp import DELTA, TerpParams
 from token_protocol import core as tp
 from token_protocol.messages import (
+    Accept,
     Handover,
     HandoverAck,
+    Prepare,
     ProtocolError,
+    RosterChange,
     TokenSeen,
     decode,
     encode,
     remember_knots,
 )
+
+DIRECT = (Accept, Prepare, Handover)
 
 TRACE = bool(os.environ.get("COBRA_TRACE"))
 """``COBRA_TRACE=1``: print every action of the robot to stderr (the agent's log)."""
@@ -66,10 +71,26 @@ class AgentProcessConfig(BaseModel):
         default=DEFAULT_PLANNER, description=f"best-response planner: {', '.join(PLANNERS)}"
     )
     genesis: bool = Field(default=False, description="create the token (one robot per fleet)")
+    roster: list[str] = Field(
+        default_factory=list,
+        description="the fleet's members at genesis (give every agent the same; later "
+        "changes: cobra fleet add/remove)",
+    )
+    acceptors: list[str] = Field(
+        default_factory=list,
+        description="acceptor set at genesis (default: the first 5 members by name); "
+        "place them on different hosts",
+    )
     lease_ms: int = Field(default=2000, ge=500, description="Zenoh lease: liveliness timeout")
-    ack_timeout: float = Field(default=0.5, gt=0, description="handover ack timeout (wall s)")
+    ack_timeout: float = Field(
+        default=0.5, gt=0, description="resend an unanswered token query after (wall s)"
+    )
     regen_delay: float = Field(
-        default=0.3, gt=0, description="quiet period and settle time of regeneration (wall s)"
+        default=0.3, gt=0, description="election back-off unit per rank (wall s)"
+    )
+    heartbeat: float = Field(default=0.5, gt=0, description="holder's beacon period (wall s)")
+    watchdog: float = Field(
+        default=2.0, gt=0, description="a holder not heard of this long is suspected (wall s)"
     )
     beacon_delay: float = Field(
         default=0.01,
@@ -91,9 +112,11 @@ class AgentProcessConfig(BaseModel):
         s = self.speed
         token = tp.TokenConfig(
             ack_timeout=self.ack_timeout * s,
-            take_margin=0.25 * self.ack_timeout * s,
             request_repeat=1.0 * s,
             regen_delay=self.regen_delay * s,
+            heartbeat=self.heartbeat * s,
+            watchdog=self.watchdog * s,
+            sticky=0.75 * self.watchdog * s,
         )
         agent = AgentConfig(self.window, self.adaptive, self.delta, keep_records=200)
         return RobotConfig(agent=agent, token=token, radius=radius, think=self.think)
@@ -117,6 +140,10 @@ class AgentProcess:
         restarted = journal is not None
         if self.journal_path is not None and journal is None:
             journal = Journal()
+        self.store_path = self.journal_path.with_suffix(".acceptor") if self.journal_path else None
+        stored = None
+        if self.store_path is not None and self.store_path.exists():
+            stored = self.store_path.read_bytes()
         endpoints = {n: env.endpoint_position(n) for n in env.endpoint_names}
         self.node = RobotNode(
             self.robot,
@@ -127,6 +154,9 @@ class AgentProcess:
             genesis=cfg.genesis,
             journal=journal,
             restarted=restarted,
+            roster=tuple(cfg.roster),
+            acceptors=tuple(cfg.acceptors) or None,
+            stored=stored,
         )
         self.wake = asyncio.Event()
         self.stop = asyncio.Event()
@@ -141,10 +171,11 @@ class AgentProcess:
         self.bus.queryable(k.task(r), lambda key, data, reply: reply(self._submit(data)))
         self.bus.queryable(k.status(r), lambda key, data, reply: reply(self._status()))
         self.bus.subscribe_raw(k.token_request, lambda key, d: self._received("broadcast", key, d))
+        self.bus.subscribe(k.roster, self._on_roster)
         self.bus.subscribe_raw(
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
-        self.bus.queryable(k.token_handover(r), self._on_handover)
+        self.bus.queryable(k.token_handover(r), self._on_query)
         self.bus.alive(k.alive(r))
         self.bus.watch_alive(k.all_alive, self._on_alive)
         self._do(self.node.start(self.clock.now()))
@@ -199,19 +230,33 @@ class AgentProcess:
             remember_knots([list(k) for k in traj.knots])  # the next token decodes from it
             self._do(self.node.on_trajectory(traj, it.now))
 
-    def _on_handover(self, key: str, data: bytes, reply: Any) -> None:
+    def _on_query(self, key: str, data: bytes, reply: Any) -> None:
+        """An accept, prepare or handover for this robot: store, answer, then the rest."""
         self._drain()
         try:
             msg = decode(data)
-            if not isinstance(msg, Handover):
-                raise ProtocolError(f"expected a Handover, got {type(msg).__name__}")
+            if not isinstance(msg, DIRECT):
+                raise ProtocolError(f"expected a token query, got {type(msg).__name__}")
         except ProtocolError as exc:
-            why = f"bad handover: {exc}"[:200]
-            reply(encode(HandoverAck(robot=self.robot, epoch=0, seq=0, accepted=False, reason=why)))
-            return
+            print(f"{self.robot}: bad token query: {exc}"[:200], file=sys.stderr)
+            return  # no answer: the sender treats it as lost
         now = self.clock.now()
-        reply(encode(self.node.on_handover(msg, now)))  # the ack first: the sender waits
-        self._do(self.node.after_handover(now))
+        store, answer = self.node.on_query(msg, now)
+        self._do(store)  # written before the answer leaves
+        if answer is not None:
+            reply(encode(answer))  # the answer first: the sender waits
+        self._do(self.node.after_query(now))
+
+    def _on_roster(self, key: str, data: bytes) -> None:
+        try:
+            msg = decode(data)
+            if not isinstance(msg, RosterChange):
+                raise ProtocolError(f"expected a RosterChange, got {type(msg).__name__}")
+        except ProtocolError as exc:
+            print(f"{self.robot}: bad roster change: {exc}"[:200], file=sys.stderr)
+            return
+        self._drain()
+        self._do(self.node.on_broadcast(msg, self.clock.now()))
 
     def _on_alive(self, key: str, alive: bool) -> None:
         self._drain()
@@ -219,27 +264,26 @@ class AgentProcess:
         if robot is not None:
             self._do(self.node.on_peer(robot, alive, self.clock.now()))
 
-    async def _handover(self, recipient: str, msg: Handover) -> None:
+    async def _send(self, recipient: str, msg: Any) -> None:
+        """One token query and its answer (or its absence) for the node."""
         t0 = time.perf_counter()
         replies = await self.bus.get(
             self.keys.token_handover(recipient), encode(msg), self.cfg.ack_timeout, first=True
         )
         self._drain()
-        ack = None
+        answer = None
         for data in replies:
             try:
-                m = decode(data)
+                answer = decode(data)
+                break
             except ProtocolError:
                 continue
-            if isinstance(m, HandoverAck):
-                ack = m
-                break
-        ms = (time.perf_counter() - t0) * 1000  # send -> ack read, before we act on it
+        ms = (time.perf_counter() - t0) * 1000  # send -> answer read, before we act on it
         now = self.clock.now()
-        self._do(self.node.on_ack(recipient, ack, msg.sent_at, now))
-        if ack is not None and ack.accepted and (ack.epoch, ack.seq) == msg.token.version:
-            log = TokenLog(robot=self.robot, kind="handover", t=now, epoch=ack.epoch,
-                           seq=ack.seq, handover_ms=ms)  # fmt: skip
+        self._do(self.node.on_reply(recipient, msg, answer, now))  # type: ignore[arg-type]
+        if isinstance(answer, HandoverAck) and answer.accepted and isinstance(msg, Handover):
+            log = TokenLog(robot=self.robot, kind="handover", t=now, epoch=msg.token.epoch,
+                           seq=answer.seq, handover_ms=ms)  # fmt: skip
             self.bus.put(self.keys.token_log, pack(log))
 
     async def _plan(self, p: Plan) -> None:
@@ -264,12 +308,17 @@ class AgentProcess:
             elif isinstance(a, Persist):
                 assert self.journal_path is not None
                 write_journal(self.journal_path, a.data)
+            elif isinstance(a, tp.Store):
+                if self.store_path is not None:
+                    tmp = self.store_path.with_suffix(".acceptor-tmp")
+                    tmp.write_bytes(a.data)  # a process crash keeps it (page cache)
+                    os.replace(tmp, self.store_path)
             elif isinstance(a, Note):
                 print(f"{self.robot} {self.clock.now():.3f}: {a.text}", file=sys.stderr)
             elif isinstance(a, tp.Broadcast):
                 self._broadcast(a.msg)
-            elif isinstance(a, tp.SendHandover):
-                asyncio.ensure_future(self._handover(a.recipient, a.msg))
+            elif isinstance(a, tp.Send):
+                asyncio.ensure_future(self._send(a.recipient, a.msg))
             elif isinstance(a, Plan):
                 asyncio.ensure_future(self._plan(a))
         self.inbox.urgent = self.node.urgent

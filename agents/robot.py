@@ -59,14 +59,12 @@ from fleet.messages import Event, Task, TokenLog, TrajectoryMsg
 from fleet.wire import MAX_PAYLOAD, WireError, from_json
 from planner.trajectory import Trajectory
 from token_protocol import core as tp
-from token_protocol._regen import departure as _departure
-from token_protocol._regen import key_of
 from token_protocol.messages import (
     BroadcastMessage,
+    DirectMessage,
     Handover,
-    HandoverAck,
-    Regenerated,
-    Snapshot,
+    ReplyMessage,
+    RosterChange,
     Token,
     TokenRequest,
     TokenSeen,
@@ -95,7 +93,7 @@ class Note:
     text: str
 
 
-RobotAction: TypeAlias = Publish | Persist | Note | tp.Broadcast | tp.SendHandover | tp.Reply | Plan
+RobotAction: TypeAlias = Publish | Persist | Note | tp.Broadcast | tp.Send | tp.Store | Plan
 
 
 @dataclass(frozen=True)
@@ -113,18 +111,24 @@ class RobotConfig:
 
 def departure_of(traj: Trajectory) -> float:
     """When ``traj`` leaves its start (its end if it never moves)."""
-    t = _departure(traj.to_wire())
+    t = tp.departure(traj.to_wire())
     return traj.end_time if t is None else t
 
 
-def sender_of(msg: BroadcastMessage) -> str:
-    """The robot that broadcast ``msg``."""
-    if isinstance(msg, (TokenRequest, Snapshot)):
+def sender_of(msg: BroadcastMessage) -> str | None:
+    """The robot that broadcast ``msg`` (None: the operator)."""
+    if isinstance(msg, TokenRequest):
         return msg.robot
-    if isinstance(msg, Regenerated):
-        return msg.origin
-    assert isinstance(msg, TokenSeen)
-    return msg.holder
+    if isinstance(msg, TokenSeen):
+        return msg.holder
+    return None
+
+
+def proposer_of(msg: DirectMessage) -> str:
+    """The robot that sent the query ``msg``."""
+    if isinstance(msg, Handover):
+        return msg.sender
+    return msg.token.ballot.robot if hasattr(msg, "token") else msg.ballot.robot
 
 
 class TrajectoryCache:
@@ -180,29 +184,41 @@ class RobotNode:
         restarted: bool = False,
         peers: tuple[str, ...] = (),
         trajectories: TrajectoryCache | None = None,
+        roster: tuple[str, ...] = (),
+        acceptors: tuple[str, ...] | None = None,
+        stored: bytes | None = None,
+        inc: int | None = None,
     ) -> None:
         """``journal``: the robot's journal (None: tasks live in memory only);
-        ``restarted``: the robot ran before under this name (its journal existed), so Φ
-        says where it is; ``peers``: robots known alive at start; ``trajectories``: the
-        process's decoded Φ entries (shared by robots simulated in one process)."""
+        ``restarted``: the robot ran before under this name (its journal existed); its
+        position is then the journal's last departed trajectory; ``peers``: robots known
+        alive at start; ``trajectories``: the process's decoded Φ entries (shared by robots
+        simulated in one process); ``roster`` / ``acceptors``: the fleet's members and
+        acceptor set at genesis; ``stored``: this robot's acceptor state (None after a
+        restart: it lost it, and answers no acceptor query)."""
         self.robot = robot
         self.endpoints = dict(endpoints)
         self.config = config
         self.start_endpoint = start
         self.core = AgentCore(robot, self.endpoints, start, config.agent, t0=now)
-        # a fresh robot stands at its start (its entry in regeneration snapshots and what
-        # it keeps if its first plan is withdrawn); after a restart Φ will say where it is
+        # a fresh robot stands at its start; after a restart its journal says where it is
+        # (the last trajectory it departed on); an old journal without one: Φ says
         parked = None if restarted else self.core.trajectory.to_wire()
+        if restarted and journal is not None and journal.trajectory is not None:
+            parked = journal.trajectory
         self.token = tp.TokenNode(
-            robot, config.token, now, genesis=genesis, trajectory=parked, peers=peers
-        )
+            robot, config.token, now, genesis=genesis, trajectory=parked, peers=peers,
+            roster=roster, acceptors=acceptors, stored=stored,
+            amnesiac=restarted and stored is None, inc=inc,
+        )  # fmt: skip
         self.journal = journal
         self.joined = False
         self.alive: set[str] = set(peers) | {robot}
         self._unpublished: _Unpublished | None = None
         self._trajectories = trajectories if trajectories is not None else TrajectoryCache()
-        self._think: tuple[tuple[int, str, int], float, dict[str, Trajectory]] | None = None
-        self._after_handover: list[tp.Action] = []
+        self._think: tuple[tuple[tuple[int, str, int], int], float, dict[str, Trajectory]] | None = None
+        self._after_query: list[tp.Action] = []
+        self._released_at: float | None = None
 
     # ---------------------------------------------------------------- observation
     @property
@@ -237,8 +253,9 @@ class RobotNode:
 
     # ---------------------------------------------------------------- inputs
     def start(self, now: float) -> list[RobotAction]:
-        """Ask for the token once to join the fleet."""
-        return self._token_actions(self.token.want(now), now)
+        """Store the new incarnation, then ask for the token once to join the fleet."""
+        out = self._token_actions(self.token.boot(), now)
+        return out + self._token_actions(self.token.want(now), now)
 
     def submit(self, task: bytes | Task, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
         """A task arrives (JSON bytes or a model): the answer for its sender, and actions."""
@@ -263,51 +280,50 @@ class RobotNode:
         return {"accepted": True, "task_id": tid}, out + self._core_actions(actions, now)
 
     def on_broadcast(self, msg: BroadcastMessage, now: float) -> list[RobotAction]:
-        """A broadcast of the token protocol (requests, beacons, snapshots, regenerations);
-        ignored unless its sender is alive (access control is the real guard)."""
-        if sender_of(msg) not in self.alive:
+        """A broadcast of the token protocol (requests, beacons, roster changes); ignored
+        unless its sender is alive (access control is the real guard; roster changes come
+        from the operator, whom the router's ACL alone admits)."""
+        sender = sender_of(msg)
+        if sender is not None and sender not in self.alive:
             return []
         return self._token_actions(self.token.on_broadcast(msg, now), now)
 
     def on_trajectory(self, msg: TrajectoryMsg, now: float) -> list[RobotAction]:
-        """Another robot's commit: the token node keeps it for regeneration (and drops that
-        robot's ghost)."""
+        """Another robot's departure: its ghost may go."""
         if msg.robot == self.robot:
             return []
         knots = [list(k) for k in msg.knots]
         try:
-            acts = self.token.on_committed(
-                msg.robot, knots, msg.epoch, msg.seq, now, origin=msg.origin
-            )
+            acts = self.token.on_committed(msg.robot, knots, now)
         except (ValueError, tp.StateError):
             return []
         return self._token_actions(acts, now)
 
-    def on_handover(self, msg: Handover, now: float) -> HandoverAck:
-        """A handover query for this robot: only its answer, so that the driver sends it
-        at once; then it must call :meth:`after_handover` for the rest (taking the token,
-        planning), which the answer need not wait for."""
-        if msg.sender not in self.alive:
-            why = f"bad handover: sender {msg.sender!r} is not alive in this fleet"
-            return HandoverAck(robot=self.robot, epoch=0, seq=0, accepted=False, reason=why)
-        actions = self.token.on_handover(msg, now)
-        reply = actions[0]
-        assert isinstance(reply, tp.Reply), "the token node answers a handover first"
-        self._after_handover = actions[1:]
-        return reply.msg
+    def on_query(self, msg: DirectMessage, now: float) -> tuple[list[RobotAction], ReplyMessage | None]:
+        """A query for this robot (an accept, a prepare or a handover): what to store
+        before answering, and the answer (None: stay silent), so that the driver sends it
+        at once; then it must call :meth:`after_query` for the rest."""
+        sender = proposer_of(msg)
+        if sender not in self.alive and sender != self.robot:
+            return [], None  # a robot this one cannot see: no answer (the sender retries)
+        actions = self.token.on_query(msg, now)
+        store = [a for a in actions if isinstance(a, tp.Store)]
+        reply = next((a.msg for a in actions if isinstance(a, tp.Reply)), None)
+        self._after_query = [a for a in actions if not isinstance(a, (tp.Store, tp.Reply))]
+        return list(store), reply
 
-    def after_handover(self, now: float) -> list[RobotAction]:
-        """What follows the answer to a handover (see :meth:`on_handover`)."""
-        rest, self._after_handover = self._after_handover, []
+    def after_query(self, now: float) -> list[RobotAction]:
+        """What follows the answer to a query (see :meth:`on_query`)."""
+        rest, self._after_query = self._after_query, []
         return self._token_actions(rest, now)
 
-    def on_ack(
-        self, recipient: str, ack: HandoverAck | None, sent_at: float, now: float
+    def on_reply(
+        self, recipient: str, query: DirectMessage, answer: ReplyMessage | None, now: float
     ) -> list[RobotAction]:
-        """The answer to this robot's handover query to ``recipient`` (None: none came)."""
-        if ack is None:
-            return self._token_actions(self.token.on_no_reply(recipient, now, sent_at=sent_at), now)
-        return self._token_actions(self.token.on_ack(ack, now), now)
+        """The answer of ``recipient`` to this robot's ``query`` (None: none came)."""
+        if answer is None:
+            return self._token_actions(self.token.on_no_reply(recipient, query, now), now)
+        return self._token_actions(self.token.on_reply(recipient, answer, now), now)
 
     def on_peer(self, robot: str, alive: bool, now: float) -> list[RobotAction]:
         """Liveliness: ``robot`` appeared or vanished."""
@@ -333,7 +349,7 @@ class RobotNode:
         if th is not None and now >= th[1]:
             self._think = None
             held = self.token.token
-            if self.token.state is tp.State.USING and held is not None and key_of(held) == th[0]:
+            if self.token.state is tp.State.USING and held is not None and held.version == th[0]:
                 out += self._core_actions(self.core.handle_token(th[2], now), now)
         return out
 
@@ -341,7 +357,7 @@ class RobotNode:
     def _token_actions(self, actions: list[tp.Action], now: float) -> list[RobotAction]:
         out: list[RobotAction] = []
         for a in actions:
-            if isinstance(a, (tp.Broadcast, tp.SendHandover)):
+            if isinstance(a, (tp.Broadcast, tp.Send, tp.Store)):
                 out.append(a)
             elif isinstance(a, tp.Granted):
                 out += self._granted(a.token, now)
@@ -354,19 +370,25 @@ class RobotNode:
                 out += self._core_actions(self.core.handle_revoked(a.reason, now), now)
             elif isinstance(a, tp.Recreated):
                 out.append(self._log("regenerated", a.epoch, 0, now))
+            elif isinstance(a, tp.RosterApplied):
+                text = f"{a.change.op} {a.change.robot}: members {len(a.members)}, acceptors " + ",".join(a.acceptors)
+                ev = Event(robot=self.robot, kind="roster", t=now, task_id=a.change.change_id, reason=text)
+                out.append(Publish("events", ev))
             elif isinstance(a, tp.Log):
                 out.append(Note(a.text))
-            # Passed and Reply: nothing for the robot (a Reply only comes from on_handover)
+            # Passed and Reply: nothing for the robot (a Reply only comes from on_query)
         return out
 
     def _granted(self, token: Token, now: float) -> list[RobotAction]:
         out: list[RobotAction] = [self._log("grant", token.epoch, token.seq, now)]
         phi = self._phi(token)
         if not self.joined:
-            mine = phi.get(self.robot)
+            own = self.token.own  # the journal's (or its start), never Φ's word alone
+            mine = Trajectory.from_wire(own) if own is not None else phi.get(self.robot)
             if mine is None:  # the world learns where it stands
                 x, y = self.endpoints[self.start_endpoint]
                 mine = Trajectory.stationary(x, y, now)
+            if token.phi.get(self.robot) != mine.to_wire():
                 self._unpublished = _Unpublished(mine, None, None)
             self.core.handle_join(mine)
             phi[self.robot] = mine
@@ -377,17 +399,26 @@ class RobotNode:
             if self.core.phase != "waiting":
                 return out + self._release(phi, now, depart_by=math.inf)
         if self.config.think > 0:
-            self._think = (key_of(token), now + self.config.think, phi)
+            self._think = (token.version, now + self.config.think, phi)
             return out
         return out + self._core_actions(self.core.handle_token(phi, now), now)
 
     def _committed(self, a: tp.Committed, now: float) -> list[RobotAction]:
-        """The released plan is held by a live peer: depart on it, tell the fleet."""
+        """The released plan is chosen by a majority: record it, depart on it, tell the fleet."""
         u = self._unpublished
+        out: list[RobotAction] = []
+        if self._released_at is not None:
+            ms = (now - self._released_at) * 1000.0
+            log = TokenLog(robot=self.robot, kind="commit", t=now, epoch=a.epoch, seq=a.seq, commit_ms=ms)
+            out.append(Publish("token_log", log))
+            self._released_at = None
         if u is None:
-            return []
+            return out
         self._unpublished = None
-        return [self._publish(u, now, a.epoch, a.seq)]
+        if self.journal is not None:
+            self.journal.depart(u.trajectory.to_wire())
+            out.append(Persist(self.journal.data()))
+        return out + [self._publish(u, now, a.epoch, a.seq)]
 
     def _withdrawn(self, a: tp.Withdrawn, now: float) -> list[RobotAction]:
         """The released plan is not committed: stay where the robot is, plan again."""
@@ -414,6 +445,7 @@ class RobotNode:
         update = {} if tok.phi.get(self.robot) == mine else {self.robot: mine}
         if not update:
             self._unpublished = None
+        self._released_at = now if update else None
         return out + self._token_actions(self.token.release(update, now, depart_by=depart_by), now)
 
     def _phi(self, token: Token) -> dict[str, Trajectory]:

@@ -63,8 +63,14 @@ class Keys:
         return f"{self.root}/token/request"
 
     def token_handover(self, robot: str) -> str:
-        """Queryable of ``robot``: a handover is a query to it, the reply its ack."""
+        """Queryable of ``robot`` for the token's direct messages: an accept, a prepare or
+        a handover is a query to it, the reply its answer."""
         return f"{self.root}/token/handover/{robot}"
+
+    @property
+    def roster(self) -> str:
+        """Roster changes (operator only, msgpack :class:`RosterChange`)."""
+        return f"{self.root}/fleet/roster"
 
     @property
     def token_log(self) -> str:

@@ -12,7 +12,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-EventKind = Literal["accepted", "rejected", "planned", "replanned", "departed", "arrived", "joined"]
+EventKind = Literal[
+    "accepted", "rejected", "planned", "replanned", "departed", "arrived", "joined", "roster"
+]
 
 
 class Task(BaseModel):
@@ -78,11 +80,14 @@ class TokenLog(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     robot: str
-    kind: Literal["grant", "release", "handover", "regenerated"]
+    kind: Literal["grant", "release", "handover", "regenerated", "commit"]
     t: float
     epoch: int = 0
     seq: int = 0
     handover_ms: float | None = None
+    commit_ms: float | None = None
+    """``commit``: release -> chosen by a majority of acceptors (no planning in it)."""
+    ballot: int | None = None
 
 
 class Alert(BaseModel):

@@ -163,6 +163,10 @@ class NetSimReport:
     jumps: list[tuple[str, float, float]] = field(default_factory=list)
     """(robot, t, m): a committed trajectory did not start where the body was (a robot
     restarted with a wrong idea of where it stands); the body is taken to jump."""
+    stale: list[tuple[str, str, float]] = field(default_factory=list)
+    """(robot, other, t): ``robot`` departed on a plan made against a Φ that did not hold
+    the trajectory ``other`` was following (the protocol's safety invariant broken)."""
+    elections: int = 0
 
 
 class _Fleet:
@@ -190,6 +194,8 @@ class _Fleet:
         self.shared = TrajectoryCache()  # one process: the planner's caches hit across robots
         self.incarnation = dict.fromkeys(self.robots, 0)
         self.journals: dict[str, dict[str, Any]] = {}
+        self.stores: dict[str, bytes] = {}  # each robot's acceptor state ("disk")
+        self.plans: dict[str, frozenset[tuple[tuple[float, ...], ...]]] = {}
         self.committed: dict[str, list[Trajectory]] = {r: [] for r in self.robots}
         self.records: dict[str, dict[str, TaskRecord]] = {r: {} for r in self.robots}
         self.waiting: dict[str, list[Any]] = {r: [] for r in self.robots}  # tasks for the dead
@@ -206,6 +212,7 @@ class _Fleet:
                 journal=Journal(),
                 peers=tuple(self.robots),
                 trajectories=self.shared,
+                roster=tuple(self.robots),
             )
             self._note("start", robot=r, t=0.0, knots=self.nodes[r].core.trajectory.to_wire())
 
@@ -239,8 +246,10 @@ class _Fleet:
                 self.journals[robot] = a.data
             elif isinstance(a, tp.Broadcast):
                 self.net.broadcast(robot, self._pack(a.msg), self._on_broadcast)
-            elif isinstance(a, tp.SendHandover):
-                self._handover(robot, a)
+            elif isinstance(a, tp.Store):
+                self.stores[robot] = a.data
+            elif isinstance(a, tp.Send):
+                self._query(robot, a)
             elif isinstance(a, Plan):
                 self._plan(robot, a, now)
             elif isinstance(a, Note):
@@ -260,6 +269,7 @@ class _Fleet:
         elif isinstance(msg, TrajectoryMsg):
             traj = Trajectory(msg.knots)
             past = self.committed[robot]
+            self._check_plan(robot, msg, now)
             if past:
                 t0 = traj.start_time
                 (x, y), (u, v) = past[-1].position(t0), traj.position(t0)
@@ -274,6 +284,19 @@ class _Fleet:
                 self._note(msg.kind, robot=robot, t=now)
             elif msg.kind == "regenerated":
                 self.report.regenerations += 1
+
+    def _check_plan(self, robot: str, msg: TrajectoryMsg, now: float) -> None:
+        """The invariant: a departure's plan saw what every other robot follows."""
+        seen = self.plans.pop(robot, None)
+        if seen is None or msg.task_id is None:
+            return  # a join: no plan
+        for other, past in self.committed.items():
+            if other == robot or not past:
+                continue
+            knots = tuple(tuple(k) for k in past[-1].to_wire())
+            if knots in seen or (knots[-1][0] < now and (knots[-1],) in seen):
+                continue
+            self.report.stale.append((robot, other, now))
 
     def _event(self, robot: str, ev: Event, now: float) -> None:
         self.events.append(ev)
@@ -293,36 +316,39 @@ class _Fleet:
         msg = self._unpack(data, trajectory=True)
         self.step(dst, self.nodes[dst].on_trajectory(msg, self._now(dst)))
 
-    def _handover(self, sender: str, a: tp.SendHandover) -> None:
+    def _query(self, sender: str, a: tp.Send) -> None:
         inc = self.incarnation[sender]
         answered = [False]
 
         def deliver(q: Query) -> None:
             node, now = self.nodes[q.recipient], self._now(q.recipient)
-            ack = node.on_handover(self._unpack(q.payload), now)
-            if ack.accepted and ack.reason is None:
-                self.report.handovers += 1
-            self.net.reply(q, self._pack(ack))
-            self.step(q.recipient, node.after_handover(now))
+            store, answer = node.on_query(self._unpack(q.payload), now)
+            for st in store:
+                if isinstance(st, tp.Store):
+                    self.stores[q.recipient] = st.data  # on "disk" before the answer
+            if answer is not None:
+                if isinstance(answer, HandoverAck) and answer.accepted and answer.reason is None:
+                    self.report.handovers += 1
+                self.net.reply(q, self._pack(answer))
+            self.step(q.recipient, node.after_query(now))
 
         def on_reply(q: Query, data: Any) -> None:
             if answered[0] or self.incarnation[sender] != inc:
                 return
             answered[0] = True  # the first reply finishes the query, as in the adapter
-            ack = self._unpack(data)
-            assert isinstance(ack, HandoverAck)
             node = self.nodes[sender]
-            self.step(sender, node.on_ack(q.recipient, ack, a.msg.sent_at, self._now(sender)))
+            self.step(sender, node.on_reply(q.recipient, a.msg, self._unpack(data), self._now(sender)))
 
         def closed(q: Query) -> None:
             if answered[0] or self.incarnation[sender] != inc:
                 return
             node = self.nodes[sender]
-            self.step(sender, node.on_ack(q.recipient, None, a.msg.sent_at, self._now(sender)))
+            self.step(sender, node.on_reply(q.recipient, a.msg, None, self._now(sender)))
 
         self.net.query(sender, a.recipient, self._pack(a.msg), deliver, on_reply, closed)
 
     def _plan(self, robot: str, p: Plan, now: float) -> None:
+        self.plans[robot] = frozenset(tuple(tuple(k) for k in tr.to_wire()) for tr in p.reserved)
         s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
         budget = max(0.05, p.t_depart - now)
         t0 = time.perf_counter()
@@ -413,6 +439,8 @@ class _Fleet:
             restarted=True,
             peers=alive,
             trajectories=self.shared,
+            roster=tuple(self.robots),
+            stored=self.stores.get(robot),
         )
         self.nodes[robot] = node
         for other in alive:
@@ -467,6 +495,7 @@ def run_netsim(
     )
     collisions = check_all(executed, env.robot.radius) if cfg.check_collisions else []
     report = fleet.report
+    report.elections = sum(n.token.elections for n in fleet.nodes.values())
     report.collisions = list(collisions)
     report.messages = fleet.net.delivered
     done = fleet.tasks.all_done() and not collisions

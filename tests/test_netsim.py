@@ -75,14 +75,11 @@ def test_kills_and_blips_lose_no_task_and_every_executed_motion_is_judged() -> N
     assert check_all(executed, 0.5) == rep.collisions
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 13: a regenerated token can lack commits of robots cut off or killed "
-    "meanwhile (here r6's last two), so robots plan against stale trajectories",
-)
 def test_kills_and_blips_never_lead_to_a_collision() -> None:
+    """Issue 13's regression: before the quorum token, this storm gave collisions (a
+    regenerated token lacked r6's last two commits) and restarted robots that jumped."""
     _, rep, _ = _storm()
-    assert rep.collisions == []
+    assert rep.collisions == [] and rep.stale == [] and rep.jumps == []
 
 
 def test_cobra_sim_over_memnet_from_the_command_line(tmp_path) -> None:
@@ -106,4 +103,4 @@ def test_a_split_fleet_is_judged_too() -> None:
     )  # fmt: skip
     res, rep = run_netsim(env, cfg)
     assert rep.splits >= 3 and res.tasks  # the fleet was cut in halves, and went on
-    assert res.collisions == len(rep.collisions)
+    assert res.collisions == len(rep.collisions) == 0 and rep.stale == []

@@ -9,9 +9,10 @@ from pydantic import TypeAdapter
 
 from token_protocol.messages import (
     BroadcastMessage,
-    Handover,
-    HandoverAck,
+    DirectMessage,
     Phi,
+    ReplyMessage,
+    RosterChange,
     Token,
     WireTrajectory,
 )
@@ -19,12 +20,13 @@ from token_protocol.messages import (
 TRAJECTORY: TypeAdapter[list[list[float]]] = TypeAdapter(WireTrajectory)
 """Validates one wire trajectory."""
 GHOST = "@start"
-"""Suffix of the Φ key reserving the start of a robot's unconfirmed update (commit rule).
+"""Suffix of the Φ key reserving the trajectory a robot follows while its newer one is
+unconfirmed (it departs on the newer one only if that is chosen in time).
 The only definition: everything else asks :func:`ghost_key` and :func:`ghost_owner`."""
 
 
 def ghost_key(robot: str) -> str:
-    """The Φ key of ``robot``'s ghost (the reserved start of its unconfirmed update)."""
+    """The Φ key of ``robot``'s ghost (the trajectory it follows if its update fails)."""
     return robot + GHOST
 
 
@@ -35,38 +37,38 @@ def ghost_owner(key: str) -> str | None:
 
 @dataclass(frozen=True)
 class TokenConfig:
-    """Protocol parameters (seconds); all nodes of a fleet should use the same.
+    """Protocol parameters (seconds); all nodes of a fleet should use the same. None of
+    them matters for safety (``docs/PROTOCOL.md``), only for how fast the fleet recovers.
 
-    ``ack_timeout`` (0.5): a handover attempt fails if not acked this long after it was
-    sent. ``take_margin`` (0.25): an attempt must be accepted by ``sent_at + ack_timeout
-    - take_margin``, leaving ``take_margin`` for the ack's flight plus twice the clock
-    error (precondition B). ``retries`` (2): attempts after the first before giving up on
-    a recipient; also how often a recipient that refused as ``expired`` is requeued.
-    ``request_repeat`` (1.0): period of re-broadcasting a request while waiting.
-    ``keep`` (0.0): :func:`compact` parks trajectories that ended before ``now - keep``.
-    ``regen_delay`` (0.5): quiet period before a lost token's lineage is declared dead,
-    snapshot repeat period, and how long a regenerated token settles before use.
+    ``ack_timeout`` (0.5): an unanswered query (accept, prepare, handover) is sent again
+    after this long; ``retries`` (2): handover attempts after the first before the sender
+    settles the offer by an election. ``request_repeat`` (1.0): period of a waiting
+    robot's request. ``keep`` (0.0): :func:`compact` parks trajectories that ended before
+    ``now - keep``. ``regen_delay`` (0.5): the election back-off unit (robot of rank k
+    waits (k + 1) × this after suspecting the holder). ``heartbeat`` (1.0): a holder's
+    beacon period; ``watchdog`` (3.0): a holder not heard of this long is suspected even
+    if its liveliness is still there (a hung event loop). ``sticky`` (1.5): an acceptor
+    refuses other elections this long after it heard from the holder. ``acceptors`` (5):
+    size of the acceptor set taken from the roster.
     """
 
     ack_timeout: float = 0.5
     retries: int = 2
-    take_margin: float = 0.25
     request_repeat: float = 1.0
     keep: float = 0.0
     regen_delay: float = 0.5
+    heartbeat: float = 1.0
+    watchdog: float = 3.0
+    sticky: float = 1.5
+    acceptors: int = 5
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.take_margin < self.ack_timeout:
-            raise ValueError("TokenConfig: need 0 < take_margin < ack_timeout")
-        if self.retries < 0 or self.request_repeat <= 0.0 or self.keep < 0.0:
-            raise ValueError("TokenConfig: need retries >= 0, request_repeat > 0, keep >= 0")
-        if self.regen_delay <= 0.0:
-            raise ValueError("TokenConfig: need regen_delay > 0")
-
-    @property
-    def take_window(self) -> float:
-        """How long after ``sent_at`` a recipient may still accept: ``take_by - sent_at``."""
-        return self.ack_timeout - self.take_margin
+        if self.ack_timeout <= 0.0 or self.retries < 0 or self.request_repeat <= 0.0:
+            raise ValueError("TokenConfig: need ack_timeout > 0, retries >= 0, request_repeat > 0")
+        if self.keep < 0.0 or self.regen_delay <= 0.0 or self.heartbeat <= 0.0:
+            raise ValueError("TokenConfig: need keep >= 0, regen_delay > 0, heartbeat > 0")
+        if self.watchdog <= self.heartbeat or self.sticky < 0.0 or self.acceptors < 1:
+            raise ValueError("TokenConfig: need watchdog > heartbeat, sticky >= 0, acceptors >= 1")
 
 
 @dataclass(frozen=True)
@@ -77,18 +79,27 @@ class Broadcast:
 
 
 @dataclass(frozen=True)
-class SendHandover:
-    """Send ``msg`` as a query to ``recipient``; report its reply to ``on_ack``."""
+class Send:
+    """Send ``msg`` as a query to ``recipient``; feed its answer to ``on_reply`` (or
+    ``on_no_reply`` when none comes within ``ack_timeout``)."""
 
     recipient: str
-    msg: Handover
+    msg: DirectMessage
 
 
 @dataclass(frozen=True)
 class Reply:
-    """Answer the handover query being handled with ``msg``."""
+    """Answer the query being handled with ``msg``."""
 
-    msg: HandoverAck
+    msg: ReplyMessage
+
+
+@dataclass(frozen=True)
+class Store:
+    """Write the acceptor state ``data`` to stable storage before anything else happens
+    (in particular before the answer to the query being handled is sent)."""
+
+    data: bytes
 
 
 @dataclass(frozen=True)
@@ -100,7 +111,7 @@ class Granted:
 
 @dataclass(frozen=True)
 class Passed:
-    """``recipient`` acknowledged version ``seq``: this node no longer holds the token."""
+    """``recipient`` took the token: this node no longer holds it."""
 
     recipient: str
     seq: int
@@ -108,8 +119,8 @@ class Passed:
 
 @dataclass(frozen=True)
 class Committed:
-    """The agent's last Φ update is held by a live peer (version ``(epoch, seq)``) and the
-    verdict came before its departure: the robot departs on it (and publishes it)."""
+    """The agent's Φ update is chosen (stored by a majority of acceptors) and the verdict
+    came before its departure: the robot departs on it (and publishes it)."""
 
     robot: str
     epoch: int
@@ -118,10 +129,9 @@ class Committed:
 
 @dataclass(frozen=True)
 class Withdrawn:
-    """The agent's Φ update released as version ``(epoch, seq)`` is not committed: the
-    robot stays on ``trajectory`` (its previous one, None if it had none), must not publish
-    the update and must plan again (call ``want``). If a peer took it after all (its ack was
-    lost, or came after departure), Φ also reserves where the update starts (a ghost)."""
+    """The agent's Φ update is not chosen in time: the robot stays on ``trajectory`` (its
+    previous one, None if it had none), must not publish the update and must plan again.
+    If it is chosen later after all, Φ also keeps the previous one (its ghost)."""
 
     robot: str
     epoch: int
@@ -132,8 +142,8 @@ class Withdrawn:
 
 @dataclass(frozen=True)
 class Revoked:
-    """The token version ``(epoch, seq)`` granted to the agent is void (a newer lineage
-    exists): drop the plan, do not ``release``; the node asks for the token again."""
+    """The token granted to the agent is superseded (a newer ballot exists): drop the
+    plan, do not ``release``; the node asks for the token again."""
 
     epoch: int
     seq: int
@@ -142,31 +152,58 @@ class Revoked:
 
 @dataclass(frozen=True)
 class Recreated:
-    """This node regenerated the lost token as lineage ``(epoch, origin)``."""
+    """This node won an election: it holds the token under a new ballot (epoch ``epoch``)."""
 
     epoch: int
     origin: str
 
 
 @dataclass(frozen=True)
+class RosterApplied:
+    """A roster change this node proposed is chosen."""
+
+    change: RosterChange
+    members: tuple[str, ...]
+    acceptors: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class Log:
-    """Something worth a log line (give-ups, refusals, forks)."""
+    """Something worth a log line (give-ups, refusals, elections)."""
 
     text: str
 
 
 Action: TypeAlias = (
     Broadcast
-    | SendHandover
+    | Send
     | Reply
+    | Store
     | Granted
     | Passed
     | Committed
     | Withdrawn
     | Revoked
     | Recreated
+    | RosterApplied
     | Log
 )
+
+
+def majority(acceptors: list[str] | tuple[str, ...]) -> int:
+    """How many of ``acceptors`` make a quorum."""
+    return len(acceptors) // 2 + 1
+
+
+def departure(knots: list[list[float]]) -> float | None:
+    """When the robot leaves the first knot's position (None: it never moves)."""
+    x0, y0 = knots[0][1], knots[0][2]
+    last = knots[0][0]
+    for t, x, y in knots:
+        if x != x0 or y != y0:
+            return last
+        last = t
+    return None
 
 
 def compact(token: Token, now: float, keep: float = 0.0) -> Token:

@@ -1,16 +1,10 @@
 """States, input events and the allowed transitions of a :class:`~token_protocol.core.TokenNode`.
 
 The table :data:`TRANSITIONS` maps ``(state, event)`` to the set of states the node may
-be in after handling that event; :class:`~token_protocol.core.TokenNode` checks every
-transition against it (as h11 does with its ``_state`` table), so the table in the
-``core`` module docstring and the code cannot drift apart silently. A pair that is not in
-the table is a usage error (``release`` while not using, ``cancel`` while using), raised
-before any state changes.
-
-The table is built in two parts for reading: the handover (``_table``) and recovery
-(``_fault_table``: yielding a stale token on news of a newer lineage or on a dead-lineage
-snapshot, regenerating on a timer, serving once a regenerated token has settled). The
-specification in words is ``docs/PROTOCOL.md``.
+be in after handling that event; the node checks every transition against it (as h11
+does with its ``_state`` table). A pair that is not in the table is a usage error
+(``release`` while not using), raised before any state changes. The specification in
+words is ``docs/PROTOCOL.md``.
 """
 
 from __future__ import annotations
@@ -29,13 +23,18 @@ class State(enum.Enum):
     USING = "using"
     """Holder; the local agent has it (granted) and will ``release`` it."""
     IDLE = "idle-holder"
-    """Holder; nobody local uses it and nobody is queued."""
+    """Holder; its state is chosen, nobody local uses it, nobody is queued."""
+    PROPOSING = "proposing"
+    """Holder; a proposal (a commit, a reservation for the next holder, a roster change)
+    waits for a majority of acceptors."""
     HANDING_OVER = "handing-over"
-    """Sent the token, waiting for the recipient's ack; not a holder."""
+    """The reservation for the next holder is chosen; the token is on its way to it."""
+    ELECTING = "electing"
+    """Asking the acceptors for promises of a new ballot (the token was lost)."""
 
 
-HOLDER_STATES: Final = frozenset({State.USING, State.IDLE})
-"""States in which a node considers itself the holder (at most one node at a time)."""
+HOLDER_STATES: Final = frozenset({State.USING, State.IDLE, State.PROPOSING})
+"""States in which a node proposes under its ballot."""
 
 
 class Event(enum.Enum):
@@ -43,88 +42,87 @@ class Event(enum.Enum):
 
     WANT = "want"
     CANCEL = "cancel"
-    REQUEST = "on_request"
     RELEASE = "release"
+    REQUEST = "on_request"
     HANDOVER = "on_handover"
-    ACK = "on_ack"
+    REPLY = "on_reply"
     NO_REPLY = "on_no_reply"
     PEER_GONE = "on_peer_gone"
-    TIMER = "handle_timer"
     PEER_ALIVE = "on_peer_alive"
     TOKEN_SEEN = "on_token_seen"
     COMMITTED = "on_committed"
-    SNAPSHOT = "on_snapshot"
-    REGENERATED = "on_regenerated"
+    ROSTER = "on_roster"
+    TIMER = "handle_timer"
 
 
 class StateError(RuntimeError):
     """An input that is not allowed in the node's current state, or an internal bug."""
 
 
-_N, _W, _U, _I, _H = State.NONE, State.WAITING, State.USING, State.IDLE, State.HANDING_OVER
-_PASSIVE = (Event.REQUEST, Event.ACK, Event.NO_REPLY, Event.PEER_GONE, Event.TIMER)
+_ALL: Final = frozenset(State)
+_N, _W, _U, _I, _P, _H, _E = (State.NONE, State.WAITING, State.USING, State.IDLE,
+                              State.PROPOSING, State.HANDING_OVER, State.ELECTING)  # fmt: skip
+_LOSE: Final = frozenset({_N, _W})
+"""Where a holder, sender or candidate ends up when it learns it was superseded."""
+_WIN: Final = frozenset({_E, _P, _I, _U, _H})
+"""Where an election may lead at once (a one-acceptor fleet decides synchronously)."""
 
 
 def _table() -> dict[tuple[State, Event], frozenset[State]]:
     t: dict[tuple[State, Event], frozenset[State]] = {}
-    for s in State:  # by default an input leaves the state alone
-        for e in _PASSIVE:
+    for s in State:  # bookkeeping leaves the state alone
+        for e in (Event.PEER_ALIVE, Event.COMMITTED):
             t[s, e] = frozenset({s})
+    # the agent's wishes
     t[_N, Event.WANT] = frozenset({_W})
-    t[_N, Event.CANCEL] = frozenset({_N})
-    t[_N, Event.HANDOVER] = frozenset({_N, _I, _H})
     t[_W, Event.WANT] = frozenset({_W})
-    t[_W, Event.CANCEL] = frozenset({_N})
-    t[_W, Event.HANDOVER] = frozenset({_W, _U})
     t[_U, Event.WANT] = frozenset({_U})
-    t[_U, Event.RELEASE] = frozenset({_I, _H})
-    t[_U, Event.HANDOVER] = frozenset({_U})
     t[_I, Event.WANT] = frozenset({_U})
-    t[_I, Event.CANCEL] = frozenset({_I})
-    t[_I, Event.REQUEST] = frozenset({_I, _H})
-    t[_I, Event.HANDOVER] = frozenset({_I})
-    t[_I, Event.ACK] = frozenset({_I, _N})  # _N: a late ack shows the recipient has it
-    for e in (Event.WANT, Event.CANCEL, Event.REQUEST):
-        t[_H, e] = frozenset({_H})
-    t[_H, Event.HANDOVER] = frozenset(State)  # a newer version implies our ack
-    t[_H, Event.ACK] = frozenset({_N, _W, _H, _U, _I})
-    for e in (Event.NO_REPLY, Event.PEER_GONE, Event.TIMER):
-        t[_H, e] = frozenset({_H, _U, _I})
+    for s in (_P, _H, _E):
+        t[s, Event.WANT] = frozenset({s})
+    for s in (_N, _I, _P, _H, _E):
+        t[s, Event.CANCEL] = frozenset({s})
+    t[_W, Event.CANCEL] = frozenset({_N})
+    t[_U, Event.RELEASE] = frozenset({_I, _P})
+    # a holder serves a request or a roster change by proposing; others just note it
+    for e in (Event.REQUEST, Event.ROSTER):
+        for s in (_N, _W, _U, _P, _H, _E):
+            t[s, e] = frozenset({s})
+        t[_I, e] = frozenset({_I, _P})
+    # a handover makes its recipient a holder (any older token it had is dropped)
+    for s in State:
+        t[s, Event.HANDOVER] = frozenset({s, _U, _I, _P}) | (_LOSE if s in (_U, _I, _P) else set())
+    # answers: chosen (commit, hand over, serve), superseded, elected, handed over
+    t[_N, Event.REPLY] = frozenset({_N})
+    t[_W, Event.REPLY] = frozenset({_W})
+    t[_U, Event.REPLY] = frozenset({_U})
+    t[_I, Event.REPLY] = frozenset({_I})
+    t[_P, Event.REPLY] = frozenset({_P, _I, _U, _H}) | _LOSE
+    t[_H, Event.REPLY] = _WIN | _LOSE
+    t[_E, Event.REPLY] = _WIN | _LOSE
+    for s in State:
+        t[s, Event.NO_REPLY] = t[s, Event.REPLY] | {s}
+    # liveliness loss and news of another holder
+    for e in (Event.PEER_GONE, Event.TOKEN_SEEN):
+        for s in (_N, _W):
+            t[s, e] = frozenset({s})
+        t[_U, e] = frozenset({_U}) | _LOSE
+        t[_I, e] = frozenset({_I, _P}) | _LOSE
+        t[_P, e] = frozenset({_P}) | _LOSE
+        t[_H, e] = _WIN | _LOSE
+        t[_E, e] = frozenset({_E}) | _LOSE
+    # time: request repeats, retransmissions, withdrawals, elections, heartbeats
+    t[_N, Event.TIMER] = frozenset({_N})
+    t[_W, Event.TIMER] = _WIN | {_W}
+    t[_U, Event.TIMER] = frozenset({_U})
+    t[_I, Event.TIMER] = frozenset({_I, _P})
+    t[_P, Event.TIMER] = frozenset({_P})
+    t[_H, Event.TIMER] = _WIN | _LOSE
+    t[_E, Event.TIMER] = _WIN | _LOSE
     return t
 
 
-def _fault_table() -> dict[tuple[State, Event], frozenset[State]]:
-    t: dict[tuple[State, Event], frozenset[State]] = {}
-    for s in State:  # pure bookkeeping inputs
-        t[s, Event.PEER_ALIVE] = t[s, Event.COMMITTED] = frozenset({s})
-    # news of a newer lineage or of this lineage's death: a stale token is dropped
-    for e in (Event.TOKEN_SEEN, Event.SNAPSHOT, Event.REGENERATED, Event.REQUEST,
-              Event.PEER_GONE):  # fmt: skip
-        t[_N, e] = frozenset({_N})
-        t[_W, e] = frozenset({_W})
-        t[_U, e] = frozenset({_U, _W})  # revoked: the agent still wants the token
-        t[_I, e] = frozenset({_I, _N, _W})
-        t[_H, e] = frozenset({_H, _N, _W})
-    t[_N, Event.TIMER] = frozenset({_N, _I})  # every vote is in: regenerate
-    t[_W, Event.TIMER] = frozenset({_W, _I})
-    t[_I, Event.TIMER] = frozenset({_I, _H, _U})  # a regenerated token settled: serve
-    t[_I, Event.WANT] = frozenset({_I})  # settling: no grant yet
-    t[_U, Event.HANDOVER] = frozenset({_U, _W})  # a newer lineage arrives
-    t[_I, Event.HANDOVER] = frozenset({_I, _N, _W, _U, _H})
-    return t
-
-
-def _union(
-    *tables: dict[tuple[State, Event], frozenset[State]],
-) -> dict[tuple[State, Event], frozenset[State]]:
-    out: dict[tuple[State, Event], frozenset[State]] = {}
-    for table in tables:
-        for key, dsts in table.items():
-            out[key] = out.get(key, frozenset()) | dsts
-    return out
-
-
-TRANSITIONS: Final[dict[tuple[State, Event], frozenset[State]]] = _union(_table(), _fault_table())
+TRANSITIONS: Final[dict[tuple[State, Event], frozenset[State]]] = _table()
 """Every allowed transition: ``(state, input)`` -> the states a node may be in next."""
 
 

@@ -1,28 +1,25 @@
 """The distributed token as a sans-IO state machine: one :class:`TokenNode` per robot.
 
-Inputs are method calls, each with ``now`` (seconds on the shared clock); each returns a
-list of actions for the binding (:mod:`token_protocol._base`: :class:`Broadcast`,
-:class:`SendHandover`, :class:`Reply`, :class:`Granted`, :class:`Passed`,
-:class:`Committed`, :class:`Withdrawn`, :class:`Revoked`, :class:`Recreated`,
-:class:`Log`). :meth:`TokenNode.get_timer` says when to call ``handle_timer`` next, as in
-aioquic. Nothing here reads a clock, sleeps or does I/O.
+The token is Paxos with a moving proposer (``docs/PROTOCOL.md``): the holder of ballot
+``b`` is its only proposer; a commit is a proposal stored by a majority of the
+acceptors; a handover is a proposal that also reserves the next holder's ballot, so the
+recipient proposes at once under it; a lost token is recovered by an election (phase 1)
+that takes the highest proposal a majority stored. A robot departs on a trajectory only
+once the proposal carrying it is chosen.
 
-The node does the handover itself and owns two parts, as aioquic's connection owns its
-loss recovery: the commit rule (:class:`~token_protocol._commit.CommitRule`: the pending
-update, ghosts, witnesses, commit deadlines) and recovery
-(:class:`~token_protocol._recovery.Recovery`: liveliness, membership, beacons,
-regeneration). The parts keep their own state and change the node's only through its
-:class:`~token_protocol._node.Owner` methods.
+Inputs are method calls, each with ``now`` (seconds on the fleet clock); each returns a
+list of actions (:mod:`token_protocol._base`). :meth:`TokenNode.get_timer` says when to
+call ``handle_timer`` next, as in aioquic. Nothing here reads a clock, sleeps or does
+I/O. Every input is checked against :data:`token_protocol._state.TRANSITIONS`.
 
-The specification (messages, the transition table in words, preconditions and the safety
-argument) is ``docs/PROTOCOL.md``; the machine-checked table is
-:data:`token_protocol._state.TRANSITIONS`, against which every input is checked.
+Notation: ``b`` a ballot, ``s`` a sequence number, version ``(b, s)``; ``Q`` a quorum (a
+majority of an acceptor set); Pmax the highest-version proposal among the promises.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
 
 from token_protocol._base import (
     GHOST,
@@ -36,25 +33,32 @@ from token_protocol._base import (
     Recreated,
     Reply,
     Revoked,
-    SendHandover,
+    RosterApplied,
+    Send,
+    Store,
     TokenConfig,
     Withdrawn,
     compact,
+    departure,
     ghost_key,
     ghost_owner,
+    majority,
 )
-from token_protocol._commit import CommitRule
-from token_protocol._node import Flight
-from token_protocol._recovery import Recovery
-from token_protocol._regen import Key, Lineage, departure, key_of, lineage_of
 from token_protocol._state import HOLDER_STATES, Event, State, StateError, check
+from token_protocol.acceptor import Acceptor
 from token_protocol.messages import (
+    ZERO,
+    Accept,
+    Accepted,
+    Ballot,
     BroadcastMessage,
-    Entry,
+    DirectMessage,
     Handover,
     HandoverAck,
-    Regenerated,
-    Snapshot,
+    Prepare,
+    Promise,
+    ReplyMessage,
+    RosterChange,
     Token,
     TokenRequest,
     TokenSeen,
@@ -72,19 +76,79 @@ __all__ = [
     "Recreated",
     "Reply",
     "Revoked",
-    "SendHandover",
+    "RosterApplied",
+    "Send",
     "State",
     "StateError",
+    "Store",
     "TokenConfig",
     "TokenNode",
     "Withdrawn",
     "compact",
+    "departure",
     "ghost_key",
     "ghost_owner",
 ]
 
-MEMORY = 32
-"""Versions remembered for duplicate acks and late-ack detection."""
+Knots = list[list[float]]
+ROSTER_MEMORY = 64
+"""Applied roster changes remembered in the token (duplicates are ignored)."""
+
+
+@dataclass
+class _Proposal:
+    """A proposal in flight (phase 2) and the acceptors' answers."""
+
+    msg: Accept
+    oks: set[str] = field(default_factory=set)
+    nos: dict[str, Ballot] = field(default_factory=dict)
+    resend: float = 0.0
+    change: RosterChange | None = None
+
+    @property
+    def sets(self) -> list[list[str]]:
+        tok = self.msg.token
+        return [tok.acceptors] + ([self.msg.prior] if self.msg.prior != tok.acceptors else [])
+
+
+@dataclass
+class _Update:
+    """The agent's own Φ entry, proposed, not yet chosen."""
+
+    knots: Knots
+    prev: Knots | None
+    version: tuple[tuple[int, str, int], int]
+    depart_by: float
+
+
+@dataclass
+class _Flight:
+    """The handover in progress (its reservation is chosen)."""
+
+    recipient: str
+    msg: Handover
+    attempt: int
+    deadline: float
+
+
+@dataclass
+class _Election:
+    """Phase 1 in progress."""
+
+    ballot: Ballot
+    promises: dict[str, Promise] = field(default_factory=dict)
+    nos: dict[str, Ballot] = field(default_factory=dict)
+    asked: set[str] = field(default_factory=set)
+    resend: float = 0.0
+    give_up: float = 0.0
+
+
+def _quorum(sets: Iterable[list[str]], have: set[str]) -> bool:
+    return all(len(have & set(a)) >= majority(a) for a in sets)
+
+
+def _hopeless(sets: Iterable[list[str]], against: set[str]) -> bool:
+    return any(len(set(a) - against) < majority(a) for a in sets)
 
 
 class TokenNode:
@@ -96,43 +160,67 @@ class TokenNode:
         config: TokenConfig | None = None,
         now: float = 0.0,
         genesis: bool = False,
-        phi: Mapping[str, list[list[float]]] | None = None,
+        phi: Mapping[str, Knots] | None = None,
         *,
         peers: Iterable[str] = (),
-        trajectory: list[list[float]] | None = None,
+        trajectory: Knots | None = None,
+        roster: Iterable[str] = (),
+        acceptors: Iterable[str] | None = None,
+        stored: bytes | None = None,
+        amnesiac: bool = False,
+        inc: int | None = None,
     ) -> None:
-        """``peers``: robots alive at start (else learnt from ``on_peer_alive``);
-        ``trajectory``: the one this robot follows now (its parked position), its own
-        entry in regeneration snapshots until its first commit."""
+        """``roster``: the fleet's members at genesis (every node should be given the
+        same; the genesis node's is what counts); ``acceptors``: the acceptor set (default:
+        the first ``config.acceptors`` members by name); ``trajectory``: the one this
+        robot follows now (a journal's last departed trajectory, or its parked start);
+        ``stored``: this robot's acceptor state from before a restart; ``amnesiac``: it had
+        one and lost it; ``inc``: its incarnation (default: one more than the stored one)."""
         self.robot = robot
-        self.config = config if config is not None else TokenConfig()
-        self._token: Token | None = None  # held (holder) or in flight (handing over)
-        self._flight: Flight | None = None
+        self.config = cfg = config if config is not None else TokenConfig()
+        self.acceptor = Acceptor(robot, stored, amnesiac=amnesiac, sticky=cfg.sticky)
+        members = sorted(set(roster) | {robot}) if genesis else sorted(set(roster))
+        accs = list(acceptors) if acceptors is not None else members[: cfg.acceptors]
+        self.inc = inc if inc is not None else max(self.acceptor.inc + 1, int(now * 1000) + 1)
+        self.acceptor.inc = self.inc
+        self._members, self._acceptors = members, accs
+        self._top: Ballot = ZERO
+        self._token: Token | None = None
+        self._chosen_here = False
         self._using = False
         self._wants = False
         self._req: TokenRequest | None = None
-        self._next_req = max(0, int(now * 1000))  # grows across restarts on a shared clock
+        self._next_req = 0
         self._next_repeat: float | None = None
         self._pending: dict[str, TokenRequest] = {}
-        self._suspects: set[str] = set()
-        self._expired: dict[str, int] = {}
-        self._decided: tuple[Key, str] | None = None  # last refused version, reason
-        self._accepted: deque[Key] = deque(maxlen=MEMORY)
-        self._given_up: deque[tuple[str, Key]] = deque(maxlen=MEMORY)
-        self._forks = 0
+        self._incs: dict[str, int] = {}
+        self._prop: _Proposal | None = None
+        self._update: _Update | None = None
+        self._flight: _Flight | None = None
+        self._election: _Election | None = None
+        self._own: Knots | None = TRAJECTORY.validate_python(trajectory) if trajectory else None
+        self._confirmed: dict[str, Knots] = {}
+        self._changes: dict[str, RosterChange] = {}
+        self.live: set[str] = set(peers) - {robot}
+        self._holder: str | None = None
+        self._heard = now
+        self._suspect_since: float | None = None
+        self._tries = 0
+        self._next_beacon: float | None = None
+        self._stale_log = -1.0
         self.last_token: Token | None = None
-        """The last token this node held or passed."""
+        self.regenerated = 0
         self.yielded = 0
-        """Tokens dropped because their lineage was superseded or declared dead."""
-        self.commit = CommitRule(robot, self.config)
-        self.recovery = Recovery(self, peers)
-        if trajectory is not None:
-            self.recovery.remember_own(TRAJECTORY.validate_python(trajectory), (0, "", 0))
+        self.elections = 0
+        self._boot: list[Action] = [Store(self.acceptor.dump())]
         if genesis:
-            self._token = Token(epoch=0, seq=0, phi=dict(phi or {}), holder=robot, t=now)
-            self._accepted.append(key_of(self._token))
-            self.recovery.believe(robot, key_of(self._token))
-            self.recovery.fold(self._token)
+            b = Ballot(n=1, robot=robot, inc=self.inc)
+            self._top = b
+            tok = Token(ballot=b, seq=0, phi=dict(phi or {}), holder=robot, t=now,
+                        members=members, acceptors=accs)  # fmt: skip
+            self._token = tok
+            self._next_beacon = now
+            self._boot += self._propose(tok, None, now, prior=accs)
 
     # -- observation ----------------------------------------------------------------
 
@@ -141,24 +229,23 @@ class TokenNode:
         """The node's current state."""
         if self._flight is not None:
             return State.HANDING_OVER
+        if self._election is not None:
+            return State.ELECTING
         if self._token is not None:
-            return State.USING if self._using else State.IDLE
+            if self._using:
+                return State.USING
+            return State.PROPOSING if self._prop is not None else State.IDLE
         return State.WAITING if self._wants else State.NONE
 
     @property
     def is_holder(self) -> bool:
-        """True while using or idle-holding the token."""
+        """True while this node proposes under its ballot (using, idle, proposing)."""
         return self.state in HOLDER_STATES
 
     @property
     def token(self) -> Token | None:
-        """The token held, or the copy in flight while handing over; else None."""
+        """The token held (or in flight); else None."""
         return self._token
-
-    @property
-    def flight(self) -> Flight | None:
-        """The handover in progress, if any."""
-        return self._flight
 
     @property
     def wants(self) -> bool:
@@ -166,113 +253,84 @@ class TokenNode:
         return self._wants
 
     @property
-    def request(self) -> TokenRequest | None:
-        """This node's current request, while it wants the token."""
-        return self._req
-
-    @property
-    def suspects(self) -> frozenset[str]:
-        """Robots given up on or reported gone, since their last request."""
-        return frozenset(self._suspects)
-
-    @property
-    def pending(self) -> tuple[str, ...]:
-        """Robots whose requests this node saw while not holding, in arrival order."""
-        return tuple(self._pending)
-
-    @property
-    def pending_update(self) -> list[list[float]] | None:
-        """The agent's released Φ entry while it is neither committed nor withdrawn."""
-        return self.commit.pending
-
-    @property
-    def lineage(self) -> Lineage:
-        """The newest lineage ``(epoch, origin)`` this node adopted."""
-        return self.recovery.lineage
+    def own(self) -> Knots | None:
+        """The trajectory this robot follows (its last chosen-in-time commit)."""
+        return self._own
 
     @property
     def newest_epoch(self) -> int:
-        """The newest token epoch this node has seen."""
-        return self.recovery.lineage[0]
+        """The epoch of the newest token this node knows."""
+        tok = self._token or self.last_token
+        return tok.epoch if tok is not None else 0
 
     @property
-    def live(self) -> frozenset[str]:
-        """Peers liveliness reports alive."""
-        return frozenset(self.recovery.live)
+    def lineage(self) -> tuple[int, str]:
+        """``(epoch, ballot robot)`` of the newest token this node knows."""
+        tok = self._token or self.last_token
+        return (tok.epoch, tok.ballot.robot) if tok is not None else (0, "")
 
     @property
-    def members(self) -> frozenset[str]:
-        """Every robot ever known, this one included (majorities count these)."""
-        return frozenset(self.recovery.members)
+    def top(self) -> Ballot:
+        """The highest ballot this node has heard of."""
+        return self._top
+
+    @property
+    def members(self) -> tuple[str, ...]:
+        """The roster as this node knows it."""
+        return tuple(self._members)
+
+    @property
+    def acceptors(self) -> tuple[str, ...]:
+        """The acceptor set as this node knows it."""
+        return tuple(self._acceptors)
 
     @property
     def believed_holder(self) -> str | None:
-        """Who this node believes holds the token (or receives it)."""
-        return self.recovery.believed_holder
+        """Who this node believes holds the token."""
+        return self._holder
 
     @property
-    def committed(self) -> dict[str, Entry]:
-        """Each robot's newest known trajectory; this robot's is the one it follows."""
-        return self.recovery.entries()
-
-    @property
-    def regenerating(self) -> bool:
-        """True while this node has declared a lineage dead and no newer one is known."""
-        return self.recovery.regenerating
-
-    @property
-    def settling(self) -> bool:
-        """True while a token regenerated here waits before serving."""
-        return self.recovery.settle_until is not None
-
-    @property
-    def regenerated(self) -> int:
-        """Tokens this node regenerated."""
-        return self.recovery.regenerated
-
-    @property
-    def forks(self) -> int:
-        """Forks noticed: late acks of a recipient given up on, beacons of a second copy,
-        competing regenerations of a lineage in use."""
-        return self._forks + self.recovery.forks
+    def pending_update(self) -> Knots | None:
+        """The agent's released Φ entry while it is neither committed nor withdrawn."""
+        return self._update.knots if self._update is not None else None
 
     def get_timer(self) -> float | None:
         """When ``handle_timer`` must be called next (None: no timer)."""
-        times = self.recovery.times()
+        times = [self._next_repeat, self._next_beacon, self._suspicion_due()]
+        if self._prop is not None:
+            times.append(self._prop.resend)
+        if self._update is not None:
+            times.append(self._update.depart_by)
         if self._flight is not None:
             times.append(self._flight.deadline)
-        if self._next_repeat is not None:
-            times.append(self._next_repeat)
-        due = self.commit.due(self._token, self._flight is None and not self._using)
-        if due is not None:
-            times.append(due)
-        return min(times) if times else None
+        if self._election is not None:
+            times += [self._election.resend, self._election.give_up]
+        due = [t for t in times if t is not None]
+        return min(due) if due else None
 
     # -- inputs ---------------------------------------------------------------------
+
+    def boot(self) -> list[Action]:
+        """The actions of construction (store the new incarnation; genesis proposes)."""
+        out, self._boot = self._boot, []
+        return out
 
     def want(self, now: float) -> list[Action]:
         """The local agent wants the token: grant at once if idle here, else ask for it."""
         return self._fire(Event.WANT, lambda: self._want(now))
 
     def cancel(self, now: float) -> list[Action]:
-        """The local agent no longer wants the token (a later grant is passed on)."""
+        """The local agent no longer wants the token."""
         if self.state is State.USING:
             raise StateError(f"{self.robot}: cancel() while using the token; release() it")
         return self._fire(Event.CANCEL, self._cancel)
 
     def release(
-        self,
-        phi_update: Mapping[str, list[list[float]]],
-        now: float,
-        *,
-        depart_by: float | None = None,
+        self, phi_update: Mapping[str, Knots], now: float, *, depart_by: float | None = None
     ) -> list[Action]:
-        """The local agent is done: merge its own Φ entry, compact, serve the queue.
-
-        With the own entry, the update is pending until :class:`Committed` or
-        :class:`Withdrawn`; ``depart_by`` (default: when the trajectory leaves its start)
-        is the deadline of the verdict.
-        """
+        """The local agent is done: propose its own Φ entry (if any) with the handover to
+        the queue's head. The robot departs on the entry only on :class:`Committed`,
+        which must come by ``depart_by`` (default: when the trajectory leaves its start)."""
         if self.state is not State.USING:
             raise StateError(f"{self.robot}: release() while {self.state.value}")
         others = sorted(set(phi_update) - {self.robot})
@@ -284,23 +342,32 @@ class TokenNode:
         """A request seen on the bus."""
         return self._fire(Event.REQUEST, lambda: self._on_request(msg, now))
 
-    def on_handover(self, msg: Handover, now: float) -> list[Action]:
-        """A handover query for this node; the first action is always its :class:`Reply`."""
-        return self._fire(Event.HANDOVER, lambda: self._on_handover(msg, now))
+    def on_roster(self, msg: RosterChange, now: float) -> list[Action]:
+        """An operator's roster change seen on the bus (the holder proposes it)."""
+        return self._fire(Event.ROSTER, lambda: self._on_roster(msg, now))
 
-    def on_ack(self, msg: HandoverAck, now: float) -> list[Action]:
-        """The reply to one of this node's handover queries."""
-        return self._fire(Event.ACK, lambda: self._on_ack(msg, now))
+    def on_query(self, msg: DirectMessage, now: float) -> list[Action]:
+        """A query for this node (accept, prepare, handover). The first action is the
+        :class:`Store` to do before answering (if the acceptor state changed), then the
+        :class:`Reply` (absent if the node stays silent)."""
+        if isinstance(msg, Handover):
+            return self._fire(Event.HANDOVER, lambda: self._on_handover(msg, now))
+        if isinstance(msg, Accept):
+            ans, changed = self.acceptor.on_accept(msg, now)
+            self._saw_ballot(msg.token.ballot)
+        else:
+            ans, changed = self.acceptor.on_prepare(msg, now)
+            self._saw_ballot(msg.ballot)
+        out: list[Action] = [Store(self.acceptor.dump())] if changed else []
+        return out + ([Reply(ans)] if ans is not None else [])
 
-    def on_no_reply(
-        self, recipient: str, now: float, *, sent_at: float | None = None
-    ) -> list[Action]:
-        """A handover query got no reply (timeout, unreachable).
+    def on_reply(self, sender: str, msg: ReplyMessage, now: float) -> list[Action]:
+        """The answer of ``sender`` to one of this node's queries."""
+        return self._fire(Event.REPLY, lambda: self._on_reply(sender, msg, now))
 
-        ``sent_at`` names the attempt (its :attr:`Handover.sent_at`); reports for an
-        earlier attempt are ignored. Without it the current attempt is meant.
-        """
-        return self._fire(Event.NO_REPLY, lambda: self._on_no_reply(recipient, now, sent_at))
+    def on_no_reply(self, recipient: str, msg: DirectMessage, now: float) -> list[Action]:
+        """A query of this node got no answer in time (timeout, unreachable)."""
+        return self._fire(Event.NO_REPLY, lambda: self._on_no_reply(recipient, msg, now))
 
     def on_peer_gone(self, robot: str, now: float) -> list[Action]:
         """Liveliness says ``robot`` vanished."""
@@ -308,114 +375,42 @@ class TokenNode:
 
     def on_peer_alive(self, robot: str, now: float) -> list[Action]:
         """Liveliness says ``robot`` is alive (also for every peer already alive at start)."""
-        return self._fire(Event.PEER_ALIVE, lambda: self.recovery.on_peer_alive(robot))
 
-    def on_token_seen(
-        self, holder: str, epoch: int, seq: int, now: float, *, origin: str | None = None
-    ) -> list[Action]:
-        """News that ``holder`` has version ``(epoch, seq)`` (a beacon or the token log);
-        ``origin`` None: that of the newest lineage if the epoch matches it, else ``""``."""
-        return self._fire(
-            Event.TOKEN_SEEN, lambda: self.recovery.on_token_seen(holder, epoch, seq, now, origin)
-        )
+        def alive() -> list[Action]:
+            if robot != self.robot:
+                self.live.add(robot)
+            return []
 
-    def on_committed(
-        self,
-        robot: str,
-        knots: list[list[float]],
-        epoch: int,
-        seq: int,
-        now: float,
-        *,
-        origin: str | None = None,
-    ) -> list[Action]:
-        """``robot`` itself says it committed ``knots`` in version ``(epoch, seq)`` (its
-        trajectory publication): remembered for regeneration, and its ghost is dropped."""
-        return self._fire(
-            Event.COMMITTED, lambda: self._on_committed(robot, knots, epoch, seq, origin)
-        )
+        return self._fire(Event.PEER_ALIVE, alive)
 
-    def on_snapshot(self, msg: Snapshot, now: float) -> list[Action]:
-        """A peer declared a lineage dead and reports what it knows."""
-        return self._fire(Event.SNAPSHOT, lambda: self.recovery.on_snapshot(msg, now))
+    def on_token_seen(self, msg: TokenSeen, now: float) -> list[Action]:
+        """A holder's beacon."""
+        return self._fire(Event.TOKEN_SEEN, lambda: self._on_token_seen(msg, now))
 
-    def on_regenerated(self, msg: Regenerated, now: float) -> list[Action]:
-        """A peer announces a regenerated lineage."""
-        return self._fire(Event.REGENERATED, lambda: self.recovery.on_regenerated(msg, now))
+    def on_committed(self, robot: str, knots: Knots, now: float) -> list[Action]:
+        """``robot`` itself says it departed on ``knots`` (its trajectory publication): its
+        ghost can go once Φ has exactly that entry."""
+
+        def note() -> list[Action]:
+            if robot != self.robot:
+                self._confirmed[robot] = TRAJECTORY.validate_python(knots)
+            return []
+
+        return self._fire(Event.COMMITTED, note)
 
     def on_broadcast(self, msg: BroadcastMessage, now: float) -> list[Action]:
         """Any message from the broadcast channel, dispatched by type."""
         if isinstance(msg, TokenRequest):
             return self.on_request(msg, now)
-        if isinstance(msg, Snapshot):
-            return self.on_snapshot(msg, now)
-        if isinstance(msg, Regenerated):
-            return self.on_regenerated(msg, now)
         if isinstance(msg, TokenSeen):
-            return self.on_token_seen(msg.holder, msg.epoch, msg.seq, now, origin=msg.origin)
+            return self.on_token_seen(msg, now)
+        if isinstance(msg, RosterChange):
+            return self.on_roster(msg, now)
         raise TypeError(f"not a broadcast message: {type(msg).__name__}")
 
     def handle_timer(self, now: float) -> list[Action]:
-        """Time has passed: request repeats, handover and commit deadlines, recovery."""
+        """Time has passed: repeats, retransmissions, withdrawals, elections, heartbeats."""
         return self._fire(Event.TIMER, lambda: self._on_timer(now))
-
-    # -- what the parts may ask of the node (token_protocol._node.Owner) ----------------
-
-    def drop(self, reason: str, now: float) -> list[Action]:
-        """Yield the held or in-flight token: its lineage is superseded or dead."""
-        tok = self._token
-        if tok is None:
-            return []
-        self.yielded += 1
-        self.last_token = tok
-        self.recovery.on_dropped(tok)
-        out: list[Action] = [Log(f"yielding {key_of(tok)}: {reason}")]
-        if self._using:
-            self._using, self._wants = False, True
-            out.append(Revoked(tok.epoch, tok.seq, reason))
-        out += self.commit.dropped(reason)
-        self._token = self._flight = None
-        return out + self.ask(now)
-
-    def ask(self, now: float) -> list[Action]:
-        """(Re-)broadcast this node's request under the newest epoch, if it wants."""
-        if not self._wants or self._token is not None:
-            return []
-        epoch = self.recovery.lineage[0]
-        if self._req is None:
-            self._req = TokenRequest(robot=self.robot, epoch=epoch, req_id=self._next_req, t=now)
-            self._next_req += 1
-        else:
-            self._req = self._req.model_copy(update={"t": now, "epoch": epoch})
-        self._next_repeat = now + self.config.request_repeat
-        return [Broadcast(self._req)]
-
-    def serve(self, now: float) -> list[Action]:
-        """Idle holder: queue the requests seen meanwhile, then serve."""
-        self._merge_pending()
-        return self._serve(now)
-
-    def passed(self, f: Flight, now: float) -> list[Action]:
-        """The recipient of ``f`` has the token: this node no longer holds it."""
-        self._flight, self._token = None, None
-        self.last_token = f.msg.token
-        self._expired.pop(f.recipient, None)
-        k = key_of(f.msg.token)
-        self.recovery.believe(f.recipient, k)
-        verdict, mine = self.commit.verdict(k, now)
-        if mine is not None:
-            self.recovery.remember_own(mine, k)
-        return [Passed(f.recipient, f.msg.token.seq), *verdict]
-
-    def install(self, tok: Token) -> None:
-        """Hold the regenerated token ``tok`` (idle, settling)."""
-        self._token, self._next_repeat = tok, None
-        self._accepted.append(key_of(tok))
-        self._merge_pending()
-
-    def forgive(self, robot: str) -> None:
-        """``robot`` is back: no longer a suspect."""
-        self._suspects.discard(robot)
 
     # -- handlers -------------------------------------------------------------------
 
@@ -429,172 +424,518 @@ class TokenNode:
         if self._wants or self._using:
             return []
         self._wants = True
-        self._req = TokenRequest(
-            robot=self.robot, epoch=self.recovery.lineage[0], req_id=self._next_req, t=now
-        )
+        self._req = TokenRequest(robot=self.robot, inc=self.inc, req_id=self._next_req, t=now,
+                                 epoch=self.newest_epoch)  # fmt: skip
         self._next_req += 1
         if self.state is State.IDLE:
-            return [] if self.settling else self._grant(now)
+            return self._grant(now)
+        if self._token is not None or self._election is not None:
+            return []  # served when the proposal, handover or election is settled
+        return self._ask(now)
+
+    def _ask(self, now: float) -> list[Action]:
+        if not self._wants or self._req is None:
+            return []
+        if self._suspect_since is None and not self._holder_ok(now):
+            self._suspect_since = now
+        self._req = self._req.model_copy(update={"t": now, "epoch": self.newest_epoch})
         self._next_repeat = now + self.config.request_repeat
         return [Broadcast(self._req)]
 
     def _cancel(self) -> list[Action]:
         self._wants, self._req, self._next_repeat = False, None, None
+        self._suspect_since = None
         return []
 
-    def _release(
-        self, phi_update: Mapping[str, list[list[float]]], now: float, depart_by: float | None
-    ) -> list[Action]:
+    def _release(self, phi_update: Mapping[str, Knots], now: float, depart_by: float | None) -> list[Action]:
         tok = self._held()
+        self._using = False
         phi = dict(tok.phi)
+        update = None
         if self.robot in phi_update:
             knots = TRAJECTORY.validate_python(phi_update[self.robot])
-            mine = self.recovery.own()
-            prev = mine if mine is not None else tok.phi.get(self.robot)
+            prev = self._own if self._own is not None else tok.phi.get(self.robot)
             phi[self.robot] = knots
-            phi.pop(ghost_key(self.robot), None)  # we are back: no need to reserve our start
+            phi.pop(ghost_key(self.robot), None)
+            if prev is not None and prev != knots:
+                phi[ghost_key(self.robot)] = prev  # followed if this one is not chosen in time
             if depart_by is None:
                 depart_by = departure(knots)
-            self.commit.released(knots, prev, lineage_of(tok), tok.seq + 1, depart_by)
-        tok = tok.model_copy(update={"phi": phi, "seq": tok.seq + 1, "t": now})
-        self._token = compact(tok, now, self.config.keep)
-        self._using = False
-        return self._serve(now)
+            update = (knots, prev, depart_by if depart_by is not None else float("inf"))
+        tok = compact(tok.model_copy(update={"phi": phi, "t": now}), now, self.config.keep)
+        self._token = tok
+        if update is None and not self._needs_proposal(tok):
+            return self._serve(now)
+        if update is not None:
+            v = (tok.ballot.key, tok.seq + 1)  # the version _propose_next gives it
+            self._update = _Update(update[0], update[1], v, update[2])
+        return self._propose_next(now)
 
     def _on_request(self, msg: TokenRequest, now: float) -> list[Action]:
         if msg.robot == self.robot:
             return []
-        self._suspects.discard(msg.robot)
-        out = self.recovery.on_request(msg, now)
-        if not self.is_holder:
+        self._incs[msg.robot] = msg.inc
+        tok = self._token
+        if tok is None or not self.is_holder:
             old = self._pending.get(msg.robot)
-            if old is None or msg.req_id > old.req_id:  # a newer want counts from now
+            if old is None or msg.req_id > old.req_id or msg.inc != old.inc:
                 self._pending.pop(msg.robot, None)
                 self._pending[msg.robot] = msg
-            return out
-        tok = self._held()
-        if msg.robot in tok.queue or msg.req_id <= tok.served.get(msg.robot, -1):
-            return out
-        self._token = tok.model_copy(update={"queue": [*tok.queue, msg.robot]})
-        return out + ([] if self._using else self._serve(now))
+            return []
+        if msg.robot not in tok.members:
+            return self._not_member(msg.robot, now)
+        served = tok.served.get(msg.robot, -1)
+        if msg.robot in tok.queue or (msg.req_id <= served and msg.inc == self._token_inc(msg.robot)):
+            return []
+        incs = {**tok.incs, msg.robot: msg.inc}
+        self._token = tok.model_copy(update={"queue": [*tok.queue, msg.robot], "incs": incs})
+        return self._serve(now) if self.state is State.IDLE else []
+
+    def _on_roster(self, msg: RosterChange, now: float) -> list[Action]:
+        tok = self._token
+        if tok is not None and msg.change_id in tok.roster_done:
+            return []
+        self._changes.setdefault(msg.change_id, msg)
+        return self._serve(now) if self.state is State.IDLE else []
 
     def _on_handover(self, msg: Handover, now: float) -> list[Action]:
         tok = msg.token
-        v, k, lin = tok.version, key_of(tok), lineage_of(tok)
+        b = tok.ballot
 
-        def refuse(reason: str, remember: bool) -> list[Action]:
-            if remember:
-                self._decided = (k, reason)
-            ack = HandoverAck(robot=self.robot, epoch=v[0], seq=v[1], accepted=False, reason=reason)
-            return [Reply(ack), Log(f"refused {v} from {msg.sender}: {reason}")]
+        def answer(ok: bool, reason: str | None = None) -> Reply:
+            return Reply(HandoverAck(robot=self.robot, ballot=b, seq=tok.seq, accepted=ok,
+                                     reason=reason))  # fmt: skip
 
-        if tok.holder != self.robot or msg.sender == self.robot:
-            return refuse("misaddressed", remember=False)
-        fresh, clash = self.recovery.offered(lin, msg.sender, now)
-        if not fresh:
-            return [*refuse("stale-epoch", remember=False), *clash]
-        if k in self._accepted:
-            dup = HandoverAck(
-                robot=self.robot, epoch=v[0], seq=v[1], accepted=True, reason="duplicate"
-            )
-            return [Reply(dup)]
-        if self._decided is not None and k <= self._decided[0]:
-            same = k == self._decided[0]
-            return refuse(self._decided[1] if same else "stale-seq", remember=False)
-        if self._accepted and k < self._accepted[-1]:
-            return refuse("stale-seq", remember=False)
-        out: list[Action] = []
-        f = self._flight
-        if f is not None and lin == lineage_of(f.msg.token) and k > key_of(f.msg.token):
-            # the token came back before our recipient's ack: it must have accepted
-            out += self.passed(f, now)
-        if self._token is not None and lineage_of(self._token) < lin:
-            out += self.drop(f"{msg.sender} offers the newer lineage {lin}", now)
-        if self._token is not None:
-            return [*refuse("busy", remember=True), *out]
-        if now > msg.take_by:
-            return [*refuse("expired", remember=True), *out]
-        self._accepted.append(k)
-        self._token = self.commit.haunt(tok, msg.sender)
-        out += self.recovery.taken(self._token, now)
+        if tok.holder != self.robot or b.robot != self.robot:
+            return [answer(False, "misaddressed")]
+        if b.inc != self.inc:
+            return [answer(False, "stale-incarnation")]
+        mine = self._token
+        if mine is not None and mine.ballot == b:
+            return [answer(True, "duplicate")]
+        if b.key < self._top.key or (mine is not None and b.key < mine.ballot.key):
+            self._saw_ballot(b)
+            return [answer(False, "stale-ballot"), Log(f"refused {b.key} from {msg.sender}: stale")]
+        out: list[Action] = [answer(True)]
+        if self._token is not None or self._election is not None:
+            out += self._drop(f"{msg.sender} hands over the newer ballot {b.key}", now, ask=False)
+        self._saw_ballot(b)
+        self._token, self._chosen_here = tok, True
+        self._believe(self.robot, now)
         self._merge_pending()
-        self.recovery.fold(self._token)
-        self.recovery.believe(self.robot, k)
-        out.insert(0, Reply(HandoverAck(robot=self.robot, epoch=v[0], seq=v[1], accepted=True)))
-        seen = TokenSeen(holder=self.robot, epoch=v[0], origin=tok.origin, seq=v[1], t=now)
-        out.append(Broadcast(seen))
-        return out + (self._grant(now) if self._wants else self._serve(now))
+        out.append(Broadcast(self._beacon(now)))
+        self._next_beacon = now + self.config.heartbeat
+        return out + self._serve(now)
 
-    def _on_ack(self, msg: HandoverAck, now: float) -> list[Action]:
-        v = (msg.epoch, msg.seq)
-        f = self._flight
-        if f is not None and msg.robot == f.recipient and v == f.msg.token.version:
-            if not msg.accepted:
-                return self._refused(f, msg.reason or "refused", now)
-            return self.passed(f, now)
-        if msg.accepted and any(r == msg.robot and g[0::2] == v for r, g in self._given_up):
-            self._forks += 1
-            text = f"fork: {msg.robot} had taken {v} after we gave up on it"
-            if self.state is State.IDLE and self._held().version == v:
-                self.last_token, self._token = self._token, None
-                return [Log(text + "; yielding")]
-            return [Log(text)]
+    def _on_reply(self, sender: str, msg: ReplyMessage, now: float) -> list[Action]:
+        if isinstance(msg, Accepted):
+            return self._on_accepted(sender, msg, now)
+        if isinstance(msg, Promise):
+            return self._on_promise(sender, msg, now)
+        return self._on_ack(msg, now)
+
+    def _on_accepted(self, sender: str, msg: Accepted, now: float) -> list[Action]:
+        self._saw_ballot(msg.promised)
+        p = self._prop
+        if p is None or (msg.ballot, msg.seq) != (p.msg.token.ballot, p.msg.token.seq):
+            return []
+        if msg.ok:
+            p.oks.add(sender)
+            p.nos.pop(sender, None)
+            if _quorum(p.sets, p.oks):
+                return self._chosen(p, now)
+            return []
+        p.nos[sender] = msg.promised
+        if _hopeless(p.sets, set(p.nos)):
+            top = max(p.nos.values(), key=lambda b: b.key)
+            return self._drop(f"superseded: acceptors promised {top.key}", now)
         return []
 
-    def _on_no_reply(self, recipient: str, now: float, sent_at: float | None) -> list[Action]:
+    def _on_promise(self, sender: str, msg: Promise, now: float) -> list[Action]:
+        self._saw_ballot(msg.promised)
+        e = self._election
+        if e is None or msg.ballot != e.ballot:
+            return []
+        if msg.accepted is not None:
+            self._saw_ballot(msg.accepted.token.ballot)
+            if msg.accepted.next is not None:
+                self._saw_ballot(msg.accepted.next)
+        if not msg.ok:
+            e.nos[sender] = msg.promised
+            return self._election_progress(e, now)
+        e.promises[sender] = msg
+        e.nos.pop(sender, None)
+        return self._election_progress(e, now)
+
+    def _on_ack(self, msg: HandoverAck, now: float) -> list[Action]:
         f = self._flight
-        if f is None or recipient != f.recipient:
+        if f is None or msg.robot != f.recipient or msg.ballot != f.msg.token.ballot:
             return []
-        if sent_at is not None and sent_at != f.msg.sent_at:
-            return []
-        return self._attempt_failed(f, now)
+        if msg.accepted:
+            return self._passed(f, now)
+        if msg.reason == "stale-ballot":
+            self._flight = None
+            return self._drop(f"{f.recipient} knows a newer ballot", now)
+        return [Log(f"{f.recipient} refused the handover: {msg.reason}"),
+                *self._settle_by_election(f, now)]  # fmt: skip
+
+    def _on_no_reply(self, recipient: str, msg: DirectMessage, now: float) -> list[Action]:
+        f = self._flight
+        if isinstance(msg, Handover) and f is not None and f.msg == msg:
+            return self._retry_handover(f, now)
+        return []  # accepts and prepares are resent by the timer
 
     def _on_peer_gone(self, robot: str, now: float) -> list[Action]:
         if robot == self.robot:
             return []
+        self.live.discard(robot)
         self._pending.pop(robot, None)
-        self._expired.pop(robot, None)
-        self._suspects.add(robot)
-        if self.is_holder:
-            tok = self._held()
-            if robot in tok.queue:
-                queue = [r for r in tok.queue if r != robot]
-                self._token = tok.model_copy(update={"queue": queue})
         out: list[Action] = []
         f = self._flight
         if f is not None and f.recipient == robot:
-            f.exhausted = True
-            if now >= f.deadline:
-                out += self._give_up(f, now)
-            else:
-                out.append(Log(f"{robot} gone: no more retries, token back at {f.deadline:.3f}"))
-        return out + self.recovery.on_peer_gone(robot, now)
+            out += [Log(f"{robot} gone during the handover"), *self._settle_by_election(f, now)]
+        if robot == self._holder and self._suspect_since is None and self.state is State.WAITING:
+            self._suspect_since = now
+        return out
 
-    def _on_committed(
-        self, robot: str, knots: list[list[float]], epoch: int, seq: int, origin: str | None
-    ) -> list[Action]:
-        valid = self.recovery.on_committed(robot, knots, epoch, seq, origin)
-        if valid is not None:
-            self.commit.confirm(robot, valid)
-            if self._token is not None and self._flight is None:
-                self._token = self.commit.haunt(self._token)
+    def _on_token_seen(self, msg: TokenSeen, now: float) -> list[Action]:
+        if msg.holder == self.robot:
+            return []
+        self._saw_ballot(msg.ballot)
+        self.acceptor.holder_seen(msg.ballot, now)
+        f = self._flight
+        if f is not None and msg.holder == f.recipient and msg.ballot == f.msg.token.ballot:
+            return self._passed(f, now)  # the beacon says what the ack would have said
+        mine = self._token.ballot if self._token is not None and self._flight is None else None
+        e = self._election
+        if mine is not None and msg.ballot.key > mine.key:
+            return self._drop(f"{msg.holder} holds the newer ballot {msg.ballot.key}", now)
+        if e is not None and msg.ballot.key > e.ballot.key:
+            self._believe(msg.holder, now)
+            self._election = None
+            return [Log(f"election {e.ballot.key} abandoned: {msg.holder} holds the token")] + self._ask(now)
+        if mine is None and (self._holder is None or msg.ballot.key >= self._top.key):
+            self._believe(msg.holder, now)
         return []
 
     def _on_timer(self, now: float) -> list[Action]:
         out: list[Action] = []
+        u = self._update
+        if u is not None and now >= u.depart_by:
+            out += self._withdraw("not chosen before departure", now)
+        p = self._prop
+        if p is not None and now >= p.resend:
+            out += self._send_accept(p, now, only_silent=True)
         f = self._flight
         if f is not None and now >= f.deadline:
-            out += self._attempt_failed(f, now)
-        if self._next_repeat is not None and now >= self._next_repeat and self._req is not None:
-            epoch = self.recovery.lineage[0]
-            self._req = self._req.model_copy(update={"t": now, "epoch": epoch})
-            self._next_repeat = now + self.config.request_repeat
-            out.append(Broadcast(self._req))
-        out += self.recovery.on_timer(now)
-        due = self.commit.due(self._token, self._flight is None and not self._using)
-        if due is not None and now >= due:
-            out += self._withdraw(now, "not committed before departure")
+            out += self._retry_handover(f, now)
+        e = self._election
+        if e is not None:
+            if now >= e.give_up:
+                out += self._election_failed(e, "no majority answered", now)
+            elif now >= e.resend:
+                out += self._send_prepare(e, now)
+        if self._next_repeat is not None and now >= self._next_repeat and self.state is State.WAITING:
+            out += self._ask(now)
+        if self._next_beacon is not None and now >= self._next_beacon:
+            if self._token is not None and self._flight is None:
+                self._next_beacon = now + self.config.heartbeat
+                self.acceptor.holder_seen(self._token.ballot, now)
+                out.append(Broadcast(self._beacon(now)))
+            else:
+                self._next_beacon = None
+        due = self._suspicion_due()
+        if due is not None and now >= due and self.state is State.WAITING:
+            if self._holder_ok(now):
+                self._suspect_since = None  # news came meanwhile
+            elif self._suspect_since is None:
+                self._suspect_since = now
+            else:
+                out += self._elect(now)
         return out
+
+    # -- proposing -------------------------------------------------------------------
+
+    def _needs_proposal(self, tok: Token) -> bool:
+        return bool(tok.queue) or self._change_for(tok) is not None
+
+    def _propose_next(self, now: float) -> list[Action]:
+        """Propose the held token: the head of the queue gets the next ballot; one roster
+        change (or acceptor top-up) rides along if the state is chosen in this ballot."""
+        tok = self._with_confirmations(self._held())
+        change = self._change_for(tok)
+        prior = list(tok.acceptors)
+        if change is not None:
+            tok = self._apply(tok, change)
+        nxt = None
+        queue = [r for r in tok.queue if r in tok.members and r != self.robot]
+        if queue:
+            head, queue = queue[0], queue[1:]  # if we want it again, we ask the next holder
+            nxt = Ballot(n=max(self._top.n, tok.ballot.n) + 1, robot=head,
+                         inc=self._incs.get(head, self._token_inc(head)))  # fmt: skip
+        tok = tok.model_copy(update={"queue": queue, "seq": tok.seq + 1, "t": now})
+        self._token = tok
+        out = self._propose(tok, nxt, now, prior=prior)
+        if self._prop is not None:
+            self._prop.change = change if isinstance(change, RosterChange) else None
+        return out
+
+    def _propose(self, tok: Token, nxt: Ballot | None, now: float, *, prior: list[str]) -> list[Action]:
+        p = _Proposal(Accept(token=tok, next=nxt, prior=prior))
+        self._prop = p
+        if nxt is not None:
+            self._saw_ballot(nxt)
+        return self._send_accept(p, now, only_silent=False)
+
+    def _send_accept(self, p: _Proposal, now: float, *, only_silent: bool) -> list[Action]:
+        p.resend = now + self.config.ack_timeout
+        targets = sorted(set(p.msg.token.acceptors) | set(p.msg.prior))
+        if only_silent:
+            targets = [a for a in targets if a not in p.oks and a not in p.nos]
+        out: list[Action] = [Send(a, p.msg) for a in targets if a != self.robot]
+        if self.robot in targets:  # our own acceptor answers at once
+            ans, changed = self.acceptor.on_accept(p.msg, now)
+            if changed:
+                out.insert(0, Store(self.acceptor.dump()))
+            if ans is not None:
+                out += self._on_accepted(self.robot, ans, now)
+        return out
+
+    def _chosen(self, p: _Proposal, now: float) -> list[Action]:
+        """A majority stored ``p``: commit, apply, hand over or serve."""
+        self._prop = None
+        tok = p.msg.token
+        self._token = tok
+        self._chosen_here = True
+        self._members, self._acceptors = list(tok.members), list(tok.acceptors)
+        out: list[Action] = []
+        u = self._update
+        if u is not None and u.version == tok.version:
+            self._update = None
+            if now <= u.depart_by:
+                self._own = u.knots
+                out.append(Committed(self.robot, tok.epoch, tok.seq))
+        if p.change is not None:
+            out.append(RosterApplied(p.change, tuple(tok.members), tuple(tok.acceptors)))
+            self._changes.pop(p.change.change_id, None)
+        if p.msg.next is None:
+            return out + self._serve(now)
+        nxt = p.msg.next
+        given = tok.model_copy(update={"ballot": nxt, "holder": nxt.robot})
+        ho = Handover(token=given, sender=self.robot, sent_at=now)
+        self._flight = _Flight(nxt.robot, ho, 0, now + self.config.ack_timeout)
+        self._believe(nxt.robot, now)
+        return [*out, Send(nxt.robot, ho)]
+
+    def _serve(self, now: float) -> list[Action]:
+        """Holder, not using, state chosen: grant locally, propose the next handover or a
+        roster change, or stay idle."""
+        if self._token is None or self._prop is not None or self._flight is not None or self._using:
+            return []
+        self._merge_pending()
+        tok = self._held()
+        if self._wants and self._change_for(tok) is None:
+            return self._grant(now)
+        if self._needs_proposal(tok):
+            return self._propose_next(now)
+        return []
+
+    def _grant(self, now: float) -> list[Action]:
+        tok = self._with_confirmations(self._held())
+        if self._own is not None and tok.phi.get(self.robot) != self._own:
+            phi = dict(tok.phi)  # we know better what we follow (an update not chosen in time)
+            phi[self.robot] = self._own
+            phi.pop(ghost_key(self.robot), None)
+            tok = tok.model_copy(update={"phi": phi})
+        served = dict(tok.served)
+        if self._req is not None:
+            served[self.robot] = self._req.req_id
+        incs = {**tok.incs, self.robot: self.inc}
+        self._token = tok.model_copy(update={"served": served, "incs": incs})
+        self._using = True
+        self._wants, self._req, self._next_repeat = False, None, None
+        self._suspect_since = None
+        return [Granted(self._token)]
+
+    def _passed(self, f: _Flight, now: float) -> list[Action]:
+        self._flight = None
+        self.last_token, self._token = f.msg.token, None
+        self._chosen_here = False
+        out: list[Action] = [Passed(f.recipient, f.msg.token.seq)]
+        if self._wants:
+            self._suspect_since = None
+            out += self._ask(now)
+        return out
+
+    def _retry_handover(self, f: _Flight, now: float) -> list[Action]:
+        if f.attempt < self.config.retries:
+            ho = f.msg.model_copy(update={"sent_at": now})
+            self._flight = _Flight(f.recipient, ho, f.attempt + 1, now + self.config.ack_timeout)
+            return [Send(f.recipient, ho)]
+        return [Log(f"no answer from {f.recipient}"), *self._settle_by_election(f, now)]
+
+    def _settle_by_election(self, f: _Flight, now: float) -> list[Action]:
+        """The offer got no verdict: never take the token back; let a quorum decide."""
+        self._flight = None
+        self.last_token, self._token = f.msg.token, None
+        self._chosen_here = False
+        return self._elect(now)
+
+    def _withdraw(self, reason: str, now: float) -> list[Action]:
+        u = self._update
+        if u is None:
+            return []
+        self._update = None
+        tok = self._token or self.last_token
+        epoch, seq = (tok.epoch, tok.seq) if tok is not None else (0, 0)
+        return [Withdrawn(self.robot, epoch, seq, u.prev, reason)]
+
+    def _drop(self, reason: str, now: float, *, ask: bool = True) -> list[Action]:
+        """Superseded: give up the token, the proposal, the handover or the election."""
+        tok = self._token
+        out: list[Action] = [Log(f"yielding: {reason}")]
+        if tok is not None:
+            self.yielded += 1
+            self.last_token = tok
+        if self._using:
+            self._using, self._wants = False, True
+            if self._req is None:
+                self._req = TokenRequest(robot=self.robot, inc=self.inc, req_id=self._next_req,
+                                         t=now)  # fmt: skip
+                self._next_req += 1
+            out.append(Revoked(tok.epoch if tok else 0, tok.seq if tok else 0, reason))
+        out += self._withdraw(reason, now)
+        self._token = None
+        self._prop = self._flight = self._election = None
+        self._chosen_here = False
+        self._next_beacon = None
+        self._suspect_since = None
+        self._tries = 0
+        return out + (self._ask(now) if ask else [])
+
+    # -- elections --------------------------------------------------------------------
+
+    def _elect(self, now: float) -> list[Action]:
+        self._next_repeat = None
+        b = Ballot(n=self._top.n + 1, robot=self.robot, inc=self.inc)
+        self._saw_ballot(b)
+        self.elections += 1
+        e = _Election(b, give_up=now + 4 * self.config.ack_timeout)
+        self._election = e
+        return [Log(f"election {b.key}")] + self._send_prepare(e, now)
+
+    def _config_sets(self, e: _Election) -> list[list[str]]:
+        """The acceptor sets whose majorities the election needs: the one this node knows
+        and those of the highest proposal among the promises."""
+        sets = [list(self._acceptors)]
+        best = self._pmax(e)
+        if best is not None:
+            for s in (best.token.acceptors, best.prior):
+                if s and s not in sets:
+                    sets.append(list(s))
+        return sets
+
+    def _pmax(self, e: _Election) -> Accept | None:
+        accs = [p.accepted for p in e.promises.values() if p.accepted is not None]
+        return max(accs, key=lambda a: a.token.version) if accs else None
+
+    def _send_prepare(self, e: _Election, now: float, *, only_new: bool = False) -> list[Action]:
+        e.resend = now + self.config.ack_timeout
+        msg = Prepare(ballot=e.ballot, t=now)
+        targets = sorted({a for s in self._config_sets(e) for a in s} - set(e.promises) - set(e.nos))
+        if only_new:
+            targets = [a for a in targets if a not in e.asked]
+        e.asked.update(targets)
+        out: list[Action] = [Send(a, msg) for a in targets if a != self.robot]
+        if self.robot in targets:
+            ans, changed = self.acceptor.on_prepare(msg, now)
+            if changed:
+                out.insert(0, Store(self.acceptor.dump()))
+            if ans is not None:
+                out += self._on_promise(self.robot, ans, now)
+        return out
+
+    def _election_progress(self, e: _Election, now: float) -> list[Action]:
+        sets = self._config_sets(e)
+        if _quorum(sets, set(e.promises)):
+            return self._elected(e, now)
+        if _hopeless(sets, set(e.nos)):
+            return self._election_failed(e, "refused by a majority", now)
+        missing = {a for s in sets for a in s} - e.asked
+        return self._send_prepare(e, now, only_new=True) if missing else []
+
+    def _election_failed(self, e: _Election, why: str, now: float) -> list[Action]:
+        self._election = None
+        self._tries += 1
+        self._suspect_since = now
+        top = max(e.nos.values(), key=lambda b: b.key, default=None)
+        if top is not None:
+            self._saw_ballot(top)
+        out: list[Action] = [Log(f"election {e.ballot.key} failed: {why}")]
+        # a node that does not want the token leaves it to the next robot that does
+        return out + self._ask(now)
+
+    def _elected(self, e: _Election, now: float) -> list[Action]:
+        best = self._pmax(e)
+        self._election = None
+        self._tries = 0
+        self._suspect_since = None
+        self.regenerated += 1
+        if best is not None:
+            base = best.token
+            epoch = base.epoch + 1
+        else:
+            base = Token(ballot=e.ballot, seq=0, phi={}, holder=self.robot, t=now,
+                         members=list(self._members), acceptors=list(self._acceptors))  # fmt: skip
+            epoch = 1
+        queue = [r for r in base.queue if r != self.robot]
+        tok = base.model_copy(update={"ballot": e.ballot, "holder": self.robot, "epoch": epoch,
+                                      "queue": queue, "t": now})  # fmt: skip
+        self._token, self._chosen_here = tok, False
+        self._members, self._acceptors = list(tok.members), list(tok.acceptors)
+        self._believe(self.robot, now)
+        self._merge_pending()
+        self._next_beacon = now + self.config.heartbeat
+        out: list[Action] = [Recreated(epoch, self.robot), Broadcast(self._beacon(now))]
+        return out + self._first_proposal(now)
+
+    def _first_proposal(self, now: float) -> list[Action]:
+        """After an election: propose the recovered state under the new ballot at once, so
+        that it is chosen (and the roster may change) before anything else."""
+        tok = self._with_confirmations(self._held())
+        if self._own is not None:
+            phi = dict(tok.phi)
+            if phi.get(self.robot) != self._own:
+                phi[self.robot] = self._own
+                phi.pop(ghost_key(self.robot), None)
+            tok = tok.model_copy(update={"phi": phi})
+        tok = tok.model_copy(update={"seq": tok.seq + 1})
+        self._token = tok
+        return self._propose(tok, None, now, prior=list(tok.acceptors))
+
+    def _suspicion_due(self) -> float | None:
+        """When a waiting node re-checks the holder: when the watchdog would expire, or,
+        once it suspects the holder, when its rank's back-off ends and it elects."""
+        if self.state is not State.WAITING:
+            return None
+        if self._suspect_since is None:
+            return self._heard + self.config.watchdog
+        rank = self._rank()
+        back = min(2**self._tries, 8)
+        return self._suspect_since + self.config.regen_delay * (1 + rank) * back
+
+    def _rank(self) -> int:
+        holder = self._holder
+        cands = sorted((self.live | {self.robot}) - ({holder} if holder else set()))
+        return cands.index(self.robot) if self.robot in cands else len(cands)
+
+    def _holder_ok(self, now: float) -> bool:
+        h = self._holder
+        if h is None:  # never heard of one: a grace period from start
+            return now - self._heard < self.config.watchdog
+        if h == self.robot:
+            return self._token is not None
+        return h in self.live and now - self._heard < self.config.watchdog
 
     # -- helpers --------------------------------------------------------------------
 
@@ -603,124 +944,89 @@ class TokenNode:
             raise StateError(f"{self.robot}: no token here")
         return self._token
 
-    def _withdraw(self, now: float, reason: str) -> list[Action]:
-        self._token, out = self.commit.withdraw(self._token, now, reason)
-        return out
+    def _believe(self, holder: str, now: float) -> None:
+        self._holder, self._heard = holder, now
+        if holder != self.robot:
+            self._suspect_since = None
+            self._tries = 0
 
-    def _grant(self, now: float) -> list[Action]:
-        """Give the held token to the local agent (it is this node's turn)."""
-        out: list[Action] = []
-        if self.commit.update is not None:
-            out += self._withdraw(now, "granted again before it was committed")
-        tok = self._held()
-        mine = self.recovery.own()
-        if mine is not None and tok.phi.get(self.robot) != mine:
-            # the token has an update of ours we withdrew (its ack was lost): we know better
-            tok = tok.model_copy(update={"phi": {**tok.phi, self.robot: mine}})
-        tok = self.commit.haunt(tok)
-        served = dict(tok.served)
-        if self._req is not None:
-            served[self.robot] = self._req.req_id
-        self._token = tok.model_copy(update={"served": served})
-        self._using = True
-        self._wants, self._req, self._next_repeat = False, None, None
-        return [*out, Granted(self._token)]
+    def _saw_ballot(self, b: Ballot) -> None:
+        if b.key > self._top.key:
+            self._top = b
 
-    def _serve(self, now: float) -> list[Action]:
-        """Holder, not using: grant locally, hand to the queue head, or stay idle."""
+    def _beacon(self, now: float) -> TokenSeen:
         tok = self._held()
-        if self.settling:
+        return TokenSeen(holder=self.robot, ballot=tok.ballot, seq=tok.seq, epoch=tok.epoch, t=now)
+
+    def _token_inc(self, robot: str) -> int:
+        tok = self._token
+        inc = tok.incs.get(robot) if tok is not None else None
+        return inc if inc is not None else self._incs.get(robot, 0)
+
+    def _not_member(self, robot: str, now: float) -> list[Action]:
+        if now - self._stale_log < 5.0:
             return []
-        if not tok.queue:
-            if self._wants:
-                return self._grant(now)
-            if self.commit.update is None:
-                return []
-            if self.commit.late(now):
-                return self._withdraw(now, "not committed before departure")
-            witness = self.commit.witness(self.robot, self.recovery.live - self._suspects)
-            return [] if witness is None else self._offer(witness, [], now)
-        head, rest = tok.queue[0], tok.queue[1:]
-        if self._wants:
-            rest = [*rest, self.robot]
-        return self._offer(head, rest, now)
-
-    def _offer(self, recipient: str, queue: list[str], now: float) -> list[Action]:
-        if self._wants and self._next_repeat is None:  # keep asking (settled, or stale)
-            self._next_repeat = now + self.config.request_repeat
-        tok = self.commit.haunt(self._held())
-        update = {"seq": tok.seq + 1, "queue": queue, "holder": recipient, "t": now}
-        self._token = tok.model_copy(update=update)
-        return self._attempt(recipient, self._token, 0, now)
-
-    def _attempt(self, recipient: str, token: Token, attempt: int, now: float) -> list[Action]:
-        out: list[Action] = []
-        take_by = now + self.config.take_window
-        deadline = now + self.config.ack_timeout
-        cap = self.commit.cap(token)
-        if cap is not None:
-            if cap <= now:
-                out += self._withdraw(now, "not committed before departure")
-                token = self._held()
-            elif cap < take_by:  # the verdict must reach us before departure
-                take_by, deadline = cap, cap + self.config.take_margin
-        ho = Handover(token=token, sender=self.robot, sent_at=now, take_by=take_by)
-        self._flight = Flight(recipient, ho, attempt, deadline)
-        return [*out, SendHandover(recipient, ho)]
-
-    def _attempt_failed(self, f: Flight, now: float) -> list[Action]:
-        if not f.exhausted and f.attempt < self.config.retries:
-            return self._attempt(f.recipient, f.msg.token, f.attempt + 1, now)
-        f.exhausted = True
-        return self._give_up(f, now) if now >= f.deadline else []
-
-    def _give_up(self, f: Flight, now: float) -> list[Action]:
-        self._given_up.append((f.recipient, key_of(f.msg.token)))
-        self._suspects.add(f.recipient)
-        self._expired.pop(f.recipient, None)
-        text = f"gave up on {f.recipient} after {f.attempt + 1} attempt(s)"
-        return [Log(text), *self._take_back(f, now)]
-
-    def _refused(self, f: Flight, reason: str, now: float) -> list[Action]:
-        r = f.recipient
-        if reason == "stale-epoch":  # our lineage is superseded or declared dead
-            out: list[Action] = [Log(f"{r} refused {f.msg.token.version}: stale-epoch")]
-            out += self.drop("refused as stale", now)
-            return out + self.recovery.declare_dead(lineage_of(f.msg.token), now)
-        count = self._expired.get(r, 0) + 1
-        back = [r] if reason == "expired" and count <= self.config.retries else []
-        if back:
-            self._expired[r] = count
-        else:
-            self._expired.pop(r, None)
-            self._suspects.add(r)
-        text = f"{r} refused {f.msg.token.version}: {reason}" + ("; requeued" if back else "")
-        return [Log(text), *self._take_back(f, now, back)]
-
-    def _take_back(self, f: Flight, now: float, back: list[str] | None = None) -> list[Action]:
-        """The offer failed: hold the token again and serve the queue."""
-        tok = f.msg.token
-        queue = [r for r in tok.queue if r != self.robot and r not in self._suspects]
-        queue += [r for r in back or [] if r not in queue]
-        self._flight = None
-        self._token = tok.model_copy(update={"holder": self.robot, "queue": queue, "t": now})
-        self._merge_pending()
-        return self._serve(now)
+        self._stale_log = now
+        return [Log(f"request of {robot} ignored: not on the roster (cobra fleet add {robot})")]
 
     def _merge_pending(self) -> None:
-        """Append the requests seen while not holding (still unserved) to the queue."""
         tok = self._held()
         queue = list(tok.queue)
+        incs = dict(tok.incs)
         for robot, req in self._pending.items():
-            if robot in queue or robot in self._suspects or robot == self.robot:
+            if robot in queue or robot == self.robot or robot not in tok.members:
                 continue
-            if req.req_id > tok.served.get(robot, -1):
+            same = req.inc == incs.get(robot, req.inc)
+            if req.req_id > tok.served.get(robot, -1) or not same:
                 queue.append(robot)
+                incs[robot] = req.inc
         self._pending.clear()
         if queue != tok.queue:
-            self._token = tok.model_copy(update={"queue": queue})
+            self._token = tok.model_copy(update={"queue": queue, "incs": incs})
+
+    def _with_confirmations(self, tok: Token) -> Token:
+        """Drop ghosts whose owners published that they departed on their Φ entry."""
+        drop = [k for k in tok.phi if (o := ghost_owner(k)) is not None and o != self.robot
+                and self._confirmed.get(o) is not None and tok.phi.get(o) == self._confirmed[o]]  # fmt: skip
+        if not drop:
+            return tok
+        return tok.model_copy(update={"phi": {k: v for k, v in tok.phi.items() if k not in drop}})
+
+    def _change_for(self, tok: Token) -> RosterChange | tuple[str, str] | None:
+        """The one roster change the next proposal may carry (only once the state is
+        chosen under this ballot, so two acceptor changes are never in flight)."""
+        if not self._chosen_here:
+            return None
+        for ch in self._changes.values():
+            if ch.change_id in tok.roster_done:
+                continue
+            if (ch.op == "add") == (ch.robot in tok.members):
+                continue  # nothing to do: applied already
+            return ch
+        want = min(self.config.acceptors, len(tok.members))
+        if len(tok.acceptors) < want:
+            spare = [m for m in tok.members if m not in tok.acceptors]
+            return ("add-acceptor", spare[0])
+        return None
+
+    def _apply(self, tok: Token, change: RosterChange | tuple[str, str]) -> Token:
+        members, accs = list(tok.members), list(tok.acceptors)
+        done = list(tok.roster_done)
+        if isinstance(change, tuple):
+            accs.append(change[1])
+        else:
+            if change.op == "add":
+                members = sorted(set(members) | {change.robot})
+            else:
+                members = [m for m in members if m != change.robot]
+                if change.robot in accs and len(accs) > 1:
+                    accs.remove(change.robot)
+            done = [*done, change.change_id][-ROSTER_MEMORY:]
+        queue = [r for r in tok.queue if r in members]
+        return tok.model_copy(update={"members": members, "acceptors": accs,
+                                      "roster_done": done, "queue": queue})  # fmt: skip
 
     def __repr__(self) -> str:
         tok = self._token
-        extra = f" v={key_of(tok)} queue={tok.queue}" if tok is not None else ""
+        extra = f" b={tok.ballot.key} s={tok.seq} queue={tok.queue}" if tok is not None else ""
         return f"<TokenNode {self.robot} {self.state.value}{extra}>"

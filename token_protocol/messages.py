@@ -5,27 +5,29 @@ Every message is a frozen pydantic v2 model that forbids unknown fields:
 ============== ============================================================ ================
 message        meaning                                                      travels as
 ============== ============================================================ ================
-TokenRequest   ``robot`` wants the token (``req_id`` grows per robot)       broadcast
-Token          Φ (``phi``: robot -> ``[[t, x, y], ...]``), FIFO ``queue``,  inside Handover
-               ``holder``, version ``(epoch, seq)``, ``served`` req ids
-Handover       the token offered to ``token.holder``; refused after         query
-               ``take_by``
-HandoverAck    the recipient's answer for version ``(epoch, seq)``          query reply
-TokenSeen      beacon: ``holder`` accepted version ``(epoch, seq)``         broadcast
-Snapshot       ``robot`` declares a lineage dead; what it knows of Φ        broadcast
-Regenerated    a new lineage ``(epoch, origin)`` with its Φ                 broadcast
+TokenRequest   ``robot`` (incarnation ``inc``) wants the token              broadcast
+Token          the replicated state: Φ (``phi``: robot -> ``[[t, x, y]..]``) inside others
+               FIFO ``queue``, ``served`` req ids, ``members``, ``acceptors``
+               version ``(ballot, seq)``
+Accept         phase 2: store this token (``next``: the reserved ballot of  query
+               the next holder)
+Accepted       an acceptor's answer to an Accept                            query reply
+Prepare        phase 1: promise this ballot                                 query
+Promise        an acceptor's answer to a Prepare, with what it stored       query reply
+Handover       the token given to ``token.holder`` under its reserved ballot query
+HandoverAck    the recipient's answer                                       query reply
+TokenSeen      beacon and heartbeat of the holder                           broadcast
+RosterChange   the operator adds or removes a member                        broadcast
 ============== ============================================================ ================
 
-A *lineage* ``(epoch, origin)`` names the tokens descending from one creation: genesis is
-``(0, "")``, a regeneration by robot ``g`` is ``(epoch, g)``. Lineages are compared as
-tuples (newer is larger), so two regenerations of the same epoch are ordered by origin.
+The protocol (Paxos with a moving proposer): ``docs/PROTOCOL.md``.
 
 Φ is opaque to the protocol except that each trajectory is a non-empty list of finite
 ``[t, x, y]`` triples (needed for compaction). ``served[robot]`` is the ``req_id`` of that
 robot's last granted request, so repeated or delayed copies of an old request are ignored.
 
 :func:`encode` packs ``{"type": <class name>, "body": <fields>}`` with msgpack. In a
-``Token`` (also inside a ``Handover``) each Φ entry travels as raw bytes, little-endian
+``Token`` (also inside a ``Handover``, an ``Accept`` or a ``Promise``) each Φ entry travels as raw bytes, little-endian
 float64 ``t, x, y`` per knot (24 bytes a knot), not as nested lists: a 50-robot token
 then decodes several times faster. Lists are still accepted there.
 :func:`decode` validates strictly (no type coercion) and raises :class:`ProtocolError`
@@ -35,7 +37,7 @@ an unknown type, a field of the wrong type, or more than :data:`MAX_MESSAGE_BYTE
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Final, TypeAlias, cast
+from typing import Annotated, Any, Final, Literal, TypeAlias, cast
 
 import msgpack
 import numpy as np
@@ -51,8 +53,6 @@ WireTrajectory = Annotated[list[Knot], Field(min_length=1)]
 """A trajectory in wire form: ``[[t, x, y], ...]``, at least one knot."""
 Phi = dict[RobotId, WireTrajectory]
 """Every robot's current trajectory, by robot id."""
-Version = tuple[int, int]
-"""``(epoch, seq)`` of a token; compared lexicographically (newer is larger)."""
 
 
 class ProtocolError(ValueError):
@@ -63,30 +63,60 @@ class _Message(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class Ballot(_Message):
+    """A Paxos ballot: ``(n, robot, inc)``, compared as that tuple (:attr:`key`).
+
+    ``robot`` is the only node that may propose under it, in its incarnation ``inc``
+    (a restarted robot has a new one, so it never proposes again under a ballot it used
+    before the restart). Genesis is ``(0, <genesis robot>, inc)``.
+    """
+
+    n: int = Field(ge=0)
+    robot: RobotId
+    inc: int = Field(ge=0)
+
+    @property
+    def key(self) -> tuple[int, str, int]:
+        """The comparison key."""
+        return (self.n, self.robot, self.inc)
+
+
+ZERO: Final = Ballot(n=0, robot="~", inc=0)
+"""Below every real ballot of a robot named with letters or digits (``~`` sorts last, but
+``n`` = 0 with ``inc`` = 0 is never used by a proposer)."""
+
+
 class TokenRequest(_Message):
-    """``robot`` asks for the token (broadcast; repeated while it waits)."""
+    """``robot`` (incarnation ``inc``) asks for the token (broadcast; repeated while it
+    waits)."""
 
     robot: RobotId
-    epoch: int = Field(ge=0)
+    inc: int = Field(ge=0)
     req_id: int = Field(ge=0)
     t: Time
-
-
-Origin = Annotated[str, Field(max_length=128)]
-"""The robot that regenerated a lineage; ``""`` for genesis."""
+    epoch: int = Field(default=0, ge=0)
 
 
 class Token(_Message):
-    """The token: Φ, the FIFO of waiting robots, the holder it is meant for, its version."""
+    """The replicated state: Φ, the FIFO of waiting robots, the roster and acceptors.
 
-    epoch: int = Field(ge=0)
+    ``(ballot, seq)`` is its version. ``epoch`` counts the elections in its history (the
+    monitor judges holding intervals per epoch). ``holder`` is the proposer of
+    ``ballot``.
+    """
+
+    ballot: Ballot
     seq: int = Field(ge=0)
+    epoch: int = Field(default=0, ge=0)
     phi: Phi = Field(default_factory=dict)
     queue: list[RobotId] = Field(default_factory=list)
     holder: RobotId
     t: Time
     served: dict[RobotId, int] = Field(default_factory=dict)
-    origin: Origin = ""
+    incs: dict[RobotId, int] = Field(default_factory=dict)
+    members: list[RobotId] = Field(default_factory=list)
+    acceptors: list[RobotId] = Field(default_factory=list)
+    roster_done: list[str] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _queue_ok(self) -> Token:
@@ -94,40 +124,81 @@ class Token(_Message):
             raise ValueError("token queue has duplicate robots")
         if self.holder in self.queue:
             raise ValueError("token queue contains its holder")
+        if not set(self.acceptors) <= set(self.members):
+            raise ValueError("token acceptors are not all members")
         return self
 
     @property
-    def version(self) -> Version:
-        """``(epoch, seq)``."""
-        return (self.epoch, self.seq)
+    def version(self) -> tuple[tuple[int, str, int], int]:
+        """``(ballot key, seq)``: versions are compared as this tuple."""
+        return (self.ballot.key, self.seq)
+
+
+class Accept(_Message):
+    """Phase 2: ``token.ballot.robot`` asks an acceptor to store ``token``.
+
+    ``next`` reserves the ballot of the next holder (a handover); ``prior`` is the
+    acceptor set of the state this one extends (a proposal that changes the acceptors
+    needs a majority of both).
+    """
+
+    token: Token
+    next: Ballot | None = None
+    prior: list[RobotId] = Field(default_factory=list)
+
+
+class Accepted(_Message):
+    """An acceptor's answer to an :class:`Accept` of version ``(ballot, seq)``: ``ok``, or
+    refused because it promised ``promised``."""
+
+    acceptor: RobotId
+    ballot: Ballot
+    seq: int = Field(ge=0)
+    ok: bool
+    promised: Ballot
+
+
+class Prepare(_Message):
+    """Phase 1: ``ballot.robot`` asks an acceptor to promise ``ballot``."""
+
+    ballot: Ballot
+    t: Time
+
+
+class Promise(_Message):
+    """An acceptor's answer to a :class:`Prepare`: ``ok`` (it promised ``ballot``), else
+    refused because it promised ``promised``; ``accepted`` is what it stored last."""
+
+    acceptor: RobotId
+    ballot: Ballot
+    ok: bool
+    promised: Ballot
+    accepted: Accept | None = None
+    reason: str | None = Field(default=None, max_length=200)
 
 
 class Handover(_Message):
-    """``sender`` offers ``token`` to ``token.holder``, who must take it by ``take_by``."""
+    """``sender`` gives ``token`` to ``token.holder``; its ballot was reserved by a chosen
+    proposal, so the recipient may propose under it at once."""
 
     token: Token
     sender: RobotId
     sent_at: Time
-    take_by: Time
 
     @model_validator(mode="after")
     def _sane(self) -> Handover:
-        if self.take_by < self.sent_at:
-            raise ValueError("take_by is before sent_at")
         if self.sender == self.token.holder:
             raise ValueError("handover to its own sender")
+        if self.token.ballot.robot != self.token.holder:
+            raise ValueError("handover ballot is not the recipient's")
         return self
 
 
 class HandoverAck(_Message):
-    """``robot``'s answer to the handover of version ``(epoch, seq)``.
-
-    The answer is a function of the version: a recipient repeats the same decision for
-    every copy and retry of that version. A refusal always carries a ``reason``.
-    """
+    """``robot``'s answer to the handover of ``(ballot, seq)``; a refusal has a reason."""
 
     robot: RobotId
-    epoch: int = Field(ge=0)
+    ballot: Ballot
     seq: int = Field(ge=0)
     accepted: bool
     reason: str | None = Field(default=None, max_length=200)
@@ -140,60 +211,55 @@ class HandoverAck(_Message):
 
 
 class TokenSeen(_Message):
-    """Beacon: ``holder`` accepted version ``(epoch, seq)`` of lineage ``(epoch, origin)``."""
+    """Beacon and heartbeat: ``holder`` holds version ``(ballot, seq)`` (epoch ``epoch``)."""
 
     holder: RobotId
-    epoch: int = Field(ge=0)
-    origin: Origin = ""
+    ballot: Ballot
     seq: int = Field(ge=0)
+    epoch: int = Field(default=0, ge=0)
     t: Time
 
 
-class Entry(_Message):
-    """One robot's trajectory as a node knows it, tagged with the version that carried it."""
+class RosterChange(_Message):
+    """The operator adds or removes one member (``change_id`` names the change)."""
 
-    knots: WireTrajectory
-    epoch: int = Field(ge=0)
-    origin: Origin = ""
-    seq: int = Field(ge=0)
-
-
-class Snapshot(_Message):
-    """``robot`` declares lineage ``(epoch, origin)`` dead and reports what it knows.
-
-    ``entries[robot]`` (its own, if present) is the trajectory it is committed to follow;
-    the other entries are the newest it has seen. ``held_seq``, ``queue`` and ``served``
-    describe the token of that lineage it dropped, if any; ``waiting`` its pending request.
-    """
-
+    op: Literal["add", "remove"]
     robot: RobotId
-    epoch: int = Field(ge=0)
-    origin: Origin = ""
-    entries: dict[RobotId, Entry] = Field(default_factory=dict)
-    held_seq: int | None = Field(default=None, ge=0)
-    queue: list[RobotId] = Field(default_factory=list)
-    served: dict[RobotId, int] = Field(default_factory=dict)
-    waiting: TokenRequest | None = None
-    t: Time
-
-
-class Regenerated(_Message):
-    """``origin`` created lineage ``(epoch, origin)``; ``phi`` is its Φ at creation."""
-
-    epoch: int = Field(ge=1)
-    origin: RobotId
-    phi: Phi = Field(default_factory=dict)
+    change_id: Annotated[str, Field(min_length=1, max_length=64)]
     t: Time
 
 
 Message: TypeAlias = (
-    TokenRequest | Token | Handover | HandoverAck | TokenSeen | Snapshot | Regenerated
+    TokenRequest
+    | Token
+    | Accept
+    | Accepted
+    | Prepare
+    | Promise
+    | Handover
+    | HandoverAck
+    | TokenSeen
+    | RosterChange
 )
-BroadcastMessage: TypeAlias = TokenRequest | TokenSeen | Snapshot | Regenerated
+BroadcastMessage: TypeAlias = TokenRequest | TokenSeen | RosterChange
 """Messages that travel by broadcast (pub/sub)."""
+DirectMessage: TypeAlias = Accept | Prepare | Handover
+"""Messages sent as a query to one robot; the answers are :data:`ReplyMessage`."""
+ReplyMessage: TypeAlias = Accepted | Promise | HandoverAck
 _TYPES: Final[dict[str, type[_Message]]] = {
     cls.__name__: cls
-    for cls in (TokenRequest, Token, Handover, HandoverAck, TokenSeen, Snapshot, Regenerated)
+    for cls in (
+        TokenRequest,
+        Token,
+        Accept,
+        Accepted,
+        Prepare,
+        Promise,
+        Handover,
+        HandoverAck,
+        TokenSeen,
+        RosterChange,
+    )
 }
 
 
@@ -296,16 +362,43 @@ def _phi_from_wire(raw: object) -> Phi:
     return phi
 
 
+_TOKEN_PATH: Final[dict[str, tuple[str, ...]]] = {
+    "Token": (),
+    "Handover": ("token",),
+    "Accept": ("token",),
+    "Promise": ("accepted", "token"),
+}
+"""Where a message carries a :class:`Token` (whose Φ travels as packed bytes)."""
+
+
+def _nest(path: tuple[str, ...], leaf: Any) -> Any:
+    for name in reversed(path):
+        leaf = {name: leaf}
+    return leaf
+
+
 def _body(msg: Message) -> dict[str, Any]:
-    if isinstance(msg, Handover):
-        body = msg.model_dump(mode="python", exclude={"token": {"phi"}})
-        body["token"]["phi"] = _phi_to_wire(msg.token.phi)
-        return body
-    if isinstance(msg, Token):
-        body = msg.model_dump(mode="python", exclude={"phi"})
-        body["phi"] = _phi_to_wire(msg.phi)
-        return body
-    return msg.model_dump(mode="python")
+    path = _TOKEN_PATH.get(type(msg).__name__)
+    if path is None:
+        return msg.model_dump(mode="python")
+    tok: Any = msg
+    for name in path:
+        tok = getattr(tok, name, None)
+    if tok is None:
+        return msg.model_dump(mode="python")
+    body = msg.model_dump(mode="python", exclude=_nest(path, {"phi"}) if path else {"phi"})
+    inner = body
+    for name in path:
+        inner = inner[name]
+    inner["phi"] = _phi_to_wire(tok.phi)
+    return body
+
+
+def _with_phi(msg: Any, path: tuple[str, ...], phi: Phi) -> Any:
+    if not path:
+        return msg.model_copy(update={"phi": phi})
+    inner = getattr(msg, path[0])
+    return msg.model_copy(update={path[0]: _with_phi(inner, path[1:], phi)})
 
 
 def encode(msg: Message) -> bytes:
@@ -339,6 +432,20 @@ def peek_type(data: bytes) -> str | None:
     return name if isinstance(name, str) else None
 
 
+def _pop_phi(body: dict[str, Any], path: tuple[str, ...]) -> tuple[dict[str, Any], Any]:
+    """``body`` without the Φ at ``path`` (copied on the way down), and that Φ."""
+    if not path:
+        if "phi" not in body:
+            return body, None
+        rest = dict(body)
+        return rest, rest.pop("phi")
+    inner = body.get(path[0])
+    if not isinstance(inner, dict):
+        return body, None
+    new_inner, raw = _pop_phi(inner, path[1:])
+    return {**body, path[0]: new_inner}, raw
+
+
 def decode(data: bytes) -> Message:
     """Unpack and strictly validate one message; :class:`ProtocolError` on anything bad."""
     if not isinstance(data, bytes | bytearray | memoryview):
@@ -358,20 +465,14 @@ def decode(data: bytes) -> Message:
     if not isinstance(body, dict):
         raise ProtocolError(f"{name} body is a {type(body).__name__}, expected a map")
     # Φ of a token is checked on its own (bytes or lists), then put into the validated model
-    tok = body.get("token") if cls is Handover else body if cls is Token else None
+    path = _TOKEN_PATH.get(name)
     raw = None
-    if isinstance(tok, dict) and "phi" in tok:
-        tok = dict(tok)
-        raw = tok.pop("phi")
-        body = {**body, "token": tok} if cls is Handover else tok
+    if path is not None:
+        body, raw = _pop_phi(body, path)
     try:
         msg = cls.model_validate(body, strict=True)
     except ValidationError as exc:
         raise ProtocolError(f"bad {name}: {_one_line(exc)}") from None
-    if raw is not None:
-        phi = _phi_from_wire(raw)
-        if isinstance(msg, Handover):
-            msg = msg.model_copy(update={"token": msg.token.model_copy(update={"phi": phi})})
-        elif isinstance(msg, Token):
-            msg = msg.model_copy(update={"phi": phi})
+    if raw is not None and path is not None:
+        msg = _with_phi(msg, path, _phi_from_wire(raw))
     return cast(Message, msg)

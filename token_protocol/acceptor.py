@@ -1,0 +1,143 @@
+"""The acceptor of the token's Paxos (sans-IO): what every robot stores for the fleet.
+
+Notation (``docs/PROTOCOL.md``, after Lamport's "Paxos Made Simple"): an acceptor keeps
+the highest ballot it promised (``promised``) and the highest-version proposal it
+accepted (``accepted``: an :class:`~token_protocol.messages.Accept`, i.e. a token and
+the ballot it reserves for the next holder, if any).
+
+- ``Prepare(b)``: promise if ``b`` > ``promised``, or ``b`` = ``promised`` and that promise
+  came from a Prepare of ``b`` (a duplicate); answer with ``accepted``.
+- ``Accept(token at (b, s), next)``: accept if ``b`` ≥ ``promised``; store it if its
+  version is higher than the stored one; then ``promised`` = max(``promised``, ``b``,
+  ``next``). Accepting a reservation therefore refuses every Prepare at or below the
+  reserved ballot, so no election can slip in between a holder and its successor.
+
+The state must survive a restart (:meth:`dump` / :meth:`load`; the binding writes it
+before it sends the answer, as :class:`~agents.robot.Store` says). An acceptor that lost
+its state (``amnesiac``) answers nothing until the operator re-adds it to the roster.
+A short *stickiness* (``sticky_until``, fed by the holder's beacons and by accepts) makes
+it refuse Prepares while a holder is visibly active: that affects only liveness (a
+returning minority does not depose a working holder), never safety.
+"""
+
+from __future__ import annotations
+
+import msgpack
+
+from token_protocol.messages import (
+    ZERO,
+    Accept,
+    Accepted,
+    Ballot,
+    Prepare,
+    Promise,
+    ProtocolError,
+    decode,
+    encode,
+)
+
+
+class Acceptor:
+    """One robot's acceptor (see the module docstring)."""
+
+    def __init__(
+        self,
+        robot: str,
+        stored: bytes | None = None,
+        *,
+        amnesiac: bool = False,
+        sticky: float = 0.0,
+    ) -> None:
+        """``sticky``: how long an accept or a holder's beacon keeps other elections off."""
+        self.robot = robot
+        self.sticky = sticky
+        self.promised: Ballot = ZERO
+        self.prepared = False
+        """``promised`` came from a Prepare of exactly that ballot (duplicates re-promise)."""
+        self.accepted: Accept | None = None
+        self.amnesiac = amnesiac
+        self.sticky_until = -1.0
+        self.inc = 0
+        """The robot's incarnation, stored with the acceptor state (grows on every restart)."""
+        if stored is not None:
+            self.load(stored)
+
+    # ---------------------------------------------------------------- storage
+    def dump(self) -> bytes:
+        """The state to store (msgpack)."""
+        acc = encode(self.accepted) if self.accepted is not None else None
+        data: bytes = msgpack.packb(
+            {
+                "promised": self.promised.model_dump(),
+                "prepared": self.prepared,
+                "accepted": acc,
+                "inc": self.inc,
+            }
+        )
+        return data
+
+    def load(self, data: bytes) -> None:
+        """Restore a :meth:`dump`; :class:`ProtocolError` if it is not one."""
+        try:
+            raw = msgpack.unpackb(data, raw=False)
+            promised = Ballot.model_validate(raw["promised"], strict=True)
+            acc = raw["accepted"]
+            accepted = decode(acc) if acc is not None else None
+            prepared = bool(raw.get("prepared", False))
+            inc = int(raw.get("inc", 0))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ProtocolError(f"bad acceptor state: {exc}") from None
+        if accepted is not None and not isinstance(accepted, Accept):
+            raise ProtocolError("bad acceptor state: accepted is not an Accept")
+        self.promised, self.accepted, self.prepared, self.inc = promised, accepted, prepared, inc
+
+    # ---------------------------------------------------------------- inputs
+    def on_prepare(self, msg: Prepare, now: float) -> tuple[Promise | None, bool]:
+        """The answer to a Prepare (None: stay silent) and whether the state changed."""
+        if self.amnesiac:
+            return None, False
+        b = msg.ballot
+        dup = b == self.promised and self.prepared
+        if now < self.sticky_until and not dup and b.robot != self._holder():
+            why = "a holder is active"
+            return self._promise(b, False, why), False
+        if b.key > self.promised.key or dup:
+            changed = not dup
+            self.promised, self.prepared = b, True
+            return self._promise(b, True, None), changed
+        return self._promise(b, False, "promised higher"), False
+
+    def on_accept(self, msg: Accept, now: float) -> tuple[Accepted | None, bool]:
+        """The answer to an Accept (None: stay silent) and whether the state changed."""
+        if self.amnesiac:
+            return None, False
+        tok = msg.token
+        b = tok.ballot
+        if b.key < self.promised.key:
+            ans = Accepted(acceptor=self.robot, ballot=b, seq=tok.seq, ok=False,
+                           promised=self.promised)  # fmt: skip
+            return ans, False
+        changed = False
+        cur = self.accepted
+        if cur is None or tok.version > cur.token.version:
+            self.accepted, changed = msg, True
+        top = b if msg.next is None or msg.next.key <= b.key else msg.next
+        if top.key > self.promised.key:
+            self.promised, self.prepared, changed = top, False, True
+        self.sticky_until = max(self.sticky_until, now + self.sticky)
+        ans = Accepted(acceptor=self.robot, ballot=b, seq=tok.seq, ok=True, promised=self.promised)
+        return ans, changed
+
+    def holder_seen(self, ballot: Ballot, now: float) -> None:
+        """The holder of ``ballot`` is visibly active: refuse other elections for
+        ``sticky`` s (only if that ballot is the newest this acceptor knows)."""
+        if ballot.key >= self.promised.key:
+            self.sticky_until = max(self.sticky_until, now + self.sticky)
+
+    # ---------------------------------------------------------------- helpers
+    def _holder(self) -> str | None:
+        return self.promised.robot if self.promised is not ZERO else None
+
+    def _promise(self, b: Ballot, ok: bool, reason: str | None) -> Promise:
+        return Promise(acceptor=self.robot, ballot=b, ok=ok, promised=self.promised,
+                       accepted=self.accepted, reason=reason)  # fmt: skip
