@@ -10,9 +10,10 @@ gains nothing from handling them at once.
 So the Zenoh callback (on Zenoh's thread) only appends the message with its arrival time
 to the inbox; ``push`` says whether the loop must handle the inbox now. It must when the
 robot is *urgent* (waiting for the token, holder, handing over, or a released plan waits
-for its verdict), and for every message that is not deferrable (snapshots and
-regenerations: a regeneration round counts on every robot's prompt vote; anything
-unreadable is not deferrable either).
+for its verdict), and for every message that is not deferrable (anything but beacons,
+requests and trajectories, e.g. an operator's roster change; anything unreadable is not
+deferrable either). The token's accepts, prepares and handovers are queries, which never
+pass through the inbox: an acceptor answers at once.
 Otherwise the loop drains the inbox before it handles any other input and at its next
 timer tick (at most 0.25 s later, at a phase of its own, so the fleet's work is spread).
 

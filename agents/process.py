@@ -311,6 +311,7 @@ class AgentProcess:
             elif isinstance(a, tp.Store):
                 if self.store_path is not None:
                     tmp = self.store_path.with_suffix(".acceptor-tmp")
+                    tmp.parent.mkdir(parents=True, exist_ok=True)
                     tmp.write_bytes(a.data)  # a process crash keeps it (page cache)
                     os.replace(tmp, self.store_path)
             elif isinstance(a, Note):

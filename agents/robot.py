@@ -523,5 +523,6 @@ class RobotNode:
         return Publish("trajectory", msg)
 
     def _log(self, kind: str, epoch: int, seq: int, now: float) -> Publish:
-        log = TokenLog(robot=self.robot, kind=kind, t=now, epoch=epoch, seq=seq)  # type: ignore[arg-type]
+        origin = self.token.lineage[1] if self.token.lineage[0] == epoch else ""
+        log = TokenLog(robot=self.robot, kind=kind, t=now, epoch=epoch, seq=seq, origin=origin)  # type: ignore[arg-type]
         return Publish("token_log", log)

@@ -23,6 +23,7 @@ from fleet.bus import Bus, open_bus, zenoh_config
 from fleet.keys import Keys
 from planner.terp import DELTA
 from token_protocol.messages import (
+    Ballot,
     Handover,
     HandoverAck,
     ProtocolError,
@@ -54,7 +55,8 @@ async def serve(connect: str) -> None:
             return
         if isinstance(msg, Handover):
             tok = msg.token
-            reply(encode(HandoverAck(robot="b", epoch=tok.epoch, seq=tok.seq, accepted=True)))
+            ack = HandoverAck(robot="b", ballot=tok.ballot, seq=tok.seq, accepted=True)
+            reply(encode(ack))
 
     bus.queryable(Keys(FLEET).token_handover("b"), on_handover)
     print("ready", flush=True)
@@ -71,14 +73,14 @@ async def _measure(
     phi = _phi(robots, knots, rng)
     key = Keys(FLEET).token_handover("b")
     lat, enc, dec = [], [], []
-    tok = Token(epoch=0, seq=0, phi=phi, holder="b", t=0.0)
+    tok = Token(ballot=Ballot(n=1, robot="b", inc=1), seq=0, phi=phi, holder="b", t=0.0)
     for i in range(samples + 20):  # the first 20 warm up
         # one entry changes per handover; the others are the same objects, as in an agent
         # (a token arrives by decode and leaves by ``model_copy`` with the own entry new)
         new = {**tok.phi, f"r{i % robots}": _traj(knots, rng)}
         tok = tok.model_copy(update={"phi": new, "seq": i})
         t0 = time.perf_counter()
-        data = encode(Handover(token=tok, sender="a", sent_at=0.0, take_by=1.0))
+        data = encode(Handover(token=tok, sender="a", sent_at=0.0))
         t1 = time.perf_counter()
         decode(data)  # what the recipient pays, timed here on its own
         t2 = time.perf_counter()

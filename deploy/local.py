@@ -227,7 +227,8 @@ def spawn_fleet(
             kids.wait_ready(first, ready_line(first))
         extra = ["--window", repr(window), "--delta", repr(delta), "--planner", planner]
         extra += ["--adaptive"] if adaptive else []
-        extra += ["--genesis"] if i == 0 else []
+        if i == 0:  # the genesis robot creates the token with the fleet's roster
+            extra += ["--genesis"] + [f"--roster={r}" for r in starts]
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
         kids.start(robot, args)
         starting.append(robot)

@@ -87,7 +87,8 @@ class TokenLog(BaseModel):
     handover_ms: float | None = None
     commit_ms: float | None = None
     """``commit``: release -> chosen by a majority of acceptors (no planning in it)."""
-    ballot: int | None = None
+    origin: str = ""
+    """With ``epoch``, the token's lineage: the robot that won its last election."""
 
 
 class Alert(BaseModel):

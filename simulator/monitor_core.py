@@ -53,8 +53,9 @@ class MonitorCore:
     radius: dict[str, float] = field(default_factory=dict)
     tasks: dict[tuple[str, str], TaskState] = field(default_factory=dict)
     alerts: list[Alert] = field(default_factory=list)
-    holds: dict[str, tuple[int, float]] = field(default_factory=dict)
-    intervals: list[tuple[str, int, float, float]] = field(default_factory=list)
+    holds: dict[str, tuple[tuple[int, str], float]] = field(default_factory=dict)
+    intervals: list[tuple[str, tuple[int, str], float, float]] = field(default_factory=list)
+    commit_ms: list[float] = field(default_factory=list)
     regenerations: int = 0
     overlap_tol: float = 1e-3
     handover_ms: list[float] = field(default_factory=list)
@@ -161,7 +162,8 @@ class MonitorCore:
         return []
 
     def on_token_log(self, log: TokenLog) -> list[Alert]:
-        """Grant/release announcements: holding intervals of one epoch must not overlap.
+        """Grant/release announcements: holding intervals of one lineage (epoch and the
+        robot that won its election) must not overlap.
 
         Intervals are compared by their shared-clock times, not by arrival order (the
         recipient's grant may reach the monitor before the sender's release). A token of a
@@ -174,8 +176,11 @@ class MonitorCore:
                 self.handover_at.append(log.t)
         elif log.kind == "regenerated":
             self.regenerations += 1
+        elif log.kind == "commit":
+            if log.commit_ms is not None:
+                self.commit_ms.append(log.commit_ms)
         elif log.kind == "grant":
-            self.holds[log.robot] = (log.epoch, log.t)
+            self.holds[log.robot] = ((log.epoch, log.origin), log.t)
         else:
             return self._close(log.robot, log.t)
         return []
@@ -197,7 +202,7 @@ class MonitorCore:
             if max(since, s) < min(t, e) - self.overlap_tol:
                 out.append(self._alert(
                     "token-overlap", max(since, s), [robot, other],
-                    f"{robot} held the token (epoch {epoch}) {since:.3f}-{t:.3f} s, {other} "
+                    f"{robot} held the token (epoch {epoch[0]}) {since:.3f}-{t:.3f} s, {other} "
                     f"{s:.3f}-{e:.3f} s",
                 ))  # fmt: skip
         self.intervals.append((robot, epoch, since, t))
@@ -265,6 +270,9 @@ class MonitorCore:
             "handovers_after_join": len(run),
             "token_handover_after_join_p50_ms": _pct(run, 50),
             "token_handover_after_join_p99_ms": _pct(run, 99),
+            "commits": len(self.commit_ms),
+            "commit_p50_ms": _pct(sorted(self.commit_ms), 50),
+            "commit_p99_ms": _pct(sorted(self.commit_ms), 99),
             "mean_token_wait_ms": statistics.fmean(waits) * 1000 if waits else None,
             "tasks": rows,
             "alerts": [a.model_dump() for a in self.alerts],

@@ -11,7 +11,9 @@ import pytest
 from agents.process import AgentProcess, AgentProcessConfig
 from fleet.clock import SharedClock
 from planner.envjson import load_environment
-from token_protocol.messages import TokenRequest, TokenSeen, peek_type
+from token_protocol.messages import Ballot, TokenRequest, TokenSeen, peek_type
+
+B = Ballot(n=1, robot="r2", inc=1)
 
 
 class RecordingBus:
@@ -40,18 +42,18 @@ def _types(bus: RecordingBus) -> list[str | None]:
 
 async def test_a_beacon_and_what_follows_it_go_out_later_in_order() -> None:
     ap, bus = agent(beacon_delay=0.05)
-    ap._broadcast(TokenSeen(holder="r1", epoch=0, origin="", seq=4, t=1.0))
-    ap._broadcast(TokenRequest(robot="r1", epoch=0, req_id=2, t=1.0))
+    ap._broadcast(TokenSeen(holder="r1", ballot=B, seq=4, t=1.0))
+    ap._broadcast(TokenRequest(robot="r1", inc=1, req_id=2, t=1.0))
     assert _types(bus) == []  # held back: the ack travels first
     await asyncio.sleep(0.2)
     assert _types(bus) == ["TokenSeen", "TokenRequest"]
-    ap._broadcast(TokenRequest(robot="r1", epoch=0, req_id=3, t=2.0))
+    ap._broadcast(TokenRequest(robot="r1", inc=1, req_id=3, t=2.0))
     assert _types(bus) == ["TokenSeen", "TokenRequest", "TokenRequest"]  # nothing held: at once
 
 
 async def test_without_a_beacon_delay_broadcasts_go_out_at_once() -> None:
     ap, bus = agent(beacon_delay=0.0)
-    ap._broadcast(TokenSeen(holder="r1", epoch=0, origin="", seq=4, t=1.0))
+    ap._broadcast(TokenSeen(holder="r1", ballot=B, seq=4, t=1.0))
     assert _types(bus) == ["TokenSeen"]
 
 
@@ -65,10 +67,10 @@ async def test_an_idle_robot_keeps_beacons_for_later_and_handles_them_in_order()
     ap._received(
         "broadcast",
         "t/token/request",
-        encode(TokenSeen(holder="r2", epoch=0, origin="", seq=1, t=1.0)),
+        encode(TokenSeen(holder="r2", ballot=B, seq=1, t=1.0)),
     )
     ap._received(
-        "broadcast", "t/token/request", encode(TokenRequest(robot="r2", epoch=0, req_id=1, t=1.0))
+        "broadcast", "t/token/request", encode(TokenRequest(robot="r2", inc=1, req_id=1, t=1.0))
     )
     await asyncio.sleep(0.05)
     assert seen == []  # the loop was not woken
@@ -94,26 +96,23 @@ async def test_every_accepted_handover_is_timed_by_its_ack() -> None:
     from token_protocol.messages import Handover, HandoverAck, Token, encode
 
     ap, bus = agent()
-    replies = [encode(HandoverAck(robot="r2", epoch=0, seq=5, accepted=True))]
+    replies = [encode(HandoverAck(robot="r2", ballot=B, seq=5, accepted=True))]
 
     async def get(*a: Any, **k: Any) -> list[bytes]:
         await asyncio.sleep(0.01)
         return replies
 
     bus.get = get  # type: ignore[attr-defined]
-    offer = Handover(
-        token=Token(epoch=0, seq=5, phi={}, holder="r2", t=1.0),
-        sender="r1",
-        sent_at=1.0,
-        take_by=1.3,
-    )
-    await ap._handover("r2", offer)
+    offer = Handover(token=Token(ballot=B, seq=5, phi={}, holder="r2", t=1.0), sender="r1",
+                     sent_at=1.0)  # fmt: skip
+    await ap._send("r2", offer)
     ((seq, ms),) = _handover_logs(bus)
     assert seq == 5 and ms is not None and ms >= 10.0  # timed by the ack
-    replies[:] = [encode(HandoverAck(robot="r2", epoch=0, seq=5, accepted=False, reason="busy"))]
-    await ap._handover("r2", offer)
+    no = HandoverAck(robot="r2", ballot=B, seq=5, accepted=False, reason="stale-ballot")
+    replies[:] = [encode(no)]
+    await ap._send("r2", offer)
     replies[:] = []  # no answer
-    await ap._handover("r2", offer)
+    await ap._send("r2", offer)
     assert len(_handover_logs(bus)) == 1  # refusals and silence are no handovers
 
 
@@ -140,10 +139,10 @@ async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None
     ap, bus = agent()
     order: list[str] = []
     ap.node.alive.add("r2")
-    real_after = ap.node.after_handover
-    ap.node.after_handover = lambda now: order.append("after") or real_after(now)  # type: ignore[method-assign]
-    tok = Token(epoch=0, seq=5, phi={}, holder="r1", t=ap.clock.now())
-    now = ap.clock.now()
-    offer = Handover(token=tok, sender="r2", sent_at=now, take_by=now + 5.0)
-    ap._on_handover("t/token/handover/r1", encode(offer), lambda data: order.append("reply"))
+    real_after = ap.node.after_query
+    ap.node.after_query = lambda now: order.append("after") or real_after(now)  # type: ignore[method-assign]
+    b = Ballot(n=2, robot="r1", inc=ap.node.token.inc)
+    tok = Token(ballot=b, seq=5, phi={}, holder="r1", t=ap.clock.now())
+    offer = Handover(token=tok, sender="r2", sent_at=ap.clock.now())
+    ap._on_query("t/token/handover/r1", encode(offer), lambda data: order.append("reply"))
     assert order == ["reply", "after"]

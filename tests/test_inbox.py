@@ -6,21 +6,25 @@ import threading
 
 from agents.inbox import Inbox, deferrable
 from token_protocol.messages import (
-    Regenerated,
-    Snapshot,
+    Accept,
+    Ballot,
+    RosterChange,
+    Token,
     TokenRequest,
     TokenSeen,
     encode,
     peek_type,
 )
 
+B = Ballot(n=1, robot="r1", inc=1)
+
 
 def _seen() -> bytes:
-    return encode(TokenSeen(holder="r1", epoch=0, origin="", seq=3, t=1.0))
+    return encode(TokenSeen(holder="r1", ballot=B, seq=3, t=1.0))
 
 
 def _request() -> bytes:
-    return encode(TokenRequest(robot="r2", epoch=0, req_id=1, t=1.0))
+    return encode(TokenRequest(robot="r2", inc=1, req_id=1, t=1.0))
 
 
 def test_peek_type_reads_the_envelope_only() -> None:
@@ -35,10 +39,8 @@ def test_only_beacons_requests_and_trajectories_may_wait() -> None:
     assert deferrable("broadcast", _seen())
     assert deferrable("broadcast", _request())
     assert deferrable("trajectory", b"anything: it is decoded later")
-    snap = encode(Snapshot(robot="r1", epoch=1, origin="r0", entries={}, t=1.0))
-    regen = encode(Regenerated(epoch=1, origin="r0", phi={}, t=1.0))
-    assert not deferrable("broadcast", snap)  # a regeneration round needs every vote now
-    assert not deferrable("broadcast", regen)
+    roster = encode(RosterChange(op="add", robot="r9", change_id="c1", t=1.0))
+    assert not deferrable("broadcast", roster)  # the operator's word is handled at once
     assert not deferrable("broadcast", b"\xc1garbage")  # unreadable: handled (and refused) now
 
 
@@ -47,8 +49,9 @@ def test_an_idle_robot_is_not_woken_and_drains_in_arrival_order() -> None:
     box.urgent = False
     assert not box.push("broadcast", "k", _seen(), 1.0)
     assert not box.push("trajectory", "t", b"x", 2.0)
-    snap = encode(Snapshot(robot="r1", epoch=1, origin="r0", entries={}, t=3.0))
-    assert box.push("broadcast", "k", snap, 3.0)  # wakes the loop: drains everything
+    tok = Token(ballot=B, seq=1, holder="r1", t=3.0)
+    other = encode(Accept(token=tok))  # anything not deferrable
+    assert box.push("broadcast", "k", other, 3.0)  # wakes the loop: drains everything
     items = box.drain()
     assert [(i.kind, i.now) for i in items] == [
         ("broadcast", 1.0),

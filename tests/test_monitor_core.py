@@ -62,15 +62,18 @@ def test_token_overlap_by_time_not_arrival_order():
 def test_a_lost_holder_and_the_regenerated_token_do_not_count_as_overlap():
     m = core()
     m.on_token_log(TokenLog(robot="a", kind="grant", t=1.0, epoch=0))
-    # a is killed while holding; b regenerates epoch 1 and c uses it
-    m.on_token_log(TokenLog(robot="b", kind="regenerated", t=2.0, epoch=1))
-    m.on_token_log(TokenLog(robot="c", kind="grant", t=2.5, epoch=1))
-    assert m.on_token_log(TokenLog(robot="c", kind="release", t=3.0, epoch=1)) == []
+    # a is killed while holding; b is elected (epoch 1) and c uses it
+    m.on_token_log(TokenLog(robot="b", kind="regenerated", t=2.0, epoch=1, origin="b"))
+    m.on_token_log(TokenLog(robot="c", kind="grant", t=2.5, epoch=1, origin="b"))
+    assert m.on_token_log(TokenLog(robot="c", kind="release", t=3.0, epoch=1, origin="b")) == []
     assert m.on_robot_gone("a", 3.5) == []  # its hold closes when liveliness loses it
     assert m.holds == {}
-    # but two holders of the same epoch still overlap, gone or not
-    m.on_token_log(TokenLog(robot="d", kind="grant", t=4.0, epoch=1))
-    m.on_token_log(TokenLog(robot="e", kind="grant", t=4.2, epoch=1))
+    # a concurrent election of the same epoch by another robot is another lineage
+    m.on_token_log(TokenLog(robot="x", kind="grant", t=4.0, epoch=1, origin="x"))
+    assert m.on_token_log(TokenLog(robot="x", kind="release", t=4.5, epoch=1, origin="x")) == []
+    # but two holders of the same lineage still overlap, gone or not
+    m.on_token_log(TokenLog(robot="d", kind="grant", t=4.0, epoch=1, origin="b"))
+    m.on_token_log(TokenLog(robot="e", kind="grant", t=4.2, epoch=1, origin="b"))
     (o,) = m.on_robot_gone("d", 5.0)
     assert o.kind == "token-overlap" and "epoch 1" in o.detail
     assert m.report(6.0)["token_regenerations"] == 1

@@ -10,7 +10,7 @@ from agents.robot import Note, Persist, Publish, RobotConfig, RobotNode, departu
 from fleet.messages import Event, Task, TrajectoryMsg
 from planner.trajectory import Trajectory
 from token_protocol import core as tp
-from token_protocol.messages import Handover, Token, TokenRequest
+from token_protocol.messages import Ballot, Handover, Token, TokenRequest
 
 EP = {"E1": (0.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 10.0), "E4": (10.0, 10.0)}
 CFG = RobotConfig()
@@ -21,10 +21,12 @@ class Wire:
 
     def __init__(self, **starts: str) -> None:
         names = tuple(starts)
+        self.names = names
         self.nodes = {
-            r: RobotNode(r, EP, s, CFG, 0.0, genesis=i == 0, peers=names)
+            r: RobotNode(r, EP, s, CFG, 0.0, genesis=i == 0, peers=names, roster=names)
             for i, (r, s) in enumerate(starts.items())
         }
+        self.stores: dict[str, bytes] = {}
         self.published: list[tuple[str, Any]] = []
         self.plans: dict[str, Plan] = {}
         self.persisted: dict[str, dict] = {}
@@ -44,11 +46,15 @@ class Wire:
                 for other, n in self.nodes.items():
                     if other != robot:
                         self.run(other, n.on_broadcast(a.msg, now), now)
-            elif isinstance(a, tp.SendHandover):
-                ack = self.nodes[a.recipient].on_handover(a.msg, now)
-                self.run(a.recipient, self.nodes[a.recipient].after_handover(now), now)
-                if a.recipient not in self.mute:  # else: lost; the sender's timer retries
-                    acts = self.nodes[robot].on_ack(a.recipient, ack, a.msg.sent_at, now)
+            elif isinstance(a, tp.Store):
+                self.stores[robot] = a.data
+            elif isinstance(a, tp.Send):
+                node = self.nodes[a.recipient]
+                store, answer = node.on_query(a.msg, now)
+                self.run(a.recipient, store, now)
+                self.run(a.recipient, node.after_query(now), now)
+                if a.recipient not in self.mute and answer is not None:  # else: lost
+                    acts = self.nodes[robot].on_reply(a.recipient, a.msg, answer, now)
                     self.run(robot, acts, now)
             elif isinstance(a, Plan):
                 self.plans[robot] = a
@@ -90,7 +96,7 @@ def test_both_robots_join_with_their_parked_positions_in_phi() -> None:
     assert w.trajectories("a") == w.trajectories("b") == []  # nothing new to tell
 
 
-def test_a_plan_is_published_only_once_a_live_peer_holds_it() -> None:
+def test_a_plan_is_published_only_once_a_majority_of_acceptors_stored_it() -> None:
     w = Wire(a="E1", b="E2")
     w.start()
     b = w.nodes["b"]
@@ -99,11 +105,11 @@ def test_a_plan_is_published_only_once_a_live_peer_holds_it() -> None:
     w.run("b", acts, 1.0)
     assert "b" in w.plans and w.plans["b"].t_depart >= 1.0 + CFG.agent.planning_window - 1e-9
     before = len(w.trajectories("b"))
-    w.mute.add("a")  # a takes the token but its ack is lost: no verdict yet
+    w.mute.add("a")  # a stores b's proposal but its answers are lost: no majority yet
     traj = w.answer("b", 1.5)
     assert len(w.trajectories("b")) == before  # released, not committed: nothing published
     w.mute.clear()
-    for t in (2.0, 2.5, 3.0):  # retries of the same version are acked (a remembers it)
+    for t in (2.0, 2.5, 3.0):  # the proposal is sent again and a's answer now arrives
         w.tick("b", t)
     (msg,) = w.trajectories("b")[before:]
     assert msg.knots[-1][1:] == (10.0, 10.0) and msg.task_id == "t1"
@@ -119,7 +125,7 @@ def test_a_withdrawn_plan_leaves_the_robot_where_it_was_and_plans_again() -> Non
     w.mute.add("a")  # every answer lost: b never learns that a took its update
     w.answer("b", 1.5)
     t = 1.5
-    while t < 4.5:  # past the departure: the verdict comes too late
+    while t < 5.0:  # past the departure (4.55): the verdict comes too late
         t += 0.25
         w.tick("b", t)
     assert [e.reason for e in w.events("b", "replanned")][-1].startswith("withdrawn")
@@ -130,13 +136,13 @@ def test_a_withdrawn_plan_leaves_the_robot_where_it_was_and_plans_again() -> Non
 def test_strangers_are_ignored_and_their_handovers_refused() -> None:
     w = Wire(a="E1", b="E2")
     a = w.nodes["a"]
-    assert a.on_broadcast(TokenRequest(robot="zz", epoch=0, req_id=1, t=0.0), 0.0) == []
+    assert a.on_broadcast(TokenRequest(robot="zz", inc=1, req_id=1, t=0.0), 0.0) == []
     w.start()
-    tok = Token(epoch=0, seq=50, phi={}, holder="b", t=1.0)
-    forged = Handover(token=tok, sender="zz", sent_at=1.0, take_by=1.2)
-    ack = w.nodes["b"].on_handover(forged, 1.0)
-    assert not ack.accepted and "not alive" in (ack.reason or "")
-    assert w.nodes["b"].after_handover(1.0) == []
+    b = Ballot(n=99, robot="b", inc=w.nodes["b"].token.inc)
+    tok = Token(ballot=b, seq=50, phi={}, holder="b", t=1.0)
+    forged = Handover(token=tok, sender="zz", sent_at=1.0)
+    assert w.nodes["b"].on_query(forged, 1.0) == ([], None)  # no answer to a stranger
+    assert w.nodes["b"].after_query(1.0) == []
 
 
 def test_bad_tasks_get_a_one_line_reason_and_nothing_is_queued() -> None:
@@ -162,12 +168,19 @@ def test_accepted_tasks_are_persisted_and_replayed_after_a_restart() -> None:
     for t in (2.0, 2.5):
         w.tick("b", t)
     assert w.trajectories("b")[-1].task_id == "k1"
-    # b dies after departing; Φ (held by a) says it ends at E4. A new b with the journal:
+    assert w.persisted["b"]["trajectory"][-1][1:] == [10.0, 10.0]  # journaled before departing
+    saved = w.persisted["b"]
+    # b dies after departing; its journal says it ends at E4. A new b with the journal
+    # and its acceptor state:
     nb = RobotNode(
-        "b", EP, "E2", CFG, 30.0, journal=Journal(saved), restarted=True, peers=("a", "b")
-    )
+        "b", EP, "E2", CFG, 30.0, journal=Journal(saved), restarted=True, peers=("a", "b"),
+        stored=w.stores["b"],
+    )  # fmt: skip
     w.nodes["b"] = nb
     w.run("b", nb.start(30.0), 30.0)
+    for t in (31.0, 32.0, 33.0, 34.0, 35.0):  # the old b's token is found by an election
+        w.tick("a", t)
+        w.tick("b", t)
     assert nb.joined and nb.core.at == "E4"
     done = [e for e in w.events("b", "arrived") if e.task_id == "k1"]
     assert done and done[0].reason == "finished while the agent was down"
@@ -181,7 +194,9 @@ def test_a_slow_planner_holds_the_grant_until_its_thinking_time_is_over() -> Non
     w.nodes["b"] = RobotNode("b", EP, "E2", slow, 0.0, peers=("a", "b"))
     w.start()
     w.run("b", w.nodes["b"].submit(b'{"goal": "E4"}', 1.0)[1], 1.0)
-    assert "b" not in w.plans and w.nodes["b"].next_timer() == 3.0
+    assert "b" not in w.plans and w.nodes["b"].next_timer() <= 3.0
+    w.tick("b", 2.9)
+    assert "b" not in w.plans
     w.tick("b", 3.0)
     assert "b" in w.plans
 

@@ -165,7 +165,7 @@ def test_a_viewer_cannot_send_or_query_token_messages(s: dict[str, zenoh.Session
     q = s["agent"].declare_queryable(handover, serve)
     try:
         until_delivered(lambda p: s["agent2"].put(K.token_request, p), inbox)
-        fake = encode(TokenRequest(robot="r9", epoch=0, req_id=1, t=0.0))
+        fake = encode(TokenRequest(robot="r9", inc=1, req_id=1, t=0.0))
         for who in ("viewer", "monitor", "operator"):
             s[who].put(K.token_request, fake)
         s["agent2"].put(K.token_request, b"control")

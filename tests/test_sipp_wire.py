@@ -12,7 +12,7 @@ from fleet.wire import pack, unpack
 from planner.sipp import SippPlanner
 from planner.terp import TerpParams
 from planner.trajectory import Trajectory
-from token_protocol.messages import Handover, Token, decode, encode
+from token_protocol.messages import Ballot, Handover, Token, decode, encode
 
 
 def _sipp_phi() -> dict[str, Trajectory]:
@@ -25,8 +25,9 @@ def _sipp_phi() -> dict[str, Trajectory]:
 
 def test_token_carries_sipp_knots_bit_for_bit():
     phi = _sipp_phi()
-    tok = Token(epoch=1, seq=3, phi={r: t.to_wire() for r, t in phi.items()}, holder="r0", t=1.0)
-    msg = decode(encode(Handover(token=tok, sender="r1", sent_at=1.0, take_by=2.0)))
+    b = Ballot(n=2, robot="r0", inc=1)
+    tok = Token(ballot=b, seq=3, phi={r: t.to_wire() for r, t in phi.items()}, holder="r0", t=1.0)
+    msg = decode(encode(Handover(token=tok, sender="r1", sent_at=1.0)))
     assert isinstance(msg, Handover)
     for r, tr in phi.items():
         assert Trajectory.from_wire(msg.token.phi[r]) == tr  # exact float equality

@@ -12,7 +12,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from token_protocol.messages import (
+    Accept,
+    Ballot,
     Handover,
+    Promise,
     ProtocolError,
     Token,
     decode,
@@ -26,8 +29,10 @@ knots = st.lists(st.lists(finite, min_size=3, max_size=3), min_size=1, max_size=
 
 
 def handover(phi: dict[str, list[list[float]]]) -> Handover:
-    tok = Token(epoch=2, seq=7, phi=phi, queue=["b"], holder="a", t=1.0, served={"b": 3})
-    return Handover(token=tok, sender="c", sent_at=1.0, take_by=1.4)
+    b = Ballot(n=3, robot="a", inc=2)
+    tok = Token(ballot=b, seq=7, epoch=2, phi=phi, queue=["b"], holder="a", t=1.0,
+                served={"b": 3}, members=["a", "b", "c"], acceptors=["a", "b", "c"])  # fmt: skip
+    return Handover(token=tok, sender="c", sent_at=1.0)
 
 
 @settings(max_examples=60, deadline=None)
@@ -37,6 +42,10 @@ def test_round_trip_is_exact(phi: dict[str, list[list[float]]]) -> None:
     back = decode(encode(ho))
     assert back == ho  # every float bit for bit, and every other field
     assert decode(encode(ho.token)) == ho.token
+    acc = Accept(token=ho.token, next=Ballot(n=4, robot="b", inc=1), prior=["a", "b", "c"])
+    assert decode(encode(acc)) == acc  # the token inside accepts and promises too
+    prom = Promise(acceptor="b", ballot=acc.next, ok=True, promised=acc.next, accepted=acc)
+    assert decode(encode(prom)) == prom
 
 
 def test_entries_travel_as_24_bytes_a_knot() -> None:

@@ -163,12 +163,12 @@ async def test_recipient_killed_during_handover(fleet: Fleet) -> None:
         t_kill = time.time()
         r4.send_signal(signal.SIGKILL)  # dies while the handover to it is in flight
         r4.wait(timeout=10)
-        # the token is not lost: r0 takes it back, another robot gets it and works
+        # the token is not lost: the offer had no verdict, so the sender never takes it
+        # back by its own timer; an election settles it, and another robot gets it
         await submit(bus, fleet, "r2", b'{"goal": "E46", "task_id": "h-other"}')
         await ev.wait_for(done(ev, "h-other"), 90)
         await ev.wait_for(done(ev, "h-sender"), 120)
-        # the sender took its token back: nothing was lost, so nothing was regenerated
-        assert tw.regenerations_after(t_kill) == []
+        assert tw.regenerations_after(t_kill), "the unanswered offer was not settled by a vote"
         await restart_joined(bus, fleet, "r4")
         await ev.wait_for(done(ev, "h-recipient"), 120)
         # r0 without thinking again, for the fixture's clean shutdown

@@ -112,7 +112,7 @@ def _table() -> dict[tuple[State, Event], frozenset[State]]:
         t[_H, e] = _WIN | _LOSE
         t[_E, e] = frozenset({_E}) | _LOSE
     # time: request repeats, retransmissions, withdrawals, elections, heartbeats
-    t[_N, Event.TIMER] = frozenset({_N})
+    t[_N, Event.TIMER] = _WIN | {_N}  # the sender of an unsettled offer elects again
     t[_W, Event.TIMER] = _WIN | {_W}
     t[_U, Event.TIMER] = frozenset({_U})
     t[_I, Event.TIMER] = frozenset({_I, _P})

@@ -15,8 +15,8 @@ the ballot it reserves for the next holder, if any).
 The state must survive a restart (:meth:`dump` / :meth:`load`; the binding writes it
 before it sends the answer, as :class:`~agents.robot.Store` says). An acceptor that lost
 its state (``amnesiac``) answers nothing until the operator re-adds it to the roster.
-A short *stickiness* (``sticky_until``, fed by the holder's beacons and by accepts) makes
-it refuse Prepares while a holder is visibly active: that affects only liveness (a
+A short *stickiness* (``sticky_until``, fed by the holder's beacons) makes it refuse the
+Prepares of other robots while a holder is visibly active: that affects only liveness (a
 returning minority does not depose a working holder), never safety.
 """
 
@@ -57,6 +57,7 @@ class Acceptor:
         self.accepted: Accept | None = None
         self.amnesiac = amnesiac
         self.sticky_until = -1.0
+        self.sticky_holder: str | None = None
         self.inc = 0
         """The robot's incarnation, stored with the acceptor state (grows on every restart)."""
         if stored is not None:
@@ -98,7 +99,7 @@ class Acceptor:
             return None, False
         b = msg.ballot
         dup = b == self.promised and self.prepared
-        if now < self.sticky_until and not dup and b.robot != self._holder():
+        if now < self.sticky_until and not dup and b.robot != self.sticky_holder:
             why = "a holder is active"
             return self._promise(b, False, why), False
         if b.key > self.promised.key or dup:
@@ -124,20 +125,17 @@ class Acceptor:
         top = b if msg.next is None or msg.next.key <= b.key else msg.next
         if top.key > self.promised.key:
             self.promised, self.prepared, changed = top, False, True
-        self.sticky_until = max(self.sticky_until, now + self.sticky)
         ans = Accepted(acceptor=self.robot, ballot=b, seq=tok.seq, ok=True, promised=self.promised)
         return ans, changed
 
     def holder_seen(self, ballot: Ballot, now: float) -> None:
-        """The holder of ``ballot`` is visibly active: refuse other elections for
+        """The holder of ``ballot`` beaconed: refuse elections of other robots for
         ``sticky`` s (only if that ballot is the newest this acceptor knows)."""
         if ballot.key >= self.promised.key:
             self.sticky_until = max(self.sticky_until, now + self.sticky)
+            self.sticky_holder = ballot.robot
 
     # ---------------------------------------------------------------- helpers
-    def _holder(self) -> str | None:
-        return self.promised.robot if self.promised is not ZERO else None
-
     def _promise(self, b: Ballot, ok: bool, reason: str | None) -> Promise:
         return Promise(acceptor=self.robot, ballot=b, ok=ok, promised=self.promised,
                        accepted=self.accepted, reason=reason)  # fmt: skip

@@ -181,10 +181,17 @@ class TokenNode:
         self.acceptor = Acceptor(robot, stored, amnesiac=amnesiac, sticky=cfg.sticky)
         members = sorted(set(roster) | {robot}) if genesis else sorted(set(roster))
         accs = list(acceptors) if acceptors is not None else members[: cfg.acceptors]
+        stored_tok = self.acceptor.accepted.token if self.acceptor.accepted else None
+        if not accs and stored_tok is not None:
+            accs, members = list(stored_tok.acceptors), list(stored_tok.members)
         self.inc = inc if inc is not None else max(self.acceptor.inc + 1, int(now * 1000) + 1)
         self.acceptor.inc = self.inc
         self._members, self._acceptors = members, accs
         self._top: Ballot = ZERO
+        self._epoch_seen = 0
+        self._settling = 0
+        self._retry_at: float | None = None
+        self._saw_ballot(self.acceptor.promised)  # what this robot knew before a restart
         self._token: Token | None = None
         self._chosen_here = False
         self._using = False
@@ -259,15 +266,15 @@ class TokenNode:
 
     @property
     def newest_epoch(self) -> int:
-        """The epoch of the newest token this node knows."""
+        """The newest epoch this node knows of (its token's, or a beacon's)."""
         tok = self._token or self.last_token
-        return tok.epoch if tok is not None else 0
+        return max(tok.epoch if tok is not None else 0, self._epoch_seen)
 
     @property
     def lineage(self) -> tuple[int, str]:
-        """``(epoch, ballot robot)`` of the newest token this node knows."""
+        """``(epoch, origin)`` of the newest token this node knows."""
         tok = self._token or self.last_token
-        return (tok.epoch, tok.ballot.robot) if tok is not None else (0, "")
+        return (tok.epoch, tok.origin) if tok is not None else (0, "")
 
     @property
     def top(self) -> Ballot:
@@ -296,7 +303,7 @@ class TokenNode:
 
     def get_timer(self) -> float | None:
         """When ``handle_timer`` must be called next (None: no timer)."""
-        times = [self._next_repeat, self._next_beacon, self._suspicion_due()]
+        times = [self._next_repeat, self._next_beacon, self._suspicion_due(), self._retry_at]
         if self._prop is not None:
             times.append(self._prop.resend)
         if self._update is not None:
@@ -602,6 +609,7 @@ class TokenNode:
         if msg.holder == self.robot:
             return []
         self._saw_ballot(msg.ballot)
+        self._epoch_seen = max(self._epoch_seen, msg.epoch)
         self.acceptor.holder_seen(msg.ballot, now)
         f = self._flight
         if f is not None and msg.holder == f.recipient and msg.ballot == f.msg.token.ballot:
@@ -610,12 +618,16 @@ class TokenNode:
         e = self._election
         if mine is not None and msg.ballot.key > mine.key:
             return self._drop(f"{msg.holder} holds the newer ballot {msg.ballot.key}", now)
+        if msg.ballot.key >= self._top.key:
+            self._settling, self._retry_at = 0, None  # someone holds the newest ballot
         if e is not None and msg.ballot.key > e.ballot.key:
             self._believe(msg.holder, now)
             self._election = None
             return [Log(f"election {e.ballot.key} abandoned: {msg.holder} holds the token")] + self._ask(now)
         if mine is None and (self._holder is None or msg.ballot.key >= self._top.key):
             self._believe(msg.holder, now)
+            if msg.acceptors:
+                self._acceptors = list(msg.acceptors)
         return []
 
     def _on_timer(self, now: float) -> list[Action]:
@@ -644,6 +656,10 @@ class TokenNode:
                 out.append(Broadcast(self._beacon(now)))
             else:
                 self._next_beacon = None
+        if self._retry_at is not None and now >= self._retry_at:
+            self._retry_at = None
+            if self.state is State.NONE:
+                out += self._elect(now)
         due = self._suspicion_due()
         if due is not None and now >= due and self.state is State.WAITING:
             if self._holder_ok(now):
@@ -779,6 +795,7 @@ class TokenNode:
         self._flight = None
         self.last_token, self._token = f.msg.token, None
         self._chosen_here = False
+        self._settling = 3  # elections it will try itself if nobody else takes over
         return self._elect(now)
 
     def _withdraw(self, reason: str, now: float) -> list[Action]:
@@ -816,6 +833,9 @@ class TokenNode:
     # -- elections --------------------------------------------------------------------
 
     def _elect(self, now: float) -> list[Action]:
+        if not self._acceptors:  # never saw a token nor a beacon: nobody to ask yet
+            self._suspect_since, self._tries = now, self._tries + 1
+            return [Log("no acceptor set known yet: waiting for a beacon")] + self._ask(now)
         self._next_repeat = None
         b = Ballot(n=self._top.n + 1, robot=self.robot, inc=self.inc)
         self._saw_ballot(b)
@@ -872,7 +892,10 @@ class TokenNode:
         if top is not None:
             self._saw_ballot(top)
         out: list[Action] = [Log(f"election {e.ballot.key} failed: {why}")]
-        # a node that does not want the token leaves it to the next robot that does
+        if self._settling > 0 and not self._wants:  # the sender of an unsettled offer
+            self._settling -= 1
+            self._retry_at = now + self.config.regen_delay * 2**self._tries
+            return out
         return out + self._ask(now)
 
     def _elected(self, e: _Election, now: float) -> list[Action]:
@@ -880,6 +903,7 @@ class TokenNode:
         self._election = None
         self._tries = 0
         self._suspect_since = None
+        self._settling, self._retry_at = 0, None
         self.regenerated += 1
         if best is not None:
             base = best.token
@@ -890,7 +914,7 @@ class TokenNode:
             epoch = 1
         queue = [r for r in base.queue if r != self.robot]
         tok = base.model_copy(update={"ballot": e.ballot, "holder": self.robot, "epoch": epoch,
-                                      "queue": queue, "t": now})  # fmt: skip
+                                      "origin": self.robot, "queue": queue, "t": now})  # fmt: skip
         self._token, self._chosen_here = tok, False
         self._members, self._acceptors = list(tok.members), list(tok.acceptors)
         self._believe(self.robot, now)
@@ -956,7 +980,8 @@ class TokenNode:
 
     def _beacon(self, now: float) -> TokenSeen:
         tok = self._held()
-        return TokenSeen(holder=self.robot, ballot=tok.ballot, seq=tok.seq, epoch=tok.epoch, t=now)
+        return TokenSeen(holder=self.robot, ballot=tok.ballot, seq=tok.seq, epoch=tok.epoch, t=now,
+                         acceptors=list(tok.acceptors))  # fmt: skip
 
     def _token_inc(self, robot: str) -> int:
         tok = self._token

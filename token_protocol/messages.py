@@ -100,14 +100,16 @@ class TokenRequest(_Message):
 class Token(_Message):
     """The replicated state: Φ, the FIFO of waiting robots, the roster and acceptors.
 
-    ``(ballot, seq)`` is its version. ``epoch`` counts the elections in its history (the
-    monitor judges holding intervals per epoch). ``holder`` is the proposer of
-    ``ballot``.
+    ``(ballot, seq)`` is its version. ``epoch`` counts the elections in its history and
+    ``origin`` names the robot that won the last one (``""``: genesis); the monitor
+    judges holding intervals per lineage ``(epoch, origin)``. ``holder`` is the proposer
+    of ``ballot``.
     """
 
     ballot: Ballot
     seq: int = Field(ge=0)
     epoch: int = Field(default=0, ge=0)
+    origin: Annotated[str, Field(max_length=128)] = ""
     phi: Phi = Field(default_factory=dict)
     queue: list[RobotId] = Field(default_factory=list)
     holder: RobotId
@@ -218,6 +220,8 @@ class TokenSeen(_Message):
     seq: int = Field(ge=0)
     epoch: int = Field(default=0, ge=0)
     t: Time
+    acceptors: list[RobotId] = Field(default_factory=list)
+    """The holder's acceptor set: a robot that never saw the token learns it here."""
 
 
 class RosterChange(_Message):
