@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from functools import partial
 from typing import Any
 
@@ -167,6 +168,9 @@ class NetSimReport:
     """(robot, other, t): ``robot`` departed on a plan made against a Φ that did not hold
     the trajectory ``other`` was following (the protocol's safety invariant broken)."""
     elections: int = 0
+    overlaps: list[tuple[str, str, tuple[int, str], float]] = field(default_factory=list)
+    """(a, b, lineage, t): two robots used the token of one lineage at the same time."""
+    roster_changes: int = 0
 
 
 class _Fleet:
@@ -195,7 +199,9 @@ class _Fleet:
         self.incarnation = dict.fromkeys(self.robots, 0)
         self.journals: dict[str, dict[str, Any]] = {}
         self.stores: dict[str, bytes] = {}  # each robot's acceptor state ("disk")
-        self.plans: dict[str, frozenset[tuple[tuple[float, ...], ...]]] = {}
+        self.plans: dict[str, list[str]] = {}  # robot -> others its current plan did not see
+        self.using: dict[str, tuple[int, str]] = {}  # robot -> lineage of its grant
+        self._last_fire: dict[str, tuple[float | None, int]] = {}
         self.committed: dict[str, list[Trajectory]] = {r: [] for r in self.robots}
         self.records: dict[str, dict[str, TaskRecord]] = {r: {} for r in self.robots}
         self.waiting: dict[str, list[Any]] = {r: [] for r in self.robots}  # tasks for the dead
@@ -260,8 +266,16 @@ class _Fleet:
             self.net.wake(robot, t, partial(self._timer, robot, inc))
 
     def _timer(self, robot: str, inc: int, now: float) -> None:
-        if self.incarnation[robot] == inc:
-            self.step(robot, self.nodes[robot].handle_timer(now))
+        if self.incarnation[robot] != inc:
+            return
+        if now == self._last_fire.get(robot, (None, 0))[0]:
+            n = self._last_fire[robot][1] + 1
+            if n > 1000:  # a timer that never advances would hang the run
+                raise RuntimeError(f"{robot}: timer livelock at t={now} ({self.nodes[robot].token!r})")
+            self._last_fire[robot] = (now, n)
+        else:
+            self._last_fire[robot] = (now, 0)
+        self.step(robot, self.nodes[robot].handle_timer(now))
 
     def _publish(self, robot: str, msg: Any, now: float) -> None:
         if isinstance(msg, Event):
@@ -282,20 +296,44 @@ class _Fleet:
         elif isinstance(msg, TokenLog):
             if msg.kind in ("grant", "release"):
                 self._note(msg.kind, robot=robot, t=now)
+                self._check_use(robot, msg, now)
             elif msg.kind == "regenerated":
                 self.report.regenerations += 1
 
-    def _check_plan(self, robot: str, msg: TrajectoryMsg, now: float) -> None:
-        """The invariant: a departure's plan saw what every other robot follows."""
-        seen = self.plans.pop(robot, None)
-        if seen is None or msg.task_id is None:
-            return  # a join: no plan
+    def _check_use(self, robot: str, log: TokenLog, now: float) -> None:
+        """The invariant: at most one robot uses the token of a lineage at a time."""
+        if log.kind == "release":
+            self.using.pop(robot, None)
+            return
+        lineage = (log.epoch, log.origin)
+        for other, lin in self.using.items():
+            if other != robot and lin == lineage and not self.net.hosts[other].crashed:
+                self.report.overlaps.append((robot, other, lineage, now))
+        self.using[robot] = lineage
+
+    def _unseen(self, robot: str, reserved: tuple[Trajectory, ...], now: float) -> list[str]:
+        """The robots whose followed trajectory (the last they departed on) is not in
+        ``reserved`` (as it is, or parked at its end once it ended)."""
+        seen = {tuple(tuple(k) for k in tr.to_wire()) for tr in reserved}
+        out = []
         for other, past in self.committed.items():
             if other == robot or not past:
                 continue
             knots = tuple(tuple(k) for k in past[-1].to_wire())
             if knots in seen or (knots[-1][0] < now and (knots[-1],) in seen):
                 continue
+            out.append(other)
+        return out
+
+    def _check_plan(self, robot: str, msg: TrajectoryMsg, now: float) -> None:
+        """The invariant: every trajectory departed on before a plan was made is in the Φ
+        that plan was made against, if the plan is departed on (a verdict that comes late
+        may let a robot depart after a later plan of another robot was made; that plan saw
+        this one, since its ballot's state holds everything chosen before)."""
+        unseen = self.plans.pop(robot, None)
+        if unseen is None or msg.task_id is None:
+            return  # a join: no plan
+        for other in unseen:
             self.report.stale.append((robot, other, now))
 
     def _event(self, robot: str, ev: Event, now: float) -> None:
@@ -348,7 +386,7 @@ class _Fleet:
         self.net.query(sender, a.recipient, self._pack(a.msg), deliver, on_reply, closed)
 
     def _plan(self, robot: str, p: Plan, now: float) -> None:
-        self.plans[robot] = frozenset(tuple(tuple(k) for k in tr.to_wire()) for tr in p.reserved)
+        self.plans[robot] = self._unseen(robot, p.reserved, now)
         s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
         budget = max(0.05, p.t_depart - now)
         t0 = time.perf_counter()
@@ -417,8 +455,47 @@ class _Fleet:
             self.report.blips += 1
             self.net.partition([[robot]], now, now + f.blip_for, gone_after=self.cfg.lease)
 
+    def inject(self, kind: str, robot: str, duration: float) -> None:
+        """A fault now: ``kill`` (restart ``duration`` s later with its journal and acceptor
+        state), ``freeze``, ``blip`` (cut off), ``split`` (``robot`` and the robots before
+        it by name against the rest), each for ``duration`` s."""
+        host, now = self.net.hosts[robot], self.net.now
+        if kind == "split":
+            self.report.splits += 1
+            side = [r for r in self.robots if r <= robot]
+            self.net.partition([side], now, now + duration, gone_after=self.cfg.lease)
+            return
+        if host.crashed or host.frozen:
+            return
+        if kind == "kill":
+            self.report.kills += 1
+            self._retire(robot)
+            self.net.crash(robot, now, gone_after=0.05)
+            self.net.at(now + duration, None, partial(self._restart, robot))
+        elif kind == "freeze":
+            self.report.freezes += 1
+            self.net.freeze(robot, now, now + duration, gone_after=self.cfg.lease)
+        elif kind == "blip":
+            self.report.blips += 1
+            self.net.partition([[robot]], now, now + duration, gone_after=self.cfg.lease)
+        else:
+            raise ValueError(f"unknown fault {kind!r}")
+
+    def roster(self, op: str, robot: str) -> None:
+        """The operator adds or removes ``robot`` (a broadcast every robot receives)."""
+        from token_protocol.messages import RosterChange
+
+        self.report.roster_changes += 1
+        msg = RosterChange(op=op, robot=robot, change_id=f"op{self.report.roster_changes}",  # type: ignore[arg-type]
+                           t=self.net.now)  # fmt: skip
+        data = self._pack(msg)
+        for r in self.robots:
+            delay = self.net.rng.uniform(*self.cfg.faults.delay)
+            self.net.at(self.net.now + delay, r, partial(self._on_broadcast, r, data), prio=0)
+
     def _retire(self, robot: str) -> None:
-        """Keep the task records of the incarnation that dies."""
+        """Keep the task records of the incarnation that dies (its plan dies with it)."""
+        self.plans.pop(robot, None)
         for rec in self.nodes[robot].core.records:
             old = self.records[robot].get(rec.task_id)
             if old is None or rec.departure is not None or old.departure is None:
@@ -478,14 +555,21 @@ class _Fleet:
 
 
 def run_netsim(
-    env: Environment, cfg: NetSimConfig, planner: TerpPlanner | None = None
+    env: Environment,
+    cfg: NetSimConfig,
+    planner: TerpPlanner | None = None,
+    setup: Callable[[_Fleet], None] | None = None,
 ) -> tuple[RunResult, NetSimReport]:
-    """Simulate the deployed fleet once; collisions are counted, not raised."""
+    """Simulate the deployed fleet once; collisions are counted, not raised. ``setup``
+    sees the fleet before it starts (a fault schedule arms :attr:`VirtualNet.tap`, or
+    schedules :meth:`_Fleet.inject` and :meth:`_Fleet.roster` calls)."""
     wall0 = time.perf_counter()
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
         planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
     fleet = _Fleet(env, cfg, planner)
+    if setup is not None:
+        setup(fleet)
     fleet.run()
     rows = task_rows(env, fleet.all_records())
     executed = executed_trajectories(

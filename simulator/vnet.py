@@ -101,6 +101,12 @@ class VirtualNet:
         self._order = itertools.count()
         self._links: dict[tuple[str, str], float] = {}
         self._cuts: list[tuple[list[frozenset[str]], float, float]] = []
+        self.sent = 0
+        """Messages sent so far (each copy of a broadcast counts): the step counter of a
+        fault schedule."""
+        self.tap: Callable[[int, str, str], str | None] | None = None
+        """Called as ``tap(step, src, dst)`` before each send; it may answer ``"drop"`` or
+        ``"dup"`` for that message, or do anything else (inject a fault) and answer None."""
 
     # -- time -------------------------------------------------------------------------
     def clock(self, name: str) -> float:
@@ -155,9 +161,14 @@ class VirtualNet:
     ) -> None:
         """Send ``payload`` from ``src`` to ``dst``; ``deliver(dst, payload)`` on arrival."""
         rng = self.rng
+        step, self.sent = self.sent, self.sent + 1
+        verdict = self.tap(step, src, dst) if self.tap is not None else None
+        if verdict == "drop":
+            return
         if rng.random() < (self.net.drop if drop is None else drop) or self.cut(src, dst):
             return
-        for _ in range(2 if rng.random() < self.net.duplicate else 1):
+        copies = 2 if rng.random() < self.net.duplicate or verdict == "dup" else 1
+        for _ in range(copies):
             t = self.now + rng.uniform(*(delay or self.net.delay))
             if rng.random() >= self.net.reorder:
                 t = max(t, self._links.get((src, dst), 0.0))

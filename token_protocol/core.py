@@ -303,7 +303,8 @@ class TokenNode:
 
     def get_timer(self) -> float | None:
         """When ``handle_timer`` must be called next (None: no timer)."""
-        times = [self._next_repeat, self._next_beacon, self._suspicion_due(), self._retry_at]
+        repeat = self._next_repeat if self.state is State.WAITING else None
+        times = [repeat, self._next_beacon, self._suspicion_due(), self._retry_at]
         if self._prop is not None:
             times.append(self._prop.resend)
         if self._update is not None:
@@ -647,8 +648,11 @@ class TokenNode:
                 out += self._election_failed(e, "no majority answered", now)
             elif now >= e.resend:
                 out += self._send_prepare(e, now)
-        if self._next_repeat is not None and now >= self._next_repeat and self.state is State.WAITING:
-            out += self._ask(now)
+        if self._next_repeat is not None and now >= self._next_repeat:
+            if self.state is State.WAITING:
+                out += self._ask(now)
+            else:
+                self._next_repeat = None
         if self._next_beacon is not None and now >= self._next_beacon:
             if self._token is not None and self._flight is None:
                 self._next_beacon = now + self.config.heartbeat
@@ -909,8 +913,9 @@ class TokenNode:
             base = best.token
             epoch = base.epoch + 1
         else:
+            members = sorted(set(self._members) | set(self._acceptors))
             base = Token(ballot=e.ballot, seq=0, phi={}, holder=self.robot, t=now,
-                         members=list(self._members), acceptors=list(self._acceptors))  # fmt: skip
+                         members=members, acceptors=list(self._acceptors))  # fmt: skip
             epoch = 1
         queue = [r for r in base.queue if r != self.robot]
         tok = base.model_copy(update={"ballot": e.ballot, "holder": self.robot, "epoch": epoch,
@@ -956,10 +961,10 @@ class TokenNode:
     def _holder_ok(self, now: float) -> bool:
         h = self._holder
         if h is None:  # never heard of one: a grace period from start
-            return now - self._heard < self.config.watchdog
+            return now < self._heard + self.config.watchdog  # as _suspicion_due computes it
         if h == self.robot:
             return self._token is not None
-        return h in self.live and now - self._heard < self.config.watchdog
+        return h in self.live and now < self._heard + self.config.watchdog
 
     # -- helpers --------------------------------------------------------------------
 
