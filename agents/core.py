@@ -34,6 +34,8 @@ from planner.trajectory import Trajectory
 from token_protocol import ghost_owner
 
 EPS_POS = 1e-6
+MAX_FAILS = 3
+"""Failed plans in one grant after which a robot gives the token up (and backs off)."""
 """Two positions closer than this (m, per axis) are the same spot."""
 
 
@@ -115,6 +117,7 @@ class TaskRecord:
     plan_started: float | None = None
     plan_ms: float = 0.0
     replans: int = 0
+    give_backs: int = 0
     departure: float | None = None
     arrival: float | None = None
     rejected: str | None = None
@@ -150,6 +153,7 @@ class AgentCore:
         self._plans = 0
         self._asked_at = self.t0
         self._retry_at: float | None = None
+        self._fails = 0  # plans that failed during the current grant
         self._task: Task | None = None  # the task of ``current``
         self._before: tuple[Trajectory, str] | None = None  # trajectory, endpoint before it
 
@@ -178,6 +182,7 @@ class AgentCore:
         if self.phase != "waiting":
             return [ReleaseToken(dict(phi))]  # not wanted (stale grant): pass it on
         self._phi = dict(phi)
+        self._fails = 0
         out: list[Action] = []
         while self.queue:
             task, rec = self.queue[0]
@@ -224,6 +229,11 @@ class AgentCore:
         late = traj is not None and now > self._pending.t_depart + 1e-9
         if traj is None and self._hopeless(self._pending):
             return self._give_back(rec, now)
+        if traj is None:
+            self._fails += 1
+            if self._fails >= MAX_FAILS:  # the others wait: let them go first, back off
+                why = f"no plan in {self._fails} tries against this Φ"
+                return self._give_back(rec, now, why)
         if traj is None or late:
             rec.replans += 1
             reason = "planning finished after departure" if late else "no plan before departure"
@@ -355,18 +365,22 @@ class AgentCore:
         parked = max((t.end_time for t in p.reserved), default=p.t_min)
         return p.t_depart > max(parked, p.t_min) + self.config.planning_window
 
-    def _give_back(self, rec: TaskRecord, now: float) -> list[Action]:
-        """Holding the token cannot help: release it, keep the task, ask again later."""
+    def _give_back(self, rec: TaskRecord, now: float, why: str | None = None) -> list[Action]:
+        """Holding the token cannot help: release it, keep the task, ask again later
+        (after a back-off that doubles with every give-back of the task, up to 8 windows)."""
         task = self._task
         assert task is not None
         rec.replans += 1
+        rec.give_backs += 1
         self.current, self._task, self._pending = None, None, None
         if rec in self.records:
             self.records.remove(rec)
         self.queue.appendleft((task, rec))
         self.phase = "idle"
-        self._retry_at = now + self.config.planning_window
-        reason = "no plan exists against Φ (it blocks this robot); the token goes on"
+        back = self.config.planning_window * min(8, 2 ** (rec.give_backs - 1))
+        self._retry_at = now + back
+        what = why or "no plan exists against Φ (it blocks this robot)"
+        reason = f"{what}; the token goes on, retry in {back:.1f} s"
         return [Emit(self._event("replanned", now, rec, reason)), ReleaseToken(self._phi)]
 
     def _next_window(self) -> float:

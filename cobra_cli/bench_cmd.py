@@ -52,6 +52,18 @@ def register(sub: Any) -> None:
     )
     h.set_defaults(func=cmd_handover)
 
+    sc = bsub.add_parser(
+        "schedules", help="fault-schedule search over whole robots on the in-memory network"
+    )
+    sc.add_argument("--random", type=int, default=1000, help="random schedules to run")
+    sc.add_argument("--seed", type=int, default=0, help="seed of the random schedules")
+    sc.add_argument(
+        "--exhaustive", action="store_true", help="also every step fault of the small run"
+    )
+    sc.add_argument("--workers", type=int, default=1, help="processes")
+    sc.add_argument("--json", dest="json_out", default=None, help="write the summary here")
+    sc.set_defaults(func=cmd_schedules)
+
     w = bsub.add_parser("sweep", help="the COBRA-vs-ORCA evaluation over robot counts and seeds")
     w.add_argument(
         "--env",
@@ -175,6 +187,38 @@ def _bar(done: int, total: int, label: str) -> None:
     end = "\n" if done == total else ""
     sys.stderr.write(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total}{end}")
     sys.stderr.flush()
+
+
+def cmd_schedules(args: argparse.Namespace) -> int:
+    """Search fault schedules; exit 1 if any is unsafe."""
+    from itertools import chain
+
+    from simulator import schedules as sch
+
+    if args.random < 0 or args.workers < 1:
+        raise UserError("need --random >= 0 and --workers >= 1")
+    parts = [sch.random_schedules(args.random, args.seed)]
+    if args.exhaustive:
+        parts.insert(0, sch.exhaustive_schedules())
+    t0 = time.perf_counter()
+
+    def progress(t: sch.Tally) -> None:
+        print(f"  {t.runs} schedules, {len(t.findings)} unsafe, "
+              f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
+
+    tally = sch.search(chain(*parts), progress, every=500, workers=args.workers)
+    out = sch.summary(tally) | {"wall_s": round(time.perf_counter() - t0, 1)}
+    print(
+        f"{out['schedules']} schedules, {out['unsafe']} unsafe; faults: {out['kills']} kills, "
+        f"{out['freezes']} freezes, {out['blips']} blips, {out['splits']} splits, "
+        f"{out['roster_changes']} roster changes; {out['elections']} elections; tasks "
+        f"{out['tasks_done']}/{out['tasks']} done; {out['wall_s']} s"
+    )
+    for line in out["first_findings"]:
+        print(f"  unsafe: {line}")
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps(out, indent=2))
+    return 1 if out["unsafe"] else 0
 
 
 def cmd_handover(args: argparse.Namespace) -> int:

@@ -260,9 +260,9 @@ def test_a_goal_reserved_by_a_ghost_is_retried_not_rejected():
 
 
 def test_a_robot_that_phi_blocks_gives_the_token_back_and_tries_later():
-    """Once every other robot is parked, a plan that still fails never will succeed:
-    holding the token forever would stall the fleet (and, with zero planning cost, the
-    simulation's clock)."""
+    """A robot whose plans keep failing gives the token up after a few tries and backs
+    off: holding it through thousands of retries stalled a two-host fleet for 31.7 s
+    (issue 13), and with zero planning cost it would stall the simulation's clock."""
     a = AgentCore("r1", EP, "E0", AgentConfig(planning_window=3.0, delta=0.5))
     a.handle_task(Task(goal="E1", task_id="k"), 0.0)
     through_us = Trajectory([(0.0, 10.0, 0.0), (8.0, 0.0, 0.0), (13.0, 0.0, 5.0)])
@@ -273,7 +273,14 @@ def test_a_robot_that_phi_blocks_gives_the_token_back_and_tries_later():
         out = a.handle_plan(None, 0.0, p.n)
         fails += 1
         assert fails < 100
-    assert p.t_depart > 13.0 + 3.0  # it gave up only past the last reserved motion
-    assert "no plan exists" in out[0].event.reason and a.phase == "idle"
+    assert fails == 3  # it does not hold the fleet's token through endless retries
+    assert "no plan in 3 tries" in out[0].event.reason and a.phase == "idle"
+    assert "retry in 3.0 s" in out[0].event.reason
     assert [rec.task_id for _, rec in a.queue] == ["k"]  # the task is kept
     assert kinds(a.handle_timer(2.0)) == [] and kinds(a.handle_timer(3.0)) == ["RequestToken"]
+    # the next give-back of the same task waits twice as long
+    out = a.handle_token({"r2": through_us}, 3.0)
+    while "ReleaseToken" not in kinds(out):
+        out = a.handle_plan(None, 3.0, plan_of(out).n)
+    assert "retry in 6.0 s" in out[0].event.reason
+    assert kinds(a.handle_timer(8.9)) == [] and kinds(a.handle_timer(9.0)) == ["RequestToken"]
