@@ -73,8 +73,8 @@ class AgentProcessConfig(BaseModel):
     genesis: bool = Field(default=False, description="create the token (one robot per fleet)")
     roster: list[str] = Field(
         default_factory=list,
-        description="the fleet's members at genesis (give every agent the same; later "
-        "changes: cobra fleet add/remove)",
+        description="with --genesis: the fleet's members, as ID=ENDPOINT (where it stands, "
+        "reserved in Φ until it joins) or ID; later changes: cobra fleet add/remove",
     )
     acceptors: list[str] = Field(
         default_factory=list,
@@ -154,14 +154,26 @@ class AgentProcess:
             genesis=cfg.genesis,
             journal=journal,
             restarted=restarted,
-            roster=tuple(cfg.roster),
+            roster=tuple(r.partition("=")[0] for r in cfg.roster),
             acceptors=tuple(cfg.acceptors) or None,
             stored=stored,
+            parked=self._parked(cfg.roster, env, clock.now()),
         )
         self.wake = asyncio.Event()
         self.stop = asyncio.Event()
         self.inbox = Inbox()
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
+
+    @staticmethod
+    def _parked(roster: list[str], env: Any, now: float) -> dict[str, list[list[float]]]:
+        """Where the roster's robots stand (``ID=ENDPOINT`` entries)."""
+        out = {}
+        for entry in roster:
+            robot, _, endpoint = entry.partition("=")
+            if endpoint:
+                x, y = env.endpoint_position(endpoint)
+                out[robot] = [[now, x, y]]
+        return out
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:
@@ -392,6 +404,11 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--planner {cfg.planner!r}: choose from {', '.join(PLANNERS)}")
         if cfg.start not in env.endpoints:
             raise ValueError(f"--start {cfg.start!r} is not an endpoint of {env.name}")
+        for entry in cfg.roster:
+            robot, _, endpoint = entry.partition("=")
+            check_name("robot", robot)
+            if endpoint and endpoint not in env.endpoints:
+                raise ValueError(f"--roster {entry!r}: {endpoint!r} is not an endpoint of {env.name}")
         check_name("robot", cfg.id)
     except Exception as exc:  # noqa: BLE001 - one-line user error
         print(f"agent: error: {exc}".splitlines()[0], file=sys.stderr)

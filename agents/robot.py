@@ -188,6 +188,7 @@ class RobotNode:
         acceptors: tuple[str, ...] | None = None,
         stored: bytes | None = None,
         inc: int | None = None,
+        parked: Mapping[str, list[list[float]]] | None = None,
     ) -> None:
         """``journal``: the robot's journal (None: tasks live in memory only);
         ``restarted``: the robot ran before under this name (its journal existed); its
@@ -195,7 +196,8 @@ class RobotNode:
         alive at start; ``trajectories``: the process's decoded Φ entries (shared by robots
         simulated in one process); ``roster`` / ``acceptors``: the fleet's members and
         acceptor set at genesis; ``stored``: this robot's acceptor state (None after a
-        restart: it lost it, and answers no acceptor query)."""
+        restart: it lost it, and answers no acceptor query); ``parked``: for the genesis
+        robot, where every member stands (Φ reserves them before they join)."""
         self.robot = robot
         self.endpoints = dict(endpoints)
         self.config = config
@@ -203,11 +205,13 @@ class RobotNode:
         self.core = AgentCore(robot, self.endpoints, start, config.agent, t0=now)
         # a fresh robot stands at its start; after a restart its journal says where it is
         # (the last trajectory it departed on); an old journal without one: Φ says
+        parked_members = parked
         parked = None if restarted else self.core.trajectory.to_wire()
         if restarted and journal is not None and journal.trajectory is not None:
             parked = journal.trajectory
         self.token = tp.TokenNode(
-            robot, config.token, now, genesis=genesis, trajectory=parked, peers=peers,
+            robot, config.token, now, genesis=genesis, phi=parked_members, trajectory=parked,
+            peers=peers,
             roster=roster, acceptors=acceptors, stored=stored,
             amnesiac=restarted and stored is None, inc=inc,
         )  # fmt: skip

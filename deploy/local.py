@@ -228,7 +228,7 @@ def spawn_fleet(
         extra = ["--window", repr(window), "--delta", repr(delta), "--planner", planner]
         extra += ["--adaptive"] if adaptive else []
         if i == 0:  # the genesis robot creates the token with the fleet's roster
-            extra += ["--genesis"] + [f"--roster={r}" for r in starts]
+            extra += ["--genesis"] + [f"--roster={r}={e}" for r, e in starts.items()]
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
         kids.start(robot, args)
         starting.append(robot)

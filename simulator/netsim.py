@@ -219,8 +219,17 @@ class _Fleet:
                 peers=tuple(self.robots),
                 trajectories=self.shared,
                 roster=tuple(self.robots),
+                parked=self._parked() if i == 0 else None,
             )
             self._note("start", robot=r, t=0.0, knots=self.nodes[r].core.trajectory.to_wire())
+
+    def _parked(self) -> dict[str, list[list[float]]]:
+        """Where every member stands at genesis (the roster knows its robots)."""
+        out = {}
+        for r in self.robots:
+            x, y = self.endpoints[self.tasks.start_of(r)]
+            out[r] = [[0.0, x, y]]
+        return out
 
     # -- plumbing -----------------------------------------------------------------------
     def _note(self, kind: str, **data: Any) -> None:

@@ -211,12 +211,16 @@ liveliness changes too; a blip shorter, so it does not."""
 
 
 def exhaustive_schedules(
-    env: str = "hall", seed: int = 0, pairs_within: int = 4, pair_stride: int = 3
+    env: str = "hall",
+    seed: int = 0,
+    pairs_within: int = 4,
+    pair_stride: int = 3,
+    tasks: int = SMALL["tasks_per_robot"],  # type: ignore[assignment]
 ) -> Iterator[Schedule]:
     """Every single step fault at every step of the small run, then every pair of faults
     (of the kinds that lose or break something) ``1..pairs_within`` steps apart, the
     first at every ``pair_stride``-th step."""
-    base = Schedule(env, seed, SMALL["robots"], SMALL["tasks_per_robot"])  # type: ignore[arg-type]
+    base = Schedule(env, seed, SMALL["robots"], tasks)  # type: ignore[arg-type]
     m = messages_of(base)
     for k in range(m):
         for kind in STEP_FAULTS:

@@ -1047,6 +1047,10 @@ class TokenNode:
         else:
             if change.op == "add":
                 members = sorted(set(members) | {change.robot})
+                if change.at is not None and change.robot not in tok.phi:
+                    x, y = change.at  # it stands there: nobody plans through it
+                    phi = {**tok.phi, change.robot: [[change.t, x, y]]}
+                    tok = tok.model_copy(update={"phi": phi})
             else:
                 members = [m for m in members if m != change.robot]
                 if change.robot in accs and len(accs) > 1:

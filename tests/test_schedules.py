@@ -1,0 +1,79 @@
+"""Fault-schedule search over whole robots on memnet (issue 13): nothing unsafe, and the
+checker does catch a broken protocol. The long searches (the full exhaustive set and
+10 000 random schedules) are benchmarks: ``cobra bench schedules`` (BENCHMARKS.md)."""
+
+from __future__ import annotations
+
+import os
+from itertools import islice
+
+import pytest
+
+from simulator import schedules as sch
+from token_protocol import acceptor as acceptor_mod
+from token_protocol.messages import Accepted
+
+WORKERS = min(2, os.cpu_count() or 1)
+
+
+def test_every_single_step_fault_of_a_small_run_is_safe() -> None:
+    """Three robots, two tasks each: at every message step, drop it, duplicate it, crash
+    its sender or its recipient (restarted with journal and acceptor state), freeze or
+    cut off its recipient, or split the fleet."""
+    singles = [s for s in sch.exhaustive_schedules(tasks=1) if len(s.steps) == 1]
+    assert len(singles) >= 7 * 100  # every fault kind at every one of 100+ steps
+    tally = sch.search(singles, workers=WORKERS)
+    assert tally.findings == []
+    assert tally.kills > 100 and tally.freezes > 50 and tally.blips > 50 and tally.splits > 50
+    assert tally.elections > 100  # the crashes hit holders, senders and recipients
+
+
+def test_pairs_of_faults_close_together_are_safe() -> None:
+    every = sch.exhaustive_schedules(tasks=1, pair_stride=12, pairs_within=2)
+    pairs = [s for s in every if len(s.steps) == 2]
+    tally = sch.search(pairs, workers=WORKERS)
+    assert tally.runs >= 400 and tally.findings == []
+
+
+def test_random_schedules_with_partitions_restarts_and_roster_changes_are_safe() -> None:
+    tally = sch.search(sch.random_schedules(400, seed=13), workers=WORKERS)
+    assert tally.findings == []
+    assert tally.splits > 300 and tally.kills > 1000 and tally.roster_changes > 40
+    assert tally.tasks_done > 0.9 * tally.tasks  # and the fleets kept working
+
+
+def test_the_checker_catches_acceptors_that_ignore_their_promises(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A test that can fail: with acceptors that accept below their promise (Paxos
+    broken), the same search finds stale departures or collisions."""
+
+    def careless(self, msg, now):  # type: ignore[no-untyped-def]
+        tok = msg.token
+        if self.accepted is None or tok.version > self.accepted.token.version:
+            self.accepted = msg
+        ok = Accepted(acceptor=self.robot, ballot=tok.ballot, seq=tok.seq, ok=True,
+                      promised=self.promised)  # fmt: skip
+        return ok, True
+
+    monkeypatch.setattr(acceptor_mod.Acceptor, "on_accept", careless)
+    tally = sch.search(islice(sch.random_schedules(150, seed=7), 150))
+    assert tally.findings, "a broken quorum went unnoticed"
+    whats = " ".join(f.what for f in tally.findings)
+    assert "did not see" in whats or "collide" in whats
+
+
+def test_the_checker_catches_elections_that_forget_what_was_stored(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from token_protocol.core import TokenNode
+
+    monkeypatch.setattr(TokenNode, "_pmax", lambda self, e: None)
+    tally = sch.search(sch.random_schedules(60, seed=7))
+    assert len(tally.findings) > 10
+
+
+def test_a_schedule_describes_itself_on_one_line() -> None:
+    s = next(iter(sch.random_schedules(1, seed=3)))
+    line = s.describe()
+    assert "\n" not in line and f"seed={s.seed}" in line
