@@ -28,7 +28,9 @@ from agents.journal import Journal, read_journal, write_journal
 from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
 from fleet.bus import ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
+from fleet.departures import DepartureLog
 from fleet.keys import Keys, check_name, robot_of
+from fleet.links import LEASE_MS
 from fleet.messages import TokenLog, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
 from planner.envjson import load_environment
@@ -66,7 +68,7 @@ class AgentProcessConfig(BaseModel):
         default=DEFAULT_PLANNER, description=f"best-response planner: {', '.join(PLANNERS)}"
     )
     genesis: bool = Field(default=False, description="create the token (one robot per fleet)")
-    lease_ms: int = Field(default=2000, ge=500, description="Zenoh lease: liveliness timeout")
+    lease_ms: int = Field(default=LEASE_MS, ge=500, description="Zenoh lease: liveliness timeout")
     ack_timeout: float = Field(default=0.5, gt=0, description="handover ack timeout (wall s)")
     regen_delay: float = Field(
         default=0.3, gt=0, description="quiet period and settle time of regeneration (wall s)"
@@ -85,6 +87,11 @@ class AgentProcessConfig(BaseModel):
         description="fault injection: hold each grant this long (fleet s) before planning",
     )
     state_dir: str | None = Field(default=None, description="folder for the task journal")
+    departures_log: str | None = Field(
+        default=None,
+        description="append every trajectory the robot departs on here (JSON lines, "
+        "fleet/departures.py) for the after-run judge",
+    )
 
     def robot_config(self, radius: float) -> RobotConfig:
         """The node's settings in fleet time (Zenoh timeouts are wall time)."""
@@ -132,6 +139,7 @@ class AgentProcess:
         self.stop = asyncio.Event()
         self.inbox = Inbox()
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
+        self.departures = DepartureLog(cfg.departures_log) if cfg.departures_log else None
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:
@@ -258,6 +266,8 @@ class AgentProcess:
                 if a.topic == "events":
                     self.bus.put(self.keys.events(self.robot), to_json(a.msg))
                 elif a.topic == "trajectory":
+                    if self.departures is not None and isinstance(a.msg, TrajectoryMsg):
+                        self.departures.append(a.msg)  # own log first: it needs no network
                     self.bus.put(self.keys.trajectory(self.robot), pack(a.msg))
                 else:
                     self.bus.put(self.keys.token_log, pack(a.msg))

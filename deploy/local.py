@@ -1,7 +1,7 @@
 """Run a whole COBRA fleet on this machine: router, world, monitor, N agents, dispatcher.
 
     python deploy/local.py --env warehouse --robots 20 --tasks 4 --speed 2 --seed 1 \
-        [--report out.json] [--no-dispatch] [--connect tcp/host:7447] \
+        [--report out.json] [--no-dispatch] [--connect tcp/host:7447 | --link tcp/hostB:7447] \
         [--record run.cobra] [--summary-png tasks.png] [--view [--view-port 8080]]
     python deploy/local.py --env office.building.yaml --fleet-config tinyRobot_config.yaml
 
@@ -9,7 +9,8 @@ A site file (Open-RMF building or nav graph, map_server map, MovingAI grid) is i
 once, with ``--endpoints auto`` (as many of its spots as stay well-formed), and handed to
 every child as project JSON in the log folder; tasks name the site's own waypoints.
 
-Starts a Zenoh router (Python, router mode) unless ``--connect`` names one, then the world,
+Starts a Zenoh router (Python, router mode; linked to other routers with ``--link``) unless
+``--connect`` names one to use instead, then the world,
 the monitor and N agent processes (``r0`` … ``r{N-1}``, ``r0`` creates the token), waits
 until every agent has joined, and issues the thesis task stream. Shows progress; stops every
 child on Ctrl-C or failure; prints the summary; exits 0 only if every task finished with no
@@ -186,15 +187,17 @@ def spawn_fleet(
     adaptive: bool = False,
     planner: str = DEFAULT_PLANNER,
     start_router: bool = True,
+    links: Sequence[str] = (),
     record: str | None = None,
     state_dir: Path | None = None,
     observer_nice: int = OBSERVER_NICE,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
-    endpoint (with ``start_router`` and port 0, the free port the router took)."""
+    endpoint (with ``start_router`` and port 0, the free port the router took); the
+    router links to the routers ``links``."""
     if start_router:
-        connect = start_router_on(kids, connect)
+        connect = start_router_on(kids, connect, links=links)
     common = _common(fleet, connect, epoch, speed)
     kids.start("world", [PY, "-m", "simulator.world", *common], nice=observer_nice)
     kids.start(
@@ -234,13 +237,15 @@ def spawn_fleet(
     return connect
 
 
-def start_router_on(kids: Children, listen: str, name: str = "router") -> str:
+def start_router_on(
+    kids: Children, listen: str, name: str = "router", links: Sequence[str] = ()
+) -> str:
     """Start our router on ``listen`` and wait until it listens; returns its endpoint
     (port 0: the free port it took, so no one races for a port). RuntimeError if it
     cannot start (say, the port is taken)."""
     log = kids.logdir / f"{name}.log"
     seen = log.read_text(errors="replace").count(ROUTER_READY) if log.exists() else 0
-    kids.start(name, router_args(listen))
+    kids.start(name, router_args(listen, links))
     end = time.monotonic() + 30.0
     while True:
         lines = [ln for ln in log.read_text(errors="replace").splitlines() if ROUTER_READY in ln]
@@ -257,10 +262,14 @@ def _common(fleet: str, connect: str, epoch: float, speed: float) -> list[str]:
     return ["--fleet", fleet, "--connect", connect, "--epoch", repr(epoch), "--speed", repr(speed)]
 
 
-def router_args(connect: str) -> list[str]:
-    """Command line of our router on ``connect`` (secured when ``$COBRA_ZENOH_CREDS`` is set)."""
+def router_args(connect: str, links: Sequence[str] = (), lease_ms: int | None = None) -> list[str]:
+    """Command line of our router on ``connect``, linked to the routers ``links``, with
+    its links' lease ``lease_ms`` (secured when ``$COBRA_ZENOH_CREDS`` is set)."""
     creds = os.environ.get(CREDS_ENV)
-    return [PY, "-m", "deploy.router", "--listen", connect, *(["--secure", creds] if creds else [])]
+    args = [PY, "-m", "deploy.router", "--listen", connect]
+    args += [x for link in links for x in ("--connect", link)]
+    args += ["--lease-ms", str(lease_ms)] if lease_ms is not None else []
+    return args + (["--secure", creds] if creds else [])
 
 
 def agent_args(
@@ -301,6 +310,14 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--report", default=None, help="write the summary as JSON here")
     p.add_argument("--no-dispatch", action="store_true", help="inject tasks yourself")
     p.add_argument("--connect", default=None, help="use this router instead of starting one")
+    p.add_argument(
+        "--link",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="the router we start links to this other router (repeatable): one fleet over "
+        "several hosts",
+    )
     p.add_argument(
         "--port", type=int, default=PORT, help="port of the router we start (0: any free port)"
     )
@@ -412,6 +429,7 @@ async def launch(a: argparse.Namespace) -> int:
             adaptive=a.adaptive,
             planner=a.planner,
             start_router=not a.connect,
+            links=a.link,
             record=a.record,
             state_dir=logdir / "state",
             observer_nice=a.observer_nice,

@@ -1,9 +1,14 @@
 """A Zenoh router started from Python (no separate binary to install).
 
-python -m deploy.router --listen tcp/127.0.0.1:7447
+    python -m deploy.router --listen tcp/0.0.0.0:7447 [--connect tcp/hostB:7447 ...] \
+        [--lease-ms 2000] [--secure CREDS_DIR] [--config router.json5]
 
 Port 0 listens on a free port: the ready line (:data:`READY` and the endpoints) names it,
-so whoever starts a router never races another process for a port.
+so whoever starts a router never races another process for a port. ``--connect``
+(repeatable) links this router to other routers (several hosts, one fleet). The link
+settings (lease, keep-alive, reconnect back-off) and the project's defaults are those of
+:mod:`deploy.links`, also on a hand-written ``--config``, which is only the base they are
+merged onto.
 """
 
 from __future__ import annotations
@@ -12,10 +17,12 @@ import argparse
 import signal
 import sys
 import threading
+from pathlib import Path
 
 import zenoh
 
-from fleet.bus import ROUTER, listening, zenoh_config
+from fleet.bus import ROUTER, listening
+from fleet.links import LEASE_MS, RouterConfigError, router_config
 
 READY = "router listening on"
 """The start of the line the router prints once it listens; the endpoints follow."""
@@ -30,7 +37,26 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help=f"endpoint to listen on (repeatable; port 0: any free port), default {ROUTER}",
     )
-    p.add_argument("--config", default=None, help="a Zenoh JSON5 config file instead")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="another router to link to (repeatable); reconnects after a lost link",
+    )
+    p.add_argument(
+        "--lease-ms",
+        type=int,
+        default=LEASE_MS,
+        help=f"lease of this router's links (ms): a silent link is closed after it "
+        f"(default {LEASE_MS})",
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        help="a Zenoh JSON5 config file as the base (the project's defaults, the link "
+        "settings and the flags above are merged onto it)",
+    )
     p.add_argument(
         "--secure",
         default=None,
@@ -38,32 +64,34 @@ def main(argv: list[str] | None = None) -> int:
         help="authenticate with CREDS_DIR/users.txt and apply deploy/secure's access control",
     )
     a = p.parse_args(argv)
-    if a.config:
-        conf = zenoh.Config.from_file(a.config)
-    elif a.secure:
-        from pathlib import Path
-
-        from deploy.secure import router_config
-
-        try:
-            conf = router_config(a.listen or [ROUTER], Path(a.secure))
-        except (OSError, ValueError) as exc:
-            print(f"router: error: {exc}", file=sys.stderr)
-            return 2
-    else:
-        conf = zenoh_config("router", listen=a.listen or [ROUTER])
-    if not a.config:
-        conf.insert_json5("adminspace/enabled", "true")  # to read back the port it got
+    listen = a.listen or ([] if a.config else [ROUTER])
+    try:
+        conf = router_config(
+            listen,
+            a.connect,
+            a.lease_ms,
+            secure=Path(a.secure) if a.secure else None,
+            config_file=Path(a.config) if a.config else None,
+        )
+    except RouterConfigError as exc:
+        print(f"router: error: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         session = zenoh.open(conf)
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
-        print(f"router: cannot start: {exc}", file=sys.stderr)
+        print(f"router: cannot start: {exc}".splitlines()[0], file=sys.stderr)
         return 2
-    where = listening(session) or a.listen or [ROUTER]
+    where = listening(session)
+    if not where:
+        print("router: error: cannot read back the endpoints it listens on", file=sys.stderr)
+        session.close()
+        return 2
     print(f"{READY} {', '.join(where)}", flush=True)
+    if a.connect:
+        print(f"router linking to {', '.join(a.connect)} (lease {a.lease_ms} ms)", flush=True)
     try:
         stop.wait()
     finally:
