@@ -7,6 +7,12 @@ fleet time once every robot has joined, the next when the robot reports ``arrive
 A robot that restarts keeps its accepted tasks (its journal), so it gets a new task on
 rejoining only if it has none; a task sent while it was down was never accepted and is
 sent again (same id).
+
+As a process (one per host of a fleet over several hosts, each serving its own robots
+with its own goals)::
+
+    python -m deploy.dispatcher --fleet demo --connect tcp/127.0.0.1:7447 --epoch E \
+        --robot r0=E1 --robot r3=E7 --goal E2 --goal E9 --tasks 3 --report d.json
 """
 
 from __future__ import annotations
@@ -15,10 +21,12 @@ import asyncio
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+from pydantic import BaseModel, Field
 
-from fleet.bus import Bus
+from fleet.bus import ROUTER, Bus
 from fleet.clock import SharedClock
 from fleet.keys import Keys
 from fleet.messages import Event
@@ -163,3 +171,79 @@ class Dispatcher:
             if wait > 0:
                 await asyncio.sleep(wait)
             self.issue(robot)
+
+
+class DispatcherConfig(BaseModel):
+    """Settings of a dispatcher process (a fleet's operator on one host, say)."""
+
+    fleet: str = Field(default="demo", description="fleet name")
+    connect: list[str] = Field(default_factory=lambda: [ROUTER], description="Zenoh router")
+    epoch: float = Field(description="shared clock epoch (Unix s)")
+    speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
+    robot: list[str] = Field(min_length=1, description="NAME=START: a robot it serves")
+    goal: list[str] = Field(min_length=1, description="an endpoint its tasks may go to")
+    tasks: int = Field(default=4, ge=0, description="tasks per robot")
+    seed: int = Field(default=1, description="random goals and first delays")
+    first_delay: float = Field(default=30.0, ge=0, description="first tasks within (fleet s)")
+    timeout: float = Field(default=600.0, gt=0, description="give up after (wall s)")
+    report: str | None = Field(default=None, description="write its counts (JSON) here")
+
+
+JOINED = "dispatcher: all joined"
+"""What a dispatcher process prints once every robot it serves has joined."""
+
+
+async def serve(cfg: DispatcherConfig) -> dict[str, object]:
+    """Issue the task stream to ``cfg``'s robots until they finished it or the timeout."""
+    import sys
+    import time
+
+    from fleet.bus import client_config, open_bus
+
+    starts = dict(r.split("=", 1) for r in cfg.robot)
+    goals = sorted(set(cfg.goal) | set(starts.values()))
+    bus = await open_bus(client_config("operator", cfg.connect))
+    disp = Dispatcher(bus, Keys(cfg.fleet), SharedClock(cfg.epoch, cfg.speed), goals, starts,
+                      tasks=cfg.tasks, seed=cfg.seed, first_delay=cfg.first_delay)  # fmt: skip
+    disp.start()
+    runner = asyncio.ensure_future(disp.run())
+    end = time.monotonic() + cfg.timeout
+    status = "timeout"
+    try:
+        while time.monotonic() < end:
+            if disp.all_joined.is_set() and status == "timeout":
+                status = "joined"
+                print(JOINED, flush=True)
+            if disp.arrived >= disp.total:
+                status = "done"
+                break
+            await asyncio.sleep(0.2)
+    finally:
+        runner.cancel()
+        bus.close()
+    out: dict[str, object] = {"status": status, "robots": sorted(starts), "total": disp.total,
+                              "arrived": disp.arrived, "issued": disp.issued,
+                              "rejected": disp.rejected, "joined": sorted(disp.joined)}  # fmt: skip
+    print(f"dispatcher: {json.dumps(out)}", file=sys.stderr, flush=True)
+    if cfg.report:
+        Path(cfg.report).write_text(json.dumps(out))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m deploy.dispatcher``: the task stream of some robots; exit 0 when done."""
+    import sys
+
+    from fleet.cli import config_or_exit
+
+    cfg = config_or_exit(DispatcherConfig, "deploy.dispatcher", __doc__, argv)
+    if cfg is None:
+        return 2
+    if any("=" not in r for r in cfg.robot):
+        print("dispatcher: error: --robot takes NAME=START", file=sys.stderr)
+        return 2
+    return 0 if asyncio.run(serve(cfg))["status"] == "done" else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -17,6 +17,7 @@ import argparse
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 import zenoh
@@ -26,6 +27,18 @@ from fleet.links import LEASE_MS, RouterConfigError, router_config
 
 READY = "router listening on"
 """The start of the line the router prints once it listens; the endpoints follow."""
+
+
+def _endpoints(session: zenoh.Session, listen: list[str]) -> list[str]:
+    """The endpoints the router really listens on, from its admin space. Zenoh 1.10 lists
+    none for a ``0.0.0.0`` listener while its ``--connect`` routers are out of reach: then,
+    after 2 s, the configured ones (their port is fixed unless it is 0)."""
+    end = time.monotonic() + 2.0
+    while True:
+        where = listening(session)
+        if where or time.monotonic() > end:
+            return where or listen
+        time.sleep(0.1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,12 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
         print(f"router: cannot start: {exc}".splitlines()[0], file=sys.stderr)
         return 2
-    where = listening(session)
-    if not where:
-        print("router: error: cannot read back the endpoints it listens on", file=sys.stderr)
-        session.close()
-        return 2
-    print(f"{READY} {', '.join(where)}", flush=True)
+    print(f"{READY} {', '.join(_endpoints(session, listen))}", flush=True)
     if a.connect:
         print(f"router linking to {', '.join(a.connect)} (lease {a.lease_ms} ms)", flush=True)
     try:

@@ -85,7 +85,7 @@ class MonitorCore:
                 f"trajectory received at {t_recv:.3f} s, after its departure {msg.departure:.3f} s",
             ))  # fmt: skip
         old = self.executed.get(msg.robot)
-        self.executed[msg.robot] = _join(old, new) if old is not None else new
+        self.executed[msg.robot] = join_executed(old, new) if old is not None else new
         self.radius[msg.robot] = msg.radius
         for other, tr in sorted(self.executed.items()):
             if other == msg.robot:
@@ -275,7 +275,7 @@ def _pct(xs: list[float], q: float) -> float | None:
     return float(np.percentile(xs, q)) if xs else None
 
 
-def _join(old: Trajectory, new: Trajectory) -> Trajectory:
+def join_executed(old: Trajectory, new: Trajectory) -> Trajectory:
     """``old`` up to ``new``'s start, then ``new`` (a robot's executed motion)."""
     cut = new.start_time
     knots = [

@@ -27,7 +27,8 @@ def test_a_config_file_keeps_defaults_links_and_flags(tmp_path: Path) -> None:
     f = _file(
         tmp_path,
         '{ mode: "router", scouting: { multicast: { enabled: true } },'
-        " transport: { shared_memory: { enabled: true } }, timestamping: { enabled: { router: false } } }",
+        " transport: { shared_memory: { enabled: true } },"
+        " timestamping: { enabled: { router: false } } }",
     )
     conf = router_config(["tcp/127.0.0.1:0"], ["tcp/10.0.0.2:7447"], 1500, config_file=f)
     assert _get(conf, "scouting/multicast/enabled") is False

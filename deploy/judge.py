@@ -1,0 +1,125 @@
+"""After-run judge: did any two robots' executed motions collide?
+
+    python -m deploy.judge LOGDIR [--json]
+
+Reads every robot's own departure log (``*.jsonl`` under ``LOGDIR``, written by agents
+run with ``--departures-log``, :mod:`fleet.departures`), joins each robot's departures
+in commit order into the motion it executed (each trajectory up to the start of the next,
+as the monitor does), and checks every pair with the exact judge of
+:mod:`planner.collision`. It needs no live session: what a partition kept from the
+monitor is in the robots' own logs.
+
+One line per collision (pair, time of first contact, deepest overlap of the two bodies),
+then a summary line; ``--json`` prints the result as JSON instead. Exit 0 without
+collisions, 1 with, 2 when there is nothing to judge.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from fleet.departures import read_departures
+from fleet.messages import TrajectoryMsg
+from planner.collision import check_all, min_distance
+from planner.trajectory import Trajectory
+from simulator.monitor_core import join_executed
+
+
+@dataclass(frozen=True)
+class Collision:
+    """Two robots' bodies overlapping: first contact at ``t``, at most ``depth`` metres."""
+
+    a: str
+    b: str
+    t: float
+    depth: float
+    t_deepest: float
+    versions: tuple[str, str]  # token versions (epoch.seq) of the two trajectories at ``t``
+
+
+@dataclass
+class Verdict:
+    """What the judge found."""
+
+    robots: int = 0
+    departures: int = 0
+    collisions: list[Collision] = field(default_factory=list)
+
+    def line(self) -> str:
+        """The summary line."""
+        return (
+            f"judge: {self.robots} robots, {self.departures} departures, "
+            f"{len(self.collisions)} collisions"
+        )
+
+
+def load(logdir: Path) -> dict[str, list[TrajectoryMsg]]:
+    """Every robot's departures, by robot, in commit order."""
+    out: dict[str, list[TrajectoryMsg]] = {}
+    for path in sorted(logdir.rglob("*.jsonl")):
+        for msg in read_departures(path):
+            out.setdefault(msg.robot, []).append(msg)
+    for msgs in out.values():
+        msgs.sort(key=lambda m: m.t_commit)
+    return out
+
+
+def _version_at(msgs: list[TrajectoryMsg], t: float) -> str:
+    """The token version of the departure that drove the robot at ``t``."""
+    now = [m for m in msgs if m.knots[0][0] <= t + 1e-9] or msgs[:1]
+    return f"{now[-1].epoch}.{now[-1].seq}"
+
+
+def judge(departures: dict[str, list[TrajectoryMsg]]) -> Verdict:
+    """Check every pair of executed motions with the exact judge."""
+    executed: dict[str, Trajectory] = {}
+    radii: dict[str, float] = {}
+    for robot, msgs in departures.items():
+        tr = Trajectory(msgs[0].knots)
+        for m in msgs[1:]:
+            tr = join_executed(tr, Trajectory(m.knots))
+        executed[robot] = tr
+        radii[robot] = max(m.radius for m in msgs)
+    verdict = Verdict(robots=len(executed), departures=sum(map(len, departures.values())))
+    for a, b, t, _d in check_all(executed, radii):
+        t_min, d_min = min_distance(executed[a], executed[b])
+        versions = (_version_at(departures[a], t), _version_at(departures[b], t))
+        depth = radii[a] + radii[b] - d_min
+        verdict.collisions.append(Collision(a, b, t, depth, t_min, versions))
+    return verdict
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring)."""
+    p = argparse.ArgumentParser(prog="python -m deploy.judge", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("logdir", help="folder with the robots' departure logs (*.jsonl)")
+    p.add_argument("--json", action="store_true", help="print the verdict as JSON")
+    a = p.parse_args(argv)
+    logdir = Path(a.logdir)
+    if not logdir.is_dir():
+        print(f"judge: error: {logdir} is not a folder", file=sys.stderr)
+        return 2
+    deps = load(logdir)
+    if not deps:
+        print(f"judge: error: no departure logs (*.jsonl) under {logdir}", file=sys.stderr)
+        return 2
+    v = judge(deps)
+    if a.json:
+        print(json.dumps(asdict(v), indent=1))
+    else:
+        for c in v.collisions:
+            print(
+                f"collision {c.a}-{c.b} at t={c.t:.2f} s, overlap up to {c.depth * 100:.1f} cm "
+                f"(t={c.t_deepest:.2f} s), token versions {c.versions[0]} / {c.versions[1]}"
+            )
+        print(v.line())
+    return 1 if v.collisions else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
