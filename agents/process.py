@@ -140,6 +140,9 @@ class AgentProcess:
         self.inbox = Inbox()
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
         self.departures = DepartureLog(cfg.departures_log) if cfg.departures_log else None
+        if self.departures is not None:
+            x, y = endpoints[cfg.start]
+            self.departures.start(self.robot, x, y, clock.now(), env.robot.radius)
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:

@@ -78,8 +78,12 @@ def judge(departures: dict[str, list[TrajectoryMsg]]) -> Verdict:
     """Check every pair of executed motions with the exact judge."""
     executed: dict[str, Trajectory] = {}
     radii: dict[str, float] = {}
+    # before its first line a robot stood where that line starts (parked): from the
+    # earliest time of any log on, so every pair is checked over the whole run
+    t0 = min((m[0].knots[0][0] for m in departures.values() if m), default=0.0)
     for robot, msgs in departures.items():
-        tr = Trajectory(msgs[0].knots)
+        first = msgs[0].knots
+        tr = Trajectory([(t0, first[0][1], first[0][2]), *first] if first[0][0] > t0 else first)
         for m in msgs[1:]:
             tr = join_executed(tr, Trajectory(m.knots))
         executed[robot] = tr

@@ -7,7 +7,9 @@ network, so an after-run judge (:mod:`deploy.judge`) sees what each robot really
 even where a partition kept its trajectories from the rest of the fleet.
 
 A line is :class:`fleet.messages.TrajectoryMsg` as JSON plus ``wall`` (Unix s when it
-was written). A restarted agent appends to the same file.
+was written). The first line of a log is where the robot stood when its agent first
+started (stationary, ``origin`` ``"start"``): a robot that never departs is judged too. A
+restarted agent appends to the same file.
 """
 
 from __future__ import annotations
@@ -30,6 +32,14 @@ class DepartureLog:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    def start(self, robot: str, x: float, y: float, t: float, radius: float) -> None:
+        """Log where the robot stands at ``t``, unless the log has lines already (a
+        restarted agent: its last departure says where it is)."""
+        if self.path.exists() and self.path.stat().st_size > 0:
+            return
+        self.append(TrajectoryMsg(robot=robot, t_commit=t, departure=t, radius=radius,
+                                  knots=[(t, x, y)], origin="start"))  # fmt: skip
 
     def append(self, msg: TrajectoryMsg) -> None:
         """Log one departure."""
