@@ -16,6 +16,7 @@ import asyncio
 import json
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -93,9 +94,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
             except WireError as exc:
                 print(f"monitor: ignored message on {key}: {exc}", file=sys.stderr)
                 return
-            if recorder is not None:
-                recorder.add(msg)
-            publish(handler(msg))  # type: ignore[operator]
+            publish(take(msg, handler, recorder))  # type: ignore[arg-type]
 
         return cb
 
@@ -164,6 +163,19 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         bus.close()
     _ = pack
     return report
+
+
+def take(msg: BaseModel, handler: Callable[[Any], list[Alert]], recorder: Any) -> list[Alert]:
+    """One decoded message: the core's ``handler`` first, then the recording. A message the
+    recording cannot hold is noted and left out of it; the core has seen it already."""
+    alerts = handler(msg)
+    if recorder is not None:
+        try:
+            recorder.add(msg)
+        except ValueError as exc:  # pydantic's ValidationError is a ValueError
+            print(f"monitor: not recorded: {type(msg).__name__}: {exc}".splitlines()[0],
+                  file=sys.stderr)  # fmt: skip
+    return alerts
 
 
 def _write_recording(recorder: Any, alerts: list[Alert], path: str, now: float) -> None:

@@ -43,6 +43,8 @@ class Commit(_Model):
     t: float
     knots: list[Knot] = Field(min_length=1)
     task_id: str | None = None
+    epoch: int | None = None  # the token version that committed it (fleet runs)
+    seq: int | None = None
 
 
 class RecEvent(_Model):
@@ -64,12 +66,15 @@ class RecEvent(_Model):
 
 
 class TokenEntry(_Model):
-    """A token grant or release (``handover`` entries carry the latency)."""
+    """A token grant, release or regeneration (``handover`` entries carry the latency),
+    with the token version (epoch, seq) in fleet runs."""
 
     robot: str
-    kind: Literal["grant", "release", "handover"]
+    kind: Literal["grant", "release", "handover", "regenerated"]
     t: float
     handover_ms: float | None = None
+    epoch: int | None = None
+    seq: int | None = None
 
 
 class RecAlert(_Model):
@@ -169,7 +174,8 @@ class Recorder:
         if kind == "TrajectoryMsg":
             self.rec.radii[d["robot"]] = float(d["radius"])
             self.rec.commits.append(
-                Commit(robot=d["robot"], t=d["t_commit"], knots=d["knots"], task_id=d["task_id"])
+                Commit(robot=d["robot"], t=d["t_commit"], knots=d["knots"], task_id=d["task_id"],
+                       epoch=d["epoch"], seq=d["seq"])  # fmt: skip
             )
         elif kind == "Event":
             self.rec.events.append(RecEvent.model_validate(d))
