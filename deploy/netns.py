@@ -71,6 +71,8 @@ def _ip(*args: str) -> None:
 class Testbed:
     """``hosts`` namespaces in a full mesh of veth links (see the module docstring)."""
 
+    __test__ = False  # not a pytest test class
+
     def __init__(self, hosts: int, name: str | None = None) -> None:
         if not 2 <= hosts <= MAX_HOSTS:
             raise NetnsError(f"--hosts must be 2..{MAX_HOSTS}, not {hosts}")

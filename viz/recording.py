@@ -174,8 +174,14 @@ class Recorder:
         if kind == "TrajectoryMsg":
             self.rec.radii[d["robot"]] = float(d["radius"])
             self.rec.commits.append(
-                Commit(robot=d["robot"], t=d["t_commit"], knots=d["knots"], task_id=d["task_id"],
-                       epoch=d["epoch"], seq=d["seq"])  # fmt: skip
+                Commit(
+                    robot=d["robot"],
+                    t=d["t_commit"],
+                    knots=d["knots"],
+                    task_id=d["task_id"],
+                    epoch=d["epoch"],
+                    seq=d["seq"],
+                )  # fmt: skip
             )
         elif kind == "Event":
             self.rec.events.append(RecEvent.model_validate(d))
