@@ -2,6 +2,8 @@
 
     python deploy/chaos.py --env warehouse --robots 20 --duration 300 --kill-every 15 \
         [--freeze] [--restart-router-every 120] --seed 1
+    python deploy/chaos.py --netns 3 --robots 9 --duration 120 --kill-every 30 \
+        --partition --blip     # over namespace hosts: deploy/netchaos.py
 
 Runs the thesis task stream for ``--duration`` seconds of fleet time, killing (SIGKILL) a
 random agent every ``--kill-every`` s — the current token holder half of the time — and
@@ -284,7 +286,33 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drain", type=float, default=300.0, help="wall s to let tasks finish")
     p.add_argument("--logdir", default=None)
     p.add_argument("--report", default=None)
+    p.add_argument(
+        "--netns",
+        type=int,
+        default=0,
+        metavar="HOSTS",
+        help="run on a namespace test bed of HOSTS hosts (root; deploy/netns.py)",
+    )
+    p.add_argument("--partition", action="store_true", help="(--netns) split the hosts in two")
+    p.add_argument("--blip", action="store_true", help="(--netns) cut a host for 0.3-1.9 s")
+    p.add_argument("--partition-s", type=float, default=8.0, help="how long a partition lasts")
     a = p.parse_args(argv)
+    if (a.partition or a.blip) and not a.netns:
+        print("chaos.py: error: --partition and --blip need --netns HOSTS", file=sys.stderr)
+        return 2
+    if a.netns:
+        from deploy.netchaos import chaos_netns
+        from deploy.netns import NetnsError, unavailable
+
+        why = unavailable()
+        if why is not None or a.netns < 2:
+            print(f"chaos.py: error: --netns: {why or 'needs at least 2 hosts'}", file=sys.stderr)
+            return 2
+        try:
+            return chaos_netns(a)
+        except (NetnsError, RuntimeError, ValueError) as exc:
+            print(f"chaos.py: error: {exc}".splitlines()[0], file=sys.stderr)
+            return 1
     if a.robots < 2 or a.kill_every <= 0 or a.duration <= 0:
         print(
             "chaos.py: error: need --robots >= 2, --kill-every > 0, --duration > 0", file=sys.stderr

@@ -186,6 +186,12 @@ class DispatcherConfig(BaseModel):
     seed: int = Field(default=1, description="random goals and first delays")
     first_delay: float = Field(default=30.0, ge=0, description="first tasks within (fleet s)")
     timeout: float = Field(default=600.0, gt=0, description="give up after (wall s)")
+    duration: float | None = Field(
+        default=None,
+        gt=0,
+        description="issue tasks for this long (wall s after all joined), then only let "
+        "the accepted ones finish (--tasks is then a cap)",
+    )
     report: str | None = Field(default=None, description="write its counts (JSON) here")
 
 
@@ -208,22 +214,30 @@ async def serve(cfg: DispatcherConfig) -> dict[str, object]:
     disp.start()
     runner = asyncio.ensure_future(disp.run())
     end = time.monotonic() + cfg.timeout
+    stop_issuing = None
     status = "timeout"
     try:
         while time.monotonic() < end:
             if disp.all_joined.is_set() and status == "timeout":
                 status = "joined"
                 print(JOINED, flush=True)
-            if disp.arrived >= disp.total:
+                stop_issuing = time.monotonic() + cfg.duration if cfg.duration else None
+            if stop_issuing is not None and time.monotonic() >= stop_issuing:
+                disp.dispatch = False  # drain: the accepted tasks finish, no new ones
+            open_ = sum(map(len, disp.open.values())) + sum(map(len, disp.sent.values()))
+            if disp.arrived >= disp.total or (not disp.dispatch and open_ == 0):
                 status = "done"
                 break
             await asyncio.sleep(0.2)
     finally:
         runner.cancel()
         bus.close()
-    out: dict[str, object] = {"status": status, "robots": sorted(starts), "total": disp.total,
+    lost = sorted(t for r in starts for t in [*disp.open[r], *disp.sent[r]])
+    out: dict[str, object] = {"status": status, "robots": sorted(starts),
+                              "total": disp.issued if cfg.duration else disp.total,
                               "arrived": disp.arrived, "issued": disp.issued,
-                              "rejected": disp.rejected, "joined": sorted(disp.joined)}  # fmt: skip
+                              "rejected": disp.rejected, "unfinished": lost,
+                              "joined": sorted(disp.joined)}  # fmt: skip
     print(f"dispatcher: {json.dumps(out)}", file=sys.stderr, flush=True)
     if cfg.report:
         Path(cfg.report).write_text(json.dumps(out))

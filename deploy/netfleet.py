@@ -91,6 +91,8 @@ class NetFleet:
     fleet: str = "netns"
     lease_ms: int = LEASE_MS
     first_delay: float = 5.0
+    duration: float | None = None  # the dispatchers issue tasks this long (wall s)
+    timeout: float = 600.0  # the dispatchers give up after this (wall s)
     kids: Children = field(init=False)
     host_of: dict[str, int] = field(default_factory=dict)
     starts: dict[str, str] = field(default_factory=dict)
@@ -137,17 +139,12 @@ class NetFleet:
         self._start(0, "monitor", monitor, nice=5)
         self.kids.wait_ready("world", WORLD_READY)
         self.kids.wait_ready("monitor", MONITOR_READY)
-        deps = self.logdir / "departures"
         starting: list[str] = []
-        for r, start in self.starts.items():
+        for r in self.starts:
             while len(starting) >= 4:
                 first = starting.pop(0)
                 self.kids.wait_ready(first, ready_line(first))
-            extra = ["--departures-log", str(deps / f"{r}.jsonl"), "--lease-ms",
-                     str(self.lease_ms), *(["--genesis"] if r == "r0" else [])]  # fmt: skip
-            args = agent_args(r, start, self.env, LOCAL, self.epoch, self.speed, self.fleet,
-                              self.logdir / "state", extra)  # fmt: skip
-            self._start(self.host_of[r], r, args)
+            self.start_agent(r, genesis=r == "r0")
             starting.append(r)
         for h in range(self.bed.hosts):
             mine = self.robots_on(h)
@@ -156,9 +153,19 @@ class NetFleet:
             args = [PY, "-m", "deploy.dispatcher", *common, "--tasks", str(self.tasks),
                     "--seed", str(self.seed + h), "--first-delay", repr(self.first_delay),
                     "--report", str(self.logdir / f"dispatch-h{h}.json"),
+                    *(["--duration", repr(self.duration)] if self.duration else []),
+                    "--timeout", repr(self.timeout),
                     *[x for r in mine for x in ("--robot", f"{r}={self.starts[r]}")],
                     *[x for g in self.goals[h] for x in ("--goal", g)]]  # fmt: skip
             self._start(h, f"dispatch-h{h}", args)
+
+    def start_agent(self, robot: str, genesis: bool = False) -> None:
+        """Start (or restart, with its journal and departure log) agent ``robot``."""
+        extra = ["--departures-log", str(self.logdir / "departures" / f"{robot}.jsonl"),
+                 "--lease-ms", str(self.lease_ms), *(["--genesis"] if genesis else [])]  # fmt: skip
+        args = agent_args(robot, self.starts[robot], self.env, LOCAL, self.epoch, self.speed,
+                          self.fleet, self.logdir / "state", extra)  # fmt: skip
+        self._start(self.host_of[robot], robot, args)
 
     def dispatchers(self) -> list[str]:
         """Names of the dispatcher children."""

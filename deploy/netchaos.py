@@ -1,0 +1,116 @@
+"""The chaos run on the namespace test bed: partitions, blips and kills across hosts.
+
+    python deploy/chaos.py --netns 3 --robots 9 --duration 120 --kill-every 30 \
+        --partition --blip [--partition-s 8] --seed 1
+
+A fleet over ``--netns`` hosts (:mod:`deploy.netfleet`: a router, a dispatcher and a share
+of the agents per host) issues tasks for ``--duration`` wall seconds while, every
+``--kill-every`` s (or as soon as the previous fault is over), one fault strikes, in turn among those asked for: ``--partition``
+(the hosts split at random into two groups for ``--partition-s`` s), ``--blip`` (a random
+host cut for 0.3-1.9 s, below the 2 s lease), and a kill (SIGKILL of a random agent,
+restarted with its journal 2 s later). Then the accepted tasks finish, and the after-run
+judge checks every robot's own departure log. Output: the faults, tasks issued /
+finished / unfinished per host, and the judge's collisions; exit 0 only with no
+unfinished task and no collision.
+
+The driver runs outside the hosts and sees the fleet only through files (logs, reports),
+so unlike the one-host chaos run it cannot aim a kill at the token holder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import signal
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from deploy.netfleet import NetFleet
+from deploy.netns import Testbed
+
+
+def _fault(fl: NetFleet, kind: str, rng: random.Random, a: argparse.Namespace) -> dict[str, Any]:
+    """Carry out one fault of ``kind``; what was done."""
+    bed = fl.bed
+    now = lambda: round((time.time() - fl.epoch) * fl.speed, 2)  # noqa: E731 - fleet time
+    t = now()
+    if kind == "partition":
+        hosts = list(range(bed.hosts))
+        rng.shuffle(hosts)
+        k = rng.randint(1, bed.hosts - 1)
+        groups = [sorted(hosts[:k]), sorted(hosts[k:])]
+        links = bed.split(groups)
+        time.sleep(a.partition_s)
+        bed.restore(links)
+        what = "/".join(",".join(f"h{h}" for h in g) for g in groups)
+    elif kind == "blip":
+        host = rng.randrange(bed.hosts)
+        secs = round(rng.uniform(0.3, 1.9), 2)
+        links = bed.cut(host)
+        time.sleep(secs)
+        bed.restore(links)
+        what = f"h{host} for {secs} s"
+    else:
+        robot = rng.choice(sorted(fl.starts))
+        proc = fl.kids.procs[robot]
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        time.sleep(2.0)
+        fl.start_agent(robot)
+        what = f"{robot} (on h{fl.host_of[robot]})"
+    return {"kind": kind, "what": what, "from": t, "to": now()}
+
+
+def chaos_netns(a: argparse.Namespace) -> int:
+    """Run the fleet on a fresh bed under faults; returns the exit status."""
+    rng = random.Random(a.seed)
+    kinds = [k for k, on in (("partition", a.partition), ("blip", a.blip), ("kill", True)) if on]
+    logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-netchaos-"))
+    started = time.time()
+    faults: list[dict[str, Any]] = []
+    with Testbed(a.netns) as bed:
+        fl = NetFleet(bed, logdir, a.env, a.robots, tasks=10**6, seed=a.seed, speed=a.speed,
+                      first_delay=10.0, duration=a.duration,
+                      timeout=a.duration + a.drain + 120)  # fmt: skip
+        print(f"chaos: {a.robots} robots on {a.netns} hosts ({bed.name}) for {a.duration:g} s, "
+              f"a fault every {a.kill_every:g} s ({', '.join(kinds)}); logs in {logdir}",
+              flush=True)  # fmt: skip
+        try:
+            fl.start()
+            fl.wait_joined()
+            t0 = time.time()
+            t_end = t0 + a.duration
+            n = 0
+            while t0 + (n + 1) * a.kill_every < t_end:
+                time.sleep(max(0.0, t0 + (n + 1) * a.kill_every - time.time()))
+                faults.append(_fault(fl, kinds[n % len(kinds)], rng, a))
+                n += 1
+                print(f"  t={faults[-1]['from']:7.1f} s {faults[-1]['kind']} "
+                      f"{faults[-1]['what']}", flush=True)  # fmt: skip
+            fl.wait_done(a.duration + a.drain)
+        finally:
+            monitor = fl.stop()
+    verdict = fl.verdict()
+    reports = fl.dispatch_reports()
+    unfinished = [t for d in reports for t in d.get("unfinished", [])]
+    out = {
+        "faults": faults,
+        "tasks_issued": sum(d["issued"] for d in reports),
+        "tasks_completed": sum(d["arrived"] for d in reports),
+        "tasks_unfinished": len(unfinished),
+        "unfinished": unfinished[:20],
+        "per_host": [{k: d[k] for k in ("host", "issued", "arrived", "status")} for d in reports],
+        "regenerations_seen_by_h0_monitor": monitor.get("token_regenerations"),
+        "monitor_collisions_h0_view": monitor.get("collisions"),
+        "judge_collisions": [c.__dict__ for c in verdict.collisions],
+        "judge_departures": verdict.departures,
+        "wall_s": round(time.time() - started, 1),
+    }
+    print(json.dumps(out, indent=1))
+    print(verdict.line())
+    if a.report:
+        Path(a.report).write_text(json.dumps(out | {"monitor": monitor}, indent=1))
+    return 0 if not unfinished and not verdict.collisions and len(reports) == a.netns else 1
