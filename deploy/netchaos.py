@@ -5,13 +5,13 @@
 
 A fleet over ``--netns`` hosts (:mod:`deploy.netfleet`: a router, a dispatcher and a share
 of the agents per host) issues tasks for ``--duration`` wall seconds while, every
-``--kill-every`` s (or as soon as the previous fault is over), one fault strikes, in turn among those asked for: ``--partition``
-(the hosts split at random into two groups for ``--partition-s`` s), ``--blip`` (a random
-host cut for 0.3-1.9 s, below the 2 s lease), and a kill (SIGKILL of a random agent,
-restarted with its journal 2 s later). Then the accepted tasks finish, and the after-run
-judge checks every robot's own departure log. Output: the faults, tasks issued /
-finished / unfinished per host, and the judge's collisions; exit 0 only with no
-unfinished task and no collision.
+``--kill-every`` s (or as soon as the previous fault is over), one fault strikes, in turn
+among those asked for: ``--partition`` (the hosts split at random into two groups for
+``--partition-s`` s), ``--blip`` (a random host cut for 0.3-1.9 s, below the 2 s lease),
+and a kill (SIGKILL of a random agent, restarted with its journal 2 s later). Then the
+accepted tasks finish, and the after-run judge checks every robot's own departure log.
+Output: the faults, tasks issued / finished / unfinished per host, and the judge's
+collisions; exit 0 only with no unfinished task and no collision.
 
 The driver runs outside the hosts and sees the fleet only through files (logs, reports),
 so unlike the one-host chaos run it cannot aim a kill at the token holder.
