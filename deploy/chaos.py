@@ -296,9 +296,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--partition", action="store_true", help="(--netns) split the hosts in two")
     p.add_argument("--blip", action="store_true", help="(--netns) cut a host for 0.3-1.9 s")
     p.add_argument("--partition-s", type=float, default=8.0, help="how long a partition lasts")
+    p.add_argument("--no-kill", action="store_true", help="(--netns) partitions and blips only")
     a = p.parse_args(argv)
-    if (a.partition or a.blip) and not a.netns:
-        print("chaos.py: error: --partition and --blip need --netns HOSTS", file=sys.stderr)
+    if (a.partition or a.blip or a.no_kill) and not a.netns:
+        print("chaos.py: error: --partition, --blip, --no-kill need --netns HOSTS", file=sys.stderr)
+        return 2
+    if a.no_kill and not (a.partition or a.blip):
+        print("chaos.py: error: --no-kill: add --partition or --blip", file=sys.stderr)
         return 2
     if a.netns:
         from deploy.netchaos import chaos_netns

@@ -8,8 +8,9 @@ of the agents per host) issues tasks for ``--duration`` wall seconds while, ever
 ``--kill-every`` s (or as soon as the previous fault is over), one fault strikes, in turn
 among those asked for: ``--partition`` (the hosts split at random into two groups for
 ``--partition-s`` s), ``--blip`` (a random host cut for 0.3-1.9 s, below the 2 s lease),
-and a kill (SIGKILL of a random agent, restarted with its journal 2 s later). Then the
-accepted tasks finish, and the after-run judge checks every robot's own departure log.
+and a kill (SIGKILL of a random agent, restarted with its journal 2 s later; not with
+``--no-kill``). Then the accepted tasks finish, and the after-run judge checks every
+robot's own departure log.
 Output: the faults, tasks issued / finished / unfinished per host, and the judge's
 collisions; exit 0 only with no unfinished task and no collision.
 
@@ -67,7 +68,8 @@ def _fault(fl: NetFleet, kind: str, rng: random.Random, a: argparse.Namespace) -
 def chaos_netns(a: argparse.Namespace) -> int:
     """Run the fleet on a fresh bed under faults; returns the exit status."""
     rng = random.Random(a.seed)
-    kinds = [k for k, on in (("partition", a.partition), ("blip", a.blip), ("kill", True)) if on]
+    asked = (("partition", a.partition), ("blip", a.blip), ("kill", not a.no_kill))
+    kinds = [k for k, on in asked if on]
     logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-netchaos-"))
     started = time.time()
     faults: list[dict[str, Any]] = []
