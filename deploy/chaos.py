@@ -297,9 +297,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blip", action="store_true", help="(--netns) cut a host for 0.3-1.9 s")
     p.add_argument("--partition-s", type=float, default=8.0, help="how long a partition lasts")
     p.add_argument("--no-kill", action="store_true", help="(--netns) partitions and blips only")
+    p.add_argument(
+        "--aim", action="store_true", help="(--netns) every fault strikes the token holder"
+    )
     a = p.parse_args(argv)
-    if (a.partition or a.blip or a.no_kill) and not a.netns:
-        print("chaos.py: error: --partition, --blip, --no-kill need --netns HOSTS", file=sys.stderr)
+    if (a.partition or a.blip or a.no_kill or a.aim) and not a.netns:
+        print("chaos.py: error: --partition/--blip/--no-kill/--aim need --netns", file=sys.stderr)
         return 2
     if a.no_kill and not (a.partition or a.blip):
         print("chaos.py: error: --no-kill: add --partition or --blip", file=sys.stderr)

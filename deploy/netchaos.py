@@ -14,8 +14,9 @@ robot's own departure log.
 Output: the faults, tasks issued / finished / unfinished per host, and the judge's
 collisions; exit 0 only with no unfinished task and no collision.
 
-The driver runs outside the hosts and sees the fleet only through files (logs, reports),
-so unlike the one-host chaos run it cannot aim a kill at the token holder.
+The driver runs outside the hosts and sees the fleet only through files (logs, reports).
+With ``--aim`` every fault strikes the token holder as last seen by a spy on ``h0`` (the
+token log's grants): its host alone is partitioned off or blipped, or it is killed.
 """
 
 from __future__ import annotations
@@ -38,31 +39,35 @@ def _fault(fl: NetFleet, kind: str, rng: random.Random, a: argparse.Namespace) -
     bed = fl.bed
     now = lambda: round((time.time() - fl.epoch) * fl.speed, 2)  # noqa: E731 - fleet time
     t = now()
+    holder = fl.holder() if a.aim else None
+    aimed = fl.host_of[holder] if holder is not None else None
     if kind == "partition":
         hosts = list(range(bed.hosts))
         rng.shuffle(hosts)
         k = rng.randint(1, bed.hosts - 1)
         groups = [sorted(hosts[:k]), sorted(hosts[k:])]
+        if aimed is not None:  # the holder's host alone: the holder in the minority
+            groups = [[aimed], [h for h in range(bed.hosts) if h != aimed]]
         links = bed.split(groups)
         time.sleep(a.partition_s)
         bed.restore(links)
         what = "/".join(",".join(f"h{h}" for h in g) for g in groups)
     elif kind == "blip":
-        host = rng.randrange(bed.hosts)
+        host = aimed if aimed is not None else rng.randrange(bed.hosts)
         secs = round(rng.uniform(0.3, 1.9), 2)
         links = bed.cut(host)
         time.sleep(secs)
         bed.restore(links)
         what = f"h{host} for {secs} s"
     else:
-        robot = rng.choice(sorted(fl.starts))
+        robot = holder or rng.choice(sorted(fl.starts))
         proc = fl.kids.procs[robot]
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         time.sleep(2.0)
         fl.start_agent(robot)
         what = f"{robot} (on h{fl.host_of[robot]})"
-    return {"kind": kind, "what": what, "from": t, "to": now()}
+    return {"kind": kind, "what": what, "from": t, "to": now(), "holder": holder}
 
 
 def chaos_netns(a: argparse.Namespace) -> int:
@@ -104,7 +109,9 @@ def chaos_netns(a: argparse.Namespace) -> int:
         "tasks_completed": sum(d["arrived"] for d in reports),
         "tasks_unfinished": len(unfinished),
         "unfinished": unfinished[:20],
-        "per_host": [{k: d[k] for k in ("host", "issued", "arrived", "status")} for d in reports],
+        "per_host": [
+            {k: d[k] for k in ("host", "issued", "arrived", "rejected", "status")} for d in reports
+        ],  # fmt: skip
         "regenerations_seen_by_h0_monitor": monitor.get("token_regenerations"),
         "monitor_collisions_h0_view": monitor.get("collisions"),
         "judge_collisions": [c.__dict__ for c in verdict.collisions],

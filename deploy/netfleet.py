@@ -137,8 +137,10 @@ class NetFleet:
                    "--robots", str(self.robots), "--report",
                    str(self.logdir / "monitor-report.json")]  # fmt: skip
         self._start(0, "monitor", monitor, nice=5)
+        self._start(0, "spy", [PY, "-c", SPY, self.fleet, LOCAL], nice=5)
         self.kids.wait_ready("world", WORLD_READY)
         self.kids.wait_ready("monitor", MONITOR_READY)
+        self.kids.wait_ready("spy", "spy ready")
         starting: list[str] = []
         for r in self.starts:
             while len(starting) >= 4:
@@ -158,6 +160,14 @@ class NetFleet:
                     *[x for r in mine for x in ("--robot", f"{r}={self.starts[r]}")],
                     *[x for g in self.goals[h] for x in ("--goal", g)]]  # fmt: skip
             self._start(h, f"dispatch-h{h}", args)
+
+    def holder(self) -> str | None:
+        """The robot last granted the token, as the spy on ``h0`` saw it (None: no grant
+        seen yet). Across a partition it is the last grant that reached ``h0``."""
+        log = self.logdir / "spy.log"
+        lines = log.read_text().split("\n")[:-1] if log.exists() else []  # whole lines only
+        grants = [ln.split()[1] for ln in lines if ln.startswith("grant ")]
+        return grants[-1] if grants else None
 
     def start_agent(self, robot: str, genesis: bool = False) -> None:
         """Start (or restart, with its journal and departure log) agent ``robot``."""
@@ -262,6 +272,29 @@ def run_fleet(a: argparse.Namespace) -> int:
     print(f"netns: tasks {arrived}/{total}, {verdict.line()}, {out['wall_s']} s "
           f"(report {logdir / 'netns-report.json'})")  # fmt: skip
     return 0 if done and arrived == total and not verdict.collisions else 1
+
+
+SPY = """
+import sys, time, zenoh
+from fleet.bus import client_config
+from fleet.keys import Keys
+from fleet.messages import TokenLog
+from fleet.wire import WireError, unpack
+s = zenoh.open(client_config("monitor", [sys.argv[2]]))
+def cb(sample):
+    try:
+        log = unpack(sample.payload.to_bytes(), TokenLog)
+    except WireError:
+        return
+    if log.kind == "grant":
+        print(f"grant {log.robot} {log.t:.3f} {log.epoch}.{log.seq}", flush=True)
+keep = s.declare_subscriber(Keys(sys.argv[1]).token_log, cb)
+print("spy ready", flush=True)
+while True:
+    time.sleep(3600)
+"""
+"""Who holds the token, as seen from ``h0`` (a plain client: it carries nothing between
+hosts): every grant of the token log, one line each, so a fault can aim at the holder."""
 
 
 # ---------------------------------------------------------------- measure
