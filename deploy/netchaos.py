@@ -15,8 +15,9 @@ Output: the faults, tasks issued / finished / unfinished per host, and the judge
 collisions; exit 0 only with no unfinished task and no collision.
 
 The driver runs outside the hosts and sees the fleet only through files (logs, reports).
-With ``--aim`` every fault strikes the token holder as last seen by a spy on ``h0`` (the
-token log's grants): its host alone is partitioned off or blipped, or it is killed.
+With ``--aim`` every fault strikes the token holder as last seen by a spy on ``h0`` (it
+asks every robot's status 5 times a second): its host alone is partitioned off or
+blipped, or it is killed.
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ def chaos_netns(a: argparse.Namespace) -> int:
     with Testbed(a.netns) as bed:
         fl = NetFleet(bed, logdir, a.env, a.robots, tasks=10**6, seed=a.seed, speed=a.speed,
                       first_delay=10.0, duration=a.duration,
-                      timeout=a.duration + a.drain + 120)  # fmt: skip
+                      timeout=a.duration + a.drain + 120, spy=a.aim)  # fmt: skip
         print(f"chaos: {a.robots} robots on {a.netns} hosts ({bed.name}) for {a.duration:g} s, "
               f"a fault every {a.kill_every:g} s ({', '.join(kinds)}); logs in {logdir}",
               flush=True)  # fmt: skip

@@ -93,6 +93,7 @@ class NetFleet:
     first_delay: float = 5.0
     duration: float | None = None  # the dispatchers issue tasks this long (wall s)
     timeout: float = 600.0  # the dispatchers give up after this (wall s)
+    spy: bool = False  # run the spy (SPY) on h0: :meth:`holder` then knows the holder
     kids: Children = field(init=False)
     host_of: dict[str, int] = field(default_factory=dict)
     starts: dict[str, str] = field(default_factory=dict)
@@ -137,10 +138,11 @@ class NetFleet:
                    "--robots", str(self.robots), "--report",
                    str(self.logdir / "monitor-report.json")]  # fmt: skip
         self._start(0, "monitor", monitor, nice=5)
-        self._start(0, "spy", [PY, "-c", SPY, self.fleet, LOCAL], nice=5)
+        if self.spy:
+            self._start(0, "spy", [PY, "-c", SPY, self.fleet, LOCAL], nice=5)
+            self.kids.wait_ready("spy", "spy ready")
         self.kids.wait_ready("world", WORLD_READY)
         self.kids.wait_ready("monitor", MONITOR_READY)
-        self.kids.wait_ready("spy", "spy ready")
         starting: list[str] = []
         for r in self.starts:
             while len(starting) >= 4:
@@ -162,12 +164,11 @@ class NetFleet:
             self._start(h, f"dispatch-h{h}", args)
 
     def holder(self) -> str | None:
-        """The robot last granted the token, as the spy on ``h0`` saw it (None: no grant
-        seen yet). Across a partition it is the last grant that reached ``h0``."""
+        """The robot the spy on ``h0`` last saw holding the token (None: none seen)."""
         log = self.logdir / "spy.log"
         lines = log.read_text().split("\n")[:-1] if log.exists() else []  # whole lines only
-        grants = [ln.split()[1] for ln in lines if ln.startswith("grant ")]
-        return grants[-1] if grants else None
+        seen = [ln.split()[1] for ln in lines if ln.startswith("holder ")]
+        return seen[-1] if seen else None
 
     def start_agent(self, robot: str, genesis: bool = False) -> None:
         """Start (or restart, with its journal and departure log) agent ``robot``."""
@@ -275,26 +276,25 @@ def run_fleet(a: argparse.Namespace) -> int:
 
 
 SPY = """
-import sys, time, zenoh
+import json, sys, time, zenoh
 from fleet.bus import client_config
 from fleet.keys import Keys
-from fleet.messages import TokenLog
-from fleet.wire import WireError, unpack
 s = zenoh.open(client_config("monitor", [sys.argv[2]]))
-def cb(sample):
-    try:
-        log = unpack(sample.payload.to_bytes(), TokenLog)
-    except WireError:
-        return
-    if log.kind == "grant":
-        print(f"grant {log.robot} {log.t:.3f} {log.epoch}.{log.seq}", flush=True)
-keep = s.declare_subscriber(Keys(sys.argv[1]).token_log, cb)
+keys = Keys(sys.argv[1])
 print("spy ready", flush=True)
 while True:
-    time.sleep(3600)
+    for reply in s.get(keys.status("*"), timeout=1.0):
+        try:
+            st = json.loads(reply.ok.payload.to_bytes())
+        except (AttributeError, ValueError):
+            continue
+        if st.get("token") in ("using", "idle-holder", "handing-over"):
+            print(f"holder {st.get('robot')} {time.time():.3f} {st.get('token')}", flush=True)
+    time.sleep(0.2)
 """
 """Who holds the token, as seen from ``h0`` (a plain client: it carries nothing between
-hosts): every grant of the token log, one line each, so a fault can aim at the holder."""
+hosts): every 0.2 s it asks every robot's status and prints the holders, so a fault can
+aim at the holder."""
 
 
 # ---------------------------------------------------------------- measure
