@@ -256,9 +256,12 @@ def main(argv: list[str] | None = None) -> int:
         elif a.cmd == "exec":
             cmd = a.command[1:] if a.command[:1] == ["--"] else a.command
             return subprocess.call(bed.wrap(bed.host(a.host), cmd or ["bash"]))
-    except NetnsError as exc:
-        print(f"netns.py: error: {exc}", file=sys.stderr)
+    except (NetnsError, RuntimeError, ValueError) as exc:  # a child that could not start, …
+        print(f"netns.py: error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("\ninterrupted; the bed and its children are gone", file=sys.stderr)
+        return 130
     return 0
 
 
