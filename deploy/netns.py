@@ -56,9 +56,11 @@ def unavailable() -> str | None:
         return "network namespaces need root"
     if shutil.which("ip") is None:
         return "no `ip` command (iproute2)"
-    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
+    probe = f"cobra-probe-{os.getpid()}-{secrets.token_hex(2)}"  # can we really make one?
+    r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
     if r.returncode != 0:
-        return f"`ip netns` does not work: {r.stderr.strip() or r.returncode}"
+        return f"`ip netns add` does not work here: {r.stderr.strip() or r.returncode}"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
     return None
 
 
