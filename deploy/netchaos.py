@@ -38,8 +38,7 @@ from deploy.netns import Testbed
 def _fault(fl: NetFleet, kind: str, rng: random.Random, a: argparse.Namespace) -> dict[str, Any]:
     """Carry out one fault of ``kind``; what was done."""
     bed = fl.bed
-    now = lambda: round((time.time() - fl.epoch) * fl.speed, 2)  # noqa: E731 - fleet time
-    t = now()
+    t = fl.fleet_time(time.time())
     holder = fl.holder() if a.aim else None
     aimed = fl.host_of[holder] if holder is not None else None
     if kind == "partition":
@@ -68,7 +67,8 @@ def _fault(fl: NetFleet, kind: str, rng: random.Random, a: argparse.Namespace) -
         time.sleep(2.0)
         fl.start_agent(robot)
         what = f"{robot} (on h{fl.host_of[robot]})"
-    return {"kind": kind, "what": what, "from": t, "to": now(), "holder": holder}
+    return {"kind": kind, "what": what, "from": t, "to": fl.fleet_time(time.time()),
+            "holder": holder}  # fmt: skip
 
 
 def chaos_netns(a: argparse.Namespace) -> int:

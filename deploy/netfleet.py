@@ -207,10 +207,13 @@ class NetFleet:
                 links = self.bed.cut(self.bed.host(f.target))
             time.sleep(f.duration)
             self.bed.restore(links)
-            fleet_t = lambda w: round((w - self.epoch) * self.speed, 3)  # noqa: E731
-            log.append({"kind": f.kind, "target": f.target, "from": fleet_t(t),
-                        "to": fleet_t(time.time()), "links": links})  # fmt: skip
+            log.append({"kind": f.kind, "target": f.target, "from": self.fleet_time(t),
+                        "to": self.fleet_time(time.time()), "links": links})  # fmt: skip
             print(f"  {f.kind} {f.target}: fleet t {log[-1]['from']}-{log[-1]['to']} s", flush=True)
+
+    def fleet_time(self, wall: float) -> float:
+        """Fleet time (s, 3 decimals) of the wall time ``wall``."""
+        return round((wall - self.epoch) * self.speed, 3)
 
     def stop(self) -> dict[str, Any]:
         """Stop the monitor (it writes its report), then everything; the monitor report."""
@@ -259,7 +262,8 @@ def run_fleet(a: argparse.Namespace) -> int:
         finally:
             monitor = fl.stop()
     verdict = fl.verdict()
-    out = {"faults": log, "dispatchers": fl.dispatch_reports(), "finished": done,
+    reports = fl.dispatch_reports()
+    out = {"faults": log, "dispatchers": reports, "finished": done,
            "monitor_collisions": monitor.get("collisions"),
            "regenerations": monitor.get("token_regenerations"),
            "judge": {"robots": verdict.robots, "departures": verdict.departures,
@@ -268,8 +272,8 @@ def run_fleet(a: argparse.Namespace) -> int:
     (logdir / "netns-report.json").write_text(json.dumps(out, indent=1))
     for c in verdict.collisions:
         print(f"  collision {c.a}-{c.b} at t={c.t:.2f} s, overlap up to {c.depth * 100:.1f} cm")
-    arrived = sum(d["arrived"] for d in out["dispatchers"])
-    total = sum(d["total"] for d in out["dispatchers"])
+    arrived = sum(int(d["arrived"]) for d in reports)
+    total = sum(int(d["total"]) for d in reports)
     print(f"netns: tasks {arrived}/{total}, {verdict.line()}, {out['wall_s']} s "
           f"(report {logdir / 'netns-report.json'})")  # fmt: skip
     return 0 if done and arrived == total and not verdict.collisions else 1
