@@ -9,15 +9,21 @@ as the monitor does), and checks every pair with the exact judge of
 :mod:`planner.collision`. It needs no live session: what a partition kept from the
 monitor is in the robots' own logs.
 
-One line per collision (pair, time of first contact, deepest overlap of the two bodies),
-then a summary line; ``--json`` prints the result as JSON instead. Exit 0 without
-collisions, 1 with, 2 when there is nothing to judge.
+It also reports every *jump*: a departure that does not start where the robot's body
+stood (a restarted agent planning from a place it is not). The joined motion then runs
+straight from the body to the new start, which is not a real motion; collisions on that
+stretch are marked "across a jump".
+
+One line per jump and per collision (pair, time of first contact, deepest overlap of the
+two bodies, token versions), then a summary line; ``--json`` prints the result as JSON
+instead. Exit 0 without collisions and jumps, 1 with, 2 when there is nothing to judge.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,6 +45,24 @@ class Collision:
     depth: float
     t_deepest: float
     versions: tuple[str, str]  # token versions (epoch.seq) of the two trajectories at ``t``
+    across_jump: str | None = None  # a robot whose jump (:class:`Jump`) the contact lies in
+
+
+JUMP_M = 0.01
+"""A departure that starts farther than this (m) from where the robot's body stood."""
+
+
+@dataclass(frozen=True)
+class Jump:
+    """Robot ``robot`` departed at ``t`` from ``start`` while its body stood at ``body``."""
+
+    robot: str
+    t: float
+    distance: float
+    body: tuple[float, float]
+    start: tuple[float, float]
+    version: str
+    since: float  # the joined motion moves straight from ``body`` (at ``since``) to ``start``
 
 
 @dataclass
@@ -48,12 +72,15 @@ class Verdict:
     robots: int = 0
     departures: int = 0
     collisions: list[Collision] = field(default_factory=list)
+    jumps: list[Jump] = field(default_factory=list)
 
     def line(self) -> str:
         """The summary line."""
+        across = sum(1 for c in self.collisions if c.across_jump)
         return (
             f"judge: {self.robots} robots, {self.departures} departures, "
-            f"{len(self.collisions)} collisions"
+            f"{len(self.collisions)} collisions ({across} across a jump), "
+            f"{len(self.jumps)} jumps"
         )
 
 
@@ -78,6 +105,7 @@ def judge(departures: dict[str, list[TrajectoryMsg]]) -> Verdict:
     """Check every pair of executed motions with the exact judge."""
     executed: dict[str, Trajectory] = {}
     radii: dict[str, float] = {}
+    jumps: list[Jump] = []
     # before its first line a robot stood where that line starts (parked): from the
     # earliest time of any log on, so every pair is checked over the whole run
     t0 = min((m[0].knots[0][0] for m in departures.values() if m), default=0.0)
@@ -85,16 +113,36 @@ def judge(departures: dict[str, list[TrajectoryMsg]]) -> Verdict:
         first = msgs[0].knots
         tr = Trajectory([(t0, first[0][1], first[0][2]), *first] if first[0][0] > t0 else first)
         for m in msgs[1:]:
-            tr = join_executed(tr, Trajectory(m.knots))
+            new = Trajectory(m.knots)
+            jump = _jump(robot, tr, new, f"{m.epoch}.{m.seq}")
+            if jump is not None:
+                jumps.append(jump)
+            tr = join_executed(tr, new)
         executed[robot] = tr
         radii[robot] = max(m.radius for m in msgs)
-    verdict = Verdict(robots=len(executed), departures=sum(map(len, departures.values())))
+    verdict = Verdict(robots=len(executed), departures=sum(map(len, departures.values())),
+                      jumps=jumps)  # fmt: skip
     for a, b, t, _d in check_all(executed, radii):
         t_min, d_min = min_distance(executed[a], executed[b])
         versions = (_version_at(departures[a], t), _version_at(departures[b], t))
         depth = radii[a] + radii[b] - d_min
-        verdict.collisions.append(Collision(a, b, t, depth, t_min, versions))
+        across = next((j.robot for j in jumps if j.robot in (a, b)
+                       and j.since - 1e-9 <= t <= j.t + 1e-9), None)  # fmt: skip
+        verdict.collisions.append(Collision(a, b, t, depth, t_min, versions, across))
     return verdict
+
+
+def _jump(robot: str, old: Trajectory, new: Trajectory, version: str) -> Jump | None:
+    """``new`` departing away from where ``old`` left the body, or None."""
+    body = old.position(new.start_time)
+    start = new.start
+    d = math.hypot(body[0] - start[0], body[1] - start[1])
+    if d <= JUMP_M:
+        return None
+    before = [float(t) for t in old.t.tolist() if t < new.start_time - 1e-9]
+    since = before[-1] if before else new.start_time
+    return Jump(robot, new.start_time, d, (float(body[0]), float(body[1])),
+                (float(start[0]), float(start[1])), version, since)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,13 +164,20 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         print(json.dumps(asdict(v), indent=1))
     else:
+        for j in v.jumps:
+            print(
+                f"jump {j.robot} at t={j.t:.2f} s: departed from ({j.start[0]:.2f}, "
+                f"{j.start[1]:.2f}) while its body stood at ({j.body[0]:.2f}, {j.body[1]:.2f}), "
+                f"{j.distance:.2f} m away (token version {j.version})"
+            )
         for c in v.collisions:
             print(
                 f"collision {c.a}-{c.b} at t={c.t:.2f} s, overlap up to {c.depth * 100:.1f} cm "
                 f"(t={c.t_deepest:.2f} s), token versions {c.versions[0]} / {c.versions[1]}"
+                + (f", across {c.across_jump}'s jump" if c.across_jump else "")
             )
         print(v.line())
-    return 1 if v.collisions else 0
+    return 1 if v.collisions or v.jumps else 0
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@ and a kill (SIGKILL of a random agent, restarted with its journal 2 s later; not
 ``--no-kill``). Then the accepted tasks finish, and the after-run judge checks every
 robot's own departure log.
 Output: the faults, tasks issued / finished / unfinished per host, and the judge's
-collisions; exit 0 only with no unfinished task and no collision.
+collisions and jumps (:mod:`deploy.judge`); exit 0 only with no unfinished task, no
+collision and no jump.
 
 The driver runs outside the hosts and sees the fleet only through files (logs, reports).
 With ``--aim`` every fault strikes the token holder as last seen by a spy on ``h0`` (it
@@ -116,6 +117,7 @@ def chaos_netns(a: argparse.Namespace) -> int:
         "regenerations_seen_by_h0_monitor": monitor.get("token_regenerations"),
         "monitor_collisions_h0_view": monitor.get("collisions"),
         "judge_collisions": [c.__dict__ for c in verdict.collisions],
+        "judge_jumps": [j.__dict__ for j in verdict.jumps],
         "judge_departures": verdict.departures,
         "wall_s": round(time.time() - started, 1),
     }
@@ -123,4 +125,5 @@ def chaos_netns(a: argparse.Namespace) -> int:
     print(verdict.line())
     if a.report:
         Path(a.report).write_text(json.dumps(out | {"monitor": monitor}, indent=1))
-    return 0 if not unfinished and not verdict.collisions and len(reports) == a.netns else 1
+    safe = not verdict.collisions and not verdict.jumps
+    return 0 if not unfinished and safe and len(reports) == a.netns else 1

@@ -267,7 +267,8 @@ def run_fleet(a: argparse.Namespace) -> int:
            "monitor_collisions": monitor.get("collisions"),
            "regenerations": monitor.get("token_regenerations"),
            "judge": {"robots": verdict.robots, "departures": verdict.departures,
-                     "collisions": [c.__dict__ for c in verdict.collisions]},
+                     "collisions": [c.__dict__ for c in verdict.collisions],
+                     "jumps": [j.__dict__ for j in verdict.jumps]},
            "wall_s": round(time.time() - started, 1)}  # fmt: skip
     (logdir / "netns-report.json").write_text(json.dumps(out, indent=1))
     for c in verdict.collisions:
@@ -276,7 +277,8 @@ def run_fleet(a: argparse.Namespace) -> int:
     total = sum(int(d["total"]) for d in reports)
     print(f"netns: tasks {arrived}/{total}, {verdict.line()}, {out['wall_s']} s "
           f"(report {logdir / 'netns-report.json'})")  # fmt: skip
-    return 0 if done and arrived == total and not verdict.collisions else 1
+    safe = not verdict.collisions and not verdict.jumps
+    return 0 if done and arrived == total and safe else 1
 
 
 SPY = """

@@ -65,8 +65,25 @@ def test_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     d = _logs(tmp_path, crossing=True)
     assert judge.main([str(d)]) == 1
     out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith("collision a-b at t=") and out[-1].endswith("1 collisions")
+    assert out[0].startswith("collision a-b at t=") and "1 collisions (0 across a jump)" in out[-1]
     assert judge.main([str(d), "--json"]) == 1
     assert len(json.loads(capsys.readouterr().out)["collisions"]) == 1
     assert judge.main([str(tmp_path / "nothing")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_a_departure_away_from_the_body_is_a_jump(tmp_path: Path) -> None:
+    log = DepartureLog(tmp_path / "a.jsonl")
+    log.start("a", 0.0, 0.0, 0.0, 0.5)
+    log.append(_msg("a", [(1.0, 0.0, 0.0), (11.0, 10.0, 0.0)]))
+    # restarted at t=20, it plans from (0, 5), not from (10, 0) where it stands
+    log.append(_msg("a", [(20.0, 0.0, 5.0), (25.0, 0.0, 10.0)], seq=7))
+    other = DepartureLog(tmp_path / "b.jsonl")
+    other.start("b", 5.0, 2.5, 0.0, 0.5)  # parked on the stretch the joined motion sweeps
+    v = judge.judge(judge.load(tmp_path))
+    [j] = v.jumps
+    assert (j.robot, j.t, j.version, j.since) == ("a", 20.0, "0.7", 11.0)
+    assert j.distance == pytest.approx(125**0.5)
+    [c] = v.collisions
+    assert c.across_jump == "a" and 11.0 < c.t < 20.0
+    assert "1 jumps" in v.line()

@@ -70,3 +70,4 @@ def test_the_judge_read_every_robots_own_log(run: dict) -> None:
 )
 def test_no_collision_by_the_after_run_judge(run: dict) -> None:
     assert run["verdict"].collisions == []
+    assert run["verdict"].jumps == []  # every departure starts where the body stands
