@@ -38,7 +38,9 @@ class Journal:
                 self.finished = [str(t) for t in data.get("finished", [])][-KEEP_FINISHED:]
                 traj = data.get("trajectory")
                 if traj is not None:
-                    self.trajectory = [[float(v) for v in k[:3]] for k in traj if len(k) >= 3] or None
+                    self.trajectory = [
+                        [float(v) for v in k[:3]] for k in traj if len(k) >= 3
+                    ] or None
             except (KeyError, TypeError, AttributeError, ValueError):
                 self.tasks, self.finished = {}, []  # unreadable: start empty, don't crash
                 self.trajectory = None

@@ -28,7 +28,9 @@ from agents.journal import Journal, read_journal, write_journal
 from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
 from fleet.bus import ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
+from fleet.departures import DepartureLog
 from fleet.keys import Keys, check_name, robot_of
+from fleet.links import LEASE_MS
 from fleet.messages import TokenLog, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
 from planner.envjson import load_environment
@@ -81,7 +83,7 @@ class AgentProcessConfig(BaseModel):
         description="acceptor set at genesis (default: the first 5 members by name); "
         "place them on different hosts",
     )
-    lease_ms: int = Field(default=2000, ge=500, description="Zenoh lease: liveliness timeout")
+    lease_ms: int = Field(default=LEASE_MS, ge=500, description="Zenoh lease: liveliness timeout")
     ack_timeout: float = Field(
         default=0.5, gt=0, description="resend an unanswered token query after (wall s)"
     )
@@ -106,6 +108,11 @@ class AgentProcessConfig(BaseModel):
         description="fault injection: hold each grant this long (fleet s) before planning",
     )
     state_dir: str | None = Field(default=None, description="folder for the task journal")
+    departures_log: str | None = Field(
+        default=None,
+        description="append every trajectory the robot departs on here (JSON lines, "
+        "fleet/departures.py) for the after-run judge",
+    )
 
     def robot_config(self, radius: float) -> RobotConfig:
         """The node's settings in fleet time (Zenoh timeouts are wall time)."""
@@ -163,6 +170,10 @@ class AgentProcess:
         self.stop = asyncio.Event()
         self.inbox = Inbox()
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
+        self.departures = DepartureLog(cfg.departures_log) if cfg.departures_log else None
+        if self.departures is not None:
+            x, y = endpoints[cfg.start]
+            self.departures.start(self.robot, x, y, clock.now(), env.robot.radius)
 
     @staticmethod
     def _parked(roster: list[str], env: Any, now: float) -> dict[str, list[list[float]]]:
@@ -314,6 +325,8 @@ class AgentProcess:
                 if a.topic == "events":
                     self.bus.put(self.keys.events(self.robot), to_json(a.msg))
                 elif a.topic == "trajectory":
+                    if self.departures is not None and isinstance(a.msg, TrajectoryMsg):
+                        self.departures.append(a.msg)  # own log first: it needs no network
                     self.bus.put(self.keys.trajectory(self.robot), pack(a.msg))
                 else:
                     self.bus.put(self.keys.token_log, pack(a.msg))
@@ -408,7 +421,9 @@ def main(argv: list[str] | None = None) -> int:
             robot, _, endpoint = entry.partition("=")
             check_name("robot", robot)
             if endpoint and endpoint not in env.endpoints:
-                raise ValueError(f"--roster {entry!r}: {endpoint!r} is not an endpoint of {env.name}")
+                raise ValueError(
+                    f"--roster {entry!r}: {endpoint!r} is not an endpoint of {env.name}"
+                )
         check_name("robot", cfg.id)
     except Exception as exc:  # noqa: BLE001 - one-line user error
         print(f"agent: error: {exc}".splitlines()[0], file=sys.stderr)

@@ -64,7 +64,6 @@ from token_protocol.messages import (
     DirectMessage,
     Handover,
     ReplyMessage,
-    RosterChange,
     Token,
     TokenRequest,
     TokenSeen,
@@ -220,7 +219,9 @@ class RobotNode:
         self.alive: set[str] = set(peers) | {robot}
         self._unpublished: _Unpublished | None = None
         self._trajectories = trajectories if trajectories is not None else TrajectoryCache()
-        self._think: tuple[tuple[tuple[int, str, int], int], float, dict[str, Trajectory]] | None = None
+        self._think: (
+            tuple[tuple[tuple[int, str, int], int], float, dict[str, Trajectory]] | None
+        ) = None
         self._after_query: list[tp.Action] = []
         self._released_at: float | None = None
 
@@ -303,7 +304,9 @@ class RobotNode:
             return []
         return self._token_actions(acts, now)
 
-    def on_query(self, msg: DirectMessage, now: float) -> tuple[list[RobotAction], ReplyMessage | None]:
+    def on_query(
+        self, msg: DirectMessage, now: float
+    ) -> tuple[list[RobotAction], ReplyMessage | None]:
         """A query for this robot (an accept, a prepare or a handover): what to store
         before answering, and the answer (None: stay silent), so that the driver sends it
         at once; then it must call :meth:`after_query` for the rest."""
@@ -375,8 +378,13 @@ class RobotNode:
             elif isinstance(a, tp.Recreated):
                 out.append(self._log("regenerated", a.epoch, 0, now))
             elif isinstance(a, tp.RosterApplied):
-                text = f"{a.change.op} {a.change.robot}: members {len(a.members)}, acceptors " + ",".join(a.acceptors)
-                ev = Event(robot=self.robot, kind="roster", t=now, task_id=a.change.change_id, reason=text)
+                text = (
+                    f"{a.change.op} {a.change.robot}: members {len(a.members)}, acceptors "
+                    + ",".join(a.acceptors)
+                )
+                ev = Event(
+                    robot=self.robot, kind="roster", t=now, task_id=a.change.change_id, reason=text
+                )
                 out.append(Publish("events", ev))
             elif isinstance(a, tp.Log):
                 out.append(Note(a.text))
@@ -413,7 +421,9 @@ class RobotNode:
         out: list[RobotAction] = []
         if self._released_at is not None:
             ms = (now - self._released_at) * 1000.0
-            log = TokenLog(robot=self.robot, kind="commit", t=now, epoch=a.epoch, seq=a.seq, commit_ms=ms)
+            log = TokenLog(
+                robot=self.robot, kind="commit", t=now, epoch=a.epoch, seq=a.seq, commit_ms=ms
+            )
             out.append(Publish("token_log", log))
             self._released_at = None
         if u is None:

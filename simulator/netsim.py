@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
@@ -280,7 +280,9 @@ class _Fleet:
         if now == self._last_fire.get(robot, (None, 0))[0]:
             n = self._last_fire[robot][1] + 1
             if n > 1000:  # a timer that never advances would hang the run
-                raise RuntimeError(f"{robot}: timer livelock at t={now} ({self.nodes[robot].token!r})")
+                raise RuntimeError(
+                    f"{robot}: timer livelock at t={now} ({self.nodes[robot].token!r})"
+                )
             self._last_fire[robot] = (now, n)
         else:
             self._last_fire[robot] = (now, 0)
@@ -384,7 +386,9 @@ class _Fleet:
                 return
             answered[0] = True  # the first reply finishes the query, as in the adapter
             node = self.nodes[sender]
-            self.step(sender, node.on_reply(q.recipient, a.msg, self._unpack(data), self._now(sender)))
+            self.step(
+                sender, node.on_reply(q.recipient, a.msg, self._unpack(data), self._now(sender))
+            )
 
         def closed(q: Query) -> None:
             if answered[0] or self.incarnation[sender] != inc:

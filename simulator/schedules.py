@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
-from planner.envjson import load_environment
 from planner.environment import Environment
+from planner.envjson import load_environment
 from planner.terp import DELTA, TerpParams, TerpPlanner
 from simulator.netsim import Faults, NetSimConfig, NetSimReport, _Fleet, run_netsim
 from token_protocol.core import TokenConfig

@@ -455,7 +455,9 @@ class TokenNode:
         self._suspect_since = None
         return []
 
-    def _release(self, phi_update: Mapping[str, Knots], now: float, depart_by: float | None) -> list[Action]:
+    def _release(
+        self, phi_update: Mapping[str, Knots], now: float, depart_by: float | None
+    ) -> list[Action]:
         tok = self._held()
         self._using = False
         phi = dict(tok.phi)
@@ -493,7 +495,9 @@ class TokenNode:
         if msg.robot not in tok.members:
             return self._not_member(msg.robot, now)
         served = tok.served.get(msg.robot, -1)
-        if msg.robot in tok.queue or (msg.req_id <= served and msg.inc == self._token_inc(msg.robot)):
+        if msg.robot in tok.queue or (
+            msg.req_id <= served and msg.inc == self._token_inc(msg.robot)
+        ):
             return []
         incs = {**tok.incs, msg.robot: msg.inc}
         self._token = tok.model_copy(update={"queue": [*tok.queue, msg.robot], "incs": incs})
@@ -624,7 +628,9 @@ class TokenNode:
         if e is not None and msg.ballot.key > e.ballot.key:
             self._believe(msg.holder, now)
             self._election = None
-            return [Log(f"election {e.ballot.key} abandoned: {msg.holder} holds the token")] + self._ask(now)
+            return [
+                Log(f"election {e.ballot.key} abandoned: {msg.holder} holds the token")
+            ] + self._ask(now)
         if mine is None and (self._holder is None or msg.ballot.key >= self._top.key):
             self._believe(msg.holder, now)
             if msg.acceptors:
@@ -700,7 +706,9 @@ class TokenNode:
             self._prop.change = change if isinstance(change, RosterChange) else None
         return out
 
-    def _propose(self, tok: Token, nxt: Ballot | None, now: float, *, prior: list[str]) -> list[Action]:
+    def _propose(
+        self, tok: Token, nxt: Ballot | None, now: float, *, prior: list[str]
+    ) -> list[Action]:
         p = _Proposal(Accept(token=tok, next=nxt, prior=prior))
         self._prop = p
         if nxt is not None:
@@ -866,7 +874,9 @@ class TokenNode:
     def _send_prepare(self, e: _Election, now: float, *, only_new: bool = False) -> list[Action]:
         e.resend = now + self.config.ack_timeout
         msg = Prepare(ballot=e.ballot, t=now)
-        targets = sorted({a for s in self._config_sets(e) for a in s} - set(e.promises) - set(e.nos))
+        targets = sorted(
+            {a for s in self._config_sets(e) for a in s} - set(e.promises) - set(e.nos)
+        )
         if only_new:
             targets = [a for a in targets if a not in e.asked]
         e.asked.update(targets)
@@ -1016,8 +1026,12 @@ class TokenNode:
 
     def _with_confirmations(self, tok: Token) -> Token:
         """Drop ghosts whose owners published that they departed on their Φ entry."""
-        drop = [k for k in tok.phi if (o := ghost_owner(k)) is not None and o != self.robot
-                and self._confirmed.get(o) is not None and tok.phi.get(o) == self._confirmed[o]]  # fmt: skip
+        drop = []
+        for k in tok.phi:
+            o = ghost_owner(k)
+            if o is not None and o != self.robot and o in self._confirmed:
+                if tok.phi.get(o) == self._confirmed[o]:
+                    drop.append(k)
         if not drop:
             return tok
         return tok.model_copy(update={"phi": {k: v for k, v in tok.phi.items() if k not in drop}})

@@ -27,8 +27,8 @@ The protocol (Paxos with a moving proposer): ``docs/PROTOCOL.md``.
 robot's last granted request, so repeated or delayed copies of an old request are ignored.
 
 :func:`encode` packs ``{"type": <class name>, "body": <fields>}`` with msgpack. In a
-``Token`` (also inside a ``Handover``, an ``Accept`` or a ``Promise``) each Φ entry travels as raw bytes, little-endian
-float64 ``t, x, y`` per knot (24 bytes a knot), not as nested lists: a 50-robot token
+``Token`` (also inside a ``Handover``, an ``Accept`` or a ``Promise``) each Φ entry
+travels as raw bytes, little-endian float64 ``t, x, y`` per knot (24 bytes a knot), not as nested lists: a 50-robot token
 then decodes several times faster. Lists are still accepted there.
 :func:`decode` validates strictly (no type coercion) and raises :class:`ProtocolError`
 with a one-line reason on anything else: bytes that are not msgpack, a wrong envelope,
