@@ -28,7 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -231,11 +231,18 @@ def spawn_fleet(
         extra = ["--window", repr(window), "--delta", repr(delta), "--planner", planner]
         extra += ["--adaptive"] if adaptive else []
         if i == 0:  # the genesis robot creates the token with the fleet's roster
-            extra += ["--genesis"] + [f"--roster={r}={e}" for r, e in starts.items()]
+            extra += genesis_args(starts)
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
         kids.start(robot, args)
         starting.append(robot)
     return connect
+
+
+def genesis_args(starts: Mapping[str, str], acceptors: Sequence[str] = ()) -> list[str]:
+    """The genesis robot's arguments: the roster (every robot and where it stands) and,
+    if given, the acceptor set (else the first five members by name)."""
+    out = ["--genesis"] + [f"--roster={r}={e}" for r, e in starts.items()]
+    return out + [f"--acceptors={a}" for a in acceptors]
 
 
 def start_router_on(

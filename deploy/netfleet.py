@@ -37,7 +37,7 @@ import numpy as np
 
 from deploy.dispatcher import JOINED
 from deploy.judge import Verdict, judge, load
-from deploy.local import PY, Children, _common, agent_args, router_args
+from deploy.local import PY, Children, _common, agent_args, genesis_args, router_args
 from deploy.netns import NetnsError, Testbed
 from deploy.router import READY as ROUTER_READY
 from fleet.links import LEASE_MS
@@ -173,7 +173,9 @@ class NetFleet:
     def start_agent(self, robot: str, genesis: bool = False) -> None:
         """Start (or restart, with its journal and departure log) agent ``robot``."""
         extra = ["--departures-log", str(self.logdir / "departures" / f"{robot}.jsonl"),
-                 "--lease-ms", str(self.lease_ms), *(["--genesis"] if genesis else [])]  # fmt: skip
+                 "--lease-ms", str(self.lease_ms)]  # fmt: skip
+        if genesis:  # five acceptors spread over the hosts (robots rK sit on host K mod N)
+            extra += genesis_args(self.starts, list(self.starts)[:5])
         args = agent_args(robot, self.starts[robot], self.env, LOCAL, self.epoch, self.speed,
                           self.fleet, self.logdir / "state", extra)  # fmt: skip
         self._start(self.host_of[robot], robot, args)

@@ -5,7 +5,7 @@ otherwise); about 70 s.
 
 With today's token protocol the collision-freedom check is expected to fail sometimes
 under partitions (issue 13: a regenerated token can lack commits of the cut-off side);
-it is marked ``xfail(strict=False)`` until the quorum protocol lands."""
+it held with the quorum token (before it, a cut-off side's commits could be lost)."""
 
 from __future__ import annotations
 
@@ -63,11 +63,6 @@ def test_the_judge_read_every_robots_own_log(run: dict) -> None:
     assert v.departures >= 6 + 12  # a start line and a departure per task, at least
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="today's token protocol can lose commits of a cut-off side (issue 13); "
-    "the quorum protocol makes this pass",
-)
 def test_no_collision_by_the_after_run_judge(run: dict) -> None:
     assert run["verdict"].collisions == []
     assert run["verdict"].jumps == []  # every departure starts where the body stands

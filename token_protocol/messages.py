@@ -28,8 +28,8 @@ robot's last granted request, so repeated or delayed copies of an old request ar
 
 :func:`encode` packs ``{"type": <class name>, "body": <fields>}`` with msgpack. In a
 ``Token`` (also inside a ``Handover``, an ``Accept`` or a ``Promise``) each Φ entry
-travels as raw bytes, little-endian float64 ``t, x, y`` per knot (24 bytes a knot), not as nested lists: a 50-robot token
-then decodes several times faster. Lists are still accepted there.
+travels as raw bytes, little-endian float64 ``t, x, y`` per knot (24 bytes a knot), not
+as nested lists: a 50-robot token then decodes several times faster. Lists are still accepted there.
 :func:`decode` validates strictly (no type coercion) and raises :class:`ProtocolError`
 with a one-line reason on anything else: bytes that are not msgpack, a wrong envelope,
 an unknown type, a field of the wrong type, or more than :data:`MAX_MESSAGE_BYTES`.
