@@ -12,6 +12,16 @@ loop, and zenoh-python releases the GIL in every blocking call (``put``, ``reply
 ``get`` also uses a callback (replies and the end of the query are posted to the loop),
 so no worker thread ever blocks on a query. A query handed to the loop is always
 finished with ``query.drop()`` so the querier does not wait out its timeout.
+
+What people and other systems must not miss (events, trajectories, alerts) goes out on
+*advanced* publishers (``zenoh.ext``, :meth:`Bus.publisher`): each keeps its last
+:data:`CACHE` samples, numbers them, and sends a sporadic heartbeat (the last number, once
+a :data:`HEARTBEAT_S` period in which it changed). An advanced subscriber
+(:meth:`Bus.subscribe_reliable`) asks a publisher it sees for the first time for its
+cache (history for late joiners, also after a router restart), notices a gap from the
+numbers or the heartbeat and asks the publisher's cache for what it missed; what is no
+longer cached is reported to ``on_miss`` (never silent). Plain ``zenoh subscribe`` still
+receives every live sample.
 """
 
 from __future__ import annotations
@@ -24,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+import zenoh.ext as zext
 
 Handler = Callable[[str, bytes], None]
 
@@ -31,6 +42,17 @@ PORT = 7447
 """The default port of a fleet's Zenoh router."""
 ROUTER = f"tcp/127.0.0.1:{PORT}"
 """The default router endpoint (a fleet on this machine)."""
+
+
+CACHE = 64
+"""Samples an advanced publisher keeps for late or cut-off subscribers (per key)."""
+HEARTBEAT_S = 1.0
+"""Period (wall s) of an advanced publisher's sporadic heartbeat (only sent when it
+published since the last one): how soon a subscriber learns it missed the last sample."""
+
+MissHandler = Callable[[str, int], None]
+"""``on_miss(source, n)``: ``n`` samples of ``source`` (the key it published on, or its
+Zenoh id if none of its samples arrived) are lost for good (no longer in its cache)."""
 
 
 def direct(cb: Callable[[Any], Any], drop: Callable[[], Any] | None = None) -> Any:
@@ -122,6 +144,69 @@ class Bus:
             sink(str(sample.key_expr), sample.payload.to_bytes())
 
         self._decl.append(self.session.declare_subscriber(key, direct(cb)))
+
+    def publisher(self, key: str, cache: int = CACHE) -> Callable[[bytes], None]:
+        """An advanced publisher on ``key`` keeping its last ``cache`` samples (see the
+        module docstring); returns its ``put(payload)``."""
+        pub = zext.declare_advanced_publisher(
+            self.session,
+            key,
+            cache=zext.CacheConfig(max_samples=cache),
+            sample_miss_detection=zext.MissDetectionConfig(
+                heartbeat=None, sporadic_heartbeat=HEARTBEAT_S
+            ),
+            publisher_detection=True,
+        )
+        self._decl.append(pub)
+        return pub.put  # type: ignore[no-any-return]
+
+    def subscribe_reliable(
+        self,
+        key: str,
+        handler: Handler,
+        history: int = CACHE,
+        on_miss: MissHandler | None = None,
+    ) -> None:
+        """Like :meth:`subscribe`, with an advanced subscriber: first up to ``history``
+        cached samples of every publisher on ``key``, then live ones, gaps
+        recovered from the publishers' caches; ``on_miss`` (on the loop) hears of samples
+        that could not be recovered."""
+        self.subscribe_reliable_raw(
+            key,
+            lambda k, data: self.post(handler, k, data),
+            history,
+            (lambda src, n: self.post(on_miss, src, n)) if on_miss is not None else None,
+        )
+
+    def subscribe_reliable_raw(
+        self, key: str, sink: Handler, history: int = CACHE, on_miss: MissHandler | None = None
+    ) -> None:
+        """:meth:`subscribe_reliable` with ``sink`` and ``on_miss`` on *Zenoh's thread*."""
+        sources: dict[str, str] = {}  # publisher id -> the key it publishes on
+
+        def cb(sample: zenoh.Sample) -> None:
+            info = sample.source_info
+            if on_miss is not None and info is not None and info.source_id is not None:
+                sources.setdefault(str(info.source_id), str(sample.key_expr))
+            sink(str(sample.key_expr), sample.payload.to_bytes())
+
+        sub = zext.declare_advanced_subscriber(
+            self.session,
+            key,
+            direct(cb),
+            # history also brings back what was published while the router was away: the
+            # subscriber then sees the publisher anew and asks for its cache
+            history=zext.HistoryConfig(detect_late_publishers=True, max_samples=max(1, history)),
+            recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+        )
+        self._decl.append(sub)
+        if on_miss is not None:
+
+            def missed(m: zext.Miss) -> None:
+                src = str(m.source)
+                on_miss(sources.get(src, src), int(m.nb))
+
+            self._decl.append(sub.sample_miss_listener(direct(missed)))
 
     def queryable(
         self, key: str, handler: Callable[[str, bytes, Callable[[bytes], None]], None]
