@@ -13,6 +13,14 @@ Phases: ``idle`` → (task) ``waiting`` for the token → ``planning`` (holding 
 ``moving`` (token released, trajectory committed) → ``idle`` on arrival, or ``waiting``
 again if more tasks are queued. Tasks are queued FIFO and never dropped.
 
+A task whose goal is another robot's destination *waits* (``queued`` event, once): the
+robot gives the token back, stays ``idle`` and asks again when that robot's trajectory
+says it leaves the goal (:meth:`AgentCore.goal_moved`) or, at the latest, after a poll
+interval (w, 2w, then 4w); unless the task says ``if_busy="reject"`` (``rejected``). A task
+is cancelled (:meth:`AgentCore.handle_cancel`) while it waits in the queue or is being
+planned (the plan is then dropped, never committed); once its trajectory is committed it
+is refused with a reason.
+
 Fixed window: depart at now + w rounded up to the δ grid (w = 3 s by default). Adaptive:
 w starts at one δ and doubles (up to the fixed window) each time planning does not finish
 before the departure it was asked for; a retry always departs strictly later. Planning that
@@ -119,6 +127,17 @@ class TaskRecord:
     arrival: float | None = None
     rejected: str | None = None
     deadline: float | None = None
+    cancelled: float | None = None
+
+
+@dataclass
+class _Busy:
+    """The head task ``task_id`` waits: its ``goal`` is ``owner``'s destination."""
+
+    task_id: str
+    goal: str
+    owner: str
+    polls: int = 0
 
 
 @dataclass
@@ -152,6 +171,8 @@ class AgentCore:
         self._retry_at: float | None = None
         self._task: Task | None = None  # the task of ``current``
         self._before: tuple[Trajectory, str] | None = None  # trajectory, endpoint before it
+        self._busy: _Busy | None = None  # the head task waits for another robot's goal
+        self._dropping = False  # the task being planned was cancelled: drop its plan
 
     # ------------------------------------------------------------------ inputs
     def handle_task(self, task: Task, now: float) -> list[Action]:
@@ -188,8 +209,11 @@ class AgentCore:
                 reason = f"goal {task.goal} is reserved while {holder} confirms its departure"
                 return [*out, Emit(self._event("replanned", now, rec, reason)),
                         ReleaseToken(self._phi)]  # fmt: skip
-            self.queue.popleft()
             owner = self._destination_owner(task.goal)
+            if owner is not None and task.if_busy == "wait":
+                return [*out, *self._wait_for_goal(rec, owner, now)]
+            self.queue.popleft()
+            self._busy = None
             if owner is not None:
                 self._record(rec)
                 rec.rejected = f"goal {task.goal} is the destination of robot {owner}"
@@ -221,6 +245,8 @@ class AgentCore:
             return []
         if n is not None and n != self._pending.n:
             return []
+        if self._dropping:
+            return self._drop_cancelled(now)
         late = traj is not None and now > self._pending.t_depart + 1e-9
         if traj is None and self._hopeless(self._pending):
             return self._give_back(rec, now)
@@ -282,6 +308,8 @@ class AgentCore:
         rec, task = self.current, self._task
         if self.phase != "planning" or rec is None or task is None:
             return []
+        if self._dropping:
+            return self._drop_cancelled(now, release=False)
         return self._requeue(rec, task, f"revoked: {reason}", now)
 
     def _requeue(self, rec: TaskRecord, task: Task, reason: str, now: float) -> list[Action]:
@@ -321,6 +349,85 @@ class AgentCore:
         if not self._departed and self.current.departure is not None:
             return self.current.departure
         return self.trajectory.arrival_time
+
+    # ------------------------------------------------- waiting tasks and cancel
+    def handle_cancel(self, task_id: str, now: float) -> tuple[str | None, list[Action]]:
+        """Cancel task ``task_id``: ``(None, actions)`` if it is cancelled (a ``cancelled``
+        event), else ``(reason, [])``. A queued task leaves the queue; the task being
+        planned is dropped (its plan is never committed, the token goes on unchanged);
+        a task whose trajectory is committed cannot be cancelled any more."""
+        for i, (_, rec) in enumerate(self.queue):
+            if rec.task_id == task_id:
+                del self.queue[i]
+                if i == 0 and self._busy is not None:
+                    self._busy = None
+                    self._retry_at = now if self.queue and self.phase == "idle" else None
+                return None, self._cancelled(rec, now)
+        rec = self.current
+        if rec is not None and rec.task_id == task_id:
+            if self.phase == "planning" and not self._dropping:
+                self._dropping = True
+                return None, self._cancelled(rec, now)
+            if self._dropping:
+                return f"task {task_id} is cancelled already", []
+            if self._departed:
+                return f"task {task_id} departed at {rec.departure:.1f} s", []
+            return (
+                f"task {task_id} is planned: its trajectory is committed and departs at "
+                f"{rec.departure:.1f} s",
+                [],
+            )
+        for rec in reversed(self.records):
+            if rec.task_id == task_id:
+                if rec.cancelled is not None:
+                    return f"task {task_id} is cancelled already", []
+                if rec.rejected is not None:
+                    return f"task {task_id} was rejected: {rec.rejected}", []
+                return f"task {task_id} has arrived", []
+        return f"robot {self.robot} has no task {task_id!r}", []
+
+    def goal_moved(self, robot: str, goal: tuple[float, float], now: float) -> bool:
+        """``robot`` committed a trajectory ending at ``goal``: if the waiting task's goal
+        was its destination and is no more, ask for the token now (True: the driver must
+        call :meth:`handle_timer`)."""
+        b = self._busy
+        if b is None or b.owner != robot or self.phase != "idle":
+            return False
+        if _same_spot(goal, self.endpoints[b.goal]):
+            return False
+        self._retry_at = now
+        return True
+
+    def _wait_for_goal(self, rec: TaskRecord, owner: str, now: float) -> list[Action]:
+        """The head task's goal is ``owner``'s destination: give the token back and ask
+        again later (the ``queued`` event only the first time)."""
+        first = self._busy is None or self._busy.task_id != rec.task_id
+        polls = 0 if first or self._busy is None else self._busy.polls + 1
+        self._busy = _Busy(rec.task_id, rec.goal, owner, polls)
+        self.phase = "idle"
+        self._retry_at = now + self.config.planning_window * min(2**polls, 4)
+        rec.token_requested = None  # its token wait starts when it asks again
+        out: list[Action] = []
+        if first:
+            reason = f"goal {rec.goal} is the destination of robot {owner}"
+            out.append(Emit(self._event("queued", now, rec, reason)))
+        return [*out, ReleaseToken(self._phi)]
+
+    def _cancelled(self, rec: TaskRecord, now: float) -> list[Action]:
+        rec.cancelled = now
+        if rec not in self.records:
+            self._record(rec)
+        return [Emit(self._event("cancelled", now, rec))]
+
+    def _drop_cancelled(self, now: float, release: bool = True) -> list[Action]:
+        """The plan of a cancelled task came (or the grant was revoked): forget it; the
+        token goes on with Φ as it was."""
+        self._dropping = False
+        self.current, self._task, self._pending = None, None, None
+        self.phase = "idle"
+        if self.queue:
+            self._retry_at = now  # the next task asks for the token again
+        return [ReleaseToken(self._phi)] if release else []
 
     # ----------------------------------------------------------------- helpers
     def _want_token(self, now: float) -> list[Action]:

@@ -121,7 +121,8 @@ class Dispatcher:
         k = self.serial[robot]
         self.remaining[robot] -= 1
         self.issued += 1
-        task = {"goal": goal, "task_id": f"{robot}-t{k}"}
+        # a refused task is replaced by another (below), so it must not wait for its goal
+        task = {"goal": goal, "task_id": f"{robot}-t{k}", "if_busy": "reject"}
         self.sent[robot][task["task_id"]] = task
         self.bus.put(self.keys.task(robot), json.dumps(task).encode())
 

@@ -1,8 +1,10 @@
 """Messages a robot agent takes and emits (pydantic models; JSON for people).
 
-A task is ``{"goal": "E17", "task_id": "optional", "deadline_s": optional}``. Events are
-what the agent reports about its tasks: accepted, rejected (with a reason), planned,
-replanned, departed, arrived.
+A task is ``{"goal": "E17", "task_id": "optional", "deadline_s": optional, "if_busy":
+"wait"}``; ``{"cancel": "<task_id>"}`` on the same key cancels one that has not left yet.
+Events are what the agent reports about its tasks: accepted, queued (its goal is another
+robot's destination: it waits), rejected (with a reason), planned, replanned, departed,
+arrived, cancelled.
 """
 
 from __future__ import annotations
@@ -12,7 +14,17 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-EventKind = Literal["accepted", "rejected", "planned", "replanned", "departed", "arrived", "joined"]
+EventKind = Literal[
+    "accepted",
+    "queued",
+    "rejected",
+    "planned",
+    "replanned",
+    "departed",
+    "arrived",
+    "cancelled",
+    "joined",
+]
 
 
 class Task(BaseModel):
@@ -22,6 +34,11 @@ class Task(BaseModel):
     goal: str = Field(min_length=1, max_length=64)
     task_id: str | None = Field(default=None, max_length=128)
     deadline_s: float | None = Field(default=None, gt=0)
+    if_busy: Literal["wait", "reject"] = Field(
+        default="wait",
+        description="the goal is another robot's destination: wait until it frees "
+        "(queued), or reject the task",
+    )
 
     @field_validator("deadline_s")
     @classmethod
@@ -29,6 +46,13 @@ class Task(BaseModel):
         if v is not None and not math.isfinite(v):
             raise ValueError("deadline_s must be a finite number of seconds")
         return v
+
+
+class Cancel(BaseModel):
+    """Cancel the task ``cancel`` (its id) if it has not departed."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    cancel: str = Field(min_length=1, max_length=128)
 
 
 class Event(BaseModel):
@@ -97,6 +121,7 @@ class Alert(BaseModel):
         "token-overlap",
         "rejected-task",
         "bad-message",
+        "missed-samples",
     ]
     t: float
     robots: list[str] = Field(default_factory=list)

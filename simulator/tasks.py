@@ -131,7 +131,9 @@ class ThesisTasks:
         k = self.remaining[robot]
         self.remaining[robot] -= 1
         again = self._reissued.get(robot)
-        return Task(goal=goal, task_id=f"{robot}-t{k}" + (f"-r{again}" if again else ""))
+        tid = f"{robot}-t{k}" + (f"-r{again}" if again else "")
+        # the thesis's stream replaces a refused task (reissue) rather than wait for it
+        return Task(goal=goal, task_id=tid, if_busy="reject")
 
     def destination_before(self, robot: str) -> str:
         """Where ``robot`` was headed before its latest task (the task's start)."""

@@ -74,7 +74,7 @@ def test_rejects_goal_that_is_not_an_endpoint():
 
 def test_rejects_goal_that_is_another_robots_destination_and_goes_on():
     a = AgentCore("r1", EP, "E0")
-    a.handle_task(Task(goal="E2", task_id="bad"), 0.0)
+    a.handle_task(Task(goal="E2", task_id="bad", if_busy="reject"), 0.0)
     a.handle_task(Task(goal="E3", task_id="good"), 0.0)
     other = Trajectory([(0.0, 5.0, 0.0), (5.0, 10.0, 0.0)])  # r2 heads for E2
     out = a.handle_token({"r2": other}, 1.0)
@@ -86,7 +86,7 @@ def test_rejects_goal_that_is_another_robots_destination_and_goes_on():
 
 def test_only_rejected_tasks_release_the_token():
     a = AgentCore("r1", EP, "E0")
-    a.handle_task(Task(goal="E2"), 0.0)
+    a.handle_task(Task(goal="E2", if_busy="reject"), 0.0)
     out = a.handle_token({"r2": Trajectory.stationary(10.0, 0.0)}, 1.0)
     assert kinds(out) == ["rejected", "ReleaseToken"]
     assert a.phase == "idle"
