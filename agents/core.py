@@ -363,18 +363,18 @@ class AgentCore:
                     self._busy = None
                     self._retry_at = now if self.queue and self.phase == "idle" else None
                 return None, self._cancelled(rec, now)
-        rec = self.current
-        if rec is not None and rec.task_id == task_id:
+        cur = self.current
+        if cur is not None and cur.task_id == task_id:
             if self.phase == "planning" and not self._dropping:
                 self._dropping = True
-                return None, self._cancelled(rec, now)
+                return None, self._cancelled(cur, now)
             if self._dropping:
                 return f"task {task_id} is cancelled already", []
             if self._departed:
-                return f"task {task_id} departed at {rec.departure:.1f} s", []
+                return f"task {task_id} departed at {cur.departure:.1f} s", []
             return (
                 f"task {task_id} is planned: its trajectory is committed and departs at "
-                f"{rec.departure:.1f} s",
+                f"{cur.departure:.1f} s",
                 [],
             )
         for rec in reversed(self.records):

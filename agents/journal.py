@@ -8,6 +8,9 @@ Zenoh agent writes it with :func:`write_journal` (one JSON file per robot, atomi
 temporary file, fsync, rename) and reads it back on restart with :func:`read_journal`.
 On restart a task whose goal is where Φ says the robot already stands (it finished the
 move while the agent was down) is reported done; the others are queued again.
+
+``states`` holds the task records of :class:`agents.tasks.TaskBook` (state and times of
+each recent task); a journal written before it existed reads as having none.
 """
 
 from __future__ import annotations
@@ -27,6 +30,11 @@ class Journal:
     def __init__(self, data: dict[str, Any] | None = None) -> None:
         self.tasks: dict[str, dict[str, Any]] = {}
         self.finished: list[str] = []
+        self.states: dict[str, dict[str, Any]] = {}
+        if data and isinstance(data.get("states"), dict):
+            self.states = {
+                str(k): v for k, v in data["states"].items() if isinstance(v, dict) and "state" in v
+            }
         if data:
             try:
                 self.tasks = {t["task_id"]: t for t in data.get("tasks", [])}
@@ -52,7 +60,11 @@ class Journal:
 
     def data(self) -> dict[str, Any]:
         """What to persist (JSON-serialisable)."""
-        return {"tasks": list(self.tasks.values()), "finished": list(self.finished)}
+        return {
+            "tasks": list(self.tasks.values()),
+            "finished": list(self.finished),
+            "states": dict(self.states),
+        }
 
 
 def read_journal(path: str | Path) -> Journal | None:

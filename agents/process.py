@@ -17,6 +17,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,8 @@ from agents.core import AgentConfig, Plan
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
-from fleet.bus import ROUTER, Bus, client_config, open_bus
+from agents.tasks import TaskDesk, cancel_of
+from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
 from fleet.keys import Keys, check_name, robot_of
 from fleet.messages import TokenLog, TrajectoryMsg
@@ -85,6 +87,13 @@ class AgentProcessConfig(BaseModel):
         description="fault injection: hold each grant this long (fleet s) before planning",
     )
     state_dir: str | None = Field(default=None, description="folder for the task journal")
+    cache: int = Field(
+        default=CACHE,
+        ge=1,
+        le=10_000,
+        description="events and trajectories kept for subscribers that start late or were "
+        "cut off (each)",
+    )
 
     def robot_config(self, radius: float) -> RobotConfig:
         """The node's settings in fleet time (Zenoh timeouts are wall time)."""
@@ -131,12 +140,18 @@ class AgentProcess:
         self.wake = asyncio.Event()
         self.stop = asyncio.Event()
         self.inbox = Inbox()
+        self.desk = TaskDesk(self.node)  # task states and cancels (agents/tasks.py)
+        self._put_event: Callable[[bytes], None] = self._no_publisher
+        self._put_trajectory: Callable[[bytes], None] = self._no_publisher
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:
         """Declare subscriptions, queryables and liveliness; ask to join."""
         k, r = self.keys, self.robot
+        self._put_event = self.bus.publisher(k.events(r), self.cfg.cache)
+        self._put_trajectory = self.bus.publisher(k.trajectory(r), self.cfg.cache)
+        self.bus.queryable(k.all_task_status, self._task_status)
         self.bus.subscribe(k.task(r), lambda key, data: self._submit(data))
         self.bus.queryable(k.task(r), lambda key, data, reply: reply(self._submit(data)))
         self.bus.queryable(k.status(r), lambda key, data, reply: reply(self._status()))
@@ -165,9 +180,27 @@ class AgentProcess:
     # ------------------------------------------------------------ inputs
     def _submit(self, data: bytes) -> bytes:
         self._drain()
-        answer, actions = self.node.submit(data, self.clock.now())
+        now = self.clock.now()
+        try:
+            cancel = cancel_of(data)
+        except WireError as exc:
+            return json.dumps({"cancelled": False, "reason": f"bad cancel: {exc}"}).encode()
+        if cancel is not None:
+            answer, actions = self.desk.cancel(cancel, now)
+        else:
+            answer, actions = self.node.submit(data, now)
         self._do(actions)
         return json.dumps(answer).encode()
+
+    def _task_status(self, key: str, data: bytes, reply: Any) -> None:
+        """Answer for a task of this robot (other robots' tasks: no answer)."""
+        record = self.desk.status(key.rsplit("/", 1)[-1])
+        if record is not None:
+            reply(json.dumps(record).encode())
+
+    @staticmethod
+    def _no_publisher(data: bytes) -> None:
+        raise RuntimeError("the agent publishes only once started")
 
     def _status(self) -> bytes:
         self._drain()
@@ -198,6 +231,8 @@ class AgentProcess:
                 continue
             remember_knots([list(k) for k in traj.knots])  # the next token decodes from it
             self._do(self.node.on_trajectory(traj, it.now))
+            if traj.knots and self.node.core.goal_moved(traj.robot, traj.knots[-1][1:], it.now):
+                self.wake.set()  # a task waiting for that robot's goal asks for the token
 
     def _on_handover(self, key: str, data: bytes, reply: Any) -> None:
         self._drain()
@@ -252,13 +287,14 @@ class AgentProcess:
 
     # ------------------------------------------------------------ actions
     def _do(self, actions: list[RobotAction]) -> None:
+        actions = actions + self.desk.observe(actions)  # task states follow the events
         for a in actions:
             self._trace(lambda a=a: repr(a)[:200])
             if isinstance(a, Publish):
                 if a.topic == "events":
-                    self.bus.put(self.keys.events(self.robot), to_json(a.msg))
+                    self._put_event(to_json(a.msg))
                 elif a.topic == "trajectory":
-                    self.bus.put(self.keys.trajectory(self.robot), pack(a.msg))
+                    self._put_trajectory(pack(a.msg))
                 else:
                     self.bus.put(self.keys.token_log, pack(a.msg))
             elif isinstance(a, Persist):

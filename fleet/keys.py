@@ -41,6 +41,15 @@ class Keys:
         """A robot's committed trajectory (msgpack)."""
         return f"{self.root}/robots/{robot}/trajectory"
 
+    def task_status(self, task_id: str) -> str:
+        """Queryable: one task's state and times (JSON), answered by the robot owning it."""
+        return f"{self.root}/tasks/{task_id}"
+
+    @property
+    def all_task_status(self) -> str:
+        """What every robot serves the task states on (it answers for its own tasks)."""
+        return f"{self.root}/tasks/*"
+
     @property
     def all_tasks(self) -> str:
         """Every robot's task key (to catch tasks for robots that do not exist)."""
