@@ -122,7 +122,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     async def run() -> None:
         bus = await open_bus(client_config("viewer", connect))
         view = LiveView(env)
-        view.attach(bus.subscribe, keys)
+        view.attach(bus.subscribe_reliable, keys)
         try:
             url = view.start(args.port)
         except ValueError as exc:

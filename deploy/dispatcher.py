@@ -4,6 +4,10 @@ Every robot gets ``tasks`` relocation tasks in turn, each to a random endpoint t
 nobody's current destination; the first after a random delay in [0, ``first_delay``] s of
 fleet time once every robot has joined, the next when the robot reports ``arrived``.
 
+Events are read with an advanced subscriber (:mod:`fleet.bus`): those sent while the
+router was away come once it is back; a loss beyond the robots' caches is reported to
+``on_miss`` (by default a line on stderr).
+
 A robot that restarts keeps its accepted tasks (its journal), so it gets a new task on
 rejoining only if it has none; a task sent while it was down was never accepted and is
 sent again (same id).
@@ -13,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -39,10 +44,12 @@ class Dispatcher:
     first_delay: float = 30.0
     dispatch: bool = True
     on_event: Callable[[Event], None] | None = None
+    on_miss: Callable[[str, int], None] | None = None
     joined: set[str] = field(default_factory=set)
     arrived: int = 0
     rejected: int = 0
     issued: int = 0
+    missed: int = 0
 
     def __post_init__(self) -> None:
         self.sent: dict[str, dict[str, dict[str, str]]] = {r: {} for r in self.starts}
@@ -58,7 +65,14 @@ class Dispatcher:
 
     def start(self) -> None:
         """Listen to every robot's events."""
-        self.bus.subscribe(self.keys.all_events, self._on_event)
+        self.bus.subscribe_reliable(self.keys.all_events, self._on_event, on_miss=self._missed)
+
+    def _missed(self, source: str, n: int) -> None:
+        self.missed += n
+        if self.on_miss is not None:
+            self.on_miss(source, n)
+        else:
+            print(f"dispatcher: {n} event(s) on {source} are lost", file=sys.stderr, flush=True)
 
     def _on_event(self, key: str, data: bytes) -> None:
         try:

@@ -423,7 +423,7 @@ async def launch(a: argparse.Namespace) -> int:
             from viz.live import LiveView
 
             view = LiveView(env)
-            view.attach(bus.subscribe, keys)
+            view.attach(bus.subscribe_reliable, keys)
             print(f"live view: {view.start(a.view_port)}", flush=True)
         counts = {"accepted": 0, "rejected": 0, "arrived": 0}
 

@@ -3,7 +3,10 @@
 Checks (see :mod:`simulator.monitor_core`): exact collisions between committed
 trajectories, overlapping bodies in the world poses, task deadlines (a task's
 ``deadline_s`` or the Lemma-34 bound), planning-window violations and overlapping token
-holders. Alerts go to ``cobra/<fleet>/monitor/alerts`` (JSON); on SIGTERM/SIGINT or a
+holders. Trajectories and events are read with advanced subscribers (:mod:`fleet.bus`):
+what was published while the router was away is recovered from the robots' caches, and
+what cannot be recovered becomes a ``missed-samples`` alert. Alerts go, on an advanced
+publisher, to ``cobra/<fleet>/monitor/alerts`` (JSON); on SIGTERM/SIGINT or a
 ``{"cmd": "stop"}`` on the control key it writes the JSON report and exits.
 
     python -m simulator.monitor --fleet demo --env warehouse --robots 20 --epoch E \
@@ -73,6 +76,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         t0_of=lambda s, g: base_duration(env, s, g),
     )
     bus = await open_bus(client_config("monitor", cfg.connect))
+    put_alert = bus.publisher(keys.alerts)
     stop = asyncio.Event()
     recorder = None
     if cfg.record:
@@ -83,7 +87,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
 
     def publish(alerts: list[Alert]) -> None:
         for a in alerts:
-            bus.put(keys.alerts, to_json(a))
+            put_alert(to_json(a))
             print(f"monitor: ALERT {a.kind} {a.robots} {a.detail}", file=sys.stderr, flush=True)
 
     def guarded(model: type, decode: object, handler: object) -> object:
@@ -99,14 +103,22 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
 
         return cb
 
-    bus.subscribe(
+    def missed(source: str, n: int) -> None:
+        publish(core.on_missed(source, n, clock.now()))
+
+    bus.subscribe_reliable(
         keys.all_trajectories,
         guarded(  # type: ignore[arg-type]
             TrajectoryMsg, unpack, lambda m: core.on_trajectory(m, clock.now())
         ),
+        on_miss=missed,
     )
     bus.subscribe(keys.poses, guarded(Poses, unpack, core.on_poses))  # type: ignore[arg-type]
-    bus.subscribe(keys.all_events, guarded(Event, from_json, core.on_event))  # type: ignore[arg-type]
+    bus.subscribe_reliable(
+        keys.all_events,
+        guarded(Event, from_json, core.on_event),  # type: ignore[arg-type]
+        on_miss=missed,
+    )
     bus.subscribe(keys.token_log, guarded(TokenLog, unpack, core.on_token_log))  # type: ignore[arg-type]
 
     alive: set[str] = set()

@@ -7,6 +7,10 @@
   thesis: issue time + n·(R + w), n = number of robots, R = duration of the longest shortest
   path between two endpoints at v_max, w = planning window;
 * a trajectory received after its own departure time is a planning-window violation;
+  one delivered more than a planning window after its commit (recovered from its
+  publisher's cache after an outage, :mod:`fleet.bus`) is judged by its commit time
+  instead, and counted as a late delivery (a planning window cannot be judged by a
+  router's restart);
 * no two robots may hold the token in overlapping intervals (from the holders' grant and
   release announcements).
 """
@@ -64,6 +68,8 @@ class MonitorCore:
     collided: set[tuple[str, str]] = field(default_factory=set)
     pose_collided: set[tuple[str, str]] = field(default_factory=set)
     trajectories: int = 0
+    late_deliveries: int = 0
+    missed_samples: int = 0
 
     def _alert(self, kind: str, t: float, robots: list[str], detail: str) -> Alert:
         a = Alert(kind=kind, t=t, robots=robots, detail=detail)  # type: ignore[arg-type]
@@ -79,10 +85,15 @@ class MonitorCore:
         out: list[Alert] = []
         new = Trajectory(msg.knots)
         self.trajectories += 1
-        if t_recv > msg.departure + 1e-6 and new.duration > 0:
+        t = t_recv
+        if t_recv - msg.t_commit > self.window:
+            self.late_deliveries += 1
+            t = msg.t_commit
+        if t > msg.departure + 1e-6 and new.duration > 0:
+            how = "received" if t == t_recv else "committed"
             out.append(self._alert(
-                "window-violation", t_recv, [msg.robot],
-                f"trajectory received at {t_recv:.3f} s, after its departure {msg.departure:.3f} s",
+                "window-violation", t, [msg.robot],
+                f"trajectory {how} at {t:.3f} s, after its departure {msg.departure:.3f} s",
             ))  # fmt: skip
         old = self.executed.get(msg.robot)
         self.executed[msg.robot] = _join(old, new) if old is not None else new
@@ -100,6 +111,11 @@ class MonitorCore:
                     f"t={c[0]:.3f} s",
                 ))  # fmt: skip
         return out
+
+    def on_missed(self, source: str, n: int, t: float) -> list[Alert]:
+        """``n`` messages of ``source`` are lost for good (no longer in its cache)."""
+        self.missed_samples += n
+        return [self._alert("missed-samples", t, [], f"{n} message(s) on {source} are lost")]
 
     def on_poses(self, msg: Poses) -> list[Alert]:
         """World poses: any two bodies overlapping right now?"""
@@ -258,6 +274,8 @@ class MonitorCore:
             "token_regenerations": self.regenerations,
             "rejected_tasks": kinds.count("rejected-task"),
             "trajectories": self.trajectories,
+            "late_deliveries": self.late_deliveries,
+            "missed_samples": self.missed_samples,
             "handovers": len(hand),
             "token_handover_p50_ms": _pct(hand, 50),
             "token_handover_p99_ms": _pct(hand, 99),

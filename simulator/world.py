@@ -67,7 +67,7 @@ async def run(cfg: WorldConfig) -> None:
             print(f"world: ignored trajectory on {key}: {exc}", file=sys.stderr)
         _ = robot_of(key)
 
-    bus.subscribe(keys.all_trajectories, on_traj)
+    bus.subscribe_reliable(keys.all_trajectories, on_traj)  # recovered after an outage
     print(READY, file=sys.stderr, flush=True)  # the launcher starts the robots after this
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()

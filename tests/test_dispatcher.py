@@ -16,7 +16,7 @@ class Bus:
         self.puts: list[tuple[str, dict]] = []
         self.handler = None
 
-    def subscribe(self, key, handler) -> None:  # noqa: ANN001
+    def subscribe_reliable(self, key, handler, on_miss=None) -> None:  # noqa: ANN001
         self.handler = handler
 
     def put(self, key: str, data: bytes) -> None:

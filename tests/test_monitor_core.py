@@ -40,9 +40,17 @@ def test_separate_trajectories_and_history():
 
 def test_window_violation():
     m = core()
-    (a,) = m.on_trajectory(traj("a", [(0, 0, 0), (3, 0, 0), (5, 2, 0)], 3.0), 3.2)
-    assert a.kind == "window-violation"
-    assert m.on_trajectory(traj("b", [(0, 9, 9), (3, 9, 9), (5, 9, 7)], 3.0), 2.9) == []
+    (a,) = m.on_trajectory(traj("a", [(0, 0, 0), (3, 0, 0), (5, 2, 0)], 3.0, 3.1), 3.2)
+    assert a.kind == "window-violation" and "received at 3.200" in a.detail
+    assert m.on_trajectory(traj("b", [(0, 9, 9), (3, 9, 9), (5, 9, 7)], 3.0, 2.8), 2.9) == []
+    # recovered after an outage: judged by when it was committed
+    assert m.on_trajectory(traj("c", [(0, 20, 9), (3, 20, 9), (5, 20, 7)], 3.0, 2.8), 9.0) == []
+    (d,) = m.on_trajectory(traj("d", [(0, 30, 9), (3, 30, 9), (5, 30, 7)], 3.0, 3.5), 9.0)
+    assert "committed at 3.500" in d.detail
+    rep = m.report(10.0)
+    assert rep["late_deliveries"] == 2 and rep["window_violations"] == 2
+    (miss,) = m.on_missed("cobra/f/robots/a/events", 3, 10.0)
+    assert miss.kind == "missed-samples" and m.report(10.0)["missed_samples"] == 3
 
 
 def test_token_overlap_by_time_not_arrival_order():

@@ -241,3 +241,39 @@ def test_monitors_and_viewers_can_subscribe_to_poses_and_query_status(
         status.undeclare()
         for sub in subs:
             sub.undeclare()
+
+
+def test_readers_get_the_agents_cached_events_and_task_states(
+    s: dict[str, zenoh.Session],
+) -> None:
+    """Advanced publishers (fleet.bus) through the access control: a late monitor, viewer
+    or operator gets an agent's cached events; all three may query a task's state."""
+    import zenoh.ext as zext
+
+    pub = zext.declare_advanced_publisher(
+        s["agent"], K.events("r7"), cache=zext.CacheConfig(max_samples=4),
+        sample_miss_detection=zext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=0.5),
+        publisher_detection=True,
+    )  # fmt: skip
+    tasks = s["agent"].declare_queryable(
+        K.all_task_status, lambda q: q.reply(q.key_expr, b'{"state": "queued"}')
+    )
+    subs = []
+    try:
+        pub.put(b"cached-event")
+        time.sleep(0.3)
+        for who in ("monitor", "viewer", "operator"):
+            box = Inbox()
+            subs.append(zext.declare_advanced_subscriber(
+                s[who], K.all_events, box,
+                history=zext.HistoryConfig(detect_late_publishers=True, max_samples=4),
+                recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+            ))  # fmt: skip
+            assert box.wait_for(b"cached-event"), who
+            got = [r.ok for r in s[who].get(K.task_status("t-1"), timeout=TIMEOUT) if r.ok]
+            assert got and got[0].payload.to_bytes() == b'{"state": "queued"}', who
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        tasks.undeclare()
+        pub.undeclare()

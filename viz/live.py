@@ -89,7 +89,8 @@ class LiveView:
 
     # ------------------------------------------------------------------ feeds
     def attach(self, subscribe: Callable[[str, Handler], None], keys: Any) -> None:
-        """Subscribe the feeds with ``subscribe(key, handler)`` (e.g. ``Bus.subscribe``)."""
+        """Subscribe the feeds with ``subscribe(key, handler)`` (``Bus.subscribe_reliable``:
+        a view opened late shows the robots' recent events and trajectories)."""
         subscribe(keys.poses, self.on_poses)
         subscribe(keys.all_trajectories, self.on_trajectory)
         subscribe(keys.all_events, self.on_event)

@@ -16,6 +16,11 @@ identity     may
 ``viewer``   the same as ``monitor``
 ============ ==============================================================================
 
+Advanced publishers (events, trajectories, alerts; :mod:`fleet.bus`) also use keys under
+``<key>/@adv/**`` (their cache queryable, presence token and heartbeat): their owners may
+declare them, readers may find them, query the caches and receive heartbeats, never send
+one. Every agent serves task states on ``cobra/*/tasks/*``; readers may query them.
+
 Denials are silent (dropped, no error). :func:`make_credentials` writes a dictionary of
 random passwords; :func:`router_config` and :func:`secure_config` build ``zenoh.Config``
 objects from the JSON5 files of this folder and that dictionary.
