@@ -10,8 +10,11 @@ SIGSTOP of 3 s instead. Then stops issuing tasks, lets the accepted ones finish,
 prints: faults injected, regenerations, how long after a fault of the holder the token was
 regenerated (fleet s), the longest token wait of any task (request to grant, fleet s: the
 longest outage a robot saw, queueing included), tasks accepted / completed / lost, robots
-that completed nothing, and collisions. Exit 0 only when nothing was lost, nothing collided
-and every robot completed tasks.
+that completed nothing, collisions, and completions whose ``arrived`` event the dispatcher
+or the monitor never received (they read events with advanced subscribers, which recover
+what was published while the router was down; such a completion is found in the robot's
+status instead), with the messages they were told are lost for good. Exit 0 only when
+nothing was lost, nothing collided and every robot completed tasks.
 """
 
 from __future__ import annotations
@@ -239,6 +242,10 @@ async def chaos(a: argparse.Namespace) -> int:
     lost = sorted(watch.accepted - watch.completed)
     rec = sorted(watch.recovery())
     idle = sorted(set(starts) - set(watch.done_by))
+    arrived_at_monitor = {
+        f"{row['robot']}/{row['task_id']}" for row in rep.get("tasks", []) if row["arrival"]
+    }
+    monitor_missed = sorted(watch.completed - arrived_at_monitor)
     out = {
         "faults": faults,
         "regenerations": len(watch.regenerated),
@@ -254,6 +261,10 @@ async def chaos(a: argparse.Namespace) -> int:
         "refused": dict(sorted(watch.refused.items())[:20]),
         "tasks_lost": len(lost),
         "completed_but_event_missed": len(missed),
+        "completed_but_event_missed_by_monitor": len(monitor_missed),
+        "missed_by_monitor": monitor_missed[:20],
+        "lost_messages_reported": {"dispatcher": disp.missed, "monitor": rep.get("missed_samples")},
+        "monitor_late_deliveries": rep.get("late_deliveries"),
         "lost": lost[:20],
         "collisions": rep.get("collisions"),
         "token_overlaps": rep.get("token_overlaps"),
