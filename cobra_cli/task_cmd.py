@@ -1,0 +1,326 @@
+"""``cobra task``: give a live fleet a task, follow it, ask how it is doing, cancel it.
+
+    cobra task put r3 E17 [--deadline S] [--id ID] [--if-busy wait|reject] [--wait]
+    cobra task status ID
+    cobra task cancel ID
+    cobra task watch [--robot r3] [--for S]
+
+Every subcommand takes ``--connect`` (the fleet's router) and ``--fleet``; ``--secure
+DIR`` connects as the ``operator`` identity with the credentials in DIR (what
+``deploy/local.py --secure`` writes to its log folder as ``creds``). Events are read with
+an advanced subscriber (:mod:`fleet.bus`): ``watch`` first prints the robots' recent
+events (their caches), then live ones, and what it missed while the router was away;
+a loss it cannot recover is printed as such. Bad input (an unknown robot or task, a
+malformed goal) is one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import re
+import secrets
+import signal
+import sys
+import time
+from collections.abc import Callable, Coroutine
+from pathlib import Path
+from typing import Any
+
+from cobra_cli.main import UserError
+
+TERMINAL = ("arrived", "rejected", "cancelled")
+_ID = re.compile(r"^[^/*$?#\s]{1,128}$")
+
+
+def register(sub: Any) -> None:
+    """Register ``task`` and its subcommands."""
+    p = sub.add_parser("task", help="put, follow, query or cancel a task of a live fleet")
+    tsub = p.add_subparsers(dest="task_command", required=True)
+
+    def common(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
+        q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
+        q.add_argument(
+            "--secure", default=None, metavar="DIR", help="connect as 'operator' (DIR/users.txt)"
+        )
+        q.add_argument("--timeout", type=float, default=3.0, help="query timeout (wall s)")
+
+    put = tsub.add_parser("put", help="give a robot a relocation task")
+    put.add_argument("robot", help="robot name, e.g. r3")
+    put.add_argument("goal", help="endpoint to go to, e.g. E17")
+    put.add_argument("--deadline", type=float, default=None, help="deadline (fleet s from now)")
+    put.add_argument("--id", default=None, help="task id (default: <robot>-<random>)")
+    put.add_argument(
+        "--if-busy",
+        choices=("wait", "reject"),
+        default="wait",
+        help="when the goal is another robot's destination (default wait)",
+    )
+    put.add_argument("--wait", action="store_true", help="print its events until it ends")
+    put.add_argument(
+        "--wait-timeout", type=float, default=600.0, help="give up waiting after (wall s)"
+    )
+    common(put)
+    put.set_defaults(func=cmd_put)
+
+    st = tsub.add_parser("status", help="the state of a task, with times")
+    st.add_argument("id", help="task id")
+    st.add_argument("--json", action="store_true", help="print the robot's JSON record")
+    common(st)
+    st.set_defaults(func=cmd_status)
+
+    ca = tsub.add_parser("cancel", help="cancel a task that has not departed yet")
+    ca.add_argument("id", help="task id")
+    ca.add_argument("--robot", default=None, help="the robot owning it (default: ask)")
+    common(ca)
+    ca.set_defaults(func=cmd_cancel)
+
+    w = tsub.add_parser("watch", help="print task events as they happen (recent ones first)")
+    w.add_argument("--robot", default=None, help="only this robot's events")
+    w.add_argument("--history", type=int, default=10, help="recent events per robot first")
+    w.add_argument("--for", dest="duration", type=float, default=None, help="stop after (wall s)")
+    common(w)
+    w.set_defaults(func=cmd_watch)
+
+
+# ---------------------------------------------------------------- formatting
+def format_event(ev: Any) -> str:
+    """One readable line for a robot's event (:class:`fleet.messages.Event`)."""
+    head = f"t={ev.t:8.1f}  {ev.robot:<5} {ev.kind:<9}"
+    if ev.kind == "joined":
+        return f"{head} at {ev.goal}"
+    what = f" {ev.task_id or '-'}"
+    if ev.goal:
+        what += f" → {ev.goal}" if ev.kind != "arrived" else f" at {ev.goal}"
+    if ev.kind == "planned" and ev.departure is not None and ev.arrival is not None:
+        what += f" from {ev.start}, departs {ev.departure:.1f}, arrives {ev.arrival:.1f}"
+    if ev.reason:
+        what += f" ({ev.reason})"
+    return head + what
+
+
+def format_status(rec: dict[str, Any]) -> list[str]:
+    """Readable lines for a robot's task record (:class:`agents.tasks.TaskBook`)."""
+    lines = [f"task {rec['task_id']} of {rec['robot']} to {rec['goal']}: {rec['state']}"]
+    times = ", ".join(f"{k} {v:.1f}" for k, v in sorted(rec["times"].items(), key=_by_time))
+    lines.append(f"  times (fleet s): {times}")
+    if rec.get("departure") is not None and rec["state"] in ("planned", "departed"):
+        lines.append(f"  departs {rec['departure']:.1f}, arrives {rec['arrival']:.1f}")
+    if rec.get("reason"):
+        lines.append(f"  reason: {rec['reason']}")
+    if rec.get("replans"):
+        lines.append(f"  planned again {rec['replans']} time(s)")
+    return lines
+
+
+def _by_time(item: tuple[str, float]) -> float:
+    return item[1]
+
+
+# ---------------------------------------------------------------- plumbing
+def _keys(fleet: str) -> Any:
+    from fleet.keys import Keys
+
+    try:
+        return Keys(fleet)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _robot(name: str) -> str:
+    from fleet.keys import check_name
+
+    try:
+        return check_name("robot", name)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _task_id(tid: str) -> str:
+    if not _ID.match(tid):
+        raise UserError(f"task id {tid!r} must be 1-128 characters without / * $ ? # or spaces")
+    return tid
+
+
+def _run(args: argparse.Namespace, body: Callable[[Any], Coroutine[Any, Any, int]]) -> int:
+    """Connect as the operator and run ``body(bus)``; connection trouble is one line."""
+    import zenoh
+
+    from fleet.bus import CREDS_ENV, ROUTER, client_config, open_bus
+
+    connect = args.connect or [ROUTER]
+    if args.secure:
+        if not (Path(args.secure) / "users.txt").is_file():
+            raise UserError(f"--secure {args.secure}: no users.txt there")
+        os.environ[CREDS_ENV] = args.secure
+
+    async def main() -> int:
+        bus = await open_bus(client_config("operator", connect))
+        try:
+            return await body(bus)
+        finally:
+            bus.close()
+
+    try:
+        return asyncio.run(main())
+    except zenoh.ZError as exc:
+        reason = str(exc).split("  at ")[0].strip().splitlines()[0]
+        raise UserError(f"cannot connect to {', '.join(connect)}: {reason}") from None
+
+
+async def _alive(bus: Any, keys: Any, robot: str, timeout: float) -> bool:
+    return bool(await bus.get(keys.status(robot), None, timeout=timeout, first=True))
+
+
+async def _records(bus: Any, keys: Any, tid: str, timeout: float) -> list[dict[str, Any]]:
+    out = []
+    for data in await bus.get(keys.task_status(tid), None, timeout=timeout):
+        try:
+            rec = json.loads(data)
+        except ValueError:
+            continue
+        if isinstance(rec, dict) and rec.get("task_id") == tid:
+            out.append(rec)
+    return out
+
+
+def _fail(text: str) -> int:
+    print(f"cobra: {text}", file=sys.stderr)
+    return 1
+
+
+# ---------------------------------------------------------------- subcommands
+def cmd_put(args: argparse.Namespace) -> int:
+    """``cobra task put``."""
+    from pydantic import ValidationError
+
+    from fleet.messages import Event, Task
+    from fleet.wire import WireError, from_json
+
+    keys, robot = _keys(args.fleet), _robot(args.robot)
+    tid = _task_id(args.id) if args.id else f"{robot}-{secrets.token_hex(3)}"
+    try:
+        task = Task(goal=args.goal, task_id=tid, deadline_s=args.deadline, if_busy=args.if_busy)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        raise UserError(f"{'.'.join(map(str, e['loc']))}: {e['msg']}") from None
+
+    async def body(bus: Any) -> int:
+        if not await _alive(bus, keys, robot, args.timeout):
+            raise UserError(f"no robot {robot!r} answers in fleet {args.fleet!r}")
+        events: asyncio.Queue[Event] = asyncio.Queue()
+
+        def on_event(key: str, data: bytes) -> None:
+            try:
+                ev = from_json(data, Event)
+            except WireError:
+                return
+            if ev.task_id == tid:
+                events.put_nowait(ev)
+
+        if args.wait:  # before the task goes out: its first events are not missed
+            bus.subscribe_reliable(keys.events(robot), on_event, history=1)
+            await asyncio.sleep(0.2)
+        replies = await bus.get(keys.task(robot), task.model_dump_json(exclude_none=True).encode(),
+                                timeout=args.timeout, first=True)  # fmt: skip
+        if not replies:
+            return _fail(f"{robot} did not answer within {args.timeout:g} s")
+        verdict = json.loads(replies[0])
+        if not verdict.get("accepted"):
+            return _fail(f"{robot} rejected task {tid}: {verdict.get('reason')}")
+        print(f"{robot} accepted task {tid} to {task.goal}", flush=True)
+        if not args.wait:
+            return 0
+        end = time.monotonic() + args.wait_timeout
+        while True:
+            try:
+                ev = await asyncio.wait_for(events.get(), timeout=max(0.0, end - time.monotonic()))
+            except TimeoutError:
+                return _fail(f"task {tid} had not ended after {args.wait_timeout:g} s")
+            if ev.kind == "accepted":
+                continue  # said above
+            print(format_event(ev), flush=True)
+            if ev.kind in TERMINAL:
+                return 0 if ev.kind == "arrived" else 1
+
+    return _run(args, body)
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    """``cobra task status``."""
+    keys, tid = _keys(args.fleet), _task_id(args.id)
+
+    async def body(bus: Any) -> int:
+        recs = await _records(bus, keys, tid, args.timeout)
+        if not recs:
+            raise UserError(f"no robot of fleet {args.fleet!r} knows task {tid!r}")
+        for rec in recs:
+            print(json.dumps(rec) if args.json else "\n".join(format_status(rec)))
+        return 0
+
+    return _run(args, body)
+
+
+def cmd_cancel(args: argparse.Namespace) -> int:
+    """``cobra task cancel``."""
+    keys, tid = _keys(args.fleet), _task_id(args.id)
+    given = _robot(args.robot) if args.robot else None
+
+    async def body(bus: Any) -> int:
+        robot = given
+        if robot is None:
+            owners = sorted({r["robot"] for r in await _records(bus, keys, tid, args.timeout)})
+            if not owners:
+                raise UserError(f"no robot of fleet {args.fleet!r} knows task {tid!r}")
+            if len(owners) > 1:
+                raise UserError(f"task {tid!r} is known to {', '.join(owners)}: give --robot")
+            robot = owners[0]
+        replies = await bus.get(keys.task(robot), json.dumps({"cancel": tid}).encode(),
+                                timeout=args.timeout, first=True)  # fmt: skip
+        if not replies:
+            raise UserError(f"no robot {robot!r} answers in fleet {args.fleet!r}")
+        answer = json.loads(replies[0])
+        if not answer.get("cancelled"):
+            return _fail(f"{robot} did not cancel task {tid}: {answer.get('reason')}")
+        print(f"{robot} cancelled task {tid}")
+        return 0
+
+    return _run(args, body)
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    """``cobra task watch``."""
+    from fleet.messages import Event
+    from fleet.wire import WireError, from_json
+
+    keys = _keys(args.fleet)
+    robot = _robot(args.robot) if args.robot else None
+    if args.history < 1:
+        raise UserError("--history must be at least 1")
+
+    async def body(bus: Any) -> int:
+        def on_event(key: str, data: bytes) -> None:
+            try:
+                print(format_event(from_json(data, Event)), flush=True)
+            except WireError as exc:
+                print(f"(unreadable event on {key}: {exc})", flush=True)
+
+        def on_miss(source: str, n: int) -> None:
+            print(f"(lost for good: {n} event(s) on {source})", flush=True)
+
+        key = keys.events(robot) if robot else keys.all_events
+        bus.subscribe_reliable(key, on_event, history=args.history, on_miss=on_miss)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            await asyncio.wait_for(stop.wait(), timeout=args.duration)
+        except TimeoutError:
+            pass
+        return 0
+
+    return _run(args, body)
