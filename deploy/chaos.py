@@ -58,9 +58,12 @@ class Watch:
         self.longest_wait = 0.0
         self.regenerated: list[float] = []
         self.faults: list[tuple[float, str, str, bool]] = []  # t, kind, victim, was holder
+        self.late: list[str] = []  # kinds of task events received > 1 s after they happened
 
     def on_event(self, ev: Event) -> None:
         tid = f"{ev.robot}/{ev.task_id}"
+        if ev.task_id is not None and self.clock.now() - ev.t > 1.0:
+            self.late.append(ev.kind)  # delivered > 1 s after it happened: recovered
         if ev.kind == "accepted":
             self.accepted.add(tid)
         elif ev.kind == "rejected" and tid in self.accepted and tid not in self.completed:
@@ -265,6 +268,8 @@ async def chaos(a: argparse.Namespace) -> int:
         "missed_by_monitor": monitor_missed[:20],
         "lost_messages_reported": {"dispatcher": disp.missed, "monitor": rep.get("missed_samples")},
         "monitor_late_deliveries": rep.get("late_deliveries"),
+        "task_events_received_over_1s_late": len(watch.late),
+        "arrived_events_received_over_1s_late": watch.late.count("arrived"),
         "lost": lost[:20],
         "collisions": rep.get("collisions"),
         "token_overlaps": rep.get("token_overlaps"),
