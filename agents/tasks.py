@@ -2,7 +2,7 @@
 
 :class:`TaskBook` follows the robot's own events and keeps one record per task: its
 ``state`` (one of :data:`STATES`), the fleet time it first entered each state
-(``times``), the last reason given, the planned departure and arrival, and how often it
+(``times``), the reason given for the state it is in, the planned departure and arrival, and how often it
 was planned again. The records are a dict the journal persists (``Journal.states``), so
 a restarted robot still answers for its tasks; the newest :data:`KEEP` are kept.
 
@@ -91,8 +91,7 @@ class TaskBook:
     def _enter(self, rec: dict[str, Any], state: str, ev: Event, reason: str | None) -> None:
         rec["state"], rec["t"] = state, ev.t
         rec.setdefault("times", {}).setdefault(state, ev.t)
-        if reason is not None:
-            rec["reason"] = reason
+        rec["reason"] = reason  # why it is in this state (None: no reason given)
 
     def _trim(self) -> None:
         over = len(self.records) - KEEP
