@@ -2,9 +2,10 @@
 
 :class:`TaskBook` follows the robot's own events and keeps one record per task: its
 ``state`` (one of :data:`STATES`), the fleet time it first entered each state
-(``times``), the reason given for the state it is in, the planned departure and arrival, and how often it
-was planned again. The records are a dict the journal persists (``Journal.states``), so
-a restarted robot still answers for its tasks; the newest :data:`KEEP` are kept.
+(``times``), the reason given for the state it is in, the planned departure and arrival,
+and how often it was planned again. The records are a dict the journal persists
+(``Journal.states``), so a restarted robot still answers for its tasks; the newest
+:data:`KEEP` are kept.
 
 Event → state: accepted → ``accepted``; queued → ``queued``; planned → ``planned``;
 departed → ``departed``; arrived, rejected, cancelled → the terminal state of that name;

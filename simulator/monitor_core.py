@@ -5,7 +5,9 @@
 * world poses are checked pairwise at every update (distance < r_a + r_b);
 * a task's deadline is its ``deadline_s`` if given, else the bound from Lemma 34 of the
   thesis: issue time + n·(R + w), n = number of robots, R = duration of the longest shortest
-  path between two endpoints at v_max, w = planning window;
+  path between two endpoints at v_max, w = planning window; a task that waited for its goal
+  (``queued``: another robot's destination, outside the lemma) has that bound counted from
+  when it was planned, and none while it waits; a cancelled task has none;
 * a trajectory received after its own departure time is a planning-window violation;
   one delivered more than a planning window after its commit (recovered from its
   publisher's cache after an outage, :mod:`fleet.bus`) is judged by its commit time
@@ -43,6 +45,7 @@ class TaskState:
     departure: float | None = None
     arrival: float | None = None
     missed: bool = False
+    waiting: bool = False  # queued for a goal, with the default deadline
 
 
 @dataclass
@@ -159,9 +162,16 @@ class MonitorCore:
         st = self.tasks.get(key)
         if st is None:
             return []
-        if ev.kind == "planned":
+        if ev.kind == "queued" and ev.deadline is None:
+            st.waiting = True
+        elif ev.kind == "cancelled":
+            self.tasks.pop(key, None)
+        elif ev.kind == "planned":
             st.start, st.token_wait, st.plan_ms = ev.start, ev.token_wait, ev.plan_ms
             st.departure = ev.departure
+            if st.waiting:
+                st.waiting = False
+                st.deadline = self.default_deadline(ev.t)
         elif ev.kind == "arrived":
             st.arrival = ev.t
             if ev.t > st.deadline + 1e-6 and not st.missed:
@@ -225,7 +235,7 @@ class MonitorCore:
         """Tasks not done by their deadline."""
         out = []
         for st in self.tasks.values():
-            if st.arrival is None and now > st.deadline and not st.missed:
+            if st.arrival is None and now > st.deadline and not st.missed and not st.waiting:
                 st.missed = True
                 out.append(
                     self._alert(

@@ -134,3 +134,18 @@ def test_handover_figures_after_every_robot_joined_are_reported_apart():
     assert rep["handovers_after_join"] == 2
     assert rep["token_handover_after_join_p50_ms"] == 3.0
     assert abs(rep["token_handover_after_join_p99_ms"] - 3.98) < 1e-9
+
+
+def test_a_task_waiting_for_its_goal_gets_its_deadline_when_planned():
+    m = core()
+    ev = lambda kind, t, tid="w": Event(robot="a", kind=kind, t=t, task_id=tid, goal="E1")  # noqa: E731
+    m.on_event(ev("accepted", 0.0))
+    m.on_event(ev("queued", 0.0))
+    late = m.default_deadline(0.0) + 100
+    assert m.check_deadlines(late) == []  # it waits: no bound yet
+    m.on_event(ev("planned", late))
+    assert m.tasks[("a", "w")].deadline == m.default_deadline(late)
+    assert m.check_deadlines(late + 1) == []
+    m.on_event(ev("accepted", 0.0, "c"))
+    m.on_event(ev("cancelled", 1.0, "c"))
+    assert ("a", "c") not in m.tasks
