@@ -49,13 +49,15 @@ bad_tasks = st.one_of(
     st.builds(
         lambda k: json.dumps({"goal": "E3", k: 1}).encode(),
         st.text(min_size=1, max_size=10).filter(
-            lambda k: k not in ("goal", "task_id", "deadline_s")
+            lambda k: k not in ("goal", "task_id", "deadline_s", "if_busy")
         ),
     ),
     st.just(b'{"goal": "' + b"E" * 70000 + b'"}'),  # > 64 KiB
-    # r0 stands at E0: for every other robot a goal that is its destination
-    st.just(json.dumps({"goal": "E0"}).encode()),
-    st.just(json.dumps({"goal": "E90", "task_id": "dup"}).encode()),  # duplicate ids
+    # r0 stands at E0: for every other robot a goal that is its destination (refused on
+    # request; by default such a task would wait for r0 to leave)
+    st.just(json.dumps({"goal": "E0", "if_busy": "reject"}).encode()),
+    # duplicate ids (E90 becomes the destination of the first robot to take it)
+    st.just(json.dumps({"goal": "E90", "task_id": "dup", "if_busy": "reject"}).encode()),
 )
 bad_token = st.one_of(
     st.binary(max_size=300),
