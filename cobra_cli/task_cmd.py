@@ -72,7 +72,7 @@ def register(sub: Any) -> None:
     common(st)
     st.set_defaults(func=cmd_status)
 
-    ca = tsub.add_parser("cancel", help="cancel a task that has not departed yet")
+    ca = tsub.add_parser("cancel", help="cancel a task whose trajectory is not committed yet")
     ca.add_argument("id", help="task id")
     ca.add_argument("--robot", default=None, help="the robot owning it (default: ask)")
     common(ca)
@@ -152,6 +152,14 @@ def _run(args: argparse.Namespace, body: Callable[[Any], Coroutine[Any, Any, int
     from fleet.bus import CREDS_ENV, ROUTER, client_config, open_bus
 
     connect = args.connect or [ROUTER]
+    for dest, flag in (
+        ("timeout", "timeout"),
+        ("wait_timeout", "wait-timeout"),
+        ("duration", "for"),
+    ):
+        value = getattr(args, dest, None)
+        if value is not None and not value > 0:
+            raise UserError(f"--{flag} must be positive, not {value:g}")
     if args.secure:
         if not (Path(args.secure) / "users.txt").is_file():
             raise UserError(f"--secure {args.secure}: no users.txt there")
@@ -206,7 +214,8 @@ def cmd_put(args: argparse.Namespace) -> int:
         task = Task(goal=args.goal, task_id=tid, deadline_s=args.deadline, if_busy=args.if_busy)
     except ValidationError as exc:
         e = exc.errors()[0]
-        raise UserError(f"{'.'.join(map(str, e['loc']))}: {e['msg']}") from None
+        where = {"deadline_s": "--deadline", "task_id": "--id"}.get(str(e["loc"][0]), "goal")
+        raise UserError(f"{where}: {e['msg']}") from None
 
     async def body(bus: Any) -> int:
         if not await _alive(bus, keys, robot, args.timeout):
