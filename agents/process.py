@@ -287,7 +287,7 @@ class AgentProcess:
 
     # ------------------------------------------------------------ actions
     def _do(self, actions: list[RobotAction]) -> None:
-        actions = actions + self.desk.observe(actions)  # task states follow the events
+        actions = self.desk.observe(actions)  # task states follow the events
         for a in actions:
             self._trace(lambda a=a: repr(a)[:200])
             if isinstance(a, Publish):

@@ -35,6 +35,10 @@ STATES = ("accepted", "queued", "planned", "departed", "arrived", "rejected", "c
 TERMINAL = frozenset({"arrived", "rejected", "cancelled"})
 KEEP = 200
 """Records a robot keeps (the oldest finished ones go first)."""
+PERSISTED = frozenset({"accepted", "queued", "arrived", "rejected", "cancelled"})
+"""Events whose record change is written at once; the others (planned, departed,
+replanned) go with the next write: after a restart the robot takes such a task up again
+from ``accepted`` anyway."""
 DUPLICATE = "duplicate task id"
 """How the core's reason for refusing a task id it knows begins."""
 
@@ -142,16 +146,26 @@ class TaskDesk:
         self.book = TaskBook(node.robot, journal.states if journal is not None else None)
 
     def observe(self, actions: list[RobotAction]) -> list[RobotAction]:
-        """The robot's actions about to be carried out: update the book from its events;
-        what to do besides (write the journal when a record changed)."""
-        changed = False
+        """The robot's actions about to be carried out, as they must be carried out: the
+        book updated from their events, and the journal written (once, fresh, where the
+        robot first wanted it written, or first) when the robot asked for it or a task
+        entered a state worth keeping across a restart (:data:`PERSISTED`)."""
         journal = self.node.journal
+        write = False
         for a in actions:
             if isinstance(a, Publish) and isinstance(a.msg, Event):
-                changed |= self.book.apply(a.msg)
+                if self.book.apply(a.msg) and a.msg.kind in PERSISTED:
+                    write = True
                 if a.msg.kind == "cancelled" and journal is not None:
                     journal.done(a.msg.task_id, finished=False)  # never replayed
-        return [Persist(journal.data())] if changed and journal is not None else []
+        if journal is None:
+            return actions
+        first = next((i for i, a in enumerate(actions) if isinstance(a, Persist)), None)
+        if first is None and not write:
+            return actions
+        rest = [a for a in actions if not isinstance(a, Persist)]
+        at = 0 if first is None else first
+        return [*rest[:at], Persist(journal.data()), *rest[at:]]
 
     def cancel(self, task_id: str, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
         """Cancel ``task_id``: the answer for the sender and the actions."""

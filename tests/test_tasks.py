@@ -81,8 +81,8 @@ def test_a_malformed_cancel_is_one_line() -> None:
 
 
 def run(desk: TaskDesk, actions: list) -> list:
-    """The actions plus the desk's own, as the agent process carries them out."""
-    return actions + desk.observe(actions)
+    """The actions as the agent process carries them out."""
+    return desk.observe(actions)
 
 
 def test_cancel_and_status_survive_a_restart() -> None:
@@ -90,7 +90,9 @@ def test_cancel_and_status_survive_a_restart() -> None:
     desk = TaskDesk(node)
     answer, acts = node.submit(b'{"goal": "E2", "task_id": "t1"}', 1.0)
     assert answer == {"accepted": True, "task_id": "t1"}
-    run(desk, acts)
+    acts = run(desk, acts)
+    (saved,) = [a.data for a in acts if isinstance(a, Persist)]  # one write, with t1's record
+    assert saved["states"]["t1"]["state"] == "accepted" and isinstance(acts[0], Persist)
     run(desk, node.submit(b'{"goal": "E2", "task_id": "t2"}', 1.5)[1])
     assert desk.status("t1")["state"] == "accepted"
     answer, acts = desk.cancel("t1", 2.0)
@@ -117,3 +119,13 @@ def test_an_old_journal_without_states_still_reads() -> None:
     assert Journal({"tasks": [], "states": {"x": 5, "y": {"state": "arrived"}}}).states == {
         "y": {"state": "arrived"}
     }
+
+
+def test_short_lived_states_are_written_with_the_next_write() -> None:
+    node = RobotNode("r1", EP, "E1", RobotConfig(), 0.0, journal=Journal())
+    desk = TaskDesk(node)
+    run(desk, node.submit(b'{"goal": "E2", "task_id": "t1"}', 1.0)[1])
+    planned = [Publish("events", ev("planned", 2.0, departure=3.0, arrival=9.0))]
+    assert run(desk, planned) == planned  # no write of its own
+    assert desk.status("t1")["state"] == "planned"
+    assert TaskDesk(RobotNode("r1", EP, "E1", RobotConfig(), 0.0)).observe(planned) == planned
