@@ -9,6 +9,7 @@ so whoever starts a router never races another process for a port.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -67,8 +68,24 @@ def main(argv: list[str] | None = None) -> int:
     try:
         stop.wait()
     finally:
-        session.close()
+        _close(session)
     return 0
+
+
+CLOSE_S = 5.0
+"""How long a stopping router waits for Zenoh to close its session before it just exits."""
+
+
+def _close(session: zenoh.Session) -> None:
+    """Close the session, but exit anyway after :data:`CLOSE_S`: a router told to stop
+    must stop (its close was seen to hang now and then on a loaded machine)."""
+    closer = threading.Thread(target=session.close, daemon=True)
+    closer.start()
+    closer.join(CLOSE_S)
+    if closer.is_alive():
+        print(f"router: the session did not close within {CLOSE_S:g} s; exiting", flush=True)
+        sys.stdout.flush()
+        os._exit(0)
 
 
 if __name__ == "__main__":
