@@ -10,6 +10,9 @@ It also keeps the last trajectory the robot departed on, written before it depar
 restarted robot takes its position from there, never from Φ alone. On restart a task
 whose goal is where that trajectory ends (it finished the move while the agent was down)
 is reported done; the others are queued again.
+
+``states`` holds the task records of :class:`agents.tasks.TaskBook` (state and times of
+each recent task); a journal written before it existed reads as having none.
 """
 
 from __future__ import annotations
@@ -32,6 +35,11 @@ class Journal:
         self.trajectory: list[list[float]] | None = None
         """The last trajectory the robot departed on (``[[t, x, y], ...]``): where its body
         is or will stop, written before it departs."""
+        self.states: dict[str, dict[str, Any]] = {}
+        if data and isinstance(data.get("states"), dict):
+            self.states = {
+                str(k): v for k, v in data["states"].items() if isinstance(v, dict) and "state" in v
+            }
         if data:
             try:
                 self.tasks = {t["task_id"]: t for t in data.get("tasks", [])}
@@ -67,7 +75,11 @@ class Journal:
 
     def data(self) -> dict[str, Any]:
         """What to persist (JSON-serialisable)."""
-        data: dict[str, Any] = {"tasks": list(self.tasks.values()), "finished": list(self.finished)}
+        data: dict[str, Any] = {
+            "tasks": list(self.tasks.values()),
+            "finished": list(self.finished),
+            "states": dict(self.states),
+        }
         if self.trajectory is not None:
             data["trajectory"] = self.trajectory
         return data

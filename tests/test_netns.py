@@ -3,9 +3,8 @@ one host is cut off for 4 s (longer than the 2 s lease) and healed; then the aft
 judge checks every robot's own departure log. Needs root and ``ip netns`` (skips
 otherwise); about 70 s.
 
-With today's token protocol the collision-freedom check is expected to fail sometimes
-under partitions (issue 13: a regenerated token can lack commits of the cut-off side);
-it held with the quorum token (before it, a cut-off side's commits could be lost)."""
+Before the quorum token, a regenerated token could lack the commits of a cut-off side
+(issue 13), so the collision check could fail under partitions."""
 
 from __future__ import annotations
 
