@@ -15,7 +15,7 @@ class UserError(Exception):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from cobra_cli import batch_cmd, bench_cmd, env_cmd, sim_cmd, task_cmd, viz_cmd
+    from cobra_cli import batch_cmd, bench_cmd, env_cmd, fleet_cmd, sim_cmd, task_cmd, viz_cmd
 
     p = argparse.ArgumentParser(prog="cobra", description="COBRA fleet command line")
     sub = p.add_subparsers(dest="command", required=True)
@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim_cmd.register(sub)
     viz_cmd.register(sub)
     task_cmd.register(sub)
+    fleet_cmd.register(sub)
     return p
 
 

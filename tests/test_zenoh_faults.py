@@ -177,3 +177,42 @@ async def test_recipient_killed_during_handover(fleet: Fleet) -> None:
         await restart_joined(bus, fleet, "r0")
     finally:
         bus.close()
+
+
+async def test_a_robot_joins_through_the_roster_and_leaves_it(fleet: Fleet) -> None:
+    """Issue 13: a robot not on the roster is not served; `cobra fleet add` puts it on
+    (as a commit of the token), and it joins; `cobra fleet remove` takes it off."""
+    import subprocess
+    import sys
+
+    from deploy.local import agent_args
+
+    bus, ev, tw = await open_watch(fleet)
+    try:
+        args = agent_args("r9", "E10", "warehouse", fleet.connect, fleet.epoch, SPEED,
+                          fleet.fleet, fleet.state)  # fmt: skip
+        fleet.kids.start("r9", args)
+        await asyncio.sleep(3.0)
+        st = await wait_status(bus, fleet, "r9", lambda s: s is not None, 30)
+        assert not st["joined"]  # it asks, but nobody serves a stranger
+
+        def cobra(*a: str) -> subprocess.CompletedProcess[str]:
+            cmd = [sys.executable, "-m", "cobra_cli", "fleet", *a, "--fleet", fleet.fleet,
+                   "--connect", fleet.connect, "--timeout", "30"]  # fmt: skip
+            return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+
+        out = cobra("add", "r9", "--at", "E10", "--env", "warehouse")
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert "add r9: members 6" in out.stdout
+        await wait_status(bus, fleet, "r9", lambda s: s["joined"], 60)
+        await submit(bus, fleet, "r9", b'{"goal": "E12", "task_id": "roster-1"}')
+        await ev.wait_for(done(ev, "roster-1"), 120)
+        out = cobra("remove", "r9")
+        assert out.returncode == 0 and "remove r9: members 5" in out.stdout, out.stderr
+        bad = cobra("add", "no/such")
+        assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+        fleet.kids.procs["r9"].send_signal(signal.SIGTERM)
+        fleet.kids.procs["r9"].wait(timeout=20)
+        del fleet.kids.procs["r9"]
+    finally:
+        bus.close()

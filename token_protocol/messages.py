@@ -231,7 +231,7 @@ class RosterChange(_Message):
     robot: RobotId
     change_id: Annotated[str, Field(min_length=1, max_length=64)]
     t: Time
-    at: tuple[Time, Time] | None = None
+    at: Annotated[list[Time], Field(min_length=2, max_length=2)] | None = None
     """Where an added robot stands (m): Φ reserves it there until it joins."""
 
 
