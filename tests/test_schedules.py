@@ -77,3 +77,13 @@ def test_a_schedule_describes_itself_on_one_line() -> None:
     s = next(iter(sch.random_schedules(1, seed=3)))
     line = s.describe()
     assert "\n" not in line and f"seed={s.seed}" in line
+
+
+@pytest.mark.parametrize("seed", [2026006528, 2026006538])
+def test_the_schedules_that_found_bugs_stay_safe(seed: int) -> None:
+    """Found by the 10 000-schedule benchmark: a verdict that came after the departure
+    time was neither a commit nor a withdrawal (the robot believed it moved, its body
+    stayed: a 48 m jump later); a release its own acceptor refused at once."""
+    (s,) = [s for s in sch.random_schedules(700, seed=2026) if s.seed == seed]
+    tally = sch.Tally()
+    assert sch.run(s, tally) is None

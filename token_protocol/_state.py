@@ -83,7 +83,7 @@ def _table() -> dict[tuple[State, Event], frozenset[State]]:
     for s in (_N, _I, _P, _H, _E):
         t[s, Event.CANCEL] = frozenset({s})
     t[_W, Event.CANCEL] = frozenset({_N})
-    t[_U, Event.RELEASE] = frozenset({_I, _P})
+    t[_U, Event.RELEASE] = frozenset({_I, _P, _H}) | _LOSE  # its own acceptor may refuse
     # a holder serves a request or a roster change by proposing; others just note it
     for e in (Event.REQUEST, Event.ROSTER):
         for s in (_N, _W, _U, _P, _H, _E):

@@ -739,10 +739,12 @@ class TokenNode:
         out: list[Action] = []
         u = self._update
         if u is not None and u.version == tok.version:
-            self._update = None
             if now <= u.depart_by:
+                self._update = None
                 self._own = u.knots
                 out.append(Committed(self.robot, tok.epoch, tok.seq))
+            else:  # chosen, but we learn it too late to leave on time: stay (Φ has the ghost)
+                out += self._withdraw("chosen after its departure time", now)
         if p.change is not None:
             out.append(RosterApplied(p.change, tuple(tok.members), tuple(tok.acceptors)))
             self._changes.pop(p.change.change_id, None)
