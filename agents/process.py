@@ -288,15 +288,22 @@ class AgentProcess:
             if traj.knots and self.node.core.goal_moved(traj.robot, traj.knots[-1][1:], it.now):
                 self.wake.set()  # a task waiting for that robot's goal asks for the token
 
+    def _decode(self, data: bytes, kinds: Any, what: str) -> Any:
+        """A message of one of ``kinds`` (None, with a log line, for anything else)."""
+        try:
+            msg = decode(data)
+            if not isinstance(msg, kinds):
+                raise ProtocolError(f"expected a {what}, got {type(msg).__name__}")
+        except ProtocolError as exc:
+            print(f"{self.robot}: bad {what}: {exc}"[:200], file=sys.stderr)
+            return None
+        return msg
+
     def _on_query(self, key: str, data: bytes, reply: Any) -> None:
         """An accept, prepare or handover for this robot: store, answer, then the rest."""
         self._drain()
-        try:
-            msg = decode(data)
-            if not isinstance(msg, DIRECT):
-                raise ProtocolError(f"expected a token query, got {type(msg).__name__}")
-        except ProtocolError as exc:
-            print(f"{self.robot}: bad token query: {exc}"[:200], file=sys.stderr)
+        msg = self._decode(data, DIRECT, "token query")
+        if msg is None:
             return  # no answer: the sender treats it as lost
         now = self.clock.now()
         store, answer = self.node.on_query(msg, now)
@@ -306,12 +313,8 @@ class AgentProcess:
         self._do(self.node.after_query(now))
 
     def _on_roster(self, key: str, data: bytes) -> None:
-        try:
-            msg = decode(data)
-            if not isinstance(msg, RosterChange):
-                raise ProtocolError(f"expected a RosterChange, got {type(msg).__name__}")
-        except ProtocolError as exc:
-            print(f"{self.robot}: bad roster change: {exc}"[:200], file=sys.stderr)
+        msg = self._decode(data, RosterChange, "roster change")
+        if msg is None:
             return
         self._drain()
         self._do(self.node.on_broadcast(msg, self.clock.now()))

@@ -446,13 +446,25 @@ class _Fleet:
             t += rng.expovariate(f.split / 60.0)
 
     def _fault(self, kind: str, robot: str) -> None:
-        host, f, now = self.net.hosts[robot], self.cfg.faults, self.net.now
+        f = self.cfg.faults
         if self.tasks.all_done():
             return
         if kind == "split":
-            self.report.splits += 1
             half = self.net.rng.sample(self.robots, len(self.robots) // 2)
-            self.net.partition([half], now, now + f.split_for, gone_after=self.cfg.lease)
+            self.inject("split", robot, f.split_for, side=half)
+            return
+        durations = {"kill": f.restart_after, "freeze": f.freeze_for, "blip": f.blip_for}
+        self.inject(kind, robot, durations[kind])
+
+    def inject(self, kind: str, robot: str, duration: float, side: list[str] | None = None) -> None:
+        """A fault now: ``kill`` (restart ``duration`` s later with its journal and acceptor
+        state), ``freeze``, ``blip`` (cut off), ``split`` (``side``, by default ``robot``
+        and the robots before it by name, against the rest), each for ``duration`` s."""
+        host, now = self.net.hosts[robot], self.net.now
+        if kind == "split":
+            self.report.splits += 1
+            group = side if side is not None else [r for r in self.robots if r <= robot]
+            self.net.partition([group], now, now + duration, gone_after=self.cfg.lease)
             return
         if host.crashed or host.frozen:
             return
@@ -460,30 +472,6 @@ class _Fleet:
             self.report.kills += 1
             self._retire(robot)
             self.net.crash(robot, now, gone_after=0.05)  # a killed process's token vanishes
-            self.net.at(now + f.restart_after, None, partial(self._restart, robot))
-        elif kind == "freeze":
-            self.report.freezes += 1
-            self.net.freeze(robot, now, now + f.freeze_for, gone_after=self.cfg.lease)
-        else:
-            self.report.blips += 1
-            self.net.partition([[robot]], now, now + f.blip_for, gone_after=self.cfg.lease)
-
-    def inject(self, kind: str, robot: str, duration: float) -> None:
-        """A fault now: ``kill`` (restart ``duration`` s later with its journal and acceptor
-        state), ``freeze``, ``blip`` (cut off), ``split`` (``robot`` and the robots before
-        it by name against the rest), each for ``duration`` s."""
-        host, now = self.net.hosts[robot], self.net.now
-        if kind == "split":
-            self.report.splits += 1
-            side = [r for r in self.robots if r <= robot]
-            self.net.partition([side], now, now + duration, gone_after=self.cfg.lease)
-            return
-        if host.crashed or host.frozen:
-            return
-        if kind == "kill":
-            self.report.kills += 1
-            self._retire(robot)
-            self.net.crash(robot, now, gone_after=0.05)
             self.net.at(now + duration, None, partial(self._restart, robot))
         elif kind == "freeze":
             self.report.freezes += 1
