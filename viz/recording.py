@@ -66,13 +66,15 @@ class RecEvent(_Model):
 
 
 class TokenEntry(_Model):
-    """A token grant, release or regeneration (``handover`` entries carry the latency),
-    with the token version (epoch, seq) in fleet runs."""
+    """A token grant, release or regeneration (``handover`` entries carry the latency,
+    ``commit`` entries the quorum round trip), with the token version (epoch, seq) in
+    fleet runs."""
 
     robot: str
-    kind: Literal["grant", "release", "handover", "regenerated"]
+    kind: Literal["grant", "release", "handover", "regenerated", "commit"]
     t: float
     handover_ms: float | None = None
+    commit_ms: float | None = None
     epoch: int | None = None
     seq: int | None = None
 
@@ -186,7 +188,10 @@ class Recorder:
         elif kind == "Event":
             self.rec.events.append(RecEvent.model_validate(d))
         elif kind == "TokenLog":
-            self.rec.token.append(TokenEntry.model_validate(d))
+            keep = set(TokenEntry.model_fields)  # the log's other fields (origin) are not kept
+            self.rec.token.append(
+                TokenEntry.model_validate({k: v for k, v in d.items() if k in keep})
+            )
         elif kind == "Alert":
             self.rec.alerts.append(RecAlert.model_validate(d))
 
