@@ -110,8 +110,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(
             f"faults: {report.kills} kills, {report.freezes} freezes, {report.blips} blips, "
             f"{report.splits} splits; "
-            f"{report.regenerations} regenerations, {report.rejected} tasks refused and "
-            f"replaced, {report.messages} messages delivered"
+            f"{report.elections} elections ({report.regenerations} won), {report.rejected} "
+            f"tasks refused and replaced, {report.messages} messages delivered"
+        )
+        bad = len(report.stale) + len(report.overlaps)
+        print(
+            f"checker: {len(report.stale)} departures planned against a Φ that lacked a "
+            f"followed trajectory, {len(report.overlaps)} lineages used twice at once, "
+            f"{len(report.jumps)} jumps" + ("" if bad or report.jumps else " (all safe)")
         )
         if report.jumps:
             r, t, d = report.jumps[0]
