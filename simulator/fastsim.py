@@ -8,6 +8,11 @@ with ``"zero"`` a run is fully deterministic for a seed.
 
 Every run checks all executed trajectories pairwise with the exact collision check
 (:func:`planner.collision.check_all`); a collision fails the run loudly.
+
+``execution``: ``"plan"`` (default) moves every body exactly along its committed trajectory;
+``"precedence"`` and ``"timed"`` move bodies with :class:`simulator.execution.Executor`
+under the run's ``delays`` (late bodies; with or without the precedence graph), judge the
+motion actually executed, and report a robot's arrival when its body arrives.
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ from planner.collision import check_all
 from planner.environment import Environment
 from planner.terp import DELTA, TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
+from simulator.delays import DelayConfig, Delays
+from simulator.execution import Executor
 from simulator.metrics import RunResult, executed_trajectories, task_rows
 from simulator.tasks import StreamConfig, ThesisTasks
 from simulator.token import LocalToken
@@ -51,6 +58,10 @@ class SimConfig(StreamConfig):
     adaptive: bool = False
     planning_cost: Literal["measured", "zero"] = "measured"
     check_collisions: bool = True
+    execution: Literal["plan", "precedence", "timed"] = "plan"
+    delays: DelayConfig = field(default_factory=DelayConfig)
+    fail_on_collision: bool = True
+    """False: report collisions in the result instead of raising (timed execution)."""
     record: list[dict[str, Any]] | None = field(default=None, repr=False)
     """If a list: gets ``{"kind": "start"|"commit"|"event"|"grant"|"release", ...}`` entries
     as the run goes (virtual times), then one ``{"kind": "trajectories", ...}`` per robot."""
@@ -79,8 +90,15 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
         if cfg.record is not None:
             cfg.record.append({"kind": kind, **data})
 
+    ex: Executor | None = None
+    if cfg.execution != "plan":
+        ex = Executor(
+            env.robot.radius, cfg.delta, Delays(cfg.delays), cfg.execution == "precedence"
+        )
     for robot_id, agent in agents.items():
         note("start", robot=robot_id, t=0.0, knots=agent.trajectory.to_wire())
+        if ex is not None:
+            ex.start(robot_id, agent.trajectory)
 
     for t, r in tasks.first_issues():
         push(t, "issue", r)
@@ -107,6 +125,8 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
                     push(now, "grant", nxt_holder)
             elif isinstance(act, Commit):
                 committed[robot].append(act.trajectory)
+                if ex is not None:
+                    ex.commit(robot, act.trajectory, now)
                 note("commit", robot=robot, t=now, knots=act.trajectory.to_wire())
             elif isinstance(act, Plan):
                 s, g = env.endpoint_vertex(act.start), env.endpoint_vertex(act.goal)
@@ -121,12 +141,38 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
         if nt is not None:
             push(max(nt, now), "timer", robot)
 
+    def body_late(robot: str, now: float) -> bool:
+        """The core would report arrival, but the body has not arrived yet."""
+        core = agents[robot]
+        due = core.phase == "moving" and now >= core.trajectory.arrival_time - 1e-9
+        return ex is not None and due and not ex.arrived(robot)
+
+    def drain(ex: Executor, now: float) -> None:
+        """Bodies that arrived: their robots report it (at the body's arrival)."""
+        for r, ta in ex.arrivals:
+            rec = agents[r].current
+            if rec is not None and agents[r].phase == "moving":
+                rec.arrival = ta  # the body's arrival, not the plan's
+                push(max(ta, now), "timer", r)
+        ex.arrivals.clear()
+        ex.notes.clear()
+
     now = 0.0
-    while heap:
+    while heap or (ex is not None and ex.next_time() is not None):
+        if ex is not None:
+            te = ex.next_time()
+            if te is not None and (not heap or te <= heap[0][0]):
+                if te > cfg.max_time:
+                    break
+                ex.run_until(te)
+                drain(ex, te)
+                continue
         now, _, kind, robot, data = heapq.heappop(heap)
         if now > cfg.max_time:
             break
         core = agents[robot]
+        if kind == "timer" and body_late(robot, now):
+            continue  # drain() pushes this timer again when the body arrives
         if kind == "issue":
             task = tasks.issue(robot, now)
             if task is not None:
@@ -137,19 +183,31 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
             run_actions(robot, core.handle_plan(data, now), now)
         elif kind == "timer":
             run_actions(robot, core.handle_timer(now), now)
+        if ex is not None:
+            drain(ex, now)
         if tasks.all_done():
             break
 
     records = {r: a.records for r, a in agents.items()}
-    executed = executed_trajectories(
-        {r: a.trajectory for r, a in agents.items()}, committed, tasks.start_positions()
-    )
+    if ex is not None:
+        ex.run_until(now)
+        executed = {r: ex.executed(r) for r in agents}
+    else:
+        executed = executed_trajectories(
+            {r: a.trajectory for r, a in agents.items()}, committed, tasks.start_positions()
+        )
     rows = task_rows(env, records, executed)
     collisions = check_all(executed, env.robot.radius) if cfg.check_collisions else []
     done = tasks.all_done() and all(r["arrival"] is not None for r in rows)
     result = cobra_result(env, cfg, rows, len(collisions), done, wall0, token.handovers)
+    if ex is not None:
+        result.execution = cfg.execution
+        result.deadlocks = 0 if ex.deadlock() is None else 1
+        result.injected_delay_s = sum(ex.injected(r) for r in agents)
+        result.overlap_edges = ex.graph.overlaps
+        result.executed = executed
     record_trajectories(cfg, committed)
-    if collisions:
+    if collisions and cfg.fail_on_collision:
         raise collision_error(env, cfg, collisions)
     return result
 

@@ -164,6 +164,12 @@ class RunResult:
     near_collisions: int = 0
     wall_s: float = 0.0
     handovers: int = 0
+    execution: str = "plan"
+    """How bodies moved: "plan" (exactly as committed), "precedence" or "timed"."""
+    deadlocks: int = 0
+    injected_delay_s: float = 0.0
+    overlap_edges: int = 0
+    executed: dict[str, Trajectory] = field(default_factory=dict, repr=False)
 
     def column(self, key: str) -> list[float]:
         """Non-missing values of one task metric."""

@@ -1,0 +1,357 @@
+"""Execution by precedence: the action dependency graph of committed trajectories.
+
+After Hönig et al., "Persistent and Robust Execution of MAPF Schedules in Warehouses"
+(RA-L 2019). A committed trajectory is cut into *occurrences*: the body waits at a point
+during a planned interval, or moves along a short straight piece (at most 1/``sub`` of a
+δ step) during one; the last occurrence is the park at the goal, until ∞ or until the
+robot's next trajectory starts. Two occurrences of different robots *conflict* when their
+swept sets come closer than 2r: the bodies could touch whatever the timing inside them. For
+every conflicting pair the one planned earlier must have been left before the later one is
+entered (robots wait at occurrence boundaries), so no two conflicting occurrences are ever
+occupied at once: no collision under any delay.
+
+Notation: P, Q occurrences; [t0, t1] their planned interval; P → Q "Q waits until P is left".
+Direction: P → Q when P.t1 ≤ Q.t0 (the normal case: forward in planned time); when the
+planned intervals overlap (possible only for two moving pieces whose synchronous distance
+keeps the 2r but whose swept sets do not) the earlier start goes first, ties by robot name;
+such edges are counted (:attr:`PrecedenceGraph.overlaps`) since only they can point
+backward in planned time. :func:`find_cycle` checks the event graph for a cycle.
+
+Unlike the planner's synchronous conflict table (:mod:`planner.conflicts`, the same step on
+both sides), conflicts here are static (any relative timing): a synchronous table is not
+enough once bodies are late (a follower two pieces behind a stopped robot would hit it).
+
+Pure computation: no clock, no I/O; progress comes in through :meth:`PrecedenceGraph.leave`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.trajectory import Trajectory
+
+SUB = 3
+"""Pieces per δ step: with δ·v_max = 0.65 m and r = 0.5 m, a follower two steps behind
+(1.3 m) is then no conflict (1.3 − 0.217 > 1.0)."""
+
+_TOL = 1e-9
+
+Node = tuple[str, int]
+"""An occurrence: (robot, index in that robot's sequence)."""
+
+
+@dataclass
+class Occurrence:
+    """One element of a robot's executed sequence: from ``a`` at ``t0`` to ``b`` at ``t1``
+    (planned; ``a == b`` for a wait or the park, ``t1 = inf`` for an open park)."""
+
+    t0: float
+    t1: float
+    a: tuple[float, float]
+    b: tuple[float, float]
+
+    @property
+    def moving(self) -> bool:
+        """Does the body move in this occurrence?"""
+        return self.a != self.b
+
+
+def occurrences(traj: Trajectory, delta: float, sub: int = SUB) -> list[Occurrence]:
+    """Cut ``traj`` into waits and moving pieces of at most δ/``sub`` each, then the park.
+
+    Moving pieces are cut on the global grid of multiples of δ/``sub`` (TERP's knots lie on
+    the δ grid, so two robots' pieces share their time slots); runs of waiting at one point
+    are one occurrence.
+    """
+    if delta <= 0 or sub < 1:
+        raise ValueError("precedence: delta must be positive and sub >= 1")
+    h = delta / sub
+    t, xy = traj.t.tolist(), traj.xy.tolist()
+    out: list[Occurrence] = []
+
+    def add(t0: float, t1: float, a: tuple[float, float], b: tuple[float, float]) -> None:
+        if out and not out[-1].moving and a == b and out[-1].a == a:
+            out[-1].t1 = t1
+        else:
+            out.append(Occurrence(t0, t1, a, b))
+
+    for i in range(len(t) - 1):
+        t0, t1 = t[i], t[i + 1]
+        p0, p1 = (xy[i][0], xy[i][1]), (xy[i + 1][0], xy[i + 1][1])
+        if p0 == p1:
+            add(t0, t1, p0, p0)
+            continue
+        cuts = [t0]
+        g = math.floor(t0 / h + _TOL) + 1
+        while g * h < t1 - 1e-7:
+            cuts.append(g * h)
+            g += 1
+        cuts.append(t1)
+        prev = p0
+        for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True):
+            u = (c1 - t0) / (t1 - t0)
+            q = p1 if c1 == t1 else (p0[0] + u * (p1[0] - p0[0]), p0[1] + u * (p1[1] - p0[1]))
+            add(c0, c1, prev, q)
+            prev = q
+    g = (float(xy[-1][0]), float(xy[-1][1]))
+    add(float(t[-1]), math.inf, g, g)
+    return out
+
+
+_F = NDArray[np.float64]
+
+
+def _point_seg(p: _F, s0: _F, s1: _F) -> _F:
+    d = s1 - s0
+    dd = np.einsum("ij,ij->i", d, d)
+    u = np.where(dd > 0, np.einsum("ij,ij->i", p - s0, d) / np.where(dd > 0, dd, 1.0), 0.0)
+    q = s0 + np.clip(u, 0.0, 1.0)[:, None] * d
+    out: _F = np.hypot(*(p - q).T)
+    return out
+
+
+def _cross(o: _F, p: _F, q: _F) -> _F:
+    out: _F = (p[:, 0] - o[:, 0]) * (q[:, 1] - o[:, 1]) - (p[:, 1] - o[:, 1]) * (q[:, 0] - o[:, 0])
+    return out
+
+
+def segment_distance(a0: _F, a1: _F, b0: _F, b1: _F) -> _F:
+    """Row-wise distance between segments [a0, a1] and [b0, b1] (arrays of shape (n, 2))."""
+    d = np.minimum(
+        np.minimum(_point_seg(a0, b0, b1), _point_seg(a1, b0, b1)),
+        np.minimum(_point_seg(b0, a0, a1), _point_seg(b1, a0, a1)),
+    )
+    c1, c2 = _cross(a0, a1, b0), _cross(a0, a1, b1)
+    c3, c4 = _cross(b0, b1, a0), _cross(b0, b1, a1)
+    proper = (c1 * c2 < 0) & (c3 * c4 < 0)
+    out: _F = np.where(proper, 0.0, d)
+    return out
+
+
+@dataclass
+class PrecedenceGraph:
+    """The dependency graph of every robot's committed occurrences (see module docstring).
+
+    ``cur[r]`` is the occurrence robot r is in (all before it were left). Occurrences left
+    are forgotten by the spatial index, so a graph's cost follows the live ones.
+    """
+
+    radius: float
+    delta: float
+    sub: int = SUB
+    seq: dict[str, list[Occurrence]] = field(default_factory=dict)
+    cur: dict[str, int] = field(default_factory=dict)
+    preds: dict[Node, set[Node]] = field(default_factory=dict)
+    succs: dict[Node, set[Node]] = field(default_factory=dict)
+    overlaps: int = 0
+    """Edges between occurrences whose planned intervals overlap (see module docstring)."""
+    flips: int = 0
+    """Edges that had to point at an occurrence its robot had already entered (expected 0)."""
+    _cells: dict[tuple[int, int], set[Node]] = field(default_factory=dict)
+    _rank: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def contact(self) -> float:
+        """Centre distance below which two bodies touch (2r)."""
+        return 2.0 * self.radius
+
+    def occ(self, n: Node) -> Occurrence:
+        """The occurrence of node ``n``."""
+        return self.seq[n[0]][n[1]]
+
+    def done(self, n: Node) -> bool:
+        """Has robot ``n[0]`` left occurrence ``n``?"""
+        return n[1] < self.cur.get(n[0], 0)
+
+    def waiting_for(self, n: Node) -> list[Node]:
+        """The predecessors of ``n`` not yet left (enter ``n`` only when this is empty)."""
+        return sorted(p for p in self.preds.get(n, ()) if not self.done(p))
+
+    # --------------------------------------------------------------- building
+    def start(self, robot: str, traj: Trajectory) -> None:
+        """Robot ``robot`` exists, at the start of ``traj`` (its first trajectory)."""
+        if robot in self.seq:
+            raise ValueError(f"precedence: robot {robot!r} started twice")
+        self._rank[robot] = len(self._rank)
+        self.seq[robot] = []
+        self.cur[robot] = 0
+        self._append(robot, occurrences(traj, self.delta, self.sub))
+
+    def commit(self, robot: str, traj: Trajectory) -> None:
+        """``robot`` committed ``traj``: it replaces what was not entered from its start on."""
+        if robot not in self.seq:
+            self.start(robot, traj)
+            return
+        seq, c = self.seq[robot], self.cur[robot]
+        ts = traj.start_time
+        keep = len(seq)
+        while keep - 1 > c and seq[keep - 1].t0 >= ts - _TOL:
+            keep -= 1
+        for i in range(keep, len(seq)):
+            self._forget((robot, i))
+        del seq[keep:]
+        last = seq[-1]
+        new = occurrences(traj, self.delta, self.sub)
+        if last.t1 > ts:
+            if last.moving:  # still moving at ts: the new part starts where that piece ends
+                new = [o for o in new if o.t0 >= last.t1 - _TOL]
+            else:
+                last.t1 = max(last.t0, ts)
+        self._append(robot, new)
+
+    def leave(self, robot: str) -> Node:
+        """``robot`` left its current occurrence and entered the next one; returns it."""
+        c = self.cur[robot]
+        if c + 1 >= len(self.seq[robot]):
+            raise ValueError(f"precedence: {robot} has no occurrence after {c}")
+        self._unindex((robot, c))
+        self.cur[robot] = c + 1
+        return (robot, c + 1)
+
+    # --------------------------------------------------------------- internals
+    def _cells_of(self, o: Occurrence, pad: float) -> Iterator[tuple[int, int]]:
+        s = self.contact
+        x0, x1 = sorted((o.a[0], o.b[0]))
+        y0, y1 = sorted((o.a[1], o.b[1]))
+        for i in range(math.floor((x0 - pad) / s), math.floor((x1 + pad) / s) + 1):
+            for j in range(math.floor((y0 - pad) / s), math.floor((y1 + pad) / s) + 1):
+                yield (i, j)
+
+    def _index(self, n: Node) -> None:
+        for cell in self._cells_of(self.occ(n), 0.0):
+            self._cells.setdefault(cell, set()).add(n)
+
+    def _unindex(self, n: Node) -> None:
+        for cell in self._cells_of(self.occ(n), 0.0):
+            s = self._cells.get(cell)
+            if s is not None:
+                s.discard(n)
+                if not s:
+                    del self._cells[cell]
+
+    def _forget(self, n: Node) -> None:
+        """Drop a not-entered occurrence and every edge touching it."""
+        self._unindex(n)
+        for p in self.preds.pop(n, set()):
+            self.succs.get(p, set()).discard(n)
+        for q in self.succs.pop(n, set()):
+            self.preds.get(q, set()).discard(n)
+
+    def _append(self, robot: str, new: list[Occurrence]) -> None:
+        seq = self.seq[robot]
+        base = len(seq)
+        seq.extend(new)
+        nodes = [(robot, base + i) for i in range(len(new))]
+        pairs: list[tuple[Node, Node]] = []
+        for q in nodes:
+            cand: set[Node] = set()
+            for cell in self._cells_of(self.occ(q), self.contact):
+                cand |= self._cells.get(cell, set())
+            pairs.extend((q, p) for p in cand if p[0] != robot)
+        if pairs:
+            qa = np.array([self.occ(q).a for q, _ in pairs], dtype=float)
+            qb = np.array([self.occ(q).b for q, _ in pairs], dtype=float)
+            pa = np.array([self.occ(p).a for _, p in pairs], dtype=float)
+            pb = np.array([self.occ(p).b for _, p in pairs], dtype=float)
+            hit = segment_distance(qa, qb, pa, pb) < self.contact
+            found = [pairs[k] for k in np.flatnonzero(hit).tolist()]
+            later: list[tuple[Node, Node]] = []
+            for q, p in found:  # forward in planned time first, then the overlapping
+                if not self._edge(q, p, overlap=False):
+                    later.append((q, p))
+            for q, p in later:
+                self._edge(q, p, overlap=True)
+        for q in nodes:
+            self._index(q)
+
+    def _edge(self, q: Node, p: Node, overlap: bool) -> bool:
+        """Order the conflicting pair ``q`` (just committed), ``p`` (live); False: their
+        planned intervals overlap and ``overlap`` is not set yet (ordered afterwards)."""
+        oq, op = self.occ(q), self.occ(p)
+        if op.t1 <= oq.t0 + _TOL:
+            first, then = p, q
+        elif oq.t1 <= op.t0 + _TOL:
+            first, then = q, p
+        elif not overlap:
+            return False
+        else:
+            self.overlaps += 1
+            kq, kp = (oq.t0, self._rank[q[0]]), (op.t0, self._rank[p[0]])
+            first, then = (q, p) if kq < kp else (p, q)
+            if self._closes_cycle(first, then):
+                first, then = then, first
+        if first == q and self.cur[p[0]] >= p[1]:  # p already entered: it must go first
+            self.flips += 1
+            first, then = p, q
+        self.preds.setdefault(then, set()).add(first)
+        self.succs.setdefault(first, set()).add(then)
+        return True
+
+    def after(self, n: Node) -> list[Node]:
+        """Events that directly follow "enter ``n``": the robot's next occurrence and
+        every occurrence waiting for ``n``'s predecessor (left when ``n`` is entered)."""
+        r, i = n
+        out = [(r, i + 1)] if i + 1 < len(self.seq[r]) else []
+        if i > 0:
+            out += [q for q in self.succs.get((r, i - 1), ()) if not self.done(q)]
+        return out
+
+    def _closes_cycle(self, first: Node, then: Node) -> bool:
+        """Would ``first`` → ``then`` close a cycle ("enter then" already leads to "enter
+        first+1")? Searched over occurrences planned to start before first+1 (+δ)."""
+        r, i = first
+        if i + 1 >= len(self.seq[r]):
+            return False
+        goal = (r, i + 1)
+        t_max = self.seq[r][i + 1].t0 + self.delta
+        stack, seen = [then], {then}
+        while stack:
+            n = stack.pop()
+            if n == goal:
+                return True
+            for m in self.after(n):
+                if m not in seen and self.occ(m).t0 <= t_max:
+                    seen.add(m)
+                    stack.append(m)
+        return False
+
+
+def find_cycle(g: PrecedenceGraph) -> list[Node] | None:
+    """A cycle of the event graph over live occurrences, or None (no deadlock possible).
+
+    Event "enter n" follows "enter n-1" of the same robot, and "enter q" follows "enter
+    p+1" for every edge p → q (p is left when its robot enters p+1).
+    """
+    nodes = [(r, i) for r, s in g.seq.items() for i in range(g.cur[r], len(s))]
+    after = g.after
+    state: dict[Node, int] = {}
+    for root in nodes:
+        if root in state:
+            continue
+        stack: list[tuple[Node, Iterator[Node]]] = [(root, iter(after(root)))]
+        state[root] = 1
+        path = [root]
+        while stack:
+            n, it = stack[-1]
+            nxt = next(it, None)
+            if nxt is None:
+                state[n] = 2
+                stack.pop()
+                path.pop()
+                continue
+            s = state.get(nxt, 0)
+            if s == 1:
+                return path[path.index(nxt) :]
+            if s == 0:
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append((nxt, iter(after(nxt))))
+    return None
+
+
+__all__ = ["SUB", "Occurrence", "PrecedenceGraph", "find_cycle", "occurrences", "segment_distance"]

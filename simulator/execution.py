@@ -1,0 +1,303 @@
+"""Executing committed trajectories with late bodies: by precedence or by the clock.
+
+:class:`Executor` moves every body through its occurrences (:mod:`planner.precedence`):
+it never enters an occurrence before its planned start (never early, so never faster than
+planned, hence never faster than v_max), drives a moving piece at its planned speed or
+slower (:mod:`simulator.delays`), and stands still while stopped. With ``precedence`` it
+enters an occurrence only once every conflicting occurrence planned before it has been
+left; without it (*timed* execution, what the world did before) a late body simply runs its
+plan late, and may meet someone.
+
+Sans-IO and event-driven: the driver calls :meth:`Executor.run_until` with its clock and
+:meth:`Executor.next_time` says when something next happens; outputs are read from
+:attr:`Executor.arrivals` (a body reached the park of its latest trajectory),
+:attr:`Executor.notes` (``delayed``/``resumed``) and :attr:`Executor.progress` (occurrences
+left), which the driver drains. :meth:`Executor.executed` is the motion actually executed,
+exactly (piecewise linear), for the judge.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+
+from planner.precedence import SUB, Node, PrecedenceGraph, find_cycle
+from planner.trajectory import Trajectory
+from simulator.delays import Delays, ScriptedStop
+
+_EPS = 1e-9
+
+
+@dataclass
+class Note:
+    """``delayed`` (the body stands still against its plan) or ``resumed``."""
+
+    robot: str
+    kind: str  # "delayed" | "resumed"
+    t: float
+    reason: str
+    delay_s: float | None = None
+    late_s: float = 0.0
+
+
+@dataclass
+class Progress:
+    """``robot`` left occurrence ``index`` at ``t``; ``knots``: executed since the last one."""
+
+    robot: str
+    index: int
+    t: float
+    knots: list[tuple[float, float, float]]
+
+
+@dataclass
+class _Body:
+    knots: list[tuple[float, float, float]]
+    pos: tuple[float, float]
+    moving: bool = False
+    seg_t: float = 0.0
+    u0: float = 0.0
+    rate: float = 0.0
+    stop_end: float = -math.inf
+    stop_reason: str = ""
+    stopped_at: float = 0.0
+    until_stop: float = math.inf
+    script_from: float = 0.0
+    waiting: list[Node] = field(default_factory=list)
+    wait_since: float = 0.0
+    arrived: bool = True
+    sent: int = 0
+    injected: float = 0.0
+
+
+@dataclass
+class Executor:
+    """Every robot's body (see module docstring)."""
+
+    radius: float
+    delta: float
+    delays: Delays = field(default_factory=Delays)
+    precedence: bool = True
+    sub: int = SUB
+    arrivals: list[tuple[str, float]] = field(default_factory=list)
+    notes: list[Note] = field(default_factory=list)
+    progress: list[Progress] = field(default_factory=list)
+    keep_progress: bool = False
+    """Fill :attr:`progress` (the world publishes it; the fast simulation does not need it)."""
+
+    def __post_init__(self) -> None:
+        self.graph = PrecedenceGraph(self.radius, self.delta, self.sub)
+        self.bodies: dict[str, _Body] = {}
+        self._heap: list[tuple[float, int, str]] = []
+        self._n = 0
+        self._waiters: dict[Node, set[str]] = {}
+        self.now = 0.0
+
+    # ------------------------------------------------------------------ inputs
+    def start(self, robot: str, traj: Trajectory) -> None:
+        """``robot`` stands at the start of ``traj`` (its first trajectory) from its start."""
+        self.graph.start(robot, traj)
+        t0, (x, y) = traj.start_time, traj.start
+        self.bodies[robot] = _Body(knots=[(t0, x, y)], pos=(x, y))
+        self.bodies[robot].until_stop = self.delays.moving_until_stop(robot)
+        self._wake(robot, max(t0, self.now))
+
+    def commit(self, robot: str, traj: Trajectory, now: float) -> None:
+        """``robot`` committed ``traj`` at ``now``."""
+        self.run_until(now)
+        if robot not in self.bodies:
+            self.start(robot, traj)
+            return
+        self.graph.commit(robot, traj)
+        self.bodies[robot].arrived = False
+        self._wake(robot, now)  # others meet their new predecessors at their next boundary
+
+    def stop(self, robot: str, duration: float, now: float) -> None:
+        """Stop ``robot`` now for ``duration`` seconds (inf: frozen for good)."""
+        self.run_until(now)
+        self.delays.add_stop(ScriptedStop(robot, now, duration))
+        self._wake(robot, now)
+
+    def run_until(self, t: float) -> None:
+        """Carry out everything that happens up to ``t``."""
+        while self._heap and self._heap[0][0] <= t + _EPS:
+            when, _, robot = heapq.heappop(self._heap)
+            self.now = max(self.now, when)
+            self._step(robot, self.now)
+        self.now = max(self.now, t)
+
+    def next_time(self) -> float | None:
+        """When :meth:`run_until` next has something to do (None: nothing scheduled)."""
+        return self._heap[0][0] if self._heap else None
+
+    # ------------------------------------------------------------------ outputs
+    def position(self, robot: str, t: float) -> tuple[float, float]:
+        """Where ``robot``'s body is at ``t`` (≥ the last event processed)."""
+        b = self.bodies[robot]
+        if not b.moving or t <= b.seg_t or b.stop_end > t:
+            return b.pos
+        o = self.graph.occ((robot, self.graph.cur[robot]))
+        u = min(1.0, b.u0 + b.rate * (t - b.seg_t))
+        return (o.a[0] + u * (o.b[0] - o.a[0]), o.a[1] + u * (o.b[1] - o.a[1]))
+
+    def executed(self, robot: str) -> Trajectory:
+        """The motion of ``robot`` executed so far (stationary after the last knot)."""
+        b = self.bodies[robot]
+        knots = list(b.knots)
+        if b.moving and b.stop_end <= self.now:
+            x, y = self.position(robot, self.now)
+            knots.append((self.now, x, y))
+        return Trajectory(knots)
+
+    def waiting(self, robot: str) -> list[str]:
+        """The robots ``robot`` waits for (precedence), empty if it does not."""
+        return sorted({n[0] for n in self.bodies[robot].waiting})
+
+    def stopped(self, robot: str, t: float) -> bool:
+        """Does a disturbance hold ``robot`` at ``t``?"""
+        return self.bodies[robot].stop_end > t
+
+    def arrived(self, robot: str) -> bool:
+        """Is ``robot``'s body in the park of its latest trajectory?"""
+        return self.bodies[robot].arrived
+
+    def injected(self, robot: str) -> float:
+        """Seconds of delay injected into ``robot`` (stops and slow driving)."""
+        return self.bodies[robot].injected
+
+    def deadlock(self) -> list[Node] | None:
+        """A wait cycle among the robots, if any (None: no deadlock)."""
+        return find_cycle(self.graph) if self.precedence else None
+
+    # ------------------------------------------------------------------ internals
+    def _wake(self, robot: str, t: float) -> None:
+        self._n += 1
+        heapq.heappush(self._heap, (t, self._n, robot))
+
+    def late(self, robot: str, t: float) -> float:
+        """How far ``robot``'s body is behind its plan at ``t`` (s)."""
+        b, g = self.bodies[robot], self.graph
+        c, seq = g.cur[robot], g.seq[robot]
+        if b.moving:
+            o = seq[c]
+            return max(0.0, t - (o.t0 + b.u0 * (o.t1 - o.t0)))
+        return max(0.0, t - seq[c + 1].t0) if c + 1 < len(seq) else 0.0
+
+    def _note(self, robot: str, kind: str, t: float, reason: str, delay: float | None) -> None:
+        self.notes.append(Note(robot, kind, t, reason, delay, self.late(robot, t)))
+
+    def _knot(self, b: _Body, t: float, p: tuple[float, float]) -> None:
+        if t > b.knots[-1][0] + 1e-12:
+            b.knots.append((t, p[0], p[1]))
+        b.pos = p
+
+    def _step(self, robot: str, now: float) -> None:
+        b = self.bodies[robot]
+        if b.stop_end > now + _EPS:
+            if math.isfinite(b.stop_end):
+                self._wake(robot, b.stop_end)
+            return
+        if b.stop_end > -math.inf:
+            self._knot(b, b.stop_end, b.pos)
+            self._note(robot, "resumed", now, b.stop_reason, now - b.stopped_at)
+            if b.moving:
+                b.seg_t = now
+            b.stop_end = -math.inf
+        if b.moving and not self._drive(robot, b, now):
+            return
+        self._boundary(robot, b, now)
+
+    def _start_stop(self, robot: str, b: _Body, now: float, d: float, why: str) -> None:
+        b.stop_end, b.stopped_at, b.stop_reason = now + d, now, why
+        b.injected += d
+        self._note(robot, "delayed", now, why, d)
+        if math.isfinite(b.stop_end):
+            self._wake(robot, b.stop_end)
+
+    def _drive(self, robot: str, b: _Body, now: float) -> bool:
+        """Move along the current piece up to ``now``; True once it is finished."""
+        g = self.graph
+        o = g.occ((robot, g.cur[robot]))
+        dt = now - b.seg_t
+        u = min(1.0, b.u0 + b.rate * dt)
+        b.until_stop -= dt
+        p = (o.a[0] + u * (o.b[0] - o.a[0]), o.a[1] + u * (o.b[1] - o.a[1]))
+        if u >= 1.0 - 1e-12:
+            self._knot(b, now, o.b)
+            b.moving = False
+            return True
+        self._knot(b, now, p)
+        b.seg_t, b.u0 = now, u
+        s = self.delays.scripted(robot, b.script_from)
+        if s is not None and s.t <= now + _EPS:
+            b.script_from = s.t + 1e-6
+            self._start_stop(robot, b, now, s.duration, "stopped (scripted)")
+            return False
+        if b.until_stop <= _EPS:
+            b.until_stop = self.delays.moving_until_stop(robot)
+            self._start_stop(robot, b, now, self.delays.stop_duration(robot), "stopped")
+            return False
+        finish = now + (1.0 - u) / b.rate
+        nxt = min(finish, now + b.until_stop, s.t if s is not None else math.inf)
+        self._wake(robot, max(nxt, now))
+        return False
+
+    def _boundary(self, robot: str, b: _Body, now: float) -> None:
+        """Between two occurrences: enter the next one when it is time and allowed."""
+        g = self.graph
+        c = g.cur[robot]
+        seq = g.seq[robot]
+        if c + 1 >= len(seq):
+            return
+        nxt = seq[c + 1]
+        s = self.delays.scripted(robot, b.script_from)
+        if s is not None and s.t <= max(now, nxt.t0) + _EPS and nxt.moving:
+            if s.t > now + _EPS:
+                self._wake(robot, s.t)
+                return
+            b.script_from = s.t + 1e-6
+            self._start_stop(robot, b, now, s.duration, "stopped (scripted)")
+            return
+        if now < nxt.t0 - _EPS:
+            self._wake(robot, nxt.t0)
+            return
+        if self.precedence:
+            block = g.waiting_for((robot, c + 1))
+            if block:
+                if not b.waiting:
+                    b.wait_since = now
+                    who = ", ".join(sorted({n[0] for n in block}))
+                    self._note(robot, "delayed", now, f"waiting for {who}", None)
+                b.waiting = block
+                for n in block:
+                    self._waiters.setdefault(n, set()).add(robot)
+                return
+            if b.waiting:
+                b.waiting = []
+                self._note(robot, "resumed", now, "precedence", now - b.wait_since)
+        self._enter(robot, b, now)
+
+    def _enter(self, robot: str, b: _Body, now: float) -> None:
+        g = self.graph
+        left = (robot, g.cur[robot])
+        self._knot(b, now, b.pos)
+        g.leave(robot)
+        if self.keep_progress:
+            self.progress.append(Progress(robot, left[1], now, b.knots[b.sent :]))
+            b.sent = len(b.knots) - 1
+        for w in sorted(self._waiters.pop(left, set())):
+            self._wake(w, now)
+        o = g.occ((robot, g.cur[robot]))
+        if o.moving:
+            f = self.delays.speed_factor(robot)
+            dur = o.t1 - o.t0
+            b.injected += dur / f - dur
+            b.moving, b.seg_t, b.u0, b.rate = True, now, 0.0, f / dur
+            if self._drive(robot, b, now):
+                self._boundary(robot, b, now)
+            return
+        if math.isinf(o.t1):
+            b.arrived = True
+            self.arrivals.append((robot, now))
+        self._boundary(robot, b, now)
