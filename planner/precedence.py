@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.conflicts import _geoms as conflicts_geoms
 from planner.trajectory import Trajectory
 
 SUB = 3
@@ -120,6 +121,12 @@ def _cross(o: _F, p: _F, q: _F) -> _F:
     return out
 
 
+def _geoms(ab: _F) -> NDArray[np.object_]:
+    """Shapely geometries of (n, 4) segments a→b (points where a == b)."""
+    out: NDArray[np.object_] = conflicts_geoms(ab[:, :2], ab[:, 2:])
+    return out
+
+
 def segment_distance(a0: _F, a1: _F, b0: _F, b1: _F) -> _F:
     """Row-wise distance between segments [a0, a1] and [b0, b1] (arrays of shape (n, 2))."""
     d = np.minimum(
@@ -152,7 +159,7 @@ class PrecedenceGraph:
     """Edges between occurrences whose planned intervals overlap (see module docstring)."""
     flips: int = 0
     """Edges that had to point at an occurrence its robot had already entered (expected 0)."""
-    _cells: dict[tuple[int, int], set[Node]] = field(default_factory=dict)
+    _arr: dict[str, tuple[_F, _F]] = field(default_factory=dict)
     _rank: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -195,6 +202,7 @@ class PrecedenceGraph:
         for i in range(keep, len(seq)):
             self._forget((robot, i))
         del seq[keep:]
+        self._arr.pop(robot, None)
         last = seq[-1]
         new = occurrences(traj, self.delta, self.sub)
         if last.t1 > ts:
@@ -209,65 +217,84 @@ class PrecedenceGraph:
         c = self.cur[robot]
         if c + 1 >= len(self.seq[robot]):
             raise ValueError(f"precedence: {robot} has no occurrence after {c}")
-        self._unindex((robot, c))
         self.cur[robot] = c + 1
         return (robot, c + 1)
 
     # --------------------------------------------------------------- internals
-    def _cells_of(self, o: Occurrence, pad: float) -> Iterator[tuple[int, int]]:
-        s = self.contact
-        x0, x1 = sorted((o.a[0], o.b[0]))
-        y0, y1 = sorted((o.a[1], o.b[1]))
-        for i in range(math.floor((x0 - pad) / s), math.floor((x1 + pad) / s) + 1):
-            for j in range(math.floor((y0 - pad) / s), math.floor((y1 + pad) / s) + 1):
-                yield (i, j)
-
-    def _index(self, n: Node) -> None:
-        for cell in self._cells_of(self.occ(n), 0.0):
-            self._cells.setdefault(cell, set()).add(n)
-
-    def _unindex(self, n: Node) -> None:
-        for cell in self._cells_of(self.occ(n), 0.0):
-            s = self._cells.get(cell)
-            if s is not None:
-                s.discard(n)
-                if not s:
-                    del self._cells[cell]
+    def _arrays(self, robot: str) -> tuple[_F, _F]:
+        """(n, 4) segments a→b and (n, 2) planned intervals of ``robot``'s occurrences."""
+        hit = self._arr.get(robot)
+        seq = self.seq[robot]
+        if hit is None or len(hit[0]) != len(seq):
+            ab = np.array([(*o.a, *o.b) for o in seq], dtype=float).reshape(-1, 4)
+            tt = np.array([(o.t0, o.t1) for o in seq], dtype=float).reshape(-1, 2)
+            hit = (ab, tt)
+            self._arr[robot] = hit
+        return hit
 
     def _forget(self, n: Node) -> None:
         """Drop a not-entered occurrence and every edge touching it."""
-        self._unindex(n)
         for p in self.preds.pop(n, set()):
             self.succs.get(p, set()).discard(n)
         for q in self.succs.pop(n, set()):
             self.preds.get(q, set()).discard(n)
 
     def _append(self, robot: str, new: list[Occurrence]) -> None:
+        """Add ``robot``'s occurrences ``new`` and order them against every live one.
+
+        Of the occurrences of one other robot that must be left before q is entered only
+        the last is kept (its robot leaves them in order), and of those that must wait for
+        q only the first: at most two edges per (q, other robot), besides the overlaps.
+        """
+        import shapely  # (lazy, as in planner.conflicts)
+
         seq = self.seq[robot]
         base = len(seq)
         seq.extend(new)
-        nodes = [(robot, base + i) for i in range(len(new))]
-        pairs: list[tuple[Node, Node]] = []
-        for q in nodes:
-            cand: set[Node] = set()
-            for cell in self._cells_of(self.occ(q), self.contact):
-                cand |= self._cells.get(cell, set())
-            pairs.extend((q, p) for p in cand if p[0] != robot)
-        if pairs:
-            qa = np.array([self.occ(q).a for q, _ in pairs], dtype=float)
-            qb = np.array([self.occ(q).b for q, _ in pairs], dtype=float)
-            pa = np.array([self.occ(p).a for _, p in pairs], dtype=float)
-            pb = np.array([self.occ(p).b for _, p in pairs], dtype=float)
-            hit = segment_distance(qa, qb, pa, pb) < self.contact
-            found = [pairs[k] for k in np.flatnonzero(hit).tolist()]
-            later: list[tuple[Node, Node]] = []
-            for q, p in found:  # forward in planned time first, then the overlapping
-                if not self._edge(q, p, overlap=False):
-                    later.append((q, p))
-            for q, p in later:
-                self._edge(q, p, overlap=True)
-        for q in nodes:
-            self._index(q)
+        self._arr.pop(robot, None)
+        if not new:
+            return
+        qab, qt = self._arrays(robot)
+        qab, qt = qab[base:], qt[base:]
+        others = [r for r in self.seq if r != robot and self.cur[r] < len(self.seq[r])]
+        if not others:
+            return
+        parts = [self._arrays(r) for r in others]
+        lo = [self.cur[r] for r in others]
+        pab = np.concatenate([ab[c:] for (ab, _), c in zip(parts, lo, strict=True)])
+        pt = np.concatenate([tt[c:] for (_, tt), c in zip(parts, lo, strict=True)])
+        who = np.concatenate(
+            [np.full(len(ab) - c, k) for k, ((ab, _), c) in enumerate(zip(parts, lo, strict=True))]
+        )
+        idx = np.concatenate([np.arange(c, len(ab)) for (ab, _), c in zip(parts, lo, strict=True)])
+        tree = shapely.STRtree(_geoms(pab))
+        qi, pi = tree.query(_geoms(qab), predicate="dwithin", distance=self.contact)
+        if len(qi) == 0:
+            return
+        d = segment_distance(qab[qi, :2], qab[qi, 2:], pab[pi, :2], pab[pi, 2:])
+        keep = d < self.contact
+        qi, pi = qi[keep], pi[keep]
+        p_first = pt[pi, 1] <= qt[qi, 0] + _TOL
+        q_first = ~p_first & (qt[qi, 1] <= pt[pi, 0] + _TOL)
+        both = ~p_first & ~q_first
+        edges: list[tuple[Node, Node]] = []
+        n_k = len(others)
+        for mask, sign in ((p_first, 1), (q_first, -1)):
+            q_m, k_m, i_m = qi[mask], who[pi[mask]], idx[pi[mask]]
+            if len(q_m) == 0:
+                continue
+            key = q_m * n_k + k_m
+            order = np.lexsort((sign * i_m, key))  # per key: the wanted index comes last
+            key, i_m = key[order], i_m[order]
+            last = np.flatnonzero(np.append(key[1:] != key[:-1], True))
+            for kk, i in zip(key[last].tolist(), i_m[last].tolist(), strict=True):
+                edges.append(((robot, base + kk // n_k), (others[kk % n_k], i)))
+        for q, p in edges:
+            self._edge(q, p, overlap=False)
+        for q, k, i in zip(
+            qi[both].tolist(), who[pi[both]].tolist(), idx[pi[both]].tolist(), strict=True
+        ):
+            self._edge((robot, base + q), (others[k], i), overlap=True)
 
     def _edge(self, q: Node, p: Node, overlap: bool) -> bool:
         """Order the conflicting pair ``q`` (just committed), ``p`` (live); False: their

@@ -1,0 +1,195 @@
+"""The delay benchmark: late robots executed by precedence vs by the clock (fast simulation).
+
+For every site, fleet size and seed it runs the same task stream four ways: bodies exactly
+on their plans (``plan``, no delays), by precedence without delays (``precedence-0``), and
+with the injected delays by precedence and by the clock (``precedence``, ``timed``). Every
+run's executed motion is judged with :func:`planner.collision.check_all`. Planning costs no
+virtual time (``planning_cost="zero"``), so the runs are deterministic per seed.
+
+    python -m simulator.delay_sweep --envs warehouse,office --robots 10,30,50 --seeds 10 \\
+        --stops 1:2-10 --csv delays.csv --table delays.md --png docs/img/delay_cost.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import sys
+import time
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+MODES = ("plan", "precedence-0", "precedence", "timed")
+
+
+def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
+    """One run: (env, robots, seed, mode, stops, max_time) -> a row."""
+    from planner.envjson import load_environment
+    from simulator.delays import DelayConfig
+    from simulator.fastsim import SimConfig, run_cobra
+
+    env_name, n, seed, mode, stops, max_time = job
+    env = load_environment(env_name)
+    delays = DelayConfig.parse(stops, seed=seed) if mode in ("precedence", "timed") else None
+    execution = "plan" if mode == "plan" else mode.split("-")[0]
+    cfg = SimConfig(
+        robots=n,
+        seed=seed,
+        planning_cost="zero",
+        max_time=max_time,
+        execution=execution,  # type: ignore[arg-type]
+        delays=delays or DelayConfig(),
+        fail_on_collision=False,
+    )
+    t0 = time.perf_counter()
+    r = run_cobra(env, cfg)
+    s = r.summary()
+    return {
+        "env": env_name, "robots": n, "seed": seed, "mode": mode,
+        "tasks": s["tasks"], "done": s["tasks_completed"], "success": r.success,
+        "collisions": r.collisions, "deadlocks": r.deadlocks,
+        "travel_prolongation": s["mean_travel_prolongation_s"],
+        "injected_s": r.injected_delay_s, "overlap_edges": r.overlap_edges,
+        "makespan": r.makespan, "wall_s": time.perf_counter() - t0,
+    }  # fmt: skip
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    """Markdown: per site, size and mode the sums and means over seeds."""
+    g: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        g[(r["env"], r["robots"], r["mode"])].append(r)
+    out = [
+        "| site | robots | execution | runs | colliding pairs (runs with any) | deadlocks "
+        "| tasks done | mean travel prolongation (s) | injected delay per task (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (e, n, m), rs in sorted(g.items(), key=lambda k: (k[0][0], k[0][1], MODES.index(k[0][2]))):
+        coll = sum(r["collisions"] for r in rs)
+        bad = sum(1 for r in rs if r["collisions"])
+        done, tasks = sum(r["done"] for r in rs), sum(r["tasks"] for r in rs)
+        prol = [r["travel_prolongation"] for r in rs if r["travel_prolongation"] is not None]
+        inj = sum(r["injected_s"] for r in rs) / max(1, done)
+        out.append(
+            f"| {e} | {n} | {m} | {len(rs)} | {coll} ({bad}) | {sum(r['deadlocks'] for r in rs)} "
+            f"| {done}/{tasks} | {statistics.fmean(prol):.2f} | {inj:.2f} |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def cost_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, dict[int, dict[str, float]]]]:
+    """Cost of delays per site and size: prolongation with vs without, per injected second."""
+    by: dict[tuple[str, int, str], list[float]] = defaultdict(list)
+    inj: dict[tuple[str, int], list[float]] = defaultdict(list)
+    for r in rows:
+        if r["travel_prolongation"] is not None:
+            by[(r["env"], r["robots"], r["mode"])].append(r["travel_prolongation"])
+        if r["mode"] == "precedence" and r["done"]:
+            inj[(r["env"], r["robots"])].append(r["injected_s"] / r["done"])
+    out = [
+        "| site | robots | plan, no delays (s) | precedence, no delays (s) "
+        "| precedence, delays (s) | injected per task (s) | extra per injected s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    data: dict[str, dict[int, dict[str, float]]] = defaultdict(dict)
+    for e, n in sorted({(k[0], k[1]) for k in by}):
+        m = {mode: statistics.fmean(by[(e, n, mode)]) for mode in MODES if by[(e, n, mode)]}
+        i = statistics.fmean(inj[(e, n)]) if inj[(e, n)] else float("nan")
+        extra = (m.get("precedence", float("nan")) - m.get("plan", float("nan"))) / i
+        data[e][n] = {**m, "injected": i, "extra": extra}
+        out.append(
+            f"| {e} | {n} | {m.get('plan', float('nan')):.2f} "
+            f"| {m.get('precedence-0', float('nan')):.2f} "
+            f"| {m.get('precedence', float('nan')):.2f} | {i:.2f} | {extra:.2f} |"
+        )
+    return "\n".join(out) + "\n", data
+
+
+def plot(data: dict[str, dict[int, dict[str, float]]], path: str, title: str) -> None:
+    """Travel prolongation per fleet size, one panel per site (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(data), figsize=(5.5 * len(data), 4), squeeze=False)
+    labels = {
+        "plan": "on plan, no delays",
+        "precedence-0": "precedence, no delays",
+        "precedence": "precedence, with delays",
+        "timed": "timed, with delays (collides)",
+    }
+    for ax, (e, per_n) in zip(axes[0], sorted(data.items()), strict=True):
+        ns = sorted(per_n)
+        for mode in MODES:
+            ys = [per_n[n].get(mode, float("nan")) for n in ns]
+            ax.plot(ns, ys, marker="o", label=labels[mode], ls="--" if mode == "timed" else "-")
+        ax.set_title(e)
+        ax.set_xlabel("robots")
+        ax.set_ylabel("mean travel prolongation (s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    p = argparse.ArgumentParser(prog="simulator.delay_sweep", description=__doc__.split("\n")[0])
+    p.add_argument("--envs", default="warehouse,office")
+    p.add_argument("--robots", default="10,30,50")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--stops", default="1:2-10", help="RATE_PER_MIN:MIN_S-MAX_S")
+    p.add_argument("--max-time", type=float, default=1500.0)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--csv", default=None)
+    p.add_argument("--table", default=None, help="write the markdown tables here")
+    p.add_argument("--png", default=None)
+    a = p.parse_args(argv)
+    try:
+        from simulator.delays import DelayConfig
+
+        DelayConfig.parse(a.stops)
+        sizes = [int(x) for x in a.robots.split(",")]
+    except ValueError as exc:
+        print(f"delay_sweep: {exc}", file=sys.stderr)
+        return 2
+    jobs = [
+        (e, n, s, m, a.stops, a.max_time)
+        for e in a.envs.split(",")
+        for n in sizes
+        for s in range(1, a.seeds + 1)
+        for m in MODES
+    ]
+    rows: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(a.workers) as pool:
+        for i, row in enumerate(pool.map(one, jobs), 1):
+            rows.append(row)
+            print(
+                f"[{i}/{len(jobs)}] {row['env']} {row['robots']} seed {row['seed']} "
+                f"{row['mode']}: {row['done']}/{row['tasks']} tasks, {row['collisions']} "
+                f"collisions, {row['deadlocks']} deadlocks, {row['wall_s']:.1f} s",
+                flush=True,
+            )
+    if a.csv:
+        with open(a.csv, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    cost, data = cost_table(rows)
+    text = table(rows) + "\n" + cost
+    print(text)
+    if a.table:
+        with open(a.table, "w") as f:
+            f.write(text)
+    if a.png:
+        plot(data, a.png, f"Cost of delays (stops {a.stops} per robot-minute of motion)")
+        print(f"wrote {a.png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
