@@ -127,6 +127,8 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
                 committed[robot].append(act.trajectory)
                 if ex is not None:
                     ex.commit(robot, act.trajectory, now)
+                    if core.current is not None:
+                        core.current.arrival = None  # set when the body arrives
                 note("commit", robot=robot, t=now, knots=act.trajectory.to_wire())
             elif isinstance(act, Plan):
                 s, g = env.endpoint_vertex(act.start), env.endpoint_vertex(act.goal)

@@ -1,0 +1,192 @@
+"""Execution by precedence: occurrences, the dependency graph, late robots in a corridor."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.builtin import builtin
+from planner.collision import check_all, min_distance
+from planner.environment import Environment, RobotSpec, make_roadmap
+from planner.precedence import PrecedenceGraph, find_cycle, occurrences, segment_distance
+from planner.trajectory import Trajectory
+from simulator.delays import DelayConfig, ScriptedStop
+from simulator.fastsim import SimConfig, run_cobra
+
+
+def corridor() -> Environment:
+    """A 1-wide corridor y=0, x=0..12, docks north of it and a crossing at x=6.
+
+    W (0,0) and E (12,0) end the corridor; D1 (1,2) and D2 (11,2) are docks on spurs; S
+    (6,-5) and N (6,3) are joined by a line crossing the corridor at (6,0).
+    """
+    pts = [(float(x), 0.0) for x in range(13)]
+    pts += [(1.0, 2.0), (11.0, 2.0), (6.0, -5.0), (6.0, -3.5), (6.0, -2.0)]
+    pts += [(6.0, 1.5), (6.0, 3.0)]
+    idx = {p: i for i, p in enumerate(pts)}
+    edges = [(idx[(float(x), 0.0)], idx[(float(x + 1), 0.0)]) for x in range(12)]
+    edges += [(idx[(1.0, 2.0)], idx[(1.0, 0.0)]), (idx[(11.0, 2.0)], idx[(11.0, 0.0)])]
+    line = [(6.0, -5.0), (6.0, -3.5), (6.0, -2.0), (6.0, 0.0), (6.0, 1.5), (6.0, 3.0)]
+    edges += [(idx[a], idx[b]) for a, b in zip(line, line[1:], strict=False)]
+    return Environment(
+        name="corridor",
+        boundary=[(-1, -6), (13, -6), (13, 4), (-1, 4)],
+        obstacles=[],
+        roadmap=make_roadmap(pts, edges),
+        endpoints={
+            "W": idx[(0.0, 0.0)],
+            "E": idx[(12.0, 0.0)],
+            "D1": idx[(1.0, 2.0)],
+            "D2": idx[(11.0, 2.0)],
+            "S": idx[(6.0, -5.0)],
+            "N": idx[(6.0, 3.0)],
+        },
+        robot=RobotSpec(radius=0.4, vmax=1.0),
+    )
+
+
+def late_in_corridor(execution: str, stop: str, max_time: float = 200.0) -> SimConfig:
+    """r0 drives W→E and stops in the corridor; r1 follows it from D1 to D2; r2 crosses
+    the corridor S→N just after r0 (as planned). All tasks are issued at t = 0: r0 plans
+    first, then r1, then r2."""
+    return SimConfig(
+        robots=3,
+        seed=1,
+        delta=0.5,
+        planning_cost="zero",
+        first_task_max_delay=0.0,
+        starts=["W", "D1", "S"],
+        script={"r0": ["E"], "r1": ["D2"], "r2": ["N"]},
+        execution=execution,  # type: ignore[arg-type]
+        delays=DelayConfig(script=(ScriptedStop.parse(stop),)),
+        fail_on_collision=False,
+        max_time=max_time,
+    )
+
+
+def test_occurrences_cut_a_trajectory_into_short_pieces_then_the_park() -> None:
+    tr = Trajectory([(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (3.0, 2.0, 0.0), (4.0, 2.0, 0.0)])
+    occ = occurrences(tr, delta=0.5, sub=2)
+    assert occ[0].t0 == 0.0 and occ[0].t1 == 1.0 and not occ[0].moving
+    moving = [o for o in occ if o.moving]
+    assert len(moving) == 8 and all(o.t1 - o.t0 == pytest.approx(0.25) for o in moving)
+    for a, b in zip(occ, occ[1:], strict=False):
+        assert a.t1 == pytest.approx(b.t0) and a.b == pytest.approx(b.a)
+    assert occ[-1].t1 == math.inf and occ[-1].a == (2.0, 0.0)
+    assert occ[-1].t0 == 3.0  # the wait at the goal is part of the park
+
+
+def test_segment_distance_against_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    a0, a1, b0, b1 = (rng.uniform(-2, 2, size=(200, 2)) for _ in range(4))
+    d = segment_distance(a0, a1, b0, b1)
+    u = np.linspace(0, 1, 401)
+    for k in range(0, 200, 7):
+        pa = a0[k] + u[:, None] * (a1[k] - a0[k])
+        pb = b0[k] + u[:, None] * (b1[k] - b0[k])
+        brute = np.min(np.hypot(*(pa[:, None, :] - pb[None, :, :]).T))
+        assert d[k] <= brute + 1e-12 and d[k] == pytest.approx(brute, abs=0.02)
+
+
+def test_fleet_graph_points_forward_in_planned_time_and_has_no_cycle() -> None:
+    env = builtin("warehouse")
+    cfg = SimConfig(robots=10, seed=3, planning_cost="zero", execution="precedence")
+    g = PrecedenceGraph(env.robot.radius, cfg.delta)
+    run_cobra(env, cfg)  # the fleet's commits, judged there; now replay them into a graph
+    rec: list[dict[str, object]] = []
+    run_cobra(env, SimConfig(robots=10, seed=3, planning_cost="zero", record=rec))
+    for e in rec:
+        if e["kind"] == "start":
+            g.start(str(e["robot"]), Trajectory(e["knots"]))
+        elif e["kind"] == "commit":
+            g.commit(str(e["robot"]), Trajectory(e["knots"]))
+    edges = [(p, q) for q, ps in g.preds.items() for p in ps]
+    assert len(edges) > 100
+    backward = [(p, q) for p, q in edges if g.occ(p).t1 > g.occ(q).t0 + 1e-9]
+    assert len(backward) <= g.overlaps  # only overlapping pairs may point backward
+    assert g.flips == 0
+    assert find_cycle(g) is None
+
+
+def test_find_cycle_sees_a_forced_cycle() -> None:
+    g = PrecedenceGraph(radius=0.4, delta=0.5)
+    g.start("a", Trajectory([(0.0, 0.0, 0.0), (2.0, 2.0, 0.0)]))
+    g.start("b", Trajectory([(0.0, 0.0, 5.0), (2.0, 2.0, 5.0)]))
+    assert find_cycle(g) is None
+    # a's second piece waits for b's first, b's second for a's first: a cycle
+    g.preds.setdefault(("a", 1), set()).add(("b", 0))
+    g.succs.setdefault(("b", 0), set()).add(("a", 1))
+    g.preds.setdefault(("b", 1), set()).add(("a", 0))
+    g.succs.setdefault(("a", 0), set()).add(("b", 1))
+    assert find_cycle(g) is not None
+
+
+def test_late_robot_in_a_corridor_timed_execution_collides() -> None:
+    res = run_cobra(corridor(), late_in_corridor("timed", "r0@6+20"))
+    assert res.collisions > 0  # the scenario is a real test: by the clock they meet
+
+
+def test_late_robot_in_a_corridor_precedence_no_collision_no_deadlock() -> None:
+    env = corridor()
+    res = run_cobra(env, late_in_corridor("precedence", "r0@6+20"))
+    assert res.collisions == 0 and res.deadlocks == 0
+    assert res.success and all(t["arrival"] is not None for t in res.tasks)
+    assert not check_all(res.executed, env.robot.radius)
+    arr = {t["robot"]: t["arrival"] for t in res.tasks}
+    assert arr["r0"] >= 20.0 + 12.0 + 3.0 - 1e-9  # its body really was late
+    assert arr["r1"] > arr["r0"] - 2.0  # the follower came in behind it
+    assert arr["r2"] > 26.0 + 3.0  # the crossing robot let it pass first, as planned
+    # nobody drove faster than v_max
+    for tr in res.executed.values():
+        v = np.hypot(*np.diff(tr.xy, axis=0).T) / np.diff(tr.t)
+        assert np.all(v <= env.robot.vmax + 1e-9)
+
+
+def test_frozen_robot_is_late_forever_and_nobody_runs_into_it() -> None:
+    env = corridor()
+    res = run_cobra(env, late_in_corridor("precedence", "r0@6+inf", max_time=120.0))
+    assert res.collisions == 0 and res.deadlocks == 0
+    assert not res.success
+    arrived = {t["robot"] for t in res.tasks if t["arrival"] is not None}
+    assert "r0" not in arrived and "r1" not in arrived  # r1 is stuck behind it
+    r0 = res.executed["r0"]
+    for r in ("r1", "r2"):
+        assert min_distance(r0, res.executed[r])[1] >= 2 * env.robot.radius - 1e-9
+
+
+def test_delay_options_parse_and_refuse_bad_input() -> None:
+    c = DelayConfig.parse("1:2-10", 0.25, ["r3@20+15", "r4@0+inf"])
+    assert (c.stop_rate_per_min, c.stop_min_s, c.stop_max_s, c.slow_fraction) == (1, 2, 10, 0.25)
+    assert c.script[1].duration == math.inf
+    for bad in ("1:10-2", "x", "1:2"):
+        with pytest.raises(ValueError, match="delay-stops"):
+            DelayConfig.parse(bad)
+    with pytest.raises(ValueError, match="ROBOT@T"):
+        DelayConfig.parse(script=["r3 at 20"])
+    with pytest.raises(ValueError, match="delay-slow"):
+        DelayConfig.parse(slow=1.5)
+
+
+def test_random_delays_are_seeded_and_precedence_stays_safe() -> None:
+    env = builtin("warehouse")
+    d = DelayConfig.parse("2:2-10", 0.2, seed=5)
+    runs = [
+        run_cobra(
+            env,
+            SimConfig(
+                robots=8,
+                seed=5,
+                planning_cost="zero",
+                execution="precedence",
+                delays=d,
+                fail_on_collision=False,
+            ),
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    a, b = runs
+    assert a.collisions == 0 and a.deadlocks == 0 and a.success
+    assert a.injected_delay_s > 0 and a.injected_delay_s == b.injected_delay_s
+    assert [t["arrival"] for t in a.tasks] == [t["arrival"] for t in b.tasks]
