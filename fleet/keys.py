@@ -41,6 +41,15 @@ class Keys:
         """A robot's committed trajectory (msgpack)."""
         return f"{self.root}/robots/{robot}/trajectory"
 
+    def progress(self, robot: str) -> str:
+        """A body's execution progress (msgpack, from the world)."""
+        return f"{self.root}/robots/{robot}/progress"
+
+    @property
+    def all_progress(self) -> str:
+        """Every body's progress."""
+        return f"{self.root}/robots/*/progress"
+
     @property
     def all_tasks(self) -> str:
         """Every robot's task key (to catch tasks for robots that do not exist)."""
@@ -90,6 +99,11 @@ class Keys:
     def poses(self) -> str:
         """World poses of every robot (msgpack), 10 Hz."""
         return f"{self.root}/world/poses"
+
+    @property
+    def world_control(self) -> str:
+        """Orders for the world (JSON :class:`fleet.messages.DelayCommand`): stop a body."""
+        return f"{self.root}/world/control"
 
     @property
     def alerts(self) -> str:

@@ -2,7 +2,8 @@
 
 A task is ``{"goal": "E17", "task_id": "optional", "deadline_s": optional}``. Events are
 what the agent reports about its tasks: accepted, rejected (with a reason), planned,
-replanned, departed, arrived.
+replanned, departed, arrived; the world adds delayed (the body stands still against its
+plan: stopped, or waiting for a robot it must let pass) and resumed.
 """
 
 from __future__ import annotations
@@ -12,7 +13,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-EventKind = Literal["accepted", "rejected", "planned", "replanned", "departed", "arrived", "joined"]
+EventKind = Literal[
+    "accepted", "rejected", "planned", "replanned", "departed", "arrived", "joined",
+    "delayed", "resumed",
+]  # fmt: skip
 
 
 class Task(BaseModel):
@@ -48,6 +52,10 @@ class Event(BaseModel):
     token_wait: float | None = None
     issued: float | None = None
     deadline: float | None = None
+    delay_s: float | None = None
+    """delayed: how long the stop lasts (None: unknown); resumed: how long it stood."""
+    late_s: float | None = None
+    """delayed/resumed: how far the body is behind its committed trajectory (s)."""
 
 
 class TrajectoryMsg(BaseModel):
@@ -63,6 +71,28 @@ class TrajectoryMsg(BaseModel):
     epoch: int = Field(default=0, ge=0, description="token version that committed it")
     seq: int = Field(default=0, ge=0)
     origin: str = Field(default="", max_length=64, description="lineage origin")
+
+
+class Progress(BaseModel):
+    """A body's execution (msgpack, from the world): the last occurrence it left, whom it
+    waits for, how late it is, and its motion executed since the previous message."""
+
+    model_config = ConfigDict(extra="forbid")
+    robot: str
+    t: float
+    left: int = Field(ge=-1, description="index of the last occurrence left (-1: none)")
+    waiting_for: list[str] = Field(default_factory=list)
+    late_s: float = 0.0
+    stopped: bool = False
+    knots: list[tuple[float, float, float]] = Field(default_factory=list)
+
+
+class DelayCommand(BaseModel):
+    """Stop one robot's body now (JSON on ``cobra/<fleet>/world/control``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    robot: str = Field(min_length=1, max_length=64)
+    duration_s: float | None = Field(default=None, gt=0, description="None: for good")
 
 
 class Poses(BaseModel):
@@ -92,6 +122,7 @@ class Alert(BaseModel):
     kind: Literal[
         "collision",
         "pose-collision",
+        "body-collision",
         "missed-deadline",
         "window-violation",
         "token-overlap",

@@ -68,6 +68,7 @@ class _Body:
     wait_since: float = 0.0
     arrived: bool = True
     sent: int = 0
+    sent_t: float = -math.inf
     injected: float = 0.0
 
 
@@ -149,6 +150,17 @@ class Executor:
             x, y = self.position(robot, self.now)
             knots.append((self.now, x, y))
         return Trajectory(knots)
+
+    def executed_since(self, robot: str, t: float) -> list[tuple[float, float, float]]:
+        """The knots executed since the last call, ending with the position at ``t``
+        (≥ the last event processed); the calls' knots joined make :meth:`executed`."""
+        b = self.bodies[robot]
+        ks = [k for k in b.knots[b.sent :] if k[0] > b.sent_t + 1e-12 and k[0] <= t]
+        x, y = self.position(robot, t)
+        if not ks or t > ks[-1][0] + 1e-12:
+            ks.append((t, x, y))
+        b.sent, b.sent_t = len(b.knots) - 1, t
+        return ks
 
     def waiting(self, robot: str) -> list[str]:
         """The robots ``robot`` waits for (precedence), empty if it does not."""
@@ -275,7 +287,11 @@ class Executor:
                 return
             if b.waiting:
                 b.waiting = []
-                self._note(robot, "resumed", now, "precedence", now - b.wait_since)
+                last = self.notes[-1] if self.notes else None
+                if now - b.wait_since < 1e-6 and last is not None and last.robot == robot:
+                    self.notes.pop()  # released at once: no delay worth an event
+                else:
+                    self._note(robot, "resumed", now, "precedence", now - b.wait_since)
         self._enter(robot, b, now)
 
     def _enter(self, robot: str, b: _Body, now: float) -> None:

@@ -1,7 +1,8 @@
 """Monitor process: watches a fleet over Zenoh and reports what went wrong.
 
 Checks (see :mod:`simulator.monitor_core`): exact collisions between committed
-trajectories, overlapping bodies in the world poses, task deadlines (a task's
+trajectories and between the bodies' executed motion (the world's progress knots),
+overlapping bodies in the world poses, task deadlines (a task's
 ``deadline_s`` or the Lemma-34 bound), planning-window violations and overlapping token
 holders. Alerts go to ``cobra/<fleet>/monitor/alerts`` (JSON); on SIGTERM/SIGINT or a
 ``{"cmd": "stop"}`` on the control key it writes the JSON report and exits.
@@ -25,7 +26,7 @@ from fleet.bus import ROUTER, client_config, open_bus
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
-from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
+from fleet.messages import Alert, Event, Poses, Progress, TokenLog, TrajectoryMsg
 from fleet.wire import WireError, from_json, pack, to_json, unpack
 from planner.envjson import load_environment
 from simulator.metrics import base_duration, shortest_lengths
@@ -106,6 +107,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         ),
     )
     bus.subscribe(keys.poses, guarded(Poses, unpack, core.on_poses))  # type: ignore[arg-type]
+    bus.subscribe(keys.all_progress, guarded(Progress, unpack, core.on_progress))  # type: ignore[arg-type]
     bus.subscribe(keys.all_events, guarded(Event, from_json, core.on_event))  # type: ignore[arg-type]
     bus.subscribe(keys.token_log, guarded(TokenLog, unpack, core.on_token_log))  # type: ignore[arg-type]
 

@@ -3,6 +3,8 @@
 * every committed trajectory is checked with the exact judge against every other robot's
   executed trajectory (its committed trajectories joined in time order);
 * world poses are checked pairwise at every update (distance < r_a + r_b);
+* the bodies' executed motion (the world's ``Progress`` knots) is judged exactly, span by
+  span (:mod:`simulator.monitor_bodies`): late bodies are what may collide, not plans;
 * a task's deadline is its ``deadline_s`` if given, else the bound from Lemma 34 of the
   thesis: issue time + n·(R + w), n = number of robots, R = duration of the longest shortest
   path between two endpoints at v_max, w = planning window;
@@ -19,9 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
+from fleet.messages import Alert, Event, Poses, Progress, TokenLog, TrajectoryMsg
 from planner.collision import first_conflict
 from planner.trajectory import Trajectory
+from simulator.monitor_bodies import BodyJudge
 
 
 @dataclass
@@ -64,6 +67,8 @@ class MonitorCore:
     collided: set[tuple[str, str]] = field(default_factory=set)
     pose_collided: set[tuple[str, str]] = field(default_factory=set)
     trajectories: int = 0
+    bodies: BodyJudge = field(default_factory=BodyJudge)
+    delays: int = 0
 
     def _alert(self, kind: str, t: float, robots: list[str], detail: str) -> Alert:
         a = Alert(kind=kind, t=t, robots=robots, detail=detail)  # type: ignore[arg-type]
@@ -101,6 +106,17 @@ class MonitorCore:
                 ))  # fmt: skip
         return out
 
+    def on_progress(self, msg: Progress, force: bool = False) -> list[Alert]:
+        """A body's executed motion: judge every span all bodies have reported."""
+        self.bodies.add(msg.robot, msg.knots, self.radius.get(msg.robot, 0.0))
+        out = []
+        for a, b, t, d in self.bodies.check(force):
+            out.append(self._alert(
+                "body-collision", t, [a, b],
+                f"executed motion of {a} and {b} comes {d:.3f} m close at t={t:.3f} s",
+            ))  # fmt: skip
+        return out
+
     def on_poses(self, msg: Poses) -> list[Alert]:
         """World poses: any two bodies overlapping right now?"""
         names = sorted(msg.poses)
@@ -136,6 +152,9 @@ class MonitorCore:
         if ev.kind == "accepted":
             dl = ev.deadline if ev.deadline is not None else self.default_deadline(ev.t)
             self.tasks[key] = TaskState(ev.robot, ev.task_id or "", ev.goal or "", ev.t, dl)
+            return []
+        if ev.kind == "delayed":
+            self.delays += 1
             return []
         if ev.kind == "rejected":
             self.tasks.pop(key, None)
@@ -249,9 +268,14 @@ class MonitorCore:
         return {
             "tasks_total": len(rows),
             "tasks_completed": sum(1 for r in rows if r["arrival"] is not None),
-            "collisions": kinds.count("collision") + kinds.count("pose-collision"),
+            "collisions": kinds.count("collision")
+            + kinds.count("pose-collision")
+            + kinds.count("body-collision"),
             "trajectory_collisions": kinds.count("collision"),
             "pose_collisions": kinds.count("pose-collision"),
+            "body_collisions": kinds.count("body-collision"),
+            "body_judged_until": self.bodies.checked,
+            "delayed_events": self.delays,
             "missed_deadlines": kinds.count("missed-deadline"),
             "window_violations": kinds.count("window-violation"),
             "token_overlaps": kinds.count("token-overlap"),

@@ -1,26 +1,43 @@
-"""World process: moves every robot along its latest committed trajectory.
+"""World process: moves every robot's body through its committed trajectories.
 
 It is the only source of positions: it publishes ``Poses`` (msgpack) on
 ``cobra/<fleet>/world/poses`` at ``rate_hz`` (10 Hz by default).
 
-    python -m simulator.world --fleet demo --connect tcp/127.0.0.1:7447 --epoch E --speed 2
+Bodies are moved by :class:`simulator.execution.Executor` (``--execution precedence``, the
+default): never ahead of their plans nor faster than planned, late when a delay holds them
+(``--delay-stops``, ``--delay-slow``, ``--delay-stop ROBOT@T+D``, or a JSON
+``{"robot": "r3", "duration_s": 15}`` on ``cobra/<fleet>/world/control``; no duration:
+frozen for good), waiting at an occurrence boundary for every robot planned to pass there
+before them. ``--execution timed`` runs late bodies by their plans' clock (they may meet);
+``plan`` moves bodies exactly as committed (no delays, the behaviour before late robots).
+Each body's executed motion, its last occurrence left and whom it waits for go out as
+``Progress`` (msgpack) on ``cobra/<fleet>/robots/<id>/progress`` at ``progress_hz``;
+``delayed``/``resumed`` events on the robot's events key.
+
+    python -m simulator.world --fleet demo --connect tcp/127.0.0.1:7447 --epoch E --speed 2 \
+        --delay-stops 1:2-10
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 import signal
 import sys
+from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, ValidationError
 
 from fleet.bus import ROUTER, client_config, open_bus
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
-from fleet.messages import Poses, TrajectoryMsg
-from fleet.wire import WireError, pack, unpack
+from fleet.messages import DelayCommand, Event, Poses, Progress, TrajectoryMsg
+from fleet.wire import WireError, from_json, pack, to_json, unpack
+from planner.terp import DELTA
 from planner.trajectory import Trajectory
+from simulator.delays import DelayConfig, Delays
+from simulator.execution import Executor
 
 
 class WorldConfig(BaseModel):
@@ -31,21 +48,80 @@ class WorldConfig(BaseModel):
     epoch: float = Field(description="shared clock epoch (Unix s)")
     speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
     rate_hz: float = Field(default=10.0, gt=0, description="pose publications per second")
+    execution: Literal["precedence", "timed", "plan"] = Field(
+        default="precedence", description="how bodies follow their plans (see above)"
+    )
+    delay_stops: str | None = Field(default=None, description="RATE_PER_MIN:MIN_S-MAX_S")
+    delay_slow: float | None = Field(default=None, description="share of pieces at half speed")
+    delay_stop: list[str] = Field(default_factory=list, description="ROBOT@T+D (D: s or inf)")
+    delay_seed: int = Field(default=1, description="seed of the random delays")
+    delta: float = Field(default=DELTA, gt=0, description="the fleet's time step δ (s)")
+    radius: float = Field(default=0.5, gt=0, description="body radius (m) for precedence")
+    progress_hz: float = Field(default=2.0, gt=0, description="progress messages per second")
 
 
 class World:
-    """Latest trajectory per robot; poses at any fleet time."""
+    """Bodies: the latest trajectory per robot (``executor`` None) or executed by it."""
 
-    def __init__(self) -> None:
+    def __init__(self, executor: Executor | None = None) -> None:
         self.trajectories: dict[str, Trajectory] = {}
+        self.executor = executor
 
-    def commit(self, robot: str, traj: Trajectory) -> None:
+    def commit(self, robot: str, traj: Trajectory, now: float | None = None) -> None:
         """A robot committed a new trajectory (from its start time on it replaces the old)."""
         self.trajectories[robot] = traj
+        if self.executor is not None:
+            self.executor.commit(robot, traj, traj.start_time if now is None else now)
 
     def poses(self, t: float) -> Poses:
         """Every robot's position at fleet time ``t``."""
-        return Poses(t=t, poses={r: tr.position(t) for r, tr in sorted(self.trajectories.items())})
+        ex = self.executor
+        if ex is None:
+            pos = {r: tr.position(t) for r, tr in sorted(self.trajectories.items())}
+            return Poses(t=t, poses=pos)
+        ex.run_until(t)
+        return Poses(t=t, poses={r: ex.position(r, t) for r in sorted(ex.bodies)})
+
+    def progress(self, t: float) -> list[Progress]:
+        """Each body's progress since the last call (executed knots up to ``t``)."""
+        ex = self.executor
+        if ex is None:
+            return []
+        ex.run_until(t)
+        ex.progress.clear()
+        out = []
+        for r in sorted(ex.bodies):
+            knots = ex.executed_since(r, t)
+            out.append(Progress(
+                robot=r, t=t, left=ex.graph.cur[r] - 1, waiting_for=ex.waiting(r),
+                late_s=ex.late(r, t), stopped=ex.stopped(r, t), knots=knots,
+            ))  # fmt: skip
+        return out
+
+    def events(self) -> list[Event]:
+        """``delayed``/``resumed`` events since the last call."""
+        ex = self.executor
+        if ex is None:
+            return []
+        out = [
+            Event(robot=n.robot, kind=n.kind, t=n.t, reason=n.reason,  # type: ignore[arg-type]
+                  delay_s=n.delay_s if n.delay_s is None or math.isfinite(n.delay_s) else None,
+                  late_s=n.late_s)
+            for n in ex.notes
+        ]  # fmt: skip
+        ex.notes.clear()
+        return out
+
+
+def make_world(cfg: WorldConfig) -> World:
+    """The world a config describes; ValueError (one line) on bad delay options."""
+    if cfg.execution == "plan":
+        if cfg.delay_stops or cfg.delay_slow or cfg.delay_stop:
+            raise ValueError("--execution plan moves bodies exactly as planned: no delays")
+        return World()
+    dc = DelayConfig.parse(cfg.delay_stops, cfg.delay_slow, cfg.delay_stop, cfg.delay_seed)
+    ex = Executor(cfg.radius, cfg.delta, Delays(dc), cfg.execution == "precedence")
+    return World(ex)
 
 
 READY = "world: ready"
@@ -56,27 +132,46 @@ async def run(cfg: WorldConfig) -> None:
     """Run the world until SIGTERM/SIGINT."""
     keys = Keys(cfg.fleet)
     clock = SharedClock(cfg.epoch, cfg.speed)
+    world = make_world(cfg)
     bus = await open_bus(client_config("agent", cfg.connect))
-    world = World()
 
     def on_traj(key: str, data: bytes) -> None:
         try:
             msg = unpack(data, TrajectoryMsg)
-            world.commit(msg.robot, Trajectory(msg.knots))
+            world.commit(msg.robot, Trajectory(msg.knots), clock.now())
         except (WireError, ValueError) as exc:
             print(f"world: ignored trajectory on {key}: {exc}", file=sys.stderr)
         _ = robot_of(key)
 
+    def on_control(key: str, data: bytes) -> None:
+        try:
+            cmd = from_json(data, DelayCommand)
+            if world.executor is None or cmd.robot not in world.executor.bodies:
+                raise ValueError(f"no body {cmd.robot!r} to stop")
+            d = math.inf if cmd.duration_s is None else cmd.duration_s
+            world.executor.stop(cmd.robot, d, clock.now())
+        except (WireError, ValidationError, ValueError) as exc:
+            print(f"world: ignored control on {key}: {exc}".splitlines()[0], file=sys.stderr)
+
     bus.subscribe(keys.all_trajectories, on_traj)
+    bus.subscribe(keys.world_control, on_control)
     print(READY, file=sys.stderr, flush=True)  # the launcher starts the robots after this
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
     period = 1.0 / cfg.rate_hz
+    next_progress = 0.0
     try:
         while not stop.is_set():
-            bus.put(keys.poses, pack(world.poses(clock.now())))
+            now = clock.now()
+            bus.put(keys.poses, pack(world.poses(now)))
+            for ev in world.events():
+                bus.put(keys.events(ev.robot), to_json(ev))
+            if now >= next_progress:
+                next_progress = now + cfg.speed / cfg.progress_hz
+                for pr in world.progress(now):
+                    bus.put(keys.progress(pr.robot), pack(pr))
             try:
                 await asyncio.wait_for(stop.wait(), timeout=period)
             except TimeoutError:
@@ -89,6 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
     cfg = config_or_exit(WorldConfig, "simulator.world", __doc__, argv)
     if cfg is None:
+        return 2
+    try:
+        make_world(cfg)
+    except ValueError as exc:
+        print(f"simulator.world: {exc}", file=sys.stderr)
         return 2
     asyncio.run(run(cfg))
     return 0

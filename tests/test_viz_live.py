@@ -42,6 +42,7 @@ def test_state_from_payloads_and_http_endpoints():
         "cobra/demo/robots/*/events",
         "cobra/demo/monitor/alerts",
         "cobra/demo/token/log",
+        "cobra/demo/robots/*/progress",
     }
     traj = {"robot": "r2", "t_commit": 0.0, "departure": 1.0, "radius": 0.4,
             "knots": [[1.0, 0.0, 0.0], [5.0, 4.0, 0.0]]}  # fmt: skip
@@ -62,6 +63,12 @@ def test_state_from_payloads_and_http_endpoints():
     assert r2["path"] == [[1.0, 0.0], [4.0, 0.0]]
     assert r10["waiting"] and r10["waitGoal"] is not None and r10["path"] is None
     assert s["queue"] == 1 and s["total"] == 1 and s["t"] == 2.0
+    assert r2["late"] is None and r10["late"] is None
+    view.on_progress("k", msgpack.packb({"robot": "r2", "t": 2.0, "waiting_for": ["r10"]}))
+    view.on_progress("k", msgpack.packb({"robot": "r10", "t": 2.0, "stopped": True}))
+    assert [r["late"] for r in view.snapshot()["robots"]] == ["yield", "stop"]
+    view.on_progress("k", msgpack.packb({"robot": "r2", "t": 2.5, "waiting_for": []}))
+    assert view.snapshot()["robots"][0]["late"] is None
     url = view.start(0)
     try:
         code, body = get(url)

@@ -8,7 +8,9 @@ caller's asyncio loop, see ``fleet.bus``) and serves, on ``http://127.0.0.1:PORT
 * ``/`` the page (SVG drawing, polls ``state.json`` five times a second),
 * ``/env.json`` the environment geometry (``null`` without one: the view then fits the
   robots),
-* ``/state.json`` ``{"t", "robots": [...], "done", "total", "queue", "alerts", "age"}``.
+* ``/state.json`` ``{"t", "robots": [...], "done", "total", "queue", "alerts", "age"}``;
+  a robot's ``late`` is ``"yield"`` while its body waits at a boundary for a robot planned
+  to pass first (world ``Progress``), ``"stop"`` while a delay holds it.
 
 Payloads are decoded leniently (msgpack poses and trajectories, JSON events and alerts);
 a malformed one is counted in ``bad`` and ignored.
@@ -77,6 +79,7 @@ class LiveView:
         self.radii: dict[str, float] = {}
         self.colors: dict[str, str] = {}
         self.waiting: dict[str, str | None] = {}
+        self.late: dict[str, str] = {}  # robot -> "yield" (precedence) | "stop" (held)
         self.accepted: set[tuple[str, str | None]] = set()
         self.done = 0
         self.holder: str | None = None
@@ -95,6 +98,7 @@ class LiveView:
         subscribe(keys.all_events, self.on_event)
         subscribe(keys.alerts, self.on_alert)
         subscribe(keys.token_log, self.on_token_log)
+        subscribe(keys.all_progress, self.on_progress)
 
     def _decode(self, data: bytes, packed: bool) -> dict[str, Any] | None:
         try:
@@ -153,6 +157,18 @@ class LiveView:
             elif kind == "arrived":
                 self.done += 1
 
+    def on_progress(self, key: str, data: bytes) -> None:
+        """A body's progress (msgpack ``Progress``): does it yield to someone, is it held?"""
+        d = self._decode(data, True)
+        if d is None or not isinstance(d.get("robot"), str):
+            return
+        state = "yield" if d.get("waiting_for") else "stop" if d.get("stopped") else ""
+        with self.lock:
+            if state:
+                self.late[d["robot"]] = state
+            else:
+                self.late.pop(d["robot"], None)
+
     def on_token_log(self, key: str, data: bytes) -> None:
         """Token grant/release announcements (msgpack ``TokenLog``): who holds it."""
         d = self._decode(data, True)
@@ -209,7 +225,7 @@ class LiveView:
                     "id": r, "x": x, "y": y, "r": self.radii.get(r, default_r),
                     "color": self._color(r), "path": path, "goal": goal,
                     "waiting": r in self.waiting, "waitGoal": wpos, "holder": r == self.holder,
-                    "alert": r in red,
+                    "alert": r in red, "late": self.late.get(r),
                 })  # fmt: skip
             return {
                 "t": t,

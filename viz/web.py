@@ -53,7 +53,8 @@ svg#fleet { display: block; width: 100%; height: calc(100vh - 44px); background:
 FLEET_JS = r"""
 "use strict";
 const SVGNS = "http://www.w3.org/2000/svg";
-const COL = {wait: "#ff9900", hold: "#ffd700", alert: "#e41a1c"};
+const COL = {wait: "#ff9900", hold: "#ffd700", alert: "#e41a1c", yield: "#984ea3",
+             stop: "#666666"};
 function el(tag, attrs, parent) {
   const e = document.createElementNS(SVGNS, tag);
   for (const k in attrs) e.setAttribute(k, attrs[k]);
@@ -133,12 +134,14 @@ class FleetView {
       m.g.setAttribute("data-x", r.x.toFixed(3));
       m.g.setAttribute("data-y", r.y.toFixed(3));
       m.g.setAttribute("data-state", r.alert ? "alert" : r.holder ? "holder" :
+                       r.late === "yield" ? "yielding" : r.late === "stop" ? "stopped" :
                        r.waiting ? "waiting" : "");
       m.disc.setAttribute("r", r.r);
       m.disc.setAttribute("fill", r.alert ? COL.alert : r.color);
-      const ring = r.holder ? COL.hold : r.waiting ? COL.wait : null;
+      const ring = r.holder ? COL.hold : r.late ? COL[r.late] : r.waiting ? COL.wait : null;
       m.disc.setAttribute("stroke", ring || "#000");
       m.disc.setAttribute("stroke-width", ring ? 0.22 : 0.06);
+      m.disc.setAttribute("stroke-dasharray", r.late === "yield" ? "0.25 0.15" : "");
       m.path.setAttribute("points", r.path && r.path.length > 1 ? pts(r.path) : "");
       if (r.goal) {
         const [x, y] = [r.goal[0], -r.goal[1]], s = 0.35;
@@ -170,6 +173,8 @@ function hud(t, done, total, queue, decimals) {
 LEGEND = (
     '<span class="legend"><span style="border-color:#ff9900"></span>waiting for the token'
     '<span style="border-color:#ffd700"></span>holds the token'
+    '<span style="border-color:#984ea3;border-style:dashed"></span>lets a robot pass first'
+    '<span style="border-color:#666666"></span>stopped (late)'
     '<span style="border-color:#e41a1c;background:#e41a1c"></span>alert</span>'
 )
 
