@@ -189,6 +189,7 @@ def spawn_fleet(
     record: str | None = None,
     state_dir: Path | None = None,
     observer_nice: int = OBSERVER_NICE,
+    world_extra: list[str] | None = None,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
@@ -196,7 +197,9 @@ def spawn_fleet(
     if start_router:
         connect = start_router_on(kids, connect)
     common = _common(fleet, connect, epoch, speed)
-    kids.start("world", [PY, "-m", "simulator.world", *common], nice=observer_nice)
+    world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
+    world += ["--radius", repr(load_environment(env).robot.radius), *(world_extra or [])]
+    kids.start("world", world, nice=observer_nice)
     kids.start(
         "monitor",
         [
@@ -326,6 +329,18 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         default=OBSERVER_NICE,
         help="world and monitor run this much lower in CPU priority than the agents (0: same)",
     )
+    p.add_argument(
+        "--execution",
+        choices=["precedence", "timed", "plan"],
+        default="precedence",
+        help="how the world moves late bodies: by precedence, by the plans' clock, or "
+        "exactly as planned (no delays)",
+    )
+    p.add_argument("--delay-stops", default=None, help="random stops RATE_PER_MIN:MIN_S-MAX_S")
+    p.add_argument("--delay-slow", type=float, default=None, help="share of pieces at half speed")
+    p.add_argument(
+        "--delay-stop", action="append", default=[], help="ROBOT@T+D: stop one (D may be inf)"
+    )
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
     p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
@@ -340,7 +355,25 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if not 0 <= a.observer_nice <= 19:
         p.error(f"--observer-nice must be between 0 and 19, not {a.observer_nice}")
+    try:
+        from simulator.delays import DelayConfig
+
+        DelayConfig.parse(a.delay_stops, a.delay_slow, a.delay_stop, a.seed)
+    except ValueError as exc:
+        p.error(str(exc))
+    if a.execution == "plan" and (a.delay_stops or a.delay_slow or a.delay_stop):
+        p.error("--execution plan moves bodies exactly as planned: no delays")
     return a
+
+
+def world_args(a: argparse.Namespace) -> list[str]:
+    """The world's execution and delay options from ours."""
+    out = ["--execution", a.execution, "--delay-seed", str(a.seed)]
+    out += ["--delay-stops", a.delay_stops] if a.delay_stops else []
+    out += ["--delay-slow", repr(a.delay_slow)] if a.delay_slow else []
+    for s in a.delay_stop:
+        out += ["--delay-stop", s]
+    return out
 
 
 def import_site(spec: str, fleet_config: str | None, logdir: Path) -> str:
@@ -415,6 +448,7 @@ async def launch(a: argparse.Namespace) -> int:
             record=a.record,
             state_dir=logdir / "state",
             observer_nice=a.observer_nice,
+            world_extra=world_args(a),
         )
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)
@@ -558,6 +592,12 @@ def _summary(rep: dict[str, Any]) -> None:
         )
     if travel:
         print(f"prolongation : travel mean {np.mean(travel):.2f} s")
+    if rep.get("body_judged_until") is not None:
+        print(
+            f"bodies       : {rep.get('body_collisions', 0)} collisions of executed motion "
+            f"(judged until t={rep['body_judged_until']:.1f} s), "
+            f"{rep.get('delayed_events', 0)} delayed events"
+        )
     ag = rep.get("agents") or {}
     if ag:
         print(

@@ -24,7 +24,6 @@ import asyncio
 import math
 import signal
 import sys
-from typing import Literal
 
 from pydantic import BaseModel, Field, ValidationError
 
@@ -48,8 +47,10 @@ class WorldConfig(BaseModel):
     epoch: float = Field(description="shared clock epoch (Unix s)")
     speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
     rate_hz: float = Field(default=10.0, gt=0, description="pose publications per second")
-    execution: Literal["precedence", "timed", "plan"] = Field(
-        default="precedence", description="how bodies follow their plans (see above)"
+    execution: str = Field(
+        default="precedence",
+        pattern="^(precedence|timed|plan)$",
+        description="how bodies follow their plans: precedence, timed or plan",
     )
     delay_stops: str | None = Field(default=None, description="RATE_PER_MIN:MIN_S-MAX_S")
     delay_slow: float | None = Field(default=None, description="share of pieces at half speed")

@@ -53,7 +53,7 @@ def drive(world: World, until: float = 60.0) -> tuple[MonitorCore, list[Any]]:
 
 
 def world(execution: str, stop: str) -> World:
-    cfg = WorldConfig(epoch=0, execution=execution, delay_stop=[stop], delta=0.5, radius=0.4)  # type: ignore[arg-type]
+    cfg = WorldConfig(epoch=0, execution=execution, delay_stop=[stop], delta=0.5, radius=0.4)
     return make_world(cfg)
 
 
