@@ -127,13 +127,16 @@ def fleet_fixture(tmp_path_factory: pytest.TempPathFactory):
         ]
 
 
-async def _wait_joined(f: Fleet, timeout: float = 90.0) -> None:
+async def _wait_joined(
+    f: Fleet, timeout: float = 90.0, robots: dict[str, str] | None = None
+) -> None:
+    starts = STARTS if robots is None else robots
     bus = await open_bus(zenoh_config("client", connect=[f.connect]))
     joined: set[str] = set()
     try:
         end = time.time() + timeout
-        while time.time() < end and len(joined) < len(STARTS):
-            for r in STARTS:
+        while time.time() < end and len(joined) < len(starts):
+            for r in starts:
                 if r in joined:
                     continue
                 replies = await bus.get(f.keys.status(r), None, timeout=1.0)
@@ -142,7 +145,7 @@ async def _wait_joined(f: Fleet, timeout: float = 90.0) -> None:
             dead = f.kids.dead()
             assert not dead, f"{dead} died: see {f.kids.logdir}"
             await asyncio.sleep(0.3)
-        assert len(joined) == len(STARTS), f"only {sorted(joined)} joined"
+        assert len(joined) == len(starts), f"only {sorted(joined)} joined"
     finally:
         bus.close()
 

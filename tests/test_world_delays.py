@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 from typing import Any
 
 import pytest
+from test_precedence import corridor
 
 from fleet.messages import Progress
 from planner.trajectory import Trajectory
@@ -14,9 +13,6 @@ from simulator.fastsim import SimConfig, run_cobra
 from simulator.monitor_bodies import BodyJudge
 from simulator.monitor_core import MonitorCore
 from simulator.world import World, WorldConfig, make_world
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_precedence import corridor  # noqa: E402
 
 
 def corridor_commits() -> list[tuple[float, str, Trajectory]]:
