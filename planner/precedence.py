@@ -67,7 +67,10 @@ def occurrences(traj: Trajectory, delta: float, sub: int = SUB) -> list[Occurren
 
     Moving pieces are cut on the global grid of multiples of δ/``sub`` (TERP's knots lie on
     the δ grid, so two robots' pieces share their time slots); runs of waiting at one point
-    are one occurrence.
+    are one occurrence. Between two moving pieces comes their shared point, as an instant
+    (``t0 == t1``): a body that finished a piece is only there, and may wait there, so a
+    robot behind it need not wait for the whole next piece (without these points two
+    robots turning back close to each other can wait for each other: a cycle).
     """
     if delta <= 0 or sub < 1:
         raise ValueError("precedence: delta must be positive and sub >= 1")
@@ -78,8 +81,10 @@ def occurrences(traj: Trajectory, delta: float, sub: int = SUB) -> list[Occurren
     def add(t0: float, t1: float, a: tuple[float, float], b: tuple[float, float]) -> None:
         if out and not out[-1].moving and a == b and out[-1].a == a:
             out[-1].t1 = t1
-        else:
-            out.append(Occurrence(t0, t1, a, b))
+            return
+        if out and out[-1].moving and a != b:
+            out.append(Occurrence(t0, t0, a, a))  # the point between two pieces
+        out.append(Occurrence(t0, t1, a, b))
 
     for i in range(len(t) - 1):
         t0, t1 = t[i], t[i + 1]

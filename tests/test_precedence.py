@@ -72,8 +72,11 @@ def test_occurrences_cut_a_trajectory_into_short_pieces_then_the_park() -> None:
     assert occ[0].t0 == 0.0 and occ[0].t1 == 1.0 and not occ[0].moving
     moving = [o for o in occ if o.moving]
     assert len(moving) == 8 and all(o.t1 - o.t0 == pytest.approx(0.25) for o in moving)
+    points = [o for o in occ if o.t0 == o.t1]
+    assert len(points) == 7  # between two pieces, the instant at their shared point
     for a, b in zip(occ, occ[1:], strict=False):
         assert a.t1 == pytest.approx(b.t0) and a.b == pytest.approx(b.a)
+        assert a.moving or b.moving  # waits are merged
     assert occ[-1].t1 == math.inf and occ[-1].a == (2.0, 0.0)
     assert occ[-1].t0 == 3.0  # the wait at the goal is part of the park
 
