@@ -15,7 +15,9 @@ Direction: P → Q when P.t1 ≤ Q.t0 (the normal case: forward in planned time)
 planned intervals overlap (possible only for two moving pieces whose synchronous distance
 keeps the 2r but whose swept sets do not) the earlier start goes first, ties by robot name;
 such edges are counted (:attr:`PrecedenceGraph.overlaps`) since only they can point
-backward in planned time. :func:`find_cycle` checks the event graph for a cycle.
+backward in planned time. A cycle of the event graph needs such an edge or one between
+equal instants (P.t1 = Q.t0); those are turned round when they would close a cycle and the
+other way would not (either way is safe). :func:`find_cycle` checks the event graph.
 
 Unlike the planner's synchronous conflict table (:mod:`planner.conflicts`, the same step on
 both sides), conflicts here are static (any relative timing): a synchronous table is not
@@ -164,7 +166,7 @@ class PrecedenceGraph:
     """Edges between occurrences whose planned intervals overlap (see module docstring)."""
     flips: int = 0
     """Edges that had to point at an occurrence its robot had already entered (expected 0)."""
-    _arr: dict[str, tuple[_F, _F]] = field(default_factory=dict)
+    _arr: dict[str, tuple[_F, _F, NDArray[np.object_]]] = field(default_factory=dict)
     _rank: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -204,10 +206,12 @@ class PrecedenceGraph:
         keep = len(seq)
         while keep - 1 > c and seq[keep - 1].t0 >= ts - _TOL:
             keep -= 1
+        lost: set[Node] = set()
         for i in range(keep, len(seq)):
-            self._forget((robot, i))
+            lost |= self._forget((robot, i))
         del seq[keep:]
         self._arr.pop(robot, None)
+        self._restore(robot, {q for q in lost if q[0] != robot})
         last = seq[-1]
         new = occurrences(traj, self.delta, self.sub)
         if last.t1 > ts:
@@ -215,6 +219,23 @@ class PrecedenceGraph:
                 new = [o for o in new if o.t0 >= last.t1 - _TOL]
             else:
                 last.t1 = max(last.t0, ts)
+        self._append(robot, new)
+
+    def retime(self, robot: str, times: list[tuple[float, float]]) -> None:
+        """Give ``robot``'s occurrences after the current one new planned intervals
+        (same places): a late robot's remaining motion as its body will now do it. Their
+        edges are dropped and ordered again by the new times."""
+        seq, c = self.seq[robot], self.cur[robot]
+        rest = seq[c + 1 :]
+        if len(times) != len(rest):
+            raise ValueError(f"precedence: {len(times)} times for {len(rest)} occurrences")
+        lost: set[Node] = set()
+        for i in range(c + 1, len(seq)):
+            lost |= self._forget((robot, i))
+        del seq[c + 1 :]
+        self._arr.pop(robot, None)
+        new = [Occurrence(t0, t1, o.a, o.b) for o, (t0, t1) in zip(rest, times, strict=True)]
+        self._restore(robot, {q for q in lost if q[0] != robot})
         self._append(robot, new)
 
     def leave(self, robot: str) -> Node:
@@ -226,23 +247,77 @@ class PrecedenceGraph:
         return (robot, c + 1)
 
     # --------------------------------------------------------------- internals
-    def _arrays(self, robot: str) -> tuple[_F, _F]:
-        """(n, 4) segments a→b and (n, 2) planned intervals of ``robot``'s occurrences."""
+    def _arrays(self, robot: str) -> tuple[_F, _F, NDArray[np.object_]]:
+        """(n, 4) segments a→b, (n, 2) planned intervals and the shapely geometries of
+        ``robot``'s occurrences (cached until its sequence changes)."""
         hit = self._arr.get(robot)
         seq = self.seq[robot]
         if hit is None or len(hit[0]) != len(seq):
             ab = np.array([(*o.a, *o.b) for o in seq], dtype=float).reshape(-1, 4)
             tt = np.array([(o.t0, o.t1) for o in seq], dtype=float).reshape(-1, 2)
-            hit = (ab, tt)
+            hit = (ab, tt, _geoms(ab))
             self._arr[robot] = hit
         return hit
 
-    def _forget(self, n: Node) -> None:
-        """Drop a not-entered occurrence and every edge touching it."""
+    def _forget(self, n: Node) -> set[Node]:
+        """Drop a not-entered occurrence and every edge touching it; returns those that
+        waited for it."""
         for p in self.preds.pop(n, set()):
             self.succs.get(p, set()).discard(n)
-        for q in self.succs.pop(n, set()):
+        waited = self.succs.pop(n, set())
+        for q in waited:
             self.preds.get(q, set()).discard(n)
+        return waited
+
+    def _conflicts(
+        self, robot: str, qab: _F
+    ) -> tuple[list[str], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], _F]:
+        """Live occurrences of other robots within 2r of the segments ``qab``: (the other
+        robots, query row, other robot's position in that list, its occurrence index, its
+        planned interval)."""
+        import shapely  # (lazy, as in planner.conflicts)
+
+        none = np.zeros(0, dtype=np.int64)
+        others = [r for r in self.seq if r != robot and self.cur[r] < len(self.seq[r])]
+        if not others or len(qab) == 0:
+            return others, none, none, none, np.zeros((0, 2))
+        parts = [self._arrays(r) for r in others]
+        lo = [self.cur[r] for r in others]
+        pab = np.concatenate([p[0][c:] for p, c in zip(parts, lo, strict=True)])
+        pt = np.concatenate([p[1][c:] for p, c in zip(parts, lo, strict=True)])
+        geoms = np.concatenate([p[2][c:] for p, c in zip(parts, lo, strict=True)])
+        who = np.concatenate(
+            [np.full(len(p[0]) - c, k) for k, (p, c) in enumerate(zip(parts, lo, strict=True))]
+        )
+        idx = np.concatenate([np.arange(c, len(p[0])) for p, c in zip(parts, lo, strict=True)])
+        tree = shapely.STRtree(geoms)
+        qi, pi = tree.query(_geoms(qab), predicate="dwithin", distance=self.contact)
+        if len(qi) == 0:
+            return others, none, none, none, np.zeros((0, 2))
+        d = segment_distance(qab[qi, :2], qab[qi, 2:], pab[pi, :2], pab[pi, 2:])
+        k = d < self.contact
+        return others, qi[k], who[pi[k]], idx[pi[k]], pt[pi[k]]
+
+    def _restore(self, robot: str, lost: set[Node]) -> None:
+        """``robot``'s later occurrences were replaced; ``lost`` waited for one of them,
+        which implied waiting for every earlier one it conflicts with (edges are reduced to
+        the last): make that explicit again for the last such occurrence still live."""
+        c, seq = self.cur[robot], self.seq[robot]
+        if not lost or c >= len(seq):
+            return
+        kept = self._arrays(robot)[0][c:]
+        for q in sorted(lost):
+            if self.done(q) or q[1] >= len(self.seq[q[0]]):
+                continue
+            o = self.occ(q)
+            row = np.tile(np.array([*o.a, *o.b], dtype=float), (len(kept), 1))
+            hit = np.flatnonzero(
+                segment_distance(kept[:, :2], kept[:, 2:], row[:, :2], row[:, 2:]) < self.contact
+            )
+            if len(hit):
+                n = (robot, c + int(hit[-1]))
+                self.preds.setdefault(q, set()).add(n)
+                self.succs.setdefault(n, set()).add(q)
 
     def _append(self, robot: str, new: list[Occurrence]) -> None:
         """Add ``robot``'s occurrences ``new`` and order them against every live one.
@@ -251,41 +326,24 @@ class PrecedenceGraph:
         the last is kept (its robot leaves them in order), and of those that must wait for
         q only the first: at most two edges per (q, other robot), besides the overlaps.
         """
-        import shapely  # (lazy, as in planner.conflicts)
-
         seq = self.seq[robot]
         base = len(seq)
         seq.extend(new)
         self._arr.pop(robot, None)
         if not new:
             return
-        qab, qt = self._arrays(robot)
-        qab, qt = qab[base:], qt[base:]
-        others = [r for r in self.seq if r != robot and self.cur[r] < len(self.seq[r])]
-        if not others:
-            return
-        parts = [self._arrays(r) for r in others]
-        lo = [self.cur[r] for r in others]
-        pab = np.concatenate([ab[c:] for (ab, _), c in zip(parts, lo, strict=True)])
-        pt = np.concatenate([tt[c:] for (_, tt), c in zip(parts, lo, strict=True)])
-        who = np.concatenate(
-            [np.full(len(ab) - c, k) for k, ((ab, _), c) in enumerate(zip(parts, lo, strict=True))]
-        )
-        idx = np.concatenate([np.arange(c, len(ab)) for (ab, _), c in zip(parts, lo, strict=True)])
-        tree = shapely.STRtree(_geoms(pab))
-        qi, pi = tree.query(_geoms(qab), predicate="dwithin", distance=self.contact)
+        qab, qt, _ = self._arrays(robot)
+        others, qi, who, idx, pt = self._conflicts(robot, qab[base:])
         if len(qi) == 0:
             return
-        d = segment_distance(qab[qi, :2], qab[qi, 2:], pab[pi, :2], pab[pi, 2:])
-        keep = d < self.contact
-        qi, pi = qi[keep], pi[keep]
-        p_first = pt[pi, 1] <= qt[qi, 0] + _TOL
-        q_first = ~p_first & (qt[qi, 1] <= pt[pi, 0] + _TOL)
+        qt = qt[base:]
+        p_first = pt[:, 1] <= qt[qi, 0] + _TOL
+        q_first = ~p_first & (qt[qi, 1] <= pt[:, 0] + _TOL)
         both = ~p_first & ~q_first
         edges: list[tuple[Node, Node]] = []
         n_k = len(others)
         for mask, sign in ((p_first, 1), (q_first, -1)):
-            q_m, k_m, i_m = qi[mask], who[pi[mask]], idx[pi[mask]]
+            q_m, k_m, i_m = qi[mask], who[mask], idx[mask]
             if len(q_m) == 0:
                 continue
             key = q_m * n_k + k_m
@@ -296,9 +354,7 @@ class PrecedenceGraph:
                 edges.append(((robot, base + kk // n_k), (others[kk % n_k], i)))
         for q, p in edges:
             self._edge(q, p, overlap=False)
-        for q, k, i in zip(
-            qi[both].tolist(), who[pi[both]].tolist(), idx[pi[both]].tolist(), strict=True
-        ):
+        for q, k, i in zip(qi[both].tolist(), who[both].tolist(), idx[both].tolist(), strict=True):
             self._edge((robot, base + q), (others[k], i), overlap=True)
 
     def _edge(self, q: Node, p: Node, overlap: bool) -> bool:
@@ -307,16 +363,22 @@ class PrecedenceGraph:
         oq, op = self.occ(q), self.occ(p)
         if op.t1 <= oq.t0 + _TOL:
             first, then = p, q
+            tie = op.t1 >= oq.t0 - _TOL
         elif oq.t1 <= op.t0 + _TOL:
             first, then = q, p
+            tie = oq.t1 >= op.t0 - _TOL
         elif not overlap:
             return False
         else:
             self.overlaps += 1
             kq, kp = (oq.t0, self._rank[q[0]]), (op.t0, self._rank[p[0]])
             first, then = (q, p) if kq < kp else (p, q)
-            if self._closes_cycle(first, then):
-                first, then = then, first
+            tie = True
+        # only an edge between equal instants or overlapping intervals can close a cycle
+        # (every other edge points strictly forward in planned time): then try the other
+        # way round, which is just as safe
+        if tie and self._closes_cycle(first, then) and not self._closes_cycle(then, first):
+            first, then = then, first
         if first == q and self.cur[p[0]] >= p[1]:  # p already entered: it must go first
             self.flips += 1
             first, then = p, q

@@ -56,6 +56,20 @@ def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def _typed(r: dict[str, str]) -> dict[str, Any]:
+    """A CSV row back with numbers."""
+    out: dict[str, Any] = dict(r)
+    for k in ("robots", "seed", "tasks", "done", "collisions", "deadlocks", "overlap_edges"):
+        out[k] = int(r[k])
+    for k in ("injected_s", "makespan", "wall_s"):
+        out[k] = float(r[k])
+    out["travel_prolongation"] = (
+        float(r["travel_prolongation"]) if r["travel_prolongation"] else None
+    )
+    out["success"] = r["success"] == "True"
+    return out
+
+
 def table(rows: list[dict[str, Any]]) -> str:
     """Markdown: per site, size and mode the sums and means over seeds."""
     g: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
@@ -148,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--csv", default=None)
     p.add_argument("--table", default=None, help="write the markdown tables here")
     p.add_argument("--png", default=None)
+    p.add_argument("--from-csv", default=None, help="only tabulate/plot these CSVs (a,b,...)")
     a = p.parse_args(argv)
     try:
         from simulator.delays import DelayConfig
@@ -165,6 +180,12 @@ def main(argv: list[str] | None = None) -> int:
         for m in MODES
     ]
     rows: list[dict[str, Any]] = []
+    if a.from_csv:
+        for path in a.from_csv.split(","):
+            with open(path) as f:
+                for r in csv.DictReader(f):
+                    rows.append(_typed(r))
+        jobs = []
     with ProcessPoolExecutor(a.workers) as pool:
         for i, row in enumerate(pool.map(one, jobs), 1):
             rows.append(row)
@@ -174,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"collisions, {row['deadlocks']} deadlocks, {row['wall_s']:.1f} s",
                 flush=True,
             )
-    if a.csv:
+    if a.csv and not a.from_csv:
         with open(a.csv, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
             w.writeheader()

@@ -178,6 +178,57 @@ class Executor:
         """Seconds of delay injected into ``robot`` (stops and slow driving)."""
         return self.bodies[robot].injected
 
+    def expected(self, robot: str, now: float) -> tuple[Trajectory, list[tuple[float, float]]]:
+        """Where ``robot``'s body will be from ``now`` on if nothing more holds it: its
+        remaining occurrences run as early as their plan allows after the current one
+        (a known stop first), and their new planned intervals. Frozen: it stays put."""
+        self.run_until(now)
+        b, g = self.bodies[robot], self.graph
+        c, seq = g.cur[robot], g.seq[robot]
+        x, y = self.position(robot, now)
+        knots = [(now, x, y)]
+        if b.stop_end == math.inf:
+            return Trajectory(knots), []
+        t = max(now, b.stop_end)
+        if b.moving:
+            o = seq[c]
+            t += (1.0 - min(1.0, b.u0 + b.rate * max(0.0, now - b.seg_t))) * (o.t1 - o.t0)
+            knots += [(max(now, b.stop_end), x, y), (t, *o.b)]
+        times = []
+        for o in seq[c + 1 :]:
+            t0 = max(o.t0, t)
+            t1 = t0 + (o.t1 - o.t0) if o.moving else max(t0, o.t1)
+            times.append((t0, t1))
+            knots.append((t0, *o.a))
+            if o.moving:
+                knots.append((t1, *o.b))
+            t = t0 if not o.moving else t1
+        clean = [knots[0]]
+        for k in knots[1:]:
+            if k[0] > clean[-1][0] + 1e-9:
+                clean.append(k)
+        return Trajectory(clean), times
+
+    def retime(self, robot: str, now: float, threshold: float) -> Trajectory | None:
+        """Re-time a late ``robot``: its remaining occurrences get the times its body
+        will really keep (:meth:`expected`) once they are ``threshold`` s or more later
+        than planned; returns the trajectory for Φ (None: on time, nothing changed)."""
+        traj, times = self.expected(robot, now)
+        g = self.graph
+        rest = g.seq[robot][g.cur[robot] + 1 :]
+        if self.bodies[robot].stop_end == math.inf:
+            if not rest or math.isinf(rest[-1].t0):
+                return None
+            g.retime(robot, [(math.inf, math.inf)] * len(rest))  # frozen: never again
+        elif not rest or max(t0 - o.t0 for o, (t0, _) in zip(rest, times, strict=True)) < threshold:
+            return None
+        else:
+            g.retime(robot, times)
+        for r, b in self.bodies.items():  # the order may have changed for those waiting
+            if b.waiting:
+                self._wake(r, now)
+        return traj
+
     def deadlock(self) -> list[Node] | None:
         """A wait cycle among the robots, if any (None: no deadlock)."""
         return find_cycle(self.graph) if self.precedence else None

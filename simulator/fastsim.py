@@ -60,6 +60,9 @@ class SimConfig(StreamConfig):
     check_collisions: bool = True
     execution: Literal["plan", "precedence", "timed"] = "plan"
     delays: DelayConfig = field(default_factory=DelayConfig)
+    retime: bool = False
+    """With precedence: before a robot plans, late robots' entries in Φ (and their
+    occurrences) are re-timed to what their bodies will do (planning with late robots)."""
     fail_on_collision: bool = True
     """False: report collisions in the result instead of raising (timed execution)."""
     record: list[dict[str, Any]] | None = field(default=None, repr=False)
@@ -180,6 +183,11 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
             if task is not None:
                 run_actions(robot, core.handle_task(task, now), now)
         elif kind == "grant":
+            if ex is not None and cfg.retime:
+                for r in agents:
+                    late = ex.retime(r, now, cfg.delta) if r != robot else None
+                    if late is not None:
+                        token.phi[r] = late
             run_actions(robot, core.handle_token(token.phi, now), now)
         elif kind == "plan":
             run_actions(robot, core.handle_plan(data, now), now)
