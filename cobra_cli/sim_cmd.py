@@ -36,6 +36,18 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
     network_args(p)
+    p.add_argument(
+        "--execution",
+        choices=["plan", "precedence", "timed"],
+        default="plan",
+        help="bodies exactly on their plans, or late bodies executed by precedence or by the "
+        "plans' clock (the exact judge then checks the executed motion)",
+    )
+    p.add_argument("--delay-stops", default=None, help="random stops RATE_PER_MIN:MIN_S-MAX_S")
+    p.add_argument("--delay-slow", type=float, default=None, help="share of pieces at half speed")
+    p.add_argument(
+        "--delay-stop", action="append", default=[], help="ROBOT@T+D: stop one (D may be inf)"
+    )
     p.add_argument("--record", default=None, help="write a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
     p.set_defaults(func=cmd_sim)
@@ -58,6 +70,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if delta <= 0:
         raise UserError("--delta must be positive")
     check_network(args)
+    from simulator.delays import DelayConfig
+
+    try:
+        delays = DelayConfig.parse(args.delay_stops, args.delay_slow, args.delay_stop, args.seed)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if delays.any and args.execution == "plan":
+        raise UserError("delays need --execution precedence or timed (plan: bodies on time)")
+    if args.execution != "plan" and args.network == "memnet":
+        raise UserError("--execution applies to the fast simulation (--network local)")
     entries: list[dict[str, Any]] = []
     cfg = SimConfig(
         robots=args.robots,
@@ -70,6 +92,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
         max_time=args.max_time,
         check_collisions=False,
         record=entries,
+        execution=args.execution,
+        delays=delays,
+        fail_on_collision=False,
     )
     from planner.planners import make_planner
     from planner.terp import TerpParams
@@ -94,7 +119,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if e["kind"] == "commit":
             parts[e["robot"]].append(Trajectory(e["knots"]))
     final = {r: (p[-1] if p else Trajectory.stationary(*starts[r])) for r, p in parts.items()}
-    executed = executed_trajectories(final, parts, starts)
+    executed = res.executed or executed_trajectories(final, parts, starts)
     collisions = check_all(executed, env.robot.radius)
     alerts = [
         RecAlert(kind="collision", t=t, robots=[a, b], detail=f"distance {d:.3f} m")
@@ -106,6 +131,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         f"{done}/{len(res.tasks)} tasks, makespan {res.makespan:.1f} s, "
         f"{res.handovers} handovers, {len(collisions)} collisions, wall {res.wall_s:.2f} s"
     )
+    if args.execution != "plan":
+        print(
+            f"execution by {args.execution}: {res.injected_delay_s:.1f} s of delay injected, "
+            f"{res.deadlocks} deadlocks, {res.overlap_edges} overlapping pairs ordered"
+        )
     if report is not None:
         print(
             f"faults: {report.kills} kills, {report.freezes} freezes, {report.blips} blips, "

@@ -273,7 +273,7 @@ class Executor:
 
     def _start_stop(self, robot: str, b: _Body, now: float, d: float, why: str) -> None:
         b.stop_end, b.stopped_at, b.stop_reason = now + d, now, why
-        b.injected += d
+        b.injected += d if math.isfinite(d) else 0.0  # frozen for good: counted apart
         self._note(robot, "delayed", now, why, d)
         if math.isfinite(b.stop_end):
             self._wake(robot, b.stop_end)
