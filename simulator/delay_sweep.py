@@ -172,11 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"delay_sweep: {exc}", file=sys.stderr)
         return 2
-    jobs = [
+    jobs = [  # seed by seed: a sweep cut short still covers every site and size
         (e, n, s, m, a.stops, a.max_time)
+        for s in range(1, a.seeds + 1)
         for e in a.envs.split(",")
         for n in sizes
-        for s in range(1, a.seeds + 1)
         for m in MODES
     ]
     rows: list[dict[str, Any]] = []
@@ -186,20 +186,25 @@ def main(argv: list[str] | None = None) -> int:
                 for r in csv.DictReader(f):
                     rows.append(_typed(r))
         jobs = []
+    out = open(a.csv, "w", newline="") if a.csv and not a.from_csv else None  # noqa: SIM115
+    writer: csv.DictWriter[str] | None = None
     with ProcessPoolExecutor(a.workers) as pool:
         for i, row in enumerate(pool.map(one, jobs), 1):
             rows.append(row)
+            if out is not None:  # row by row: a long sweep cut short keeps what it ran
+                if writer is None:
+                    writer = csv.DictWriter(out, fieldnames=list(row))
+                    writer.writeheader()
+                writer.writerow(row)
+                out.flush()
             print(
                 f"[{i}/{len(jobs)}] {row['env']} {row['robots']} seed {row['seed']} "
                 f"{row['mode']}: {row['done']}/{row['tasks']} tasks, {row['collisions']} "
                 f"collisions, {row['deadlocks']} deadlocks, {row['wall_s']:.1f} s",
                 flush=True,
             )
-    if a.csv and not a.from_csv:
-        with open(a.csv, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+    if out is not None:
+        out.close()
     cost, data = cost_table(rows)
     text = table(rows) + "\n" + cost
     print(text)
