@@ -8,10 +8,10 @@ filters every message with a default-deny ``access_control`` block, by username:
 identity     may
 ============ ==============================================================================
 ``agent``    everything the agents and the world do: ``token/**``, its ``trajectory``,
-             ``events``, ``status``, ``alive/*`` liveliness, ``world/poses``; receive (not
-             send) tasks
+             ``events``, ``status``, ``progress``, ``alive/*`` liveliness, ``world/poses``;
+             receive (not send) tasks and the world's stop orders (``world/control``)
 ``operator`` put a task on ``cobra/*/robots/*/task`` or query with it, read the verdict;
-             read everything like a viewer
+             stop a body (``world/control``); read everything like a viewer
 ``monitor``  read-only: subscribe to ``cobra/**``, query ``robots/*/status``, liveliness
 ``viewer``   the same as ``monitor``
 ============ ==============================================================================
