@@ -15,9 +15,12 @@ Direction: P → Q when P.t1 ≤ Q.t0 (the normal case: forward in planned time)
 planned intervals overlap (possible only for two moving pieces whose synchronous distance
 keeps the 2r but whose swept sets do not) the earlier start goes first, ties by robot name;
 such edges are counted (:attr:`PrecedenceGraph.overlaps`) since only they can point
-backward in planned time. A cycle of the event graph needs such an edge or one between
-equal instants (P.t1 = Q.t0); those are turned round when they would close a cycle and the
-other way would not (either way is safe). :func:`find_cycle` checks the event graph.
+backward in planned time, so a cycle of the event graph needs one of them (or a ring of
+edges between equal instants, P.t1 = Q.t0): an overlap edge is turned round when it would
+close a cycle and the other way would not (either way is safe). The reductions to one edge
+per (occurrence, other robot) only apply to edges that are never turned round: an
+occurrence its robot is already in always goes first. :func:`find_cycle` checks the
+event graph.
 
 Unlike the planner's synchronous conflict table (:mod:`planner.conflicts`, the same step on
 both sides), conflicts here are static (any relative timing): a synchronous table is not
@@ -340,6 +343,13 @@ class PrecedenceGraph:
         p_first = pt[:, 1] <= qt[qi, 0] + _TOL
         q_first = ~p_first & (qt[qi, 1] <= pt[:, 0] + _TOL)
         both = ~p_first & ~q_first
+        # an occurrence its robot is already in goes first, whatever the times say (before
+        # the reductions: the first occurrence that waits for q must be one not entered)
+        entered = idx <= np.array([self.cur[r] for r in others], dtype=np.int64)[who]
+        self.flips += int(np.count_nonzero(entered & ~p_first))
+        p_first |= entered
+        q_first &= ~entered
+        both &= ~entered
         edges: list[tuple[Node, Node]] = []
         n_k = len(others)
         for mask, sign in ((p_first, 1), (q_first, -1)):
@@ -363,22 +373,16 @@ class PrecedenceGraph:
         oq, op = self.occ(q), self.occ(p)
         if op.t1 <= oq.t0 + _TOL:
             first, then = p, q
-            tie = op.t1 >= oq.t0 - _TOL
         elif oq.t1 <= op.t0 + _TOL:
             first, then = q, p
-            tie = oq.t1 >= op.t0 - _TOL
         elif not overlap:
             return False
-        else:
+        else:  # an overlap (never reduced: it may be turned round, which is just as safe)
             self.overlaps += 1
             kq, kp = (oq.t0, self._rank[q[0]]), (op.t0, self._rank[p[0]])
             first, then = (q, p) if kq < kp else (p, q)
-            tie = True
-        # only an edge between equal instants or overlapping intervals can close a cycle
-        # (every other edge points strictly forward in planned time): then try the other
-        # way round, which is just as safe
-        if tie and self._closes_cycle(first, then) and not self._closes_cycle(then, first):
-            first, then = then, first
+            if self._closes_cycle(first, then) and not self._closes_cycle(then, first):
+                first, then = then, first
         if first == q and self.cur[p[0]] >= p[1]:  # p already entered: it must go first
             self.flips += 1
             first, then = p, q

@@ -210,23 +210,23 @@ class Executor:
         return Trajectory(clean), times
 
     def retime(self, robot: str, now: float, threshold: float) -> Trajectory | None:
-        """Re-time a late ``robot``: its remaining occurrences get the times its body
-        will really keep (:meth:`expected`) once they are ``threshold`` s or more later
-        than planned; returns the trajectory for Φ (None: on time, nothing changed)."""
-        traj, times = self.expected(robot, now)
+        """``robot``'s motion as its body will now do it (:meth:`expected`), for Φ, once it
+        is ``threshold`` s or more behind its plan (None: on time, or nothing left to do).
+
+        The precedence graph keeps the planned times: its order stays the one every plan
+        was made against (re-timing it would let late robots' new times contradict edges
+        already in it, and two robots could wait for each other)."""
         g = self.graph
         rest = g.seq[robot][g.cur[robot] + 1 :]
-        if self.bodies[robot].stop_end == math.inf:
-            if not rest or math.isinf(rest[-1].t0):
-                return None
-            g.retime(robot, [(math.inf, math.inf)] * len(rest))  # frozen: never again
-        elif not rest or max(t0 - o.t0 for o, (t0, _) in zip(rest, times, strict=True)) < threshold:
+        if not rest:
             return None
-        else:
-            g.retime(robot, times)
-        for r, b in self.bodies.items():  # the order may have changed for those waiting
-            if b.waiting:
-                self._wake(r, now)
+        traj, times = self.expected(robot, now)
+        frozen = self.bodies[robot].stop_end == math.inf
+        if (
+            not frozen
+            and max(t0 - o.t0 for o, (t0, _) in zip(rest, times, strict=True)) < threshold
+        ):
+            return None
         return traj
 
     def deadlock(self) -> list[Node] | None:

@@ -61,8 +61,10 @@ class SimConfig(StreamConfig):
     execution: Literal["plan", "precedence", "timed"] = "plan"
     delays: DelayConfig = field(default_factory=DelayConfig)
     retime: bool = False
-    """With precedence: before a robot plans, late robots' entries in Φ (and their
-    occurrences) are re-timed to what their bodies will do (planning with late robots)."""
+    """EXPERIMENTAL, not usable yet: with precedence, before a robot plans, late robots'
+    entries in Φ are re-timed to what their bodies will do (planning with late robots; the
+    precedence order is kept). The runs tried so far (office, 30 robots, seeds 1-2) ended
+    in a deadlock: plans made against re-timed Φ can contradict the kept order."""
     fail_on_collision: bool = True
     """False: report collisions in the result instead of raising (timed execution)."""
     record: list[dict[str, Any]] | None = field(default=None, repr=False)

@@ -51,9 +51,12 @@ class BodyJudge:
         clip: dict[str, Trajectory] = {}
         for r, ks in self.knots.items():
             tr = Trajectory(ks)
-            inner = [k for k in ks if lo < k[0] < upto]
-            a, b = tr.position(max(lo, tr.start_time)), tr.position(upto)
-            clip[r] = Trajectory([(max(lo, tr.start_time), *a), *inner, (upto, *b)])
+            s0 = max(lo, tr.start_time)
+            if s0 >= upto:  # not there yet in this span (it joined later)
+                continue
+            inner = [k for k in ks if s0 < k[0] < upto]
+            a, b = tr.position(s0), tr.position(upto)
+            clip[r] = Trajectory([(s0, *a), *inner, (upto, *b)])
             # drop what is no longer needed (keep the last knot before the span's end)
             keep = max(0, sum(1 for k in ks if k[0] <= upto) - 1)
             del ks[:keep]

@@ -94,6 +94,20 @@ def test_body_judge_is_exact_between_samples() -> None:
         assert abs(pa[0] - pb[0]) + abs(pa[1] - pb[1]) > 0.5
 
 
+def test_body_judge_takes_a_body_that_reports_later() -> None:
+    j = BodyJudge(min_span=0.0)
+    j.add("a", [(0.0, 0.0, 0.0), (5.0, 5.0, 0.0)], 0.4)
+    j.add("b", [(0.0, 0.0, 3.0), (4.0, 0.0, 3.0)], 0.4)
+    assert j.check() == [] and j.checked == 4.0
+    j.add("c", [(6.0, 5.0, 0.5), (7.0, 5.0, 0.5)], 0.4)  # joins after the span judged
+    j.add("b", [(8.0, 0.0, 3.0)], 0.4)
+    assert j.check() == []  # a and c are apart from 6 s on; c was not there before
+    j.add("a", [(9.0, 5.0, 0.0)], 0.4)
+    j.add("c", [(9.0, 5.0, 0.5)], 0.4)
+    hit = j.check()
+    assert hit and hit[0][:2] == ("a", "c")
+
+
 def test_world_refuses_delays_with_exact_execution() -> None:
     with pytest.raises(ValueError, match="no delays"):
         make_world(WorldConfig(epoch=0, execution="plan", delay_stops="1:2-10"))
