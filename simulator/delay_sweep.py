@@ -156,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--envs", default="warehouse,office")
     p.add_argument("--robots", default="10,30,50")
     p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--first-seed", type=int, default=1)
     p.add_argument("--stops", default="1:2-10", help="RATE_PER_MIN:MIN_S-MAX_S")
     p.add_argument("--max-time", type=float, default=1500.0)
     p.add_argument("--workers", type=int, default=2)
@@ -174,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     jobs = [  # seed by seed: a sweep cut short still covers every site and size
         (e, n, s, m, a.stops, a.max_time)
-        for s in range(1, a.seeds + 1)
+        for s in range(a.first_seed, a.first_seed + a.seeds)
         for e in a.envs.split(",")
         for n in sizes
         for m in MODES
