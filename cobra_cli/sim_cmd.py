@@ -36,18 +36,9 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
     network_args(p)
-    p.add_argument(
-        "--execution",
-        choices=["plan", "precedence", "timed"],
-        default="plan",
-        help="bodies exactly on their plans, or late bodies executed by precedence or by the "
-        "plans' clock (the exact judge then checks the executed motion)",
-    )
-    p.add_argument("--delay-stops", default=None, help="random stops RATE_PER_MIN:MIN_S-MAX_S")
-    p.add_argument("--delay-slow", type=float, default=None, help="share of pieces at half speed")
-    p.add_argument(
-        "--delay-stop", action="append", default=[], help="ROBOT@T+D: stop one (D may be inf)"
-    )
+    from simulator.delays import add_delay_args
+
+    add_delay_args(p, "plan", "the simulation moves bodies (the judge checks what they did)")
     p.add_argument("--record", default=None, help="write a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
     p.set_defaults(func=cmd_sim)

@@ -47,6 +47,7 @@ from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 from planner.planners import DEFAULT_PLANNER, PLANNERS  # noqa: E402
 from planner.terp import DELTA  # noqa: E402
+from simulator.delays import add_delay_args  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402
 from simulator.world import READY as WORLD_READY  # noqa: E402
 
@@ -329,18 +330,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         default=OBSERVER_NICE,
         help="world and monitor run this much lower in CPU priority than the agents (0: same)",
     )
-    p.add_argument(
-        "--execution",
-        choices=["precedence", "timed", "plan"],
-        default="precedence",
-        help="how the world moves late bodies: by precedence, by the plans' clock, or "
-        "exactly as planned (no delays)",
-    )
-    p.add_argument("--delay-stops", default=None, help="random stops RATE_PER_MIN:MIN_S-MAX_S")
-    p.add_argument("--delay-slow", type=float, default=None, help="share of pieces at half speed")
-    p.add_argument(
-        "--delay-stop", action="append", default=[], help="ROBOT@T+D: stop one (D may be inf)"
-    )
+    add_delay_args(p, "precedence", "the world moves bodies")
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
     p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")

@@ -13,6 +13,7 @@ Seeded per robot, so a run is reproducible. Pure: no clock, no I/O.
 
 from __future__ import annotations
 
+import argparse
 import math
 import re
 import zlib
@@ -22,6 +23,23 @@ import numpy as np
 
 _STOPS = re.compile(r"^\s*([0-9.eE+-]+)\s*:\s*([0-9.eE+-]+)\s*-\s*([0-9.eE+-]+)\s*$")
 _SCRIPT = re.compile(r"^\s*([A-Za-z0-9_\-]{1,64})\s*@\s*([0-9.eE+-]+)\s*\+\s*([0-9.eE+-]+|inf)\s*$")
+
+
+def add_delay_args(p: argparse.ArgumentParser, execution: str, what: str) -> None:
+    """``--execution`` (default ``execution``; ``what`` says what it moves) and the
+    ``--delay-*`` options, for the command lines that run late bodies."""
+    p.add_argument(
+        "--execution",
+        choices=["plan", "precedence", "timed"],
+        default=execution,
+        help=f"how {what}: exactly as planned (no delays), late bodies by precedence, or "
+        "late bodies by the plans' clock",
+    )
+    p.add_argument("--delay-stops", default=None, help="random stops RATE_PER_MIN:MIN_S-MAX_S")
+    p.add_argument("--delay-slow", type=float, default=None, help="share of pieces at half speed")
+    p.add_argument(
+        "--delay-stop", action="append", default=[], help="ROBOT@T+D: stop one (D may be inf)"
+    )
 
 
 @dataclass(frozen=True)
