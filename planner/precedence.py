@@ -224,23 +224,6 @@ class PrecedenceGraph:
                 last.t1 = max(last.t0, ts)
         self._append(robot, new)
 
-    def retime(self, robot: str, times: list[tuple[float, float]]) -> None:
-        """Give ``robot``'s occurrences after the current one new planned intervals
-        (same places): a late robot's remaining motion as its body will now do it. Their
-        edges are dropped and ordered again by the new times."""
-        seq, c = self.seq[robot], self.cur[robot]
-        rest = seq[c + 1 :]
-        if len(times) != len(rest):
-            raise ValueError(f"precedence: {len(times)} times for {len(rest)} occurrences")
-        lost: set[Node] = set()
-        for i in range(c + 1, len(seq)):
-            lost |= self._forget((robot, i))
-        del seq[c + 1 :]
-        self._arr.pop(robot, None)
-        new = [Occurrence(t0, t1, o.a, o.b) for o, (t0, t1) in zip(rest, times, strict=True)]
-        self._restore(robot, {q for q in lost if q[0] != robot})
-        self._append(robot, new)
-
     def leave(self, robot: str) -> Node:
         """``robot`` left its current occurrence and entered the next one; returns it."""
         c = self.cur[robot]

@@ -193,3 +193,20 @@ def test_random_delays_are_seeded_and_precedence_stays_safe() -> None:
     assert a.collisions == 0 and a.deadlocks == 0 and a.success
     assert a.injected_delay_s > 0 and a.injected_delay_s == b.injected_delay_s
     assert [t["arrival"] for t in a.tasks] == [t["arrival"] for t in b.tasks]
+
+
+def test_replacing_a_late_robots_rest_keeps_the_waits_it_implied() -> None:
+    g = PrecedenceGraph(radius=0.4, delta=0.5)
+    # a goes out to x = 6 and back, passing x = 3 twice; b crosses x = 3 later
+    g.start("a", Trajectory([(0.0, 0.0, 0.0), (6.0, 6.0, 0.0), (12.0, 0.0, 0.0)]))
+    g.start("b", Trajectory([(0.0, 3.0, -5.0)]))
+    g.commit("b", Trajectory([(15.0, 3.0, -5.0), (25.0, 3.0, 5.0)]))
+    crossing = sorted(n for n in g.preds if n[0] == "b")
+    assert crossing  # b waits for a (its last pass reduces the edges to itself)
+    # a, late at its start, gets a new rest from t = 6 on (out at x = 6, away from x = 3):
+    # its way back is gone, but its first pass at x = 3 is still ahead of it
+    g.commit("a", Trajectory([(6.0, 6.0, 0.0), (10.0, 10.0, 0.0)]))
+    first_pass = [i for i, o in enumerate(g.seq["a"]) if o.t1 <= 6.0 and abs(o.b[0] - 3.0) < 0.8]
+    waits = {p for n in crossing for p in g.waiting_for(n)}
+    assert waits and max(p[1] for p in waits if p[0] == "a") >= max(first_pass) - 1
+    assert find_cycle(g) is None
