@@ -48,6 +48,7 @@ from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 from planner.planners import DEFAULT_PLANNER, PLANNERS  # noqa: E402
 from planner.terp import DELTA  # noqa: E402
+from simulator.delays import add_delay_args  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402
 from simulator.world import READY as WORLD_READY  # noqa: E402
 
@@ -191,6 +192,7 @@ def spawn_fleet(
     record: str | None = None,
     state_dir: Path | None = None,
     observer_nice: int = OBSERVER_NICE,
+    world_extra: list[str] | None = None,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
@@ -199,7 +201,9 @@ def spawn_fleet(
     if start_router:
         connect = start_router_on(kids, connect, links=links)
     common = _common(fleet, connect, epoch, speed)
-    kids.start("world", [PY, "-m", "simulator.world", *common], nice=observer_nice)
+    world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
+    world += ["--radius", repr(load_environment(env).robot.radius), *(world_extra or [])]
+    kids.start("world", world, nice=observer_nice)
     kids.start(
         "monitor",
         [
@@ -351,6 +355,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         default=OBSERVER_NICE,
         help="world and monitor run this much lower in CPU priority than the agents (0: same)",
     )
+    add_delay_args(p, "precedence", "the world moves bodies")
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
     p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
     p.add_argument("--summary-png", default=None, help="per-task summary picture (PNG)")
@@ -365,7 +370,25 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if not 0 <= a.observer_nice <= 19:
         p.error(f"--observer-nice must be between 0 and 19, not {a.observer_nice}")
+    try:
+        from simulator.delays import DelayConfig
+
+        DelayConfig.parse(a.delay_stops, a.delay_slow, a.delay_stop, a.seed)
+    except ValueError as exc:
+        p.error(str(exc))
+    if a.execution == "plan" and (a.delay_stops or a.delay_slow or a.delay_stop):
+        p.error("--execution plan moves bodies exactly as planned: no delays")
     return a
+
+
+def world_args(a: argparse.Namespace) -> list[str]:
+    """The world's execution and delay options from ours."""
+    out = ["--execution", a.execution, "--delay-seed", str(a.seed)]
+    out += ["--delay-stops", a.delay_stops] if a.delay_stops else []
+    out += ["--delay-slow", repr(a.delay_slow)] if a.delay_slow else []
+    for s in a.delay_stop:
+        out += ["--delay-stop", s]
+    return out
 
 
 def import_site(spec: str, fleet_config: str | None, logdir: Path) -> str:
@@ -441,6 +464,7 @@ async def launch(a: argparse.Namespace) -> int:
             record=a.record,
             state_dir=logdir / "state",
             observer_nice=a.observer_nice,
+            world_extra=world_args(a),
         )
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)
@@ -584,6 +608,12 @@ def _summary(rep: dict[str, Any]) -> None:
         )
     if travel:
         print(f"prolongation : travel mean {np.mean(travel):.2f} s")
+    if rep.get("body_judged_until") is not None:
+        print(
+            f"bodies       : {rep.get('body_collisions', 0)} collisions of executed motion "
+            f"(judged until t={rep['body_judged_until']:.1f} s), "
+            f"{rep.get('delayed_events', 0)} delayed events"
+        )
     ag = rep.get("agents") or {}
     if ag:
         print(

@@ -1,7 +1,8 @@
 """Monitor process: watches a fleet over Zenoh and reports what went wrong.
 
 Checks (see :mod:`simulator.monitor_core`): exact collisions between committed
-trajectories, overlapping bodies in the world poses, task deadlines (a task's
+trajectories and between the bodies' executed motion (the world's progress knots),
+overlapping bodies in the world poses, task deadlines (a task's
 ``deadline_s`` or the Lemma-34 bound), planning-window violations and overlapping token
 holders. Trajectories and events are read with advanced subscribers (:mod:`fleet.bus`):
 what was published while the router was away is recovered from the robots' caches, and
@@ -29,7 +30,7 @@ from fleet.bus import ROUTER, client_config, open_bus
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
-from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
+from fleet.messages import Alert, Event, Poses, Progress, TokenLog, TrajectoryMsg
 from fleet.wire import WireError, from_json, pack, to_json, unpack
 from planner.envjson import load_environment
 from simulator.metrics import base_duration, shortest_lengths
@@ -113,6 +114,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         on_miss=missed,
     )
     bus.subscribe(keys.poses, guarded(Poses, unpack, core.on_poses))  # type: ignore[arg-type]
+    bus.subscribe(keys.all_progress, guarded(Progress, unpack, core.on_progress))  # type: ignore[arg-type]
     bus.subscribe_reliable(
         keys.all_events,
         guarded(Event, from_json, core.on_event),  # type: ignore[arg-type]

@@ -1,0 +1,438 @@
+"""Execution by precedence: the action dependency graph of committed trajectories.
+
+After Hönig et al., "Persistent and Robust Execution of MAPF Schedules in Warehouses"
+(RA-L 2019). A committed trajectory is cut into *occurrences*: the body waits at a point
+during a planned interval, or moves along a short straight piece (at most 1/``sub`` of a
+δ step) during one; the last occurrence is the park at the goal, until ∞ or until the
+robot's next trajectory starts. Two occurrences of different robots *conflict* when their
+swept sets come closer than 2r: the bodies could touch whatever the timing inside them. For
+every conflicting pair the one planned earlier must have been left before the later one is
+entered (robots wait at occurrence boundaries), so no two conflicting occurrences are ever
+occupied at once: no collision under any delay.
+
+Notation: P, Q occurrences; [t0, t1] their planned interval; P → Q "Q waits until P is left".
+Direction: P → Q when P.t1 ≤ Q.t0 (the normal case: forward in planned time); when the
+planned intervals overlap (possible only for two moving pieces whose synchronous distance
+keeps the 2r but whose swept sets do not) the earlier start goes first, ties by robot name;
+such edges are counted (:attr:`PrecedenceGraph.overlaps`) since only they can point
+backward in planned time, so a cycle of the event graph needs one of them (or a ring of
+edges between equal instants, P.t1 = Q.t0): an overlap edge is turned round when it would
+close a cycle and the other way would not (either way is safe). The reductions to one edge
+per (occurrence, other robot) only apply to edges that are never turned round: an
+occurrence its robot is already in always goes first. :func:`find_cycle` checks the
+event graph.
+
+Unlike the planner's synchronous conflict table (:mod:`planner.conflicts`, the same step on
+both sides), conflicts here are static (any relative timing): a synchronous table is not
+enough once bodies are late (a follower two pieces behind a stopped robot would hit it).
+
+Pure computation: no clock, no I/O; progress comes in through :meth:`PrecedenceGraph.leave`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.conflicts import _geoms as conflicts_geoms
+from planner.trajectory import Trajectory
+
+SUB = 3
+"""Pieces per δ step: with δ·v_max = 0.65 m and r = 0.5 m, a follower two steps behind
+(1.3 m) is then no conflict (1.3 − 0.217 > 1.0)."""
+
+_TOL = 1e-9
+
+Node = tuple[str, int]
+"""An occurrence: (robot, index in that robot's sequence)."""
+
+
+@dataclass
+class Occurrence:
+    """One element of a robot's executed sequence: from ``a`` at ``t0`` to ``b`` at ``t1``
+    (planned; ``a == b`` for a wait or the park, ``t1 = inf`` for an open park)."""
+
+    t0: float
+    t1: float
+    a: tuple[float, float]
+    b: tuple[float, float]
+
+    @property
+    def moving(self) -> bool:
+        """Does the body move in this occurrence?"""
+        return self.a != self.b
+
+
+def occurrences(traj: Trajectory, delta: float, sub: int = SUB) -> list[Occurrence]:
+    """Cut ``traj`` into waits and moving pieces of at most δ/``sub`` each, then the park.
+
+    Moving pieces are cut on the global grid of multiples of δ/``sub`` (TERP's knots lie on
+    the δ grid, so two robots' pieces share their time slots); runs of waiting at one point
+    are one occurrence. Between two moving pieces comes their shared point, as an instant
+    (``t0 == t1``): a body that finished a piece is only there, and may wait there, so a
+    robot behind it need not wait for the whole next piece (without these points two
+    robots turning back close to each other can wait for each other: a cycle).
+    """
+    if delta <= 0 or sub < 1:
+        raise ValueError("precedence: delta must be positive and sub >= 1")
+    h = delta / sub
+    t, xy = traj.t.tolist(), traj.xy.tolist()
+    out: list[Occurrence] = []
+
+    def add(t0: float, t1: float, a: tuple[float, float], b: tuple[float, float]) -> None:
+        if out and not out[-1].moving and a == b and out[-1].a == a:
+            out[-1].t1 = t1
+            return
+        if out and out[-1].moving and a != b:
+            out.append(Occurrence(t0, t0, a, a))  # the point between two pieces
+        out.append(Occurrence(t0, t1, a, b))
+
+    for i in range(len(t) - 1):
+        t0, t1 = t[i], t[i + 1]
+        p0, p1 = (xy[i][0], xy[i][1]), (xy[i + 1][0], xy[i + 1][1])
+        if p0 == p1:
+            add(t0, t1, p0, p0)
+            continue
+        cuts = [t0]
+        g = math.floor(t0 / h + _TOL) + 1
+        while g * h < t1 - 1e-7:
+            cuts.append(g * h)
+            g += 1
+        cuts.append(t1)
+        prev = p0
+        for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True):
+            u = (c1 - t0) / (t1 - t0)
+            q = p1 if c1 == t1 else (p0[0] + u * (p1[0] - p0[0]), p0[1] + u * (p1[1] - p0[1]))
+            add(c0, c1, prev, q)
+            prev = q
+    g = (float(xy[-1][0]), float(xy[-1][1]))
+    add(float(t[-1]), math.inf, g, g)
+    return out
+
+
+_F = NDArray[np.float64]
+
+
+def _point_seg(p: _F, s0: _F, s1: _F) -> _F:
+    d = s1 - s0
+    dd = np.einsum("ij,ij->i", d, d)
+    u = np.where(dd > 0, np.einsum("ij,ij->i", p - s0, d) / np.where(dd > 0, dd, 1.0), 0.0)
+    q = s0 + np.clip(u, 0.0, 1.0)[:, None] * d
+    out: _F = np.hypot(*(p - q).T)
+    return out
+
+
+def _cross(o: _F, p: _F, q: _F) -> _F:
+    out: _F = (p[:, 0] - o[:, 0]) * (q[:, 1] - o[:, 1]) - (p[:, 1] - o[:, 1]) * (q[:, 0] - o[:, 0])
+    return out
+
+
+def _geoms(ab: _F) -> NDArray[np.object_]:
+    """Shapely geometries of (n, 4) segments a→b (points where a == b)."""
+    out: NDArray[np.object_] = conflicts_geoms(ab[:, :2], ab[:, 2:])
+    return out
+
+
+def segment_distance(a0: _F, a1: _F, b0: _F, b1: _F) -> _F:
+    """Row-wise distance between segments [a0, a1] and [b0, b1] (arrays of shape (n, 2))."""
+    d = np.minimum(
+        np.minimum(_point_seg(a0, b0, b1), _point_seg(a1, b0, b1)),
+        np.minimum(_point_seg(b0, a0, a1), _point_seg(b1, a0, a1)),
+    )
+    c1, c2 = _cross(a0, a1, b0), _cross(a0, a1, b1)
+    c3, c4 = _cross(b0, b1, a0), _cross(b0, b1, a1)
+    proper = (c1 * c2 < 0) & (c3 * c4 < 0)
+    out: _F = np.where(proper, 0.0, d)
+    return out
+
+
+@dataclass
+class PrecedenceGraph:
+    """The dependency graph of every robot's committed occurrences (see module docstring).
+
+    ``cur[r]`` is the occurrence robot r is in (all before it were left). Occurrences left
+    are forgotten by the spatial index, so a graph's cost follows the live ones.
+    """
+
+    radius: float
+    delta: float
+    sub: int = SUB
+    seq: dict[str, list[Occurrence]] = field(default_factory=dict)
+    cur: dict[str, int] = field(default_factory=dict)
+    preds: dict[Node, set[Node]] = field(default_factory=dict)
+    succs: dict[Node, set[Node]] = field(default_factory=dict)
+    overlaps: int = 0
+    """Edges between occurrences whose planned intervals overlap (see module docstring)."""
+    flips: int = 0
+    """Edges that had to point at an occurrence its robot had already entered (expected 0)."""
+    _arr: dict[str, tuple[_F, _F, NDArray[np.object_]]] = field(default_factory=dict)
+    _rank: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def contact(self) -> float:
+        """Centre distance below which two bodies touch (2r)."""
+        return 2.0 * self.radius
+
+    def occ(self, n: Node) -> Occurrence:
+        """The occurrence of node ``n``."""
+        return self.seq[n[0]][n[1]]
+
+    def done(self, n: Node) -> bool:
+        """Has robot ``n[0]`` left occurrence ``n``?"""
+        return n[1] < self.cur.get(n[0], 0)
+
+    def waiting_for(self, n: Node) -> list[Node]:
+        """The predecessors of ``n`` not yet left (enter ``n`` only when this is empty)."""
+        return sorted(p for p in self.preds.get(n, ()) if not self.done(p))
+
+    # --------------------------------------------------------------- building
+    def start(self, robot: str, traj: Trajectory) -> None:
+        """Robot ``robot`` exists, at the start of ``traj`` (its first trajectory)."""
+        if robot in self.seq:
+            raise ValueError(f"precedence: robot {robot!r} started twice")
+        self._rank[robot] = len(self._rank)
+        self.seq[robot] = []
+        self.cur[robot] = 0
+        self._append(robot, occurrences(traj, self.delta, self.sub))
+
+    def commit(self, robot: str, traj: Trajectory) -> None:
+        """``robot`` committed ``traj``: it replaces what was not entered from its start on."""
+        if robot not in self.seq:
+            self.start(robot, traj)
+            return
+        seq, c = self.seq[robot], self.cur[robot]
+        ts = traj.start_time
+        keep = len(seq)
+        while keep - 1 > c and seq[keep - 1].t0 >= ts - _TOL:
+            keep -= 1
+        lost: set[Node] = set()
+        for i in range(keep, len(seq)):
+            lost |= self._forget((robot, i))
+        del seq[keep:]
+        self._arr.pop(robot, None)
+        self._restore(robot, {q for q in lost if q[0] != robot})
+        last = seq[-1]
+        new = occurrences(traj, self.delta, self.sub)
+        if last.t1 > ts:
+            if last.moving:  # still moving at ts: the new part starts where that piece ends
+                new = [o for o in new if o.t0 >= last.t1 - _TOL]
+            else:
+                last.t1 = max(last.t0, ts)
+        self._append(robot, new)
+
+    def leave(self, robot: str) -> Node:
+        """``robot`` left its current occurrence and entered the next one; returns it."""
+        c = self.cur[robot]
+        if c + 1 >= len(self.seq[robot]):
+            raise ValueError(f"precedence: {robot} has no occurrence after {c}")
+        self.cur[robot] = c + 1
+        return (robot, c + 1)
+
+    # --------------------------------------------------------------- internals
+    def _arrays(self, robot: str) -> tuple[_F, _F, NDArray[np.object_]]:
+        """(n, 4) segments a→b, (n, 2) planned intervals and the shapely geometries of
+        ``robot``'s occurrences (cached until its sequence changes)."""
+        hit = self._arr.get(robot)
+        seq = self.seq[robot]
+        if hit is None or len(hit[0]) != len(seq):
+            ab = np.array([(*o.a, *o.b) for o in seq], dtype=float).reshape(-1, 4)
+            tt = np.array([(o.t0, o.t1) for o in seq], dtype=float).reshape(-1, 2)
+            hit = (ab, tt, _geoms(ab))
+            self._arr[robot] = hit
+        return hit
+
+    def _forget(self, n: Node) -> set[Node]:
+        """Drop a not-entered occurrence and every edge touching it; returns those that
+        waited for it."""
+        for p in self.preds.pop(n, set()):
+            self.succs.get(p, set()).discard(n)
+        waited = self.succs.pop(n, set())
+        for q in waited:
+            self.preds.get(q, set()).discard(n)
+        return waited
+
+    def _conflicts(
+        self, robot: str, qab: _F
+    ) -> tuple[list[str], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], _F]:
+        """Live occurrences of other robots within 2r of the segments ``qab``: (the other
+        robots, query row, other robot's position in that list, its occurrence index, its
+        planned interval)."""
+        import shapely  # (lazy, as in planner.conflicts)
+
+        none = np.zeros(0, dtype=np.int64)
+        others = [r for r in self.seq if r != robot and self.cur[r] < len(self.seq[r])]
+        if not others or len(qab) == 0:
+            return others, none, none, none, np.zeros((0, 2))
+        parts = [self._arrays(r) for r in others]
+        lo = [self.cur[r] for r in others]
+        pab = np.concatenate([p[0][c:] for p, c in zip(parts, lo, strict=True)])
+        pt = np.concatenate([p[1][c:] for p, c in zip(parts, lo, strict=True)])
+        geoms = np.concatenate([p[2][c:] for p, c in zip(parts, lo, strict=True)])
+        who = np.concatenate(
+            [np.full(len(p[0]) - c, k) for k, (p, c) in enumerate(zip(parts, lo, strict=True))]
+        )
+        idx = np.concatenate([np.arange(c, len(p[0])) for p, c in zip(parts, lo, strict=True)])
+        tree = shapely.STRtree(geoms)
+        qi, pi = tree.query(_geoms(qab), predicate="dwithin", distance=self.contact)
+        if len(qi) == 0:
+            return others, none, none, none, np.zeros((0, 2))
+        d = segment_distance(qab[qi, :2], qab[qi, 2:], pab[pi, :2], pab[pi, 2:])
+        k = d < self.contact
+        return others, qi[k], who[pi[k]], idx[pi[k]], pt[pi[k]]
+
+    def _restore(self, robot: str, lost: set[Node]) -> None:
+        """``robot``'s later occurrences were replaced; ``lost`` waited for one of them,
+        which implied waiting for every earlier one it conflicts with (edges are reduced to
+        the last): make that explicit again for the last such occurrence still live."""
+        c, seq = self.cur[robot], self.seq[robot]
+        if not lost or c >= len(seq):
+            return
+        kept = self._arrays(robot)[0][c:]
+        for q in sorted(lost):
+            if self.done(q) or q[1] >= len(self.seq[q[0]]):
+                continue
+            o = self.occ(q)
+            row = np.tile(np.array([*o.a, *o.b], dtype=float), (len(kept), 1))
+            hit = np.flatnonzero(
+                segment_distance(kept[:, :2], kept[:, 2:], row[:, :2], row[:, 2:]) < self.contact
+            )
+            if len(hit):
+                n = (robot, c + int(hit[-1]))
+                self.preds.setdefault(q, set()).add(n)
+                self.succs.setdefault(n, set()).add(q)
+
+    def _append(self, robot: str, new: list[Occurrence]) -> None:
+        """Add ``robot``'s occurrences ``new`` and order them against every live one.
+
+        Of the occurrences of one other robot that must be left before q is entered only
+        the last is kept (its robot leaves them in order), and of those that must wait for
+        q only the first: at most two edges per (q, other robot), besides the overlaps.
+        """
+        seq = self.seq[robot]
+        base = len(seq)
+        seq.extend(new)
+        self._arr.pop(robot, None)
+        if not new:
+            return
+        qab, qt, _ = self._arrays(robot)
+        others, qi, who, idx, pt = self._conflicts(robot, qab[base:])
+        if len(qi) == 0:
+            return
+        qt = qt[base:]
+        p_first = pt[:, 1] <= qt[qi, 0] + _TOL
+        q_first = ~p_first & (qt[qi, 1] <= pt[:, 0] + _TOL)
+        both = ~p_first & ~q_first
+        # an occurrence its robot is already in goes first, whatever the times say (before
+        # the reductions: the first occurrence that waits for q must be one not entered)
+        entered = idx <= np.array([self.cur[r] for r in others], dtype=np.int64)[who]
+        self.flips += int(np.count_nonzero(entered & ~p_first))
+        p_first |= entered
+        q_first &= ~entered
+        both &= ~entered
+        edges: list[tuple[Node, Node]] = []
+        n_k = len(others)
+        for mask, sign in ((p_first, 1), (q_first, -1)):
+            q_m, k_m, i_m = qi[mask], who[mask], idx[mask]
+            if len(q_m) == 0:
+                continue
+            key = q_m * n_k + k_m
+            order = np.lexsort((sign * i_m, key))  # per key: the wanted index comes last
+            key, i_m = key[order], i_m[order]
+            last = np.flatnonzero(np.append(key[1:] != key[:-1], True))
+            for kk, i in zip(key[last].tolist(), i_m[last].tolist(), strict=True):
+                edges.append(((robot, base + kk // n_k), (others[kk % n_k], i)))
+        for q, p in edges:
+            self._edge(q, p, overlap=False)
+        for q, k, i in zip(qi[both].tolist(), who[both].tolist(), idx[both].tolist(), strict=True):
+            self._edge((robot, base + q), (others[k], i), overlap=True)
+
+    def _edge(self, q: Node, p: Node, overlap: bool) -> bool:
+        """Order the conflicting pair ``q`` (just committed), ``p`` (live); False: their
+        planned intervals overlap and ``overlap`` is not set yet (ordered afterwards)."""
+        oq, op = self.occ(q), self.occ(p)
+        if op.t1 <= oq.t0 + _TOL:
+            first, then = p, q
+        elif oq.t1 <= op.t0 + _TOL:
+            first, then = q, p
+        elif not overlap:
+            return False
+        else:  # an overlap (never reduced: it may be turned round, which is just as safe)
+            self.overlaps += 1
+            kq, kp = (oq.t0, self._rank[q[0]]), (op.t0, self._rank[p[0]])
+            first, then = (q, p) if kq < kp else (p, q)
+            if self._closes_cycle(first, then) and not self._closes_cycle(then, first):
+                first, then = then, first
+        if first == q and self.cur[p[0]] >= p[1]:  # p already entered: it must go first
+            self.flips += 1
+            first, then = p, q
+        self.preds.setdefault(then, set()).add(first)
+        self.succs.setdefault(first, set()).add(then)
+        return True
+
+    def after(self, n: Node) -> list[Node]:
+        """Events that directly follow "enter ``n``": the robot's next occurrence and
+        every occurrence waiting for ``n``'s predecessor (left when ``n`` is entered)."""
+        r, i = n
+        out = [(r, i + 1)] if i + 1 < len(self.seq[r]) else []
+        if i > 0:
+            out += [q for q in self.succs.get((r, i - 1), ()) if not self.done(q)]
+        return out
+
+    def _closes_cycle(self, first: Node, then: Node) -> bool:
+        """Would ``first`` → ``then`` close a cycle ("enter then" already leads to "enter
+        first+1")? Searched over occurrences planned to start before first+1 (+δ)."""
+        r, i = first
+        if i + 1 >= len(self.seq[r]):
+            return False
+        goal = (r, i + 1)
+        t_max = self.seq[r][i + 1].t0 + self.delta
+        stack, seen = [then], {then}
+        while stack:
+            n = stack.pop()
+            if n == goal:
+                return True
+            for m in self.after(n):
+                if m not in seen and self.occ(m).t0 <= t_max:
+                    seen.add(m)
+                    stack.append(m)
+        return False
+
+
+def find_cycle(g: PrecedenceGraph) -> list[Node] | None:
+    """A cycle of the event graph over live occurrences, or None (no deadlock possible).
+
+    Event "enter n" follows "enter n-1" of the same robot, and "enter q" follows "enter
+    p+1" for every edge p → q (p is left when its robot enters p+1).
+    """
+    nodes = [(r, i) for r, s in g.seq.items() for i in range(g.cur[r], len(s))]
+    after = g.after
+    state: dict[Node, int] = {}
+    for root in nodes:
+        if root in state:
+            continue
+        stack: list[tuple[Node, Iterator[Node]]] = [(root, iter(after(root)))]
+        state[root] = 1
+        path = [root]
+        while stack:
+            n, it = stack[-1]
+            nxt = next(it, None)
+            if nxt is None:
+                state[n] = 2
+                stack.pop()
+                path.pop()
+                continue
+            s = state.get(nxt, 0)
+            if s == 1:
+                return path[path.index(nxt) :]
+            if s == 0:
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append((nxt, iter(after(nxt))))
+    return None
+
+
+__all__ = ["SUB", "Occurrence", "PrecedenceGraph", "find_cycle", "occurrences", "segment_distance"]
