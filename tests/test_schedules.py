@@ -87,3 +87,10 @@ def test_the_schedules_that_found_bugs_stay_safe(seed: int) -> None:
     (s,) = [s for s in sch.random_schedules(700, seed=2026) if s.seed == seed]
     tally = sch.Tally()
     assert sch.run(s, tally) is None
+
+
+def test_an_idle_holder_whose_roster_proposal_its_own_acceptor_refuses_yields() -> None:
+    """Found by the benchmark: an idle holder proposing a roster change, refused at once by
+    its own acceptor, yielded through a transition the table did not allow (a crash)."""
+    (s,) = [s for s in sch.random_schedules(3217, seed=2026) if s.seed == 2026009294]
+    assert sch.run(s, sch.Tally()) is None

@@ -88,7 +88,7 @@ def _table() -> dict[tuple[State, Event], frozenset[State]]:
     for e in (Event.REQUEST, Event.ROSTER):
         for s in (_N, _W, _U, _P, _H, _E):
             t[s, e] = frozenset({s})
-        t[_I, e] = frozenset({_I, _P})
+        t[_I, e] = frozenset({_I, _P, _H}) | _LOSE  # its own acceptor may refuse at once
     # a handover makes its recipient a holder (any older token it had is dropped)
     for s in State:
         t[s, Event.HANDOVER] = frozenset({s, _U, _I, _P}) | (_LOSE if s in (_U, _I, _P) else set())
@@ -107,7 +107,7 @@ def _table() -> dict[tuple[State, Event], frozenset[State]]:
         for s in (_N, _W):
             t[s, e] = frozenset({s})
         t[_U, e] = frozenset({_U}) | _LOSE
-        t[_I, e] = frozenset({_I, _P}) | _LOSE
+        t[_I, e] = frozenset({_I, _P, _H}) | _LOSE  # its own acceptor may refuse at once | _LOSE
         t[_P, e] = frozenset({_P}) | _LOSE
         t[_H, e] = _WIN | _LOSE
         t[_E, e] = frozenset({_E}) | _LOSE
