@@ -27,6 +27,7 @@ from agents.core import AgentConfig, Plan
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
+from agents.slots import SlotFile
 from agents.tasks import TaskDesk, cancel_of
 from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
@@ -156,10 +157,11 @@ class AgentProcess:
         restarted = journal is not None
         if self.journal_path is not None and journal is None:
             journal = Journal()
-        self.store_path = self.journal_path.with_suffix(".acceptor") if self.journal_path else None
-        stored = None
-        if self.store_path is not None and self.store_path.exists():
-            stored = self.store_path.read_bytes()
+        # the acceptor's state: two slots overwritten in place (agents/slots.py)
+        self.store = (
+            SlotFile(self.journal_path.with_suffix(".acceptor")) if self.journal_path else None
+        )
+        stored = self.store.read() if self.store is not None else None
         endpoints = {n: env.endpoint_position(n) for n in env.endpoint_names}
         self.node = RobotNode(
             self.robot,
@@ -181,6 +183,7 @@ class AgentProcess:
         self.desk = TaskDesk(self.node)  # task states and cancels (agents/tasks.py)
         self._put_event: Callable[[bytes], None] = self._no_publisher
         self._put_trajectory: Callable[[bytes], None] = self._no_publisher
+        self._last_sent: tuple[Any, bytes] | None = None
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
         self.departures = DepartureLog(cfg.departures_log) if cfg.departures_log else None
         if self.departures is not None:
@@ -329,7 +332,10 @@ class AgentProcess:
         """One token query and its answer (or its absence) for the node."""
         t0 = time.perf_counter()
         replies = await self.bus.get(
-            self.keys.token_handover(recipient), encode(msg), self.cfg.ack_timeout, first=True
+            self.keys.token_handover(recipient),
+            self._encoded(msg),
+            self.cfg.ack_timeout,
+            first=True,
         )
         self._drain()
         answer = None
@@ -346,6 +352,16 @@ class AgentProcess:
             log = TokenLog(robot=self.robot, kind="handover", t=now, epoch=msg.token.epoch,
                            seq=answer.seq, handover_ms=ms)  # fmt: skip
             self.bus.put(self.keys.token_log, pack(log))
+
+    def _encoded(self, msg: Any) -> bytes:
+        """``encode(msg)``, once for all copies of one message (an accept goes to every
+        acceptor)."""
+        last = self._last_sent
+        if last is not None and last[0] is msg:
+            return last[1]
+        data = encode(msg)
+        self._last_sent = (msg, data)
+        return data
 
     async def _plan(self, p: Plan) -> None:
         s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
@@ -373,11 +389,8 @@ class AgentProcess:
                 assert self.journal_path is not None
                 write_journal(self.journal_path, a.data)
             elif isinstance(a, tp.Store):
-                if self.store_path is not None:
-                    tmp = self.store_path.with_suffix(".acceptor-tmp")
-                    tmp.parent.mkdir(parents=True, exist_ok=True)
-                    tmp.write_bytes(a.data)  # a process crash keeps it (page cache)
-                    os.replace(tmp, self.store_path)
+                if self.store is not None:
+                    self.store.write(a.data)  # a process crash keeps it (page cache)
             elif isinstance(a, Note):
                 print(f"{self.robot} {self.clock.now():.3f}: {a.text}", file=sys.stderr)
             elif isinstance(a, tp.Broadcast):
