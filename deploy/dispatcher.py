@@ -10,7 +10,10 @@ router was away come once it is back; a loss beyond the robots' caches is report
 
 A robot that restarts keeps its accepted tasks (its journal), so it gets a new task on
 rejoining only if it has none; a task sent while it was down was never accepted and is
-sent again (same id).
+sent again (same id). A task put while the network was cut reaches nobody: every task the
+robot has not answered (accepted or rejected) is sent again every ``resend_after`` wall
+seconds, with the same id; a robot that had it after all rejects the copy as a duplicate,
+which counts as accepted.
 
 As a process (one per host of a fleet over several hosts, each serving its own robots
 with its own goals)::
@@ -24,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import json
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +40,9 @@ from fleet.clock import SharedClock
 from fleet.keys import Keys
 from fleet.messages import Event
 from fleet.wire import WireError, from_json
+
+RESEND = 2.0
+"""A task not answered within this many wall seconds is put again (same id)."""
 
 
 @dataclass
@@ -53,14 +60,18 @@ class Dispatcher:
     dispatch: bool = True
     on_event: Callable[[Event], None] | None = None
     on_miss: Callable[[str, int], None] | None = None
+    resend_after: float = RESEND
+    wall: Callable[[], float] = time.monotonic
     joined: set[str] = field(default_factory=set)
     arrived: int = 0
     rejected: int = 0
     issued: int = 0
     missed: int = 0
+    resent: int = 0
 
     def __post_init__(self) -> None:
         self.sent: dict[str, dict[str, dict[str, str]]] = {r: {} for r in self.starts}
+        self.sent_at: dict[str, float] = {}  # task id -> when last put (``wall``)
         self.open: dict[str, set[str]] = {r: set() for r in self.starts}
         self.previous: dict[str, str] = {}
         self.serial = {r: 0 for r in self.starts}
@@ -99,9 +110,9 @@ class Dispatcher:
         elif ev.kind == "departed":
             self.previous.pop(ev.robot, None)  # it has left where it stood
         elif ev.kind == "accepted":
-            self.sent[ev.robot].pop(tid, None)
-            self.open[ev.robot].add(tid)
+            self._answered(ev.robot, tid)
         elif ev.kind == "arrived":
+            self._answered(ev.robot, tid)  # its "accepted" may be lost (beyond the caches)
             if tid not in self.open[ev.robot]:
                 return  # a repeated report
             self.open[ev.robot].discard(tid)
@@ -112,7 +123,8 @@ class Dispatcher:
                 self.done.set()
         elif ev.kind == "rejected":
             if (ev.reason or "").startswith("duplicate task id"):
-                return  # a task we sent again had been accepted after all
+                self._answered(ev.robot, tid)  # a task we sent again had been accepted
+                return
             self.rejected += 1
             ours = self.sent[ev.robot].pop(tid, None) is not None or tid in self.open[ev.robot]
             self.open[ev.robot].discard(tid)  # (a queued task may be rejected at its grant)
@@ -122,10 +134,37 @@ class Dispatcher:
                 self.remaining[ev.robot] += 1
                 self.issue(ev.robot)
 
+    def _answered(self, robot: str, tid: str) -> None:
+        """``robot`` has task ``tid`` (accepted): no more copies of it."""
+        if self.sent[robot].pop(tid, None) is not None:
+            self.sent_at.pop(tid, None)
+            self.open[robot].add(tid)
+
+    def _put(self, robot: str, task: dict[str, str]) -> None:
+        self.sent_at[task["task_id"]] = self.wall()
+        self.bus.put(self.keys.task(robot), json.dumps(task).encode())
+
+    def resend(self) -> int:
+        """Put again every task unanswered for ``resend_after`` s; how many."""
+        now, n = self.wall(), 0
+        for robot, tasks in self.sent.items():
+            for tid, task in tasks.items():
+                if now - self.sent_at.get(tid, now) >= self.resend_after:
+                    self._put(robot, task)
+                    n += 1
+        self.resent += n
+        return n
+
+    async def resend_loop(self) -> None:
+        """Run :meth:`resend` forever (cancel it to stop)."""
+        while True:
+            await asyncio.sleep(self.resend_after / 2)
+            self.resend()
+
     def _rejoined(self, robot: str) -> None:
         """A restarted robot: resend what it never accepted; a new task if it has none."""
-        for task in self.sent[robot].values():
-            self.bus.put(self.keys.task(robot), json.dumps(task).encode())
+        for task in list(self.sent[robot].values()):
+            self._put(robot, task)
         if not self.sent[robot] and not self.open[robot]:
             self.issue(robot)
 
@@ -146,7 +185,7 @@ class Dispatcher:
         # a refused task is replaced by another (below), so it must not wait for its goal
         task = {"goal": goal, "task_id": f"{robot}-t{k}", "if_busy": "reject"}
         self.sent[robot][task["task_id"]] = task
-        self.bus.put(self.keys.task(robot), json.dumps(task).encode())
+        self._put(robot, task)
 
     def _joined(self, robot: str, at: str | None) -> None:
         self.joined.add(robot)
@@ -179,13 +218,18 @@ class Dispatcher:
             polling.cancel()
         if not self.dispatch:
             return
-        t0 = self.clock.now()
-        first = sorted((float(self.rng.uniform(0, self.first_delay)), r) for r in self.starts)
-        for delay, robot in first:
-            wait = self.clock.wall_delay(t0 + delay)
-            if wait > 0:
-                await asyncio.sleep(wait)
-            self.issue(robot)
+        resending = asyncio.ensure_future(self.resend_loop())
+        try:
+            t0 = self.clock.now()
+            first = sorted((float(self.rng.uniform(0, self.first_delay)), r) for r in self.starts)
+            for delay, robot in first:
+                wait = self.clock.wall_delay(t0 + delay)
+                if wait > 0:
+                    await asyncio.sleep(wait)
+                self.issue(robot)
+            await asyncio.Event().wait()  # resend until cancelled
+        finally:
+            resending.cancel()
 
 
 class DispatcherConfig(BaseModel):

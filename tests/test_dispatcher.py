@@ -122,3 +122,21 @@ async def test_robots_that_joined_before_the_dispatcher_listened_are_found_by_st
     await asyncio.wait_for(d.all_joined.wait(), timeout=5)
     await asyncio.wait_for(poll, timeout=5)  # it stops by itself
     assert d.joined == {"a", "b"} and d.destination["b"] == "E4"
+
+
+def test_an_unanswered_task_is_sent_again_until_the_robot_answers() -> None:
+    d, bus = make()
+    t = [100.0]
+    d.wall = lambda: t[0]
+    d.issue("a")  # put while the link was cut: nobody got it
+    assert d.resend() == 0  # not yet due
+    t[0] += d.resend_after
+    assert d.resend() == 1 and bus.puts[-1][1]["task_id"] == "a-t1"
+    t[0] += d.resend_after
+    ev(d, "a", "rejected", "a-t1", reason="duplicate task id 'a-t1'")  # it had it after all
+    assert d.resend() == 0 and "a-t1" in d.open["a"] and d.rejected == 0
+    d.issue("b")
+    ev(d, "b", "arrived", "b-t1")  # its "accepted" event was lost: the arrival still counts
+    assert d.arrived == 1 and bus.puts[-1][1]["task_id"] == "b-t2"
+    t[0] += d.resend_after
+    assert d.resend() == 1 and bus.puts[-1][1]["task_id"] == "b-t2"  # b-t1 is done
