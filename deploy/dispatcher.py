@@ -295,7 +295,8 @@ async def serve(cfg: DispatcherConfig) -> dict[str, object]:
     out: dict[str, object] = {"status": status, "robots": sorted(starts),
                               "total": disp.issued if cfg.duration else disp.total,
                               "arrived": disp.arrived, "issued": disp.issued,
-                              "rejected": disp.rejected, "unfinished": lost,
+                              "rejected": disp.rejected, "resent": disp.resent,
+                              "unfinished": lost,
                               "joined": sorted(disp.joined)}  # fmt: skip
     print(f"dispatcher: {json.dumps(out)}", file=sys.stderr, flush=True)
     if cfg.report:
