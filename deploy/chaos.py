@@ -336,6 +336,9 @@ def main(argv: list[str] | None = None) -> int:
         except (NetnsError, RuntimeError, ValueError) as exc:
             print(f"chaos.py: error: {exc}".splitlines()[0], file=sys.stderr)
             return 1
+        except KeyboardInterrupt:
+            print("\ninterrupted; children stopped, namespaces deleted", file=sys.stderr)
+            return 130
     if a.robots < 2 or a.kill_every <= 0 or a.duration <= 0:
         print(
             "chaos.py: error: need --robots >= 2, --kill-every > 0, --duration > 0", file=sys.stderr

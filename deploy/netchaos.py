@@ -101,7 +101,10 @@ def chaos_netns(a: argparse.Namespace) -> int:
                       f"{faults[-1]['what']}", flush=True)  # fmt: skip
             fl.wait_done(a.duration + a.drain)
         finally:
+            # a second Ctrl-C must not cut the clean-up short (namespaces would be left)
+            old = signal.signal(signal.SIGINT, signal.SIG_IGN)
             monitor = fl.stop()
+            signal.signal(signal.SIGINT, old)
     verdict = fl.verdict()
     reports = fl.dispatch_reports()
     unfinished = [t for d in reports for t in d.get("unfinished", [])]
