@@ -101,6 +101,10 @@ class _Guide:
             self.buckets.setdefault(self._cell(x, y), []).append(i)
         self._values: dict[str, np.ndarray] = {}
         self._cells: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._scores: dict[
+            tuple[tuple[int, int], str], tuple[np.ndarray, np.ndarray, np.ndarray]
+        ] = {}
+        self._goals: dict[str, tuple[float, float]] = {}
 
     def _cell(self, x: float, y: float) -> tuple[int, int]:
         return int(math.floor(x / self.radius)), int(math.floor(y / self.radius))
@@ -132,22 +136,49 @@ class _Guide:
             return self._rings is None or not self._rings.intersects(LineString([a, b]))
         return bool(self.sim.query_visibility(a, b, self.clearance))
 
-    def direction(self, p: np.ndarray, goal: str) -> np.ndarray:
+    def goal_position(self, goal: str) -> tuple[float, float]:
+        """The goal endpoint's position (cached)."""
+        hit = self._goals.get(goal)
+        if hit is None:
+            x, y = self.env.endpoint_position(goal)
+            hit = self._goals[goal] = (float(x), float(y))
+        return hit
+
+    def _scored(self, x: float, y: float, goal: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Near vertices' x, y and D(v) for one cell and goal (cached)."""
+        key = (self._cell(x, y), goal)
+        hit = self._scores.get(key)
+        if hit is None:
+            idx, q = self._near(x, y)
+            hit = (q[:, 0].copy(), q[:, 1].copy(), self.values(goal)[idx])
+            self._scores[key] = hit
+        return hit
+
+    def direction(self, px: float, py: float, goal: str) -> tuple[float, float]:
         """Unit direction towards the best vertex (or straight at the goal)."""
-        idx, q = self._near(float(p[0]), float(p[1]))
-        if len(idx):
-            d = np.hypot(q[:, 0] - p[0], q[:, 1] - p[1])
-            score = d + self.values(goal)[idx]
-            keep = np.flatnonzero((d > 0.1 * DU) & (d <= self.radius) & np.isfinite(score))
-            pl = [float(p[0]), float(p[1])]
+        qx, qy, value = self._scored(px, py, goal)
+        if len(qx):
+            d = np.hypot(qx - px, qy - py)
+            # score inf: out of range or no path to the goal
+            score = np.where((d > 0.1 * DU) & (d <= self.radius), d + value, np.inf)
+            pl = [px, py]
+            # the lowest score first (ties: the lower vertex index, as a stable sort); it
+            # is nearly always visible, so the full order is built only when it is not
+            best = int(score.argmin())
+            if score[best] < np.inf and self._visible(pl, [float(qx[best]), float(qy[best])]):
+                return _unit(qx[best], qy[best], px, py, d[best])
+            keep = np.flatnonzero(score < np.inf)
             for k in keep[np.argsort(score[keep], kind="stable")].tolist():
-                qk = q[k]
-                if self._visible(pl, [float(qk[0]), float(qk[1])]):
-                    return np.asarray((qk - p) / d[k])
-        gp = np.asarray(self.env.endpoint_position(goal))
-        v = gp - p
-        n = float(math.hypot(*v))
-        return v / n if n > 0 else np.zeros(2)
+                if k != best and self._visible(pl, [float(qx[k]), float(qy[k])]):
+                    return _unit(qx[k], qy[k], px, py, d[k])
+        gx, gy = self.goal_position(goal)
+        vx, vy = gx - px, gy - py
+        n = float(math.hypot(vx, vy))
+        return (vx / n, vy / n) if n > 0 else (0.0, 0.0)
+
+
+def _unit(qx: float, qy: float, px: float, py: float, d: float) -> tuple[float, float]:
+    return float((qx - px) / d), float((qy - py) / d)
 
 
 def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None) -> RunResult:
@@ -174,26 +205,28 @@ def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None
     sim.add_obstacle(_ring(env.boundary, ccw=False))  # clockwise: robots stay inside
     sim.process_obstacles()
     robots = tasks.robots
-    ids = {}
+    k_of = {rob: k for k, rob in enumerate(robots)}
+    aids = []
     for rob in robots:
         x, y = env.endpoint_position(tasks.start_of(rob))
-        ids[rob] = sim.add_agent([x, y])
+        aids.append(sim.add_agent([x, y]))
+    slot = _slot(cfg)
+    stepper = _Stepper(sim, aids, cfg.max_neighbors, slot)
     guide = _Guide(env, sim, cfg.visibility)
     pending = sorted((t, rob) for t, rob in tasks.first_issues())
-    steer: dict[str, str | None] = {rob: None for rob in robots}  # the goal a robot steers to
-    busy: dict[str, bool] = {rob: False for rob in robots}
+    steer: list[str | None] = [None] * len(robots)  # the goal a robot steers to
+    busy = [False] * len(robots)
     rows: list[dict[str, object]] = []
     current: dict[str, dict[str, object]] = {}
     near_pairs: set[tuple[int, int]] = set()
     near = 0
     # tick clocks: synchronous, or one per agent (the original's threads)
     rng = np.random.default_rng([cfg.seed, 0x0CA])
-    slot = cfg.async_slot if cfg.async_steps else cfg.step
     if cfg.async_steps:
-        next_tick = {rob: _on_grid(float(rng.uniform(0, cfg.step)), slot) for rob in robots}
+        next_tick = [_on_grid(float(rng.uniform(0, cfg.step)), slot) for _ in robots]
     else:
-        next_tick = dict.fromkeys(robots, 0.0)
-    last_tick: dict[str, float | None] = dict.fromkeys(robots, None)
+        next_tick = [0.0] * len(robots)
+    last_tick: list[float | None] = [None] * len(robots)
     t = 0.0
     while t <= cfg.max_time and not tasks.all_done():
         while pending and pending[0][0] <= t + 1e-9:
@@ -202,41 +235,40 @@ def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None
             if task is None:
                 continue
             start = tasks.destination_before(rob)
-            steer[rob] = task.goal
-            busy[rob] = True
+            steer[k_of[rob]] = task.goal
+            busy[k_of[rob]] = True
             current[rob] = _row(env, rob, task.task_id, start, task.goal, t)
-        ticking = [rob for rob in robots if next_tick[rob] <= t + 1e-9]
-        positions = np.array([sim.get_agent_position(ids[rob]).to_tuple() for rob in robots])
-        k_of = {rob: k for k, rob in enumerate(robots)}
-        dts: dict[str, float] = {}
-        for rob in ticking:
-            p = positions[k_of[rob]]
-            g = steer[rob]
-            if busy[rob] and g is not None:
-                gp = np.asarray(env.endpoint_position(g))
-                if float(np.hypot(*(gp - p))) < cfg.goal_tolerance:
+        positions = stepper.positions()
+        dts: dict[int, float] = {}
+        for k in [k for k, nt in enumerate(next_tick) if nt <= t + 1e-9]:
+            px, py = float(positions[k, 0]), float(positions[k, 1])
+            g = steer[k]
+            if busy[k] and g is not None:
+                gx, gy = guide.goal_position(g)
+                if float(np.hypot(gx - px, gy - py)) < cfg.goal_tolerance:
+                    rob = robots[k]
                     row = current.pop(rob)
                     row["arrival"] = t
                     row["travel_prolongation"] = t - float(row["departure"]) - float(row["t0"])
                     row["touch_prolongation"] = row["travel_prolongation"]  # ORCA: one instant
                     row["total_prolongation"] = t - float(row["issued"]) - float(row["t0"])
                     rows.append(row)
-                    busy[rob] = False
+                    busy[k] = False
                     if tasks.on_arrival(rob, t):
                         pending.append((t + cfg.step, rob))
                         pending.sort()
-            lt = last_tick[rob]
-            last_tick[rob] = t
+            lt = last_tick[k]
+            last_tick[k] = t
             if cfg.async_steps:
                 dt_next = cfg.step + float(rng.uniform(0, cfg.async_jitter))
-                next_tick[rob] = _on_grid(t + dt_next, slot)
+                next_tick[k] = _on_grid(t + dt_next, slot)
             else:
-                next_tick[rob] = round(t + cfg.step, 9)
+                next_tick[k] = round(t + cfg.step, 9)
             if lt is None:
                 continue  # the original's first tick only notes the time
             dt = t - lt
-            dts[rob] = dt
-            sim.set_agent_pref_velocity(ids[rob], _pref(guide, env, p, g, vmax, dt))
+            dts[k] = dt
+            sim.set_agent_pref_velocity(aids[k], _pref(guide, px, py, g, vmax, dt))
         if observer is not None:
             observer(
                 t,
@@ -245,7 +277,7 @@ def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None
         if not cfg.async_steps or abs(t / cfg.step - round(t / cfg.step)) < 1e-6:
             near += _count_near(positions, r, near_pairs)  # at every control step
         if dts:
-            _advance(sim, ids, robots, positions, dts, slot)
+            stepper.advance(dts)
         t = round(t + slot, 9)
     rows.extend(current.values())
     done = tasks.all_done()
@@ -302,44 +334,81 @@ def _count_near(positions: np.ndarray, r: float, pairs: set[tuple[int, int]]) ->
     return new
 
 
-def _advance(
-    sim: pyrvo.RVOSimulator,
-    ids: dict[str, int],
-    robots: list[str],
-    positions: np.ndarray,
-    dts: dict[str, float],
-    slot: float,
-) -> None:
-    """Step the ticking agents over their own dt; the others stay where they were."""
-    if len(dts) == len(robots) and all(abs(dt - slot) < 1e-9 for dt in dts.values()):
-        sim.set_time_step(slot)
+def _slot(cfg: OrcaConfig) -> float:
+    """The simulation's time grid: the control step, or the async grid."""
+    return cfg.async_slot if cfg.async_steps else cfg.step
+
+
+class _Stepper:
+    """Steps the ticking agents over their own dt; the others stay where they were.
+
+    RVO2 steps every agent; a resting agent is put back where it was with its old velocity.
+    Its own neighbour search is switched off (``max_neighbors`` 0) while it rests: an agent's
+    new velocity depends only on its own neighbour list, and a resting agent's is discarded.
+    After a partial step every position and velocity is one this class wrote into RVO2, so
+    they are remembered here instead of read back (RVO2 stores floats: positions are
+    rounded to float32 as RVO2 rounds them; velocities read back are put back unchanged).
+    """
+
+    def __init__(self, sim: pyrvo.RVOSimulator, aids: list[int], max_neighbors: int, slot: float):
+        self.sim, self.aids, self.slot = sim, aids, slot
+        self.max_neighbors = max_neighbors
+        self.searching = [True] * len(aids)
+        self.vel: list[tuple[float, float]] = []  # empty: read them from RVO2
+        self.pos: list[tuple[float, float]] = []  # empty: read them from RVO2
+
+    def positions(self) -> np.ndarray:
+        """Every agent's position, as RVO2 holds it."""
+        if not self.pos:
+            self.pos = [self.sim.get_agent_position(a).to_tuple() for a in self.aids]
+        return np.array(self.pos)
+
+    def advance(self, dts: dict[int, float]) -> None:
+        sim, aids = self.sim, self.aids
+        full = len(dts) == len(aids) and all(abs(dt - self.slot) < 1e-9 for dt in dts.values())
+        if not full and not self.vel:
+            self.vel = [sim.get_agent_velocity(a).to_tuple() for a in aids]
+        searching = self.searching
+        for k, aid in enumerate(aids):
+            on = k in dts
+            if searching[k] != on:
+                sim.set_agent_max_neighbors(aid, self.max_neighbors if on else 0)
+                searching[k] = on
+        if full:
+            sim.set_time_step(self.slot)
+            sim.do_step()
+            self.vel, self.pos = [], []
+            return
+        pos = self.positions().tolist() if not self.pos else self.pos
+        sim.set_time_step(float(np.mean(list(dts.values()))))
         sim.do_step()
-        return
-    vel = {rob: sim.get_agent_velocity(ids[rob]).to_tuple() for rob in robots if rob not in dts}
-    sim.set_time_step(float(np.mean(list(dts.values()))))
-    sim.do_step()
-    for k, rob in enumerate(robots):
-        aid = ids[rob]
-        dt = dts.get(rob)
-        if dt is None:
-            sim.set_agent_position(aid, [float(positions[k][0]), float(positions[k][1])])
-            sim.set_agent_velocity(aid, list(vel[rob]))
-        else:
-            v = sim.get_agent_velocity(aid).to_tuple()
-            sim.set_agent_position(
-                aid, [float(positions[k][0] + v[0] * dt), float(positions[k][1] + v[1] * dt)]
-            )
+        vel = self.vel
+        f32 = np.float32
+        for k, aid in enumerate(aids):
+            dt = dts.get(k)
+            x, y = pos[k]
+            if dt is None:
+                sim.set_agent_position(aid, [x, y])
+                sim.set_agent_velocity(aid, list(vel[k]))
+            else:
+                v = vel[k] = sim.get_agent_velocity(aid).to_tuple()
+                x, y = x + v[0] * dt, y + v[1] * dt
+                sim.set_agent_position(aid, [x, y])
+                pos[k] = (float(f32(x)), float(f32(y)))
+        self.pos = pos
 
 
 def _pref(
-    guide: _Guide, env: Environment, p: np.ndarray, goal: str | None, vmax: float, dt: float
+    guide: _Guide, px: float, py: float, goal: str | None, vmax: float, dt: float
 ) -> list[float]:
     """Preferred velocity (see the module docstring)."""
     if goal is None:
         return [0.0, 0.0]
-    v = guide.direction(p, goal) * vmax
-    gp = np.asarray(env.endpoint_position(goal))
-    dist = float(math.hypot(*(gp - p)))
+    ux, uy = guide.direction(px, py, goal)
+    vx, vy = ux * vmax, uy * vmax
+    gx, gy = guide.goal_position(goal)
+    dist = float(math.hypot(gx - px, gy - py))
     if dt > 0 and dist <= dt * vmax:
-        v = v / vmax * (dist / dt)
-    return [float(v[0]), float(v[1])]
+        f = dist / dt
+        vx, vy = vx / vmax * f, vy / vmax * f
+    return [float(vx), float(vy)]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from planner.environment import Environment, RobotSpec, make_roadmap
@@ -179,3 +181,51 @@ def test_java_visibility_tests_only_crossings_of_the_buffered_outline():
         assert not g._visible(*through)
         assert g._visible(*clear)
     assert java._visible(*inside)  # the Java's test: no crossing, no block
+
+
+def _crowd() -> tuple[Any, list[int]]:
+    import pyrvo
+
+    sim = pyrvo.RVOSimulator()
+    sim.set_agent_defaults(10.0, 50, 5.0, 1.0, 0.42, 1.0)
+    aids = [sim.add_agent([float(x), float(y)]) for x, y in ((0, 0), (3, 0.1), (1.5, 2), (1.4, -2))]
+    for a, (vx, vy) in zip(aids, ((1, 0), (-1, 0), (0, -1), (0, 1)), strict=True):
+        sim.set_agent_pref_velocity(a, [float(vx), float(vy)])
+    return sim, aids
+
+
+def test_stepper_matches_stepping_everyone_and_reading_back():
+    """The fast partial step (neighbour search off for resting agents, state remembered)
+    leaves RVO2 in exactly the state of the plain one: step all, put the resting back."""
+    from simulator.orca import _Stepper
+
+    fast, aids = _crowd()
+    plain, _ = _crowd()
+    stepper = _Stepper(fast, aids, 50, 0.02)
+    schedule = [
+        {0: 0.1, 2: 0.12},
+        {1: 0.1},
+        {0: 0.02, 1: 0.02, 2: 0.02, 3: 0.02},
+        {3: 0.1, 1: 0.08},
+    ]
+    for dts in schedule * 6:
+        stepper.advance(dts)
+        pos = [plain.get_agent_position(a).to_tuple() for a in aids]
+        vel = [plain.get_agent_velocity(a).to_tuple() for a in aids]
+        plain.set_time_step(float(np.mean(list(dts.values()))))
+        plain.do_step()
+        for k, a in enumerate(aids):
+            if k not in dts:
+                plain.set_agent_position(a, list(pos[k]))
+                plain.set_agent_velocity(a, list(vel[k]))
+            elif len(dts) < len(aids):
+                v = plain.get_agent_velocity(a).to_tuple()
+                xy = [pos[k][0] + v[0] * dts[k], pos[k][1] + v[1] * dts[k]]
+                plain.set_agent_position(a, xy)
+        want = [plain.get_agent_position(a).to_tuple() for a in aids]
+        assert stepper.positions().tolist() == [list(p) for p in want]
+        assert [fast.get_agent_position(a).to_tuple() for a in aids] == want
+        assert [fast.get_agent_velocity(a).to_tuple() for a in aids] == [
+            plain.get_agent_velocity(a).to_tuple() for a in aids
+        ]
+    assert stepper.positions().tolist() != [[0, 0], [3, 0.1], [1.5, 2], [1.4, -2]]
