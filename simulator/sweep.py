@@ -196,8 +196,12 @@ def _run_order(r: dict[str, Any]) -> tuple[str, str, int, int]:
 
 
 def _planner_of(run: dict[str, Any]) -> str:
-    """The planner of a run ("-" for ORCA, which plans nothing)."""
-    return "-" if run["spec"]["method"] == "orca" else str(run["spec"].get("planner", "terp"))
+    """The planner of a run; ORCA plans nothing: its stepping (``sync``/``async``, ``+java``)."""
+    spec = run["spec"]
+    if spec["method"] != "orca":
+        return str(spec.get("planner", "terp"))
+    stepping = "async" if spec.get("orca_async") else "sync"
+    return stepping + ("+java" if spec.get("orca_visibility") == "java" else "")
 
 
 def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -229,3 +229,17 @@ def test_stepper_matches_stepping_everyone_and_reading_back():
             plain.get_agent_velocity(a).to_tuple() for a in aids
         ]
     assert stepper.positions().tolist() != [[0, 0], [3, 0.1], [1.5, 2], [1.4, -2]]
+
+
+def test_sweep_groups_keep_orca_steppings_apart():
+    from simulator.sweep import group
+
+    def run(orca_async: bool) -> dict[str, Any]:
+        spec = {"method": "orca", "robots": 3, "orca_async": orca_async, "orca_visibility": "rvo"}
+        return {"spec": spec, "summary": {"env": "room", "success": orca_async}, "tasks": []}
+
+    groups = group([run(True), run(False), run(True)])
+    assert [(g["planner"], g["runs"], g["success_rate"]) for g in groups] == [
+        ("async", 2, 1.0),
+        ("sync", 1, 0.0),
+    ]

@@ -17,6 +17,8 @@ COLORS = {
     "cobra": "#1f77b4",
     "cobra-adaptive": "#2ca02c",
     "orca": "#d62728",
+    "orca (async)": "#d62728",
+    "orca (sync)": "#e377c2",
     "cobra (sipp)": "#9467bd",
     "cobra (terp-ref)": "#ff7f0e",
     "cobra-adaptive (sipp)": "#8c564b",
