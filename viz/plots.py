@@ -70,9 +70,12 @@ def plot_evaluation(
         c = COLORS.get(method, None)
         axes[0].plot(n, [100 * g["success_rate"] for g in gs], "o-", color=c, label=method)
         for ax, key in ((axes[1], "touch"), (axes[2], "travel")):
-            pro = [g.get(f"mean_{key}_prolongation_s") or 0.0 for g in gs]
-            sd = [g.get(f"sd_{key}_prolongation_s") or 0.0 for g in gs]
-            ax.errorbar(n, pro, yerr=sd, fmt="o-", color=c, capsize=3, label=method)
+            # summaries from before first touch was measured have no such value: not 0
+            have = [g for g in gs if g.get(f"mean_{key}_prolongation_s") is not None]
+            pro = [g[f"mean_{key}_prolongation_s"] for g in have]
+            sd = [g.get(f"sd_{key}_prolongation_s") or 0.0 for g in have]
+            nk = [g["robots"] for g in have]
+            ax.errorbar(nk, pro, yerr=sd, fmt="o-", color=c, capsize=3, label=method)
         if method != "orca":
             axes[3].plot(n, [g["mean_plan_ms"] or 0.0 for g in gs], "o-", color=c, label=method)
     for alg, by_n in sorted(ref.items()):
