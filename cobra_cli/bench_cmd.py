@@ -96,10 +96,14 @@ def register(sub: Any) -> None:
         help="charge measured planning time to the virtual clock, or none",
     )
     network_args(w)
+    from simulator.sweep import RunSpec
+
     w.add_argument(
         "--orca-async",
-        action="store_true",
-        help="ORCA: emulate the original's one thread per robot (jittered dt, stale neighbours)",
+        action=argparse.BooleanOptionalAction,
+        default=RunSpec.orca_async,
+        help="ORCA: emulate the original's one thread per robot (jittered dt, stale "
+        "neighbours; the default); --no-orca-async: all robots step together every 100 ms",
     )
     w.add_argument(
         "--orca-visibility",

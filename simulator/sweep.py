@@ -64,7 +64,10 @@ class RunSpec:
     faults: str = ""
     """With ``memnet``: what goes wrong (:class:`simulator.netsim.Faults`)."""
     planner: str = "terp"
-    orca_async: bool = False
+    orca_async: bool = True
+    """ORCA: emulate the 2015 study's one thread per robot (``OrcaConfig.async_steps``); the
+    sweep's default, as it is the study's stepping and matches its results better
+    (docs/EVALUATION.md, "Synchronous vs emulated threads"). False: lockstep every 0.1 s."""
     orca_visibility: str = "rvo"
 
 

@@ -145,6 +145,17 @@ def test_sweep_runs_use_the_destination_rule(reference, monkeypatch):
     cfg = seen["cfg"]
     assert len(cfg.destinations) == 118 - 10
     assert not set(cfg.destinations) & set(cfg.starts)
+    assert cfg.async_steps  # the sweep's default: the study's one thread per robot
+
+
+def test_sweep_cli_steps_orca_async_unless_told_otherwise():
+    from cobra_cli.main import build_parser
+
+    p = build_parser()
+    base = ["bench", "sweep", "--env", "hall", "--out", "o"]
+    assert p.parse_args(base).orca_async is True
+    assert p.parse_args([*base, "--orca-async"]).orca_async is True
+    assert p.parse_args([*base, "--no-orca-async"]).orca_async is False
 
 
 def test_async_stepping_is_seeded_and_reaches_goals():
