@@ -64,7 +64,10 @@ class RunSpec:
     faults: str = ""
     """With ``memnet``: what goes wrong (:class:`simulator.netsim.Faults`)."""
     planner: str = "terp"
-    orca_async: bool = False
+    orca_async: bool = True
+    """ORCA: emulate the 2015 study's one thread per robot (``OrcaConfig.async_steps``); the
+    sweep's default, as it is the study's stepping and matches its results better
+    (docs/EVALUATION.md, "Synchronous vs emulated threads"). False: lockstep every 0.1 s."""
     orca_visibility: str = "rvo"
 
 
@@ -196,8 +199,12 @@ def _run_order(r: dict[str, Any]) -> tuple[str, str, int, int]:
 
 
 def _planner_of(run: dict[str, Any]) -> str:
-    """The planner of a run ("-" for ORCA, which plans nothing)."""
-    return "-" if run["spec"]["method"] == "orca" else str(run["spec"].get("planner", "terp"))
+    """The planner of a run; ORCA plans nothing: its stepping (``sync``/``async``, ``+java``)."""
+    spec = run["spec"]
+    if spec["method"] != "orca":
+        return str(spec.get("planner", "terp"))
+    stepping = "async" if spec.get("orca_async") else "sync"
+    return stepping + ("+java" if spec.get("orca_visibility") == "java" else "")
 
 
 def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
