@@ -35,7 +35,7 @@ with the relative velocity ``w``) used by the tests to cross-check them.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Final
 
 import numpy as np
@@ -146,6 +146,75 @@ def first_conflict(a: Trajectory, b: Trajectory, ra: float, rb: float) -> Confli
     """
     rr = _check_radius(ra, "ra") + _check_radius(rb, "rb")
     return _first_conflict_vec(a, b, rr)
+
+
+def first_conflicting(
+    a: Trajectory, others: Sequence[Trajectory], ra: float, rb: Sequence[float] | float
+) -> int | None:
+    """Index of the first of ``others`` that conflicts with ``a``, or ``None``.
+
+    The same test as :func:`first_conflict` for every pair ``(a, others[j])`` with radii
+    ``ra`` and ``rb`` (one radius or one per other), in one numpy pass over all pairs: the
+    breakpoints of pair ``j`` are ``T0_j = max(a.start_time, b_j.start_time)`` and every
+    knot time of ``a`` or ``b_j`` after it; ``b_j``'s position at ``a``'s knots is found
+    by a running maximum over the merged, sorted knot lists (no per-pair loop).
+    """
+    m = len(others)
+    if m == 0:
+        return None
+    ra = _check_radius(ra, "ra")
+    if isinstance(rb, (int, float)):
+        rbs = np.full(m, _check_radius(rb, "rb"))
+    else:
+        rbs = np.array([_check_radius(x, "rb") for x in rb], dtype=np.float64)
+    nb = np.array([len(b.t) for b in others])
+    end = np.cumsum(nb)
+    beg = end - nb
+    bt = np.concatenate([b.t for b in others])
+    bxy = np.concatenate([b.xy for b in others])
+    bid = np.repeat(np.arange(m), nb)
+    t0 = np.maximum(a.start_time, bt[beg])
+    na = len(a.t)
+    # queries (b at a's knots after T0, and at T0) and b's own knots after T0
+    qt = np.concatenate((np.tile(a.t, m), t0))
+    qg = np.concatenate((np.repeat(np.arange(m), na), np.arange(m)))
+    qk = np.concatenate((qt[: na * m] > t0[qg[: na * m]], np.ones(m, dtype=bool)))
+    qt, qg = qt[qk], qg[qk]
+    # the last knot of b_j at or before each query: knots sort before queries on ties
+    ct = np.concatenate((bt, qt))
+    cg = np.concatenate((bid, qg))
+    isq = np.concatenate((np.zeros(len(bt), dtype=np.int8), np.ones(len(qt), dtype=np.int8)))
+    order = np.lexsort((isq, ct, cg))
+    mark = np.concatenate((np.arange(len(bt)), np.full(len(qt), -1)))[order]
+    last = np.maximum.accumulate(mark)[isq[order] == 1]
+    qpos = order[isq[order] == 1] - len(bt)  # which query each of those is
+    k = np.empty(len(qt), dtype=np.int64)
+    k[qpos] = last
+    g_beg, g_end = beg[qg], end[qg] - 1
+    k = np.maximum(k, g_beg)  # before b_j's first knot: at its first point
+    inner = (k < g_end) & (qt > bt[k])
+    k1 = np.where(inner, k + 1, k)
+    span = np.where(inner, bt[k1] - bt[k], 1.0)
+    frac = np.where(inner, (qt - bt[k]) / span, 0.0)
+    qb = bxy[k] + frac[:, None] * (bxy[k1] - bxy[k])
+    bk = bt > t0[bid]
+    ts = np.concatenate((qt, bt[bk]))
+    gs = np.concatenate((qg, bid[bk]))
+    pb = np.concatenate((qb, bxy[bk]))
+    pa = np.column_stack((np.interp(ts, a.t, a.xy[:, 0]), np.interp(ts, a.t, a.xy[:, 1])))
+    o = np.lexsort((ts, gs))
+    gs, rel = gs[o], (pa - pb)[o]
+    d = np.zeros_like(rel)
+    same = gs[1:] == gs[:-1]
+    d[:-1] = np.where(same[:, None], rel[1:] - rel[:-1], 0.0)
+    rx, ry, dx, dy = rel[:, 0], rel[:, 1], d[:, 0], d[:, 1]
+    u = -(rx * dx + ry * dy) / np.maximum(dx * dx + dy * dy, 1e-300)
+    np.clip(u, 0.0, 1.0, out=u)
+    mx, my = rx + u * dx, ry + u * dy
+    hit = np.sqrt(mx * mx + my * my) < (ra + rbs - TOUCH_TOL)[gs]
+    if not hit.any():
+        return None
+    return int(gs[hit].min())
 
 
 def _span(
@@ -286,4 +355,10 @@ def _min_distance_scalar(
     return best
 
 
-__all__: Final[list[str]] = ["TOUCH_TOL", "check_all", "first_conflict", "min_distance"]
+__all__: Final[list[str]] = [
+    "TOUCH_TOL",
+    "check_all",
+    "first_conflict",
+    "first_conflicting",
+    "min_distance",
+]

@@ -14,15 +14,26 @@ with g = the earliest arrival time in it. A successor through edge u→w into sa
 goal (consistent), goal = the goal vertex in its last safe interval, which never ends
 (free forever). Optimal and complete in the same sense as TERP: earliest arrival at rest.
 
-Bookkeeping: Φ is flattened into pieces (a reserved robot stands at its first point before
-its start and at its last forever after its end). Wait intervals of every vertex near Φ come
-in one numpy batch per plan (uniform grid over the roadmap's vertices); move intervals are
-computed when a vertex is expanded, for all its out-edges and those of the vertices near the
-top of the heap in one batch (a grid over Φ's pieces finds the nearby ones). The planner
-keeps no state between plans but the heuristics (per goal).
+Bounded rounds. With d_s(v) = t_dep + shortest-path time from the start and h(v) = to the
+goal, a state at v in a search bounded by F (states with f = g + h > F are pruned) only
+ever needs v's safe intervals on [d_s(v), F - h(v)] and the unsafe departures of an edge
+u→w on [d_s(u), F - D - h(w)] (consistency of h: a successor with f ≤ F departs by then).
+Only pieces of Φ overlapping those windows in time can matter there, so one numpy batch per
+round computes the intervals of exactly the vertices with d_s + h ≤ F and the edges on such
+paths, against the pieces near them in space (a uniform grid) and time. The first round's
+F is the shortest-path arrival plus ``SLACK0``; a round that pruned a state and found no
+goal is repeated with the slack times ``GROW``, the last round unbounded. A* within bound
+F finds the optimum whenever the optimum's f ≤ F, so the result is the same as one
+unbounded search. The start's windows begin at t_min, the goal's end never (free forever);
+windows are widened by ``PAD_S`` so that floating-point sums can only enlarge them.
 
-Every returned plan is checked with the independent judge (:mod:`planner.collision`); a
-plan that fails it (a defect) is refused (``stats.result = "judge"``).
+Tables per host (no state between plans but these): shortest-path times from and to each
+vertex asked for (scipy's Dijkstra, kept per vertex), the directed edges and a grid over
+the vertices.
+
+Every returned plan is checked with the independent judge
+(:func:`planner.collision.first_conflicting`); a plan that fails it (a defect) is refused
+(``stats.result = "judge"``).
 """
 
 from __future__ import annotations
@@ -31,10 +42,13 @@ import heapq
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
 
-from planner.collision import first_conflict
+from planner.collision import first_conflicting
 from planner.drivenclock import DrivenClock
 from planner.environment import Roadmap
 from planner.intervals import F, move_intervals, wait_intervals
@@ -42,7 +56,21 @@ from planner.terp import PlanStats, Reserved, TerpParams
 from planner.trajectory import Trajectory
 
 _INF = math.inf
-_PREFETCH = 24  # heap entries whose vertices get their out-edges in the same batch
+SLACK0: Final[float] = 2.0
+"""Seconds above the shortest-path arrival that the first round allows."""
+GROW: Final[float] = 4.0
+"""Factor of the slack from one round to the next."""
+ROUNDS: Final[int] = 4
+"""Bounded rounds before the unbounded one."""
+PAD_S: Final[float] = 1e-6
+"""Seconds by which every window is widened (selection ⊇ what the search touches)."""
+
+Grid = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""Uniform grid as CSR: sorted cell keys, start offsets, ids of the boxes per cell, and
+each box's lower-left cell (x, y)."""
+
+Flat = tuple[list[int], list[float], list[float]]
+"""Intervals per id as flat lists: id i owns ``lo[off[i]:off[i + 1]]``, ``hi[...]``."""
 
 
 @dataclass
@@ -54,86 +82,102 @@ class _Pieces:
     p0: F
     w: F
     rr: F
-    box: F  # (n, 4) xmin, ymin, xmax, ymax, inflated by rr
+    box: F  # (4, n): xmin, ymin, xmax, ymax, inflated by rr
 
 
-def _pieces(reserved: Iterable[Reserved], radius: float, t_from: float) -> _Pieces:
-    t0s, t1s, p0s, ws, rrs = [], [], [], [], []
-    for r in reserved:
-        traj, rad = r if isinstance(r, tuple) else (r, radius)
-        t, xy = np.asarray(traj.t), np.asarray(traj.xy)
-        n = len(t)
-        a0 = np.concatenate(([min(t_from, t[0])], t))  # before its start: at its first point
-        a1 = np.concatenate((t, [_INF]))
-        p = np.vstack((xy[:1], xy))
-        dt = np.diff(t)
-        v = np.zeros((n + 1, 2))
-        if n > 1:
-            v[1:n] = np.diff(xy, axis=0) / dt[:, None]
-        keep = a1 >= t_from
-        keep[0] &= a1[0] > a0[0]
-        t0s.append(a0[keep])
-        t1s.append(a1[keep])
-        p0s.append(p[keep])
-        ws.append(v[keep])
-        rrs.append(np.full(int(keep.sum()), radius + rad))
-    if not t0s:
+def _pieces(trajs: list[Trajectory], rads: F, radius: float, t_from: float) -> _Pieces:
+    """Every trajectory as pieces: before its start at its first point (from ``t_from``),
+    its moves and waits, and after its end at its last point forever."""
+    m = len(trajs)
+    if m == 0:
         z = np.zeros(0)
-        return _Pieces(z, z, np.zeros((0, 2)), np.zeros((0, 2)), z, np.zeros((0, 4)))
-    t0, t1 = np.concatenate(t0s), np.concatenate(t1s)
-    p0, w, rr = np.vstack(p0s), np.vstack(ws), np.concatenate(rrs)
+        return _Pieces(z, z, np.zeros((0, 2)), np.zeros((0, 2)), z, np.zeros((4, 0)))
+    n = np.array([len(tr.t) for tr in trajs])
+    t = np.concatenate([tr.t for tr in trajs])
+    xy = np.concatenate([tr.xy for tr in trajs])
+    end = np.cumsum(n)
+    beg = end - n
+    inner = np.ones(len(t), dtype=bool)
+    inner[end - 1] = False
+    k = np.flatnonzero(inner)
+    v = (xy[k + 1] - xy[k]) / (t[k + 1] - t[k])[:, None]
+    zero = np.zeros((m, 2))
+    t0 = np.concatenate((np.minimum(t_from, t[beg]), t[k], t[end - 1]))
+    t1 = np.concatenate((t[beg], t[k + 1], np.full(m, _INF)))
+    p0 = np.concatenate((xy[beg], xy[k], xy[end - 1]))
+    w = np.concatenate((zero, v, zero))
+    owner = np.concatenate((np.arange(m), np.repeat(np.arange(m), n - 1), np.arange(m)))
+    keep = t1 >= t_from
+    keep[:m] &= t1[:m] > t0[:m]
+    t0, t1, p0, w = t0[keep], t1[keep], p0[keep], w[keep]
+    rr = radius + rads[owner[keep]]
     p1 = p0 + np.where(np.isinf(t1), 0.0, t1 - t0)[:, None] * w
-    box = np.hstack((np.minimum(p0, p1) - rr[:, None], np.maximum(p0, p1) + rr[:, None]))
+    box = np.vstack(((np.minimum(p0, p1) - rr[:, None]).T, (np.maximum(p0, p1) + rr[:, None]).T))
     return _Pieces(t0, t1, p0, w, rr, box)
 
 
-class _Grouped:
-    """Closed intervals (NaN = none) grouped by an integer id, sorted by start."""
-
-    def __init__(self, ids: np.ndarray, lo: F, hi: F) -> None:
-        ok = ~np.isnan(lo)
-        ids, lo, hi = ids[ok], lo[ok], hi[ok]
-        order = np.lexsort((lo, ids))
-        self._by: dict[int, list[tuple[float, float]]] = {}
-        for i, a, b in zip(
-            ids[order].tolist(), lo[order].tolist(), hi[order].tolist(), strict=True
-        ):
-            self._by.setdefault(i, []).append((a, b))
-        self._merged: dict[int, list[tuple[float, float]]] = {}
-
-    def merged(self, i: int) -> list[tuple[float, float]]:
-        """The union of the intervals of id ``i``, as sorted disjoint closed intervals."""
-        m = self._merged.get(i)
-        if m is None:
-            m = self._merged[i] = _merge(self._by.get(i, ()))
-        return m
-
-
-def _merge(pairs: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:
-    """Union of closed intervals given sorted by start."""
-    out: list[list[float]] = []
-    for a, b in pairs:
-        if out and a <= out[-1][1]:
-            out[-1][1] = max(out[-1][1], b)
-        else:
-            out.append([a, b])
-    return [(a, b) for a, b in out]
+def _union(ids: np.ndarray, lo: F, hi: F) -> tuple[np.ndarray, F, F]:
+    """Union of closed intervals (NaN = none) per id: disjoint runs sorted by (id, lo)."""
+    ok = ~np.isnan(lo)
+    ids, lo, hi = ids[ok], lo[ok], hi[ok]
+    order = np.lexsort((lo, ids))
+    ids, lo, hi = ids[order], lo[order], hi[order]
+    n = len(lo)
+    if n == 0:
+        return ids, lo, hi
+    first = np.ones(n, dtype=bool)
+    first[1:] = ids[1:] != ids[:-1]
+    grp = np.cumsum(first) - 1
+    # running maximum of hi within each id: the maximum of (group, rank of hi) keys
+    srt = np.sort(hi)
+    key = grp * n + np.searchsorted(srt, hi)
+    run_hi = srt[np.maximum.accumulate(key) - grp * n]
+    new = first.copy()
+    new[1:] |= lo[1:] > run_hi[:-1]
+    starts = np.flatnonzero(new)
+    return ids[starts], lo[starts], np.maximum.reduceat(hi, starts)
 
 
-def _complement(unsafe: list[tuple[float, float]], t_from: float) -> list[tuple[float, float]]:
-    """Safe intervals [a, b] from ``t_from`` on (boundaries touch, never overlap, a collision)."""
-    out = []
-    a = t_from
-    for lo, hi in unsafe:
-        if hi < a:
-            continue
-        if lo > a:
-            out.append((a, lo))
-        a = max(a, hi)
-        if math.isinf(a):
-            return out
-    out.append((a, _INF))
-    return out
+def _complements(ids: np.ndarray, lo: F, hi: F, n_ids: int, t_from: float) -> Flat:
+    """Safe intervals from ``t_from`` on of every id, given its unsafe runs from
+    :func:`_union` (boundaries touch the unsafe ones, never overlap them)."""
+    keep = hi >= t_from
+    ids, lo, hi = ids[keep], lo[keep], hi[keep]
+    n = len(ids)
+    first = np.ones(n, dtype=bool)
+    first[1:] = ids[1:] != ids[:-1]
+    last = np.ones(n, dtype=bool)
+    last[:-1] = first[1:]
+    prev = np.empty(n)
+    prev[1:] = hi[:-1]
+    prev[first] = t_from
+    gap = lo > prev  # the safe interval before each unsafe run
+    tail = last & ~np.isinf(hi)  # and after the last one
+    free = np.ones(n_ids, dtype=bool)
+    free[ids] = False  # ids with no unsafe run: safe from t_from forever
+    fid = np.flatnonzero(free)
+    sid = np.concatenate((ids[gap], ids[tail], fid))
+    slo = np.concatenate((prev[gap], hi[tail], np.full(len(fid), t_from)))
+    shi = np.concatenate((lo[gap], np.full(int(tail.sum()) + len(fid), _INF)))
+    order = np.lexsort((slo, sid))
+    return _flat(sid[order], slo[order], shi[order], n_ids)
+
+
+def _flat(ids: np.ndarray, lo: F, hi: F, n_ids: int) -> Flat:
+    """Sorted per-id intervals as offsets and flat lists."""
+    off = np.zeros(n_ids + 1, dtype=np.int64)
+    np.cumsum(np.bincount(ids, minlength=n_ids), out=off[1:])
+    return off.tolist(), lo.tolist(), hi.tolist()
+
+
+@dataclass
+class _Round:
+    """The intervals one bounded round may touch: safe intervals per vertex, unsafe
+    departures per directed edge."""
+
+    bound: float
+    safe: Flat
+    moves: Flat
 
 
 @dataclass
@@ -149,91 +193,96 @@ class SippPlanner(DrivenClock):
     def __post_init__(self) -> None:
         rm = self.roadmap
         vmax = self.params.vmax
-        self._nbrs: list[list[tuple[int, float]]] = [
-            [(w, float(rm.lengths[j]) / vmax) for w, j in sorted(rm.adj[v])]
-            for v in range(rm.n_vertices)
-        ]
-        self._h: dict[int, list[float]] = {}
-        # directed edges 2j (u -> v) and 2j + 1 (v -> u) of undirected edge j = (u, v)
-        e = rm.edges
-        src = np.column_stack((e[:, 0], e[:, 1])).ravel()
-        dst = np.column_stack((e[:, 1], e[:, 0])).ravel()
-        self._eid = {(int(x), int(y)): i for i, (x, y) in enumerate(zip(src, dst, strict=True))}
-        self._eu = rm.pos[src]
-        self._edur = np.repeat(rm.lengths, 2) / vmax
+        src, dst, und = [], [], []
+        for v in range(rm.n_vertices):
+            for w, j in sorted(rm.adj[v]):
+                src.append(v)
+                dst.append(w)
+                und.append(j)
+        self._src, self._dst = np.array(src, dtype=np.int64), np.array(dst, dtype=np.int64)
+        self._edur = rm.lengths[np.array(und, dtype=np.int64)] / vmax
+        # out-edges: (neighbour, duration, directed edge id)
+        self._nbrs: list[list[tuple[int, float, int]]] = [[] for _ in range(rm.n_vertices)]
+        for d, (v, w, dur) in enumerate(zip(src, dst, self._edur.tolist(), strict=True)):
+            self._nbrs[v].append((w, dur, d))
+        n = rm.n_vertices
+        self._graph = sp.csr_matrix((self._edur, (self._src, self._dst)), shape=(n, n))
+        self._eu = rm.pos[self._src]
         with np.errstate(divide="ignore", invalid="ignore"):
-            self._ec = (rm.pos[dst] - rm.pos[src]) / self._edur[:, None]
-        lo = np.minimum(rm.pos[e[:, 0]], rm.pos[e[:, 1]])
-        hi = np.maximum(rm.pos[e[:, 0]], rm.pos[e[:, 1]])
-        self._cell = max(1.0, float(np.median(rm.lengths)) if len(e) else 1.0)
-        self._vgrid = self._grid(rm.pos, rm.pos)
-        self._ebox = np.hstack((lo, hi))
-        self._out = [
-            np.asarray(sorted(self._eid[(v, w)] for w, _ in self._nbrs[v]), dtype=np.int64)
-            for v in range(rm.n_vertices)
-        ]
+            self._ec = (rm.pos[self._dst] - rm.pos[self._src]) / self._edur[:, None]
+        lo = np.minimum(rm.pos[self._src], rm.pos[self._dst])
+        hi = np.maximum(rm.pos[self._src], rm.pos[self._dst])
+        self._ebox = np.vstack((lo.T, hi.T))  # (4, directed edges)
+        self._cell = max(1.0, float(np.median(rm.lengths)) if rm.n_edges else 1.0)
+        self._vgrid = self._grid(np.vstack((rm.pos.T, rm.pos.T)))
+        self._to: dict[int, tuple[F, list[float]]] = {}
+        self._from: dict[int, F] = {}
 
-    def _grid(self, lo: F, hi: F) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Uniform grid as CSR: sorted cell keys, start offsets, ids of the boxes per cell."""
-        keys, ids = self._cells(lo, hi)
+    # ------------------------------------------------------------------ tables
+    def _grid(self, box: F) -> Grid:
+        """The grid over boxes (4, n)."""
+        keys, ids, _cx, _cy, lx, ly = self._cells(box)
         order = np.argsort(keys, kind="stable")
         keys, ids = keys[order], ids[order]
         uk, starts = np.unique(keys, return_index=True)
-        return uk, np.append(starts, len(keys)), ids
+        return uk, np.append(starts, len(keys)), ids, lx, ly
 
-    def _cells(self, lo: F, hi: F) -> tuple[np.ndarray, np.ndarray]:
-        """(cell key, box id) for every grid cell each box [lo, hi] touches."""
+    def _cells(self, box: F) -> tuple[np.ndarray, ...]:
+        """(cell key, box id, cell x, cell y) for every grid cell each box (4, n) touches,
+        and every box's lower-left cell (x, y)."""
         cs = self._cell
-        ilo = np.floor(lo / cs).astype(np.int64)
-        ihi = np.floor(hi / cs).astype(np.int64)
-        nx, ny = ihi[:, 0] - ilo[:, 0] + 1, ihi[:, 1] - ilo[:, 1] + 1
+        lx, ly = np.floor(box[0] / cs).astype(np.int64), np.floor(box[1] / cs).astype(np.int64)
+        nx = np.floor(box[2] / cs).astype(np.int64) - lx + 1
+        ny = np.floor(box[3] / cs).astype(np.int64) - ly + 1
         cnt = nx * ny
-        box = np.repeat(np.arange(len(lo)), cnt)
+        ids = np.repeat(np.arange(len(lx)), cnt)
         k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        cx = ilo[box, 0] + k // ny[box]
-        cy = ilo[box, 1] + k % ny[box]
-        return (cx << 32) + cy, box
+        nyb = ny[ids]
+        cx = lx[ids] + k // nyb
+        cy = ly[ids] + k % nyb
+        return (cx << 32) + cy, ids, cx, cy, lx, ly
 
-    def _pairs(
-        self, grid: tuple[np.ndarray, np.ndarray, np.ndarray], box: F
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(piece, item) pairs sharing a grid cell (unique): candidates for exact tests."""
-        uk, starts, ids = grid
-        if len(uk) == 0 or len(box) == 0:
+    def _pairs(self, grid: Grid, box: F) -> tuple[np.ndarray, np.ndarray]:
+        """(box, grid item) pairs whose boxes may intersect, each once: a pair is reported
+        by the cell holding the lower-left corner of the two boxes' intersection."""
+        uk, starts, ids, ilx, ily = grid
+        if len(uk) == 0 or box.shape[1] == 0:
             z = np.zeros(0, dtype=np.int64)
             return z, z
-        keys, piece = self._cells(box[:, :2], box[:, 2:])
-        j = np.searchsorted(uk, keys)
-        j = np.minimum(j, len(uk) - 1)
-        hit = uk[j] == keys
-        j, piece = j[hit], piece[hit]
+        keys, q, cx, cy, qlx, qly = self._cells(box)
+        j = np.minimum(np.searchsorted(uk, keys), len(uk) - 1)
+        hit = np.flatnonzero(uk[j] == keys)
+        j, q, cx, cy = j[hit], q[hit], cx[hit], cy[hit]
         cnt = starts[j + 1] - starts[j]
         rep = np.repeat(np.arange(len(j)), cnt)
         off = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         items = ids[starts[j][rep] + off]
-        pair = np.unique(piece[rep] * (len(ids) + 1) + items)
-        return pair // (len(ids) + 1), pair % (len(ids) + 1)
+        q = q[rep]
+        once = (np.maximum(qlx[q], ilx[items]) == cx[rep]) & (
+            np.maximum(qly[q], ily[items]) == cy[rep]
+        )
+        return q[once], items[once]
+
+    def _dist_to(self, goal: int) -> tuple[F, list[float]]:
+        got = self._to.get(goal)
+        if got is None:
+            d = np.asarray(dijkstra(self._graph.T, indices=goal), dtype=np.float64)
+            got = self._to[goal] = (d, d.tolist())
+        return got
+
+    def _dist_from(self, start: int) -> F:
+        got = self._from.get(start)
+        if got is None:
+            got = self._from[start] = np.asarray(
+                dijkstra(self._graph, indices=start), dtype=np.float64
+            )
+        return got
 
     def heuristic(self, goal: int) -> list[float]:
         """Shortest-path time (s) from every vertex to ``goal`` (inf: unreachable)."""
-        h = self._h.get(goal)
-        if h is not None:
-            return h
-        dist = [_INF] * self.roadmap.n_vertices
-        dist[goal] = 0.0
-        heap = [(0.0, goal)]
-        while heap:
-            d, v = heapq.heappop(heap)
-            if d > dist[v]:
-                continue
-            for w, dur in self._nbrs[v]:
-                nd = d + dur
-                if nd < dist[w]:
-                    dist[w] = nd
-                    heapq.heappush(heap, (nd, w))
-        self._h[goal] = dist
-        return dist
+        return self._dist_to(goal)[1]
 
+    # ------------------------------------------------------------------ plan
     def plan(
         self,
         start: int,
@@ -246,55 +295,58 @@ class SippPlanner(DrivenClock):
         """Earliest-arrival trajectory (same contract as :meth:`TerpPlanner.plan`)."""
         self._check_deadline(deadline)
         t_start = self.now()
-        reserved = list(reserved)
-        ph = _pieces(reserved, self.params.radius, t_min)
+        r = self.params.radius
+        trajs: list[Trajectory] = []
+        rads: list[float] = []
+        for res in reserved:
+            tr, rad = res if isinstance(res, tuple) else (res, r)
+            trajs.append(tr)
+            rads.append(rad)
+        rad_arr = np.asarray(rads, dtype=np.float64)
+        ph = _pieces(trajs, rad_arr, r, t_min)
         self.stats = PlanStats(table_s=self.now() - t_start)
         path = self._search(start, goal, t_min, max(t_min, t_depart), ph, deadline)
         self.stats.search_s = self.now() - t_start - self.stats.table_s
         if path is None:
             return None
         traj = self._trajectory(path, t_min)
-        r = self.params.radius
-        for res in reserved:
-            other, rad = res if isinstance(res, tuple) else (res, r)
-            if first_conflict(traj, other, r, rad) is not None:
-                self.stats.result = "judge"
-                return None
+        if first_conflicting(traj, trajs, r, rad_arr.tolist()) is not None:
+            self.stats.result = "judge"
+            return None
         return traj
 
-    # ------------------------------------------------------------------ intervals
-    def _vertex_table(self, ph: _Pieces) -> _Grouped:
-        """Wait intervals of Φ at every vertex near it."""
-        pos = self.roadmap.pos
-        pi, vi = self._pairs(self._vgrid, ph.box)
-        b = ph.box[pi]
-        p = pos[vi]
-        m = (p[:, 0] > b[:, 0]) & (p[:, 0] < b[:, 2]) & (p[:, 1] > b[:, 1]) & (p[:, 1] < b[:, 3])
+    # ------------------------------------------------------------------ rounds
+    def _round(
+        self, ph: _Pieces, pgrid: Grid, vpairs: tuple[np.ndarray, np.ndarray], win: _Windows
+    ) -> _Round:
+        """Safe intervals and unsafe departures of everything a search bounded by
+        ``win.bound`` needs, from the pieces overlapping their windows."""
+        pad = PAD_S
+        pi, vi = vpairs
+        m = win.vsel[vi] & (ph.t1[pi] >= win.vlo[vi] - pad) & (ph.t0[pi] <= win.vhi[vi] + pad)
         pi, vi = pi[m], vi[m]
+        pos = self.roadmap.pos
         lo, hi = wait_intervals(pos[vi], ph.t0[pi], ph.t1[pi], ph.p0[pi], ph.w[pi], ph.rr[pi])
-        return _Grouped(vi, lo, hi)
-
-    def _out_edges(
-        self, ph: _Pieces, pgrid: tuple[np.ndarray, np.ndarray, np.ndarray], vs: list[int]
-    ) -> _Grouped:
-        """Unsafe departures of every edge out of the vertices ``vs`` (by directed edge id);
-        one numpy batch for several vertices: its fixed cost dominates for one."""
-        d_all = np.concatenate([self._out[v] for v in vs])
-        eb_all = self._ebox[d_all // 2]
-        qi, pi = self._pairs(pgrid, eb_all)
-        b, eb = ph.box[pi], eb_all[qi]
-        m = (eb[:, 0] < b[:, 2]) & (eb[:, 2] > b[:, 0])
-        m &= (eb[:, 1] < b[:, 3]) & (eb[:, 3] > b[:, 1])
-        pi, d = pi[m], d_all[qi[m]]
-        if len(d) == 0:
-            return _Grouped(d, np.zeros(0), np.zeros(0))
+        safe = _complements(*_union(vi, lo, hi), self.roadmap.n_vertices, win.t_min)
+        # edges on paths within the bound, and their departure windows
+        s, t, dur = self._src, self._dst, self._edur
+        elo = win.ds[s]
+        with np.errstate(invalid="ignore"):  # inf - inf: a vertex cut off from the goal
+            ehi = win.bound - dur - win.h[t]
+            sel = np.flatnonzero(win.vsel[s] & (elo <= ehi + pad))
+        qi, pi = self._pairs(pgrid, self._ebox[:, sel])
+        d = sel[qi]
+        eb, b = self._ebox, ph.box
+        m = (eb[0][d] < b[2][pi]) & (eb[2][d] > b[0][pi]) & (eb[1][d] < b[3][pi])
+        m &= (eb[3][d] > b[1][pi]) & (ph.t1[pi] >= elo[d] - pad)
+        m &= ph.t0[pi] <= ehi[d] + dur[d] + pad
+        pi, d = pi[m], d[m]
         lo, hi = move_intervals(
-            self._eu[d], self._ec[d], self._edur[d],
+            self._eu[d], self._ec[d], dur[d],
             ph.t0[pi], ph.t1[pi], ph.p0[pi], ph.w[pi], ph.rr[pi],
         )  # fmt: skip
-        return _Grouped(d, lo, hi)
+        return _Round(win.bound, safe, _flat(*_union(d, lo, hi), len(s)))
 
-    # ------------------------------------------------------------------ search
     def _search(
         self,
         start: int,
@@ -305,93 +357,127 @@ class SippPlanner(DrivenClock):
         deadline: float | None,
     ) -> list[tuple[int, float, float]] | None:
         st = self.stats
-        h = self.heuristic(goal)
-        if math.isinf(h[start]):
+        h, hl = self._dist_to(goal)
+        if math.isinf(hl[start]):
             st.result = "unreachable"
             return None
-        verts = self._vertex_table(ph)
-        pgrid = self._grid(ph.box[:, :2], ph.box[:, 2:])
-        safe: dict[int, list[tuple[float, float]]] = {}
-        out: dict[int, _Grouped] = {}
-        eid = self._eid
+        ds = t_dep + self._dist_from(start)
+        pgrid = self._grid(ph.box)
+        pi, vi = self._pairs(self._vgrid, ph.box)
+        px, py, b = self.roadmap.pos[vi, 0], self.roadmap.pos[vi, 1], ph.box
+        m = (px > b[0][pi]) & (px < b[2][pi]) & (py > b[1][pi]) & (py < b[3][pi])
+        vpairs = (pi[m], vi[m])
+        f_lb = t_dep + hl[start]
+        slack = SLACK0
+        for k in range(ROUNDS + 1):
+            bound = f_lb + slack if k < ROUNDS else _INF
+            win = _Windows.make(ds, h, bound, start, goal, t_min)
+            rnd = self._round(ph, pgrid, vpairs, win)
+            st.rounds = k + 1
+            found = self._astar(start, goal, t_min, t_dep, hl, rnd, deadline)
+            if st.result != "pruned":
+                return found
+            slack *= GROW
+        return None  # not reached: the unbounded round decides
 
-        def vsafe(v: int) -> list[tuple[float, float]]:
-            s = safe.get(v)
-            if s is None:
-                s = safe[v] = _complement(verts.merged(v), t_min)
-            return s
+    def _astar(
+        self,
+        start: int,
+        goal: int,
+        t_min: float,
+        t_dep: float,
+        h: list[float],
+        rnd: _Round,
+        deadline: float | None,
+    ) -> list[tuple[int, float, float]] | None:
+        """A* over (vertex, safe interval) bounded by ``rnd.bound``; ``stats.result`` is
+        "ok", a reason, or "pruned" (nothing within the bound: try a larger one).
 
-        s0 = vsafe(start)
-        if not s0 or s0[0][0] > t_min or s0[0][1] < t_dep:
+        A state is the global index k of a safe interval ``[slo[k], shi[k]]`` (of the vertex
+        whose slice holds k); ``best[k]`` its earliest arrival so far."""
+        st = self.stats
+        bound = rnd.bound
+        voff, slo, shi = rnd.safe
+        moff, mlo, mhi = rnd.moves
+        k0 = voff[start]
+        if voff[start + 1] == k0 or slo[k0] > t_min or shi[k0] < t_dep:
             st.result = "start blocked before departure"
             return None
-        if not math.isinf(vsafe(goal)[-1][1]):
+        if voff[goal + 1] == voff[goal] or not math.isinf(shi[voff[goal + 1] - 1]):
             st.result = "goal blocked forever"
             return None
-        # heap: (f rounded to 1 ns, -g: deeper first on ties, vertex, interval index,
-        # parent key, departure from the parent); key = (vertex, interval index)
-        heap: list[tuple[float, float, int, int, tuple[int, int] | None, float]] = [
-            (round(t_dep + h[start], 9), -t_dep, start, 0, None, t_dep)
+        # heap: (f rounded to 1 ns, -g: deeper first on ties, state, vertex, parent state,
+        # departure from the parent)
+        heap: list[tuple[float, float, int, int, int, float]] = [
+            (round(t_dep + h[start], 9), -t_dep, k0, start, -1, t_dep)
         ]
-        parent: dict[tuple[int, int], tuple[tuple[int, int] | None, float, float]] = {}
-        best: dict[tuple[int, int], float] = {(start, 0): t_dep}
-        expanded = 0
+        parent: dict[int, tuple[int, float, float, int]] = {}
+        best: dict[int, float] = {k0: t_dep}
+        nbrs, pop, push = self._nbrs, heapq.heappop, heapq.heappush
+        pruned = False
+        expanded = st.expanded
         while heap:
-            _f, ng, v, i, pk, tau = heapq.heappop(heap)
-            g = -ng
-            key = (v, i)
-            if key in parent:
+            _f, ng, j, v, pj, tau = pop(heap)
+            if j in parent:
                 continue
-            parent[key] = (pk, tau, g)  # departed the parent at τ, arrived here at g
+            g = -ng
+            parent[j] = (pj, tau, g, v)  # departed the parent at τ, arrived here at g
             expanded += 1
-            ints = vsafe(v)
-            if v == goal and math.isinf(ints[i][1]):
+            end_j = shi[j]
+            if v == goal and end_j == _INF:
                 st.expanded, st.result = expanded, "ok"
-                return self._unwind(parent, key)
+                return self._unwind(parent, j)
             if deadline is not None and expanded & 63 == 0 and self.now() > deadline:
                 st.expanded, st.result = expanded, "deadline"
                 return None
-            end_i = ints[i][1]
-            edges = out.get(v)
-            if edges is None:
-                # prefetch: vertices near the top of the heap are likely expanded next
-                batch = [v] + list({e[2] for e in heap[:_PREFETCH] if e[2] not in out} - {v})
-                edges = self._out_edges(ph, pgrid, batch)
-                for x in batch:
-                    out[x] = edges
-            for w, dur in self._nbrs[v]:
+            for w, dur, d in nbrs[v]:
                 hw = h[w]
-                if math.isinf(hw):
+                if hw == _INF:
                     continue
-                eu = edges.merged(eid[(v, w)])
-                for j, (a, b) in enumerate(vsafe(w)):
-                    if a > end_i + dur:
+                if g + dur + hw > bound:
+                    pruned = True
+                    continue
+                e0, e1 = moff[d], moff[d + 1]
+                for k in range(voff[w], voff[w + 1]):
+                    a = slo[k] - dur
+                    if a > end_j:
                         break
-                    lo = max(g, a - dur)
-                    hi = min(end_i, b - dur)
-                    if lo > hi or (w, j) in parent:
+                    lo = g if g > a else a
+                    b = shi[k] - dur
+                    hi = end_j if end_j < b else b
+                    if lo > hi or k in parent:
                         continue
-                    dep = _earliest(eu, lo, hi)
-                    if dep is None:
+                    t = lo  # the earliest departure outside every unsafe interval
+                    for e in range(e0, e1):
+                        if mhi[e] < t:
+                            continue
+                        if mlo[e] > t:
+                            break
+                        t = mhi[e]
+                    if t > hi:
                         continue
-                    arr = dep + dur
-                    if arr < best.get((w, j), _INF):
-                        best[(w, j)] = arr
-                        heapq.heappush(heap, (round(arr + hw, 9), -arr, w, j, key, dep))
-        st.expanded, st.result = expanded, "no path"
+                    arr = t + dur
+                    f = arr + hw
+                    if f > bound:
+                        pruned = True
+                        break  # later intervals of w only arrive later
+                    if arr < best.get(k, _INF):
+                        best[k] = arr
+                        push(heap, (round(f, 9), -arr, k, w, j, t))
+        st.expanded = expanded
+        st.result = "pruned" if pruned else "no path"
         return None
 
     @staticmethod
     def _unwind(
-        parent: dict[tuple[int, int], tuple[tuple[int, int] | None, float, float]],
-        key: tuple[int, int],
+        parent: dict[int, tuple[int, float, float, int]], key: int
     ) -> list[tuple[int, float, float]]:
         """(vertex, departure from the previous vertex, arrival) along the path."""
         out = []
-        k: tuple[int, int] | None = key
-        while k is not None:
-            pk, tau, g = parent[k]
-            out.append((k[0], tau, g))
+        k = key
+        while k >= 0:
+            pk, tau, g, v = parent[k]
+            out.append((v, tau, g))
             k = pk
         out.reverse()
         return out
@@ -409,13 +495,27 @@ class SippPlanner(DrivenClock):
         return Trajectory(knots).simplified()
 
 
-def _earliest(unsafe: list[tuple[float, float]], lo: float, hi: float) -> float | None:
-    """Earliest τ in [lo, hi] outside every (closed, sorted, disjoint) unsafe interval."""
-    t = lo
-    for a, b in unsafe:
-        if b < t:
-            continue
-        if a > t:
-            break
-        t = b  # a ≤ t ≤ b: leave at the end of this unsafe interval
-    return t if t <= hi else None
+@dataclass
+class _Windows:
+    """Per vertex: selected (d_s + h ≤ bound) and the window [vlo, vhi] of its waits."""
+
+    bound: float
+    t_min: float
+    ds: F
+    h: F
+    vsel: np.ndarray
+    vlo: F
+    vhi: F
+
+    @staticmethod
+    def make(ds: F, h: F, bound: float, start: int, goal: int, t_min: float) -> _Windows:
+        """Windows of a round bounded by ``bound`` (the start's from ``t_min``, the goal's
+        to infinity)."""
+        with np.errstate(invalid="ignore"):  # inf - inf: a vertex cut off from the goal
+            vsel = (ds + h <= bound + PAD_S) & np.isfinite(h)
+            vhi = bound - h
+        vsel[start] = vsel[goal] = True
+        vlo = ds.copy()
+        vlo[start] = t_min
+        vhi[goal] = _INF
+        return _Windows(bound, t_min, ds, h, vsel, vlo, vhi)

@@ -52,6 +52,8 @@ class PlanStats:
     search_s: float = 0.0
     horizon_steps: int = 0
     result: str = ""
+    rounds: int = 0
+    """SIPP: bounded searches run (1 when the first bound held the optimum)."""
 
 
 @dataclass

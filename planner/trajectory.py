@@ -280,20 +280,23 @@ class Trajectory:
         n = len(self)
         if n <= 2:
             return self
-        t, xy = self._t, self._xy
+        t: list[float] = self._t.tolist()
+        xy: list[list[float]] = self._xy.tolist()
         keep = [0]
-        for i in range(1, n - 1):
+        for i in range(1, n - 1):  # plain floats: a few knots, numpy's call cost dominates
             a, b = keep[-1], i + 1
-            ks = np.arange(a + 1, b)
-            frac = (t[ks] - t[a]) / (t[b] - t[a])
-            line = xy[a] + frac[:, None] * (xy[b] - xy[a])
-            if np.max(np.hypot(*(xy[ks] - line).T)) > tol:
-                keep.append(i)
+            ta, (xa, ya), (xb, yb) = t[a], xy[a], xy[b]
+            span, dx, dy = t[b] - ta, xb - xa, yb - ya
+            for k in range(a + 1, b):
+                f = (t[k] - ta) / span
+                if math.hypot(xy[k][0] - (xa + f * dx), xy[k][1] - (ya + f * dy)) > tol:
+                    keep.append(i)
+                    break
         keep.append(n - 1)
         if len(keep) == n:
             return self
         idx = np.asarray(keep)
-        return Trajectory(np.column_stack((t[idx], xy[idx])))
+        return Trajectory(np.column_stack((self._t[idx], self._xy[idx])))
 
     # -- wire format ----------------------------------------------------------------
 

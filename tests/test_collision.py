@@ -15,6 +15,7 @@ from planner.collision import (
     _min_distance_scalar,
     check_all,
     first_conflict,
+    first_conflicting,
     min_distance,
 )
 from planner.trajectory import Trajectory
@@ -392,3 +393,28 @@ def test_check_all_vs_pairwise(trajs: list[Trajectory], r: float) -> None:
                 assert (ia, ib) not in got
             else:
                 assert got[(ia, ib)] == pytest.approx(ref, abs=1e-6)
+
+
+@settings(max_examples=150, deadline=None)
+@given(trajectories(), st.lists(st.tuples(trajectories(), radius), min_size=0, max_size=6), radius)
+def test_first_conflicting_vs_pairwise(
+    a: Trajectory, others: list[tuple[Trajectory, float]], ra: float
+) -> None:
+    """The all-pairs pass names the first other that first_conflict finds in conflict."""
+    trs, rbs = [b for b, _ in others], [r for _, r in others]
+    ref = [first_conflict(a, b, ra, rb) for b, rb in others]
+    for b, rb in others:  # no pair right at the touching threshold (rounding may differ)
+        assume(abs(min_distance(a, b)[1] - (ra + rb - TOUCH_TOL)) > 1e-9)
+    want = next((j for j, c in enumerate(ref) if c is not None), None)
+    assert first_conflicting(a, trs, ra, rbs) == want
+    if trs:
+        one = first_conflicting(a, trs, ra, rbs[0])
+        assert one == next((j for j, b in enumerate(trs) if first_conflict(a, b, ra, rbs[0])), None)
+
+
+def test_first_conflicting_sees_a_late_starter_and_a_parked_robot() -> None:
+    late = T((15, 0, 0.5), (16, 0, 0.5))  # appears beside the crossing after A passed it
+    parked = T((0, 5, 0.0))  # on A's way, forever
+    assert first_conflicting(A_EAST, [late], 0.2, 0.2) is None
+    assert first_conflicting(A_EAST, [late, parked], 0.2, 0.2) == 1
+    assert first_conflicting(A_EAST, [B_WEST, parked], 0.2, [0.2, 0.2]) == 0
