@@ -189,6 +189,8 @@ class SippPlanner(DrivenClock):
     clock: Callable[[], float] | None = None
     """The driver's clock (as for :class:`~planner.terp.TerpPlanner`): none, no deadlines."""
     stats: PlanStats = field(default_factory=PlanStats)
+    slack0: float = SLACK0
+    """The first round's slack (s); ``inf``: one unbounded round."""
 
     def __post_init__(self) -> None:
         rm = self.roadmap
@@ -368,7 +370,7 @@ class SippPlanner(DrivenClock):
         m = (px > b[0][pi]) & (px < b[2][pi]) & (py > b[1][pi]) & (py < b[3][pi])
         vpairs = (pi[m], vi[m])
         f_lb = t_dep + hl[start]
-        slack = SLACK0
+        slack = self.slack0
         for k in range(ROUNDS + 1):
             bound = f_lb + slack if k < ROUNDS else _INF
             win = _Windows.make(ds, h, bound, start, goal, t_min)

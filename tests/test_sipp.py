@@ -13,7 +13,7 @@ from planner.collision import TOUCH_TOL, first_conflict
 from planner.environment import make_roadmap
 from planner.intervals import move_intervals, wait_intervals
 from planner.planners import make_planner
-from planner.sipp import SippPlanner
+from planner.sipp import SippPlanner, _complements, _union
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 
@@ -241,3 +241,53 @@ def test_terp_reference_cost_touches_the_goal_early_and_steps_aside():
     assert _first_touch(plain, (2.0, 0.0)) == pytest.approx(plain.arrival_time)
     assert plain.arrival_time > 8.0
     assert ref.arrival_time >= plain.arrival_time - 1e-9  # not a better arrival at rest
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n=st.integers(3, 8), t=st.floats(0.0, 30.0))
+def test_bounded_rounds_find_the_unbounded_optimum(seed, n, t):
+    """Rounds with a tiny first slack (many rounds, narrow windows) and one unbounded round
+    give the same arrival on the same Φ."""
+    rm = _grid(6)
+    rng = np.random.default_rng(seed)
+    trajs, starts, goals = _token(rm, rng, n, SippPlanner(rm, P))
+    narrow, wide = SippPlanner(rm, P, slack0=0.05), SippPlanner(rm, P, slack0=math.inf)
+    for i in range(n):
+        others = [trajs[j] for j in range(n) if j != i]
+        a = narrow.plan(goals[i], starts[i], t, t + 1.0, others)
+        b = wide.plan(goals[i], starts[i], t, t + 1.0, others)
+        assert (a is None) == (b is None)
+        assert narrow.stats.result == wide.stats.result and wide.stats.rounds == 1
+        if a is not None and b is not None:
+            assert a.arrival_time == pytest.approx(b.arrival_time, abs=1e-9)
+            assert all(first_conflict(a, o, 0.4, 0.4) is None for o in others)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 4), st.floats(-5, 5), st.floats(0, 3), st.booleans()),
+        max_size=12,
+    ),
+    st.floats(-2, 2),
+)
+def test_union_and_complement_match_plain_python(items, t_from):
+    ids = np.array([i for i, *_ in items], dtype=np.int64)
+    lo = np.array([a for _, a, _, _ in items])
+    hi = np.array([math.inf if inf else a + s for _, a, s, inf in items])
+    lo[::5] = np.nan  # "no interval" entries are ignored
+    off, slo, shi = _complements(*_union(ids, lo, hi), 5, t_from)
+    for v in range(5):
+        mine = [(a, b) for a, b, i in zip(lo.tolist(), hi.tolist(), ids.tolist()) if i == v]
+        mine = sorted(x for x in mine if not math.isnan(x[0]))
+        # the safe set: complement of the union, from t_from on
+        want, a = [], t_from
+        for x, y in mine:
+            if y < a:
+                continue
+            if x > a:
+                want.append((a, x))
+            a = max(a, y)
+        if not math.isinf(a):
+            want.append((a, math.inf))
+        assert list(zip(slo[off[v] : off[v + 1]], shi[off[v] : off[v + 1]])) == want
