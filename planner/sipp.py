@@ -191,6 +191,8 @@ class SippPlanner(DrivenClock):
     stats: PlanStats = field(default_factory=PlanStats)
     slack0: float = SLACK0
     """The first round's slack (s); ``inf``: one unbounded round."""
+    grow: float = GROW
+    """Factor of the slack from one round to the next."""
 
     def __post_init__(self) -> None:
         rm = self.roadmap
@@ -215,8 +217,10 @@ class SippPlanner(DrivenClock):
         lo = np.minimum(rm.pos[self._src], rm.pos[self._dst])
         hi = np.maximum(rm.pos[self._src], rm.pos[self._dst])
         self._ebox = np.vstack((lo.T, hi.T))  # (4, directed edges)
-        self._cell = max(1.0, float(np.median(rm.lengths)) if rm.n_edges else 1.0)
-        self._vgrid = self._grid(np.vstack((rm.pos.T, rm.pos.T)))
+        # grid cell: about a piece's inflated box (the fastest of 0.65-2.6 m in the warehouse)
+        med = float(np.median(rm.lengths)) if rm.n_edges else 1.0
+        self._cell = max(0.5, med + 2.0 * self.params.radius)
+        self._vbox = np.vstack((rm.pos.T, rm.pos.T))  # vertices as point boxes
         self._to: dict[int, tuple[F, list[float]]] = {}
         self._from: dict[int, F] = {}
 
@@ -318,27 +322,33 @@ class SippPlanner(DrivenClock):
         return traj
 
     # ------------------------------------------------------------------ rounds
-    def _round(
-        self, ph: _Pieces, pgrid: Grid, vpairs: tuple[np.ndarray, np.ndarray], win: _Windows
-    ) -> _Round:
+    def _round(self, ph: _Pieces, pgrid: Grid, win: _Windows) -> _Round:
         """Safe intervals and unsafe departures of everything a search bounded by
-        ``win.bound`` needs, from the pieces overlapping their windows."""
+        ``win.bound`` needs, from the pieces overlapping their windows (in time) and
+        near them (in space: one grid query for the vertices and edges together)."""
         pad = PAD_S
-        pi, vi = vpairs
-        m = win.vsel[vi] & (ph.t1[pi] >= win.vlo[vi] - pad) & (ph.t0[pi] <= win.vhi[vi] + pad)
-        pi, vi = pi[m], vi[m]
-        pos = self.roadmap.pos
-        lo, hi = wait_intervals(pos[vi], ph.t0[pi], ph.t1[pi], ph.p0[pi], ph.w[pi], ph.rr[pi])
-        safe = _complements(*_union(vi, lo, hi), self.roadmap.n_vertices, win.t_min)
-        # edges on paths within the bound, and their departure windows
         s, t, dur = self._src, self._dst, self._edur
         elo = win.ds[s]
         with np.errstate(invalid="ignore"):  # inf - inf: a vertex cut off from the goal
             ehi = win.bound - dur - win.h[t]
             sel = np.flatnonzero(win.vsel[s] & (elo <= ehi + pad))
-        qi, pi = self._pairs(pgrid, self._ebox[:, sel])
-        d = sel[qi]
-        eb, b = self._ebox, ph.box
+        vs = np.flatnonzero(win.vsel)
+        qi, pi = self._pairs(pgrid, np.hstack((self._ebox[:, sel], self._vbox[:, vs])))
+        b = ph.box
+        # vertices: strictly inside a piece's box, piece overlapping the vertex's window
+        isv = qi >= len(sel)
+        vp, vi = pi[isv], vs[qi[isv] - len(sel)]
+        px, py = self._vbox[0][vi], self._vbox[1][vi]
+        m = (px > b[0][vp]) & (px < b[2][vp]) & (py > b[1][vp]) & (py < b[3][vp])
+        m &= (ph.t1[vp] >= win.vlo[vi] - pad) & (ph.t0[vp] <= win.vhi[vi] + pad)
+        vp, vi = vp[m], vi[m]
+        lo, hi = wait_intervals(
+            self._vbox[:2, vi].T, ph.t0[vp], ph.t1[vp], ph.p0[vp], ph.w[vp], ph.rr[vp]
+        )
+        safe = _complements(*_union(vi, lo, hi), self.roadmap.n_vertices, win.t_min)
+        # edges: boxes overlapping, piece overlapping the departure window (+ D)
+        pi, d = pi[~isv], sel[qi[~isv]]
+        eb = self._ebox
         m = (eb[0][d] < b[2][pi]) & (eb[2][d] > b[0][pi]) & (eb[1][d] < b[3][pi])
         m &= (eb[3][d] > b[1][pi]) & (ph.t1[pi] >= elo[d] - pad)
         m &= ph.t0[pi] <= ehi[d] + dur[d] + pad
@@ -365,21 +375,17 @@ class SippPlanner(DrivenClock):
             return None
         ds = t_dep + self._dist_from(start)
         pgrid = self._grid(ph.box)
-        pi, vi = self._pairs(self._vgrid, ph.box)
-        px, py, b = self.roadmap.pos[vi, 0], self.roadmap.pos[vi, 1], ph.box
-        m = (px > b[0][pi]) & (px < b[2][pi]) & (py > b[1][pi]) & (py < b[3][pi])
-        vpairs = (pi[m], vi[m])
         f_lb = t_dep + hl[start]
         slack = self.slack0
         for k in range(ROUNDS + 1):
             bound = f_lb + slack if k < ROUNDS else _INF
             win = _Windows.make(ds, h, bound, start, goal, t_min)
-            rnd = self._round(ph, pgrid, vpairs, win)
+            rnd = self._round(ph, pgrid, win)
             st.rounds = k + 1
             found = self._astar(start, goal, t_min, t_dep, hl, rnd, deadline)
             if st.result != "pruned":
                 return found
-            slack *= GROW
+            slack *= self.grow
         return None  # not reached: the unbounded round decides
 
     def _astar(

@@ -278,8 +278,8 @@ def test_union_and_complement_match_plain_python(items, t_from):
     lo[::5] = np.nan  # "no interval" entries are ignored
     off, slo, shi = _complements(*_union(ids, lo, hi), 5, t_from)
     for v in range(5):
-        mine = [(a, b) for a, b, i in zip(lo.tolist(), hi.tolist(), ids.tolist()) if i == v]
-        mine = sorted(x for x in mine if not math.isnan(x[0]))
+        rows = zip(lo.tolist(), hi.tolist(), ids.tolist(), strict=True)
+        mine = sorted((a, b) for a, b, i in rows if i == v and not math.isnan(a))
         # the safe set: complement of the union, from t_from on
         want, a = [], t_from
         for x, y in mine:
@@ -290,4 +290,5 @@ def test_union_and_complement_match_plain_python(items, t_from):
             a = max(a, y)
         if not math.isinf(a):
             want.append((a, math.inf))
-        assert list(zip(slo[off[v] : off[v + 1]], shi[off[v] : off[v + 1]])) == want
+        got = list(zip(slo[off[v] : off[v + 1]], shi[off[v] : off[v + 1]], strict=True))
+        assert got == want
