@@ -71,6 +71,9 @@ each box's lower-left cell (x, y)."""
 
 Flat = tuple[list[int], list[float], list[float]]
 """Intervals per id as flat lists: id i owns ``lo[off[i]:off[i + 1]]``, ``hi[...]``."""
+Runs = tuple[dict[int, tuple[int, int]], list[float], list[float]]
+"""Intervals of the ids that have some: id i owns ``lo[a:b]`` with ``(a, b) = off[i]``."""
+_NO_RUNS: Final[tuple[int, int]] = (0, 0)
 
 
 @dataclass
@@ -138,9 +141,10 @@ def _union(ids: np.ndarray, lo: F, hi: F) -> tuple[np.ndarray, F, F]:
     return ids[starts], lo[starts], np.maximum.reduceat(hi, starts)
 
 
-def _complements(ids: np.ndarray, lo: F, hi: F, n_ids: int, t_from: float) -> Flat:
-    """Safe intervals from ``t_from`` on of every id, given its unsafe runs from
-    :func:`_union` (boundaries touch the unsafe ones, never overlap them)."""
+def _complements(ids: np.ndarray, lo: F, hi: F, needed: np.ndarray, t_from: float) -> Flat:
+    """Safe intervals from ``t_from`` on of every id with ``needed[id]`` (a mask over all
+    ids; the others get none), given their unsafe runs from :func:`_union` (boundaries
+    touch the unsafe ones, never overlap them)."""
     keep = hi >= t_from
     ids, lo, hi = ids[keep], lo[keep], hi[keep]
     n = len(ids)
@@ -153,21 +157,27 @@ def _complements(ids: np.ndarray, lo: F, hi: F, n_ids: int, t_from: float) -> Fl
     prev[first] = t_from
     gap = lo > prev  # the safe interval before each unsafe run
     tail = last & ~np.isinf(hi)  # and after the last one
-    free = np.ones(n_ids, dtype=bool)
+    free = needed.copy()
     free[ids] = False  # ids with no unsafe run: safe from t_from forever
     fid = np.flatnonzero(free)
     sid = np.concatenate((ids[gap], ids[tail], fid))
     slo = np.concatenate((prev[gap], hi[tail], np.full(len(fid), t_from)))
     shi = np.concatenate((lo[gap], np.full(int(tail.sum()) + len(fid), _INF)))
     order = np.lexsort((slo, sid))
-    return _flat(sid[order], slo[order], shi[order], n_ids)
+    off = np.zeros(len(needed) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(sid, minlength=len(needed)), out=off[1:])
+    return off.tolist(), slo[order].tolist(), shi[order].tolist()
 
 
-def _flat(ids: np.ndarray, lo: F, hi: F, n_ids: int) -> Flat:
-    """Sorted per-id intervals as offsets and flat lists."""
-    off = np.zeros(n_ids + 1, dtype=np.int64)
-    np.cumsum(np.bincount(ids, minlength=n_ids), out=off[1:])
-    return off.tolist(), lo.tolist(), hi.tolist()
+def _runs(ids: np.ndarray, lo: F, hi: F) -> Runs:
+    """Per-id intervals sorted by (id, lo) as a dict of slices and flat lists."""
+    if len(ids) == 0:
+        return {}, [], []
+    cut = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+    a = np.concatenate(([0], cut))
+    b = np.append(cut, len(ids))
+    off = dict(zip(ids[a].tolist(), zip(a.tolist(), b.tolist(), strict=True), strict=True))
+    return off, lo.tolist(), hi.tolist()
 
 
 @dataclass
@@ -177,7 +187,9 @@ class _Round:
 
     bound: float
     safe: Flat
-    moves: Flat
+    moves: Runs
+    sel: bytes
+    """Per directed edge: 1 if this round computed its unsafe departures."""
 
 
 @dataclass
@@ -345,7 +357,7 @@ class SippPlanner(DrivenClock):
         lo, hi = wait_intervals(
             self._vbox[:2, vi].T, ph.t0[vp], ph.t1[vp], ph.p0[vp], ph.w[vp], ph.rr[vp]
         )
-        safe = _complements(*_union(vi, lo, hi), self.roadmap.n_vertices, win.t_min)
+        safe = _complements(*_union(vi, lo, hi), win.vsel, win.t_min)
         # edges: boxes overlapping, piece overlapping the departure window (+ D)
         pi, d = pi[~isv], sel[qi[~isv]]
         eb = self._ebox
@@ -357,7 +369,9 @@ class SippPlanner(DrivenClock):
             self._eu[d], self._ec[d], dur[d],
             ph.t0[pi], ph.t1[pi], ph.p0[pi], ph.w[pi], ph.rr[pi],
         )  # fmt: skip
-        return _Round(win.bound, safe, _flat(*_union(d, lo, hi), len(s)))
+        esel = np.zeros(len(s), dtype=np.uint8)
+        esel[sel] = 1
+        return _Round(win.bound, safe, _runs(*_union(d, lo, hi)), esel.tobytes())
 
     def _search(
         self,
@@ -407,6 +421,7 @@ class SippPlanner(DrivenClock):
         bound = rnd.bound
         voff, slo, shi = rnd.safe
         moff, mlo, mhi = rnd.moves
+        esel = rnd.sel
         k0 = voff[start]
         if voff[start + 1] == k0 or slo[k0] > t_min or shi[k0] < t_dep:
             st.result = "start blocked before departure"
@@ -445,7 +460,10 @@ class SippPlanner(DrivenClock):
                 if g + dur + hw > bound:
                     pruned = True
                     continue
-                e0, e1 = moff[d], moff[d + 1]
+                if not esel[d]:  # beyond this round's batch (by rounding at the bound)
+                    pruned = True
+                    continue
+                e0, e1 = moff.get(d, _NO_RUNS)
                 for k in range(voff[w], voff[w + 1]):
                     a = slo[k] - dur
                     if a > end_j:

@@ -276,7 +276,7 @@ def test_union_and_complement_match_plain_python(items, t_from):
     lo = np.array([a for _, a, _, _ in items])
     hi = np.array([math.inf if inf else a + s for _, a, s, inf in items])
     lo[::5] = np.nan  # "no interval" entries are ignored
-    off, slo, shi = _complements(*_union(ids, lo, hi), 5, t_from)
+    off, slo, shi = _complements(*_union(ids, lo, hi), np.ones(5, dtype=bool), t_from)
     for v in range(5):
         rows = zip(lo.tolist(), hi.tolist(), ids.tolist(), strict=True)
         mine = sorted((a, b) for a, b, i in rows if i == v and not math.isnan(a))
