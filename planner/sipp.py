@@ -192,6 +192,27 @@ class _Round:
     """Per directed edge: 1 if this round computed its unsafe departures."""
 
 
+class _Batch:
+    """One plan's (element, piece) pairs found so far: element ids are directed edges,
+    then vertices (offset by the number of directed edges); ``lo``/``hi`` their collision
+    interval (NaN: none), valid where ``have``."""
+
+    def __init__(self, n_elements: int) -> None:
+        self.queried = np.zeros(n_elements, dtype=bool)
+        z = np.zeros(0, dtype=np.int64)
+        self.q, self.p = z, z
+        self.lo, self.hi = np.zeros(0), np.zeros(0)
+        self.have = np.zeros(0, dtype=bool)
+
+    def add(self, q: np.ndarray, p: np.ndarray) -> None:
+        """New candidate pairs (no interval yet)."""
+        self.q = np.concatenate((self.q, q))
+        self.p = np.concatenate((self.p, p))
+        self.lo = np.concatenate((self.lo, np.full(len(q), np.nan)))
+        self.hi = np.concatenate((self.hi, np.full(len(q), np.nan)))
+        self.have = np.concatenate((self.have, np.zeros(len(q), dtype=bool)))
+
+
 @dataclass
 class SippPlanner(DrivenClock):
     """SIPP for one roadmap; ``params.delta`` is unused (there is no time grid)."""
@@ -233,6 +254,7 @@ class SippPlanner(DrivenClock):
         med = float(np.median(rm.lengths)) if rm.n_edges else 1.0
         self._cell = max(0.5, med + 2.0 * self.params.radius)
         self._vbox = np.vstack((rm.pos.T, rm.pos.T))  # vertices as point boxes
+        self._qbox = np.hstack((self._ebox, self._vbox))  # elements: edges, then vertices
         self._to: dict[int, tuple[F, list[float]]] = {}
         self._from: dict[int, F] = {}
 
@@ -334,44 +356,52 @@ class SippPlanner(DrivenClock):
         return traj
 
     # ------------------------------------------------------------------ rounds
-    def _round(self, ph: _Pieces, pgrid: Grid, win: _Windows) -> _Round:
+    def _round(self, ph: _Pieces, pgrid: Grid, win: _Windows, got: _Batch) -> _Round:
         """Safe intervals and unsafe departures of everything a search bounded by
-        ``win.bound`` needs, from the pieces overlapping their windows (in time) and
-        near them (in space: one grid query for the vertices and edges together)."""
+        ``win.bound`` needs: the pieces near each selected element in space (one grid
+        query for vertices and edges together) that overlap its window in time.
+
+        Windows only grow from one round to the next, so ``got`` keeps what earlier
+        rounds found: only elements selected for the first time are queried, and only
+        pairs not computed before get their intervals."""
         pad = PAD_S
-        s, t, dur = self._src, self._dst, self._edur
-        elo = win.ds[s]
+        ne = len(self._src)
+        dur = self._edur
+        elo = win.ds[self._src]
         with np.errstate(invalid="ignore"):  # inf - inf: a vertex cut off from the goal
-            ehi = win.bound - dur - win.h[t]
-            sel = np.flatnonzero(win.vsel[s] & (elo <= ehi + pad))
-        vs = np.flatnonzero(win.vsel)
-        qi, pi = self._pairs(pgrid, np.hstack((self._ebox[:, sel], self._vbox[:, vs])))
-        b = ph.box
-        # vertices: strictly inside a piece's box, piece overlapping the vertex's window
-        isv = qi >= len(sel)
-        vp, vi = pi[isv], vs[qi[isv] - len(sel)]
-        px, py = self._vbox[0][vi], self._vbox[1][vi]
-        m = (px > b[0][vp]) & (px < b[2][vp]) & (py > b[1][vp]) & (py < b[3][vp])
-        m &= (ph.t1[vp] >= win.vlo[vi] - pad) & (ph.t0[vp] <= win.vhi[vi] + pad)
-        vp, vi = vp[m], vi[m]
-        lo, hi = wait_intervals(
-            self._vbox[:2, vi].T, ph.t0[vp], ph.t1[vp], ph.p0[vp], ph.w[vp], ph.rr[vp]
-        )
-        safe = _complements(*_union(vi, lo, hi), win.vsel, win.t_min)
-        # edges: boxes overlapping, piece overlapping the departure window (+ D)
-        pi, d = pi[~isv], sel[qi[~isv]]
-        eb = self._ebox
-        m = (eb[0][d] < b[2][pi]) & (eb[2][d] > b[0][pi]) & (eb[1][d] < b[3][pi])
-        m &= (eb[3][d] > b[1][pi]) & (ph.t1[pi] >= elo[d] - pad)
-        m &= ph.t0[pi] <= ehi[d] + dur[d] + pad
-        pi, d = pi[m], d[m]
-        lo, hi = move_intervals(
+            ehi = win.bound - dur - win.h[self._dst]
+            esel = win.vsel[self._src] & (elo <= ehi + pad)
+        need = np.concatenate((np.flatnonzero(esel), ne + np.flatnonzero(win.vsel)))
+        new = need[~got.queried[need]]
+        got.queried[new] = True
+        qi, pi = self._pairs(pgrid, self._qbox[:, new])
+        q, b, qb = new[qi], ph.box, self._qbox
+        m = (qb[0][q] < b[2][pi]) & (qb[2][q] > b[0][pi]) & (qb[1][q] < b[3][pi])
+        m &= qb[3][q] > b[1][pi]  # a vertex: strictly inside the piece's box
+        got.add(q[m], pi[m])
+        # the window of each element: departures (+ D) for edges, waits for vertices
+        wlo = np.concatenate((elo, win.vlo)) - pad
+        whi = np.concatenate((ehi + dur, win.vhi)) + pad
+        cq, cp = got.q, got.p
+        todo = ~got.have
+        todo &= (ph.t1[cp] >= wlo[cq]) & (ph.t0[cp] <= whi[cq])
+        k = np.flatnonzero(todo)
+        ke, kv = k[cq[k] < ne], k[cq[k] >= ne]
+        d, pe = cq[ke], cp[ke]
+        got.lo[ke], got.hi[ke] = move_intervals(
             self._eu[d], self._ec[d], dur[d],
-            ph.t0[pi], ph.t1[pi], ph.p0[pi], ph.w[pi], ph.rr[pi],
+            ph.t0[pe], ph.t1[pe], ph.p0[pe], ph.w[pe], ph.rr[pe],
         )  # fmt: skip
-        esel = np.zeros(len(s), dtype=np.uint8)
-        esel[sel] = 1
-        return _Round(win.bound, safe, _runs(*_union(d, lo, hi)), esel.tobytes())
+        v, pv = cq[kv] - ne, cp[kv]
+        got.lo[kv], got.hi[kv] = wait_intervals(
+            self._vbox[:2, v].T, ph.t0[pv], ph.t1[pv], ph.p0[pv], ph.w[pv], ph.rr[pv]
+        )
+        got.have[k] = True
+        isv = cq >= ne
+        ie, iv = np.flatnonzero(~isv), np.flatnonzero(isv)
+        safe = _complements(*_union(cq[iv] - ne, got.lo[iv], got.hi[iv]), win.vsel, win.t_min)
+        moves = _runs(*_union(cq[ie], got.lo[ie], got.hi[ie]))
+        return _Round(win.bound, safe, moves, esel.astype(np.uint8).tobytes())
 
     def _search(
         self,
@@ -389,12 +419,13 @@ class SippPlanner(DrivenClock):
             return None
         ds = t_dep + self._dist_from(start)
         pgrid = self._grid(ph.box)
+        got = _Batch(len(self._src) + self.roadmap.n_vertices)
         f_lb = t_dep + hl[start]
         slack = self.slack0
         for k in range(ROUNDS + 1):
             bound = f_lb + slack if k < ROUNDS else _INF
             win = _Windows.make(ds, h, bound, start, goal, t_min)
-            rnd = self._round(ph, pgrid, win)
+            rnd = self._round(ph, pgrid, win, got)
             st.rounds = k + 1
             found = self._astar(start, goal, t_min, t_dep, hl, rnd, deadline)
             if st.result != "pruned":
