@@ -11,6 +11,7 @@ from typing import Any
 
 from cobra_cli.main import UserError
 from planner.envjson import default_delta, load_environment
+from planner.planners import DEFAULT_PLANNER
 
 
 def register(sub: Any) -> None:
@@ -80,8 +81,8 @@ def register(sub: Any) -> None:
     w.add_argument("--methods", default="cobra,orca", help="cobra, cobra-adaptive, orca")
     w.add_argument(
         "--planner",
-        default="terp",
-        help="COBRA's planner(s), comma-separated: terp, terp-ref, sipp",
+        default=DEFAULT_PLANNER,
+        help=f"COBRA's planner(s), comma-separated: terp, terp-ref, sipp ({DEFAULT_PLANNER})",
     )
     w.add_argument(
         "--delta",

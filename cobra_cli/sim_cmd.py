@@ -10,6 +10,7 @@ from typing import Any
 from cobra_cli.bench_cmd import check_network, network_args
 from cobra_cli.main import UserError
 from planner.envjson import load_environment
+from planner.planners import DEFAULT_PLANNER, PLANNERS
 from planner.terp import DELTA
 
 
@@ -30,9 +31,10 @@ def register(sub: Any) -> None:
     p.add_argument("--planning-cost", choices=["measured", "zero"], default="measured")
     p.add_argument(
         "--planner",
-        choices=["terp", "terp-ref", "sipp"],
-        default="terp",
-        help="best response: TERP, TERP with the 2015 study's cost, or continuous-time SIPP",
+        choices=list(PLANNERS),
+        default=DEFAULT_PLANNER,
+        help="best response: continuous-time SIPP (default), TERP, or TERP with the 2015 "
+        "study's cost",
     )
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
     network_args(p)

@@ -19,8 +19,9 @@ from planner.trajectory import Trajectory
 PLANNERS: Final[tuple[str, ...]] = ("terp", "terp-ref", "sipp")
 """Planner names accepted by :func:`make_planner` (and ``--planner`` on the CLI)."""
 
-DEFAULT_PLANNER: Final[str] = "terp"
-"""The planner used when none is named."""
+DEFAULT_PLANNER: Final[str] = "sipp"
+"""The planner used when none is named (SIPP since issue 14: earlier arrivals, and at 50
+robots no slower than TERP at the median; docs/BENCHMARKS.md)."""
 
 
 class BestResponsePlanner(Protocol):
