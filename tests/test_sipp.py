@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner.collision import TOUCH_TOL, first_conflict
-from planner.environment import make_roadmap
+from planner.environment import Roadmap, make_roadmap
 from planner.intervals import move_intervals, wait_intervals
 from planner.planners import make_planner
 from planner.sipp import SippPlanner, _complements, _union
@@ -292,3 +292,17 @@ def test_union_and_complement_match_plain_python(items, t_from):
             want.append((a, math.inf))
         got = list(zip(slo[off[v] : off[v + 1]], shi[off[v] : off[v + 1]], strict=True))
         assert got == want
+
+
+def test_one_way_roadmap_heuristic_is_the_time_to_the_goal():
+    """A triangle with one-way edge 0 -> 2: from 0 the goal 2 is 1 s away, from 2 to 0 the
+    way back goes round (2 s); h must be the time *to* the goal, and the plan follows it."""
+    pts = [(0.0, 0.0), (0.5, 0.8660254037844386), (1.0, 0.0)]
+    rm = Roadmap(["a", "b", "c"], pts, [(0, 1), (1, 2)], oneway=[(0, 2)])
+    sipp = SippPlanner(rm, P)
+    assert sipp.heuristic(2)[0] == pytest.approx(1.0)
+    assert sipp.heuristic(0)[2] == pytest.approx(2.0)
+    tr = sipp.plan(2, 0, 0.0, 0.0, [])
+    assert tr is not None and tr.arrival_time == pytest.approx(2.0)
+    tr = sipp.plan(0, 2, 0.0, 0.0, [])
+    assert tr is not None and tr.arrival_time == pytest.approx(1.0)
