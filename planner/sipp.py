@@ -28,7 +28,7 @@ unbounded search. The start's windows begin at t_min, the goal's end never (free
 windows are widened by ``PAD_S`` so that floating-point sums can only enlarge them.
 
 Tables per host (no state between plans but these): shortest-path times from and to each
-vertex asked for (scipy's Dijkstra, kept per vertex), the directed edges and a grid over
+vertex asked for (Dijkstra, kept per vertex), the directed edges and a grid over
 the vertices.
 
 Every returned plan is checked with the independent judge
@@ -45,8 +45,6 @@ from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import first_conflicting
 from planner.drivenclock import DrivenClock
@@ -242,8 +240,12 @@ class SippPlanner(DrivenClock):
         self._nbrs: list[list[tuple[int, float, int]]] = [[] for _ in range(rm.n_vertices)]
         for d, (v, w, dur) in enumerate(zip(src, dst, self._edur.tolist(), strict=True)):
             self._nbrs[v].append((w, dur, d))
-        n = rm.n_vertices
-        self._graph = sp.csr_matrix((self._edur, (self._src, self._dst)), shape=(n, n))
+        # for shortest-path times from a vertex (successors) and to it (predecessors)
+        self._succ = [[(w, dur) for w, dur, _d in out] for out in self._nbrs]
+        self._preds: list[list[tuple[int, float]]] = [[] for _ in range(rm.n_vertices)]
+        for v, out in enumerate(self._succ):
+            for w, dur in out:
+                self._preds[w].append((v, dur))
         self._eu = rm.pos[self._src]
         with np.errstate(divide="ignore", invalid="ignore"):
             self._ec = (rm.pos[self._dst] - rm.pos[self._src]) / self._edur[:, None]
@@ -306,16 +308,16 @@ class SippPlanner(DrivenClock):
     def _dist_to(self, goal: int) -> tuple[F, list[float]]:
         got = self._to.get(goal)
         if got is None:
-            d = np.asarray(dijkstra(self._graph.T, indices=goal), dtype=np.float64)
-            got = self._to[goal] = (d, d.tolist())
+            d = _dijkstra(self._preds, goal)
+            got = self._to[goal] = (np.asarray(d), d)
         return got
 
     def _dist_from(self, start: int) -> F:
+        if not self.roadmap.oneway_from:  # two-way roadmap: from = to
+            return self._dist_to(start)[0]
         got = self._from.get(start)
         if got is None:
-            got = self._from[start] = np.asarray(
-                dijkstra(self._graph, indices=start), dtype=np.float64
-            )
+            got = self._from[start] = np.asarray(_dijkstra(self._succ, start))
         return got
 
     def heuristic(self, goal: int) -> list[float]:
@@ -576,3 +578,22 @@ class _Windows:
         vlo[start] = t_min
         vhi[goal] = _INF
         return _Windows(bound, t_min, ds, h, vsel, vlo, vhi)
+
+
+def _dijkstra(nbrs: list[list[tuple[int, float]]], source: int) -> list[float]:
+    """Shortest-path times from ``source`` along ``nbrs`` (inf: unreachable). Plain Python:
+    scipy's would cost every agent process ~30 MB for its import."""
+    dist = [_INF] * len(nbrs)
+    dist[source] = 0.0
+    heap = [(0.0, source)]
+    pop, push = heapq.heappop, heapq.heappush
+    while heap:
+        d, v = pop(heap)
+        if d > dist[v]:
+            continue
+        for w, dur in nbrs[v]:
+            nd = d + dur
+            if nd < dist[w]:
+                dist[w] = nd
+                push(heap, (nd, w))
+    return dist
