@@ -25,11 +25,14 @@ F is the shortest-path arrival plus ``SLACK0``; a round that pruned a state and 
 goal is repeated with the slack times ``GROW``, the last round unbounded. A* within bound
 F finds the optimum whenever the optimum's f ≤ F, so the result is the same as one
 unbounded search. The start's windows begin at t_min, the goal's end never (free forever);
-windows are widened by ``PAD_S`` so that floating-point sums can only enlarge them.
+windows are widened by ``PAD_S`` so that floating-point sums can only enlarge them. Windows
+only grow from round to round, so a later round keeps the earlier rounds' (element, piece)
+pairs and intervals and computes only the new ones. In the search, intervals are flat float
+lists with offsets and a state is the integer index of its safe interval.
 
 Tables per host (no state between plans but these): shortest-path times from and to each
-vertex asked for (Dijkstra, kept per vertex), the directed edges and a grid over
-the vertices.
+vertex asked for (Dijkstra, kept per vertex; one table on two-way roadmaps), the directed
+edges with their boxes, and the vertices as point boxes.
 
 Every returned plan is checked with the independent judge
 (:func:`planner.collision.first_conflicting`); a plan that fails it (a defect) is refused
