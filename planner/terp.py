@@ -138,17 +138,19 @@ class TerpPlanner(DrivenClock):
         t_depart: float,
         reserved: Iterable[Reserved],
         deadline: float | None = None,
+        extra: Sequence[Occupancy] = (),
     ) -> Trajectory | None:
         """Optimal trajectory from ``start`` (at ``t_min``) to ``goal`` avoiding ``reserved``.
 
         ``deadline`` is an instant of :attr:`clock`; past it the plan returns None.
+        ``extra``: more obstacles already on the step grid (:mod:`planner.planning_view`).
         """
         self._check_deadline(deadline)
         d = self.params.delta
         t0 = self.now()
         s0 = math.floor(t_min / d + 1e-9)
         s_dep = max(s0, math.ceil(max(t_depart, t_min) / d - 1e-9))
-        tab = build_step_table(self.table, self.occupancies(reserved), s0)
+        tab = build_step_table(self.table, self.occupancies(reserved) + list(extra), s0)
         t1 = self.now()
         self.stats = PlanStats(table_s=t1 - t0, horizon_steps=tab.horizon - s0)
         if deadline is not None and t1 > deadline:

@@ -21,7 +21,7 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-MODES = ("plan", "precedence-0", "precedence", "timed")
+MODES = ("plan", "precedence-0", "precedence", "view", "timed")
 
 
 def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
@@ -32,8 +32,9 @@ def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
 
     env_name, n, seed, mode, stops, max_time = job
     env = load_environment(env_name)
-    delays = DelayConfig.parse(stops, seed=seed) if mode in ("precedence", "timed") else None
-    execution = "plan" if mode == "plan" else mode.split("-")[0]
+    late = mode in ("precedence", "view", "timed")
+    delays = DelayConfig.parse(stops, seed=seed) if late else None
+    execution = {"plan": "plan", "timed": "timed"}.get(mode, "precedence")
     cfg = SimConfig(
         robots=n,
         seed=seed,
@@ -41,6 +42,7 @@ def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
         max_time=max_time,
         execution=execution,  # type: ignore[arg-type]
         delays=delays or DelayConfig(),
+        planning_view=mode == "view",
         fail_on_collision=False,
     )
     t0 = time.perf_counter()
@@ -52,6 +54,7 @@ def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
         "collisions": r.collisions, "deadlocks": r.deadlocks,
         "travel_prolongation": s["mean_travel_prolongation_s"],
         "injected_s": r.injected_delay_s, "overlap_edges": r.overlap_edges,
+        "view_plans": r.view_plans, "view_fallbacks": r.view_fallbacks,
         "makespan": r.makespan, "wall_s": time.perf_counter() - t0,
     }  # fmt: skip
 
@@ -158,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--first-seed", type=int, default=1)
     p.add_argument("--stops", default="1:2-10", help="RATE_PER_MIN:MIN_S-MAX_S")
+    p.add_argument("--modes", default=",".join(MODES), help="a subset of " + ",".join(MODES))
     p.add_argument("--max-time", type=float, default=1500.0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--csv", default=None)
@@ -170,6 +174,9 @@ def main(argv: list[str] | None = None) -> int:
 
         DelayConfig.parse(a.stops)
         sizes = [int(x) for x in a.robots.split(",")]
+        modes = a.modes.split(",")
+        if not set(modes) <= set(MODES):
+            raise ValueError(f"--modes: unknown {sorted(set(modes) - set(MODES))}")
     except ValueError as exc:
         print(f"delay_sweep: {exc}", file=sys.stderr)
         return 2
@@ -178,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in range(a.first_seed, a.first_seed + a.seeds)
         for e in a.envs.split(",")
         for n in sizes
-        for m in MODES
+        for m in modes
     ]
     rows: list[dict[str, Any]] = []
     if a.from_csv:

@@ -94,6 +94,8 @@ class Executor:
         self._n = 0
         self._waiters: dict[Node, set[str]] = {}
         self.now = 0.0
+        self.entered: dict[str, float] = {}
+        """When each robot entered the occurrence it is in (its progress, as published)."""
 
     # ------------------------------------------------------------------ inputs
     def start(self, robot: str, traj: Trajectory) -> None:
@@ -102,6 +104,7 @@ class Executor:
         t0, (x, y) = traj.start_time, traj.start
         self.bodies[robot] = _Body(knots=[(t0, x, y)], pos=(x, y))
         self.bodies[robot].until_stop = self.delays.moving_until_stop(robot)
+        self.entered[robot] = t0
         self._wake(robot, max(t0, self.now))
 
     def commit(self, robot: str, traj: Trajectory, now: float) -> None:
@@ -177,57 +180,6 @@ class Executor:
     def injected(self, robot: str) -> float:
         """Seconds of delay injected into ``robot`` (stops and slow driving)."""
         return self.bodies[robot].injected
-
-    def expected(self, robot: str, now: float) -> tuple[Trajectory, list[tuple[float, float]]]:
-        """Where ``robot``'s body will be from ``now`` on if nothing more holds it: its
-        remaining occurrences run as early as their plan allows after the current one
-        (a known stop first), and their new planned intervals. Frozen: it stays put."""
-        self.run_until(now)
-        b, g = self.bodies[robot], self.graph
-        c, seq = g.cur[robot], g.seq[robot]
-        x, y = self.position(robot, now)
-        knots = [(now, x, y)]
-        if b.stop_end == math.inf:
-            return Trajectory(knots), []
-        t = max(now, b.stop_end)
-        if b.moving:
-            o = seq[c]
-            t += (1.0 - min(1.0, b.u0 + b.rate * max(0.0, now - b.seg_t))) * (o.t1 - o.t0)
-            knots += [(max(now, b.stop_end), x, y), (t, *o.b)]
-        times = []
-        for o in seq[c + 1 :]:
-            t0 = max(o.t0, t)
-            t1 = t0 + (o.t1 - o.t0) if o.moving else max(t0, o.t1)
-            times.append((t0, t1))
-            knots.append((t0, *o.a))
-            if o.moving:
-                knots.append((t1, *o.b))
-            t = t0 if not o.moving else t1
-        clean = [knots[0]]
-        for k in knots[1:]:
-            if k[0] > clean[-1][0] + 1e-9:
-                clean.append(k)
-        return Trajectory(clean), times
-
-    def retime(self, robot: str, now: float, threshold: float) -> Trajectory | None:
-        """``robot``'s motion as its body will now do it (:meth:`expected`), for Φ, once it
-        is ``threshold`` s or more behind its plan (None: on time, or nothing left to do).
-
-        The precedence graph keeps the planned times: its order stays the one every plan
-        was made against (re-timing it would let late robots' new times contradict edges
-        already in it, and two robots could wait for each other)."""
-        g = self.graph
-        rest = g.seq[robot][g.cur[robot] + 1 :]
-        if not rest:
-            return None
-        traj, times = self.expected(robot, now)
-        frozen = self.bodies[robot].stop_end == math.inf
-        if (
-            not frozen
-            and max(t0 - o.t0 for o, (t0, _) in zip(rest, times, strict=True)) < threshold
-        ):
-            return None
-        return traj
 
     def deadlock(self) -> list[Node] | None:
         """A wait cycle among the robots, if any (None: no deadlock)."""
@@ -350,6 +302,7 @@ class Executor:
         left = (robot, g.cur[robot])
         self._knot(b, now, b.pos)
         g.leave(robot)
+        self.entered[robot] = now
         if self.keep_progress:
             self.progress.append(Progress(robot, left[1], now, b.knots[b.sent :]))
             b.sent = len(b.knots) - 1

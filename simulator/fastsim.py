@@ -36,6 +36,8 @@ from agents.core import (
 from fleet.messages import Event
 from planner.collision import check_all
 from planner.environment import Environment
+from planner.planning_view import forecast, late_obstacle
+from planner.reservations import Occupancy
 from planner.terp import DELTA, TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 from simulator.delays import DelayConfig, Delays
@@ -60,11 +62,16 @@ class SimConfig(StreamConfig):
     check_collisions: bool = True
     execution: Literal["plan", "precedence", "timed"] = "plan"
     delays: DelayConfig = field(default_factory=DelayConfig)
-    retime: bool = False
-    """EXPERIMENTAL, not usable yet: with precedence, before a robot plans, late robots'
-    entries in Φ are re-timed to what their bodies will do (planning with late robots; the
-    precedence order is kept). The runs tried so far (office, 30 robots, seeds 1-2) ended
-    in a deadlock: plans made against re-timed Φ can contradict the kept order."""
+    planning_view: bool = False
+    """With precedence or timed execution: a robot plans against Φ plus every late robot's
+    predicted remaining motion as extra obstacles (:mod:`planner.planning_view`); Φ and
+    the precedence graph stay as committed. No plan against the view: plan against Φ."""
+    view_late_s: float = 0.2
+    """A robot predicted to end its remaining motion this much later than planned (s) is in
+    the planning view (a follower lagging by one piece, δ/3 ≈ 0.22 s, is)."""
+    view_knock_on: bool = True
+    """Predict late robots with the precedence graph executed forward (who waits for whom,
+    :func:`planner.planning_view.forecast`); False: each robot alone."""
     fail_on_collision: bool = True
     """False: report collisions in the result instead of raising (timed execution)."""
     record: list[dict[str, Any]] | None = field(default=None, repr=False)
@@ -96,6 +103,8 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
             cfg.record.append({"kind": kind, **data})
 
     ex: Executor | None = None
+    view = cfg.planning_view and cfg.execution != "plan"
+    stats = {"view_plans": 0, "view_fallbacks": 0}
     if cfg.execution != "plan":
         ex = Executor(
             env.robot.radius, cfg.delta, Delays(cfg.delays), cfg.execution == "precedence"
@@ -139,9 +148,15 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
                 s, g = env.endpoint_vertex(act.start), env.endpoint_vertex(act.goal)
                 budget = max(0.05, act.t_depart - now)
                 t0 = time.perf_counter()
-                traj = planner.plan(
-                    s, g, act.t_min, act.t_depart, act.reserved, deadline=time.monotonic() + budget
-                )
+                extra = late_obstacles(ex, planner, token.phi, robot, now, cfg) if view else []
+                dl = time.monotonic() + budget
+                traj = None
+                if extra:
+                    stats["view_plans"] += 1
+                    traj = planner.plan(s, g, act.t_min, act.t_depart, act.reserved, dl, extra)
+                    stats["view_fallbacks"] += traj is None
+                if traj is None:
+                    traj = planner.plan(s, g, act.t_min, act.t_depart, act.reserved, dl)
                 cost = time.perf_counter() - t0 if cfg.planning_cost == "measured" else 0.0
                 push(now + cost, "plan", robot, traj)
         nt = core.next_timer()
@@ -185,11 +200,6 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
             if task is not None:
                 run_actions(robot, core.handle_task(task, now), now)
         elif kind == "grant":
-            if ex is not None and cfg.retime:
-                for r in agents:
-                    late = ex.retime(r, now, cfg.delta) if r != robot else None
-                    if late is not None:
-                        token.phi[r] = late
             run_actions(robot, core.handle_token(token.phi, now), now)
         elif kind == "plan":
             run_actions(robot, core.handle_plan(data, now), now)
@@ -217,11 +227,45 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
         result.deadlocks = 0 if ex.deadlock() is None else 1
         result.injected_delay_s = sum(ex.injected(r) for r in agents)
         result.overlap_edges = ex.graph.overlaps
+        result.view_plans, result.view_fallbacks = stats["view_plans"], stats["view_fallbacks"]
         result.executed = executed
     record_trajectories(cfg, committed)
     if collisions and cfg.fail_on_collision:
         raise collision_error(env, cfg, collisions)
     return result
+
+
+def late_obstacles(
+    ex: Executor | None,
+    planner: TerpPlanner,
+    phi: dict[str, Trajectory],
+    robot: str,
+    now: float,
+    cfg: SimConfig,
+) -> list[Occupancy]:
+    """The planning view for ``robot`` planning at ``now``: every other late robot's
+    predicted remaining motion (from its progress) as an extra obstacle."""
+    if ex is None:
+        return []
+    g, out = ex.graph, []
+    fc = forecast(g, ex.entered, now) if cfg.view_knock_on else {}
+    for r, traj in sorted(phi.items()):
+        if r == robot or r not in g.seq:
+            continue
+        occ = planner.mapper.occupancy(traj, planner.params.radius)
+        o = late_obstacle(
+            occ,
+            g.seq[r],
+            g.cur[r],
+            ex.entered[r],
+            now,
+            planner.params.delta,
+            cfg.view_late_s,
+            fc.get(r),
+        )
+        if o is not None:
+            out.append(o)
+    return out
 
 
 def cobra_result(

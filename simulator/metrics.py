@@ -169,6 +169,10 @@ class RunResult:
     deadlocks: int = 0
     injected_delay_s: float = 0.0
     overlap_edges: int = 0
+    view_plans: int = 0
+    """Plans made against the planning view (late robots as extra obstacles)."""
+    view_fallbacks: int = 0
+    """Plans for which the planning view left no plan, so Φ alone was used."""
     executed: dict[str, Trajectory] = field(default_factory=dict, repr=False)
 
     def column(self, key: str) -> list[float]:
