@@ -34,10 +34,15 @@ _EPS = 1e-9
 
 
 def predicted_times(
-    seq: Sequence[Occurrence], cur: int, entered_at: float, now: float
+    seq: Sequence[Occurrence],
+    cur: int,
+    entered_at: float,
+    now: float,
+    resume: float | None = None,
 ) -> list[tuple[float, float]]:
     """Predicted (t0', t1') of ``seq[cur:]``: occurrence ``cur`` was entered at
-    ``entered_at`` and is not left by ``now``; the rest run as early as their plan allows
+    ``entered_at`` and is not left by ``now`` (nor, if the body announced a stop, before it
+    ``resume``s and drives the rest of it); the rest run as early as their plan allows
     (never before the planned start, moving pieces at planned speed)."""
     out: list[tuple[float, float]] = []
     t = entered_at
@@ -47,24 +52,31 @@ def predicted_times(
         t1 = t0 + (o.t1 - o.t0) if o.moving else max(t0, o.t1)
         if i == cur:
             t1 = max(t1, now)  # not left yet
+            if resume is not None and math.isfinite(resume):
+                t1 = max(t1, resume + (o.t1 - o.t0 if o.moving else 0.0))
         out.append((t0, t1))
         t = t1
     return out
 
 
 def forecast(
-    graph: PrecedenceGraph, entered: Mapping[str, float], now: float
+    graph: PrecedenceGraph,
+    entered: Mapping[str, float],
+    now: float,
+    resume: Mapping[str, float] | None = None,
 ) -> dict[str, list[tuple[float, float]]]:
     """Predicted (t0', t1') of every robot's occurrences from the one it is in, if no body
     is disturbed again: the precedence graph executed forward from the bodies' progress
     (robot r entered ``graph.cur[r]`` at ``entered[r]`` and has not left it by ``now``),
     each occurrence entered as soon as its plan, its robot and its predecessors allow.
-    Unlike :func:`predicted_times` it knows who waits for a late robot (the knock-on)."""
+    Unlike :func:`predicted_times` it knows who waits for a late robot (the knock-on).
+    ``resume``: when stopped bodies said they go on (a ``delayed`` event's duration)."""
+    resume = resume or {}
     seq, cur = graph.seq, dict(graph.cur)
     times: dict[str, list[tuple[float, float]]] = {}
     heap: list[tuple[float, str]] = []
     for r, c in cur.items():
-        times[r] = predicted_times(seq[r], c, entered.get(r, now), now)[:1]
+        times[r] = predicted_times(seq[r], c, entered.get(r, now), now, resume.get(r))[:1]
         if c + 1 < len(seq[r]):
             heap.append((times[r][0][1], r))
     heapq.heapify(heap)

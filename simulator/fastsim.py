@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -72,6 +73,9 @@ class SimConfig(StreamConfig):
     view_knock_on: bool = True
     """Predict late robots with the precedence graph executed forward (who waits for whom,
     :func:`planner.planning_view.forecast`); False: each robot alone."""
+    view_stop_ends: bool = False
+    """The view also knows when a stopped body goes on (its ``delayed`` event's duration;
+    False: only its progress, so a stop is seen to last until now)."""
     fail_on_collision: bool = True
     """False: report collisions in the result instead of raising (timed execution)."""
     record: list[dict[str, Any]] | None = field(default=None, repr=False)
@@ -248,7 +252,10 @@ def late_obstacles(
     if ex is None:
         return []
     g, out = ex.graph, []
-    fc = forecast(g, ex.entered, now) if cfg.view_knock_on else {}
+    resume = {}
+    if cfg.view_stop_ends:  # what the bodies' ``delayed`` events said
+        resume = {r: b.stop_end for r, b in ex.bodies.items() if now < b.stop_end < math.inf}
+    fc = forecast(g, ex.entered, now, resume) if cfg.view_knock_on else {}
     for r, traj in sorted(phi.items()):
         if r == robot or r not in g.seq:
             continue

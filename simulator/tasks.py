@@ -30,6 +30,9 @@ class StreamConfig:
     starts: list[str] | None = None
     script: dict[str, list[str]] | None = None
     destinations: list[str] | None = None
+    first_issue_at: dict[str, float] | None = None
+    """Scenario tests: when these robots get their first task (instead of the random
+    delay)."""
 
 
 def docks_without_starts(env: Environment, starts: list[str]) -> list[str]:
@@ -93,7 +96,7 @@ class ThesisTasks:
     @classmethod
     def from_config(cls, env: Environment, cfg: StreamConfig) -> ThesisTasks:
         """The stream a :class:`StreamConfig` describes."""
-        return cls(
+        out = cls(
             env,
             cfg.robots,
             cfg.seed,
@@ -103,6 +106,11 @@ class ThesisTasks:
             cfg.script,
             cfg.destinations,
         )
+        for r, t in (cfg.first_issue_at or {}).items():
+            if r not in out.delays:
+                raise ValueError(f"first_issue_at names unknown robot {r!r}")
+            out.delays[r] = t
+        return out
 
     def start_of(self, robot: str) -> str:
         """The endpoint where ``robot`` starts."""
