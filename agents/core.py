@@ -68,6 +68,12 @@ class AgentConfig:
     delta: float = DELTA
     keep_records: int | None = None
     """Keep only this many task records (None: all; a long-running agent needs a bound)."""
+    use_progress: bool = False
+    """Read the bodies' progress (:meth:`AgentCore.handle_progress`; a world executing by
+    precedence publishes it): plan with late robots as extra obstacles (:attr:`Plan.late`)
+    and, once the own body has reported, report arrival when the body has arrived."""
+    late_threshold: float = 0.2
+    """A robot this much (s) or more behind its plan is late (with ``use_progress``)."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +92,10 @@ class Plan:
     reserved: tuple[Trajectory, ...]
     n: int = 0
     """Which request this is: answers to an older one are ignored."""
+    late: tuple[tuple[Trajectory, float], ...] = ()
+    """With ``use_progress``: late robots' entries of Φ and how late their bodies are at
+    ``t_min`` (s); the planner may add where they will be as extra obstacles
+    (:mod:`planner.planning_view`; more constraints only, Φ stays as it is)."""
 
 
 @dataclass(frozen=True)
@@ -177,6 +187,8 @@ class AgentCore:
         self._before: tuple[Trajectory, str] | None = None  # trajectory, endpoint before it
         self._busy: _Busy | None = None  # the head task waits for another robot's goal
         self._dropping = False  # the task being planned was cancelled: drop its plan
+        self._late: dict[str, tuple[float, float, bool]] = {}  # robot: (t, late_s, stopped)
+        self._body: tuple[float, tuple[float, float], float] | None = None  # own progress
 
     # ------------------------------------------------------------------ inputs
     def handle_task(self, task: Task, now: float) -> list[Action]:
@@ -292,7 +304,9 @@ class AgentCore:
         if not self._departed and rec.departure is not None and now >= rec.departure - 1e-9:
             self._departed = True
             out.append(Emit(self._event("departed", now, rec)))
-        if self._departed and now >= self.trajectory.arrival_time - 1e-9:
+        if self._departed and now >= self.trajectory.arrival_time - 1e-9 and self._body_in():
+            if self._body is not None:  # the body's arrival (as late as its progress)
+                rec.arrival = max(self.trajectory.arrival_time, self._body[0])
             out.append(Emit(self._event("arrived", now, rec)))
             self.current, self._task, self._before = None, None, None
             self.phase = "idle"
@@ -346,6 +360,49 @@ class AgentCore:
         if robot != self.robot:
             self._phi[robot] = traj
 
+    def handle_progress(
+        self,
+        robot: str,
+        t: float,
+        late_s: float,
+        stopped: bool,
+        pos: tuple[float, float] | None,
+        now: float,
+    ) -> list[Action]:
+        """A body's progress (``pos``: where it is at ``t``; None: not said). Others'
+        lateness goes into the next plan; the own body's arrival completes the task."""
+        if not self.config.use_progress:
+            return []
+        if robot != self.robot:
+            self._late[robot] = (t, late_s, stopped)
+            return []
+        if pos is None:
+            return []
+        self._body = (t, pos, late_s)
+        return self.handle_timer(now) if self.phase == "moving" else []
+
+    def _body_in(self) -> bool:
+        """Has the body arrived at the trajectory's goal (True without progress: the
+        plan's arrival is then all the core knows)? Bodies are never early, so a body at
+        the goal, on time, after the planned arrival, is parked there."""
+        b = self._body
+        if b is None:
+            return True
+        t, pos, late = b
+        tr = self.trajectory
+        return t >= tr.arrival_time - 1e-9 and late <= 1e-9 and _same_spot(pos, tr.goal)
+
+    def late_robots(self, now: float) -> tuple[tuple[Trajectory, float], ...]:
+        """Late robots' Φ entries and how late they are at ``now`` (a stopped body gets
+        later while it stands)."""
+        out = []
+        for r, (t, late, stopped) in sorted(self._late.items()):
+            est = late + max(0.0, now - t) if stopped else late
+            tr = self._phi.get(r)
+            if r != self.robot and tr is not None and est >= self.config.late_threshold:
+                out.append((tr, est))
+        return tuple(out)
+
     def knows(self, task_id: str | None) -> bool:
         """A task with this id was accepted already."""
         return task_id is not None and task_id in self._task_ids
@@ -358,6 +415,8 @@ class AgentCore:
             return None
         if not self._departed and self.current.departure is not None:
             return self.current.departure
+        if self._body is not None:
+            return None  # the body's progress says when it has arrived
         return self.trajectory.arrival_time
 
     # ------------------------------------------------- waiting tasks and cancel
@@ -462,7 +521,8 @@ class AgentCore:
             t_depart = max(t_depart, self._pending.t_depart + d)
         reserved = tuple(t for r, t in sorted(self._phi.items()) if r != self.robot)
         self._plans += 1
-        self._pending = Plan(rec.start, rec.goal, t_min, t_depart, reserved, self._plans)
+        late = self.late_robots(t_min) if self.config.use_progress else ()
+        self._pending = Plan(rec.start, rec.goal, t_min, t_depart, reserved, self._plans, late)
         return self._pending
 
     def _hopeless(self, p: Plan) -> bool:

@@ -28,12 +28,13 @@ from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
 from agents.tasks import TaskDesk, cancel_of
+from agents.view import plan_with_view
 from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
 from fleet.departures import DepartureLog
 from fleet.keys import Keys, check_name, robot_of
 from fleet.links import LEASE_MS
-from fleet.messages import TokenLog, TrajectoryMsg
+from fleet.messages import Progress, TokenLog, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS, make_planner
@@ -70,6 +71,10 @@ class AgentProcessConfig(BaseModel):
     speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
     window: float = Field(default=3.0, gt=0, description="planning window w (fleet s)")
     adaptive: bool = Field(default=False, description="adaptive planning window")
+    use_progress: bool = Field(
+        default=False,
+        description="read the bodies' progress: plan with late robots, arrive by the body",
+    )
     delta: float = Field(default=DELTA, gt=0, description="TERP time step δ (s)")
     planner: str = Field(
         default=DEFAULT_PLANNER, description=f"best-response planner: {', '.join(PLANNERS)}"
@@ -134,7 +139,9 @@ class AgentProcessConfig(BaseModel):
             watchdog=self.watchdog * s,
             sticky=0.75 * self.watchdog * s,
         )
-        agent = AgentConfig(self.window, self.adaptive, self.delta, keep_records=200)
+        agent = AgentConfig(
+            self.window, self.adaptive, self.delta, keep_records=200, use_progress=self.use_progress
+        )
         return RobotConfig(agent=agent, token=token, radius=radius, think=self.think)
 
 
@@ -214,6 +221,8 @@ class AgentProcess:
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
         self.bus.queryable(k.token_handover(r), self._on_query)
+        if self.cfg.use_progress:  # issue 15: late robots (agents/view.py)
+            self.bus.subscribe(k.all_progress, self._on_progress)
         self.bus.alive(k.alive(r))
         self.bus.watch_alive(k.all_alive, self._on_alive)
         self._do(self.node.start(self.clock.now()))
@@ -288,6 +297,14 @@ class AgentProcess:
             if traj.knots and self.node.core.goal_moved(traj.robot, traj.knots[-1][1:], it.now):
                 self.wake.set()  # a task waiting for that robot's goal asks for the token
 
+    def _on_progress(self, key: str, data: bytes) -> None:
+        try:
+            msg = unpack(data, Progress)
+        except WireError:
+            return
+        if msg.robot == robot_of(key):
+            self._do(self.node.on_progress(msg, self.clock.now()))
+
     def _decode(self, data: bytes, kinds: Any, what: str) -> Any:
         """A message of one of ``kinds`` (None, with a log line, for anything else)."""
         try:
@@ -350,9 +367,7 @@ class AgentProcess:
     async def _plan(self, p: Plan) -> None:
         s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
         deadline = time.monotonic() + max(0.01, self.clock.wall_delay(p.t_depart) - 0.05)
-        traj = await asyncio.to_thread(
-            self.planner.plan, s, g, p.t_min, p.t_depart, p.reserved, deadline
-        )
+        traj = await asyncio.to_thread(plan_with_view, self.planner, s, g, p, deadline)
         self._do(self.node.on_plan(traj, p.n, self.clock.now()))
 
     # ------------------------------------------------------------ actions

@@ -55,7 +55,7 @@ from agents.core import (
     RequestToken,
 )
 from agents.journal import Journal
-from fleet.messages import Event, Task, TokenLog, TrajectoryMsg
+from fleet.messages import Event, Progress, Task, TokenLog, TrajectoryMsg
 from fleet.wire import MAX_PAYLOAD, WireError, from_json
 from planner.trajectory import Trajectory
 from token_protocol import core as tp
@@ -343,6 +343,12 @@ class RobotNode:
         if alive:
             return self._token_actions(self.token.on_peer_alive(robot, now), now)
         return self._token_actions(self.token.on_peer_gone(robot, now), now)
+
+    def on_progress(self, msg: Progress, now: float) -> list[RobotAction]:
+        """A body's progress, from the world (used with ``AgentConfig.use_progress``)."""
+        pos = (msg.knots[-1][1], msg.knots[-1][2]) if msg.knots else None
+        acts = self.core.handle_progress(msg.robot, msg.t, msg.late_s, msg.stopped, pos, now)
+        return self._core_actions(acts, now)
 
     def on_plan(self, traj: Trajectory | None, n: int, now: float) -> list[RobotAction]:
         """The planner's answer to :class:`Plan` number ``n`` (None: no plan in time)."""

@@ -27,8 +27,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from planner.precedence import Node, Occurrence, PrecedenceGraph
+from planner.precedence import SUB, Node, Occurrence, PrecedenceGraph, occurrences
 from planner.reservations import Occupancy
+from planner.trajectory import Trajectory
 
 _EPS = 1e-9
 
@@ -198,6 +199,26 @@ def late_obstacle(
     return smeared(occ, seq, cur, times, delta)
 
 
+def shifted_obstacle(
+    occ: Occupancy,
+    traj: Trajectory,
+    late: float,
+    now: float,
+    delta: float,
+    sub: int = SUB,
+) -> Occupancy | None:
+    """The extra obstacle of a robot on ``traj`` (committed, occupancy ``occ``) whose body is
+    ``late`` s behind it at ``now`` (its progress), predicted alone (:func:`predicted_times`
+    from where its plan was ``late`` s ago); None: nothing of it is left to run."""
+    seq = occurrences(traj, delta, sub)
+    t0s = np.array([o.t0 for o in seq])
+    cur = max(0, int(np.searchsorted(t0s, now - late - _EPS, side="right")) - 1)
+    if cur + 1 >= len(seq) or late <= 0:
+        return None
+    entered = min(now, seq[cur].t0 + late)
+    return smeared(occ, seq, cur, predicted_times(seq, cur, entered, now), delta)
+
+
 def _ranks(n: np.ndarray) -> np.ndarray:
     """0, 1, …, n[0]-1, 0, 1, …, n[1]-1, … (for repeated entries)."""
     total = int(n.sum())
@@ -205,4 +226,11 @@ def _ranks(n: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["forecast", "late_obstacle", "lateness", "predicted_times", "smeared"]
+__all__ = [
+    "forecast",
+    "late_obstacle",
+    "lateness",
+    "predicted_times",
+    "shifted_obstacle",
+    "smeared",
+]

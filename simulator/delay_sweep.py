@@ -1,10 +1,13 @@
 """The delay benchmark: late robots executed by precedence vs by the clock (fast simulation).
 
-For every site, fleet size and seed it runs the same task stream four ways: bodies exactly
-on their plans (``plan``, no delays), by precedence without delays (``precedence-0``), and
-with the injected delays by precedence and by the clock (``precedence``, ``timed``). Every
-run's executed motion is judged with :func:`planner.collision.check_all`. Planning costs no
-virtual time (``planning_cost="zero"``), so the runs are deterministic per seed.
+For every site, fleet size and seed it runs the same task stream in several ways (``--modes``):
+bodies exactly on their plans (``plan``, no delays), by precedence without delays
+(``precedence-0``), and with the injected delays by precedence (``precedence``), by
+precedence with the planning view (``view``: late robots' predicted motion as extra
+obstacles, from their progress; ``view-stops``: also knowing when a stopped body goes on)
+and by the clock (``timed``). Every run's executed motion is judged with
+:func:`planner.collision.check_all`. Planning costs no virtual time
+(``planning_cost="zero"``), so the runs are deterministic per seed.
 
     python -m simulator.delay_sweep --envs warehouse,office --robots 10,30,50 --seeds 10 \\
         --stops 1:2-10 --csv delays.csv --table delays.md --png docs/img/delay_cost.png
@@ -21,7 +24,7 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-MODES = ("plan", "precedence-0", "precedence", "view", "timed")
+MODES = ("plan", "precedence-0", "precedence", "view", "view-stops", "timed")
 
 
 def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
@@ -32,7 +35,7 @@ def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
 
     env_name, n, seed, mode, stops, max_time = job
     env = load_environment(env_name)
-    late = mode in ("precedence", "view", "timed")
+    late = mode in ("precedence", "view", "view-stops", "timed")
     delays = DelayConfig.parse(stops, seed=seed) if late else None
     execution = {"plan": "plan", "timed": "timed"}.get(mode, "precedence")
     cfg = SimConfig(
@@ -42,7 +45,8 @@ def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
         max_time=max_time,
         execution=execution,  # type: ignore[arg-type]
         delays=delays or DelayConfig(),
-        planning_view=mode == "view",
+        planning_view=mode.startswith("view"),
+        view_stop_ends=mode == "view-stops",
         fail_on_collision=False,
     )
     t0 = time.perf_counter()
@@ -96,58 +100,93 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out) + "\n"
 
 
+DELAYED = ("precedence", "view", "view-stops")
+"""The modes with delays executed by precedence (their cost of delays is compared)."""
+
+
 def cost_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, dict[int, dict[str, float]]]]:
-    """Cost of delays per site and size: prolongation with vs without, per injected second."""
-    by: dict[tuple[str, int, str], list[float]] = defaultdict(list)
-    inj: dict[tuple[str, int], list[float]] = defaultdict(list)
+    """Cost of delays per site and size, over the seeds every mode ran (paired): travel
+    prolongation with vs without delays, and per second of injected delay."""
+    runs: dict[tuple[str, int, str], dict[int, dict[str, Any]]] = defaultdict(dict)
     for r in rows:
-        if r["travel_prolongation"] is not None:
-            by[(r["env"], r["robots"], r["mode"])].append(r["travel_prolongation"])
-        if r["mode"] == "precedence" and r["done"]:
-            inj[(r["env"], r["robots"])].append(r["injected_s"] / r["done"])
+        if r["travel_prolongation"] is not None and r["done"]:
+            runs[(r["env"], r["robots"], r["mode"])][r["seed"]] = r
+    modes = [m for m in MODES if any(k[2] == m for k in runs)]
+    delayed = [m for m in DELAYED if m in modes]
+    head = ["plan, no delays (s)", "precedence, no delays (s)"]
+    for m in delayed:
+        head += [
+            f"{m}: prolongation (s)",
+            f"{m}: injected per task (s)",
+            f"{m}: extra per injected s",
+        ]
     out = [
-        "| site | robots | plan, no delays (s) | precedence, no delays (s) "
-        "| precedence, delays (s) | injected per task (s) | extra per injected s |",
-        "|---|---|---|---|---|---|---|",
+        "| site | robots | seeds | " + " | ".join(head) + " |",
+        "|---|---|---|" + "---|" * len(head),
     ]
     data: dict[str, dict[int, dict[str, float]]] = defaultdict(dict)
-    for e, n in sorted({(k[0], k[1]) for k in by}):
-        m = {mode: statistics.fmean(by[(e, n, mode)]) for mode in MODES if by[(e, n, mode)]}
-        i = statistics.fmean(inj[(e, n)]) if inj[(e, n)] else float("nan")
-        extra = (m.get("precedence", float("nan")) - m.get("plan", float("nan"))) / i
-        data[e][n] = {**m, "injected": i, "extra": extra}
-        out.append(
-            f"| {e} | {n} | {m.get('plan', float('nan')):.2f} "
-            f"| {m.get('precedence-0', float('nan')):.2f} "
-            f"| {m.get('precedence', float('nan')):.2f} | {i:.2f} | {extra:.2f} |"
-        )
+    nan = float("nan")
+    for e, n in sorted({(k[0], k[1]) for k in runs}):
+        here = [m for m in modes if runs[(e, n, m)] and m != "timed"]
+        seeds = sorted(set.intersection(*(set(runs[(e, n, m)]) for m in here)))
+        if not seeds:
+            continue
+        d: dict[str, float] = {"seeds": float(len(seeds))}
+        if set(seeds) <= set(runs[(e, n, "timed")]):
+            here.append("timed")  # (plotted only: its bodies pass through each other)
+        for m in here:
+            rs = [runs[(e, n, m)][s] for s in seeds]
+            d[m] = statistics.fmean(r["travel_prolongation"] for r in rs)
+            d[m + ":injected"] = statistics.fmean(r["injected_s"] / r["done"] for r in rs)
+        cells = [f"{d.get('plan', nan):.2f}", f"{d.get('precedence-0', nan):.2f}"]
+        for m in delayed:
+            i = d.get(m + ":injected", nan)
+            d[m + ":extra"] = (d.get(m, nan) - d.get("plan", nan)) / i if i else nan
+            cells += [f"{d.get(m, nan):.2f}", f"{i:.2f}", f"{d[m + ':extra']:.2f}"]
+        data[e][n] = d
+        out.append(f"| {e} | {n} | {len(seeds)} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n", data
 
 
+LABELS = {
+    "plan": "on plan, no delays",
+    "precedence-0": "precedence, no delays",
+    "precedence": "precedence, with delays",
+    "view": "precedence + planning view, with delays",
+    "view-stops": "precedence + view knowing stop ends",
+    "timed": "timed, with delays (collides)",
+}
+
+
 def plot(data: dict[str, dict[int, dict[str, float]]], path: str, title: str) -> None:
-    """Travel prolongation per fleet size, one panel per site (PNG)."""
+    """Per site (columns): travel prolongation per fleet size (top) and the extra
+    prolongation per injected second of delay (bottom), PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(data), figsize=(5.5 * len(data), 4), squeeze=False)
-    labels = {
-        "plan": "on plan, no delays",
-        "precedence-0": "precedence, no delays",
-        "precedence": "precedence, with delays",
-        "timed": "timed, with delays (collides)",
-    }
-    for ax, (e, per_n) in zip(axes[0], sorted(data.items()), strict=True):
+    fig, axes = plt.subplots(2, len(data), figsize=(5.5 * len(data), 7.5), squeeze=False)
+    for k, (e, per_n) in enumerate(sorted(data.items())):
         ns = sorted(per_n)
+        top, bottom = axes[0][k], axes[1][k]
         for mode in MODES:
             ys = [per_n[n].get(mode, float("nan")) for n in ns]
-            ax.plot(ns, ys, marker="o", label=labels[mode], ls="--" if mode == "timed" else "-")
-        ax.set_title(e)
-        ax.set_xlabel("robots")
-        ax.set_ylabel("mean travel prolongation (s)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+            if all(y != y for y in ys):
+                continue
+            c = f"C{MODES.index(mode)}"
+            ls = "--" if mode == "timed" else "-"
+            top.plot(ns, ys, marker="o", label=LABELS[mode], ls=ls, color=c)
+            if mode in DELAYED:
+                ex = [per_n[n].get(mode + ":extra", float("nan")) for n in ns]
+                bottom.plot(ns, ex, marker="o", label=LABELS[mode], color=c)
+        top.set_title(e)
+        top.set_ylabel("mean travel prolongation (s)")
+        bottom.set_ylabel("extra prolongation per injected s")
+        for ax in (top, bottom):
+            ax.set_xlabel("robots")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -1,0 +1,37 @@
+"""The planning view for an agent's planner: late robots as extra obstacles.
+
+The core (:class:`agents.core.AgentCore` with ``use_progress``) puts the late robots'
+Φ entries and lateness into :attr:`agents.core.Plan.late`; :func:`plan_with_view` plans
+against Φ plus where those bodies will be (:func:`planner.planning_view.shifted_obstacle`:
+each robot alone, from its lateness; an agent has no precedence graph, so unlike the fast
+simulation's view it does not foresee who will wait for whom). If nothing can be planned
+against the view, it plans against Φ alone. Only TERP takes extra obstacles; other
+planners plan against Φ.
+"""
+
+from __future__ import annotations
+
+from agents.core import Plan
+from planner.planners import BestResponsePlanner
+from planner.planning_view import shifted_obstacle
+from planner.terp import TerpPlanner
+from planner.trajectory import Trajectory
+
+
+def plan_with_view(
+    planner: BestResponsePlanner, start: int, goal: int, p: Plan, deadline: float | None
+) -> Trajectory | None:
+    """The best response to ``p`` (see module docstring)."""
+    if p.late and isinstance(planner, TerpPlanner):
+        d, r = planner.params.delta, planner.params.radius
+        extra = [
+            o
+            for traj, late in p.late
+            if (o := shifted_obstacle(planner.mapper.occupancy(traj, r), traj, late, p.t_min, d))
+            is not None
+        ]
+        if extra:
+            traj = planner.plan(start, goal, p.t_min, p.t_depart, p.reserved, deadline, extra)
+            if traj is not None:
+                return traj
+    return planner.plan(start, goal, p.t_min, p.t_depart, p.reserved, deadline)
