@@ -92,9 +92,10 @@ class Plan:
     reserved: tuple[Trajectory, ...]
     n: int = 0
     """Which request this is: answers to an older one are ignored."""
-    late: tuple[tuple[Trajectory, float], ...] = ()
-    """With ``use_progress``: late robots' entries of Φ and how late their bodies are at
-    ``t_min`` (s); the planner may add where they will be as extra obstacles
+    late: tuple[tuple[Trajectory, float, float | None], ...] = ()
+    """With ``use_progress``: late robots' entries of Φ, how late their bodies are at
+    ``t_min`` (s) and when a stopped one goes on (None: not known); the planner may add
+    where they will be as extra obstacles
     (:mod:`planner.planning_view`; more constraints only, Φ stays as it is)."""
 
 
@@ -187,7 +188,8 @@ class AgentCore:
         self._before: tuple[Trajectory, str] | None = None  # trajectory, endpoint before it
         self._busy: _Busy | None = None  # the head task waits for another robot's goal
         self._dropping = False  # the task being planned was cancelled: drop its plan
-        self._late: dict[str, tuple[float, float, bool]] = {}  # robot: (t, late_s, stopped)
+        self._late: dict[str, tuple[float, float, bool, float | None]] = {}  # (t, late_s,
+        # stopped, resume_at) per robot
         self._body: tuple[float, tuple[float, float], float] | None = None  # own progress
 
     # ------------------------------------------------------------------ inputs
@@ -368,13 +370,15 @@ class AgentCore:
         stopped: bool,
         pos: tuple[float, float] | None,
         now: float,
+        resume_at: float | None = None,
     ) -> list[Action]:
-        """A body's progress (``pos``: where it is at ``t``; None: not said). Others'
-        lateness goes into the next plan; the own body's arrival completes the task."""
+        """A body's progress (``pos``: where it is at ``t``; None: not said; ``resume_at``:
+        when a stopped body goes on, if known). Others' lateness goes into the next plan;
+        the own body's arrival completes the task."""
         if not self.config.use_progress:
             return []
         if robot != self.robot:
-            self._late[robot] = (t, late_s, stopped)
+            self._late[robot] = (t, late_s, stopped, resume_at if stopped else None)
             return []
         if pos is None:
             return []
@@ -392,15 +396,18 @@ class AgentCore:
         tr = self.trajectory
         return t >= tr.arrival_time - 1e-9 and late <= 1e-9 and _same_spot(pos, tr.goal)
 
-    def late_robots(self, now: float) -> tuple[tuple[Trajectory, float], ...]:
-        """Late robots' Φ entries and how late they are at ``now`` (a stopped body gets
-        later while it stands)."""
+    def late_robots(self, now: float) -> tuple[tuple[Trajectory, float, float | None], ...]:
+        """Late robots' Φ entries, how late they are at ``now`` (a stopped body gets later
+        while it stands) and when a stopped one goes on (None: not known)."""
         out = []
-        for r, (t, late, stopped) in sorted(self._late.items()):
+        for r, (t, late, stopped, resume) in sorted(self._late.items()):
             est = late + max(0.0, now - t) if stopped else late
             tr = self._phi.get(r)
-            if r != self.robot and tr is not None and est >= self.config.late_threshold:
-                out.append((tr, est))
+            if resume is not None and resume <= now:
+                resume = None
+            ahead = est + (resume - now if resume is not None else 0.0)
+            if r != self.robot and tr is not None and ahead >= self.config.late_threshold:
+                out.append((tr, est, resume))
         return tuple(out)
 
     def knows(self, task_id: str | None) -> bool:

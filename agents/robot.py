@@ -347,7 +347,9 @@ class RobotNode:
     def on_progress(self, msg: Progress, now: float) -> list[RobotAction]:
         """A body's progress, from the world (used with ``AgentConfig.use_progress``)."""
         pos = (msg.knots[-1][1], msg.knots[-1][2]) if msg.knots else None
-        acts = self.core.handle_progress(msg.robot, msg.t, msg.late_s, msg.stopped, pos, now)
+        acts = self.core.handle_progress(
+            msg.robot, msg.t, msg.late_s, msg.stopped, pos, now, msg.resume_at
+        )
         return self._core_actions(acts, now)
 
     def on_plan(self, traj: Trajectory | None, n: int, now: float) -> list[RobotAction]:

@@ -24,12 +24,12 @@ def plan_with_view(
     """The best response to ``p`` (see module docstring)."""
     if p.late and isinstance(planner, TerpPlanner):
         d, r = planner.params.delta, planner.params.radius
-        extra = [
-            o
-            for traj, late in p.late
-            if (o := shifted_obstacle(planner.mapper.occupancy(traj, r), traj, late, p.t_min, d))
-            is not None
-        ]
+        extra = []
+        for other, late, resume in p.late:
+            occ = planner.mapper.occupancy(other, r)
+            o = shifted_obstacle(occ, other, late, p.t_min, d, resume=resume)
+            if o is not None:
+                extra.append(o)
         if extra:
             traj = planner.plan(start, goal, p.t_min, p.t_depart, p.reserved, deadline, extra)
             if traj is not None:

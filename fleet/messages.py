@@ -108,6 +108,7 @@ class Progress(BaseModel):
     waiting_for: list[str] = Field(default_factory=list)
     late_s: float = 0.0
     stopped: bool = False
+    resume_at: float | None = Field(default=None, description="a stopped body goes on then")
     knots: list[tuple[float, float, float]] = Field(default_factory=list)
 
 

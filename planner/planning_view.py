@@ -206,17 +206,19 @@ def shifted_obstacle(
     now: float,
     delta: float,
     sub: int = SUB,
+    resume: float | None = None,
 ) -> Occupancy | None:
     """The extra obstacle of a robot on ``traj`` (committed, occupancy ``occ``) whose body is
-    ``late`` s behind it at ``now`` (its progress), predicted alone (:func:`predicted_times`
-    from where its plan was ``late`` s ago); None: nothing of it is left to run."""
+    ``late`` s behind it at ``now`` (its progress; ``resume``: a stopped body goes on
+    then), predicted alone (:func:`predicted_times` from where its plan was ``late`` s
+    ago); None: nothing of it is left to run."""
     seq = occurrences(traj, delta, sub)
     t0s = np.array([o.t0 for o in seq])
     cur = max(0, int(np.searchsorted(t0s, now - late - _EPS, side="right")) - 1)
-    if cur + 1 >= len(seq) or late <= 0:
+    if cur + 1 >= len(seq) or (late <= 0 and resume is None):
         return None
     entered = min(now, seq[cur].t0 + late)
-    return smeared(occ, seq, cur, predicted_times(seq, cur, entered, now), delta)
+    return smeared(occ, seq, cur, predicted_times(seq, cur, entered, now, resume), delta)
 
 
 def _ranks(n: np.ndarray) -> np.ndarray:

@@ -173,6 +173,11 @@ class Executor:
         """Does a disturbance hold ``robot`` at ``t``?"""
         return self.bodies[robot].stop_end > t
 
+    def resume_at(self, robot: str, t: float) -> float | None:
+        """When a stop that holds ``robot`` at ``t`` ends (None: not stopped, or frozen)."""
+        end = self.bodies[robot].stop_end
+        return end if t < end < math.inf else None
+
     def arrived(self, robot: str) -> bool:
         """Is ``robot``'s body in the park of its latest trajectory?"""
         return self.bodies[robot].arrived

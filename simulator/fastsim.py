@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import heapq
 import itertools
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -254,7 +253,7 @@ def late_obstacles(
     g, out = ex.graph, []
     resume = {}
     if cfg.view_stop_ends:  # what the bodies' ``delayed`` events said
-        resume = {r: b.stop_end for r, b in ex.bodies.items() if now < b.stop_end < math.inf}
+        resume = {r: t for r in ex.bodies if (t := ex.resume_at(r, now)) is not None}
     fc = forecast(g, ex.entered, now, resume) if cfg.view_knock_on else {}
     for r, traj in sorted(phi.items()):
         if r == robot or r not in g.seq:

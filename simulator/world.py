@@ -95,7 +95,8 @@ class World:
             knots = ex.executed_since(r, t)
             out.append(Progress(
                 robot=r, t=t, left=ex.graph.cur[r] - 1, waiting_for=ex.waiting(r),
-                late_s=ex.late(r, t), stopped=ex.stopped(r, t), knots=knots,
+                late_s=ex.late(r, t), stopped=ex.stopped(r, t), resume_at=ex.resume_at(r, t),
+                knots=knots,
             ))  # fmt: skip
         return out
 

@@ -25,8 +25,11 @@ def test_progress_puts_late_robots_into_the_plan_and_the_body_completes_the_task
     core.handle_task(Task(goal="E1"), 0.0)
     core.handle_progress("r1", 1.0, 3.0, True, None, 1.0)  # r1 stopped, 3 s late at t = 1
     core.handle_progress("r2", 1.0, 0.1, False, None, 1.0)  # r2 on time (below threshold)
-    (p,) = [a for a in core.handle_token({"r1": other, "r2": other}, 2.0) if isinstance(a, Plan)]
-    assert [(tr is other, round(late, 6)) for tr, late in p.late] == [(True, 4.0)]  # +1 s
+    core.handle_progress("r3", 1.0, 2.0, True, None, 1.0, resume_at=9.0)  # stopped until 9
+    phi = {"r1": other, "r2": other, "r3": other}
+    (p,) = [a for a in core.handle_token(phi, 2.0) if isinstance(a, Plan)]
+    # r1 stands: 1 s later by now; r3 said when it goes on
+    assert [(round(late, 6), resume) for _, late, resume in p.late] == [(4.0, None), (3.0, 9.0)]
     traj = Trajectory([(p.t_min, 0.0, 0.0), (p.t_depart, 0.0, 0.0), (p.t_depart + 5, 5.0, 0.0)])
     core.handle_plan(traj, 2.5)
     arrive = traj.arrival_time
@@ -56,13 +59,13 @@ def test_plan_with_view_waits_for_a_late_robot_and_falls_back_to_phi() -> None:
     tp = TerpPlanner(env.roadmap, TerpParams(delta=0.5, radius=0.4, vmax=1.0))
     s, g = env.endpoint_vertex("D1"), env.endpoint_vertex("D2")
     plain = Plan("D1", "D2", 10.0, 13.0, (r0,))
-    late = Plan("D1", "D2", 10.0, 13.0, (r0,), late=((r0, 14.0),))  # r0 stands at x = 3
+    late = Plan("D1", "D2", 10.0, 13.0, (r0,), late=((r0, 14.0, None),))  # r0 stands at x = 3
     a = plan_with_view(tp, s, g, plain, None)
     b = plan_with_view(tp, s, g, late, None)
     assert a is not None and b is not None
     assert a.arrival_time < 28.0  # against Φ alone: as if r0 were gone
     assert b.arrival_time >= r0.arrival_time + 14.0  # behind r0 as it will really drive
     # a late robot parked on the goal's only way in: no plan against the view, Φ is used
-    stuck = Plan("D1", "D2", 10.0, 13.0, (r0,), late=((r0, 1e4),))
+    stuck = Plan("D1", "D2", 10.0, 13.0, (r0,), late=((r0, 1e4, None),))
     c = plan_with_view(tp, s, g, stuck, None)
     assert c is not None and c.arrival_time == a.arrival_time

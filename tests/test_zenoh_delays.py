@@ -90,3 +90,58 @@ def test_late_robot_in_a_corridor_over_zenoh(tmp_path: Path) -> None:
     assert r2.reason is not None and r2.reason.startswith("waiting for")
     stop = next(e for e in ev.items if e.robot == "r0" and e.kind == "delayed")
     assert stop.delay_s == pytest.approx(20.0)
+
+
+async def late_then_plan(f: CorridorFleet) -> tuple[Events, dict]:
+    """r0 is stopped in the corridor for 20 s; only then r1 (behind it) and r2 (across its
+    path) get their tasks, so they plan with r0 late (agents with ``--use-progress``)."""
+    bus = await open_bus(zenoh_config("client", connect=[f.connect]))
+    ev = Events()
+    bus.subscribe(f.keys.all_events, ev)
+    try:
+        await asyncio.sleep(0.3)
+        await submit(bus, f, "r0", json.dumps({"goal": "E"}).encode())
+        await ev.wait_for(lambda e: e.robot == "r0" and e.kind == "departed")
+        await asyncio.sleep(1.5 / SPEED)
+        bus.put(f.keys.world_control, json.dumps({"robot": "r0", "duration_s": 20.0}).encode())
+        await ev.wait_for(lambda e: e.robot == "r0" and e.kind == "delayed")
+        await asyncio.sleep(4.0 / SPEED)  # r0 is 4 s late by now, and stands
+        for robot, goal in (("r1", "D2"), ("r2", "N")):
+            await submit(bus, f, robot, json.dumps({"goal": goal}).encode())
+        for r in ("r0", "r1", "r2"):
+            await ev.wait_for(lambda e, r=r: e.robot == r and e.kind == "arrived", timeout=60)
+        bus.put(f.keys.control, b'{"cmd": "stop"}')
+        end = time.time() + 20
+        while not f.report.exists() and time.time() < end:
+            await asyncio.sleep(0.2)
+    finally:
+        bus.close()
+    return ev, json.loads(f.report.read_text())
+
+
+def test_agents_with_progress_plan_around_a_late_robot_over_zenoh(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import deploy.local as local
+
+    args = local.agent_args
+    monkeypatch.setattr(local, "agent_args", lambda *a: [*args(*a), "--use-progress"])
+    f = CorridorFleet(tmp_path)
+    try:
+        asyncio.run(_wait_joined(f, robots=STARTS))  # type: ignore[arg-type]
+        ev, rep = asyncio.run(late_then_plan(f))
+    finally:
+        f.kids.stop_all(grace=8.0)
+    assert not leftovers(f.fleet)
+    assert rep["body_collisions"] == 0 and rep["collisions"] == 0, rep["alerts"]
+    arrived = {e.robot: e for e in ev.items if e.kind == "arrived"}
+    assert set(arrived) == {"r0", "r1", "r2"}  # nothing lost, no deadlock
+    # r0's task completed when its body arrived (20 s late), not at its planned arrival
+    plan0 = next(e for e in ev.items if e.robot == "r0" and e.kind == "planned")
+    assert arrived["r0"].t > plan0.arrival + 15.0  # type: ignore[operator]
+    # r1 planned knowing r0 stands until its stop ends (its progress says when): its plan
+    # follows r0 as r0 will drive (against Φ alone it would arrive ~4 s after r0's plan),
+    # and its body kept to that plan
+    p1 = next(e for e in ev.items if e.robot == "r1" and e.kind == "planned")
+    assert p1.arrival > plan0.arrival + 15.0  # type: ignore[operator]
+    assert arrived["r1"].t < p1.arrival + 2.0  # type: ignore[operator]
