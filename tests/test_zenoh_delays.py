@@ -140,7 +140,7 @@ def test_agents_with_progress_plan_around_a_late_robot_over_zenoh(
     plan0 = next(e for e in ev.items if e.robot == "r0" and e.kind == "planned")
     assert arrived["r0"].t > plan0.arrival + 15.0  # type: ignore[operator]
     # r1 planned knowing r0 stands until its stop ends (its progress says when): its plan
-    # follows r0 as r0 will drive (against Φ alone it would arrive ~4 s after r0's plan),
+    # follows r0 as r0 will drive (against Φ alone it would arrive ~11 s after r0's plan),
     # and its body kept to that plan
     p1 = next(e for e in ev.items if e.robot == "r1" and e.kind == "planned")
     assert p1.arrival > plan0.arrival + 15.0  # type: ignore[operator]
