@@ -12,7 +12,9 @@ Every run checks all executed trajectories pairwise with the exact collision che
 ``execution``: ``"plan"`` (default) moves every body exactly along its committed trajectory;
 ``"precedence"`` and ``"timed"`` move bodies with :class:`simulator.execution.Executor`
 under the run's ``delays`` (late bodies; with or without the precedence graph), judge the
-motion actually executed, and report a robot's arrival when its body arrives.
+motion actually executed, and report a robot's arrival when its body arrives. With
+``planning_view`` a robot plans against Φ plus the late robots' forecast motion
+(:mod:`planner.planning_view`); Φ and the precedence graph stay as committed.
 """
 
 from __future__ import annotations
