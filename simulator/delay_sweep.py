@@ -138,14 +138,19 @@ def cost_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, dict[int, dic
             rs = [runs[(e, n, m)][s] for s in seeds]
             d[m] = statistics.fmean(r["travel_prolongation"] for r in rs)
             d[m + ":injected"] = statistics.fmean(r["injected_s"] / r["done"] for r in rs)
-        cells = [f"{d.get('plan', nan):.2f}", f"{d.get('precedence-0', nan):.2f}"]
+        cells = [_f2(d.get("plan", nan)), _f2(d.get("precedence-0", nan))]
         for m in delayed:
             i = d.get(m + ":injected", nan)
             d[m + ":extra"] = (d.get(m, nan) - d.get("plan", nan)) / i if i else nan
-            cells += [f"{d.get(m, nan):.2f}", f"{i:.2f}", f"{d[m + ':extra']:.2f}"]
+            cells += [_f2(d.get(m, nan)), _f2(i), _f2(d[m + ":extra"])]
         data[e][n] = d
         out.append(f"| {e} | {n} | {len(seeds)} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n", data
+
+
+def _f2(x: float) -> str:
+    """Two decimals; "–" for a mode that did not run."""
+    return "–" if x != x else f"{x:.2f}"
 
 
 LABELS = {
