@@ -193,6 +193,7 @@ def spawn_fleet(
     state_dir: Path | None = None,
     observer_nice: int = OBSERVER_NICE,
     world_extra: list[str] | None = None,
+    use_progress: bool = False,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
@@ -234,6 +235,7 @@ def spawn_fleet(
             kids.wait_ready(first, ready_line(first))
         extra = ["--window", repr(window), "--delta", repr(delta), "--planner", planner]
         extra += ["--adaptive"] if adaptive else []
+        extra += ["--use-progress"] if use_progress else []
         if i == 0:  # the genesis robot creates the token with the fleet's roster
             extra += genesis_args(starts)
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
@@ -342,6 +344,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="every robot's best-response planner",
     )
     p.add_argument("--delta", type=float, default=DELTA, help="TERP time step δ (s)")
+    p.add_argument(
+        "--use-progress",
+        action="store_true",
+        help="agents read the bodies' progress: plan around late robots (TERP only), "
+        "a task is done when the body arrives",
+    )
     p.add_argument(
         "--first-delay",
         type=float,
@@ -465,6 +473,7 @@ async def launch(a: argparse.Namespace) -> int:
             state_dir=logdir / "state",
             observer_nice=a.observer_nice,
             world_extra=world_args(a),
+            use_progress=a.use_progress,
         )
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)
