@@ -29,7 +29,7 @@ from agents.journal import Journal, read_journal, write_journal
 from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
 from agents.slots import SlotFile
 from agents.tasks import TaskDesk, cancel_of
-from agents.view import plan_with_view
+from agents.view import VIEW_PLANNERS, plan_with_view
 from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
 from fleet.departures import DepartureLog
@@ -482,6 +482,11 @@ def main(argv: list[str] | None = None) -> int:
         env = load_environment(cfg.env)
         if cfg.planner not in PLANNERS:
             raise ValueError(f"--planner {cfg.planner!r}: choose from {', '.join(PLANNERS)}")
+        if cfg.use_progress and cfg.planner not in VIEW_PLANNERS:
+            raise ValueError(
+                f"--use-progress plans around late robots with {', '.join(VIEW_PLANNERS)} "
+                f"only: add --planner terp (not {cfg.planner})"
+            )
         if cfg.start not in env.endpoints:
             raise ValueError(f"--start {cfg.start!r} is not an endpoint of {env.name}")
         for entry in cfg.roster:

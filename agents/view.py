@@ -17,6 +17,9 @@ from planner.planning_view import shifted_obstacle
 from planner.terp import TerpPlanner
 from planner.trajectory import Trajectory
 
+VIEW_PLANNERS: tuple[str, ...] = ("terp",)
+"""Planners that take the view's extra obstacles (``--use-progress`` needs one)."""
+
 
 def plan_with_view(
     planner: BestResponsePlanner, start: int, goal: int, p: Plan, deadline: float | None

@@ -38,6 +38,7 @@ if __package__ in (None, ""):  # run as a script: make the project importable
 import numpy as np  # noqa: E402
 
 from agents.process import ready_line  # noqa: E402
+from agents.view import VIEW_PLANNERS  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from deploy.router import READY as ROUTER_READY  # noqa: E402
 from fleet.bus import CREDS_ENV, PORT, client_config, open_bus  # noqa: E402
@@ -384,6 +385,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         DelayConfig.parse(a.delay_stops, a.delay_slow, a.delay_stop, a.seed)
     except ValueError as exc:
         p.error(str(exc))
+    if a.use_progress and a.planner not in VIEW_PLANNERS:
+        p.error(f"--use-progress needs --planner {' or '.join(VIEW_PLANNERS)} (not {a.planner})")
     if a.execution == "plan" and (a.delay_stops or a.delay_slow or a.delay_stop):
         p.error("--execution plan moves bodies exactly as planned: no delays")
     return a

@@ -125,7 +125,8 @@ def test_agents_with_progress_plan_around_a_late_robot_over_zenoh(
     import deploy.local as local
 
     args = local.agent_args
-    monkeypatch.setattr(local, "agent_args", lambda *a: [*args(*a), "--use-progress"])
+    extra = ["--use-progress", "--planner", "terp"]  # the view takes TERP's obstacles
+    monkeypatch.setattr(local, "agent_args", lambda *a: [*args(*a), *extra])
     f = CorridorFleet(tmp_path)
     try:
         asyncio.run(_wait_joined(f, robots=STARTS))  # type: ignore[arg-type]
