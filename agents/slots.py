@@ -35,8 +35,8 @@ class SlotFile:
         self._slots = (self.path.with_name(self.path.name + ".0"),
                        self.path.with_name(self.path.name + ".1"))  # fmt: skip
         self._fds: list[int | None] = [None, None]
-        self._count = 0
-        found = self._newest()
+        found = self._newest()  # read once: :meth:`read` answers from it until a write
+        self._found = found[1] if found is not None else None
         self._count = found[0] + 1 if found is not None else 0
 
     def _parse(self, raw: bytes) -> tuple[int, bytes] | None:
@@ -61,9 +61,8 @@ class SlotFile:
 
     def read(self) -> bytes | None:
         """The newest valid record (or the legacy file's bytes; None if there is none)."""
-        found = self._newest()
-        if found is not None:
-            return found[1]
+        if self._found is not None:
+            return self._found
         try:
             return self.path.read_bytes()
         except OSError:
@@ -83,6 +82,7 @@ class SlotFile:
         while off < len(record):  # a short write is finished, not left torn
             off += os.pwrite(fd, view[off:], off)
         self._count += 1
+        self._found = data
 
     def close(self) -> None:
         """Close the slot files (reopened by the next write)."""

@@ -17,7 +17,7 @@ import pytest
 from fleetutil import Events, _wait_joined, leftovers, submit, unique
 from test_precedence import corridor
 
-from fleet.bus import open_bus, zenoh_config
+from fleet.bus import Bus, open_bus, zenoh_config
 from fleet.keys import Keys
 from planner.envjson import save_env_json
 
@@ -63,13 +63,18 @@ async def scenario(f: CorridorFleet) -> tuple[Events, dict]:
         await ev.wait_for(lambda e: e.robot == "r0" and e.kind == "resumed", timeout=30)
         await ev.wait_for(lambda e: e.robot == "r2" and e.kind == "resumed", timeout=30)
         await asyncio.sleep(14.0 / SPEED)  # the bodies reach their goals
-        bus.put(f.keys.control, b'{"cmd": "stop"}')
-        end = time.time() + 20
-        while not f.report.exists() and time.time() < end:
-            await asyncio.sleep(0.2)
+        await stop_run(bus, f)
     finally:
         bus.close()
     return ev, json.loads(f.report.read_text())
+
+
+async def stop_run(bus: Bus, f: CorridorFleet) -> None:
+    """Tell the fleet to stop and wait (up to 20 s) for the monitor's report."""
+    bus.put(f.keys.control, b'{"cmd": "stop"}')
+    end = time.time() + 20
+    while not f.report.exists() and time.time() < end:
+        await asyncio.sleep(0.2)
 
 
 def test_late_robot_in_a_corridor_over_zenoh(tmp_path: Path) -> None:
@@ -110,10 +115,7 @@ async def late_then_plan(f: CorridorFleet) -> tuple[Events, dict]:
             await submit(bus, f, robot, json.dumps({"goal": goal}).encode())
         for r in ("r0", "r1", "r2"):
             await ev.wait_for(lambda e, r=r: e.robot == r and e.kind == "arrived", timeout=60)
-        bus.put(f.keys.control, b'{"cmd": "stop"}')
-        end = time.time() + 20
-        while not f.report.exists() and time.time() < end:
-            await asyncio.sleep(0.2)
+        await stop_run(bus, f)
     finally:
         bus.close()
     return ev, json.loads(f.report.read_text())
