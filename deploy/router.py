@@ -102,13 +102,14 @@ def main(argv: list[str] | None = None) -> int:
     if a.connect:
         print(f"router linking to {', '.join(a.connect)} (lease {a.lease_ms} ms)", flush=True)
     try:
-        stop.wait()
+        while not stop.wait(0.5):  # wake now and then: the signal handler runs on this thread
+            pass
     finally:
         _close(session)
     return 0
 
 
-CLOSE_S = 5.0
+CLOSE_S = 3.0
 """How long a stopping router waits for Zenoh to close its session before it just exits."""
 
 
