@@ -49,7 +49,10 @@ class TokenConfig:
     beacon period; ``watchdog`` (3.0): a holder not heard of this long is suspected even
     if its liveliness is still there (a hung event loop). ``sticky`` (1.5): an acceptor
     refuses other elections this long after it heard from the holder. ``acceptors`` (5):
-    size of the acceptor set taken from the roster.
+    size of the acceptor set taken from the roster. ``widen`` (0.03): a proposal goes
+    first to just enough acceptors for a quorum (thrifty Paxos); the others get it if no
+    quorum has answered this long after, at once if one of the first refuses or is gone,
+    and with every resend (0: to all acceptors at once).
     """
 
     ack_timeout: float = 0.5
@@ -61,6 +64,7 @@ class TokenConfig:
     watchdog: float = 3.0
     sticky: float = 1.5
     acceptors: int = 5
+    widen: float = 0.03
 
     def __post_init__(self) -> None:
         if self.ack_timeout <= 0.0 or self.retries < 0 or self.request_repeat <= 0.0:
@@ -69,6 +73,8 @@ class TokenConfig:
             raise ValueError("TokenConfig: need keep >= 0, regen_delay > 0, heartbeat > 0")
         if self.watchdog <= self.heartbeat or self.sticky < 0.0 or self.acceptors < 1:
             raise ValueError("TokenConfig: need watchdog > heartbeat, sticky >= 0, acceptors >= 1")
+        if self.widen < 0.0:
+            raise ValueError("TokenConfig: need widen >= 0")
 
 
 @dataclass(frozen=True)

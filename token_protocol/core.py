@@ -104,11 +104,18 @@ class _Proposal:
     nos: dict[str, Ballot] = field(default_factory=dict)
     resend: float = 0.0
     change: RosterChange | None = None
+    sent: set[str] = field(default_factory=set)
+    widen_at: float | None = None
+    """When the acceptors not asked yet get it (thrifty: first only a quorum is asked)."""
 
     @property
     def sets(self) -> list[list[str]]:
         tok = self.msg.token
         return [tok.acceptors] + ([self.msg.prior] if self.msg.prior != tok.acceptors else [])
+
+    @property
+    def everyone(self) -> list[str]:
+        return sorted(set(self.msg.token.acceptors) | set(self.msg.prior))
 
 
 @dataclass
@@ -306,7 +313,7 @@ class TokenNode:
         repeat = self._next_repeat if self.state is State.WAITING else None
         times = [repeat, self._next_beacon, self._suspicion_due(), self._retry_at]
         if self._prop is not None:
-            times.append(self._prop.resend)
+            times += [self._prop.resend, self._prop.widen_at]
         if self._update is not None:
             times.append(self._update.depart_by)
         if self._flight is not None:
@@ -561,7 +568,7 @@ class TokenNode:
         if _hopeless(p.sets, set(p.nos)):
             top = max(p.nos.values(), key=lambda b: b.key)
             return self._drop(f"superseded: acceptors promised {top.key}", now)
-        return []
+        return self._widen(p, now)  # a quorum now needs the acceptors not asked yet
 
     def _on_promise(self, sender: str, msg: Promise, now: float) -> list[Action]:
         self._saw_ballot(msg.promised)
@@ -603,6 +610,9 @@ class TokenNode:
         self.live.discard(robot)
         self._pending.pop(robot, None)
         out: list[Action] = []
+        p = self._prop
+        if p is not None and robot in p.sent and robot not in p.oks:
+            out += self._widen(p, now)
         f = self._flight
         if f is not None and f.recipient == robot:
             out += [Log(f"{robot} gone during the handover"), *self._settle_by_election(f, now)]
@@ -645,6 +655,8 @@ class TokenNode:
         p = self._prop
         if p is not None and now >= p.resend:
             out += self._send_accept(p, now, only_silent=True)
+        elif p is not None and p.widen_at is not None and now >= p.widen_at:
+            out += self._widen(p, now)
         f = self._flight
         if f is not None and now >= f.deadline:
             out += self._retry_handover(f, now)
@@ -717,9 +729,41 @@ class TokenNode:
 
     def _send_accept(self, p: _Proposal, now: float, *, only_silent: bool) -> list[Action]:
         p.resend = now + self.config.ack_timeout
-        targets = sorted(set(p.msg.token.acceptors) | set(p.msg.prior))
+        targets = p.everyone
         if only_silent:
             targets = [a for a in targets if a not in p.oks and a not in p.nos]
+            p.widen_at = None
+        else:
+            targets = self._thrifty(p)
+            p.widen_at = now + self.config.widen if len(targets) < len(p.everyone) else None
+        return self._accept_to(p, targets, now)
+
+    def _thrifty(self, p: _Proposal) -> list[str]:
+        """Just enough acceptors for a quorum of every set: this robot's own first, then
+        the live ones, in an order that turns with the sequence number (so every acceptor
+        stores about as many proposals)."""
+        every = p.everyone
+        if self.config.widen <= 0.0:
+            return every
+        others = [a for a in every if a != self.robot]
+        k = p.msg.token.seq % len(others) if others else 0
+        turned = others[k:] + others[:k]
+        order = [a for a in turned if a in self.live] + [a for a in turned if a not in self.live]
+        chosen = {self.robot} & set(every)
+        for a in order:
+            if _quorum(p.sets, chosen):
+                break
+            chosen.add(a)
+        return sorted(chosen)
+
+    def _widen(self, p: _Proposal, now: float) -> list[Action]:
+        """Ask the acceptors not asked yet (no quorum came from the first ones)."""
+        p.widen_at = None
+        rest = [a for a in p.everyone if a not in p.sent]
+        return self._accept_to(p, rest, now) if rest else []
+
+    def _accept_to(self, p: _Proposal, targets: list[str], now: float) -> list[Action]:
+        p.sent.update(targets)
         out: list[Action] = [Send(a, p.msg) for a in targets if a != self.robot]
         if self.robot in targets:  # our own acceptor answers at once
             ans, changed = self.acceptor.on_accept(p.msg, now)
