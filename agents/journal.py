@@ -4,8 +4,12 @@
 ids of the last :data:`KEEP_FINISHED` finished tasks (the robot can still say which tasks
 it finished after a restart, though its events may have been lost meanwhile). The robot
 core changes it and asks its driver to persist it (:class:`agents.robot.Persist`); the
-Zenoh agent writes it with :func:`write_journal` (one JSON file per robot, atomically:
-temporary file, fsync, rename) and reads it back on restart with :func:`read_journal`.
+Zenoh agent writes it as JSON into the two slots of an :class:`agents.slots.SlotFile`
+(:func:`write_journal`; overwritten in place: it survives a process crash, not a power
+cut, like the acceptor's state) and reads it back on restart with :func:`read_journal`
+(a journal from before the slots, one JSON file at the path itself, is read too). A
+temporary file renamed over the old one, with fsync, cost 3.5 ms per write on the
+robot's event loop (``docs/BENCHMARKS.md``), one of them on every commit.
 It also keeps the last trajectory the robot departed on, written before it departs: a
 restarted robot takes its position from there, never from Φ alone. On restart a task
 whose goal is where that trajectory ends (it finished the move while the agent was down)
@@ -18,9 +22,10 @@ each recent task); a journal written before it existed reads as having none.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
+
+from agents.slots import SlotFile
 
 KEEP_FINISHED = 50
 """How many finished task ids the journal keeps."""
@@ -85,25 +90,21 @@ class Journal:
         return data
 
 
-def read_journal(path: str | Path) -> Journal | None:
-    """The journal persisted in ``path`` (None: no such file; unreadable: empty)."""
-    p = Path(path)
-    if not p.exists():
+def read_journal(path: str | Path | SlotFile) -> Journal | None:
+    """The journal persisted at ``path`` (None: none there; unreadable: empty)."""
+    raw = (path if isinstance(path, SlotFile) else SlotFile(path)).read()
+    if raw is None:
         return None
     try:
-        data = json.loads(p.read_text())
-    except (OSError, ValueError):
+        data = json.loads(raw)
+    except ValueError:
         return Journal()
     return Journal(data if isinstance(data, dict) else None)
 
 
-def write_journal(path: str | Path, data: dict[str, Any]) -> None:
-    """Persist journal ``data`` atomically."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(".tmp")
-    with open(tmp, "w") as f:
-        json.dump(data, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, p)
+def write_journal(path: str | Path | SlotFile, data: dict[str, Any]) -> None:
+    """Persist journal ``data`` (a torn write leaves the previous one readable)."""
+    store = path if isinstance(path, SlotFile) else SlotFile(path)
+    store.write(json.dumps(data).encode())
+    if store is not path:
+        store.close()

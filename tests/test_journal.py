@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
+
 from agents.journal import KEEP_FINISHED, Journal, read_journal, write_journal
+from agents.slots import SlotFile
 
 
 def test_round_trip_and_order(tmp_path):
@@ -44,3 +47,21 @@ def test_finished_ids_are_bounded_and_rejections_are_not_finished(tmp_path):
     again = read_journal(p)
     assert again.finished[-1] == f"t{KEEP_FINISHED + 4}" and "bad" not in again.finished
     assert len(again.finished) == KEEP_FINISHED and again.pending() == []
+
+
+def test_slots_win_over_a_legacy_file_and_a_torn_write_keeps_the_previous(tmp_path):
+    p = tmp_path / "r4.json"
+    old = Journal()
+    old.add("legacy", {"goal": "E1", "task_id": "legacy"}, 0.0)
+    p.write_text(json.dumps(old.data()))  # a journal written before the slots
+    assert [t["task_id"] for t in read_journal(p).pending()] == ["legacy"]
+    store = SlotFile(p)
+    j = read_journal(store)
+    j.add("a", {"goal": "E2", "task_id": "a"}, 1.0)
+    write_journal(store, j.data())  # slot 0
+    j.add("b", {"goal": "E3", "task_id": "b"}, 2.0)
+    write_journal(store, j.data())  # slot 1
+    assert [t["task_id"] for t in read_journal(p).pending()] == ["legacy", "a", "b"]
+    slot1 = tmp_path / "r4.json.1"
+    slot1.write_bytes(slot1.read_bytes()[:30])  # killed in the middle of the second write
+    assert [t["task_id"] for t in read_journal(p).pending()] == ["legacy", "a"]
