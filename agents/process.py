@@ -11,11 +11,13 @@ beacons and trajectories wait in :mod:`agents.inbox` until its next input or tic
 from __future__ import annotations
 
 import asyncio
+import functools
 import gc
 import json
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -51,6 +53,7 @@ from token_protocol.messages import (
     TokenSeen,
     decode,
     encode,
+    peek_type,
     remember_knots,
 )
 
@@ -98,17 +101,24 @@ class AgentProcessConfig(BaseModel):
     regen_delay: float = Field(
         default=0.3, gt=0, description="election back-off unit per rank (wall s)"
     )
+    widen: float = Field(
+        default=tp.TokenConfig.widen,
+        ge=0,
+        description="a commit asks just a quorum of the acceptors first, the others after "
+        "this long without one (wall s; 0: all at once)",
+    )
     heartbeat: float = Field(default=0.5, gt=0, description="holder's beacon period (wall s)")
     watchdog: float = Field(
         default=2.0, gt=0, description="a holder not heard of this long is suspected (wall s)"
     )
     beacon_delay: float = Field(
-        default=0.01,
+        default=0.1,
         ge=0,
-        le=0.1,
+        le=0.5,
         description="a new holder's beacon (and any broadcast after it) goes out this much "
-        "later (wall s), after its ack: the beacon wakes every robot, which would "
-        "otherwise compete with the ack for the CPU",
+        "later (wall s), or with its commit if that comes first: the beacon wakes every "
+        "robot, which would otherwise compete with the ack, the plan and the commit for "
+        "the CPU",
     )
     think: float = Field(
         default=0.0,
@@ -136,6 +146,7 @@ class AgentProcessConfig(BaseModel):
             ack_timeout=self.ack_timeout * s,
             request_repeat=1.0 * s,
             regen_delay=self.regen_delay * s,
+            widen=self.widen * s,
             heartbeat=self.heartbeat * s,
             watchdog=self.watchdog * s,
             sticky=0.75 * self.watchdog * s,
@@ -144,6 +155,17 @@ class AgentProcessConfig(BaseModel):
             self.window, self.adaptive, self.delta, keep_records=200, use_progress=self.use_progress
         )
         return RobotConfig(agent=agent, token=token, radius=radius, think=self.think)
+
+
+def _locked(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """The method, run holding the agent's mutex (see :meth:`AgentProcess._on_query_now`)."""
+
+    @functools.wraps(fn)
+    def run(self: AgentProcess, *args: Any, **kw: Any) -> Any:
+        with self.mutex:
+            return fn(self, *args, **kw)
+
+    return run
 
 
 class AgentProcess:
@@ -160,7 +182,8 @@ class AgentProcess:
         self.journal_path = (
             Path(cfg.state_dir) / f"{cfg.fleet}-{self.robot}.json" if cfg.state_dir else None
         )
-        journal = read_journal(self.journal_path) if self.journal_path else None
+        self.journal_file = SlotFile(self.journal_path) if self.journal_path else None
+        journal = read_journal(self.journal_file) if self.journal_file else None
         restarted = journal is not None
         if self.journal_path is not None and journal is None:
             journal = Journal()
@@ -184,6 +207,9 @@ class AgentProcess:
             stored=stored,
             parked=self._parked(cfg.roster, env, clock.now()),
         )
+        self.mutex = threading.RLock()
+        """Held by whatever runs the node: the loop, or Zenoh's thread for an acceptor's
+        answer (:meth:`_on_query_now`); so a node step and its stores are one unit."""
         self.wake = asyncio.Event()
         self.stop = asyncio.Event()
         self.inbox = Inbox()
@@ -209,6 +235,7 @@ class AgentProcess:
         return out
 
     # ------------------------------------------------------------ wiring
+    @_locked
     def start(self) -> None:
         """Declare subscriptions, queryables and liveliness; ask to join."""
         k, r = self.keys, self.robot
@@ -223,7 +250,7 @@ class AgentProcess:
         self.bus.subscribe_raw(
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
-        self.bus.queryable(k.token_handover(r), self._on_query)
+        self.bus.queryable(k.token_handover(r), self._on_query, now=self._on_query_now)
         if self.cfg.use_progress:  # issue 15: late robots (agents/view.py)
             self.bus.subscribe(k.all_progress, self._on_progress)
         self.bus.alive(k.alive(r))
@@ -233,9 +260,10 @@ class AgentProcess:
     async def timers(self) -> None:
         """Fire the node's timer (at least every 0.25 s, to drain the inbox)."""
         while not self.stop.is_set():
-            self._drain()
-            self._do(self.node.handle_timer(self.clock.now()))
-            t = self.node.next_timer()
+            with self.mutex:
+                self._drain()
+                self._do(self.node.handle_timer(self.clock.now()))
+                t = self.node.next_timer()
             delay = min(0.25, self.clock.wall_delay(t)) if t is not None else 0.25
             self.wake.clear()
             try:
@@ -244,6 +272,7 @@ class AgentProcess:
                 pass
 
     # ------------------------------------------------------------ inputs
+    @_locked
     def _submit(self, data: bytes) -> bytes:
         self._drain()
         now = self.clock.now()
@@ -268,6 +297,7 @@ class AgentProcess:
     def _no_publisher(data: bytes) -> None:
         raise RuntimeError("the agent publishes only once started")
 
+    @_locked
     def _status(self) -> bytes:
         self._drain()
         return json.dumps(self.node.status()).encode()
@@ -278,6 +308,7 @@ class AgentProcess:
         if self.inbox.push(kind, key, data, self.clock.now()):
             self.bus.post(self._drain)
 
+    @_locked
     def _drain(self) -> None:
         """Handle every queued message in arrival order, each at its arrival time."""
         for it in self.inbox.drain():
@@ -300,6 +331,7 @@ class AgentProcess:
             if traj.knots and self.node.core.goal_moved(traj.robot, traj.knots[-1][1:], it.now):
                 self.wake.set()  # a task waiting for that robot's goal asks for the token
 
+    @_locked
     def _on_progress(self, key: str, data: bytes) -> None:
         try:
             msg = unpack(data, Progress)
@@ -319,8 +351,40 @@ class AgentProcess:
             return None
         return msg
 
+    def _on_query_now(self, key: str, data: bytes, reply: Any) -> bool:
+        """On Zenoh's thread: answer an accept or a prepare at once (False: anything
+        else, which :meth:`_on_query` handles on the loop).
+
+        The acceptor's answer depends only on its own state, so it need not wait for the
+        loop (one thread hop less on every commit) nor for the deferred messages in the
+        inbox (handling them later is a longer delivery delay, :mod:`agents.inbox`). The
+        mutex makes the node step, its stores and the answer one unit, so stores are
+        written in the order the node made them."""
+        if peek_type(data) not in ("Accept", "Prepare"):
+            return False
+        with self.mutex:
+            msg = self._decode(data, DIRECT, "token query")
+            if msg is None:
+                return True  # no answer: the sender treats it as lost
+            now = self.clock.now()
+            store, answer = self.node.on_query(msg, now)
+            for a in store:  # written before the answer leaves
+                if isinstance(a, tp.Store) and self.store is not None:
+                    self.store.write(a.data)
+            if answer is not None:
+                reply(encode(answer))
+            rest = self.node.after_query(now)
+        self.bus.post(self._locked_do, rest)
+        return True
+
+    @_locked
+    def _locked_do(self, actions: list[RobotAction]) -> None:
+        self._do(actions)
+
+    @_locked
     def _on_query(self, key: str, data: bytes, reply: Any) -> None:
-        """An accept, prepare or handover for this robot: store, answer, then the rest."""
+        """A handover for this robot (or a query :meth:`_on_query_now` did not take):
+        store, answer, then the rest."""
         self._drain()
         msg = self._decode(data, DIRECT, "token query")
         if msg is None:
@@ -332,6 +396,7 @@ class AgentProcess:
             reply(encode(answer))  # the answer first: the sender waits
         self._do(self.node.after_query(now))
 
+    @_locked
     def _on_roster(self, key: str, data: bytes) -> None:
         msg = self._decode(data, RosterChange, "roster change")
         if msg is None:
@@ -339,21 +404,29 @@ class AgentProcess:
         self._drain()
         self._do(self.node.on_broadcast(msg, self.clock.now()))
 
+    @_locked
     def _on_alive(self, key: str, alive: bool) -> None:
         self._drain()
         robot = robot_of(key)
         if robot is not None:
             self._do(self.node.on_peer(robot, alive, self.clock.now()))
 
-    async def _send(self, recipient: str, msg: Any) -> None:
-        """One token query and its answer (or its absence) for the node."""
+    def _send(self, recipient: str, msg: Any) -> None:
+        """Send one token query now; its answer (or its absence) goes to the node."""
         t0 = time.perf_counter()
-        replies = await self.bus.get(
-            self.keys.token_handover(recipient),
-            self._encoded(msg),
-            self.cfg.ack_timeout,
-            first=True,
+        replies = self.bus.query(
+            self.keys.token_handover(recipient), self._encoded(msg), self.cfg.ack_timeout, True
         )
+        asyncio.ensure_future(self._answered(recipient, msg, replies, t0))
+
+    async def _answered(
+        self, recipient: str, msg: Any, pending: asyncio.Future[list[bytes]], t0: float
+    ) -> None:
+        replies = await pending
+        with self.mutex:
+            self._answer(recipient, msg, replies, t0)
+
+    def _answer(self, recipient: str, msg: Any, replies: list[bytes], t0: float) -> None:
         self._drain()
         answer = None
         for data in replies:
@@ -384,25 +457,22 @@ class AgentProcess:
         s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
         deadline = time.monotonic() + max(0.01, self.clock.wall_delay(p.t_depart) - 0.05)
         traj = await asyncio.to_thread(plan_with_view, self.planner, s, g, p, deadline)
-        self._do(self.node.on_plan(traj, p.n, self.clock.now()))
+        with self.mutex:
+            self._do(self.node.on_plan(traj, p.n, self.clock.now()))
 
     # ------------------------------------------------------------ actions
     def _do(self, actions: list[RobotAction]) -> None:
         actions = self.desk.observe(actions)  # task states follow the events
+        later: list[Publish] = []
         for a in actions:
             self._trace(lambda a=a: repr(a)[:200])
-            if isinstance(a, Publish):
-                if a.topic == "events":
-                    self._put_event(to_json(a.msg))
-                elif a.topic == "trajectory":
-                    if self.departures is not None and isinstance(a.msg, TrajectoryMsg):
-                        self.departures.append(a.msg)  # own log first: it needs no network
-                    self._put_trajectory(pack(a.msg))
-                else:
-                    self.bus.put(self.keys.token_log, pack(a.msg))
+            if isinstance(a, Publish):  # publications go after the queries (below)
+                if self.departures is not None and isinstance(a.msg, TrajectoryMsg):
+                    self.departures.append(a.msg)  # own log first: it needs no network
+                later.append(a)
             elif isinstance(a, Persist):
-                assert self.journal_path is not None
-                write_journal(self.journal_path, a.data)
+                assert self.journal_file is not None
+                write_journal(self.journal_file, a.data)
             elif isinstance(a, tp.Store):
                 if self.store is not None:
                     self.store.write(a.data)  # a process crash keeps it (page cache)
@@ -411,14 +481,26 @@ class AgentProcess:
             elif isinstance(a, tp.Broadcast):
                 self._broadcast(a.msg)
             elif isinstance(a, tp.Send):
-                asyncio.ensure_future(self._send(a.recipient, a.msg))
+                self._send(a.recipient, a.msg)
             elif isinstance(a, Plan):
                 asyncio.ensure_future(self._plan(a))
+        # Publications wake many processes (a trajectory: every robot, the world and the
+        # monitor), so they leave after this step's queries, and a held-back beacon goes
+        # with the trajectory: the fleet is woken once per commit, not twice.
+        for a in later:
+            if a.topic == "events":
+                self._put_event(to_json(a.msg))
+            elif a.topic == "trajectory":
+                self._put_trajectory(pack(a.msg))
+                self._flush_broadcasts()
+            else:
+                self.bus.put(self.keys.token_log, pack(a.msg))
         self.inbox.urgent = self.node.urgent
         self.wake.set()
 
     def _broadcast(self, msg: Any) -> None:
-        """Put a broadcast; a beacon (and whatever follows it) waits ``beacon_delay``."""
+        """Put a broadcast; a beacon (and whatever follows it) waits ``beacon_delay``, or
+        less: until this robot publishes a trajectory (its commit)."""
         data = encode(msg)
         if self._held_back is not None:  # keep the order of broadcasts
             self._held_back.append(data)

@@ -29,6 +29,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import sys
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
@@ -209,15 +210,25 @@ class Bus:
             self._decl.append(sub.sample_miss_listener(direct(missed)))
 
     def queryable(
-        self, key: str, handler: Callable[[str, bytes, Callable[[bytes], None]], None]
+        self,
+        key: str,
+        handler: Callable[[str, bytes, Callable[[bytes], None]], None],
+        now: Callable[[str, bytes, Callable[[bytes], None]], bool] | None = None,
     ) -> None:
         """Serve queries on ``key``: ``handler(key, payload, reply)`` runs on the loop.
 
         ``reply(bytes)`` answers and finishes the query; if the handler does not reply,
-        the query is finished empty.
+        the query is finished empty. ``now``, if given, first sees every query on
+        *Zenoh's thread*: it returns True if it dealt with it (then ``handler`` does not
+        run), False to hand it to the loop. It must not wait for the loop.
         """
 
-        def run(query: zenoh.Query, k: str, payload: bytes) -> None:
+        def serve(
+            h: Callable[[str, bytes, Callable[[bytes], None]], Any],
+            query: zenoh.Query,
+            k: str,
+            payload: bytes,
+        ) -> Any:
             done = False
 
             def reply(data: bytes) -> None:
@@ -230,15 +241,28 @@ class Bus:
                         query.drop()
 
             try:
-                handler(k, payload, reply)
+                return h(k, payload, reply)
             finally:
                 if not done:
                     done = True
                     query.drop()
 
+        def run(query: zenoh.Query, k: str, payload: bytes) -> None:
+            serve(handler, query, k, payload)
+
         def cb(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            self.post(run, query, str(query.key_expr), payload)
+            k = str(query.key_expr)
+            if now is not None:
+                try:
+                    if now(k, payload, lambda d: query.reply(query.key_expr, d)):
+                        query.drop()
+                        return
+                except Exception as exc:  # noqa: BLE001 - never lose the Zenoh thread
+                    print(f"bus: query handler failed: {exc!r}"[:200], file=sys.stderr)
+                    query.drop()
+                    return
+            self.post(run, query, k, payload)
 
         self._decl.append(self.session.declare_queryable(key, direct(cb)))
 
@@ -252,6 +276,13 @@ class Bus:
         """Query ``selector``: the ok replies' payloads, once the query is finished (or,
         with ``first``, as soon as one ok reply is in). Nothing blocks: replies and the
         end of the query come as callbacks and are posted to the loop."""
+        return await self.query(selector, payload, timeout, first)
+
+    def query(
+        self, selector: str, payload: bytes | None, timeout: float, first: bool = False
+    ) -> asyncio.Future[list[bytes]]:
+        """Like :meth:`get`, but the query leaves *now* (on the loop's thread), not when
+        a task first runs: the future holds the replies."""
         fut: asyncio.Future[list[bytes]] = self.loop.create_future()
         out: list[bytes] = []
 
@@ -268,7 +299,7 @@ class Bus:
         self.session.get(
             selector, direct(on_reply, lambda: self.post(finish)), payload=payload, timeout=timeout
         )
-        return await fut
+        return fut
 
     def alive(self, key: str) -> Any:
         """Declare a liveliness token on ``key`` (kept until close)."""

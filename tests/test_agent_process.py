@@ -98,21 +98,25 @@ async def test_every_accepted_handover_is_timed_by_its_ack() -> None:
     ap, bus = agent()
     replies = [encode(HandoverAck(robot="r2", ballot=B, seq=5, accepted=True))]
 
-    async def get(*a: Any, **k: Any) -> list[bytes]:
-        await asyncio.sleep(0.01)
-        return replies
+    def query(*a: Any, **k: Any) -> asyncio.Future[list[bytes]]:
+        fut = asyncio.get_running_loop().create_future()
+        asyncio.get_running_loop().call_later(0.01, fut.set_result, list(replies))
+        return fut
 
-    bus.get = get  # type: ignore[attr-defined]
+    bus.query = query  # type: ignore[attr-defined]
     offer = Handover(token=Token(ballot=B, seq=5, phi={}, holder="r2", t=1.0), sender="r1",
                      sent_at=1.0)  # fmt: skip
-    await ap._send("r2", offer)
+    ap._send("r2", offer)
+    await asyncio.sleep(0.05)
     ((seq, ms),) = _handover_logs(bus)
     assert seq == 5 and ms is not None and ms >= 10.0  # timed by the ack
     no = HandoverAck(robot="r2", ballot=B, seq=5, accepted=False, reason="stale-ballot")
     replies[:] = [encode(no)]
-    await ap._send("r2", offer)
+    ap._send("r2", offer)
+    await asyncio.sleep(0.05)
     replies[:] = []  # no answer
-    await ap._send("r2", offer)
+    ap._send("r2", offer)
+    await asyncio.sleep(0.05)
     assert len(_handover_logs(bus)) == 1  # refusals and silence are no handovers
 
 
@@ -146,3 +150,36 @@ async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None
     offer = Handover(token=tok, sender="r2", sent_at=ap.clock.now())
     ap._on_query("t/token/handover/r1", encode(offer), lambda data: order.append("reply"))
     assert order == ["reply", "after"]
+
+
+async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) -> None:
+    import threading
+
+    from agents.slots import SlotFile
+    from token_protocol.acceptor import Acceptor
+    from token_protocol.messages import Accept, Accepted, Handover, Token, decode, encode
+
+    ap, bus = agent(state_dir=str(tmp_path))
+    ap.node.alive.add("r2")
+    tok = Token(ballot=B, seq=3, phi={}, holder="r2", t=1.0, members=["r1", "r2"],
+                acceptors=["r1", "r2"])  # fmt: skip
+    answers: list[bytes] = []
+    posted: list[Any] = []
+    bus.post = lambda fn, *a: posted.append((fn, a))  # type: ignore[method-assign]
+    took: list[bool] = []
+
+    def zenoh_thread() -> None:
+        took.append(ap._on_query_now("k", encode(Accept(token=tok)), answers.append))
+        given = tok.model_copy(update={"holder": "r1", "ballot": Ballot(n=2, robot="r1", inc=1)})
+        ho = Handover(token=given, sender="r2", sent_at=1.0)
+        took.append(ap._on_query_now("k", encode(ho), answers.append))
+
+    t = threading.Thread(target=zenoh_thread)
+    t.start()
+    t.join()
+    assert took == [True, False]  # the handover is left to the loop
+    (ans,) = [decode(a) for a in answers]
+    assert isinstance(ans, Accepted) and ans.ok and ans.seq == 3
+    stored = Acceptor("r1", SlotFile(tmp_path / "t-r1.acceptor").read())
+    assert stored.accepted is not None and stored.accepted.token.seq == 3  # before the answer
+    assert len(posted) == 1  # the rest of the step goes to the loop
