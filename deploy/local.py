@@ -618,6 +618,12 @@ def _summary(rep: dict[str, Any]) -> None:
             f"p50 {f(rep['token_handover_after_join_p50_ms'], '{:.2f}')} ms, "
             f"p99 {f(rep['token_handover_after_join_p99_ms'], '{:.2f}')} ms"
         )
+    if rep.get("commits"):
+        print(
+            f"commits      : {rep['commits']} (release -> chosen by a majority), "
+            f"p50 {f(rep['commit_p50_ms'], '{:.2f}')} ms, "
+            f"p99 {f(rep['commit_p99_ms'], '{:.2f}')} ms"
+        )
     if travel:
         print(f"prolongation : travel mean {np.mean(travel):.2f} s")
     if rep.get("body_judged_until") is not None:
