@@ -369,8 +369,8 @@ class AgentProcess:
             now = self.clock.now()
             store, answer = self.node.on_query(msg, now)
             for a in store:  # written before the answer leaves
-                if isinstance(a, tp.Store) and self.store is not None:
-                    self.store.write(a.data)
+                if isinstance(a, tp.Store):
+                    self._store(a)
             if answer is not None:
                 reply(encode(answer))
             rest = self.node.after_query(now)
@@ -474,8 +474,7 @@ class AgentProcess:
                 assert self.journal_file is not None
                 write_journal(self.journal_file, a.data)
             elif isinstance(a, tp.Store):
-                if self.store is not None:
-                    self.store.write(a.data)  # a process crash keeps it (page cache)
+                self._store(a)
             elif isinstance(a, Note):
                 print(f"{self.robot} {self.clock.now():.3f}: {a.text}", file=sys.stderr)
             elif isinstance(a, tp.Broadcast):
@@ -497,6 +496,11 @@ class AgentProcess:
                 self.bus.put(self.keys.token_log, pack(a.msg))
         self.inbox.urgent = self.node.urgent
         self.wake.set()
+
+    def _store(self, a: tp.Store) -> None:
+        """Write the acceptor's state (a process crash keeps it: page cache)."""
+        if self.store is not None:
+            self.store.write(a.data)
 
     def _broadcast(self, msg: Any) -> None:
         """Put a broadcast; a beacon (and whatever follows it) waits ``beacon_delay``, or

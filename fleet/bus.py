@@ -223,12 +223,7 @@ class Bus:
         run), False to hand it to the loop. It must not wait for the loop.
         """
 
-        def serve(
-            h: Callable[[str, bytes, Callable[[bytes], None]], Any],
-            query: zenoh.Query,
-            k: str,
-            payload: bytes,
-        ) -> Any:
+        def run(query: zenoh.Query, k: str, payload: bytes) -> None:
             done = False
 
             def reply(data: bytes) -> None:
@@ -241,14 +236,11 @@ class Bus:
                         query.drop()
 
             try:
-                return h(k, payload, reply)
+                handler(k, payload, reply)
             finally:
                 if not done:
                     done = True
                     query.drop()
-
-        def run(query: zenoh.Query, k: str, payload: bytes) -> None:
-            serve(handler, query, k, payload)
 
         def cb(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
