@@ -619,10 +619,12 @@ def _summary(rep: dict[str, Any]) -> None:
             f"p99 {f(rep['token_handover_after_join_p99_ms'], '{:.2f}')} ms"
         )
     if rep.get("commits"):
+        speed = float(rep.get("speed") or 1.0)  # the robots time commits in fleet time
+        p50, p99 = (None if x is None else x / speed for x in (rep["commit_p50_ms"],
+                                                               rep["commit_p99_ms"]))  # fmt: skip
         print(
             f"commits      : {rep['commits']} (release -> chosen by a majority), "
-            f"p50 {f(rep['commit_p50_ms'], '{:.2f}')} ms, "
-            f"p99 {f(rep['commit_p99_ms'], '{:.2f}')} ms"
+            f"p50 {f(p50, '{:.2f}')} ms, p99 {f(p99, '{:.2f}')} ms"
         )
     if travel:
         print(f"prolongation : travel mean {np.mean(travel):.2f} s")
