@@ -29,7 +29,7 @@ from __future__ import annotations
 from collections import deque
 from typing import NamedTuple
 
-from token_protocol.messages import peek_type
+from token_protocol.token_messages import peek_type
 
 DEFERRABLE: frozenset[str] = frozenset({"TokenSeen", "TokenRequest"})
 """Broadcast types an idle robot may handle late."""

@@ -15,7 +15,7 @@ restarted robot takes its position from there, never from Φ alone. On restart a
 whose goal is where that trajectory ends (it finished the move while the agent was down)
 is reported done; the others are queued again.
 
-``states`` holds the task records of :class:`agents.tasks.TaskBook` (state and times of
+``states`` holds the task records of :class:`agents.taskbook.TaskBook` (state and times of
 each recent task); a journal written before it existed reads as having none.
 """
 

@@ -25,12 +25,12 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from agents.core import AgentConfig, Plan
+from agents.agent_core import AgentConfig, Plan
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
 from agents.slots import SlotFile
-from agents.tasks import TaskDesk, cancel_of
+from agents.taskbook import TaskDesk, cancel_of
 from agents.view import VIEW_PLANNERS, plan_with_view
 from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
@@ -42,8 +42,8 @@ from fleet.wire import WireError, pack, to_json, unpack
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS, make_planner
 from planner.terp import DELTA, TerpParams
-from token_protocol import core as tp
-from token_protocol.messages import (
+from token_protocol import node as tp
+from token_protocol.token_messages import (
     Accept,
     Handover,
     HandoverAck,
@@ -213,7 +213,7 @@ class AgentProcess:
         self.wake = asyncio.Event()
         self.stop = asyncio.Event()
         self.inbox = Inbox()
-        self.desk = TaskDesk(self.node)  # task states and cancels (agents/tasks.py)
+        self.desk = TaskDesk(self.node)  # task states and cancels (agents/taskbook.py)
         self._put_event: Callable[[bytes], None] = self._no_publisher
         self._put_trajectory: Callable[[bytes], None] = self._no_publisher
         self._last_sent: tuple[Any, bytes] | None = None

@@ -1,11 +1,11 @@
 """One robot as a sans-IO state machine: :class:`RobotNode`.
 
-A node joins the robot's COBRA logic (:class:`agents.core.AgentCore`), its end of the
-distributed token (:class:`token_protocol.core.TokenNode`) and its task journal
+A node joins the robot's COBRA logic (:class:`agents.agent_core.AgentCore`), its end of the
+distributed token (:class:`token_protocol.node.TokenNode`) and its task journal
 (:class:`agents.journal.Journal`). Inputs are method calls with ``now`` (fleet seconds)
 passed in; each returns a list of :data:`RobotAction` for the driver to carry out. It
 never reads a clock, sleeps, or does I/O; the Zenoh agent (:mod:`agents.process`), the
-fast simulation over the in-memory network (:mod:`simulator.netsim`) and the tests drive
+fast simulation over the in-memory network (:mod:`memnet.netsim`) and the tests drive
 this same class.
 
 Inputs: :meth:`start` (ask to join), :meth:`submit` (a task, as bytes or a
@@ -18,9 +18,9 @@ handover query for this robot: returns the answer to send at once, then
 (at :meth:`next_timer`).
 
 Actions: :class:`Publish` (an event, a committed trajectory or a token log, on this
-robot's keys), ``token_protocol`` :class:`~token_protocol.core.Broadcast` and
-:class:`~token_protocol.core.SendHandover` (the driver sends them and feeds the reply to
-:meth:`on_ack`), :class:`~agents.core.Plan` (run the planner, answer with
+robot's keys), ``token_protocol`` :class:`~token_protocol.node.Broadcast` and
+:class:`~token_protocol.node.SendHandover` (the driver sends them and feeds the reply to
+:meth:`on_ack`), :class:`~agents.agent_core.Plan` (run the planner, answer with
 :meth:`on_plan`), :class:`Persist` (write the journal), :class:`Note` (a log line).
 
 What it decides (the protocol and its safety argument: ``docs/PROTOCOL.md``):
@@ -30,8 +30,8 @@ What it decides (the protocol and its safety argument: ``docs/PROTOCOL.md``):
   replays its journal.
 - **Publishing only on Committed.** A released plan is published, and the robot departs
   on it, only once the token node reports it held by a live peer (the commit rule);
-  :class:`~token_protocol.core.Withdrawn` puts the robot back on its previous trajectory
-  and plans the task again; :class:`~token_protocol.core.Revoked` drops the plan.
+  :class:`~token_protocol.node.Withdrawn` puts the robot back on its previous trajectory
+  and plans the task again; :class:`~token_protocol.node.Revoked` drops the plan.
 - **Who takes part.** Broadcasts and handovers count only from robots whose liveliness
   token this robot sees.
 - **Departure** of a committed trajectory: :func:`departure_of`, the one definition.
@@ -44,7 +44,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeAlias
 
-from agents.core import (
+from agents.agent_core import (
     Action,
     AgentConfig,
     AgentCore,
@@ -58,8 +58,8 @@ from agents.journal import Journal
 from fleet.messages import Event, Progress, Task, TokenLog, TrajectoryMsg
 from fleet.wire import MAX_PAYLOAD, WireError, from_json
 from planner.trajectory import Trajectory
-from token_protocol import core as tp
-from token_protocol.messages import (
+from token_protocol import node as tp
+from token_protocol.token_messages import (
     BroadcastMessage,
     DirectMessage,
     Handover,

@@ -1,8 +1,8 @@
 """The planning view for an agent's planner: late robots as extra obstacles.
 
-The core (:class:`agents.core.AgentCore` with ``use_progress``) puts the late robots'
-Φ entries and lateness into :attr:`agents.core.Plan.late`; :func:`plan_with_view` plans
-against Φ plus where those bodies will be (:func:`planner.planning_view.shifted_obstacle`:
+The core (:class:`agents.agent_core.AgentCore` with ``use_progress``) puts the late robots'
+Φ entries and lateness into :attr:`agents.agent_core.Plan.late`; :func:`plan_with_view` plans
+against Φ plus where those bodies will be (:func:`execution.planning_view.shifted_obstacle`:
 each robot alone, from its lateness; an agent has no precedence graph, so unlike the fast
 simulation's view it does not foresee who will wait for whom). If nothing can be planned
 against the view, it plans against Φ alone. Only TERP takes extra obstacles; other
@@ -11,9 +11,9 @@ planners plan against Φ.
 
 from __future__ import annotations
 
-from agents.core import Plan
+from agents.agent_core import Plan
+from execution.planning_view import shifted_obstacle
 from planner.planners import BestResponsePlanner
-from planner.planning_view import shifted_obstacle
 from planner.terp import TerpPlanner
 from planner.trajectory import Trajectory
 

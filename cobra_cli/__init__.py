@@ -1,1 +1,5 @@
-"""COBRA fleet: cobra_cli package."""
+"""The ``cobra`` command: one module a sub-command (``cobra env``, ``sim``, ``bench``,
+``batch``, ``replay``/``view``, ``task``, ``fleet``).
+
+May import: every package.
+"""

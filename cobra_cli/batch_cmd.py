@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from batch.methods import BatchError, KpmParams
 from cobra_cli.main import UserError
-from planner.batch import BatchError, KpmParams
 from planner.envjson import load_environment
 
 _DEFAULT = KpmParams()
@@ -56,7 +56,7 @@ def _names(s: str | None) -> tuple[str, ...] | None:
 
 def cmd_batch(args: argparse.Namespace) -> int:
     """Solve one batch problem and write its result."""
-    from simulator.batch_bench import BatchSpec, run_batch
+    from evaluation.batch_bench import BatchSpec, run_batch
 
     env = load_environment(args.env)
     spec = BatchSpec(
@@ -88,7 +88,7 @@ def _f(x: float | None) -> str:
 
 def cmd_bench_batch(args: argparse.Namespace) -> int:
     """Sweep sites × robot counts × seeds × methods; write runs.json and batch.png."""
-    from simulator.batch_bench import METHODS, BatchSpec, run_batch
+    from evaluation.batch_bench import METHODS, BatchSpec, run_batch
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]

@@ -97,7 +97,7 @@ def register(sub: Any) -> None:
         help="charge measured planning time to the virtual clock, or none",
     )
     network_args(w)
-    from simulator.sweep import RunSpec
+    from evaluation.sweep import RunSpec
 
     w.add_argument(
         "--orca-async",
@@ -154,7 +154,7 @@ def network_args(p: argparse.ArgumentParser) -> None:
 
 def check_network(args: argparse.Namespace) -> None:
     """One-line errors for ``--network``/``--faults``."""
-    from simulator.netsim import FaultError, Faults
+    from memnet.netsim import FaultError, Faults
 
     if args.faults and args.network != "memnet":
         raise UserError("--faults needs --network memnet")
@@ -198,7 +198,7 @@ def cmd_schedules(args: argparse.Namespace) -> int:
     """Search fault schedules; exit 1 if any is unsafe."""
     from itertools import chain
 
-    from simulator import schedules as sch
+    from memnet import schedules as sch
 
     if args.random < 0 or args.workers < 1:
         raise UserError("need --random >= 0 and --workers >= 1")
@@ -230,7 +230,7 @@ def cmd_handover(args: argparse.Namespace) -> int:
     """Time token handovers between two idle processes (the floor under the fleet's)."""
     import asyncio
 
-    from deploy.handover_bench import bench
+    from evaluation.handover_bench import bench
 
     if args.robots < 1 or args.knots < 1 or args.samples < 10 or not 0 <= args.gap_ms <= 10000:
         raise UserError("need --robots >= 1, --knots >= 1, --samples >= 10, 0 <= --gap-ms <= 10000")
@@ -246,7 +246,7 @@ def cmd_handover(args: argparse.Namespace) -> int:
 
 def cmd_planner(args: argparse.Namespace) -> int:
     """Run the planner benchmark and print/write the figures."""
-    from planner.bench import bench_planner
+    from evaluation.planner_bench import bench_planner
 
     counts = _counts(args.robots)
     planners = _planners(args.planner)
@@ -318,8 +318,8 @@ METHODS = {"cobra", "cobra-adaptive", "orca"}
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run the evaluation sweep and write CSV, JSON and plots."""
+    from evaluation.sweep import RunSpec, sweep
     from planner.icaps import load_instances
-    from simulator.sweep import RunSpec, sweep
     from viz.plots import plot_evaluation, plot_run_summary
 
     counts = _counts(args.robots)

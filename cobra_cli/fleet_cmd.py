@@ -3,7 +3,7 @@
     cobra fleet add r51 --at E5 --env warehouse [--fleet demo] [--connect ENDPOINT]
     cobra fleet remove r7 [--fleet demo]
 
-The change is a :class:`~token_protocol.messages.RosterChange` on
+The change is a :class:`~token_protocol.token_messages.RosterChange` on
 ``cobra/<fleet>/fleet/roster`` (only the ``operator`` identity may put there, ``--secure
 DIR``); the robot that holds the token proposes it, and it is in force once a majority of
 the acceptors stored it, which that robot reports as a ``roster`` event. An added robot is
@@ -49,7 +49,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     """Send the change and wait until the fleet reports it in force."""
     from cobra_cli.task_cmd import _run
     from fleet.keys import Keys, check_name
-    from token_protocol.messages import RosterChange, encode
+    from token_protocol.token_messages import RosterChange, encode
 
     try:
         check_name("robot", args.robot)

@@ -38,7 +38,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
     network_args(p)
-    from simulator.delays import add_delay_args
+    from execution.delays import add_delay_args
 
     add_delay_args(p, "plan", "the simulation moves bodies (the judge checks what they did)")
     p.add_argument("--record", default=None, help="write a recording here (.cobra)")
@@ -48,10 +48,11 @@ def register(sub: Any) -> None:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """Run, record, summarise; exit 1 on collisions or unfinished tasks."""
+    from evaluation.fastsim import run_cobra
     from planner.collision import check_all
     from planner.trajectory import Trajectory
-    from simulator.fastsim import SimConfig, run_cobra
     from simulator.metrics import executed_trajectories
+    from simulator.runs import SimConfig
     from viz.recording import RecAlert, from_fastsim, write_recording
 
     env = load_environment(args.env)
@@ -63,7 +64,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if delta <= 0:
         raise UserError("--delta must be positive")
     check_network(args)
-    from simulator.delays import DelayConfig
+    from execution.delays import DelayConfig
 
     try:
         delays = DelayConfig.parse(args.delay_stops, args.delay_slow, args.delay_stop, args.seed)
@@ -96,7 +97,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     planner = make_planner(args.planner, env.roadmap, params, clock=time.monotonic)
     report = None
     if args.network == "memnet":
-        from simulator.netsim import Faults, NetSimConfig, run_netsim
+        from memnet.netsim import Faults, NetSimConfig, run_netsim
 
         print(f"{args.robots} robots over the in-memory network; faults: {args.faults or 'none'}")
         ncfg = NetSimConfig.from_sim(cfg, Faults.parse(args.faults))

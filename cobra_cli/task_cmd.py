@@ -103,7 +103,7 @@ def format_event(ev: Any) -> str:
 
 
 def format_status(rec: dict[str, Any]) -> list[str]:
-    """Readable lines for a robot's task record (:class:`agents.tasks.TaskBook`)."""
+    """Readable lines for a robot's task record (:class:`agents.taskbook.TaskBook`)."""
     lines = [f"task {rec['task_id']} of {rec['robot']} to {rec['goal']}: {rec['state']}"]
     times = ", ".join(f"{k} {v:.1f}" for k, v in sorted(rec["times"].items(), key=_by_time))
     lines.append(f"  times (fleet s): {times}")

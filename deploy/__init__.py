@@ -1,1 +1,9 @@
-"""COBRA fleet: deploy package."""
+"""Running a fleet: the launchers and the processes they start.
+
+The whole fleet on one machine (:mod:`deploy.local`), the Zenoh router, the task
+dispatcher, chaos runs, fleets over network-namespace hosts and the judge of their
+departure logs, and the access-control files (``deploy/secure/``).
+
+May import: ``planner``, ``token_protocol``, ``execution``, ``fleet``, ``agents``,
+``simulator``, ``viz``.
+"""

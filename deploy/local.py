@@ -41,6 +41,7 @@ from agents.process import ready_line  # noqa: E402
 from agents.view import VIEW_PLANNERS  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from deploy.router import READY as ROUTER_READY  # noqa: E402
+from execution.delays import add_delay_args  # noqa: E402
 from fleet.bus import CREDS_ENV, PORT, client_config, open_bus  # noqa: E402
 from fleet.clock import SharedClock  # noqa: E402
 from fleet.keys import Keys  # noqa: E402
@@ -49,7 +50,6 @@ from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 from planner.planners import DEFAULT_PLANNER, PLANNERS  # noqa: E402
 from planner.terp import DELTA  # noqa: E402
-from simulator.delays import add_delay_args  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402
 from simulator.world import READY as WORLD_READY  # noqa: E402
 
@@ -380,7 +380,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     if not 0 <= a.observer_nice <= 19:
         p.error(f"--observer-nice must be between 0 and 19, not {a.observer_nice}")
     try:
-        from simulator.delays import DelayConfig
+        from execution.delays import DelayConfig
 
         DelayConfig.parse(a.delay_stops, a.delay_slow, a.delay_stop, a.seed)
     except ValueError as exc:

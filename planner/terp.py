@@ -145,7 +145,7 @@ class TerpPlanner(DrivenClock):
         """Optimal trajectory from ``start`` (at ``t_min``) to ``goal`` avoiding ``reserved``.
 
         ``deadline`` is an instant of :attr:`clock`; past it the plan returns None.
-        ``extra``: more obstacles already on the step grid (:mod:`planner.planning_view`).
+        ``extra``: more obstacles already on the step grid (:mod:`execution.planning_view`).
         """
         self._check_deadline(deadline)
         d = self.params.delta

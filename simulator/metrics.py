@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.core import TaskRecord
+from agents.agent_core import TaskRecord
 from planner.environment import Environment
 from planner.trajectory import Trajectory
 

@@ -3,7 +3,7 @@
 It is the only source of positions: it publishes ``Poses`` (msgpack) on
 ``cobra/<fleet>/world/poses`` at ``rate_hz`` (10 Hz by default).
 
-Bodies are moved by :class:`simulator.execution.Executor` (``--execution precedence``, the
+Bodies are moved by :class:`execution.executor.Executor` (``--execution precedence``, the
 default): never ahead of their plans nor faster than planned, late when a delay holds them
 (``--delay-stops``, ``--delay-slow``, ``--delay-stop ROBOT@T+D``, or a JSON
 ``{"robot": "r3", "duration_s": 15}`` on ``cobra/<fleet>/world/control``; no duration:
@@ -27,6 +27,8 @@ import sys
 
 from pydantic import BaseModel, Field, ValidationError
 
+from execution.delays import DelayConfig, Delays
+from execution.executor import Executor
 from fleet.bus import ROUTER, client_config, open_bus
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
@@ -35,8 +37,6 @@ from fleet.messages import DelayCommand, Event, Poses, Progress, TrajectoryMsg
 from fleet.wire import WireError, from_json, pack, to_json, unpack
 from planner.terp import DELTA
 from planner.trajectory import Trajectory
-from simulator.delays import DelayConfig, Delays
-from simulator.execution import Executor
 
 
 class WorldConfig(BaseModel):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from agents.core import (
+from agents.agent_core import (
     AgentConfig,
     AgentCore,
     Commit,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from test_agent_core import EP, kinds, plan_of, straight
 
-from agents.core import AgentConfig, AgentCore, ReleaseToken
+from agents.agent_core import AgentConfig, AgentCore, ReleaseToken
 from fleet.messages import Task
 from planner.trajectory import Trajectory
 

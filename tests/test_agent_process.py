@@ -11,7 +11,7 @@ import pytest
 from agents.process import AgentProcess, AgentProcessConfig
 from fleet.clock import SharedClock
 from planner.envjson import load_environment
-from token_protocol.messages import Ballot, TokenRequest, TokenSeen, peek_type
+from token_protocol.token_messages import Ballot, TokenRequest, TokenSeen, peek_type
 
 B = Ballot(n=1, robot="r2", inc=1)
 
@@ -62,7 +62,7 @@ async def test_an_idle_robot_keeps_beacons_for_later_and_handles_them_in_order()
     ap.inbox.urgent = False  # neither wants nor holds the token
     seen = []
     ap.node.on_broadcast = lambda msg, now: seen.append((type(msg).__name__, now)) or []  # type: ignore[method-assign]
-    from token_protocol.messages import encode
+    from token_protocol.token_messages import encode
 
     ap._received(
         "broadcast",
@@ -93,7 +93,7 @@ def _handover_logs(bus: RecordingBus) -> list[tuple[int, float | None]]:
 
 
 async def test_every_accepted_handover_is_timed_by_its_ack() -> None:
-    from token_protocol.messages import Handover, HandoverAck, Token, encode
+    from token_protocol.token_messages import Handover, HandoverAck, Token, encode
 
     ap, bus = agent()
     replies = [encode(HandoverAck(robot="r2", ballot=B, seq=5, accepted=True))]
@@ -138,7 +138,7 @@ def test_the_command_line_is_generated_from_the_config(capsys: pytest.CaptureFix
 
 async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None:
     """The sender waits for the ack: granting (Φ, planning) comes after it went out."""
-    from token_protocol.messages import Handover, Token, encode
+    from token_protocol.token_messages import Handover, Token, encode
 
     ap, bus = agent()
     order: list[str] = []
@@ -157,7 +157,7 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
 
     from agents.slots import SlotFile
     from token_protocol.acceptor import Acceptor
-    from token_protocol.messages import Accept, Accepted, Handover, Token, decode, encode
+    from token_protocol.token_messages import Accept, Accepted, Handover, Token, decode, encode
 
     ap, bus = agent(state_dir=str(tmp_path))
     ap.node.alive.add("r2")

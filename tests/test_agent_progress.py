@@ -5,12 +5,12 @@ from __future__ import annotations
 from test_planning_view import late_corridor
 from test_precedence import corridor
 
-from agents.core import AgentConfig, AgentCore, Emit, Plan
+from agents.agent_core import AgentConfig, AgentCore, Emit, Plan
 from agents.view import plan_with_view
+from evaluation.fastsim import run_cobra
 from fleet.messages import Task
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
-from simulator.fastsim import run_cobra
 
 EP = {"E0": (0.0, 0.0), "E1": (5.0, 0.0), "E2": (10.0, 0.0)}
 

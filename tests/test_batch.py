@@ -1,4 +1,4 @@
-"""Batch coordination: PP, kPM (planner/batch.py) and the penalised best response."""
+"""Batch coordination: PP, kPM (batch/methods.py) and the penalised best response."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ import json
 import numpy as np
 import pytest
 
+from batch.methods import KpmParams, solve_kpm, solve_pp
+from batch.penalty import CountTable, mark_of, plan_penalized
 from cobra_cli.main import main
-from planner.batch import KpmParams, solve_kpm, solve_pp
+from evaluation.batch_bench import BatchSpec, make_pairs
 from planner.builtin import builtin
 from planner.collision import check_all
-from planner.penalty import CountTable, mark_of, plan_penalized
 from planner.reservations import build_step_table
 from planner.terp import TerpParams, planner_for
-from simulator.batch_bench import BatchSpec, make_pairs
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from simulator.delay_sweep import cost_table, main, table
+from evaluation.delay_sweep import cost_table, main, table
 
 
 def row(mode: str, seed: int, prol: float, injected: float) -> dict[str, Any]:

@@ -6,10 +6,11 @@ import math
 
 import pytest
 
+from evaluation.fastsim import run_cobra
 from planner.builtin import builtin
 from planner.environment import Environment, RobotSpec, make_roadmap
-from simulator.fastsim import SimConfig, run_cobra
 from simulator.metrics import base_duration
+from simulator.runs import SimConfig
 
 
 def tiny() -> Environment:

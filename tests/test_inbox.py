@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 
 from agents.inbox import Inbox, deferrable
-from token_protocol.messages import (
+from token_protocol.token_messages import (
     Accept,
     Ballot,
     RosterChange,

@@ -7,9 +7,10 @@ import sys
 
 import pytest
 
+from evaluation.fastsim import run_cobra
+from memnet.netsim import FaultError, Faults, NetSimConfig, run_netsim
 from planner.envjson import load_environment
-from simulator.fastsim import SimConfig, run_cobra
-from simulator.netsim import FaultError, Faults, NetSimConfig, run_netsim
+from simulator.runs import SimConfig
 
 
 def test_fault_specs_are_read_and_bad_ones_get_one_line() -> None:

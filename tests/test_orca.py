@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.orca import OrcaConfig, run_orca
 from planner.environment import Environment, RobotSpec, make_roadmap
-from simulator.orca import OrcaConfig, run_orca
 
 
 def open_room() -> Environment:
@@ -98,7 +98,7 @@ def test_finished_robot_returns_to_its_dock_after_being_pushed():
 def test_task_destinations_exclude_start_docks(reference):
     from planner.envjson import load_environment
     from planner.icaps import find_instance, load_instances, start_endpoints
-    from simulator.tasks import ThesisTasks, docks_without_starts
+    from simulator.taskstream import ThesisTasks, docks_without_starts
 
     env = load_environment(str(reference / "envs" / "warehouse-r25.xml"))
     inst = find_instance(load_instances(str(reference / "instances" / "warehouse-r25.json")), 30, 1)
@@ -120,8 +120,8 @@ def test_task_destinations_exclude_start_docks(reference):
 
 
 def test_sweep_runs_use_the_destination_rule(reference, monkeypatch):
-    import simulator.orca as orca
-    from simulator.sweep import RunSpec, run_one
+    import evaluation.orca as orca
+    from evaluation.sweep import RunSpec, run_one
 
     seen = {}
 
@@ -178,7 +178,7 @@ def test_async_stepping_is_seeded_and_reaches_goals():
 def test_java_visibility_tests_only_crossings_of_the_buffered_outline():
     import pyrvo
 
-    from simulator.orca import _Guide, _ring
+    from evaluation.orca import _Guide, _ring
 
     env = open_room()
     env.obstacles.append([(4.0, 1.0), (6.0, 1.0), (6.0, 2.0), (4.0, 2.0)])
@@ -208,7 +208,7 @@ def _crowd() -> tuple[Any, list[int]]:
 def test_stepper_matches_stepping_everyone_and_reading_back():
     """The fast partial step (neighbour search off for resting agents, state remembered)
     leaves RVO2 in exactly the state of the plain one: step all, put the resting back."""
-    from simulator.orca import _Stepper
+    from evaluation.orca import _Stepper
 
     fast, aids = _crowd()
     plain, _ = _crowd()
@@ -243,7 +243,7 @@ def test_stepper_matches_stepping_everyone_and_reading_back():
 
 
 def test_sweep_groups_keep_orca_steppings_apart():
-    from simulator.sweep import group
+    from evaluation.sweep import group
 
     def run(orca_async: bool) -> dict[str, Any]:
         spec = {"method": "orca", "robots": 3, "orca_async": orca_async, "orca_visibility": "rvo"}

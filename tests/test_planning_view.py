@@ -8,14 +8,15 @@ from typing import Any
 import numpy as np
 from test_precedence import corridor
 
+from evaluation.fastsim import run_cobra
+from execution.delays import DelayConfig, ScriptedStop
+from execution.planning_view import forecast, lateness, predicted_times, smeared
+from execution.precedence import PrecedenceGraph, find_cycle, occurrences
 from planner.builtin import builtin
 from planner.collision import check_all
-from planner.planning_view import forecast, lateness, predicted_times, smeared
-from planner.precedence import PrecedenceGraph, find_cycle, occurrences
 from planner.reservations import Occupancy
 from planner.trajectory import Trajectory
-from simulator.delays import DelayConfig, ScriptedStop
-from simulator.fastsim import SimConfig, run_cobra
+from simulator.runs import SimConfig
 
 
 def line(t0: float, x0: float, x1: float, y: float = 0.0) -> Trajectory:

@@ -7,13 +7,14 @@ import math
 import numpy as np
 import pytest
 
+from evaluation.fastsim import run_cobra
+from execution.delays import DelayConfig, ScriptedStop
+from execution.precedence import PrecedenceGraph, find_cycle, occurrences, segment_distance
 from planner.builtin import builtin
 from planner.collision import check_all, min_distance
 from planner.environment import Environment, RobotSpec, make_roadmap
-from planner.precedence import PrecedenceGraph, find_cycle, occurrences, segment_distance
 from planner.trajectory import Trajectory
-from simulator.delays import DelayConfig, ScriptedStop
-from simulator.fastsim import SimConfig, run_cobra
+from simulator.runs import SimConfig
 
 
 def corridor() -> Environment:

@@ -17,13 +17,13 @@ ROOT = Path(__file__).resolve().parents[1]
 CORES = [
     *(m.name for m in pkgutil.walk_packages([str(ROOT / "planner")], "planner.")),
     *(m.name for m in pkgutil.walk_packages([str(ROOT / "token_protocol")], "token_protocol.")),
-    "agents.core",
+    "agents.agent_core",
     "agents.robot",
     "agents.journal",
     "agents.inbox",
     "simulator.monitor_core",
-    "simulator.vnet",
-    "simulator.netsim",
+    "memnet.vnet",
+    "memnet.netsim",
     "fleet.keys",
     "fleet.messages",
     "fleet.wire",
@@ -67,7 +67,7 @@ def test_no_core_module_names_zenoh_or_asyncio_in_its_imports() -> None:
 
 
 def test_the_planner_reads_no_clock_of_its_own() -> None:
-    import planner.batch as batch
+    import batch.methods as batch
     import planner.sipp as sipp
     import planner.terp as terp
     from planner.envjson import load_environment

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from agents.core import Plan
+from agents.agent_core import Plan
 from agents.journal import Journal
 from agents.robot import Note, Persist, Publish, RobotConfig, RobotNode, departure_of
 from fleet.messages import Event, Task, TrajectoryMsg
 from planner.trajectory import Trajectory
-from token_protocol import core as tp
-from token_protocol.messages import Ballot, Handover, Token, TokenRequest
+from token_protocol import node as tp
+from token_protocol.token_messages import Ballot, Handover, Token, TokenRequest
 
 EP = {"E1": (0.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 10.0), "E4": (10.0, 10.0)}
 CFG = RobotConfig()

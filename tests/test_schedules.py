@@ -9,9 +9,9 @@ from itertools import islice
 
 import pytest
 
-from simulator import schedules as sch
+from memnet import schedules as sch
 from token_protocol import acceptor as acceptor_mod
-from token_protocol.messages import Accepted
+from token_protocol.token_messages import Accepted
 
 WORKERS = min(2, os.cpu_count() or 1)
 
@@ -66,7 +66,7 @@ def test_the_checker_catches_acceptors_that_ignore_their_promises(
 def test_the_checker_catches_elections_that_forget_what_was_stored(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from token_protocol.core import TokenNode
+    from token_protocol.node import TokenNode
 
     monkeypatch.setattr(TokenNode, "_pmax", lambda self, e: None)
     tally = sch.search(sch.random_schedules(60, seed=7))

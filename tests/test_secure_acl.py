@@ -20,7 +20,7 @@ import zenoh
 from deploy.secure import HERE, ROLES, make_credentials, router_config, secure_config
 from fleet.bus import listening
 from fleet.keys import Keys
-from token_protocol.messages import TokenRequest, encode
+from token_protocol.token_messages import TokenRequest, encode
 
 pytestmark = pytest.mark.integration
 

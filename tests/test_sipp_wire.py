@@ -12,7 +12,7 @@ from fleet.wire import pack, unpack
 from planner.sipp import SippPlanner
 from planner.terp import TerpParams
 from planner.trajectory import Trajectory
-from token_protocol.messages import Ballot, Handover, Token, decode, encode
+from token_protocol.token_messages import Ballot, Handover, Token, decode, encode
 
 
 def _sipp_phi() -> dict[str, Trajectory]:
@@ -45,9 +45,10 @@ def test_trajectory_message_keeps_knot_times():
 
 def test_recording_keeps_sipp_knots(tmp_path):
     """cobra sim --planner sipp --record: the replayed commits are the planned knots."""
+    from evaluation.fastsim import run_cobra
     from planner.envjson import load_environment
     from planner.planners import make_planner
-    from simulator.fastsim import SimConfig, run_cobra
+    from simulator.runs import SimConfig
     from viz.recording import from_fastsim, read_recording, write_recording
 
     env = load_environment("hall")

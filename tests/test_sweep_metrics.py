@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from evaluation.sweep import RunSpec, group, ref_row, run_one
 from planner.trajectory import Trajectory
 from simulator.metrics import first_touch
-from simulator.sweep import RunSpec, group, ref_row, run_one
 
 
 def test_first_touch_is_exact_and_before_rest():

@@ -7,10 +7,10 @@ import json
 
 import pytest
 
-from agents import tasks
+from agents import taskbook as tasks
 from agents.journal import Journal
 from agents.robot import Persist, Publish, RobotConfig, RobotNode
-from agents.tasks import TaskBook, TaskDesk, cancel_of
+from agents.taskbook import TaskBook, TaskDesk, cancel_of
 from fleet.messages import Event
 from fleet.wire import WireError
 

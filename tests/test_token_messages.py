@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from token_protocol.messages import (
+from token_protocol.token_messages import (
     Accept,
     Ballot,
     Handover,
@@ -102,7 +102,7 @@ def test_equal_entries_decode_to_one_object_and_pack_from_the_cache() -> None:
 
 
 def test_the_wire_caches_hold_the_last_whole_phi_only() -> None:
-    from token_protocol import messages as m
+    from token_protocol import token_messages as m
 
     a, b, c = ([[float(i), 1.0, 2.0], [i + 1.0, 2.0, 2.0]] for i in range(3))
     first = decode(encode(handover({"a": a, "b": b})))
@@ -119,10 +119,10 @@ def test_the_wire_caches_hold_the_last_whole_phi_only() -> None:
 
 
 def test_a_remembered_entry_is_decoded_from_the_cache_and_bad_ones_are_not() -> None:
-    from token_protocol.messages import remember_knots
+    from token_protocol.token_messages import remember_knots
 
     k = [[0.25, 3.0, 4.0], [1.25, 3.0, 5.0]]
-    from token_protocol import messages as m
+    from token_protocol import token_messages as m
 
     data = encode(handover({"a": [list(x) for x in k]}))  # the sender, elsewhere:
     m._packed.clear()  # this process (the recipient) has not seen the entry

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from token_protocol.core import Send, Store, TokenConfig, TokenNode
-from token_protocol.messages import Accept, Accepted
+from token_protocol.node import Send, Store, TokenConfig, TokenNode
+from token_protocol.token_messages import Accept, Accepted
 
 ROSTER = ["r0", "r1", "r2", "r3", "r4"]
 

@@ -17,7 +17,7 @@ import pytest
 
 from fleet.keys import Keys
 from planner.builtin import builtin
-from viz.chromium import find_chromium, run_chromium
+from tests.chromium import find_chromium, run_chromium
 from viz.live import LiveView
 from viz.recording import read_recording
 

@@ -8,10 +8,11 @@ import msgpack
 import pytest
 
 from cobra_cli.main import main
+from evaluation.fastsim import run_cobra
 from fleet.messages import Alert, Event, Poses, TokenLog, TrajectoryMsg
 from planner.builtin import builtin
 from planner.trajectory import Trajectory
-from simulator.fastsim import SimConfig, run_cobra
+from simulator.runs import SimConfig
 from viz.recording import (
     Recorder,
     RecordingError,

@@ -13,9 +13,10 @@ from PIL import Image
 
 from cobra_cli import viz_cmd
 from cobra_cli.main import main
+from evaluation.fastsim import run_cobra
 from planner.builtin import builtin
-from simulator.fastsim import SimConfig, run_cobra
-from viz.chromium import find_chromium, run_chromium
+from simulator.runs import SimConfig
+from tests.chromium import find_chromium, run_chromium
 from viz.recording import (
     Commit,
     RecAlert,

@@ -7,11 +7,12 @@ from typing import Any
 import pytest
 from test_precedence import corridor
 
+from evaluation.fastsim import run_cobra
 from fleet.messages import Progress
 from planner.trajectory import Trajectory
-from simulator.fastsim import SimConfig, run_cobra
 from simulator.monitor_bodies import BodyJudge
 from simulator.monitor_core import MonitorCore
+from simulator.runs import SimConfig
 from simulator.world import World, WorldConfig, make_world
 
 

@@ -1,4 +1,4 @@
-"""States, input events and the allowed transitions of a :class:`~token_protocol.core.TokenNode`.
+"""States, input events and the allowed transitions of a :class:`~token_protocol.node.TokenNode`.
 
 The table :data:`TRANSITIONS` maps ``(state, event)`` to the set of states the node may
 be in after handling that event; the node checks every transition against it (as h11

@@ -2,7 +2,7 @@
 
 Notation (``docs/PROTOCOL.md``, after Lamport's "Paxos Made Simple"): an acceptor keeps
 the highest ballot it promised (``promised``) and the highest-version proposal it
-accepted (``accepted``: an :class:`~token_protocol.messages.Accept`, i.e. a token and
+accepted (``accepted``: an :class:`~token_protocol.token_messages.Accept`, i.e. a token and
 the ballot it reserves for the next holder, if any).
 
 - ``Prepare(b)``: promise if ``b`` > ``promised``, or ``b`` = ``promised`` and that promise
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import msgpack
 
-from token_protocol.messages import (
+from token_protocol.token_messages import (
     ZERO,
     Accept,
     Accepted,

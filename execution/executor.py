@@ -1,9 +1,9 @@
 """Executing committed trajectories with late bodies: by precedence or by the clock.
 
-:class:`Executor` moves every body through its occurrences (:mod:`planner.precedence`):
+:class:`Executor` moves every body through its occurrences (:mod:`execution.precedence`):
 it never enters an occurrence before its planned start (never early, so never faster than
 planned, hence never faster than v_max), drives a moving piece at its planned speed or
-slower (:mod:`simulator.delays`), and stands still while stopped. With ``precedence`` it
+slower (:mod:`execution.delays`), and stands still while stopped. With ``precedence`` it
 enters an occurrence only once every conflicting occurrence planned before it has been
 left; without it (*timed* execution, what the world did before) a late body simply runs its
 plan late, and may meet someone.
@@ -22,9 +22,9 @@ import heapq
 import math
 from dataclasses import dataclass, field
 
-from planner.precedence import SUB, Node, PrecedenceGraph, find_cycle
+from execution.delays import Delays, ScriptedStop
+from execution.precedence import SUB, Node, PrecedenceGraph, find_cycle
 from planner.trajectory import Trajectory
-from simulator.delays import Delays, ScriptedStop
 
 _EPS = 1e-9
 

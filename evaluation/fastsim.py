@@ -1,8 +1,8 @@
 """Fast simulation of a COBRA fleet: one process, a virtual clock, discrete events.
 
-It drives the very :class:`agents.core.AgentCore` the Zenoh agents wrap, an in-process
-token with FIFO waiting (:class:`simulator.token.LocalToken`), TERP, and the thesis task
-stream (:mod:`simulator.tasks`). With ``planning_cost="measured"`` the wall time of each
+It drives the very :class:`agents.agent_core.AgentCore` the Zenoh agents wrap, an in-process
+token with FIFO waiting (:class:`evaluation.fifo_token.LocalToken`), TERP, and the thesis task
+stream (:mod:`simulator.taskstream`). With ``planning_cost="measured"`` the wall time of each
 plan is charged to the virtual clock, so token contention behaves as in real operation;
 with ``"zero"`` a run is fully deterministic for a seed.
 
@@ -10,11 +10,11 @@ Every run checks all executed trajectories pairwise with the exact collision che
 (:func:`planner.collision.check_all`); a collision fails the run loudly.
 
 ``execution``: ``"plan"`` (default) moves every body exactly along its committed trajectory;
-``"precedence"`` and ``"timed"`` move bodies with :class:`simulator.execution.Executor`
+``"precedence"`` and ``"timed"`` move bodies with :class:`execution.executor.Executor`
 under the run's ``delays`` (late bodies; with or without the precedence graph), judge the
 motion actually executed, and report a robot's arrival when its body arrives. With
 ``planning_view`` a robot plans against Φ plus the late robots' forecast motion
-(:mod:`planner.planning_view`); Φ and the precedence graph stay as committed.
+(:mod:`execution.planning_view`); Φ and the precedence graph stay as committed.
 """
 
 from __future__ import annotations
@@ -22,10 +22,9 @@ from __future__ import annotations
 import heapq
 import itertools
 import time
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
-from agents.core import (
+from agents.agent_core import (
     Action,
     AgentConfig,
     AgentCore,
@@ -35,53 +34,24 @@ from agents.core import (
     ReleaseToken,
     RequestToken,
 )
+from evaluation.fifo_token import LocalToken
+from execution.delays import Delays
+from execution.executor import Executor
+from execution.planning_view import forecast, late_obstacle
 from fleet.messages import Event
 from planner.collision import check_all
 from planner.environment import Environment
-from planner.planning_view import forecast, late_obstacle
 from planner.reservations import Occupancy
-from planner.terp import DELTA, TerpParams, TerpPlanner
+from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
-from simulator.delays import DelayConfig, Delays
-from simulator.execution import Executor
 from simulator.metrics import RunResult, executed_trajectories, task_rows
-from simulator.tasks import StreamConfig, ThesisTasks
-from simulator.token import LocalToken
-
-
-class CollisionError(AssertionError):
-    """Executed trajectories collide: a defect, never an acceptable outcome."""
-
-
-@dataclass
-class SimConfig(StreamConfig):
-    """One simulated COBRA run (the task stream, then COBRA's own settings). Times in s."""
-
-    delta: float = DELTA
-    window: float = 3.0
-    adaptive: bool = False
-    planning_cost: Literal["measured", "zero"] = "measured"
-    check_collisions: bool = True
-    execution: Literal["plan", "precedence", "timed"] = "plan"
-    delays: DelayConfig = field(default_factory=DelayConfig)
-    planning_view: bool = False
-    """With precedence or timed execution: a robot plans against Φ plus every late robot's
-    predicted remaining motion as extra obstacles (:mod:`planner.planning_view`); Φ and
-    the precedence graph stay as committed. No plan against the view: plan against Φ."""
-    view_late_s: float = 0.2
-    """A robot predicted to end its remaining motion this much later than planned (s) is in
-    the planning view (a follower lagging by one piece, δ/3 ≈ 0.22 s, is)."""
-    view_knock_on: bool = True
-    """Predict late robots with the precedence graph executed forward (who waits for whom,
-    :func:`planner.planning_view.forecast`); False: each robot alone."""
-    view_stop_ends: bool = False
-    """The view also knows when a stopped body goes on (its ``delayed`` event's duration;
-    False: only its progress, so a stop is seen to last until now)."""
-    fail_on_collision: bool = True
-    """False: report collisions in the result instead of raising (timed execution)."""
-    record: list[dict[str, Any]] | None = field(default=None, repr=False)
-    """If a list: gets ``{"kind": "start"|"commit"|"event"|"grant"|"release", ...}`` entries
-    as the run goes (virtual times), then one ``{"kind": "trajectories", ...}`` per robot."""
+from simulator.runs import (
+    SimConfig,
+    cobra_result,
+    collision_error,
+    record_trajectories,
+)
+from simulator.taskstream import ThesisTasks
 
 
 def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = None) -> RunResult:
@@ -274,48 +244,3 @@ def late_obstacles(
         if o is not None:
             out.append(o)
     return out
-
-
-def cobra_result(
-    env: Environment,
-    cfg: SimConfig,
-    rows: list[dict[str, Any]],
-    collisions: int,
-    success: bool,
-    wall0: float,
-    handovers: int,
-) -> RunResult:
-    """The :class:`RunResult` of one COBRA run (fast or over the in-memory network)."""
-    return RunResult(
-        method="cobra-adaptive" if cfg.adaptive else "cobra",
-        env=env.name,
-        robots=cfg.robots,
-        seed=cfg.seed,
-        success=success,
-        tasks=rows,
-        makespan=max((r["arrival"] for r in rows if r["arrival"] is not None), default=0.0),
-        collisions=collisions,
-        near_collisions=0,
-        wall_s=time.perf_counter() - wall0,
-        handovers=handovers,
-    )
-
-
-def record_trajectories(cfg: SimConfig, committed: dict[str, list[Trajectory]]) -> None:
-    """End a recording (``cfg.record``) with every robot's committed trajectories."""
-    if cfg.record is not None:
-        cfg.record.extend(
-            {"kind": "trajectories", "robot": r, "trajectories": [t.to_wire() for t in ts]}
-            for r, ts in committed.items()
-        )
-
-
-def collision_error(
-    env: Environment, cfg: SimConfig, collisions: list[tuple[str, str, float, float]], how: str = ""
-) -> CollisionError:
-    """The error of a run whose executed trajectories collide (``how``: e.g. over memnet)."""
-    a, b, t, d = collisions[0]
-    return CollisionError(
-        f"{len(collisions)} collisions in {env.name} with {cfg.robots} robots, seed "
-        f"{cfg.seed}{how}: first {a} and {b} at t={t:.3f} s, distance {d:.3f} m"
-    )

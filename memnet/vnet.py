@@ -2,7 +2,7 @@
 
 Hosts are named; each has a clock off the virtual time by a fixed amount drawn from
 ``[-skew, skew]``. What runs on a host (a :class:`agents.robot.RobotNode` in
-:mod:`simulator.netsim`, a bare token node in the protocol tests) is the owner's business:
+:mod:`memnet.netsim`, a bare token node in the protocol tests) is the owner's business:
 this module only schedules calls and delivers payloads.
 
 Delivery (:class:`NetConfig`, seeded): each message is lost with probability ``drop``

@@ -96,7 +96,7 @@ class Plan:
     """With ``use_progress``: late robots' entries of Φ, how late their bodies are at
     ``t_min`` (s) and when a stopped one goes on (None: not known); the planner may add
     where they will be as extra obstacles
-    (:mod:`planner.planning_view`; more constraints only, Φ stays as it is)."""
+    (:mod:`execution.planning_view`; more constraints only, Φ stays as it is)."""
 
 
 @dataclass(frozen=True)

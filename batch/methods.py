@@ -5,7 +5,7 @@
 - kPM (k-step penalty method): round 0 gives every robot its individually optimal
   trajectory (weight 0). In each of the k penalty rounds j = 1…k every robot in turn
   re-plans a best response that pays its duration plus w_j × its overlap with the others'
-  current trajectories (:mod:`planner.penalty`), w_j = w0 · growth^(j−1). The last round
+  current trajectories (:mod:`batch.penalty`), w_j = w0 · growth^(j−1). The last round
   uses hard constraints: PP in the order the rounds produced (robots whose trajectory still
   overlaps others go last, the least overlapping first), each robot also paying w_k × its
   overlap with the robots not yet re-planned. Its result is collision-free whenever every
@@ -24,8 +24,8 @@ import heapq
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from batch.penalty import CountTable, Mark, mark_of, plan_penalized
 from planner.collision import check_all
-from planner.penalty import CountTable, Mark, mark_of, plan_penalized
 from planner.reservations import build_step_table
 from planner.terp import TerpPlanner
 from planner.trajectory import Trajectory

@@ -1,6 +1,6 @@
 """A subscriber that starts late: does it get every robot's last events?
 
-    python deploy/history_bench.py [--robots 20] [--late 60] [--listen 5] [--history 1]
+    python evaluation/history_bench.py [--robots 20] [--late 60] [--listen 5] [--history 1]
 
 Starts a fleet (router, world, monitor, ``--robots`` agents) and the dispatcher's endless
 thesis task stream at real time. A subscriber of the whole run records every event and
@@ -115,7 +115,7 @@ async def bench(a: argparse.Namespace) -> dict[str, object]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
-    p = argparse.ArgumentParser(prog="python deploy/history_bench.py", description=__doc__,
+    p = argparse.ArgumentParser(prog="python evaluation/history_bench.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument("--env", default="warehouse")
     p.add_argument("--robots", type=int, default=20)

@@ -1,6 +1,6 @@
 """The planning view: late robots as extra obstacles for a best response (issue 15, item 3).
 
-Φ (the committed trajectories) and the precedence graph (:mod:`planner.precedence`) stay
+Φ (the committed trajectories) and the precedence graph (:mod:`execution.precedence`) stay
 exactly as committed. A robot that plans adds, *as extra obstacles only*, where each late
 robot L will be: from L's progress (the occurrence it is in, entered at ``entered_at``)
 its remaining occurrences are predicted to run as early as their plan allows
@@ -27,7 +27,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from planner.precedence import SUB, Node, Occurrence, PrecedenceGraph, occurrences
+from execution.precedence import SUB, Node, Occurrence, PrecedenceGraph, occurrences
 from planner.reservations import Occupancy
 from planner.trajectory import Trajectory
 

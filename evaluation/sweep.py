@@ -28,7 +28,7 @@ import numpy as np
 from planner.environment import Environment
 from planner.envjson import load_environment
 from planner.icaps import find_instance, load_instances, start_endpoints
-from simulator.tasks import docks_without_starts
+from simulator.taskstream import docks_without_starts
 
 REF_COLUMNS = [
     "env", "instance", "nagents", "radius", "seed", "timestep", "maxtime", "alg", "status",
@@ -60,9 +60,9 @@ class RunSpec:
     max_time: float = 600.0
     network: str = "local"
     """``local``: the in-process FIFO token (fast); ``memnet``: the robots' own token
-    protocol over the in-memory network (:mod:`simulator.netsim`)."""
+    protocol over the in-memory network (:mod:`memnet.netsim`)."""
     faults: str = ""
-    """With ``memnet``: what goes wrong (:class:`simulator.netsim.Faults`)."""
+    """With ``memnet``: what goes wrong (:class:`memnet.netsim.Faults`)."""
     planner: str = "terp"
     orca_async: bool = True
     """ORCA: emulate the 2015 study's one thread per robot (``OrcaConfig.async_steps``); the
@@ -88,8 +88,9 @@ def _planner(spec: str, delta: float, name: str = "terp") -> Any:
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
     """Run one simulation; returns its summary, task rows and any error (never raises)."""
-    from simulator.fastsim import CollisionError, SimConfig, run_cobra
-    from simulator.orca import OrcaConfig, run_orca
+    from evaluation.fastsim import run_cobra
+    from evaluation.orca import OrcaConfig, run_orca
+    from simulator.runs import CollisionError, SimConfig
 
     env = _env(spec.env)
     starts = destinations = None
@@ -244,8 +245,8 @@ def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def _run_memnet(env: Environment, cfg: Any, spec: RunSpec) -> Any:
     """One COBRA run over the in-memory network; collisions raise as in the fast one."""
-    from simulator.fastsim import collision_error
-    from simulator.netsim import Faults, NetSimConfig, run_netsim
+    from memnet.netsim import Faults, NetSimConfig, run_netsim
+    from simulator.runs import collision_error
 
     ncfg = NetSimConfig.from_sim(cfg, Faults.parse(spec.faults))
     res, report = run_netsim(env, ncfg, _planner(spec.env, spec.delta, spec.planner))

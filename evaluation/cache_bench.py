@@ -1,7 +1,7 @@
 """What an advanced publisher (:mod:`fleet.bus`) costs: memory per cached sample and
 bytes on the wire per event, against a plain ``put``.
 
-    python deploy/cache_bench.py [--samples 20000] [--events 2000]
+    python evaluation/cache_bench.py [--samples 20000] [--events 2000]
 
 Memory: one process opens a client session, fills an advanced publisher's cache with
 ``--samples`` events of a typical size (an ``arrived`` event as the agents send it) and
@@ -130,7 +130,7 @@ async def bench(a: argparse.Namespace) -> dict[str, object]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
-    p = argparse.ArgumentParser(prog="python deploy/cache_bench.py", description=__doc__,
+    p = argparse.ArgumentParser(prog="python evaluation/cache_bench.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument(
         "--samples", type=int, default=20000, help="samples cached for the memory figure"

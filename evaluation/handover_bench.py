@@ -22,7 +22,7 @@ import time
 from fleet.bus import Bus, open_bus, zenoh_config
 from fleet.keys import Keys
 from planner.terp import DELTA
-from token_protocol.messages import (
+from token_protocol.token_messages import (
     Ballot,
     Handover,
     HandoverAck,
@@ -125,7 +125,7 @@ async def bench(
             raise RuntimeError(f"the router could not start on {listen}")
         connect = line.split(READY, 1)[1].split(",")[0].strip()
         responder = subprocess.Popen(
-            [py, "-m", "deploy.handover_bench", "--serve", connect],
+            [py, "-m", "evaluation.handover_bench", "--serve", connect],
             stdout=subprocess.PIPE,
             text=True,
         )
@@ -150,8 +150,8 @@ async def bench(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m deploy.handover_bench --serve ENDPOINT`` (the responder)."""
-    p = argparse.ArgumentParser(prog="python -m deploy.handover_bench")
+    """``python -m evaluation.handover_bench --serve ENDPOINT`` (the responder)."""
+    p = argparse.ArgumentParser(prog="python -m evaluation.handover_bench")
     p.add_argument("--serve", required=True)
     a = p.parse_args(argv)
     try:

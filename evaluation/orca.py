@@ -42,7 +42,7 @@ from shapely.prepared import prep
 
 from planner.environment import Environment
 from simulator.metrics import RunResult, base_duration, shortest_lengths
-from simulator.tasks import StreamConfig, ThesisTasks
+from simulator.taskstream import StreamConfig, ThesisTasks
 
 DU = 0.02  # the original's distance unit, m
 

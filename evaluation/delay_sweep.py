@@ -9,7 +9,7 @@ and by the clock (``timed``). Every run's executed motion is judged with
 :func:`planner.collision.check_all`. Planning costs no virtual time
 (``planning_cost="zero"``), so the runs are deterministic per seed.
 
-    python -m simulator.delay_sweep --envs warehouse,office --robots 10,30,50 --seeds 10 \\
+    python -m evaluation.delay_sweep --envs warehouse,office --robots 10,30,50 --seeds 10 \\
         --stops 1:2-10 --csv delays.csv --table delays.md --png docs/img/delay_cost.png
 """
 
@@ -29,9 +29,10 @@ MODES = ("plan", "precedence-0", "precedence", "view", "view-stops", "timed")
 
 def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
     """One run: (env, robots, seed, mode, stops, max_time) -> a row."""
+    from evaluation.fastsim import run_cobra
+    from execution.delays import DelayConfig
     from planner.envjson import load_environment
-    from simulator.delays import DelayConfig
-    from simulator.fastsim import SimConfig, run_cobra
+    from simulator.runs import SimConfig
 
     env_name, n, seed, mode, stops, max_time = job
     env = load_environment(env_name)
@@ -199,7 +200,7 @@ def plot(data: dict[str, dict[int, dict[str, float]]], path: str, title: str) ->
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
-    p = argparse.ArgumentParser(prog="simulator.delay_sweep", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="evaluation.delay_sweep", description=__doc__.split("\n")[0])
     p.add_argument("--envs", default="warehouse,office")
     p.add_argument("--robots", default="10,30,50")
     p.add_argument("--seeds", type=int, default=10)
@@ -214,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--from-csv", default=None, help="only tabulate/plot these CSVs (a,b,...)")
     a = p.parse_args(argv)
     try:
-        from simulator.delays import DelayConfig
+        from execution.delays import DelayConfig
 
         DelayConfig.parse(a.stops)
         sizes = [int(x) for x in a.robots.split(",")]

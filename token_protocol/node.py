@@ -8,7 +8,7 @@ that takes the highest proposal a majority stored. A robot departs on a trajecto
 once the proposal carrying it is chosen.
 
 Inputs are method calls, each with ``now`` (seconds on the fleet clock); each returns a
-list of actions (:mod:`token_protocol._base`). :meth:`TokenNode.get_timer` says when to
+list of actions (:mod:`token_protocol.actions`). :meth:`TokenNode.get_timer` says when to
 call ``handle_timer`` next, as in aioquic. Nothing here reads a clock, sleeps or does
 I/O. Every input is checked against :data:`token_protocol._state.TRANSITIONS`.
 
@@ -21,7 +21,9 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
-from token_protocol._base import (
+from token_protocol._state import HOLDER_STATES, Event, State, StateError, check
+from token_protocol.acceptor import Acceptor
+from token_protocol.actions import (
     GHOST,
     TRAJECTORY,
     Action,
@@ -44,9 +46,7 @@ from token_protocol._base import (
     ghost_owner,
     majority,
 )
-from token_protocol._state import HOLDER_STATES, Event, State, StateError, check
-from token_protocol.acceptor import Acceptor
-from token_protocol.messages import (
+from token_protocol.token_messages import (
     ZERO,
     Accept,
     Accepted,

@@ -16,7 +16,7 @@ for a live task is its replay after a restart (state ``accepted``, first times k
 the task, and changes nothing.
 
 :class:`TaskDesk` is what the agent process asks: the state of a task, and cancelling one
-(:meth:`agents.core.AgentCore.handle_cancel`); it turns the robot's actions into the
+(:meth:`agents.agent_core.AgentCore.handle_cancel`); it turns the robot's actions into the
 book's updates and the journal writes they need.
 """
 
@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from agents.core import Emit
+from agents.agent_core import Emit
 from agents.robot import Persist, Publish, RobotAction, RobotNode
 from fleet.messages import Cancel, Event
 from fleet.wire import MAX_PAYLOAD, from_json

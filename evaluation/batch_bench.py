@@ -1,4 +1,4 @@
-"""Batch problems and their runs: PP, kPM (planner/batch.py) and ORCA on the same pairs.
+"""Batch problems and their runs: PP, kPM (batch/methods.py) and ORCA on the same pairs.
 
 A problem: N robots, seeded; starts are distinct random endpoints, goals distinct random
 endpoints that are nobody's start while there are enough (N ≤ half the endpoints), else
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.batch import BatchError, KpmParams, shortest_duration, solve_kpm, solve_pp
+from batch.methods import BatchError, KpmParams, shortest_duration, solve_kpm, solve_pp
 from planner.environment import Environment
 from planner.terp import TerpParams, planner_for
 
@@ -103,7 +103,7 @@ def _orca(
     tp: Any,
     pairs: list[tuple[int, int]],
 ) -> dict[str, Any]:
-    from simulator.orca import OrcaConfig, run_orca
+    from evaluation.orca import OrcaConfig, run_orca
 
     t0 = time.perf_counter()
     cfg = OrcaConfig(

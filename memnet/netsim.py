@@ -1,9 +1,9 @@
 """The fleet as it is deployed, in one process: :class:`agents.robot.RobotNode` s over the
-in-memory network (:mod:`simulator.vnet`), on a virtual clock, with faults.
+in-memory network (:mod:`memnet.vnet`), on a virtual clock, with faults.
 
 Every robot is the same core the Zenoh agent drives: its token protocol, commit rule,
 regeneration and journal all run; only the transport is simulated. The thesis task
-stream (:mod:`simulator.tasks`) hands each robot its tasks; TERP plans in-process (with
+stream (:mod:`simulator.taskstream`) hands each robot its tasks; TERP plans in-process (with
 ``planning_cost="measured"`` its wall time is charged to the virtual clock). Bodies follow
 the trajectories their robots published (a killed robot's body finishes its last one);
 at the end every executed motion is checked pairwise with the exact judge
@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
-from agents.core import AgentConfig, Plan, TaskRecord
+from agents.agent_core import AgentConfig, Plan, TaskRecord
 from agents.journal import Journal
 from agents.robot import (
     Note,
@@ -42,16 +42,16 @@ from agents.robot import (
 )
 from fleet.messages import Event, TokenLog, TrajectoryMsg
 from fleet.wire import pack, unpack
+from memnet.vnet import NetConfig, Query, VirtualNet
 from planner.collision import check_all
 from planner.environment import Environment
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
-from simulator.fastsim import SimConfig, cobra_result, record_trajectories
 from simulator.metrics import RunResult, executed_trajectories, task_rows
-from simulator.tasks import ThesisTasks
-from simulator.vnet import NetConfig, Query, VirtualNet
-from token_protocol import core as tp
-from token_protocol.messages import HandoverAck, decode, encode
+from simulator.runs import SimConfig, cobra_result, record_trajectories
+from simulator.taskstream import ThesisTasks
+from token_protocol import node as tp
+from token_protocol.token_messages import HandoverAck, decode, encode
 
 
 class FaultError(ValueError):
@@ -484,7 +484,7 @@ class _Fleet:
 
     def roster(self, op: str, robot: str) -> None:
         """The operator adds or removes ``robot`` (a broadcast every robot receives)."""
-        from token_protocol.messages import RosterChange
+        from token_protocol.token_messages import RosterChange
 
         self.report.roster_changes += 1
         msg = RosterChange(op=op, robot=robot, change_id=f"op{self.report.roster_changes}",  # type: ignore[arg-type]

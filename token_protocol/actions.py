@@ -1,4 +1,4 @@
-"""Configuration, actions and compaction of the token protocol (see :mod:`token_protocol.core`)."""
+"""Configuration, actions and compaction of the token protocol (see :mod:`token_protocol.node`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import TypeAlias
 
 from pydantic import TypeAdapter
 
-from token_protocol.messages import (
+from token_protocol.token_messages import (
     BroadcastMessage,
     DirectMessage,
     Phi,

@@ -1,5 +1,5 @@
 """Fault-schedule search over the deployed robot: whole :class:`agents.robot.RobotNode`
-fleets on the in-memory network (:mod:`simulator.netsim`), judged after every run.
+fleets on the in-memory network (:mod:`memnet.netsim`), judged after every run.
 
 A *schedule* is a small fleet (robots, site, task stream, seed) plus faults placed either
 at a message step (the k-th message sent: drop it, duplicate it, crash its sender or its
@@ -31,11 +31,11 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
+from memnet.netsim import Faults, NetSimConfig, NetSimReport, _Fleet, run_netsim
 from planner.environment import Environment
 from planner.envjson import load_environment
 from planner.terp import DELTA, TerpParams, TerpPlanner
-from simulator.netsim import Faults, NetSimConfig, NetSimReport, _Fleet, run_netsim
-from token_protocol.core import TokenConfig
+from token_protocol.node import TokenConfig
 
 STEP_FAULTS = ("drop", "dup", "crash-src", "crash-dst", "freeze-dst", "blip-dst", "split")
 """What an exhaustive schedule does at a message step."""
