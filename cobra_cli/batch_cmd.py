@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from batch.methods import BatchError, KpmParams
-from cobra_cli.main import UserError
+from cobra_cli.common import UserError
 from planner.envjson import load_environment
 
 _DEFAULT = KpmParams()

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cobra_cli.main import UserError
+from cobra_cli.common import UserError
 from planner.envjson import default_delta, load_environment
 from planner.planners import DEFAULT_PLANNER
 

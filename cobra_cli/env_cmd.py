@@ -7,7 +7,7 @@ import json
 import time
 from typing import Any
 
-from cobra_cli.main import UserError
+from cobra_cli.common import UserError
 from planner.doctor import FixResult, fix_endpoints
 from planner.environment import Environment
 from planner.envjson import load_environment, save_env_json

@@ -21,7 +21,7 @@ import sys
 import time
 from typing import Any
 
-from cobra_cli.main import UserError
+from cobra_cli.common import UserError, run_as_operator
 
 
 def register(sub: Any) -> None:
@@ -47,7 +47,6 @@ def register(sub: Any) -> None:
 
 def cmd_fleet(args: argparse.Namespace) -> int:
     """Send the change and wait until the fleet reports it in force."""
-    from cobra_cli.task_cmd import _run
     from fleet.keys import Keys, check_name
     from token_protocol.token_messages import RosterChange, encode
 
@@ -100,4 +99,4 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         )
         return 1
 
-    return _run(args, body)
+    return run_as_operator(args, body)

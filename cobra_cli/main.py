@@ -6,11 +6,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from cobra_cli.common import UserError
 from planner.environment import EnvError
-
-
-class UserError(Exception):
-    """A user mistake: printed as one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from cobra_cli.bench_cmd import check_network, network_args
-from cobra_cli.main import UserError
+from cobra_cli.common import UserError
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS
 from planner.terp import DELTA

@@ -19,17 +19,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import re
 import secrets
 import signal
 import sys
 import time
-from collections.abc import Callable, Coroutine
-from pathlib import Path
 from typing import Any
 
-from cobra_cli.main import UserError
+from cobra_cli.common import UserError, run_as_operator
 
 TERMINAL = ("arrived", "rejected", "cancelled")
 _ID = re.compile(r"^[^/*$?#\s]{1,128}$")
@@ -145,40 +142,6 @@ def _task_id(tid: str) -> str:
     return tid
 
 
-def _run(args: argparse.Namespace, body: Callable[[Any], Coroutine[Any, Any, int]]) -> int:
-    """Connect as the operator and run ``body(bus)``; connection trouble is one line."""
-    import zenoh
-
-    from fleet.bus import CREDS_ENV, ROUTER, client_config, open_bus
-
-    connect = args.connect or [ROUTER]
-    for dest, flag in (
-        ("timeout", "timeout"),
-        ("wait_timeout", "wait-timeout"),
-        ("duration", "for"),
-    ):
-        value = getattr(args, dest, None)
-        if value is not None and not value > 0:
-            raise UserError(f"--{flag} must be positive, not {value:g}")
-    if args.secure:
-        if not (Path(args.secure) / "users.txt").is_file():
-            raise UserError(f"--secure {args.secure}: no users.txt there")
-        os.environ[CREDS_ENV] = args.secure
-
-    async def main() -> int:
-        bus = await open_bus(client_config("operator", connect))
-        try:
-            return await body(bus)
-        finally:
-            bus.close()
-
-    try:
-        return asyncio.run(main())
-    except zenoh.ZError as exc:
-        reason = str(exc).split("  at ")[0].strip().splitlines()[0]
-        raise UserError(f"cannot connect to {', '.join(connect)}: {reason}") from None
-
-
 async def _alive(bus: Any, keys: Any, robot: str, timeout: float) -> bool:
     return bool(await bus.get(keys.status(robot), None, timeout=timeout, first=True))
 
@@ -255,7 +218,7 @@ def cmd_put(args: argparse.Namespace) -> int:
             if ev.kind in TERMINAL:
                 return 0 if ev.kind == "arrived" else 1
 
-    return _run(args, body)
+    return run_as_operator(args, body)
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -270,7 +233,7 @@ def cmd_status(args: argparse.Namespace) -> int:
             print(json.dumps(rec) if args.json else "\n".join(format_status(rec)))
         return 0
 
-    return _run(args, body)
+    return run_as_operator(args, body)
 
 
 def cmd_cancel(args: argparse.Namespace) -> int:
@@ -297,7 +260,7 @@ def cmd_cancel(args: argparse.Namespace) -> int:
         print(f"{robot} cancelled task {tid}")
         return 0
 
-    return _run(args, body)
+    return run_as_operator(args, body)
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
@@ -332,4 +295,4 @@ def cmd_watch(args: argparse.Namespace) -> int:
             pass
         return 0
 
-    return _run(args, body)
+    return run_as_operator(args, body)

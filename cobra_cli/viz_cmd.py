@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cobra_cli.main import UserError
+from cobra_cli.common import UserError
 from planner.environment import EnvError, Environment
 from planner.envjson import load_environment
 

@@ -1,0 +1,59 @@
+"""What the ``cobra`` subcommands share: the user-mistake error and the operator's connection.
+
+:class:`UserError` is a user mistake, printed by :func:`cobra_cli.main.main` as one line with
+exit status 2; :func:`run_as_operator` connects to a live fleet as the ``operator`` identity
+and runs one coroutine over the bus (``cobra task`` and ``cobra fleet``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+from collections.abc import Callable, Coroutine
+from pathlib import Path
+from typing import Any
+
+
+class UserError(Exception):
+    """A user mistake: printed as one line, exit status 2."""
+
+
+def run_as_operator(
+    args: argparse.Namespace, body: Callable[[Any], Coroutine[Any, Any, int]]
+) -> int:
+    """Connect as the operator and run ``body(bus)``; connection trouble is one line.
+
+    ``args`` carries ``connect``, ``secure`` and the positive durations ``timeout``,
+    ``wait_timeout`` and ``duration`` where the subcommand has them.
+    """
+    import zenoh
+
+    from fleet.bus import CREDS_ENV, ROUTER, client_config, open_bus
+
+    connect = args.connect or [ROUTER]
+    for dest, flag in (
+        ("timeout", "timeout"),
+        ("wait_timeout", "wait-timeout"),
+        ("duration", "for"),
+    ):
+        value = getattr(args, dest, None)
+        if value is not None and not value > 0:
+            raise UserError(f"--{flag} must be positive, not {value:g}")
+    if args.secure:
+        if not (Path(args.secure) / "users.txt").is_file():
+            raise UserError(f"--secure {args.secure}: no users.txt there")
+        os.environ[CREDS_ENV] = args.secure
+
+    async def main() -> int:
+        bus = await open_bus(client_config("operator", connect))
+        try:
+            return await body(bus)
+        finally:
+            bus.close()
+
+    try:
+        return asyncio.run(main())
+    except zenoh.ZError as exc:
+        reason = str(exc).split("  at ")[0].strip().splitlines()[0]
+        raise UserError(f"cannot connect to {', '.join(connect)}: {reason}") from None
