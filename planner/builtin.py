@@ -219,14 +219,14 @@ def cache_file(name: str) -> Path:
 
     here = Path(__file__).resolve().parent
     h = hashlib.sha256(name.encode())
-    for part in ("builtin.py", "roadmap_build.py", "environment.py", "envjson.py"):
+    for part in ("builtin.py", "roadmap_build.py", "environment.py", "envfile.py"):
         h.update((here / part).read_bytes())
     return cache_dir() / "env" / f"{name}-{h.hexdigest()[:16]}.json"
 
 
 @cache
 def _host_cached(name: str, factory: Callable[[], Environment]) -> Environment:
-    from planner.envjson import load_env_json, save_env_json
+    from planner.envfile import load_env_json, save_env_json
 
     path = cache_file(name)
     if path.exists():
