@@ -325,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if a.netns:
         from deploy.netchaos import chaos_netns
-        from deploy.netns import NetnsError, unavailable
+        from deploy.testbed import NetnsError, unavailable
 
         why = unavailable()
         if why is not None or a.netns < 2:

@@ -202,7 +202,7 @@ def spawn_fleet(
     router links to the routers ``links``."""
     if start_router:
         connect = start_router_on(kids, connect, links=links)
-    common = _common(fleet, connect, epoch, speed)
+    common = component_args(fleet, connect, epoch, speed)
     world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
     world += ["--radius", repr(load_environment(env).robot.radius), *(world_extra or [])]
     kids.start("world", world, nice=observer_nice)
@@ -273,7 +273,8 @@ def start_router_on(
         time.sleep(0.05)
 
 
-def _common(fleet: str, connect: str, epoch: float, speed: float) -> list[str]:
+def component_args(fleet: str, connect: str, epoch: float, speed: float) -> list[str]:
+    """The flags every component takes: its fleet, router, fleet clock epoch and speed."""
     return ["--fleet", fleet, "--connect", connect, "--epoch", repr(epoch), "--speed", repr(speed)]
 
 
@@ -300,7 +301,7 @@ def agent_args(
 ) -> list[str]:
     """Command line of agent ``robot`` (as first started, or restarted with the same id)."""
     args = [PY, "-m", "agents", "--id", robot, "--env", env, "--start", start]
-    args += _common(fleet, connect, epoch, speed)
+    args += component_args(fleet, connect, epoch, speed)
     if state_dir is not None:
         args += ["--state-dir", str(state_dir)]
     return args + list(extra)

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from deploy.netfleet import NetFleet
-from deploy.netns import Testbed
+from deploy.testbed import Testbed
 
 
 def _fault(fl: NetFleet, kind: str, rng: random.Random, a: argparse.Namespace) -> dict[str, Any]:

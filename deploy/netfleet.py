@@ -1,4 +1,4 @@
-"""A COBRA fleet over the hosts of a namespace test bed (:mod:`deploy.netns`), with faults.
+"""A COBRA fleet over the hosts of a namespace test bed (:mod:`deploy.testbed`), with faults.
 
     python deploy/netns.py run --hosts 3 --robots 9 --tasks 3 --speed 2 \
         --cut h2 --at 10 --for 5 [--blip h1:0.8@20] [--split h0,h1/h2@30+6] [--logdir D]
@@ -37,9 +37,9 @@ import numpy as np
 
 from deploy.dispatcher import JOINED
 from deploy.judge import Verdict, judge, load
-from deploy.local import PY, Children, _common, agent_args, genesis_args, router_args
-from deploy.netns import NetnsError, Testbed
+from deploy.local import PY, Children, agent_args, component_args, genesis_args, router_args
 from deploy.router import READY as ROUTER_READY
+from deploy.testbed import NetnsError, Testbed
 from fleet.links import LEASE_MS
 from planner.envjson import load_environment
 from simulator.monitor import READY as MONITOR_READY
@@ -132,7 +132,7 @@ class NetFleet:
         for h in range(self.bed.hosts):
             self.kids.wait_ready(f"router-h{h}", ROUTER_READY, timeout=30)
         self.epoch = time.time()
-        common = _common(self.fleet, LOCAL, self.epoch, self.speed)
+        common = component_args(self.fleet, LOCAL, self.epoch, self.speed)
         self._start(0, "world", [PY, "-m", "simulator.world", *common], nice=5)
         monitor = [PY, "-m", "simulator.monitor", *common, "--env", self.env,
                    "--robots", str(self.robots), "--report",

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from deploy.netfleet import NetFleet
-from deploy.netns import Testbed, unavailable
+from deploy.testbed import Testbed, unavailable
 
 WHY = unavailable()
 pytestmark = pytest.mark.skipif(WHY is not None, reason=f"namespace test bed: {WHY}")

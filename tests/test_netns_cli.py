@@ -7,7 +7,7 @@ import os
 import pytest
 
 from deploy import netns
-from deploy.netns import NetnsError, Testbed
+from deploy.testbed import NetnsError, Testbed
 
 
 def test_names_addresses_and_groups() -> None:
