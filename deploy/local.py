@@ -448,7 +448,7 @@ async def launch(a: argparse.Namespace) -> int:
     keys = Keys(a.fleet)
     report_path = logdir / "monitor-report.json"
     if a.secure:
-        from deploy.secure import make_credentials
+        from fleet.acl import make_credentials
 
         make_credentials(logdir / "creds")
         os.environ[CREDS_ENV] = str(logdir / "creds")  # inherited by every child

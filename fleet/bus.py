@@ -37,6 +37,8 @@ from typing import Any
 import zenoh
 import zenoh.ext as zext
 
+from fleet.acl import client_credentials
+
 Handler = Callable[[str, bytes], None]
 
 PORT = 7447
@@ -99,20 +101,20 @@ def listening(session: zenoh.Session) -> list[str]:
 
 
 CREDS_ENV = "COBRA_ZENOH_CREDS"
-"""Environment variable: a folder with ``users.txt`` (``deploy/secure``); when set, every
+"""Environment variable: a folder with ``users.txt`` (:mod:`fleet.acl`); when set, every
 COBRA process connects with user/password of its role to an access-controlled router."""
 
 
-def client_config(role: str, connect: list[str], lease_ms: int | None = None) -> zenoh.Config:
+def client_config(
+    role: str, connect: list[str], lease_ms: int | None = None, creds_dir: Path | None = None
+) -> zenoh.Config:
     """The client config of a COBRA process of ``role`` (agent, operator, monitor, viewer):
-    plain, or authenticated as ``role`` when ``$COBRA_ZENOH_CREDS`` names a credentials
-    folder (see :mod:`deploy.secure`)."""
-    creds = os.environ.get(CREDS_ENV)
-    if not creds:
-        return zenoh_config("client", connect=connect, lease_ms=lease_ms)
-    from deploy.secure import secure_config  # the secure configs live with the deployment
-
-    return secure_config(role, connect=connect, creds_dir=Path(creds), lease_ms=lease_ms)
+    plain, or authenticated as ``role`` with its password from ``creds_dir/users.txt``
+    (default: the folder ``$COBRA_ZENOH_CREDS`` names, if set; see :mod:`fleet.acl`)."""
+    if creds_dir is None and (env := os.environ.get(CREDS_ENV)):
+        creds_dir = Path(env)
+    extra = client_credentials(role, creds_dir) if creds_dir is not None else None
+    return zenoh_config("client", connect=connect, lease_ms=lease_ms, extra=extra)
 
 
 class Bus:

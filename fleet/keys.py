@@ -7,6 +7,11 @@ from __future__ import annotations
 
 import re
 
+ROOT = "cobra"
+"""The first chunk of every key of the system."""
+ANY = "*"
+"""A name matching any fleet, robot or task in a key expression (:meth:`Keys.every_fleet`)."""
+
 _NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
@@ -22,7 +27,15 @@ class Keys:
 
     def __init__(self, fleet: str) -> None:
         self.fleet = check_name("fleet", fleet)
-        self.root = f"cobra/{fleet}"
+        self.root = f"{ROOT}/{fleet}"
+
+    @classmethod
+    def every_fleet(cls) -> Keys:
+        """The key expressions of every fleet (``cobra/*/...``); pass :data:`ANY` as the
+        robot or task to match them all (the access-control rules of :mod:`fleet.acl`)."""
+        keys = cls.__new__(cls)
+        keys.fleet, keys.root = ANY, f"{ROOT}/{ANY}"
+        return keys
 
     # robots: JSON for people, msgpack for machines
     def task(self, robot: str) -> str:
@@ -48,7 +61,7 @@ class Keys:
     @property
     def all_task_status(self) -> str:
         """What every robot serves the task states on (it answers for its own tasks)."""
-        return f"{self.root}/tasks/*"
+        return self.task_status(ANY)
 
     def progress(self, robot: str) -> str:
         """A body's execution progress (msgpack, from the world)."""
@@ -57,22 +70,22 @@ class Keys:
     @property
     def all_progress(self) -> str:
         """Every body's progress."""
-        return f"{self.root}/robots/*/progress"
+        return self.progress(ANY)
 
     @property
     def all_tasks(self) -> str:
         """Every robot's task key (to catch tasks for robots that do not exist)."""
-        return f"{self.root}/robots/*/task"
+        return self.task(ANY)
 
     @property
     def all_events(self) -> str:
         """Every robot's events."""
-        return f"{self.root}/robots/*/events"
+        return self.events(ANY)
 
     @property
     def all_trajectories(self) -> str:
         """Every robot's trajectory."""
-        return f"{self.root}/robots/*/trajectory"
+        return self.trajectory(ANY)
 
     # token protocol (msgpack)
     @property
@@ -108,7 +121,7 @@ class Keys:
     @property
     def all_alive(self) -> str:
         """Liveliness of every robot."""
-        return f"{self.root}/alive/*"
+        return self.alive(ANY)
 
     @property
     def poses(self) -> str:

@@ -19,8 +19,9 @@ a healed link) still wants them short.
 :func:`router_config` builds a router's ``zenoh.Config`` from the command line: the
 project's defaults (multicast scouting off, shared memory off, the admin space on so the
 router can report its endpoints), the link settings, ``listen``/``connect`` endpoints and
-``--secure``; a hand-written config file is the base those are merged onto. What cannot
-be merged raises :class:`RouterConfigError` (one line).
+``--secure`` (the authentication and access control of :mod:`fleet.acl`); a hand-written
+config file is the base those are merged onto. What cannot be merged raises
+:class:`RouterConfigError` (one line).
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+
+from fleet.acl import USERS, router_settings
 
 LEASE_MS = 2000
 """Lease of every link of the fleet (ms): a silent link is closed after this long."""
@@ -75,15 +78,12 @@ def apply(conf: zenoh.Config, settings: dict[str, Any]) -> zenoh.Config:
     return conf
 
 
-def _secure_parts(secure: Path, listen: Sequence[str]) -> dict[str, Any]:
-    """The authentication and access-control blocks of ``deploy/secure``'s router."""
-    from deploy.secure import router_config as secure_router
-
-    try:
-        sec = secure_router(listen, secure)
-    except (OSError, ValueError) as exc:
-        raise RouterConfigError(str(exc)) from None
-    return {key: json.loads(sec.get_json(key)) for key in ("transport/auth", "access_control")}
+def _secure_parts(secure: Path) -> dict[str, Any]:
+    """The authentication and access control of a secured router (:mod:`fleet.acl`)."""
+    dictionary = (secure / USERS).resolve()
+    if not dictionary.is_file():
+        raise RouterConfigError(f"no credentials dictionary at {dictionary}")
+    return router_settings(dictionary)
 
 
 def router_config(
@@ -121,7 +121,7 @@ def router_config(
     if connect:
         settings["connect/endpoints"] = list(connect)
     if secure is not None:
-        settings |= _secure_parts(secure, listen)
+        settings |= _secure_parts(secure)
     try:
         return apply(conf, settings)
     except Exception as exc:  # noqa: BLE001 - a bad endpoint, say

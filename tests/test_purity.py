@@ -24,6 +24,7 @@ CORES = [
     "simulator.monitor_core",
     "memnet.vnet",
     "memnet.netsim",
+    "fleet.acl",
     "fleet.keys",
     "fleet.messages",
     "fleet.wire",

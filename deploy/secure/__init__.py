@@ -1,29 +1,13 @@
 """Authenticated, access-controlled Zenoh configs for a COBRA fleet (Zenoh 1.x).
 
-The router (``router.json5``) accepts only clients whose user/password is in its
-dictionary (``transport/auth/usrpwd/dictionary_file``, one ``user:password`` a line) and
-filters every message with a default-deny ``access_control`` block, by username:
+Who may do what is :mod:`fleet.acl`, generated from the key expressions of
+:mod:`fleet.keys`; this package builds ``zenoh.Config`` objects from it and writes it out
+as JSON5 files for Zenoh's own tools (``zenohd -c router.json5``, a client's ``-c
+viewer.json5``). The files of this folder are that output: ``python -m deploy.secure``
+writes them again (``tests/test_secure_acl.py`` fails when they are stale).
 
-============ ==============================================================================
-identity     may
-============ ==============================================================================
-``agent``    everything the agents and the world do: ``token/**``, its ``trajectory``,
-             ``events``, ``status``, ``progress``, ``alive/*`` liveliness, ``world/poses``;
-             receive (not send) tasks and the world's stop orders (``world/control``)
-``operator`` put a task on ``cobra/*/robots/*/task`` or query with it, read the verdict;
-             stop a body (``world/control``); read everything like a viewer
-``monitor``  read-only: subscribe to ``cobra/**``, query ``robots/*/status``, liveliness
-``viewer``   the same as ``monitor``
-============ ==============================================================================
-
-Advanced publishers (events, trajectories, alerts; :mod:`fleet.bus`) also use keys under
-``<key>/@adv/**`` (their cache queryable, presence token and heartbeat): their owners may
-declare them, readers may find them, query the caches and receive heartbeats, never send
-one. Every agent serves task states on ``cobra/*/tasks/*``; readers may query them.
-
-Denials are silent (dropped, no error). :func:`make_credentials` writes a dictionary of
-random passwords; :func:`router_config` and :func:`secure_config` build ``zenoh.Config``
-objects from the JSON5 files of this folder and that dictionary.
+:func:`make_credentials` writes a dictionary of random passwords; :func:`router_config`
+and :func:`secure_config` build the router's and an identity's ``zenoh.Config``.
 
     conf = router_config(listen=["tcp/0.0.0.0:7447"], creds_dir=Path("/etc/cobra"))
     session = zenoh.open(secure_config("viewer", connect=["tcp/host:7447"], creds_dir=...))
@@ -32,59 +16,33 @@ objects from the JSON5 files of this folder and that dictionary.
 from __future__ import annotations
 
 import json
-import os
-import secrets
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
+from fleet.acl import ROLES, USERS, client_settings, make_credentials, read_credentials
+from fleet.acl import router_settings as acl_router_settings
+from fleet.bus import ROUTER, client_config
+from fleet.links import router_config as links_router_config
+
 HERE = Path(__file__).resolve().parent
-ROLES = ("agent", "operator", "monitor", "viewer")
-USERS = "users.txt"
-"""Name of the dictionary file inside ``creds_dir``."""
-_DEFAULT = ("tcp/127.0.0.1:7447",)
-
-
-def make_credentials(creds_dir: Path, roles: Iterable[str] = ROLES) -> Path:
-    """Write ``creds_dir/users.txt`` with a fresh random password per role (mode 0600)."""
-    creds_dir.mkdir(parents=True, exist_ok=True)
-    path = creds_dir / USERS
-    lines = [f"{role}:{secrets.token_urlsafe(18)}" for role in roles]
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    return path
-
-
-def read_credentials(creds_dir: Path) -> dict[str, str]:
-    """The ``user -> password`` map of ``creds_dir/users.txt``."""
-    out: dict[str, str] = {}
-    for line in (creds_dir / USERS).read_text().splitlines():
-        if line.strip() and not line.startswith("#"):
-            user, _, password = line.partition(":")
-            out[user.strip()] = password.strip()
-    return out
-
-
-def _load(name: str, settings: Mapping[str, object]) -> zenoh.Config:
-    conf = zenoh.Config.from_file(str(HERE / f"{name}.json5"))
-    for key, value in settings.items():
-        conf.insert_json5(key, json.dumps(value))
-    return conf
+_DEFAULT = (ROUTER,)
+_COMMON = {
+    "scouting/multicast/enabled": False,
+    "scouting/gossip/enabled": False,
+    "transport/shared_memory/enabled": False,  # fleet/bus.py: RSS would grow with the fleet
+}
 
 
 def router_config(listen: Sequence[str] = _DEFAULT, creds_dir: Path = HERE) -> zenoh.Config:
-    """The router of ``router.json5`` listening on ``listen``, with the dictionary of
-    ``creds_dir``."""
+    """The secured router (``python -m deploy.router --secure``) listening on ``listen``,
+    with the dictionary of ``creds_dir``; FileNotFoundError when it has none."""
     dictionary = (creds_dir / USERS).resolve()
     if not dictionary.is_file():
         raise FileNotFoundError(f"no credentials dictionary at {dictionary}")
-    settings: dict[str, object] = {
-        "listen/endpoints": list(listen),
-        "transport/auth/usrpwd/dictionary_file": str(dictionary),
-    }
-    return _load("router", settings)
+    return links_router_config(list(listen), secure=creds_dir)
 
 
 def secure_config(
@@ -95,26 +53,86 @@ def secure_config(
 ) -> zenoh.Config:
     """A client of identity ``role`` connecting to ``connect``, its password read from
     ``creds_dir/users.txt``; ``lease_ms`` as in :func:`fleet.bus.zenoh_config`."""
-    if role not in ROLES:
-        raise ValueError(f"unknown role {role!r}: one of {', '.join(ROLES)}")
-    passwords = read_credentials(creds_dir)
-    if role not in passwords:
-        raise KeyError(f"no password for {role!r} in {creds_dir / USERS}")
-    settings: dict[str, object] = {
-        "connect/endpoints": list(connect),
-        "transport/auth/usrpwd/password": passwords[role],
+    return client_config(role, list(connect), lease_ms, creds_dir=creds_dir)
+
+
+def nest(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"a/b": 1, "a/c": 2}`` as ``{"a": {"b": 1, "c": 2}}`` (a config file's shape)."""
+    out: dict[str, Any] = {}
+    for key, value in settings.items():
+        *path, last = key.split("/")
+        node = out
+        for part in path:
+            node = node.setdefault(part, {})
+        node[last] = value
+    return out
+
+
+def dump(value: Any, indent: str = "") -> str:
+    """``value`` as JSON (valid JSON5): objects one member a line, lists of plain values on
+    one line (a rule's messages and key expressions stay readable)."""
+    inner = indent + "  "
+    if isinstance(value, dict):
+        if not value:
+            return "{}"
+        items = [f"{inner}{json.dumps(k)}: {dump(v, inner)}" for k, v in value.items()]
+        return "{\n" + ",\n".join(items) + f"\n{indent}}}"
+    if isinstance(value, list) and any(isinstance(v, (dict, list)) for v in value):
+        items = [f"{inner}{dump(v, inner)}" for v in value]
+        return "[\n" + ",\n".join(items) + f"\n{indent}]"
+    return json.dumps(value, ensure_ascii=False)
+
+
+HEADER = """\
+// GENERATED from fleet/acl.py (the keys of fleet/keys.py) by `python -m deploy.secure`:
+// do not edit; tests/test_secure_acl.py fails when this file is stale.
+"""
+
+
+def files() -> dict[str, str]:
+    """The JSON5 files of this folder by name: the router and one client per identity."""
+    router = {"mode": "router", "listen/endpoints": list(_DEFAULT), **_COMMON}
+    router |= acl_router_settings(USERS)
+    out = {
+        "router.json5": HEADER
+        + "// A router with user/password authentication and access control. With zenohd,\n"
+        + '// replace "users.txt" by the path of your dictionary (one "user:password" a\n'
+        + "// line); python -m deploy.router --secure DIR applies the same access control.\n"
+        + dump(nest(router))
+        + "\n"
     }
-    if lease_ms is not None:
-        settings["transport/link/tx/lease"] = lease_ms
-        settings["transport/link/tx/keep_alive"] = 4
-    return _load(role, settings)
+    for role in ROLES:
+        client = {"mode": "client", "connect/endpoints": list(_DEFAULT), **_COMMON}
+        client |= client_settings(role, "<from users.txt>")
+        out[f"{role}.json5"] = (
+            HEADER
+            + f'// The client config of the "{role}" identity; secure_config("{role}", ...)\n'
+            + "// builds it with the password from the credentials dictionary.\n"
+            + dump(nest(client))
+            + "\n"
+        )
+    return out
+
+
+def write_files(folder: Path = HERE) -> list[Path]:
+    """Write :func:`files` into ``folder``; returns the paths written."""
+    paths = []
+    for name, text in files().items():
+        path = folder / name
+        path.write_text(text)
+        paths.append(path)
+    return paths
 
 
 __all__ = [
     "HERE",
     "ROLES",
+    "dump",
+    "files",
     "make_credentials",
+    "nest",
     "read_credentials",
     "router_config",
     "secure_config",
+    "write_files",
 ]
