@@ -30,7 +30,7 @@ import asyncio
 import json
 import os
 import sys
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -330,14 +330,3 @@ async def open_bus(conf: zenoh.Config) -> Bus:
     """Open a session (in a thread: opening may wait for the router) bound to this loop."""
     session = await asyncio.to_thread(zenoh.open, conf)
     return Bus(session, asyncio.get_running_loop())
-
-
-async def run_forever_until(stop: asyncio.Event, *tasks: Awaitable[Any]) -> None:
-    """Wait for ``stop`` while the given coroutines run; cancel them afterwards."""
-    running = [asyncio.ensure_future(t) for t in tasks]
-    try:
-        await stop.wait()
-    finally:
-        for t in running:
-            t.cancel()
-        await asyncio.gather(*running, return_exceptions=True)

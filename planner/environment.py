@@ -210,11 +210,3 @@ class Environment:
 def make_roadmap(positions: Sequence[Point], edges: Iterable[tuple[int, int]]) -> Roadmap:
     """A roadmap whose vertices are named ``V0``, ``V1``, … in the given order."""
     return Roadmap([f"V{i}" for i in range(len(positions))], positions, edges)
-
-
-def snap_index(positions: np.ndarray, decimals: int = 6) -> dict[tuple[float, float], int]:
-    """A lookup from rounded coordinates to vertex id (for coordinate-keyed sources)."""
-    out: dict[tuple[float, float], int] = {}
-    for i, (x, y) in enumerate(np.round(positions, decimals).tolist()):
-        out.setdefault((x, y), i)
-    return out

@@ -20,8 +20,6 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from planner.conflicts import ConflictTable, conflict_table
 from planner.drivenclock import DrivenClock
 from planner.environment import Roadmap
@@ -334,8 +332,3 @@ def plan_best_response(
     s = roadmap.index[start] if isinstance(start, str) else int(start)
     g = roadmap.index[goal] if isinstance(goal, str) else int(goal)
     return planner_for(roadmap, p, clock).plan(s, g, t_min, t_depart, reserved, deadline)
-
-
-def path_steps(traj: Trajectory, delta: float) -> np.ndarray:
-    """Knot times of ``traj`` in steps (for tests): should all be integers after the first."""
-    return np.asarray(traj.t) / delta
