@@ -31,7 +31,7 @@ from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
 from fleet.messages import Alert, Event, Poses, Progress, TokenLog, TrajectoryMsg
-from fleet.wire import WireError, from_json, pack, to_json, unpack
+from fleet.wire import WireError, from_json, to_json, unpack
 from planner.envjson import load_environment
 from simulator.metrics import base_duration, shortest_lengths
 from simulator.monitor_core import MonitorCore
@@ -175,7 +175,6 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
             tmp.replace(cfg.report)
         bus.put(keys.control, json.dumps({"cmd": "report-written"}).encode())
         bus.close()
-    _ = pack
     return report
 
 
