@@ -224,7 +224,6 @@ class TokenNode:
         self._stale_log = -1.0
         self.last_token: Token | None = None
         self.regenerated = 0
-        self.yielded = 0
         self.elections = 0
         self._boot: list[Action] = [Store(self.acceptor.dump())]
         if genesis:
@@ -262,11 +261,6 @@ class TokenNode:
         return self._token
 
     @property
-    def wants(self) -> bool:
-        """True while the local agent wants the token and has not been granted it."""
-        return self._wants
-
-    @property
     def own(self) -> Knots | None:
         """The trajectory this robot follows (its last chosen-in-time commit)."""
         return self._own
@@ -297,16 +291,6 @@ class TokenNode:
     def acceptors(self) -> tuple[str, ...]:
         """The acceptor set as this node knows it."""
         return tuple(self._acceptors)
-
-    @property
-    def believed_holder(self) -> str | None:
-        """Who this node believes holds the token."""
-        return self._holder
-
-    @property
-    def pending_update(self) -> Knots | None:
-        """The agent's released Φ entry while it is neither committed nor withdrawn."""
-        return self._update.knots if self._update is not None else None
 
     def get_timer(self) -> float | None:
         """When ``handle_timer`` must be called next (None: no timer)."""
@@ -870,7 +854,6 @@ class TokenNode:
         tok = self._token
         out: list[Action] = [Log(f"yielding: {reason}")]
         if tok is not None:
-            self.yielded += 1
             self.last_token = tok
         if self._using:
             self._using, self._wants = False, True
