@@ -49,11 +49,12 @@ def register(sub: Any) -> None:
 def cmd_sim(args: argparse.Namespace) -> int:
     """Run, record, summarise; exit 1 on collisions or unfinished tasks."""
     from evaluation.fastsim import run_cobra
+    from execution.motion import executed_motion
+    from fleet.messages import Alert
+    from fleet.recording import Recorder, write_recording
     from planner.collision import check_all
     from planner.trajectory import Trajectory
-    from simulator.metrics import executed_trajectories
     from simulator.runs import SimConfig
-    from viz.recording import RecAlert, from_fastsim, write_recording
 
     env = load_environment(args.env)
     if not 1 <= args.robots < len(env.endpoints):  # a task needs a free endpoint
@@ -74,7 +75,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise UserError("delays need --execution precedence or timed (plan: bodies on time)")
     if args.execution != "plan" and args.network == "memnet":
         raise UserError("--execution applies to the fast simulation (--network local)")
-    entries: list[dict[str, Any]] = []
+    meta = {
+        "robots": args.robots, "seed": args.seed, "tasks_per_robot": args.tasks,
+        "adaptive": args.adaptive, "window": args.window, "delta": delta,
+        "planning_cost": args.planning_cost,
+    }  # fmt: skip
+    source = "memnet" if args.network == "memnet" else "fastsim"
+    recorder = Recorder(args.env, env.name, source, meta)
     cfg = SimConfig(
         robots=args.robots,
         seed=args.seed,
@@ -85,7 +92,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         planning_cost=args.planning_cost,
         max_time=args.max_time,
         check_collisions=False,
-        record=entries,
+        record=recorder,
         execution=args.execution,
         delays=delays,
         fail_on_collision=False,
@@ -104,21 +111,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
         res, report = run_netsim(env, ncfg, planner)  # type: ignore[arg-type]
     else:
         res = run_cobra(env, cfg, planner)  # type: ignore[arg-type]
-    # the exact judge, as run_cobra would, but kept as alerts in the recording
-    starts = {
-        e["robot"]: (e["knots"][0][1], e["knots"][0][2]) for e in entries if e["kind"] == "start"
+    # the exact judge, as run_cobra would, but kept as alerts in the recording (its
+    # commits begin with every robot's parked start)
+    rec = recorder.rec
+    executed = res.executed or {
+        r: executed_motion(Trajectory(c.knots) for c in rec.commits_of(r)) for r in rec.radii
     }
-    parts: dict[str, list[Trajectory]] = {r: [] for r in starts}
-    for e in entries:
-        if e["kind"] == "commit":
-            parts[e["robot"]].append(Trajectory(e["knots"]))
-    final = {r: (p[-1] if p else Trajectory.stationary(*starts[r])) for r, p in parts.items()}
-    executed = res.executed or executed_trajectories(final, parts, starts)
     collisions = check_all(executed, env.robot.radius)
-    alerts = [
-        RecAlert(kind="collision", t=t, robots=[a, b], detail=f"distance {d:.3f} m")
-        for a, b, t, d in collisions
-    ]
+    for a, b, t, d in collisions:
+        recorder.add(Alert(kind="collision", t=t, robots=[a, b], detail=f"distance {d:.3f} m"))
     done = sum(1 for t in res.tasks if t["arrival"] is not None)
     print(
         f"{res.method} on {env.name}: {args.robots} robots, seed {args.seed}: "
@@ -150,13 +151,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 f"(first {r} at t={t:.1f} s, {d:.2f} m off: a stale Φ after a fault)"
             )
     if args.record:
-        meta = {
-            "robots": args.robots, "seed": args.seed, "tasks_per_robot": args.tasks,
-            "adaptive": args.adaptive, "window": args.window, "delta": delta,
-            "planning_cost": args.planning_cost, "method": res.method,
-        }  # fmt: skip
-        rec = from_fastsim(entries, args.env, env.name, env.robot.radius, meta, alerts)
-        write_recording(args.record, rec)
+        rec.meta["method"] = res.method
+        write_recording(args.record, recorder.finish(0.0))
         size = Path(args.record).stat().st_size
         print(f"wrote {args.record} ({size / 1024:.0f} KiB, {len(rec.commits)} trajectories)")
     if args.summary_png:

@@ -48,7 +48,7 @@ def _env(spec: str) -> Environment:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Render a recording."""
-    from viz.recording import RecordingError, read_recording
+    from fleet.recording import RecordingError, read_recording
     from viz.replay import ReplayError, Scene, frame_times, write_gif, write_mp4, write_png
     from viz.timeline import Timeline
 

@@ -23,16 +23,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from execution.motion import join, jump
 from fleet.departures import read_departures
 from fleet.messages import TrajectoryMsg
 from planner.collision import check_all, min_distance
 from planner.trajectory import Trajectory
-from simulator.monitor_core import join_executed
 
 
 @dataclass(frozen=True)
@@ -114,10 +113,11 @@ def judge(departures: dict[str, list[TrajectoryMsg]]) -> Verdict:
         tr = Trajectory([(t0, first[0][1], first[0][2]), *first] if first[0][0] > t0 else first)
         for m in msgs[1:]:
             new = Trajectory(m.knots)
-            jump = _jump(robot, tr, new, f"{m.epoch}.{m.seq}")
-            if jump is not None:
-                jumps.append(jump)
-            tr = join_executed(tr, new)
+            j = jump(tr, new)
+            if j.distance > JUMP_M:
+                jumps.append(Jump(robot, j.t, j.distance, j.body, j.start,
+                                  f"{m.epoch}.{m.seq}", j.since))  # fmt: skip
+            tr = join(tr, new)
         executed[robot] = tr
         radii[robot] = max(m.radius for m in msgs)
     verdict = Verdict(robots=len(executed), departures=sum(map(len, departures.values())),
@@ -130,19 +130,6 @@ def judge(departures: dict[str, list[TrajectoryMsg]]) -> Verdict:
                        and j.since - 1e-9 <= t <= j.t + 1e-9), None)  # fmt: skip
         verdict.collisions.append(Collision(a, b, t, depth, t_min, versions, across))
     return verdict
-
-
-def _jump(robot: str, old: Trajectory, new: Trajectory, version: str) -> Jump | None:
-    """``new`` departing away from where ``old`` left the body, or None."""
-    body = old.position(new.start_time)
-    start = new.start
-    d = math.hypot(body[0] - start[0], body[1] - start[1])
-    if d <= JUMP_M:
-        return None
-    before = [float(t) for t in old.t.tolist() if t < new.start_time - 1e-9]
-    since = before[-1] if before else new.start_time
-    return Jump(robot, new.start_time, d, (float(body[0]), float(body[1])),
-                (float(start[0]), float(start[1])), version, since)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

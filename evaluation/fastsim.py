@@ -22,7 +22,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import time
-from typing import Any
+from typing import Any, Literal
 
 from agents.agent_core import (
     Action,
@@ -38,7 +38,7 @@ from evaluation.fifo_token import LocalToken
 from execution.delays import Delays
 from execution.executor import Executor
 from execution.planning_view import forecast, late_obstacle
-from fleet.messages import Event
+from fleet.messages import Event, TokenLog
 from planner.collision import check_all
 from planner.environment import Environment
 from planner.reservations import Occupancy
@@ -49,7 +49,6 @@ from simulator.runs import (
     SimConfig,
     cobra_result,
     collision_error,
-    record_trajectories,
 )
 from simulator.taskstream import ThesisTasks
 
@@ -73,9 +72,11 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
     def push(t: float, kind: str, robot: str, data: Any = None) -> None:
         heapq.heappush(heap, (t, next(seq), kind, robot, data))
 
-    def note(kind: str, **data: Any) -> None:
-        if cfg.record is not None:
-            cfg.record.append({"kind": kind, **data})
+    recorder = cfg.record
+
+    def token_log(kind: Literal["grant", "release"], robot: str, now: float) -> None:
+        if recorder is not None:
+            recorder.add(TokenLog(robot=robot, kind=kind, t=now))
 
     ex: Executor | None = None
     view = cfg.planning_view and cfg.execution != "plan"
@@ -85,7 +86,8 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
             env.robot.radius, cfg.delta, Delays(cfg.delays), cfg.execution == "precedence"
         )
     for robot_id, agent in agents.items():
-        note("start", robot=robot_id, t=0.0, knots=agent.trajectory.to_wire())
+        if recorder is not None:
+            recorder.commit(robot_id, 0.0, agent.trajectory.to_wire(), env.robot.radius)
         if ex is not None:
             ex.start(robot_id, agent.trajectory)
 
@@ -97,20 +99,21 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
         for act in actions:
             if isinstance(act, Emit):
                 events.append(act.event)
-                note("event", event=act.event.model_dump(exclude_none=True))
+                if recorder is not None:
+                    recorder.add(act.event)
                 if act.event.kind == "arrived":
                     nxt = tasks.on_arrival(robot, now)
                     if nxt is not None:
                         push(now, "issue", robot)
             elif isinstance(act, RequestToken):
                 if token.request(robot, now):
-                    note("grant", robot=robot, t=now)
+                    token_log("grant", robot, now)
                     push(now, "grant", robot)
             elif isinstance(act, ReleaseToken):
                 nxt_holder = token.release(robot, act.phi, now)
-                note("release", robot=robot, t=now)
+                token_log("release", robot, now)
                 if nxt_holder is not None:
-                    note("grant", robot=nxt_holder, t=now)
+                    token_log("grant", nxt_holder, now)
                     push(now, "grant", nxt_holder)
             elif isinstance(act, Commit):
                 committed[robot].append(act.trajectory)
@@ -118,7 +121,9 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
                     ex.commit(robot, act.trajectory, now)
                     if core.current is not None:
                         core.current.arrival = None  # set when the body arrives
-                note("commit", robot=robot, t=now, knots=act.trajectory.to_wire())
+                if recorder is not None:
+                    tid = core.current.task_id if core.current is not None else None
+                    recorder.commit(robot, now, act.trajectory.to_wire(), env.robot.radius, tid)
             elif isinstance(act, Plan):
                 s, g = env.endpoint_vertex(act.start), env.endpoint_vertex(act.goal)
                 budget = max(0.05, act.t_depart - now)
@@ -204,7 +209,6 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
         result.overlap_edges = ex.graph.overlaps
         result.view_plans, result.view_fallbacks = stats["view_plans"], stats["view_fallbacks"]
         result.executed = executed
-    record_trajectories(cfg, committed)
     if collisions and cfg.fail_on_collision:
         raise collision_error(env, cfg, collisions)
     return result

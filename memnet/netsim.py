@@ -40,6 +40,7 @@ from agents.robot import (
     RobotNode,
     TrajectoryCache,
 )
+from execution.motion import jump
 from fleet.messages import Event, TokenLog, TrajectoryMsg
 from fleet.wire import pack, unpack
 from memnet.vnet import NetConfig, Query, VirtualNet
@@ -48,7 +49,7 @@ from planner.environment import Environment
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 from simulator.metrics import RunResult, executed_trajectories, task_rows
-from simulator.runs import SimConfig, cobra_result, record_trajectories
+from simulator.runs import SimConfig, cobra_result
 from simulator.taskstream import ThesisTasks
 from token_protocol import node as tp
 from token_protocol.token_messages import HandoverAck, decode, encode
@@ -221,7 +222,9 @@ class _Fleet:
                 roster=tuple(self.robots),
                 parked=self._parked() if i == 0 else None,
             )
-            self._note("start", robot=r, t=0.0, knots=self.nodes[r].core.trajectory.to_wire())
+            if cfg.record is not None:
+                knots = self.nodes[r].core.trajectory.to_wire()
+                cfg.record.commit(r, 0.0, knots, env.robot.radius)
 
     def _parked(self) -> dict[str, list[list[float]]]:
         """Where every member stands at genesis (the roster knows its robots)."""
@@ -232,10 +235,6 @@ class _Fleet:
         return out
 
     # -- plumbing -----------------------------------------------------------------------
-    def _note(self, kind: str, **data: Any) -> None:
-        if self.cfg.record is not None:
-            self.cfg.record.append({"kind": kind, **data})
-
     def _pack(self, msg: Any) -> Any:
         if not self.cfg.wire:
             return msg
@@ -296,17 +295,17 @@ class _Fleet:
             past = self.committed[robot]
             self._check_plan(robot, msg, now)
             if past:
-                t0 = traj.start_time
-                (x, y), (u, v) = past[-1].position(t0), traj.position(t0)
-                gap = ((x - u) ** 2 + (y - v) ** 2) ** 0.5
-                if gap > 1e-6:
-                    self.report.jumps.append((robot, t0, gap))
+                j = jump(past[-1], traj)
+                if j.distance > 1e-6:
+                    self.report.jumps.append((robot, j.t, j.distance))
             past.append(traj)  # the body follows it from now on
-            self._note("commit", robot=robot, t=now, knots=traj.to_wire())
+            if self.cfg.record is not None:
+                self.cfg.record.add(msg)
             self.net.broadcast(robot, self._pack(msg), self._on_trajectory)
         elif isinstance(msg, TokenLog):
+            if self.cfg.record is not None:
+                self.cfg.record.add(msg)
             if msg.kind in ("grant", "release"):
-                self._note(msg.kind, robot=robot, t=now)
                 self._check_use(robot, msg, now)
             elif msg.kind == "regenerated":
                 self.report.regenerations += 1
@@ -349,7 +348,8 @@ class _Fleet:
 
     def _event(self, robot: str, ev: Event, now: float) -> None:
         self.events.append(ev)
-        self._note("event", event=ev.model_dump(exclude_none=True))
+        if self.cfg.record is not None:
+            self.cfg.record.add(ev)
         if ev.kind == "arrived":
             if self.tasks.on_arrival(robot, now):
                 self.net.at(self.net.now, None, partial(self._issue, robot), prio=2)
@@ -585,5 +585,4 @@ def run_netsim(
     report.messages = fleet.net.delivered
     done = fleet.tasks.all_done() and not collisions
     result = cobra_result(env, cfg, rows, len(collisions), done, wall0, report.handovers)
-    record_trajectories(cfg, fleet.committed)
     return result, report

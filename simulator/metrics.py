@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from agents.agent_core import TaskRecord
+from execution.motion import executed_motion
 from planner.environment import Environment
 from planner.trajectory import Trajectory
 
@@ -121,24 +122,9 @@ def executed_trajectories(
     committed: Mapping[str, Sequence[Trajectory]],
     starts: Mapping[str, tuple[float, float]],
 ) -> dict[str, Trajectory]:
-    """Each robot's whole executed motion: its committed trajectories joined in order."""
-    out = {}
-    for robot in final:
-        parts = list(committed.get(robot, ()))
-        if not parts:
-            x, y = starts[robot]
-            out[robot] = Trajectory.stationary(x, y, 0.0)
-            continue
-        knots: list[tuple[float, float, float]] = []
-        for i, tr in enumerate(parts):
-            stop = parts[i + 1].start_time if i + 1 < len(parts) else float("inf")
-            for t, (x, y) in zip(tr.t.tolist(), tr.xy.tolist(), strict=True):
-                if t < stop - 1e-12 and (not knots or t > knots[-1][0] + 1e-12):
-                    knots.append((t, x, y))
-                elif knots and abs(t - knots[-1][0]) <= 1e-12 and (x, y) != knots[-1][1:]:
-                    raise AssertionError(f"{robot}: trajectory jumps at t={t}")
-        out[robot] = Trajectory(knots)
-    return out
+    """Each robot of ``final`` (its keys): its committed trajectories joined in order
+    (:func:`execution.motion.executed_motion`), or parked at its start without any."""
+    return {r: executed_motion(committed.get(r, ()), starts.get(r)) for r in final}
 
 
 def _mean(xs: list[float]) -> float | None:

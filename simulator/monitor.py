@@ -31,6 +31,7 @@ from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
 from fleet.messages import Alert, Event, Poses, Progress, TokenLog, TrajectoryMsg
+from fleet.recording import Recorder, write_recording
 from fleet.wire import WireError, from_json, to_json, unpack
 from planner.envjson import load_environment
 from simulator.metrics import base_duration, shortest_lengths
@@ -82,8 +83,6 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
     stop = asyncio.Event()
     recorder = None
     if cfg.record:
-        from viz.recording import Recorder
-
         meta = {"fleet": cfg.fleet, "robots": cfg.robots, "speed": cfg.speed, "epoch": cfg.epoch}
         recorder = Recorder(cfg.env, env.name, "fleet", meta)
 
@@ -191,9 +190,7 @@ def take(msg: BaseModel, handler: Callable[[Any], list[Alert]], recorder: Any) -
     return alerts
 
 
-def _write_recording(recorder: Any, alerts: list[Alert], path: str, now: float) -> None:
-    from viz.recording import write_recording
-
+def _write_recording(recorder: Recorder, alerts: list[Alert], path: str, now: float) -> None:
     for a in alerts:
         recorder.add(a)
     try:

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from execution.motion import join
 from fleet.messages import Alert, Event, Poses, Progress, TokenLog, TrajectoryMsg
 from planner.collision import first_conflict
 from planner.trajectory import Trajectory
@@ -105,7 +106,7 @@ class MonitorCore:
                 f"trajectory {how} at {t:.3f} s, after its departure {msg.departure:.3f} s",
             ))  # fmt: skip
         old = self.executed.get(msg.robot)
-        self.executed[msg.robot] = join_executed(old, new) if old is not None else new
+        self.executed[msg.robot] = join(old, new) if old is not None else new
         self.radius[msg.robot] = msg.radius
         for other, tr in sorted(self.executed.items()):
             if other == msg.robot:
@@ -333,27 +334,3 @@ class MonitorCore:
 
 def _pct(xs: list[float], q: float) -> float | None:
     return float(np.percentile(xs, q)) if xs else None
-
-
-def join_executed(old: Trajectory, new: Trajectory) -> Trajectory:
-    """``old`` up to ``new``'s start, then ``new`` (a robot's executed motion)."""
-    cut = new.start_time
-    knots = [
-        (float(t), float(x), float(y))
-        for t, (x, y) in zip(old.t.tolist(), old.xy.tolist(), strict=True)
-        if t < cut - 1e-9
-    ]
-    if knots:
-        x, y = old.position(cut)
-        knots.append((cut, x, y))
-    knots += [
-        (float(t), float(x), float(y))
-        for t, (x, y) in zip(new.t.tolist(), new.xy.tolist(), strict=True)
-    ]
-    out: list[tuple[float, float, float]] = []
-    for k in knots:
-        if out and k[0] <= out[-1][0] + 1e-12:
-            out[-1] = k if k[0] > out[-1][0] else (out[-1][0], k[1], k[2])
-            continue
-        out.append(k)
-    return Trajectory(out)

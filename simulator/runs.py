@@ -9,9 +9,9 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from execution.delays import DelayConfig
+from fleet.recording import Recorder
 from planner.environment import Environment
 from planner.terp import DELTA
-from planner.trajectory import Trajectory
 from simulator.metrics import RunResult
 from simulator.taskstream import StreamConfig
 
@@ -46,9 +46,9 @@ class SimConfig(StreamConfig):
     False: only its progress, so a stop is seen to last until now)."""
     fail_on_collision: bool = True
     """False: report collisions in the result instead of raising (timed execution)."""
-    record: list[dict[str, Any]] | None = field(default=None, repr=False)
-    """If a list: gets ``{"kind": "start"|"commit"|"event"|"grant"|"release", ...}`` entries
-    as the run goes (virtual times), then one ``{"kind": "trajectories", ...}`` per robot."""
+    record: Recorder | None = field(default=None, repr=False)
+    """If given: every robot's parked start (a commit at t = 0), commits, events and token
+    grants and releases go to it as the run goes (virtual times)."""
 
 
 def cobra_result(
@@ -74,15 +74,6 @@ def cobra_result(
         wall_s=time.perf_counter() - wall0,
         handovers=handovers,
     )
-
-
-def record_trajectories(cfg: SimConfig, committed: dict[str, list[Trajectory]]) -> None:
-    """End a recording (``cfg.record``) with every robot's committed trajectories."""
-    if cfg.record is not None:
-        cfg.record.extend(
-            {"kind": "trajectories", "robot": r, "trajectories": [t.to_wire() for t in ts]}
-            for r, ts in committed.items()
-        )
 
 
 def collision_error(

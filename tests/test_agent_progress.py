@@ -9,6 +9,7 @@ from agents.agent_core import AgentConfig, AgentCore, Emit, Plan
 from agents.view import plan_with_view
 from evaluation.fastsim import run_cobra
 from fleet.messages import Task
+from fleet.recording import Recorder
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 
@@ -53,9 +54,9 @@ def test_without_progress_the_core_is_as_before() -> None:
 
 def test_plan_with_view_waits_for_a_late_robot_and_falls_back_to_phi() -> None:
     env = corridor()
-    rec: list = []
+    rec = Recorder("corridor", env.name, "fastsim", {})
     run_cobra(env, late_corridor(False, rec))
-    r0 = Trajectory.from_wire(next(e["knots"] for e in rec if e["robot"] == "r0" and "knots" in e))
+    r0 = Trajectory(rec.rec.commits_of("r0")[0].knots)
     tp = TerpPlanner(env.roadmap, TerpParams(delta=0.5, radius=0.4, vmax=1.0))
     s, g = env.endpoint_vertex("D1"), env.endpoint_vertex("D2")
     plain = Plan("D1", "D2", 10.0, 13.0, (r0,))

@@ -8,7 +8,7 @@ from pathlib import Path
 from fleet.messages import TokenLog, TrajectoryMsg
 from simulator.monitor import take
 from simulator.monitor_core import MonitorCore
-from viz.recording import Recorder, read_recording, write_recording
+from fleet.recording import Recorder, read_recording, write_recording
 
 
 def _core() -> MonitorCore:

@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from evaluation.fastsim import run_cobra
+from fleet.recording import Recorder
 from memnet.netsim import FaultError, Faults, NetSimConfig, run_netsim
 from planner.envjson import load_environment
 from simulator.runs import SimConfig
@@ -45,9 +46,9 @@ STORM = dict(robots=12, seed=5, tasks_per_robot=4, planning_cost="zero", max_tim
 later) and cut off for a second as often."""
 
 
-def _storm() -> tuple[object, object, list[dict]]:
+def _storm() -> tuple[object, object, Recorder]:
     env = load_environment("warehouse")
-    record: list[dict] = []
+    record = Recorder("warehouse", env.name, "memnet", {})
     cfg = NetSimConfig(**STORM, faults=Faults.parse("kill:0.5/3,blip:1.0s@0.5"), record=record)  # type: ignore[arg-type]
     res, rep = run_netsim(env, cfg)
     return res, rep, record
@@ -65,12 +66,12 @@ def test_kills_and_blips_lose_no_task_and_every_executed_motion_is_judged() -> N
     # the judge saw exactly the motion the bodies executed (recomputed here from the record)
     parts: dict[str, list[Trajectory]] = {}
     starts = {}
-    for e in record:
-        if e["kind"] == "start":
-            starts[e["robot"]] = tuple(e["knots"][0][1:])
-            parts.setdefault(e["robot"], [])
-        elif e["kind"] == "commit":
-            parts[e["robot"]].append(Trajectory(e["knots"]))
+    for c in record.rec.commits:  # every robot's parked start first, then its commits
+        if c.robot not in starts:
+            starts[c.robot] = tuple(c.knots[0][1:])
+            parts.setdefault(c.robot, [])
+        else:
+            parts[c.robot].append(Trajectory(c.knots))
     final = {r: Trajectory.stationary(0, 0) for r in parts}
     executed = executed_trajectories(final, parts, starts)  # type: ignore[arg-type]
     assert check_all(executed, 0.5) == rep.collisions

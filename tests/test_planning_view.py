@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from test_precedence import corridor
@@ -12,6 +11,7 @@ from evaluation.fastsim import run_cobra
 from execution.delays import DelayConfig, ScriptedStop
 from execution.planning_view import forecast, lateness, predicted_times, smeared
 from execution.precedence import PrecedenceGraph, find_cycle, occurrences
+from fleet.recording import Recorder
 from planner.builtin import builtin
 from planner.collision import check_all
 from planner.reservations import Occupancy
@@ -75,7 +75,7 @@ def test_smear_blocks_from_planned_to_predicted_and_keeps_the_park() -> None:
     assert {s for s, _ in out.extra} == {4, 5, 6}
 
 
-def late_corridor(view: bool, rec: list[dict[str, Any]]) -> SimConfig:
+def late_corridor(view: bool, rec: Recorder | None = None) -> SimConfig:
     """r0 drives W→E and stops in the corridor at t = 6 for 20 s (its ``delayed`` event
     says so); at t = 10 r1 (at dock D1) gets a task down the corridor behind it and r2 (at
     S) one across it at x = 6."""
@@ -102,13 +102,14 @@ def test_planning_view_late_robot_in_a_corridor_no_queue_behind_it() -> None:
     env = corridor()
     out = {}
     for view in (False, True):
-        rec: list[dict[str, Any]] = []
+        rec = Recorder("corridor", env.name, "fastsim", {})
         res = run_cobra(env, late_corridor(view, rec))
         assert res.collisions == 0 and res.deadlocks == 0 and res.success
         assert not check_all(res.executed, env.robot.radius)
-        planned = {e["robot"]: e["knots"][-1][0] for e in rec if e["kind"] == "commit"}
+        commits = [c for c in rec.rec.commits if c.task_id is not None]
+        planned = {c.robot: c.knots[-1][0] for c in commits}
         arrival = {t["robot"]: t["arrival"] for t in res.tasks}
-        plan = {e["robot"]: Trajectory.from_wire(e["knots"]) for e in rec if e["kind"] == "commit"}
+        plan = {c.robot: Trajectory.from_wire([list(k) for k in c.knots]) for c in commits}
         ts = np.arange(10.0, 40.0, 0.1)
         off = {r: float(np.abs(res.executed[r].positions(ts) - plan[r].positions(ts)).max())
                for r in ("r1", "r2")}  # fmt: skip

@@ -10,6 +10,7 @@ import pytest
 from evaluation.fastsim import run_cobra
 from execution.delays import DelayConfig, ScriptedStop
 from execution.precedence import PrecedenceGraph, find_cycle, occurrences, segment_distance
+from fleet.recording import Recorder
 from planner.builtin import builtin
 from planner.collision import check_all, min_distance
 from planner.environment import Environment, RobotSpec, make_roadmap
@@ -99,13 +100,13 @@ def test_fleet_graph_points_forward_in_planned_time_and_has_no_cycle() -> None:
     cfg = SimConfig(robots=10, seed=3, planning_cost="zero", execution="precedence")
     g = PrecedenceGraph(env.robot.radius, cfg.delta)
     run_cobra(env, cfg)  # the fleet's commits, judged there; now replay them into a graph
-    rec: list[dict[str, object]] = []
+    rec = Recorder("warehouse", env.name, "fastsim", {})
     run_cobra(env, SimConfig(robots=10, seed=3, planning_cost="zero", record=rec))
-    for e in rec:
-        if e["kind"] == "start":
-            g.start(str(e["robot"]), Trajectory(e["knots"]))
-        elif e["kind"] == "commit":
-            g.commit(str(e["robot"]), Trajectory(e["knots"]))
+    for c in rec.rec.commits:  # the parked starts (no task) first, then the commits
+        if c.task_id is None:
+            g.start(c.robot, Trajectory(c.knots))
+        else:
+            g.commit(c.robot, Trajectory(c.knots))
     edges = [(p, q) for q, ps in g.preds.items() for p in ps]
     assert len(edges) > 100
     backward = [(p, q) for p, q in edges if g.occ(p).t1 > g.occ(q).t0 + 1e-9]

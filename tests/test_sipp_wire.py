@@ -46,20 +46,19 @@ def test_trajectory_message_keeps_knot_times():
 def test_recording_keeps_sipp_knots(tmp_path):
     """cobra sim --planner sipp --record: the replayed commits are the planned knots."""
     from evaluation.fastsim import run_cobra
+    from fleet.recording import Recorder, read_recording, write_recording
     from planner.envjson import load_environment
     from planner.planners import make_planner
     from simulator.runs import SimConfig
-    from viz.recording import from_fastsim, read_recording, write_recording
 
     env = load_environment("hall")
-    entries: list = []
-    cfg = SimConfig(robots=3, seed=2, tasks_per_robot=2, planning_cost="zero", record=entries)
+    rec = Recorder("hall", env.name, "fastsim", {})
+    cfg = SimConfig(robots=3, seed=2, tasks_per_robot=2, planning_cost="zero", record=rec)
     params = TerpParams(cfg.delta, env.robot.radius, env.robot.vmax)
     run_cobra(env, cfg, make_planner("sipp", env.roadmap, params, clock=time.monotonic))
-    planned = [e["knots"] for e in entries if e["kind"] == "commit"]
+    planned = [[list(k) for k in c.knots] for c in rec.rec.commits if c.task_id is not None]
     assert planned
-    rec = from_fastsim(entries, "hall", env.name, env.robot.radius, {})
-    path = write_recording(tmp_path / "r.cobra", rec)
+    path = write_recording(tmp_path / "r.cobra", rec.finish(0.0))
     replayed = [[list(k) for k in c.knots] for c in read_recording(path).commits]
     # the recording also holds each robot's start as a one-knot commit
     assert [k for k in replayed if len(k) > 1] == [k for k in planned if len(k) > 1]

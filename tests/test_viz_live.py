@@ -19,7 +19,7 @@ from fleet.keys import Keys
 from planner.builtin import builtin
 from tests.chromium import find_chromium, run_chromium
 from viz.live import LiveView
-from viz.recording import read_recording
+from fleet.recording import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -14,18 +14,11 @@ from PIL import Image
 from cobra_cli import viz_cmd
 from cobra_cli.main import main
 from evaluation.fastsim import run_cobra
+from fleet.messages import Alert, Event, TokenLog, TrajectoryMsg
+from fleet.recording import Recorder, Recording, write_recording
 from planner.builtin import builtin
 from simulator.runs import SimConfig
 from tests.chromium import find_chromium, run_chromium
-from viz.recording import (
-    Commit,
-    RecAlert,
-    RecEvent,
-    Recording,
-    TokenEntry,
-    from_fastsim,
-    write_recording,
-)
 from viz.replay import ReplayError, frame_times
 from viz.timeline import Timeline
 
@@ -34,15 +27,14 @@ from viz.timeline import Timeline
 def run(tmp_path_factory) -> Path:
     """A short recorded run: hall, 4 robots, one task each."""
     env = builtin("hall")
-    entries: list[dict] = []
+    rec = Recorder("hall", env.name, "fastsim", {})
     cfg = SimConfig(
         robots=4, seed=5, tasks_per_robot=1, planning_cost="zero", first_task_max_delay=4.0
     )
-    cfg.record = entries
+    cfg.record = rec
     run_cobra(env, cfg)
-    alert = RecAlert(kind="collision", t=6.0, robots=["r1"], detail="injected for the test")
-    rec = from_fastsim(entries, "hall", env.name, env.robot.radius, {}, [alert])
-    return write_recording(tmp_path_factory.mktemp("rec") / "run.cobra", rec)
+    rec.add(Alert(kind="collision", t=6.0, robots=["r1"], detail="injected for the test"))
+    return write_recording(tmp_path_factory.mktemp("rec") / "run.cobra", rec.finish(0.0))
 
 
 def test_frame_rule():
@@ -94,21 +86,25 @@ def test_mp4_when_ffmpeg_is_there(run, tmp_path):
 
 def test_timeline_highlights():
     rec = Recording(env="hall", env_name="hall", radii={"r0": 0.5, "r1": 0.3}, t_end=20.0)
+
+    def commit(robot: str, t: float, knots: list[tuple[float, float, float]]) -> TrajectoryMsg:
+        return TrajectoryMsg(robot=robot, t_commit=t, departure=t, radius=0.5, knots=knots)
+
     rec.commits = [
-        Commit(robot="r0", t=0.0, knots=[(0.0, 0.0, 0.0)]),
-        Commit(robot="r0", t=4.0, knots=[(5.0, 0.0, 0.0), (10.0, 5.0, 0.0)]),
-        Commit(robot="r1", t=1.0, knots=[(0.0, 0.0, 0.0), (10.0, 10.0, 0.0)]),
+        commit("r0", 0.0, [(0.0, 0.0, 0.0)]),
+        commit("r0", 4.0, [(5.0, 0.0, 0.0), (10.0, 5.0, 0.0)]),
+        commit("r1", 1.0, [(0.0, 0.0, 0.0), (10.0, 10.0, 0.0)]),
     ]
     rec.events = [
-        RecEvent(robot="r0", kind="accepted", t=2.0, task_id="a", goal="E1"),
-        RecEvent(robot="r0", kind="planned", t=4.0, task_id="a"),
-        RecEvent(robot="r0", kind="arrived", t=10.0, task_id="a"),
+        Event(robot="r0", kind="accepted", t=2.0, task_id="a", goal="E1"),
+        Event(robot="r0", kind="planned", t=4.0, task_id="a"),
+        Event(robot="r0", kind="arrived", t=10.0, task_id="a"),
     ]
     rec.token = [
-        TokenEntry(robot="r0", kind="grant", t=3.0),
-        TokenEntry(robot="r0", kind="release", t=4.0),
+        TokenLog(robot="r0", kind="grant", t=3.0),
+        TokenLog(robot="r0", kind="release", t=4.0),
     ]
-    rec.alerts = [RecAlert(kind="collision", t=7.0, robots=["r1"])]
+    rec.alerts = [Alert(kind="collision", t=7.0, robots=["r1"])]
     tl = Timeline(rec, {"E1": (5.0, 0.0)}, flash_s=1.0)
     f = tl.frame(0.5)
     assert [r.robot for r in f.robots] == ["r0"]  # r1 has not committed yet
@@ -154,7 +150,7 @@ def test_html_plays_in_headless_chromium_without_console_errors(run, tmp_path):
             r'data-robot="(\w+)"[^>]*data-x="([-\d.]+)" data-y="([-\d.]+)"', paused.dom
         )
     }
-    from viz.recording import read_recording
+    from fleet.recording import read_recording
 
     frame = Timeline(read_recording(run)).frame(9.5)
     assert drawn.keys() == {r.robot for r in frame.robots}

@@ -9,6 +9,7 @@ from test_precedence import corridor
 
 from evaluation.fastsim import run_cobra
 from fleet.messages import Progress
+from fleet.recording import Recorder
 from planner.trajectory import Trajectory
 from simulator.monitor_bodies import BodyJudge
 from simulator.monitor_core import MonitorCore
@@ -18,14 +19,13 @@ from simulator.world import World, WorldConfig, make_world
 
 def corridor_commits() -> list[tuple[float, str, Trajectory]]:
     """The corridor scenario's commits as the fast simulation made them (on plan)."""
-    rec: list[dict[str, Any]] = []
+    rec = Recorder("corridor", "corridor", "fastsim", {})
     cfg = SimConfig(
         robots=3, seed=1, delta=0.5, planning_cost="zero", first_task_max_delay=0.0,
         starts=["W", "D1", "S"], script={"r0": ["E"], "r1": ["D2"], "r2": ["N"]}, record=rec,
     )  # fmt: skip
     run_cobra(corridor(), cfg)
-    out = [(e["t"], e["robot"], Trajectory(e["knots"])) for e in rec if e["kind"] == "start"]
-    out += [(e["t"], e["robot"], Trajectory(e["knots"])) for e in rec if e["kind"] == "commit"]
+    out = [(c.t_commit, c.robot, Trajectory(c.knots)) for c in rec.rec.commits]
     return sorted(out, key=lambda c: c[0])
 
 

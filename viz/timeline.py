@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fleet.recording import Recording
 from planner.trajectory import Point, Trajectory
-from viz.recording import Recording
 
 PALETTE = [
     "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
@@ -106,9 +106,9 @@ class Timeline:
             r: Track(r, rec.radii.get(r, default_r), PALETTE[i % len(PALETTE)])
             for i, r in enumerate(names)
         }
-        for c in sorted(rec.commits, key=lambda c: c.t):
+        for c in sorted(rec.commits, key=lambda c: c.t_commit):
             tr = self.tracks[c.robot]
-            tr.times.append(c.t)
+            tr.times.append(c.t_commit)
             tr.trajs.append(Trajectory(c.knots))
         self._intervals()
         self.done_times = sorted(e.t for e in rec.events if e.kind == "arrived")
