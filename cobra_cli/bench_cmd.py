@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -212,7 +213,7 @@ def cmd_schedules(args: argparse.Namespace) -> int:
               f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
 
     tally = sch.search(chain(*parts), progress, every=500, workers=args.workers)
-    out = sch.summary(tally) | {"wall_s": round(time.perf_counter() - t0, 1)}
+    out: dict[str, Any] = {**sch.summary(tally), "wall_s": round(time.perf_counter() - t0, 1)}
     print(
         f"{out['schedules']} schedules, {out['unsafe']} unsafe; faults: {out['kills']} kills, "
         f"{out['freezes']} freezes, {out['blips']} blips, {out['splits']} splits, "
@@ -275,7 +276,7 @@ def cmd_planner(args: argparse.Namespace) -> int:
                 samples=args.samples,
                 seed=args.seed,
                 delta=delta,
-                progress=lambda d, t, n=n, name=name: _bar(d, t, f"{name} {n} robots"),
+                progress=partial(_bar, label=f"{name} {n} robots"),
                 planner=name,
                 compare="terp" if name == "sipp" and "terp" in planners else None,
             )

@@ -118,7 +118,7 @@ def _orca(
     lb = sum(shortest_duration(tp, s, g) for s, g in pairs)
     arrivals = [t["arrival"] for t in res.tasks]
     ok = res.success and all(a is not None for a in arrivals)
-    soc = sum(float(a) for a in arrivals) if ok else None  # type: ignore[arg-type]
+    soc = sum(float(a) for a in arrivals) if ok else None
     return {
         "method": "orca",
         "robots": spec.robots,

@@ -34,6 +34,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pyrvo
@@ -216,8 +217,8 @@ def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None
     pending = sorted((t, rob) for t, rob in tasks.first_issues())
     steer: list[str | None] = [None] * len(robots)  # the goal a robot steers to
     busy = [False] * len(robots)
-    rows: list[dict[str, object]] = []
-    current: dict[str, dict[str, object]] = {}
+    rows: list[dict[str, Any]] = []
+    current: dict[str, dict[str, Any]] = {}
     near_pairs: set[tuple[int, int]] = set()
     near = 0
     # tick clocks: synchronous, or one per agent (the original's threads)
@@ -287,7 +288,7 @@ def run_orca(env: Environment, cfg: OrcaConfig, observer: Observer | None = None
         robots=cfg.robots,
         seed=cfg.seed,
         success=done,
-        tasks=rows,  # type: ignore[arg-type]
+        tasks=rows,
         makespan=max((float(x["arrival"]) for x in rows if x["arrival"] is not None), default=0.0),
         collisions=0,
         near_collisions=near,
@@ -300,8 +301,8 @@ def _on_grid(t: float, slot: float) -> float:
 
 
 def _row(
-    env: Environment, rob: str, task_id: str, start: str, goal: str, t: float
-) -> dict[str, object]:
+    env: Environment, rob: str, task_id: str | None, start: str, goal: str, t: float
+) -> dict[str, Any]:
     return {
         "robot": rob,
         "task_id": task_id,

@@ -208,9 +208,13 @@ def _planner_of(run: dict[str, Any]) -> str:
     return stepping + ("+java" if spec.get("orca_visibility") == "java" else "")
 
 
+def _mean(xs: list[float]) -> float | None:
+    return statistics.fmean(xs) if xs else None
+
+
 def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """summary.json groups: one per (env, method, robots)."""
-    by: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    by: dict[tuple[str, str, str, int], list[dict[str, Any]]] = {}
     for r in runs:
         key = (r["summary"]["env"], r["spec"]["method"], _planner_of(r), r["spec"]["robots"])
         by.setdefault(key, []).append(r)
@@ -222,22 +226,21 @@ def group(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             return [float(t[k]) for t in ts if t.get(k) is not None]
 
         plan, travel, touch = col("plan_ms"), col("travel_prolongation"), col("touch_prolongation")
-        mean = lambda xs: statistics.fmean(xs) if xs else None  # noqa: E731
         out.append({
             "env": env, "method": method, "planner": planner, "robots": robots, "runs": len(rs),
             "success_rate": sum(1 for r in rs if r["summary"]["success"]) / len(rs),
             "collisions": sum(int(r["summary"].get("collisions") or 0) for r in rs),
             "near_collisions": sum(int(r["summary"].get("near_collisions") or 0) for r in rs),
-            "mean_plan_ms": mean(plan),
+            "mean_plan_ms": _mean(plan),
             "p50_plan_ms": float(np.percentile(plan, 50)) if plan else None,
             "p95_plan_ms": float(np.percentile(plan, 95)) if plan else None,
             "max_plan_ms": max(plan) if plan else None,
-            "mean_token_wait_ms": (mean(col("token_wait")) or 0.0) * 1000,
-            "mean_travel_prolongation_s": mean(travel),
+            "mean_token_wait_ms": (_mean(col("token_wait")) or 0.0) * 1000,
+            "mean_travel_prolongation_s": _mean(travel),
             "sd_travel_prolongation_s": statistics.pstdev(travel) if len(travel) > 1 else None,
-            "mean_touch_prolongation_s": mean(touch),
+            "mean_touch_prolongation_s": _mean(touch),
             "sd_touch_prolongation_s": statistics.pstdev(touch) if len(touch) > 1 else None,
-            "mean_total_prolongation_s": mean(col("total_prolongation")),
+            "mean_total_prolongation_s": _mean(col("total_prolongation")),
             "wall_s": sum(float(r["summary"].get("wall_s") or 0) for r in rs),
         })  # fmt: skip
     return out

@@ -11,7 +11,7 @@ loop, and zenoh-python releases the GIL in every blocking call (``put``, ``reply
 
 ``get`` also uses a callback (replies and the end of the query are posted to the loop),
 so no worker thread ever blocks on a query. A query handed to the loop is always
-finished with ``query.drop()`` so the querier does not wait out its timeout.
+finished (:func:`finish`) so the querier does not wait out its timeout.
 
 What people and other systems must not miss (events, trajectories, alerts) goes out on
 *advanced* publishers (``zenoh.ext``, :meth:`Bus.publisher`): each keeps its last
@@ -117,6 +117,11 @@ def client_config(
     return zenoh_config("client", connect=connect, lease_ms=lease_ms, extra=extra)
 
 
+def finish(query: zenoh.Query) -> None:
+    """Finish a query (its querier stops waiting once every queryable has finished it)."""
+    query.drop()  # type: ignore[no-untyped-call]  # zenoh 1.x's stub leaves drop() unannotated
+
+
 class Bus:
     """Zenoh session bound to an asyncio loop."""
 
@@ -161,7 +166,7 @@ class Bus:
             publisher_detection=True,
         )
         self._decl.append(pub)
-        return pub.put  # type: ignore[no-any-return]
+        return pub.put
 
     def subscribe_reliable(
         self,
@@ -235,14 +240,14 @@ class Bus:
                     try:
                         query.reply(query.key_expr, data)
                     finally:
-                        query.drop()
+                        finish(query)
 
             try:
                 handler(k, payload, reply)
             finally:
                 if not done:
                     done = True
-                    query.drop()
+                    finish(query)
 
         def cb(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -250,11 +255,11 @@ class Bus:
             if now is not None:
                 try:
                     if now(k, payload, lambda d: query.reply(query.key_expr, d)):
-                        query.drop()
+                        finish(query)
                         return
                 except Exception as exc:  # noqa: BLE001 - never lose the Zenoh thread
                     print(f"bus: query handler failed: {exc!r}"[:200], file=sys.stderr)
-                    query.drop()
+                    finish(query)
                     return
             self.post(run, query, k, payload)
 
@@ -321,7 +326,7 @@ class Bus:
                 pass
         self._decl.clear()
         try:
-            self.session.close()
+            self.session.close()  # type: ignore[no-untyped-call]  # unannotated in zenoh's stub
         except Exception:  # noqa: BLE001
             pass
 

@@ -19,7 +19,8 @@ class WireError(ValueError):
 
 def pack(msg: BaseModel) -> bytes:
     """msgpack bytes of a model."""
-    return msgpack.packb(msg.model_dump(mode="json"), use_bin_type=True)
+    data: bytes = msgpack.packb(msg.model_dump(mode="json"), use_bin_type=True)
+    return data
 
 
 def unpack(data: bytes, model: type[M], limit: int = MAX_PAYLOAD * 16) -> M:

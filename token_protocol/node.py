@@ -351,6 +351,7 @@ class TokenNode:
         :class:`Reply` (absent if the node stays silent)."""
         if isinstance(msg, Handover):
             return self._fire(Event.HANDOVER, lambda: self._on_handover(msg, now))
+        ans: Accepted | Promise | None
         if isinstance(msg, Accept):
             ans, changed = self.acceptor.on_accept(msg, now)
             self._saw_ballot(msg.token.ballot)
