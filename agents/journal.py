@@ -15,8 +15,10 @@ restarted robot takes its position from there, never from Φ alone. On restart a
 whose goal is where that trajectory ends (it finished the move while the agent was down)
 is reported done; the others are queued again.
 
-``states`` holds the task records of :class:`agents.taskbook.TaskBook` (state and times of
-each recent task); a journal written before it existed reads as having none.
+``states`` holds the task records of :class:`agents.taskbook.TaskBook`
+(:class:`~fleet.messages.TaskState`: state and times of each recent task), persisted as
+their JSON; a journal written before it existed reads as having none, and an unreadable
+record is left out.
 """
 
 from __future__ import annotations
@@ -25,7 +27,10 @@ import json
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from agents.slots import SlotFile
+from fleet.messages import TaskState
 
 KEEP_FINISHED = 50
 """How many finished task ids the journal keeps."""
@@ -40,11 +45,14 @@ class Journal:
         self.trajectory: list[list[float]] | None = None
         """The last trajectory the robot departed on (``[[t, x, y], ...]``): where its body
         is or will stop, written before it departs."""
-        self.states: dict[str, dict[str, Any]] = {}
+        self.states: dict[str, TaskState] = {}
+        """Task records by task id (the robot's task book keeps them)."""
+        self._dumped: dict[str, tuple[TaskState, dict[str, Any]]] = {}
         if data and isinstance(data.get("states"), dict):
-            self.states = {
-                str(k): v for k, v in data["states"].items() if isinstance(v, dict) and "state" in v
-            }
+            for k, v in data["states"].items():
+                st = _state(str(k), v)
+                if st is not None:
+                    self.states[st.task_id] = st
         if data:
             try:
                 self.tasks = {t["task_id"]: t for t in data.get("tasks", [])}
@@ -83,11 +91,37 @@ class Journal:
         data: dict[str, Any] = {
             "tasks": list(self.tasks.values()),
             "finished": list(self.finished),
-            "states": dict(self.states),
+            "states": self._states(),
         }
         if self.trajectory is not None:
             data["trajectory"] = self.trajectory
         return data
+
+    def _states(self) -> dict[str, dict[str, Any]]:
+        """The records as JSON-ready dicts; an unchanged record's dict is made once (a
+        record is replaced, never changed, when its task changes)."""
+        out: dict[str, dict[str, Any]] = {}
+        cache = self._dumped
+        for tid, st in self.states.items():
+            hit = cache.get(tid)
+            if hit is None or hit[0] is not st:
+                hit = cache[tid] = (st, st.model_dump())
+            out[tid] = hit[1]
+        if len(cache) > 2 * len(out) + 16:
+            self._dumped = {t: cache[t] for t in out}
+        return out
+
+
+def _state(task_id: str, raw: Any) -> TaskState | None:
+    """A persisted record (None: unreadable). A record without its id takes the key."""
+    if isinstance(raw, TaskState):
+        return raw
+    if not isinstance(raw, dict) or "state" not in raw:
+        return None
+    try:
+        return TaskState.model_validate({"task_id": task_id, **raw})
+    except ValidationError:
+        return None
 
 
 def read_journal(path: str | Path | SlotFile) -> Journal | None:

@@ -1,7 +1,11 @@
 """The robot agent process: a :class:`agents.robot.RobotNode` over Zenoh.
 
 A thin adapter: it moves bytes between Zenoh and the node, arms the node's timer, runs the
-planner in a worker thread and writes the journal. Every decision is the node's. One
+planner in a worker thread, writes the journal and the acceptor's state and carries out the
+node's other actions in order. Every decision is the node's, task states and cancels
+included (:meth:`agents.robot.RobotNode.on_task_message`,
+:meth:`~agents.robot.RobotNode.task_status`); every token query goes one way
+(:meth:`AgentProcess._query`). One
 asyncio loop; Zenoh callbacks are handed to it (:mod:`fleet.bus`); an idle robot's
 beacons and trajectories wait in :mod:`agents.inbox` until its next input or tick.
 
@@ -30,14 +34,13 @@ from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
 from agents.slots import SlotFile
-from agents.taskbook import TaskDesk, cancel_of
 from agents.view import VIEW_PLANNERS, plan_with_view
 from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
 from fleet.departures import DepartureLog
 from fleet.keys import Keys, check_name, robot_of
 from fleet.links import LEASE_MS
-from fleet.messages import Progress, TokenLog, TrajectoryMsg
+from fleet.messages import Progress, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS, make_planner
@@ -46,7 +49,6 @@ from token_protocol import node as tp
 from token_protocol.token_messages import (
     Accept,
     Handover,
-    HandoverAck,
     Prepare,
     ProtocolError,
     RosterChange,
@@ -213,7 +215,6 @@ class AgentProcess:
         self.wake = asyncio.Event()
         self.stop = asyncio.Event()
         self.inbox = Inbox()
-        self.desk = TaskDesk(self.node)  # task states and cancels (agents/taskbook.py)
         self._put_event: Callable[[bytes], None] = self._no_publisher
         self._put_trajectory: Callable[[bytes], None] = self._no_publisher
         self._last_sent: tuple[Any, bytes] | None = None
@@ -274,24 +275,18 @@ class AgentProcess:
     # ------------------------------------------------------------ inputs
     @_locked
     def _submit(self, data: bytes) -> bytes:
+        """A task or a cancel on the task key: the node's answer."""
         self._drain()
-        now = self.clock.now()
-        try:
-            cancel = cancel_of(data)
-        except WireError as exc:
-            return json.dumps({"cancelled": False, "reason": f"bad cancel: {exc}"}).encode()
-        if cancel is not None:
-            answer, actions = self.desk.cancel(cancel, now)
-        else:
-            answer, actions = self.node.submit(data, now)
+        answer, actions = self.node.on_task_message(data, self.clock.now())
         self._do(actions)
         return json.dumps(answer).encode()
 
+    @_locked
     def _task_status(self, key: str, data: bytes, reply: Any) -> None:
         """Answer for a task of this robot (other robots' tasks: no answer)."""
-        record = self.desk.status(key.rsplit("/", 1)[-1])
-        if record is not None:
-            reply(json.dumps(record).encode())
+        state = self.node.task_status(key.rsplit("/", 1)[-1])
+        if state is not None:
+            reply(json.dumps(state.model_dump()).encode())
 
     @staticmethod
     def _no_publisher(data: bytes) -> None:
@@ -328,8 +323,6 @@ class AgentProcess:
                 continue
             remember_knots([list(k) for k in traj.knots])  # the next token decodes from it
             self._do(self.node.on_trajectory(traj, it.now))
-            if traj.knots and self.node.core.goal_moved(traj.robot, traj.knots[-1][1:], it.now):
-                self.wake.set()  # a task waiting for that robot's goal asks for the token
 
     @_locked
     def _on_progress(self, key: str, data: bytes) -> None:
@@ -359,22 +352,12 @@ class AgentProcess:
         loop (one thread hop less on every commit) nor for the deferred messages in the
         inbox (handling them later is a longer delivery delay, :mod:`agents.inbox`). The
         mutex makes the node step, its stores and the answer one unit, so stores are
-        written in the order the node made them."""
+        written in the order the node made them; the rest of the step goes to the loop."""
         if peek_type(data) not in ("Accept", "Prepare"):
             return False
         with self.mutex:
-            msg = self._decode(data, DIRECT, "token query")
-            if msg is None:
-                return True  # no answer: the sender treats it as lost
-            now = self.clock.now()
-            store, answer = self.node.on_query(msg, now)
-            for a in store:  # written before the answer leaves
-                if isinstance(a, tp.Store):
-                    self._store(a)
-            if answer is not None:
-                reply(encode(answer))
-            rest = self.node.after_query(now)
-        self.bus.post(self._locked_do, rest)
+            rest = self._query(data, reply)
+        self.bus.post(self._locked_do, rest)  # empty or not: the loop re-arms the timer
         return True
 
     @_locked
@@ -383,18 +366,28 @@ class AgentProcess:
 
     @_locked
     def _on_query(self, key: str, data: bytes, reply: Any) -> None:
-        """A handover for this robot (or a query :meth:`_on_query_now` did not take):
-        store, answer, then the rest."""
+        """A handover for this robot (or a query :meth:`_on_query_now` did not take)."""
         self._drain()
+        self._do(self._query(data, reply))
+
+    def _query(self, data: bytes, reply: Any) -> list[RobotAction]:
+        """The one way a token query goes: the node's step; its first actions (stores,
+        written before the answer leaves, and the answer) carried out here, at once; the
+        rest returned for the loop. A query that cannot be read gets no answer (the
+        sender treats it as lost)."""
         msg = self._decode(data, DIRECT, "token query")
         if msg is None:
-            return  # no answer: the sender treats it as lost
-        now = self.clock.now()
-        store, answer = self.node.on_query(msg, now)
-        self._do(store)  # written before the answer leaves
-        if answer is not None:
-            reply(encode(answer))  # the answer first: the sender waits
-        self._do(self.node.after_query(now))
+            return []
+        actions = self.node.on_query(msg, self.clock.now())
+        for i, a in enumerate(actions):
+            self._trace(lambda a=a: repr(a)[:200])
+            if isinstance(a, tp.Store):
+                self._store(a)
+            elif isinstance(a, tp.Reply):
+                reply(encode(a.msg))
+            else:
+                return actions[i:]
+        return []
 
     @_locked
     def _on_roster(self, key: str, data: bytes) -> None:
@@ -436,12 +429,7 @@ class AgentProcess:
             except ProtocolError:
                 continue
         ms = (time.perf_counter() - t0) * 1000  # send -> answer read, before we act on it
-        now = self.clock.now()
-        self._do(self.node.on_reply(recipient, msg, answer, now))  # type: ignore[arg-type]
-        if isinstance(answer, HandoverAck) and answer.accepted and isinstance(msg, Handover):
-            log = TokenLog(robot=self.robot, kind="handover", t=now, epoch=msg.token.epoch,
-                           seq=answer.seq, handover_ms=ms)  # fmt: skip
-            self.bus.put(self.keys.token_log, pack(log))
+        self._do(self.node.on_reply(recipient, msg, answer, self.clock.now(), ms))  # type: ignore[arg-type]
 
     def _encoded(self, msg: Any) -> bytes:
         """``encode(msg)``, once for all copies of one message (an accept goes to every
@@ -462,7 +450,7 @@ class AgentProcess:
 
     # ------------------------------------------------------------ actions
     def _do(self, actions: list[RobotAction]) -> None:
-        actions = self.desk.observe(actions)  # task states follow the events
+        """Carry out the node's actions in order (publications last, see below)."""
         later: list[Publish] = []
         for a in actions:
             self._trace(lambda a=a: repr(a)[:200])

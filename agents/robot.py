@@ -8,20 +8,31 @@ never reads a clock, sleeps, or does I/O; the Zenoh agent (:mod:`agents.process`
 fast simulation over the in-memory network (:mod:`memnet.netsim`) and the tests drive
 this same class.
 
-Inputs: :meth:`start` (ask to join), :meth:`submit` (a task, as bytes or a
-:class:`~fleet.messages.Task`), :meth:`on_broadcast` (a token-protocol broadcast),
-:meth:`on_trajectory` (another robot's committed trajectory), :meth:`on_handover` (a
-handover query for this robot: returns the answer to send at once, then
-:meth:`after_handover` gives what follows),
-:meth:`on_ack` (the answer to this robot's handover query, or None: no answer),
-:meth:`on_peer` (liveliness), :meth:`on_plan` (the planner's answer), :meth:`handle_timer`
-(at :meth:`next_timer`).
+Inputs: :meth:`start` (ask to join), :meth:`on_task_message` (bytes on the robot's task
+key: a task or a cancel; typed: :meth:`submit` a :class:`~fleet.messages.Task`,
+:meth:`cancel` a task id), :meth:`on_broadcast` (a token-protocol broadcast),
+:meth:`on_trajectory` (another robot's committed trajectory; a task waiting for that
+robot's goal asks for the token at once when it leaves), :meth:`on_query` (a token query
+for this robot: an accept, a prepare or a handover), :meth:`on_reply` (the answer to one
+of this robot's queries, or None: none came), :meth:`on_peer` (liveliness),
+:meth:`on_progress` (a body's progress), :meth:`on_plan` (the planner's answer),
+:meth:`handle_timer` (at :meth:`next_timer`). Questions without actions:
+:meth:`task_status` (a :class:`~fleet.messages.TaskState`), :meth:`status`.
 
-Actions: :class:`Publish` (an event, a committed trajectory or a token log, on this
-robot's keys), ``token_protocol`` :class:`~token_protocol.node.Broadcast` and
-:class:`~token_protocol.node.SendHandover` (the driver sends them and feeds the reply to
-:meth:`on_ack`), :class:`~agents.agent_core.Plan` (run the planner, answer with
-:meth:`on_plan`), :class:`Persist` (write the journal), :class:`Note` (a log line).
+Actions (:data:`RobotAction`), to be carried out in order: :class:`Persist` (write the
+journal), ``token_protocol`` :class:`~token_protocol.node.Store` (write the acceptor's
+state), :class:`~token_protocol.node.Reply` (answer the query being handled: only
+:meth:`on_query` gives one, after the stores it needs and before everything else),
+:class:`~token_protocol.node.Send` (a query to one robot; feed its answer to
+:meth:`on_reply`), :class:`~token_protocol.node.Broadcast`, :class:`Publish` (an event, a
+committed trajectory or a token log, on this robot's keys),
+:class:`~agents.agent_core.Plan` (run the planner, answer with :meth:`on_plan`),
+:class:`Note` (a log line).
+
+The node owns the robot's task book (:class:`agents.taskbook.TaskBook`): every event it
+emits updates its tasks' records, and the journal is persisted (one :class:`Persist`, with
+the fresh journal, where the first write was due) whenever a task or the robot's position
+changes in a way a restart must know.
 
 What it decides (the protocol and its safety argument: ``docs/PROTOCOL.md``):
 
@@ -55,7 +66,8 @@ from agents.agent_core import (
     RequestToken,
 )
 from agents.journal import Journal
-from fleet.messages import Event, Progress, Task, TokenLog, TrajectoryMsg
+from agents.taskbook import PERSISTED, TaskBook, cancel_of
+from fleet.messages import Event, Progress, Task, TaskState, TokenLog, TrajectoryMsg
 from fleet.wire import MAX_PAYLOAD, WireError, from_json
 from planner.trajectory import Trajectory
 from token_protocol import node as tp
@@ -63,6 +75,7 @@ from token_protocol.token_messages import (
     BroadcastMessage,
     DirectMessage,
     Handover,
+    HandoverAck,
     ReplyMessage,
     Token,
     TokenRequest,
@@ -92,7 +105,12 @@ class Note:
     text: str
 
 
-RobotAction: TypeAlias = Publish | Persist | Note | tp.Broadcast | tp.Send | tp.Store | Plan
+RobotAction: TypeAlias = (
+    Publish | Persist | Note | tp.Broadcast | tp.Send | tp.Store | tp.Reply | Plan
+)
+
+_WRITE = Persist({})
+"""Where the journal must be written (the node puts the fresh journal there)."""
 
 
 @dataclass(frozen=True)
@@ -204,17 +222,18 @@ class RobotNode:
         self.core = AgentCore(robot, self.endpoints, start, config.agent, t0=now)
         # a fresh robot stands at its start; after a restart its journal says where it is
         # (the last trajectory it departed on); an old journal without one: Φ says
-        parked_members = parked
-        parked = None if restarted else self.core.trajectory.to_wire()
+        own = None if restarted else self.core.trajectory.to_wire()
         if restarted and journal is not None and journal.trajectory is not None:
-            parked = journal.trajectory
+            own = journal.trajectory
         self.token = tp.TokenNode(
-            robot, config.token, now, genesis=genesis, phi=parked_members, trajectory=parked,
+            robot, config.token, now, genesis=genesis, phi=parked, trajectory=own,
             peers=peers,
             roster=roster, acceptors=acceptors, stored=stored,
             amnesiac=restarted and stored is None, inc=inc,
         )  # fmt: skip
         self.journal = journal
+        self.tasks = TaskBook(robot, journal.states if journal is not None else None)
+        """Every recent task's state (in the journal, when the robot has one)."""
         self.joined = False
         self.alive: set[str] = set(peers) | {robot}
         self._unpublished: _Unpublished | None = None
@@ -222,7 +241,6 @@ class RobotNode:
         self._think: (
             tuple[tuple[tuple[int, str, int], int], float, dict[str, Trajectory]] | None
         ) = None
-        self._after_query: list[tp.Action] = []
         self._released_at: float | None = None
 
     # ---------------------------------------------------------------- observation
@@ -256,11 +274,27 @@ class RobotNode:
             "regenerated": self.token.regenerated,
         }
 
+    def task_status(self, task_id: str) -> TaskState | None:
+        """What this robot knows of task ``task_id`` (None: nothing): the answer on
+        ``cobra/<fleet>/tasks/<task_id>``."""
+        return self.tasks.get(task_id)
+
     # ---------------------------------------------------------------- inputs
     def start(self, now: float) -> list[RobotAction]:
         """Store the new incarnation, then ask for the token once to join the fleet."""
         out = self._token_actions(self.token.boot(), now)
-        return out + self._token_actions(self.token.want(now), now)
+        return self._out(out + self._token_actions(self.token.want(now), now))
+
+    def on_task_message(self, data: bytes, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
+        """Bytes on the robot's task key: a task (:meth:`submit`) or a cancel request
+        (``{"cancel": id}``, :meth:`cancel`); the answer for the sender, and actions."""
+        try:
+            cancel = cancel_of(data)
+        except WireError as exc:
+            return {"cancelled": False, "reason": f"bad cancel: {exc}"}, []
+        if cancel is not None:
+            return self.cancel(cancel, now)
+        return self.submit(data, now)
 
     def submit(self, task: bytes | Task, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
         """A task arrives (JSON bytes or a model): the answer for its sender, and actions."""
@@ -274,15 +308,25 @@ class RobotNode:
         for a in actions:
             if isinstance(a, Emit) and a.event.kind == "rejected":
                 answer = {"accepted": False, "reason": a.event.reason, "task_id": a.event.task_id}
-                return answer, self._core_actions(actions, now)
+                return answer, self._out(self._core_actions(actions, now))
         tid = next(
             a.event.task_id for a in actions if isinstance(a, Emit) and a.event.kind == "accepted"
         )
         out: list[RobotAction] = []
         if self.journal is not None and tid is not None:
             self.journal.add(tid, task.model_dump(exclude_none=True) | {"task_id": tid}, now)
-            out.append(Persist(self.journal.data()))
-        return {"accepted": True, "task_id": tid}, out + self._core_actions(actions, now)
+            out.append(_WRITE)
+        answer = {"accepted": True, "task_id": tid}
+        return answer, self._out(out + self._core_actions(actions, now))
+
+    def cancel(self, task_id: str, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
+        """Cancel ``task_id`` (:meth:`agents.agent_core.AgentCore.handle_cancel`: a queued
+        task or one being planned; never one whose trajectory is committed): the answer
+        for the sender, and actions."""
+        why, actions = self.core.handle_cancel(task_id, now)
+        if why is not None:
+            return {"cancelled": False, "task_id": task_id, "reason": why}, []
+        return {"cancelled": True, "task_id": task_id}, self._out(self._core_actions(actions, now))
 
     def on_broadcast(self, msg: BroadcastMessage, now: float) -> list[RobotAction]:
         """A broadcast of the token protocol (requests, beacons, roster changes); ignored
@@ -291,46 +335,59 @@ class RobotNode:
         sender = sender_of(msg)
         if sender is not None and sender not in self.alive:
             return []
-        return self._token_actions(self.token.on_broadcast(msg, now), now)
+        return self._out(self._token_actions(self.token.on_broadcast(msg, now), now))
 
     def on_trajectory(self, msg: TrajectoryMsg, now: float) -> list[RobotAction]:
-        """Another robot's departure: its ghost may go."""
+        """Another robot's departure: its ghost may go; a task waiting for that robot's
+        goal asks for the token at once if the goal is free now
+        (:meth:`agents.agent_core.AgentCore.goal_moved`)."""
         if msg.robot == self.robot:
             return []
         knots = [list(k) for k in msg.knots]
         try:
-            acts = self.token.on_committed(msg.robot, knots, now)
+            out = self._token_actions(self.token.on_committed(msg.robot, knots, now), now)
         except (ValueError, tp.StateError):
-            return []
-        return self._token_actions(acts, now)
+            out = []
+        if msg.knots:
+            goal = (msg.knots[-1][1], msg.knots[-1][2])
+            if self.core.goal_moved(msg.robot, goal, now):
+                out += self._core_actions(self.core.handle_timer(now), now)
+        return self._out(out)
 
-    def on_query(
-        self, msg: DirectMessage, now: float
-    ) -> tuple[list[RobotAction], ReplyMessage | None]:
-        """A query for this robot (an accept, a prepare or a handover): what to store
-        before answering, and the answer (None: stay silent), so that the driver sends it
-        at once; then it must call :meth:`after_query` for the rest."""
+    def on_query(self, msg: DirectMessage, now: float) -> list[RobotAction]:
+        """A query for this robot (an accept, a prepare or a handover). The actions begin
+        with what must be done before the answer leaves (:class:`~token_protocol.node.Store`)
+        and the answer (:class:`~token_protocol.node.Reply`; none: stay silent); what
+        follows may wait until the answer has gone. Nothing but stores comes before it."""
         sender = proposer_of(msg)
         if sender not in self.alive and sender != self.robot:
-            return [], None  # a robot this one cannot see: no answer (the sender retries)
+            return []  # a robot this one cannot see: no answer (the sender retries)
         actions = self.token.on_query(msg, now)
-        store = [a for a in actions if isinstance(a, tp.Store)]
-        reply = next((a.msg for a in actions if isinstance(a, tp.Reply)), None)
-        self._after_query = [a for a in actions if not isinstance(a, (tp.Store, tp.Reply))]
-        return list(store), reply
-
-    def after_query(self, now: float) -> list[RobotAction]:
-        """What follows the answer to a query (see :meth:`on_query`)."""
-        rest, self._after_query = self._after_query, []
-        return self._token_actions(rest, now)
+        first: list[RobotAction] = [a for a in actions if isinstance(a, tp.Store)]
+        first += [a for a in actions if isinstance(a, tp.Reply)][:1]
+        rest: list[tp.Action] = [a for a in actions if not isinstance(a, (tp.Store, tp.Reply))]
+        return first + self._out(self._token_actions(rest, now))
 
     def on_reply(
-        self, recipient: str, query: DirectMessage, answer: ReplyMessage | None, now: float
+        self,
+        recipient: str,
+        query: DirectMessage,
+        answer: ReplyMessage | None,
+        now: float,
+        elapsed_ms: float | None = None,
     ) -> list[RobotAction]:
-        """The answer of ``recipient`` to this robot's ``query`` (None: none came)."""
+        """The answer of ``recipient`` to this robot's ``query`` (None: none came);
+        ``elapsed_ms``: how long it took (the driver's measure: a handover this robot
+        offered and ``recipient`` took is logged with it)."""
         if answer is None:
-            return self._token_actions(self.token.on_no_reply(recipient, query, now), now)
-        return self._token_actions(self.token.on_reply(recipient, answer, now), now)
+            acts = self.token.on_no_reply(recipient, query, now)
+            return self._out(self._token_actions(acts, now))
+        out = self._token_actions(self.token.on_reply(recipient, answer, now), now)
+        if isinstance(answer, HandoverAck) and answer.accepted and isinstance(query, Handover):
+            log = TokenLog(robot=self.robot, kind="handover", t=now, epoch=query.token.epoch,
+                           seq=answer.seq, handover_ms=elapsed_ms)  # fmt: skip
+            out.append(Publish("token_log", log))
+        return self._out(out)
 
     def on_peer(self, robot: str, alive: bool, now: float) -> list[RobotAction]:
         """Liveliness: ``robot`` appeared or vanished."""
@@ -341,8 +398,8 @@ class RobotNode:
         if robot == self.robot:
             return []
         if alive:
-            return self._token_actions(self.token.on_peer_alive(robot, now), now)
-        return self._token_actions(self.token.on_peer_gone(robot, now), now)
+            return self._out(self._token_actions(self.token.on_peer_alive(robot, now), now))
+        return self._out(self._token_actions(self.token.on_peer_gone(robot, now), now))
 
     def on_progress(self, msg: Progress, now: float) -> list[RobotAction]:
         """A body's progress, from the world (used with ``AgentConfig.use_progress``)."""
@@ -350,11 +407,11 @@ class RobotNode:
         acts = self.core.handle_progress(
             msg.robot, msg.t, msg.late_s, msg.stopped, pos, now, msg.resume_at
         )
-        return self._core_actions(acts, now)
+        return self._out(self._core_actions(acts, now))
 
     def on_plan(self, traj: Trajectory | None, n: int, now: float) -> list[RobotAction]:
         """The planner's answer to :class:`Plan` number ``n`` (None: no plan in time)."""
-        return self._core_actions(self.core.handle_plan(traj, now, n), now)
+        return self._out(self._core_actions(self.core.handle_plan(traj, now, n), now))
 
     def handle_timer(self, now: float) -> list[RobotAction]:
         """Time has passed: the logic's, the token's and the thinking time's timers."""
@@ -366,7 +423,28 @@ class RobotNode:
             held = self.token.token
             if self.token.state is tp.State.USING and held is not None and held.version == th[0]:
                 out += self._core_actions(self.core.handle_token(th[2], now), now)
-        return out
+        return self._out(out)
+
+    # ---------------------------------------------------------------- the task book
+    def _out(self, actions: list[RobotAction]) -> list[RobotAction]:
+        """An input's actions as they must be carried out: the task book updated from
+        their events, and the journal written once, fresh, where the first write was due
+        (or first, when only a task's state asks for it: :data:`~agents.taskbook.PERSISTED`)."""
+        write = False
+        first: int | None = None
+        for i, a in enumerate(actions):
+            if isinstance(a, Publish):
+                if isinstance(a.msg, Event) and self.tasks.apply(a.msg):
+                    write = write or a.msg.kind in PERSISTED
+            elif isinstance(a, Persist) and first is None:
+                first = i
+        if first is None and not write:
+            return actions
+        rest: list[RobotAction] = [a for a in actions if not isinstance(a, Persist)]
+        if self.journal is None:
+            return rest
+        at = 0 if first is None else first
+        return [*rest[:at], Persist(self.journal.data()), *rest[at:]]
 
     # ---------------------------------------------------------------- token side
     def _token_actions(self, actions: list[tp.Action], now: float) -> list[RobotAction]:
@@ -396,7 +474,7 @@ class RobotNode:
                 out.append(Publish("events", ev))
             elif isinstance(a, tp.Log):
                 out.append(Note(a.text))
-            # Passed and Reply: nothing for the robot (a Reply only comes from on_query)
+            # Passed: nothing for the robot; a Reply only comes from on_query
         return out
 
     def _granted(self, token: Token, now: float) -> list[RobotAction]:
@@ -439,7 +517,7 @@ class RobotNode:
         self._unpublished = None
         if self.journal is not None:
             self.journal.depart(u.trajectory.to_wire())
-            out.append(Persist(self.journal.data()))
+            out.append(_WRITE)
         return out + [self._publish(u, now, a.epoch, a.seq)]
 
     def _withdrawn(self, a: tp.Withdrawn, now: float) -> list[RobotAction]:
@@ -522,9 +600,10 @@ class RobotNode:
 
     def _emit(self, ev: Event) -> list[RobotAction]:
         out: list[RobotAction] = []
-        if self.journal is not None and ev.kind in ("arrived", "rejected"):
+        if self.journal is not None and ev.kind in ("arrived", "rejected", "cancelled"):
+            # a task that ended is never replayed (a cancelled one is not finished)
             if self.journal.done(ev.task_id, finished=ev.kind == "arrived"):
-                out.append(Persist(self.journal.data()))
+                out.append(_WRITE)
         return [*out, Publish("events", ev)]
 
     def _publish(self, u: _Unpublished, now: float, epoch: int, seq: int) -> Publish:

@@ -1,11 +1,13 @@
-"""A robot's task desk: every task's state with times, and cancels (pure, no I/O).
+"""A robot's task book: every task's state with times (pure, no I/O).
 
-:class:`TaskBook` follows the robot's own events and keeps one record per task: its
-``state`` (one of :data:`STATES`), the fleet time it first entered each state
-(``times``), the reason given for the state it is in, the planned departure and arrival,
-and how often it was planned again. The records are a dict the journal persists
-(``Journal.states``), so a restarted robot still answers for its tasks; the newest
-:data:`KEEP` are kept.
+:class:`TaskBook` follows the robot's own events and keeps one
+:class:`~fleet.messages.TaskState` per task: its ``state`` (one of :data:`STATES`), the
+fleet time it first entered each state (``times``), the reason given for the state it is
+in, the planned departure and arrival, and how often it was planned again. The records
+are the journal's (``Journal.states``), so a restarted robot still answers for its tasks;
+the newest :data:`KEEP` are kept. The book is a part of :class:`agents.robot.RobotNode`,
+which feeds it every event it emits and persists the journal when a record changed in a
+way worth keeping (:data:`PERSISTED`).
 
 Event → state: accepted → ``accepted``; queued → ``queued``; planned → ``planned``;
 departed → ``departed``; arrived, rejected, cancelled → the terminal state of that name;
@@ -15,22 +17,19 @@ for a live task is its replay after a restart (state ``accepted``, first times k
 ``rejected`` event naming a live task as a duplicate is about the new submission, not
 the task, and changes nothing.
 
-:class:`TaskDesk` is what the agent process asks: the state of a task, and cancelling one
-(:meth:`agents.agent_core.AgentCore.handle_cancel`); it turns the robot's actions into the
-book's updates and the journal writes they need.
+:func:`cancel_of` tells a cancel request (``{"cancel": "<task_id>"}``) from a task on the
+robot's task key.
 """
 
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import Any, get_args
 
-from agents.agent_core import Emit
-from agents.robot import Persist, Publish, RobotAction, RobotNode
-from fleet.messages import Cancel, Event
+from fleet.messages import Cancel, Event, TaskState, TaskStateName
 from fleet.wire import MAX_PAYLOAD, from_json
 
-STATES = ("accepted", "queued", "planned", "departed", "arrived", "rejected", "cancelled")
+STATES: tuple[str, ...] = get_args(TaskStateName)
 """A task's states; the last three are terminal."""
 TERMINAL = frozenset({"arrived", "rejected", "cancelled"})
 KEEP = 200
@@ -44,11 +43,14 @@ DUPLICATE = "duplicate task id"
 
 
 class TaskBook:
-    """Task records of one robot from its events (see the module docstring)."""
+    """Task records of one robot from its events (see the module docstring).
 
-    def __init__(self, robot: str, records: dict[str, dict[str, Any]] | None = None) -> None:
+    ``records`` (task id → :class:`TaskState`, oldest first) is shared with the journal
+    when the robot has one. A record is never changed in place: a new one replaces it."""
+
+    def __init__(self, robot: str, records: dict[str, TaskState] | None = None) -> None:
         self.robot = robot
-        self.records: dict[str, dict[str, Any]] = records if records is not None else {}
+        self.records: dict[str, TaskState] = records if records is not None else {}
 
     def apply(self, ev: Event) -> bool:
         """Take one of the robot's events into account; True if a record changed."""
@@ -56,71 +58,74 @@ class TaskBook:
         if tid is None or ev.kind == "joined":
             return False
         rec = self.records.get(tid)
-        live = rec is not None and rec["state"] not in TERMINAL
+        live = rec is not None and rec.state not in TERMINAL
         if ev.kind == "accepted":
             if rec is None or not live:
                 self.records.pop(tid, None)
-                self.records[tid] = _new(self.robot, ev)
+                self.records[tid] = _new(self.robot, tid, ev)
                 self._trim()
             else:  # replayed from the journal after a restart
                 assert rec is not None
-                rec["restarts"] = rec.get("restarts", 0) + 1
-                self._enter(rec, "accepted", ev, "accepted again after a restart")
+                why = "accepted again after a restart"
+                self.records[tid] = _enter(rec, "accepted", ev, why, restarts=rec.restarts + 1)
             return True
         if ev.kind == "rejected" and rec is not None and (ev.reason or "").startswith(DUPLICATE):
             return False
         if rec is None:
             if ev.kind not in TERMINAL:
                 return False  # a task the book never saw accepted
-            rec = self.records[tid] = _new(self.robot, ev)
+            rec = self.records[tid] = _new(self.robot, tid, ev)
             self._trim()
         elif not live:
             return False
         if ev.kind == "replanned":
-            rec["replans"] = rec.get("replans", 0) + 1
-            rec["reason"] = ev.reason
-            if rec["state"] == "planned":
-                self._enter(rec, "accepted", ev, ev.reason)
+            replans = rec.replans + 1
+            if rec.state == "planned":
+                self.records[tid] = _enter(rec, "accepted", ev, ev.reason, replans=replans)
+            else:
+                self.records[tid] = rec.model_copy(update={"replans": replans, "reason": ev.reason})
             return True
+        if ev.kind not in STATES:
+            return False  # not a task state (delayed, resumed: the world's)
+        more = {}
         if ev.kind in ("planned", "departed"):
-            rec["departure"], rec["arrival"] = ev.departure, ev.arrival
-        if ev.kind == "arrived":
-            rec["arrival"] = ev.t
-        self._enter(rec, ev.kind, ev, ev.reason)
+            more = {"departure": ev.departure, "arrival": ev.arrival}
+        elif ev.kind == "arrived":
+            more = {"arrival": ev.t}
+        self.records[tid] = _enter(rec, ev.kind, ev, ev.reason, **more)
         return True
 
-    def get(self, task_id: str) -> dict[str, Any] | None:
+    def get(self, task_id: str) -> TaskState | None:
         """The record of ``task_id`` (None: this robot does not know it)."""
         return self.records.get(task_id)
-
-    def _enter(self, rec: dict[str, Any], state: str, ev: Event, reason: str | None) -> None:
-        rec["state"], rec["t"] = state, ev.t
-        rec.setdefault("times", {}).setdefault(state, ev.t)
-        rec["reason"] = reason  # why it is in this state (None: no reason given)
 
     def _trim(self) -> None:
         over = len(self.records) - KEEP
         if over <= 0:
             return
-        old = [t for t, r in self.records.items() if r["state"] in TERMINAL][:over]
+        old = [t for t, r in self.records.items() if r.state in TERMINAL][:over]
         for t in old or list(self.records)[:over]:
             del self.records[t]
 
 
-def _new(robot: str, ev: Event) -> dict[str, Any]:
-    return {
-        "task_id": ev.task_id,
-        "robot": robot,
-        "goal": ev.goal,
-        "state": ev.kind,
-        "t": ev.t,
-        "times": {ev.kind: ev.t},
-        "reason": ev.reason,
-        "deadline": ev.deadline,
-        "departure": None,
-        "arrival": None,
-        "replans": 0,
-    }
+def _enter(rec: TaskState, state: str, ev: Event, reason: str | None, **more: Any) -> TaskState:
+    """``rec`` in ``state`` since ``ev``; ``reason``: why (None: no reason given)."""
+    times = rec.times if state in rec.times else {**rec.times, state: ev.t}
+    return rec.model_copy(update={"state": state, "t": ev.t, "times": times, "reason": reason,
+                                  **more})  # fmt: skip
+
+
+def _new(robot: str, tid: str, ev: Event) -> TaskState:
+    return TaskState(
+        task_id=tid,
+        robot=robot,
+        goal=ev.goal,
+        state=ev.kind,  # type: ignore[arg-type]
+        t=ev.t,
+        times={ev.kind: ev.t},
+        reason=ev.reason,
+        deadline=ev.deadline,
+    )
 
 
 def cancel_of(data: bytes) -> str | None:
@@ -135,48 +140,3 @@ def cancel_of(data: bytes) -> str | None:
     if not isinstance(raw, dict) or "cancel" not in raw:
         return None
     return from_json(data, Cancel, limit=MAX_PAYLOAD).cancel
-
-
-class TaskDesk:
-    """Status and cancel of one robot's tasks, over its :class:`RobotNode` (no I/O)."""
-
-    def __init__(self, node: RobotNode) -> None:
-        self.node = node
-        journal = node.journal
-        self.book = TaskBook(node.robot, journal.states if journal is not None else None)
-
-    def observe(self, actions: list[RobotAction]) -> list[RobotAction]:
-        """The robot's actions about to be carried out, as they must be carried out: the
-        book updated from their events, and the journal written (once, fresh, where the
-        robot first wanted it written, or first) when the robot asked for it or a task
-        entered a state worth keeping across a restart (:data:`PERSISTED`)."""
-        journal = self.node.journal
-        write = False
-        for a in actions:
-            if isinstance(a, Publish) and isinstance(a.msg, Event):
-                if self.book.apply(a.msg) and a.msg.kind in PERSISTED:
-                    write = True
-                if a.msg.kind == "cancelled" and journal is not None:
-                    journal.done(a.msg.task_id, finished=False)  # never replayed
-        if journal is None:
-            return actions
-        first = next((i for i, a in enumerate(actions) if isinstance(a, Persist)), None)
-        if first is None and not write:
-            return actions
-        rest = [a for a in actions if not isinstance(a, Persist)]
-        at = 0 if first is None else first
-        return [*rest[:at], Persist(journal.data()), *rest[at:]]
-
-    def cancel(self, task_id: str, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
-        """Cancel ``task_id``: the answer for the sender and the actions."""
-        why, actions = self.node.core.handle_cancel(task_id, now)
-        if why is not None:
-            return {"cancelled": False, "task_id": task_id, "reason": why}, []
-        out: list[RobotAction] = [
-            Publish("events", a.event) for a in actions if isinstance(a, Emit)
-        ]
-        return {"cancelled": True, "task_id": task_id}, out
-
-    def status(self, task_id: str) -> dict[str, Any] | None:
-        """What the robot knows of ``task_id`` (None: nothing)."""
-        return self.book.get(task_id)

@@ -5,15 +5,25 @@ A task is ``{"goal": "E17", "task_id": "optional", "deadline_s": optional, "if_b
 Events are what the agent reports about its tasks: accepted, queued (its goal is another
 robot's destination: it waits), rejected (with a reason), planned, replanned, departed,
 arrived, cancelled; the world adds delayed (the body stands still against its
-plan: stopped, or waiting for a robot it must let pass) and resumed.
+plan: stopped, or waiting for a robot it must let pass) and resumed. A robot's
+:class:`TaskState` is one task's state as that robot knows it (the answer on
+``cobra/<fleet>/tasks/<task_id>``, kept in its journal).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializationInfo,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+)
 
 EventKind = Literal[
     "accepted",
@@ -80,6 +90,46 @@ class Event(BaseModel):
     """delayed: how long the stop lasts (None: unknown); resumed: how long it stood."""
     late_s: float | None = None
     """delayed/resumed: how far the body is behind its committed trajectory (s)."""
+
+
+TaskStateName = Literal[
+    "accepted", "queued", "planned", "departed", "arrived", "rejected", "cancelled"
+]
+"""A task's states; the last three are terminal."""
+
+
+class TaskState(BaseModel):
+    """One task as its robot knows it: the state it is in (since ``t``, fleet s), when it
+    first entered each state (``times``), why it is in this one (``reason``), its
+    deadline, its planned departure and arrival (the actual arrival once arrived), how
+    often it was planned again and (only if ever) how often it was accepted again after a
+    restart of its robot.
+
+    Its JSON is the answer on ``cobra/<fleet>/tasks/<task_id>`` (every field, ``null``
+    included, in this order; ``restarts`` only when not 0) and a record of the robot's
+    journal. Frozen: the robot's task book (:class:`agents.taskbook.TaskBook`) replaces a
+    record when it changes, so an answer once given stays as it was."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+    task_id: str
+    robot: str = ""
+    goal: str | None = None
+    state: TaskStateName
+    t: float = 0.0
+    times: dict[str, float] = Field(default_factory=dict)
+    reason: str | None = None
+    deadline: float | None = None
+    departure: float | None = None
+    arrival: float | None = None
+    replans: int = 0
+    restarts: int = 0
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo) -> Any:
+        out = handler(self)
+        if isinstance(out, dict) and not out.get("restarts"):
+            out.pop("restarts", None)
+        return out
 
 
 class TrajectoryMsg(BaseModel):

@@ -16,12 +16,20 @@ s later (default 5 s); ``freeze:R[/D]`` pauses it for ``D`` s (default 3 s); ``b
 cuts one robot off the network for ``D`` s (default rate 0.05) without it losing its
 liveliness unless ``D`` exceeds the lease; ``split:D[@R]`` cuts the fleet into two random
 halves for ``D`` s (R per minute for the whole fleet, default 0.2); ``loss:P``,
-``dup:P``, ``reorder:P`` and ``delay:A-Bms`` shape every message. The liveliness lease
-is ``lease`` (2 s).
+``dup:P``, ``reorder:P`` and ``delay:A-Bms`` shape every message; ``cancel:P[/S]`` has the
+operator cancel each task with probability P, up to S s (default 3 s) after it was issued
+(a cancelled task is replaced, as a refused one is). The liveliness lease is ``lease``
+(2 s).
+
+The operator's side (:class:`Fleet`): :meth:`Fleet.cancel` sends a cancel to a robot's
+task key (its answer lands in :attr:`Fleet.answers`), :meth:`Fleet.status` asks every
+robot that answers what it knows of a task (``cobra task status``), :meth:`Fleet.inject`
+places a fault and :meth:`Fleet.roster` changes the roster.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -41,7 +49,7 @@ from agents.robot import (
     TrajectoryCache,
 )
 from execution.motion import jump
-from fleet.messages import Event, TokenLog, TrajectoryMsg
+from fleet.messages import Event, TaskState, TokenLog, TrajectoryMsg
 from fleet.wire import pack, unpack
 from memnet.vnet import NetConfig, Query, VirtualNet
 from planner.collision import check_all
@@ -75,6 +83,9 @@ class Faults:
     duplicate: float = 0.0
     reorder: float = 0.0
     delay: tuple[float, float] = (0.001, 0.01)
+    cancel: float = 0.0
+    """Probability that the operator cancels a task (not a rate)."""
+    cancel_within: float = 3.0
 
     @classmethod
     def parse(cls, spec: str) -> Faults:
@@ -92,6 +103,13 @@ class Faults:
                     dur, _, rate = value.partition("@")
                     kw[f"{name}_for"] = _seconds(dur)
                     kw[name] = _rate(rate) if rate else (0.05 if name == "blip" else 0.2)
+                elif name == "cancel":
+                    prob, _, within = value.partition("/")
+                    kw["cancel"] = float(prob)
+                    if not 0.0 <= kw["cancel"] <= 1.0:
+                        raise ValueError
+                    if within:
+                        kw["cancel_within"] = _seconds(within)
                 elif name in ("loss", "dup", "reorder"):
                     p = float(value)
                     if not 0.0 <= p <= 1.0:
@@ -106,7 +124,7 @@ class Faults:
                 else:
                     raise FaultError(
                         f"unknown fault {name!r} "
-                        "(kill, freeze, blip, split, loss, dup, reorder, delay)"
+                        "(kill, freeze, blip, split, loss, dup, reorder, delay, cancel)"
                     )
             except (ValueError, TypeError) as exc:
                 if isinstance(exc, FaultError):
@@ -172,10 +190,24 @@ class NetSimReport:
     overlaps: list[tuple[str, str, tuple[int, str], float]] = field(default_factory=list)
     """(a, b, lineage, t): two robots used the token of one lineage at the same time."""
     roster_changes: int = 0
+    cancels: int = 0
+    """Cancels the operator sent."""
+    cancelled: int = 0
+    """Tasks the robots cancelled (the others had their trajectory committed, or ended)."""
 
 
-class _Fleet:
-    """The simulation's state and its event handlers (one run)."""
+@dataclass(frozen=True)
+class TaskAnswer:
+    """A robot's answer to the operator on its task key (``answer``: the JSON object)."""
+
+    t: float
+    robot: str
+    answer: dict[str, Any]
+
+
+class Fleet:
+    """The simulation's state and its event handlers (one run; see the module docstring
+    for the operator's side)."""
 
     def __init__(self, env: Environment, cfg: NetSimConfig, planner: TerpPlanner) -> None:
         self.env, self.cfg, self.planner = env, cfg, planner
@@ -207,6 +239,8 @@ class _Fleet:
         self.records: dict[str, dict[str, TaskRecord]] = {r: {} for r in self.robots}
         self.waiting: dict[str, list[Any]] = {r: [] for r in self.robots}  # tasks for the dead
         self.events: list[Event] = []
+        self.answers: list[TaskAnswer] = []
+        """Every answer a robot gave the operator on its task key, in order."""
         self.report = NetSimReport()
         for i, r in enumerate(self.robots):
             self.nodes[r] = RobotNode(
@@ -353,8 +387,11 @@ class _Fleet:
         if ev.kind == "arrived":
             if self.tasks.on_arrival(robot, now):
                 self.net.at(self.net.now, None, partial(self._issue, robot), prio=2)
-        elif ev.kind == "rejected" and ev.task_id is not None:
-            self.report.rejected += 1
+        elif ev.kind in ("rejected", "cancelled") and ev.task_id is not None:
+            if ev.kind == "rejected":
+                self.report.rejected += 1
+            else:
+                self.report.cancelled += 1
             self.tasks.reissue(robot)  # as the dispatcher does: a new task for the robot
             self.net.at(self.net.now + 1.0, None, partial(self._issue, robot), prio=2)
 
@@ -371,15 +408,19 @@ class _Fleet:
 
         def deliver(q: Query) -> None:
             node, now = self.nodes[q.recipient], self._now(q.recipient)
-            store, answer = node.on_query(self._unpack(q.payload), now)
-            for st in store:
-                if isinstance(st, tp.Store):
-                    self.stores[q.recipient] = st.data  # on "disk" before the answer
-            if answer is not None:
-                if isinstance(answer, HandoverAck) and answer.accepted and answer.reason is None:
-                    self.report.handovers += 1
-                self.net.reply(q, self._pack(answer))
-            self.step(q.recipient, node.after_query(now))
+            actions = node.on_query(self._unpack(q.payload), now)
+            for i, act in enumerate(actions):  # stores, then the answer; the rest after it
+                if isinstance(act, tp.Store):
+                    self.stores[q.recipient] = act.data  # on "disk" before the answer
+                elif isinstance(act, tp.Reply):
+                    answer = act.msg
+                    if isinstance(answer, HandoverAck) and answer.accepted and not answer.reason:
+                        self.report.handovers += 1
+                    self.net.reply(q, self._pack(answer))
+                else:
+                    self.step(q.recipient, actions[i:])
+                    return
+            self.step(q.recipient, [])
 
         def on_reply(q: Query, data: Any) -> None:
             if answered[0] or self.incarnation[sender] != inc:
@@ -424,6 +465,36 @@ class _Fleet:
             return
         _, actions = self.nodes[robot].submit(task, self._now(robot))
         self.step(robot, actions)
+        f = self.cfg.faults
+        if f.cancel > 0 and task.task_id is not None and self.net.rng.random() < f.cancel:
+            after = self.net.rng.uniform(0.0, f.cancel_within)
+            self.net.at(self.net.now + after, None, partial(self.cancel, robot, task.task_id))
+
+    # -- the operator -------------------------------------------------------------------
+    def cancel(self, robot: str, task_id: str) -> None:
+        """The operator cancels ``task_id`` on ``robot``'s task key (``{"cancel": id}``,
+        after the network's delay): the robot's answer goes to :attr:`answers`; a killed
+        robot gives none, a frozen one answers once it thaws."""
+        self.report.cancels += 1
+        data = json.dumps({"cancel": task_id}).encode()
+        delay = self.net.rng.uniform(*self.cfg.faults.delay)
+        self.net.at(self.net.now + delay, robot, partial(self._task_message, robot, data), prio=0)
+
+    def _task_message(self, robot: str, data: bytes) -> None:
+        now = self._now(robot)
+        answer, actions = self.nodes[robot].on_task_message(data, now)
+        self.answers.append(TaskAnswer(now, robot, answer))
+        self.step(robot, actions)
+
+    def status(self, task_id: str) -> dict[str, TaskState]:
+        """What every robot that answers (not killed) knows of ``task_id``: the query on
+        ``cobra/<fleet>/tasks/<task_id>``, answered now."""
+        out = {}
+        for r, node in self.nodes.items():
+            st = node.task_status(task_id) if not self.net.hosts[r].crashed else None
+            if st is not None:
+                out[r] = st
+        return out
 
     def _liveliness(self, observer: str, robot: str, alive: bool) -> None:
         node = self.nodes[observer]
@@ -559,16 +630,16 @@ def run_netsim(
     env: Environment,
     cfg: NetSimConfig,
     planner: TerpPlanner | None = None,
-    setup: Callable[[_Fleet], None] | None = None,
+    setup: Callable[[Fleet], None] | None = None,
 ) -> tuple[RunResult, NetSimReport]:
     """Simulate the deployed fleet once; collisions are counted, not raised. ``setup``
     sees the fleet before it starts (a fault schedule arms :attr:`VirtualNet.tap`, or
-    schedules :meth:`_Fleet.inject` and :meth:`_Fleet.roster` calls)."""
+    schedules :meth:`Fleet.inject`, :meth:`Fleet.roster` and :meth:`Fleet.cancel` calls)."""
     wall0 = time.perf_counter()
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
         planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
-    fleet = _Fleet(env, cfg, planner)
+    fleet = Fleet(env, cfg, planner)
     if setup is not None:
         setup(fleet)
     fleet.run()

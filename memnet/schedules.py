@@ -5,8 +5,10 @@ A *schedule* is a small fleet (robots, site, task stream, seed) plus faults plac
 at a message step (the k-th message sent: drop it, duplicate it, crash its sender or its
 recipient, freeze or cut off its recipient, split the fleet) or at random times (rates
 of kills with restarts, freezes, blips of 0.3–1.9 s, group partitions, loss,
-duplication, reordering, delay) and operator roster changes (a robot removed, then added
-back). The *checker* says a schedule is unsafe when any of these fails:
+duplication, reordering, delay), operator roster changes (a robot removed, then added
+back) and operator cancels of tasks (each lands while the task waits for the token, is
+being planned, or is refused once committed). The *checker* says a schedule is unsafe
+when any of these fails:
 
 - **one user per lineage**: no two robots use the token of one lineage (an epoch and the
   robot that won its election) at the same time;
@@ -31,7 +33,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
-from memnet.netsim import Faults, NetSimConfig, NetSimReport, _Fleet, run_netsim
+from memnet.netsim import Faults, Fleet, NetSimConfig, NetSimReport, run_netsim
 from planner.environment import Environment
 from planner.envjson import load_environment
 from planner.terp import DELTA, TerpParams, TerpPlanner
@@ -90,6 +92,8 @@ class Tally:
     splits: int = 0
     roster_changes: int = 0
     elections: int = 0
+    cancels: int = 0
+    cancelled: int = 0
     tasks_done: int = 0
     tasks: int = 0
     findings: list[Finding] = field(default_factory=list)
@@ -103,6 +107,8 @@ class Tally:
         self.splits += rep.splits
         self.roster_changes += rep.roster_changes
         self.elections += rep.elections
+        self.cancels += rep.cancels
+        self.cancelled += rep.cancelled
         self.tasks_done += done
         self.tasks += total
 
@@ -159,7 +165,7 @@ def run(s: Schedule, tally: Tally) -> Finding | None:
     return f
 
 
-def _arm(s: Schedule, fleet: _Fleet) -> None:
+def _arm(s: Schedule, fleet: Fleet) -> None:
     """Place the schedule's faults and roster changes on the fleet."""
     by_step: dict[int, list[tuple[str, float]]] = {}
     for k, kind, d in s.steps:
@@ -192,7 +198,7 @@ def messages_of(s: Schedule) -> int:
     """How many messages the schedule's run sends without its step faults."""
     seen = [0]
 
-    def count(fleet: _Fleet) -> None:
+    def count(fleet: Fleet) -> None:
         def tap(step: int, src: str, dst: str) -> None:
             seen[0] = step + 1
 
@@ -238,10 +244,13 @@ def exhaustive_schedules(
 def random_schedules(n: int, seed: int = 0) -> Iterator[Schedule]:
     """``n`` schedules drawn from ``seed``: 3–5 robots, hall or office, a random mix of
     kills with restarts, freezes, blips of 0.3–1.9 s, group partitions, message faults
-    (at high rates: every robot meets several faults, often two at once) and, in one of
-    four, a robot removed from the roster and added back."""
+    (at high rates: every robot meets several faults, often two at once), in one of
+    four a robot removed from the roster and added back, and in one of three the
+    operator cancelling tasks (drawn apart, so the other faults of schedule ``i`` stay
+    what they were before cancels were added)."""
     rng = random.Random(seed)
     for i in range(n):
+        crng = random.Random(f"cancel-{seed}-{i}")
         robots = rng.randint(3, 5)
         parts = []
         if rng.random() < 0.7:
@@ -257,6 +266,8 @@ def random_schedules(n: int, seed: int = 0) -> Iterator[Schedule]:
                 parts.append(f"{name}:{rng.uniform(0, top):.2f}")
         if rng.random() < 0.3:
             parts.append(f"delay:1-{rng.randint(5, 300)}ms")
+        if crng.random() < 1 / 3:
+            parts.append(f"cancel:{crng.uniform(0.1, 0.5):.2f}/{crng.choice((0.02, 0.2, 2)):g}")
         roster: tuple[tuple[float, str, str], ...] = ()
         if rng.random() < 0.25:
             victim = f"r{rng.randrange(robots)}"
@@ -299,7 +310,7 @@ def _run_one(s: Schedule) -> Tally:
 
 def _merge(into: Tally, part: Tally) -> None:
     for name in ("runs", "kills", "freezes", "blips", "splits", "roster_changes", "elections",
-                 "tasks_done", "tasks"):  # fmt: skip
+                 "cancels", "cancelled", "tasks_done", "tasks"):  # fmt: skip
         setattr(into, name, getattr(into, name) + getattr(part, name))
     into.findings += part.findings
 
@@ -315,6 +326,8 @@ def summary(t: Tally) -> dict[str, Any]:
         "splits": t.splits,
         "roster_changes": t.roster_changes,
         "elections": t.elections,
+        "cancels": t.cancels,
+        "cancelled": t.cancelled,
         "tasks_done": t.tasks_done,
         "tasks": t.tasks,
         "first_findings": [f"{f.schedule.describe()}: {f.what}" for f in t.findings[:5]],

@@ -88,7 +88,9 @@ def task_rows(
                 if r.token_granted is not None and r.token_requested is not None
                 else None
             )
-            touch = None
+            touch = travel = total = None
+            if r.arrival is not None and r.departure is not None and t0 is not None:
+                travel, total = r.arrival - r.departure - t0, r.arrival - r.issued - t0
             if done and executed is not None and robot in executed:
                 assert r.departure is not None and r.arrival is not None and t0 is not None
                 t_touch = first_touch(executed[robot], env.endpoint_position(r.goal), r.departure)
@@ -108,9 +110,9 @@ def task_rows(
                     "departure": r.departure,
                     "arrival": r.arrival,
                     "t0": t0,
-                    "travel_prolongation": (r.arrival - r.departure - t0) if done else None,
+                    "travel_prolongation": travel,
                     "touch_prolongation": touch,
-                    "total_prolongation": (r.arrival - r.issued - t0) if done else None,
+                    "total_prolongation": total,
                     "rejected": r.rejected,
                 }
             )

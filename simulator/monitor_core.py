@@ -35,8 +35,13 @@ from simulator.monitor_bodies import BodyJudge
 
 
 @dataclass
-class TaskState:
-    """What the monitor knows of one task."""
+class MonitorTask:
+    """What the monitor makes of one task from its robot's events: its metrics (issue,
+    start, token wait, planning time, departure, actual arrival) and the monitor's own
+    judgement (the deadline it holds the task to, whether it missed it, whether it waits
+    for its goal). The robot's own view of the task is another thing,
+    :class:`fleet.messages.TaskState` (states with times; its ``arrival`` is the planned
+    one until the task arrives, and its deadline is only the task's own)."""
 
     robot: str
     task_id: str
@@ -62,7 +67,7 @@ class MonitorCore:
     t0_of: Any = None  # callable (start, goal) -> t0 seconds, optional
     executed: dict[str, Trajectory] = field(default_factory=dict)
     radius: dict[str, float] = field(default_factory=dict)
-    tasks: dict[tuple[str, str], TaskState] = field(default_factory=dict)
+    tasks: dict[tuple[str, str], MonitorTask] = field(default_factory=dict)
     alerts: list[Alert] = field(default_factory=list)
     holds: dict[str, tuple[tuple[int, str], float]] = field(default_factory=dict)
     intervals: list[tuple[str, tuple[int, str], float, float]] = field(default_factory=list)
@@ -172,7 +177,7 @@ class MonitorCore:
             return []
         if ev.kind == "accepted":
             dl = ev.deadline if ev.deadline is not None else self.default_deadline(ev.t)
-            self.tasks[key] = TaskState(ev.robot, ev.task_id or "", ev.goal or "", ev.t, dl)
+            self.tasks[key] = MonitorTask(ev.robot, ev.task_id or "", ev.goal or "", ev.t, dl)
             return []
         if ev.kind == "delayed":
             self.delays += 1
@@ -278,18 +283,22 @@ class MonitorCore:
         rows = []
         for st in sorted(self.tasks.values(), key=lambda s: (s.issued, s.robot)):
             t0 = self.t0_of(st.start, st.goal) if (self.t0_of and st.start) else None
-            done = st.arrival is not None and st.departure is not None and t0 is not None
+            window = travel = total = None
+            if st.departure is not None:
+                window = st.departure - st.issued
+                if st.arrival is not None and t0 is not None:
+                    travel, total = st.arrival - st.departure - t0, st.arrival - st.issued - t0
             rows.append({
                 "robot": st.robot, "task_id": st.task_id, "start": st.start, "goal": st.goal,
                 "issued": st.issued, "deadline": st.deadline, "token_wait": st.token_wait,
                 "plan_ms": st.plan_ms, "departure": st.departure, "arrival": st.arrival,
                 "t0": t0,
-                "window": st.departure - st.issued if st.departure is not None else None,
-                "travel_prolongation": st.arrival - st.departure - t0 if done else None,
-                "total_prolongation": st.arrival - st.issued - t0 if done else None,
+                "window": window,
+                "travel_prolongation": travel,
+                "total_prolongation": total,
                 "missed_deadline": st.missed,
             })  # fmt: skip
-        waits = [r["token_wait"] for r in rows if r["token_wait"] is not None]
+        waits = [st.token_wait for st in self.tasks.values() if st.token_wait is not None]
         kinds = [a.kind for a in self.alerts]
         hand = sorted(self.handover_ms)
         j = self.all_joined_t

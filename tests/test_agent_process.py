@@ -143,13 +143,14 @@ async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None
     ap, bus = agent()
     order: list[str] = []
     ap.node.alive.add("r2")
-    real_after = ap.node.after_query
-    ap.node.after_query = lambda now: order.append("after") or real_after(now)  # type: ignore[method-assign]
+    real_do = ap._do
+    ap._do = lambda acts: order.append("do") or real_do(acts)  # type: ignore[method-assign]
     b = Ballot(n=2, robot="r1", inc=ap.node.token.inc)
     tok = Token(ballot=b, seq=5, phi={}, holder="r1", t=ap.clock.now())
     offer = Handover(token=tok, sender="r2", sent_at=ap.clock.now())
     ap._on_query("t/token/handover/r1", encode(offer), lambda data: order.append("reply"))
-    assert order == ["reply", "after"]
+    assert order == ["reply", "do"]
+    assert ap._held_back  # and then it took the token: its beacon waits for beacon_delay
 
 
 async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) -> None:

@@ -106,3 +106,47 @@ def test_a_split_fleet_is_judged_too() -> None:
     res, rep = run_netsim(env, cfg)
     assert rep.splits >= 3 and res.tasks  # the fleet was cut in halves, and went on
     assert res.collisions == len(rep.collisions) == 0 and rep.stale == []
+
+
+def test_the_operator_cancels_tasks_and_asks_their_state_over_memnet() -> None:
+    """Cancels travel to the robots' task keys (``cancel:P/S``: half the tasks, within 20 ms
+    of their issue); each robot answers, cancels what is not committed yet, refuses the
+    rest with a reason, and answers ``status`` with the state it says it is in."""
+    from memnet.netsim import Fleet
+
+    env = load_environment("warehouse")
+    seen: list[Fleet] = []
+
+    def setup(fleet: Fleet) -> None:
+        seen.append(fleet)
+        fleet.net.at(5.0, None, lambda: fleet.cancel("r1", "nope"))
+
+    cfg = NetSimConfig(robots=8, seed=4, tasks_per_robot=3, planning_cost="zero",
+                       max_time=400.0, faults=Faults.parse("cancel:0.5/0.02"))  # fmt: skip
+    res, rep = run_netsim(env, cfg, setup=setup)
+    (fleet,) = seen
+    assert res.success and rep.collisions == [] and rep.stale == []
+    assert rep.cancels == len(fleet.answers) and rep.cancels >= 8
+    took = [a for a in fleet.answers if a.answer["cancelled"]]
+    refused = [a for a in fleet.answers if not a.answer["cancelled"]]
+    assert len(took) == rep.cancelled >= 2 and len(refused) >= 2
+    assert any(a.answer["reason"] == "robot r1 has no task 'nope'" for a in refused)
+    for a in took:  # the robot's own record says so, with when
+        tid = a.answer["task_id"]
+        (st,) = fleet.status(tid).values()
+        assert st.robot == a.robot and st.state == "cancelled" and st.times["cancelled"] == a.t
+        assert not [e for e in fleet.events if e.task_id == tid and e.kind == "departed"]
+    for a in refused:
+        if a.answer["task_id"] != "nope":  # committed already: it went on, and ended
+            assert fleet.status(a.answer["task_id"])[a.robot].state == "arrived"
+    assert fleet.status("nope") == {}
+    done = [t for t in res.tasks if t["arrival"] is not None]
+    assert len(done) == 24  # every cancelled task was replaced, as the dispatcher does
+
+
+def test_a_cancel_spec_is_read() -> None:
+    f = Faults.parse("cancel:0.3/1.5")
+    assert (f.cancel, f.cancel_within) == (0.3, 1.5) and Faults.parse("cancel:1").cancel == 1.0
+    for bad in ("cancel:2", "cancel:0.5/0s", "cancel:x"):
+        with pytest.raises(FaultError):
+            Faults.parse(bad)

@@ -21,6 +21,7 @@ CORES = [
     "agents.robot",
     "agents.journal",
     "agents.inbox",
+    "agents.taskbook",
     "simulator.monitor_core",
     "memnet.vnet",
     "memnet.netsim",

@@ -49,10 +49,9 @@ class Wire:
             elif isinstance(a, tp.Store):
                 self.stores[robot] = a.data
             elif isinstance(a, tp.Send):
-                node = self.nodes[a.recipient]
-                store, answer = node.on_query(a.msg, now)
-                self.run(a.recipient, store, now)
-                self.run(a.recipient, node.after_query(now), now)
+                acts = self.nodes[a.recipient].on_query(a.msg, now)
+                answer = next((x.msg for x in acts if isinstance(x, tp.Reply)), None)
+                self.run(a.recipient, acts, now)  # stores, then what follows the answer
                 if a.recipient not in self.mute and answer is not None:  # else: lost
                     acts = self.nodes[robot].on_reply(a.recipient, a.msg, answer, now)
                     self.run(robot, acts, now)
@@ -141,8 +140,7 @@ def test_strangers_are_ignored_and_their_handovers_refused() -> None:
     b = Ballot(n=99, robot="b", inc=w.nodes["b"].token.inc)
     tok = Token(ballot=b, seq=50, phi={}, holder="b", t=1.0)
     forged = Handover(token=tok, sender="zz", sent_at=1.0)
-    assert w.nodes["b"].on_query(forged, 1.0) == ([], None)  # no answer to a stranger
-    assert w.nodes["b"].after_query(1.0) == []
+    assert w.nodes["b"].on_query(forged, 1.0) == []  # no answer to a stranger
 
 
 def test_bad_tasks_get_a_one_line_reason_and_nothing_is_queued() -> None:
@@ -218,3 +216,43 @@ def test_a_task_accepted_before_joining_is_not_replayed_as_a_duplicate() -> None
     assert w.events("b", "rejected") == []
     assert [t["task_id"] for t in w.persisted["b"]["tasks"]] == ["early"]
     assert w.nodes["b"].status()["current"] == "early"
+
+
+def test_a_task_waiting_for_a_goal_goes_once_its_owner_leaves_it() -> None:
+    """``goal_moved`` is the node's business: the other robot's trajectory is the input."""
+    w = Wire(a="E1", b="E2")
+    w.start()
+    b = w.nodes["b"]
+    w.run("b", b.submit(Task(goal="E1", task_id="w1"), 1.0)[1], 1.0)
+    (q,) = w.events("b", "queued")
+    assert q.reason == "goal E1 is the destination of robot a" and "b" not in w.plans
+    w.run("a", w.nodes["a"].submit(Task(goal="E3", task_id="m1"), 1.2)[1], 1.2)
+    w.answer("a", 1.4)  # a commits a move away from E1: b hears of it, with no tick of its own
+    assert w.trajectories("a") and "b" in w.plans and w.plans["b"].goal == "E1"
+    assert b.next_timer() is None or b.next_timer() > 1.4  # no poll left to wait for
+
+
+def test_a_query_is_answered_after_its_stores_and_before_anything_else() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    b = w.nodes["b"]
+    tok = next(n.token.token for n in w.nodes.values() if n.token.token is not None)
+    gift = tok.model_copy(update={"holder": "b", "ballot": Ballot(n=5, robot="b", inc=b.token.inc)})
+    acts = b.on_query(Handover(token=gift, sender="a", sent_at=2.0), 2.0)
+    kinds = [type(a).__name__ for a in acts]
+    assert "Reply" in kinds and set(kinds[: kinds.index("Reply")]) <= {"Store"}, kinds
+
+
+def test_an_accepted_handover_is_logged_with_the_drivers_measure() -> None:
+    from token_protocol.token_messages import HandoverAck
+
+    w = Wire(a="E1", b="E2")
+    w.start()
+    a = w.nodes["a"]
+    tok = next(n.token.token for n in w.nodes.values() if n.token.token is not None)
+    offer = Handover(token=tok, sender="a", sent_at=3.0)
+    ack = HandoverAck(robot="b", ballot=tok.ballot, seq=tok.seq, accepted=True)
+    logs = [x.msg for x in a.on_reply("b", offer, ack, 3.0, 12.5) if isinstance(x, Publish)]
+    assert [(g.kind, g.handover_ms, g.seq) for g in logs] == [("handover", 12.5, tok.seq)]
+    no = ack.model_copy(update={"accepted": False, "reason": "stale-ballot"})
+    assert not [x for x in a.on_reply("b", offer, no, 3.1, 1.0) if isinstance(x, Publish)]

@@ -1,5 +1,6 @@
-"""The task desk without I/O: task records from events, cancels, and records that survive
-a restart through the journal."""
+"""The robot's task book without I/O: task records (:class:`fleet.messages.TaskState`) from
+events, cancels and status as inputs of the node, and records that survive a restart
+through the journal."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import pytest
 from agents import taskbook as tasks
 from agents.journal import Journal
 from agents.robot import Persist, Publish, RobotConfig, RobotNode
-from agents.taskbook import TaskBook, TaskDesk, cancel_of
-from fleet.messages import Event
+from agents.taskbook import TaskBook, cancel_of
+from fleet.messages import Event, TaskState
 from fleet.wire import WireError
 
 EP = {"E1": (0.0, 0.0), "E2": (10.0, 0.0)}
@@ -27,15 +28,15 @@ def test_a_task_goes_through_its_states_with_times() -> None:
     assert b.apply(ev("queued", 1.5, reason="goal E2 is the destination of robot r2"))
     assert b.apply(ev("planned", 7.0, departure=10.0, arrival=15.0))
     assert b.apply(ev("replanned", 7.5, reason="withdrawn: no live peer"))
-    assert b.get("t1")["state"] == "accepted"  # the plan was void
+    assert b.get("t1").state == "accepted"  # the plan was void
     b.apply(ev("planned", 8.0, departure=11.0, arrival=16.0))
     b.apply(ev("departed", 11.0, departure=11.0, arrival=16.0))
     assert b.apply(ev("arrived", 16.2))
     r = b.get("t1")
-    assert r["state"] == "arrived" and r["replans"] == 1
-    assert r["times"] == {"accepted": 1.0, "queued": 1.5, "planned": 7.0, "departed": 11.0,
+    assert r.state == "arrived" and r.replans == 1
+    assert r.times == {"accepted": 1.0, "queued": 1.5, "planned": 7.0, "departed": 11.0,
                           "arrived": 16.2}  # fmt: skip
-    assert (r["departure"], r["arrival"]) == (11.0, 16.2)
+    assert (r.departure, r.arrival) == (11.0, 16.2)
     assert not b.apply(ev("departed", 17.0))  # nothing after the end
     assert not b.apply(ev("joined", 0.0, tid=None))
 
@@ -44,12 +45,12 @@ def test_duplicates_reuse_and_unknown_tasks() -> None:
     b = TaskBook("r1")
     b.apply(ev("accepted", 1.0))
     assert not b.apply(ev("rejected", 2.0, reason="duplicate task id 't1'"))
-    assert b.get("t1")["state"] == "accepted"
+    assert b.get("t1").state == "accepted"
     b.apply(ev("cancelled", 3.0))
     assert b.apply(ev("accepted", 4.0))  # the id used again: a new record
-    assert b.get("t1")["times"] == {"accepted": 4.0}
+    assert b.get("t1").times == {"accepted": 4.0}
     assert b.apply(ev("rejected", 5.0, tid="t9", reason="goal 'X' is not an endpoint"))
-    assert b.get("t9")["state"] == "rejected"
+    assert b.get("t9").state == "rejected"
     assert not b.apply(ev("planned", 5.0, tid="t8"))  # never accepted here
     assert b.get("t8") is None
 
@@ -80,52 +81,66 @@ def test_a_malformed_cancel_is_one_line() -> None:
         cancel_of(b'{"cancel": "t1", "extra": 1}')
 
 
-def run(desk: TaskDesk, actions: list) -> list:
-    """The actions as the agent process carries them out."""
-    return desk.observe(actions)
-
-
 def test_cancel_and_status_survive_a_restart() -> None:
     node = RobotNode("r1", EP, "E1", RobotConfig(), 0.0, journal=Journal())
-    desk = TaskDesk(node)
-    answer, acts = node.submit(b'{"goal": "E2", "task_id": "t1"}', 1.0)
+    answer, acts = node.on_task_message(b'{"goal": "E2", "task_id": "t1"}', 1.0)
     assert answer == {"accepted": True, "task_id": "t1"}
-    acts = run(desk, acts)
     (saved,) = [a.data for a in acts if isinstance(a, Persist)]  # one write, with t1's record
     assert saved["states"]["t1"]["state"] == "accepted" and isinstance(acts[0], Persist)
-    run(desk, node.submit(b'{"goal": "E2", "task_id": "t2"}', 1.5)[1])
-    assert desk.status("t1")["state"] == "accepted"
-    answer, acts = desk.cancel("t1", 2.0)
+    node.submit(b'{"goal": "E2", "task_id": "t2"}', 1.5)
+    assert node.task_status("t1").state == "accepted"
+    answer, acts = node.on_task_message(b'{"cancel": "t1"}', 2.0)
     assert answer == {"cancelled": True, "task_id": "t1"}
-    acts = run(desk, acts)
     assert [a.msg.kind for a in acts if isinstance(a, Publish)] == ["cancelled"]
     (saved,) = [a.data for a in acts if isinstance(a, Persist)]
+    assert isinstance(acts[0], Persist)  # before the event: the cancel is on disk first
     assert [t["task_id"] for t in saved["tasks"]] == ["t2"]  # a cancelled task is not replayed
-    assert desk.cancel("t1", 2.5)[0] == {
-        "cancelled": False, "task_id": "t1", "reason": "task t1 is cancelled already",
-    }  # fmt: skip
+    assert node.cancel("t1", 2.5) == (
+        {"cancelled": False, "task_id": "t1", "reason": "task t1 is cancelled already"}, [],
+    )  # fmt: skip
+    assert node.on_task_message(b'{"cancel": 5}', 2.6)[0]["reason"].startswith("bad cancel:")
     # the robot restarts from what was persisted: it still knows how t1 ended
     journal = Journal(json.loads(json.dumps(saved)))
-    again = TaskDesk(RobotNode("r1", EP, "E1", RobotConfig(), 9.0, journal=journal, restarted=True))
-    r = again.status("t1")
-    assert r["state"] == "cancelled" and r["times"] == {"accepted": 1.0, "cancelled": 2.0}
-    assert again.status("nope") is None
+    again = RobotNode("r1", EP, "E1", RobotConfig(), 9.0, journal=journal, restarted=True)
+    r = again.task_status("t1")
+    assert r.state == "cancelled" and r.times == {"accepted": 1.0, "cancelled": 2.0}
+    assert again.task_status("nope") is None
 
 
 def test_an_old_journal_without_states_still_reads() -> None:
     j = Journal({"tasks": [{"task_id": "a", "task": {"goal": "E2"}, "issued": 0.0}],
                  "finished": ["z"]})  # fmt: skip
     assert j.states == {} and [t["task_id"] for t in j.pending()] == ["a"]
-    assert Journal({"tasks": [], "states": {"x": 5, "y": {"state": "arrived"}}}).states == {
-        "y": {"state": "arrived"}
-    }
+    old = Journal({"tasks": [], "states": {"x": 5, "y": {"state": "arrived"}, "z": {}}})
+    assert old.states == {"y": TaskState(task_id="y", state="arrived")}
+    # a record as the dict-keeping book wrote it (with its restart count) reads as it was
+    rec = {"task_id": "t1", "robot": "r1", "goal": "E2", "state": "queued", "t": 2.0,
+           "times": {"accepted": 1.0, "queued": 2.0}, "reason": "goal E2 is the destination "
+           "of robot r2", "deadline": None, "departure": None, "arrival": None, "replans": 0,
+           "restarts": 1}  # fmt: skip
+    read = Journal({"tasks": [], "states": {"t1": rec}})
+    assert read.states["t1"].restarts == 1 and read.data()["states"]["t1"] == rec
 
 
 def test_short_lived_states_are_written_with_the_next_write() -> None:
     node = RobotNode("r1", EP, "E1", RobotConfig(), 0.0, journal=Journal())
-    desk = TaskDesk(node)
-    run(desk, node.submit(b'{"goal": "E2", "task_id": "t1"}', 1.0)[1])
+    node.submit(b'{"goal": "E2", "task_id": "t1"}', 1.0)
     planned = [Publish("events", ev("planned", 2.0, departure=3.0, arrival=9.0))]
-    assert run(desk, planned) == planned  # no write of its own
-    assert desk.status("t1")["state"] == "planned"
-    assert TaskDesk(RobotNode("r1", EP, "E1", RobotConfig(), 0.0)).observe(planned) == planned
+    assert node._out(planned) == planned  # no write of its own
+    assert node.task_status("t1").state == "planned"
+    assert RobotNode("r1", EP, "E1", RobotConfig(), 0.0)._out(planned) == planned
+
+
+def test_the_status_answer_is_the_models_json_with_the_old_field_names() -> None:
+    b = TaskBook("r1")
+    b.apply(ev("accepted", 44.4))
+    b.apply(ev("queued", 44.5, reason="goal E2 is the destination of robot r3"))
+    got = json.dumps(b.get("t1").model_dump())
+    assert got == (
+        '{"task_id": "t1", "robot": "r1", "goal": "E2", "state": "queued", "t": 44.5, '
+        '"times": {"accepted": 44.4, "queued": 44.5}, "reason": "goal E2 is the destination '
+        'of robot r3", "deadline": null, "departure": null, "arrival": null, "replans": 0}'
+    )
+    first = b.get("t1")
+    b.apply(ev("cancelled", 45.0))
+    assert first.state == "queued" and b.get("t1").state == "cancelled"  # answers stay as given
