@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.reservations import StepTable, build_step_table
-from planner.terp import TerpPlanner
+from planner.terp import TerpPlanner, edge_blocked
 from planner.trajectory import Trajectory
 
 
@@ -149,25 +149,10 @@ def plan_penalized(
             _push(heap, best, key(v, s + 1), g + 1 + w * c, h[v], ov + c, v, s + 1, kv)
         for wv, k, pieces in nbrs[v]:
             hw = h[wv]
-            if hw < 0:
+            if hw < 0 or edge_blocked(B, BS, n, 0, H, s, pieces):
                 continue
-            extra = 0
-            ok = True
-            for i in range(k):
-                si = s + i
-                x = pieces[i]
-                if si >= H:
-                    if BS[x]:
-                        ok = False
-                        break
-                    extra += S[x]
-                else:
-                    if B[si * n + x]:
-                        ok = False
-                        break
-                    extra += C[si * n + x]
-            if ok:
-                _push(heap, best, key(wv, s + k), g + k + w * extra, hw, ov + extra, wv, s + k, kv)
+            extra = sum(S[x] if s + i >= H else C[(s + i) * n + x] for i, x in enumerate(pieces))
+            _push(heap, best, key(wv, s + k), g + k + w * extra, hw, ov + extra, wv, s + k, kv)
     return None
 
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.conflicts import _geoms as conflicts_geoms
+from planner.conflicts import segment_geoms
 from planner.trajectory import Trajectory
 
 SUB = 3
@@ -133,7 +133,7 @@ def _cross(o: _F, p: _F, q: _F) -> _F:
 
 def _geoms(ab: _F) -> NDArray[np.object_]:
     """Shapely geometries of (n, 4) segments a→b (points where a == b)."""
-    out: NDArray[np.object_] = conflicts_geoms(ab[:, :2], ab[:, 2:])
+    out: NDArray[np.object_] = segment_geoms(ab[:, :2], ab[:, 2:])
     return out
 
 

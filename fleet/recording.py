@@ -206,7 +206,9 @@ def _from_v1(raw: dict[str, Any]) -> dict[str, Any]:
     """A version-1 recording in the version-2 shape: each commit ``{robot, t, knots, …}``
     becomes a :class:`TrajectoryMsg` (its radius from ``radii``, departure from its knots)."""
     out = dict(raw)
-    radii = raw.get("radii") if isinstance(raw.get("radii"), dict) else {}
+    radii = raw.get("radii")
+    if not isinstance(radii, dict):
+        radii = {}
     commits = []
     for c in raw.get("commits") or []:
         if not isinstance(c, dict):

@@ -63,7 +63,8 @@ def steps_for(length: np.ndarray | float, step: float) -> np.ndarray:
     arr = np.atleast_1d(np.asarray(length, dtype=float))
     if math.isinf(step):
         return np.ones(len(arr), dtype=np.int64)
-    return np.maximum(1, np.ceil(arr / step - 1e-9)).astype(np.int64)
+    out: np.ndarray = np.maximum(1, np.ceil(arr / step - 1e-9)).astype(np.int64)
+    return out
 
 
 def build_elements(roadmap: Roadmap, step: float) -> Elements:
@@ -106,7 +107,7 @@ def sync_distance(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray
     return out
 
 
-def _geoms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def segment_geoms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Shapely geometries: points where a == b, two-point line strings otherwise."""
     import shapely  # (lazy: only building a table needs it, loading the cache does not)
 
@@ -125,14 +126,14 @@ class ElementIndex:
 
     def __init__(self, elements: Elements) -> None:
         self.elements = elements
-        self.geoms = _geoms(elements.a, elements.b)
+        self.geoms = segment_geoms(elements.a, elements.b)
         from shapely import STRtree
 
         self.tree = STRtree(self.geoms)
 
     def near_segments(self, a: np.ndarray, b: np.ndarray, contact: float) -> np.ndarray:
         """Pairs (query index, element id) whose distance is below ``contact`` (+EPS)."""
-        q = _geoms(np.asarray(a, float).reshape(-1, 2), np.asarray(b, float).reshape(-1, 2))
+        q = segment_geoms(np.asarray(a, float).reshape(-1, 2), np.asarray(b, float).reshape(-1, 2))
         pairs = self.tree.query(q, predicate="dwithin", distance=contact + EPS)
         return np.asarray(pairs, dtype=np.int64)
 

@@ -3,16 +3,20 @@
 ``terp`` = TERP (arrival step, δ grid); ``terp-ref`` = TERP with the 2015 study's cost
 (free waiting at the goal, 1% motion penalty); ``sipp`` = continuous-time SIPP.
 
-Both planners share one interface: ``plan(start, goal, t_min, t_depart, reserved,
-deadline=None) -> Trajectory | None`` with vertex ids, plus ``params`` and ``stats``.
+Both planners share one interface, :class:`BestResponsePlanner`: ``plan(start, goal, t_min,
+t_depart, reserved, deadline=None, extra=()) -> Trajectory | None`` with vertex ids, plus
+``params``, ``stats`` and ``occupancy(traj)``: a trajectory in the form ``extra`` takes (the
+planning view's obstacles, :mod:`execution.planning_view`), or None for a planner that
+takes no extra obstacles (SIPP: continuous time, no step grid).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Final, Protocol
 
 from planner.environment import Roadmap
+from planner.reservations import Occupancy
 from planner.terp import PlanStats, Reserved, TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 
@@ -39,8 +43,16 @@ class BestResponsePlanner(Protocol):
         t_depart: float,
         reserved: Iterable[Reserved],
         deadline: float | None = None,
+        extra: Sequence[Occupancy] = (),
     ) -> Trajectory | None:
-        """Best response from ``start`` to ``goal`` avoiding ``reserved``."""
+        """Best response from ``start`` to ``goal`` avoiding ``reserved`` and ``extra``
+        (obstacles made from :meth:`occupancy`); ``deadline``: an instant of the planner's
+        clock, past which it returns None."""
+        ...
+
+    def occupancy(self, traj: Trajectory) -> Occupancy | None:
+        """``traj`` (a body of our radius) as an ``extra`` obstacle is built from; None:
+        this planner takes no extra obstacles."""
         ...
 
 

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -53,6 +53,7 @@ from planner.collision import first_conflicting
 from planner.drivenclock import DrivenClock
 from planner.environment import Roadmap
 from planner.intervals import F, move_intervals, wait_intervals
+from planner.reservations import Occupancy
 from planner.terp import PlanStats, Reserved, TerpParams
 from planner.trajectory import Trajectory
 
@@ -328,6 +329,10 @@ class SippPlanner(DrivenClock):
         return self._dist_to(goal)[1]
 
     # ------------------------------------------------------------------ plan
+    def occupancy(self, traj: Trajectory) -> None:
+        """None: SIPP plans in continuous time and takes no step-grid obstacles."""
+        return None
+
     def plan(
         self,
         start: int,
@@ -336,8 +341,13 @@ class SippPlanner(DrivenClock):
         t_depart: float,
         reserved: Iterable[Reserved],
         deadline: float | None = None,
+        extra: Sequence[Occupancy] = (),
     ) -> Trajectory | None:
-        """Earliest-arrival trajectory (same contract as :meth:`TerpPlanner.plan`)."""
+        """Earliest-arrival trajectory (same contract as :meth:`TerpPlanner.plan`, but no
+        ``extra`` obstacles: :meth:`occupancy` is None, and a non-empty ``extra`` is refused
+        with :class:`ValueError`)."""
+        if extra:
+            raise ValueError("sipp: no extra obstacles (they are on TERP's step grid)")
         self._check_deadline(deadline)
         t_start = self.now()
         r = self.params.radius

@@ -54,6 +54,25 @@ class PlanStats:
     """SIPP: bounded searches run (1 when the first bound held the optimum)."""
 
 
+def edge_blocked(
+    dense: bytes, static: bytes, n: int, base: int, horizon: int, s: int, pieces: Sequence[int]
+) -> bool:
+    """Whether an edge walked through its step pieces ``pieces`` (element ids, one per
+    step), entered at step ``s``, meets a blocked element: TERP's one edge check.
+
+    ``dense`` holds one row of ``n`` elements per step from the step ``base / n`` to
+    ``horizon`` (a :class:`StepTable`'s ``dense.tobytes()``), ``static`` the row every step
+    from ``horizon`` on shares (``static.tobytes()``); a non-zero byte blocks."""
+    for i, x in enumerate(pieces):
+        si = s + i
+        if si >= horizon:
+            if static[x]:
+                return True
+        elif dense[si * n + x - base]:
+            return True
+    return False
+
+
 @dataclass
 class TerpPlanner(DrivenClock):
     """TERP for one roadmap and parameter set; keeps tables and heuristics between plans.
@@ -129,6 +148,11 @@ class TerpPlanner(DrivenClock):
             live.append((traj, rad))
         self.mapper.retain(live)  # Φ of the last plan only: memory stays bounded by |Φ|
         return out
+
+    def occupancy(self, traj: Trajectory) -> Occupancy:
+        """``traj`` (a body of our radius) on the step grid: what ``extra`` obstacles of
+        :meth:`plan` are made from (:mod:`execution.planning_view`)."""
+        return self.mapper.occupancy(traj, self.params.radius)
 
     def plan(
         self,
@@ -230,20 +254,7 @@ class TerpPlanner(DrivenClock):
                     heapq.heappush(heap, (max(g1 + pen * h[v], f_min), -s1, v, s1, kv, g1))
             for w, k, pieces in nbrs[v]:
                 hw = h[w]
-                if hw < 0:
-                    continue
-                ok = True
-                for i in range(k):
-                    si = s + i
-                    x = pieces[i]
-                    if si >= H:
-                        if static[x]:
-                            ok = False
-                            break
-                    elif dense[(si * n + x) - base]:
-                        ok = False
-                        break
-                if not ok:
+                if hw < 0 or edge_blocked(dense, static, n, base, H, s, pieces):
                     continue
                 s1 = s + k
                 k1 = key(w, s1)

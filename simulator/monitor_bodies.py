@@ -55,8 +55,8 @@ class BodyJudge:
             if s0 >= upto:  # not there yet in this span (it joined later)
                 continue
             inner = [k for k in ks if s0 < k[0] < upto]
-            a, b = tr.position(s0), tr.position(upto)
-            clip[r] = Trajectory([(s0, *a), *inner, (upto, *b)])
+            p0, p1 = tr.position(s0), tr.position(upto)
+            clip[r] = Trajectory([(s0, *p0), *inner, (upto, *p1)])
             # drop what is no longer needed (keep the last knot before the span's end)
             keep = max(0, sum(1 for k in ks if k[0] <= upto) - 1)
             del ks[:keep]

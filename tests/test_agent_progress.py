@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from test_planning_view import late_corridor
 from test_precedence import corridor
 
@@ -70,3 +71,22 @@ def test_plan_with_view_waits_for_a_late_robot_and_falls_back_to_phi() -> None:
     stuck = Plan("D1", "D2", 10.0, 13.0, (r0,), late=((r0, 1e4, None),))
     c = plan_with_view(tp, s, g, stuck, None)
     assert c is not None and c.arrival_time == a.arrival_time
+
+
+def test_plan_with_view_takes_any_planner_of_the_one_interface() -> None:
+    """SIPP takes no extra obstacles (``occupancy`` is None): the view plans it against Φ
+    alone, exactly as without late robots; TERP's step-grid obstacles are refused."""
+    from planner.planners import make_planner
+
+    env = corridor()
+    params = TerpParams(delta=0.5, radius=0.4, vmax=1.0)
+    sipp = make_planner("sipp", env.roadmap, params)
+    r0 = Trajectory.stationary(*env.endpoint_position("W"))  # parked at its start
+    s, g = env.endpoint_vertex("D1"), env.endpoint_vertex("D2")
+    plain = Plan("D1", "D2", 10.0, 13.0, (r0,))
+    late = Plan("D1", "D2", 10.0, 13.0, (r0,), late=((r0, 14.0, None),))
+    a, b = plan_with_view(sipp, s, g, plain, None), plan_with_view(sipp, s, g, late, None)
+    assert sipp.occupancy(r0) is None and a is not None and a == b
+    occ = TerpPlanner(env.roadmap, params).occupancy(r0)
+    with pytest.raises(ValueError, match="no extra obstacles"):
+        sipp.plan(s, g, 10.0, 13.0, [r0], None, [occ])
