@@ -37,6 +37,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from fleet.messages import Event, Task
+from planner.planners import PLANNING_WINDOW
 from planner.terp import DELTA
 from planner.trajectory import Trajectory
 from token_protocol import ghost_owner
@@ -63,7 +64,7 @@ def _same_spot(a: tuple[float, float], b: tuple[float, float]) -> bool:
 class AgentConfig:
     """Agent parameters: ``planning_window`` w (s), ``adaptive`` window, time step δ (s)."""
 
-    planning_window: float = 3.0
+    planning_window: float = PLANNING_WINDOW
     adaptive: bool = False
     delta: float = DELTA
     keep_records: int | None = None

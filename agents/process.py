@@ -43,7 +43,7 @@ from fleet.links import LEASE_MS
 from fleet.messages import Progress, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
 from planner.envjson import load_environment
-from planner.planners import DEFAULT_PLANNER, PLANNERS, make_planner
+from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW, make_planner
 from planner.terp import DELTA, TerpParams
 from token_protocol import node as tp
 from token_protocol.token_messages import (
@@ -75,7 +75,7 @@ class AgentProcessConfig(BaseModel):
     connect: list[str] = Field(default_factory=lambda: [ROUTER], description="Zenoh router")
     epoch: float | None = Field(default=None, description="shared clock epoch (Unix s; now)")
     speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
-    window: float = Field(default=3.0, gt=0, description="planning window w (fleet s)")
+    window: float = Field(default=PLANNING_WINDOW, gt=0, description="planning window w (fleet s)")
     adaptive: bool = Field(default=False, description="adaptive planning window")
     use_progress: bool = Field(
         default=False,

@@ -13,6 +13,7 @@ from typing import Any
 from batch.methods import BatchError, KpmParams
 from cobra_cli.common import UserError
 from planner.envjson import load_environment
+from planner.terp import DELTA
 
 _DEFAULT = KpmParams()
 
@@ -21,7 +22,7 @@ def _kpm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k", type=int, default=_DEFAULT.k, help="kPM penalty rounds")
     p.add_argument("--w0", type=float, default=_DEFAULT.w0, help="kPM first penalty weight")
     p.add_argument("--growth", type=float, default=_DEFAULT.growth, help="weight factor a round")
-    p.add_argument("--delta", type=float, default=0.65, help="time step δ (s)")
+    p.add_argument("--delta", type=float, default=DELTA, help="time step δ (s)")
 
 
 def register(sub: Any) -> None:

@@ -10,7 +10,7 @@ from typing import Any
 from cobra_cli.bench_cmd import check_network, network_args
 from cobra_cli.common import UserError
 from planner.envjson import load_environment
-from planner.planners import DEFAULT_PLANNER, PLANNERS
+from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW
 from planner.terp import DELTA
 
 
@@ -26,7 +26,7 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--tasks", type=int, default=4, help="tasks per robot")
     p.add_argument("--adaptive", action="store_true", help="adaptive planning window")
-    p.add_argument("--window", type=float, default=3.0, help="planning window w (s)")
+    p.add_argument("--window", type=float, default=PLANNING_WINDOW, help="planning window w (s)")
     p.add_argument("--delta", type=float, default=None, help=f"time step δ (default {DELTA} s)")
     p.add_argument("--planning-cost", choices=["measured", "zero"], default="measured")
     p.add_argument(

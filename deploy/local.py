@@ -48,7 +48,7 @@ from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Event  # noqa: E402
 from planner.environment import EnvError  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
-from planner.planners import DEFAULT_PLANNER, PLANNERS  # noqa: E402
+from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW  # noqa: E402
 from planner.terp import DELTA  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402
 from simulator.world import READY as WORLD_READY  # noqa: E402
@@ -184,7 +184,7 @@ def spawn_fleet(
     speed: float,
     fleet: str,
     report_path: Path,
-    window: float = 3.0,
+    window: float = PLANNING_WINDOW,
     delta: float = DELTA,
     adaptive: bool = False,
     planner: str = DEFAULT_PLANNER,
@@ -337,7 +337,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--port", type=int, default=PORT, help="port of the router we start (0: any free port)"
     )
-    p.add_argument("--window", type=float, default=3.0)
+    p.add_argument("--window", type=float, default=PLANNING_WINDOW)
     p.add_argument("--adaptive", action="store_true")
     p.add_argument(
         "--planner",

@@ -18,7 +18,7 @@ import numpy as np
 
 from batch.methods import BatchError, KpmParams, shortest_duration, solve_kpm, solve_pp
 from planner.environment import Environment
-from planner.terp import TerpParams, planner_for
+from planner.terp import DELTA, TerpParams, planner_for
 
 METHODS = ("pp", "kpm", "orca")
 ORCA_MAX_TIME = 300.0  # s of simulated time before an ORCA batch run counts as failed
@@ -31,7 +31,7 @@ class BatchSpec:
     robots: int
     seed: int = 1
     method: str = "kpm"
-    delta: float = 0.65
+    delta: float = DELTA
     kpm: KpmParams = KpmParams()
     starts: tuple[str, ...] | None = None
     goals: tuple[str, ...] | None = None

@@ -20,7 +20,7 @@ import numpy as np
 
 from planner.collision import first_conflict
 from planner.environment import Environment
-from planner.planners import make_planner
+from planner.planners import PLANNING_WINDOW, make_planner
 from planner.terp import DELTA, TerpParams
 from planner.trajectory import Trajectory
 
@@ -63,7 +63,7 @@ def bench_planner(
     samples: int = 100,
     seed: int = 1,
     delta: float = DELTA,
-    window: float = 3.0,
+    window: float = PLANNING_WINDOW,
     progress: Callable[[int, int], None] | None = None,
     planner: str = "terp",
     compare: str | None = None,

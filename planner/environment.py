@@ -14,7 +14,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Final
 
 import numpy as np
 
@@ -29,12 +29,18 @@ class EnvError(ValueError):
     """A user-facing problem with an environment: one line, names what is wrong."""
 
 
+RADIUS: Final[float] = 0.5
+"""The default body radius (m) of a robot (the built-in sites' robots, the planners)."""
+VMAX: Final[float] = 1.0
+"""The default top speed (m/s) of a robot."""
+
+
 @dataclass(frozen=True)
 class RobotSpec:
     """The robot body: a disc of ``radius`` metres moving at most ``vmax`` m/s."""
 
-    radius: float = 0.5
-    vmax: float = 1.0
+    radius: float = RADIUS
+    vmax: float = VMAX
 
 
 class Roadmap:

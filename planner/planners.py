@@ -27,6 +27,11 @@ DEFAULT_PLANNER: Final[str] = "sipp"
 """The planner used when none is named (SIPP since issue 14: earlier arrivals, and at 50
 robots no slower than TERP at the median; docs/BENCHMARKS.md)."""
 
+PLANNING_WINDOW: Final[float] = 3.0
+"""The default planning window w (s): a robot departs w after it asks to plan (rounded up
+to δ; the adaptive window starts there). Every component's default (the agents, the
+simulations, the monitor's deadline bound, the launchers and ``cobra sim``) is this one."""
+
 
 class BestResponsePlanner(Protocol):
     """What the simulator and the agents need from a planner."""

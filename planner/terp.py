@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 from planner.conflicts import ConflictTable, conflict_table
 from planner.drivenclock import DrivenClock
-from planner.environment import Roadmap
+from planner.environment import RADIUS, VMAX, Roadmap
 from planner.reservations import Occupancy, StepMapper, StepTable, build_step_table
 from planner.trajectory import Trajectory
 
@@ -37,8 +37,8 @@ class TerpParams:
     """Planner parameters: time step δ (s), body radius (m), top speed (m/s)."""
 
     delta: float = DELTA
-    radius: float = 0.5
-    vmax: float = 1.0
+    radius: float = RADIUS
+    vmax: float = VMAX
 
 
 @dataclass

@@ -34,6 +34,7 @@ from fleet.messages import Alert, Event, Poses, Progress, TokenLog, TrajectoryMs
 from fleet.recording import Recorder, write_recording
 from fleet.wire import WireError, from_json, to_json, unpack
 from planner.envjson import load_environment
+from planner.planners import PLANNING_WINDOW
 from simulator.metrics import base_duration, shortest_lengths
 from simulator.monitor_core import MonitorCore
 
@@ -45,7 +46,7 @@ class MonitorConfig(BaseModel):
     connect: list[str] = Field(default_factory=lambda: [ROUTER], description="Zenoh router")
     env: str = Field(description="built-in site or site file")
     robots: int = Field(ge=1, description="fleet size n for the Lemma-34 bound")
-    window: float = Field(default=3.0, ge=0, description="planning window w (s)")
+    window: float = Field(default=PLANNING_WINDOW, ge=0, description="planning window w (s)")
     epoch: float = Field(description="shared clock epoch (Unix s)")
     speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
     report: str | None = Field(default=None, description="write the report (JSON) here")

@@ -11,6 +11,7 @@ from typing import Any, Literal
 from execution.delays import DelayConfig
 from fleet.recording import Recorder
 from planner.environment import Environment
+from planner.planners import PLANNING_WINDOW
 from planner.terp import DELTA
 from simulator.metrics import RunResult
 from simulator.taskstream import StreamConfig
@@ -25,7 +26,7 @@ class SimConfig(StreamConfig):
     """One simulated COBRA run (the task stream, then COBRA's own settings). Times in s."""
 
     delta: float = DELTA
-    window: float = 3.0
+    window: float = PLANNING_WINDOW
     adaptive: bool = False
     planning_cost: Literal["measured", "zero"] = "measured"
     check_collisions: bool = True
