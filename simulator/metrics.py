@@ -74,7 +74,8 @@ def task_rows(
     records: Mapping[str, Sequence[TaskRecord]],
     executed: Mapping[str, Trajectory] | None = None,
 ) -> list[dict[str, Any]]:
-    """One row per task (rejected ones included, with their reason).
+    """One row per task (rejected ones included, with their reason; cancelled ones with
+    when: ``cancelled``, None for the others).
 
     With the robots' ``executed`` trajectories, rows also get the first-touch prolongation.
     """
@@ -114,6 +115,7 @@ def task_rows(
                     "touch_prolongation": touch,
                     "total_prolongation": total,
                     "rejected": r.rejected,
+                    "cancelled": r.cancelled,
                 }
             )
     return rows

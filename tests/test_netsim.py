@@ -142,6 +142,7 @@ def test_the_operator_cancels_tasks_and_asks_their_state_over_memnet() -> None:
     assert fleet.status("nope") == {}
     done = [t for t in res.tasks if t["arrival"] is not None]
     assert len(done) == 24  # every cancelled task was replaced, as the dispatcher does
+    assert len([t for t in res.tasks if t["cancelled"] is not None]) == rep.cancelled
 
 
 def test_a_cancel_spec_is_read() -> None:
