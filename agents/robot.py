@@ -1,8 +1,9 @@
 """One robot as a sans-IO state machine: :class:`RobotNode`.
 
 A node joins the robot's COBRA logic (:class:`agents.agent_core.AgentCore`), its end of the
-distributed token (:class:`token_protocol.node.TokenNode`) and its task journal
-(:class:`agents.journal.Journal`). Inputs are method calls with ``now`` (fleet seconds)
+distributed token (:class:`token_protocol.node.TokenNode`), its task journal
+(:class:`agents.journal.Journal`) and its task book (:class:`agents.taskbook.TaskBook`).
+Inputs are method calls with ``now`` (fleet seconds)
 passed in; each returns a list of :data:`RobotAction` for the driver to carry out. It
 never reads a clock, sleeps, or does I/O; the Zenoh agent (:mod:`agents.process`), the
 fast simulation over the in-memory network (:mod:`memnet.netsim`) and the tests drive
@@ -14,7 +15,8 @@ key: a task or a cancel; typed: :meth:`submit` a :class:`~fleet.messages.Task`,
 :meth:`on_trajectory` (another robot's committed trajectory; a task waiting for that
 robot's goal asks for the token at once when it leaves), :meth:`on_query` (a token query
 for this robot: an accept, a prepare or a handover), :meth:`on_reply` (the answer to one
-of this robot's queries, or None: none came), :meth:`on_peer` (liveliness),
+of this robot's queries, or None: none came; with the driver's measure of how long it
+took, an accepted handover is logged), :meth:`on_peer` (liveliness),
 :meth:`on_progress` (a body's progress), :meth:`on_plan` (the planner's answer),
 :meth:`handle_timer` (at :meth:`next_timer`). Questions without actions:
 :meth:`task_status` (a :class:`~fleet.messages.TaskState`), :meth:`status`.
