@@ -352,7 +352,9 @@ class AgentProcess:
         loop (one thread hop less on every commit) nor for the deferred messages in the
         inbox (handling them later is a longer delivery delay, :mod:`agents.inbox`). The
         mutex makes the node step, its stores and the answer one unit, so stores are
-        written in the order the node made them; the rest of the step goes to the loop."""
+        written in the order the node made them. The rest of the step goes to the loop
+        (an accept or a prepare leaves none: the acceptor only stores and answers, so no
+        journal write can be posted behind a newer one)."""
         if peek_type(data) not in ("Accept", "Prepare"):
             return False
         with self.mutex:
