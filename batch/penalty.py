@@ -119,7 +119,7 @@ def plan_penalized(
         return None  # a parked body covers the goal for ever
     col = np.asarray(soft.counts[:H, goal], dtype=np.float64)
     suffix = (np.cumsum(col[::-1])[::-1]).tolist() + [0.0]  # conflicts at goal from s on
-    nbrs = tp._nbrs
+    nbrs = tp.neighbours
     w = float(weight)
 
     def key(v: int, s: int) -> int:
@@ -134,8 +134,8 @@ def plan_penalized(
     while heap:
         _, _, g, ov, v, s, pk = heapq.heappop(heap)
         if v < 0:
-            steps = tp._unwind(parent, pk)
-            traj = tp._trajectory(steps, 0.0)
+            steps = tp.unwind(parent, pk)
+            traj = tp.trajectory_of(steps, 0.0)
             return PenaltyResult(traj, ov, steps[-1][1])
         kv = key(v, s)
         if kv in parent:

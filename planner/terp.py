@@ -99,16 +99,17 @@ class TerpPlanner(DrivenClock):
         self.mapper = StepMapper(self.table, p.delta, p.radius)
         el = self.table.elements
         self._k = [int(k) for k in el.k.tolist()]
-        # per vertex: (neighbour, k, element ids of the k pieces in walking order); the
+        # per vertex: (neighbour, k, element ids of the k pieces in walking order; public
+        # for kPM's penalised search, batch.penalty); the
         # pieces of one direction are consecutive ids, so a range holds them (small)
-        self._nbrs: list[list[tuple[int, int, range]]] = []
+        self.neighbours: list[list[tuple[int, int, range]]] = []
         for v in range(self.roadmap.n_vertices):
             out = []
             for w, j in sorted(self.roadmap.adj[v]):
                 k = self._k[j]
                 first = el.piece(j, 0, v < w)
                 out.append((w, k, range(first, first + k)))
-            self._nbrs.append(out)
+            self.neighbours.append(out)
         # per vertex: (predecessor, k) over the edges one can arrive by (one-way lanes)
         self._preds: list[list[tuple[int, int]]] = [
             [(w, self._k[j]) for w, j in sorted(self.roadmap.radj[v])]
@@ -184,7 +185,7 @@ class TerpPlanner(DrivenClock):
         self.stats.search_s = self.now() - t1
         if steps is None:
             return None
-        return self._trajectory(steps, t_min)
+        return self.trajectory_of(steps, t_min)
 
     def _search(
         self,
@@ -212,7 +213,7 @@ class TerpPlanner(DrivenClock):
         H = tab.horizon
         dense = tab.dense.tobytes()
         static = tab.static.tobytes()
-        nbrs = self._nbrs
+        nbrs = self.neighbours
         base = s0 * n
         nv = self.roadmap.n_vertices
 
@@ -240,7 +241,7 @@ class TerpPlanner(DrivenClock):
             expanded += 1
             if v == goal and s >= goal_free:
                 st.expanded, st.result = expanded, "ok"
-                return self._unwind(parent, kv)
+                return self.unwind(parent, kv)
             if deadline is not None and expanded & 255 == 0 and self.now() > deadline:
                 st.expanded, st.result = expanded, "deadline"
                 return None
@@ -270,8 +271,9 @@ class TerpPlanner(DrivenClock):
         return None
 
     @staticmethod
-    def _unwind(parent: dict[int, tuple[int, int, int]], kv: int) -> list[tuple[int, int]]:
-        """(vertex, arrival step) of every state on the path, first = (start, departure)."""
+    def unwind(parent: dict[int, tuple[int, int, int]], kv: int) -> list[tuple[int, int]]:
+        """(vertex, arrival step) of every state on the path to ``kv`` in a search's
+        ``parent`` map, first = (start, departure)."""
         out = []
         while kv != -1:
             pk, v, s = parent[kv]
@@ -280,7 +282,9 @@ class TerpPlanner(DrivenClock):
         out.reverse()
         return out
 
-    def _trajectory(self, steps: Sequence[tuple[int, int]], t_min: float) -> Trajectory:
+    def trajectory_of(self, steps: Sequence[tuple[int, int]], t_min: float) -> Trajectory:
+        """The trajectory through ``steps`` ((vertex, arrival step) pairs), waiting at the
+        first vertex from ``t_min``."""
         d = self.params.delta
         pos = self.roadmap.pos
         v0, s_dep = steps[0]
