@@ -6,9 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from fleet.messages import TokenLog, TrajectoryMsg
+from fleet.recording import Recorder, read_recording, write_recording
 from simulator.monitor import take
 from simulator.monitor_core import MonitorCore
-from fleet.recording import Recorder, read_recording, write_recording
 
 
 def _core() -> MonitorCore:

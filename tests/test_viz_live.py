@@ -16,10 +16,10 @@ import msgpack
 import pytest
 
 from fleet.keys import Keys
+from fleet.recording import read_recording
 from planner.builtin import builtin
 from tests.chromium import find_chromium, run_chromium
 from viz.live import LiveView
-from fleet.recording import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 
