@@ -9,8 +9,9 @@ from typing import Any
 
 from cobra_cli.common import UserError
 from planner.doctor import FixResult, fix_endpoints
+from planner.envfile import save_env_json
 from planner.environment import Environment
-from planner.envjson import load_environment, save_env_json
+from planner.envjson import load_environment
 from planner.sites import SiteOptions, is_site_file, load_site, parse_spec
 from planner.wellformed import check_well_formed
 

@@ -408,7 +408,7 @@ def import_site(spec: str, fleet_config: str | None, logdir: Path) -> str:
 
     Built-in names and .xml/.json files are returned unchanged.
     """
-    from planner.envjson import save_env_json
+    from planner.envfile import save_env_json
     from planner.sites import SiteOptions, is_site_file, load_site, parse_spec
 
     path, extra = parse_spec(spec)

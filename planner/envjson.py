@@ -1,27 +1,19 @@
 """Loading an environment by name or path, and the time step δ that goes with a site.
 
 :func:`load_environment` takes a built-in name (:mod:`planner.builtin`), an ICAPS-2015
-``.xml`` file, a project ``.json`` file (the format of :mod:`planner.envfile`, whose
-reader and writer are re-exported here) or a site file (:mod:`planner.sites`).
+``.xml`` file, a project ``.json`` file (the format of :mod:`planner.envfile`) or a
+site file (:mod:`planner.sites`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from planner.envfile import EnvFile, load_env_json, save_env_json, to_json_dict
+from planner.envfile import load_env_json
 from planner.environment import EnvError, Environment, RobotSpec
 from planner.sites import SiteOptions, is_site_file, load_site, parse_spec
 
-__all__ = [
-    "ICAPS_DELTA",
-    "EnvFile",
-    "default_delta",
-    "load_env_json",
-    "load_environment",
-    "save_env_json",
-    "to_json_dict",
-]
+__all__ = ["ICAPS_DELTA", "default_delta", "load_environment"]
 
 
 ICAPS_DELTA = 0.54

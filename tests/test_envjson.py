@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from planner.envfile import load_env_json, save_env_json
 from planner.environment import EnvError, Environment, RobotSpec, make_roadmap
-from planner.envjson import load_env_json, load_environment, save_env_json
+from planner.envjson import load_environment
 
 
 def small_env() -> Environment:
@@ -59,7 +60,7 @@ def _write(tmp_path, data) -> str:
     ],
 )
 def test_bad_files(tmp_path, mutate, message):
-    from planner.envjson import to_json_dict
+    from planner.envfile import to_json_dict
 
     d = to_json_dict(small_env())
     mutate(d)

@@ -14,8 +14,9 @@ from sitefixtures import write_ros_map
 
 from cobra_cli.main import main
 from planner.doctor import fix_endpoints
+from planner.envfile import load_env_json, save_env_json
 from planner.environment import EnvError, Environment, Roadmap, RobotSpec
-from planner.envjson import load_env_json, load_environment, save_env_json
+from planner.envjson import load_environment
 from planner.sites import SiteOptions, load_site
 from planner.sites.common import parse_spec
 from planner.sites.movingai import load_movingai

@@ -19,7 +19,7 @@ from test_precedence import corridor
 
 from fleet.bus import Bus, open_bus, zenoh_config
 from fleet.keys import Keys
-from planner.envjson import save_env_json
+from planner.envfile import save_env_json
 
 pytestmark = pytest.mark.integration
 
