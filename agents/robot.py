@@ -71,6 +71,7 @@ from agents.journal import Journal
 from agents.taskbook import PERSISTED, TaskBook, cancel_of
 from fleet.messages import Event, Progress, Task, TaskState, TokenLog, TrajectoryMsg
 from fleet.wire import MAX_PAYLOAD, WireError, from_json
+from planner.environment import RADIUS
 from planner.trajectory import Trajectory
 from token_protocol import node as tp
 from token_protocol.token_messages import (
@@ -124,7 +125,7 @@ class RobotConfig:
 
     agent: AgentConfig = field(default_factory=AgentConfig)
     token: tp.TokenConfig = field(default_factory=tp.TokenConfig)
-    radius: float = 0.5
+    radius: float = RADIUS
     think: float = 0.0
 
 

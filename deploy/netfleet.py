@@ -40,12 +40,12 @@ from deploy.judge import Verdict, judge, load
 from deploy.local import PY, Children, agent_args, component_args, genesis_args, router_args
 from deploy.router import READY as ROUTER_READY
 from deploy.testbed import NetnsError, Testbed
+from fleet.bus import PORT
 from fleet.links import LEASE_MS
 from planner.envjson import load_environment
 from simulator.monitor import READY as MONITOR_READY
 from simulator.world import READY as WORLD_READY
 
-PORT = 7447
 LOCAL = f"tcp/127.0.0.1:{PORT}"
 
 

@@ -29,14 +29,14 @@ from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 
-from planner.environment import EnvError, Environment, Point, RobotSpec
+from planner.environment import RADIUS, VMAX, EnvError, Environment, Point, RobotSpec
 
 #: Grid spacing of the COBRA evaluation (m).
 SPACING = 1.3
 #: Distance (m) from a wall or shelf face to the first grid row / endpoint row.
 MARGIN = 0.6
 #: The default body: r = 0.5 m, v_max = 1 m/s.
-ROBOT = RobotSpec(radius=0.5, vmax=1.0)
+ROBOT = RobotSpec(radius=RADIUS, vmax=VMAX)
 
 Poly = list[Point]
 

@@ -25,15 +25,15 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from planner.environment import EnvError, Environment, Roadmap, RobotSpec
+from planner.environment import RADIUS, VMAX, EnvError, Environment, Roadmap, RobotSpec
 
 XY = tuple[float, float]
 
 
 class _Robot(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    radius: float = Field(default=0.5, gt=0)
-    vmax: float = Field(default=1.0, gt=0)
+    radius: float = Field(default=RADIUS, gt=0)
+    vmax: float = Field(default=VMAX, gt=0)
 
 
 class EnvFile(BaseModel):

@@ -35,6 +35,7 @@ from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of
 from fleet.messages import DelayCommand, Event, Poses, Progress, TrajectoryMsg
 from fleet.wire import WireError, from_json, pack, to_json, unpack
+from planner.environment import RADIUS
 from planner.terp import DELTA
 from planner.trajectory import Trajectory
 
@@ -57,7 +58,7 @@ class WorldConfig(BaseModel):
     delay_stop: list[str] = Field(default_factory=list, description="ROBOT@T+D (D: s or inf)")
     delay_seed: int = Field(default=1, description="seed of the random delays")
     delta: float = Field(default=DELTA, gt=0, description="the fleet's time step δ (s)")
-    radius: float = Field(default=0.5, gt=0, description="body radius (m) for precedence")
+    radius: float = Field(default=RADIUS, gt=0, description="body radius (m) for precedence")
     progress_hz: float = Field(default=2.0, gt=0, description="progress messages per second")
 
 
