@@ -121,9 +121,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     for a, b, t, d in collisions:
         recorder.add(Alert(kind="collision", t=t, robots=[a, b], detail=f"distance {d:.3f} m"))
     done = sum(1 for t in res.tasks if t["arrival"] is not None)
+    cancelled = sum(1 for t in res.tasks if t.get("cancelled") is not None)
     print(
         f"{res.method} on {env.name}: {args.robots} robots, seed {args.seed}: "
-        f"{done}/{len(res.tasks)} tasks, makespan {res.makespan:.1f} s, "
+        f"{done}/{len(res.tasks) - cancelled} tasks"
+        + (f" ({cancelled} more cancelled)" if cancelled else "")
+        + f", makespan {res.makespan:.1f} s, "
         f"{res.handovers} handovers, {len(collisions)} collisions, wall {res.wall_s:.2f} s"
     )
     if args.execution != "plan":
@@ -137,6 +140,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
             f"{report.splits} splits; "
             f"{report.elections} elections ({report.regenerations} won), {report.rejected} "
             f"tasks refused and replaced, {report.messages} messages delivered"
+            + (
+                f"; {report.cancels} cancels sent, {report.cancelled} granted"
+                if report.cancels
+                else ""
+            )
         )
         bad = len(report.stale) + len(report.overlaps)
         print(
