@@ -17,6 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CORES = [
     *(m.name for m in pkgutil.walk_packages([str(ROOT / "planner")], "planner.")),
     *(m.name for m in pkgutil.walk_packages([str(ROOT / "token_protocol")], "token_protocol.")),
+    *(m.name for m in pkgutil.walk_packages([str(ROOT / "execution")], "execution.")),
+    *(m.name for m in pkgutil.walk_packages([str(ROOT / "batch")], "batch.")),
     "agents.agent_core",
     "agents.robot",
     "agents.journal",
