@@ -251,7 +251,7 @@ class AgentProcess:
         self.bus.subscribe_raw(
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
-        self.bus.queryable(k.token_handover(r), self._on_query, now=self._on_query_now)
+        self.bus.queryable(k.token_query(r), self._on_query, now=self._on_query_now)
         if self.cfg.use_progress:  # issue 15: late robots (agents/view.py)
             self.bus.subscribe(k.all_progress, self._on_progress)
         self.bus.alive(k.alive(r))
@@ -410,7 +410,7 @@ class AgentProcess:
         """Send one token query now; its answer (or its absence) goes to the node."""
         t0 = time.perf_counter()
         replies = self.bus.query(
-            self.keys.token_handover(recipient), self._encoded(msg), self.cfg.ack_timeout, True
+            self.keys.token_query(recipient), self._encoded(msg), self.cfg.ack_timeout, True
         )
         asyncio.ensure_future(self._answered(recipient, msg, replies, t0))
 

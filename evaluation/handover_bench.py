@@ -1,7 +1,7 @@
 """The token handover path alone, between two processes over a Zenoh router.
 
 ``cobra bench handover --robots 50 --knots 60 --samples 300``: a router, a responder
-process serving ``token/handover/b`` as an agent does (decode the ``Handover``, reply
+process serving ``token/query/b`` as an agent does (decode the ``Handover``, reply
 an encoded ``HandoverAck``), and this process as the sender. It times send → ack as the
 agent does (``Bus.get``, replies by callback), with a Φ of ``robots`` trajectories of
 ``knots`` knots of which one changes per handover, as in a fleet. So it gives the floor
@@ -58,7 +58,7 @@ async def serve(connect: str) -> None:
             ack = HandoverAck(robot="b", ballot=tok.ballot, seq=tok.seq, accepted=True)
             reply(encode(ack))
 
-    bus.queryable(Keys(FLEET).token_handover("b"), on_handover)
+    bus.queryable(Keys(FLEET).token_query("b"), on_handover)
     print("ready", flush=True)
     try:
         await asyncio.Event().wait()
@@ -71,7 +71,7 @@ async def _measure(
 ) -> dict[str, float]:
     rng = random.Random(1)
     phi = _phi(robots, knots, rng)
-    key = Keys(FLEET).token_handover("b")
+    key = Keys(FLEET).token_query("b")
     lat, enc, dec = [], [], []
     tok = Token(ballot=Ballot(n=1, robot="b", inc=1), seq=0, phi=phi, holder="b", t=0.0)
     for i in range(samples + 20):  # the first 20 warm up

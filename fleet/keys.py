@@ -93,10 +93,10 @@ class Keys:
         """Token requests, broadcast."""
         return f"{self.root}/token/request"
 
-    def token_handover(self, robot: str) -> str:
+    def token_query(self, robot: str) -> str:
         """Queryable of ``robot`` for the token's direct messages: an accept, a prepare or
         a handover is a query to it, the reply its answer."""
-        return f"{self.root}/token/handover/{robot}"
+        return f"{self.root}/token/query/{robot}"
 
     @property
     def roster(self) -> str:

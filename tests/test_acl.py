@@ -101,7 +101,7 @@ def test_who_may_send_what() -> None:
     assert senders("query", K.task("r1")) == {"operator"}
     assert senders("declare_queryable", K.task("r1")) == {"agent"}
     assert senders("put", K.roster) == {"operator"}
-    for key in (K.token_request, K.token_handover("r1"), K.token_log):
+    for key in (K.token_request, K.token_query("r1"), K.token_log):
         assert senders("put", key) == senders("query", key) == {"agent"}, key
         assert senders("declare_queryable", key) == {"agent"}, key
     assert senders("liveliness_token", K.alive("r1")) == {"agent"}

@@ -148,7 +148,7 @@ async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None
     b = Ballot(n=2, robot="r1", inc=ap.node.token.inc)
     tok = Token(ballot=b, seq=5, phi={}, holder="r1", t=ap.clock.now())
     offer = Handover(token=tok, sender="r2", sent_at=ap.clock.now())
-    ap._on_query("t/token/handover/r1", encode(offer), lambda data: order.append("reply"))
+    ap._on_query("t/token/query/r1", encode(offer), lambda data: order.append("reply"))
     assert order == ["reply", "do"]
     assert ap._held_back  # and then it took the token: its beacon waits for beacon_delay
 

@@ -18,7 +18,7 @@ from simulator.world import World
 def test_keys_are_under_the_fleet_root():
     k = Keys("site1")
     assert k.task("r3") == "cobra/site1/robots/r3/task"
-    assert k.token_handover("r3") == "cobra/site1/token/handover/r3"
+    assert k.token_query("r3") == "cobra/site1/token/query/r3"
     assert k.alive("r3") == "cobra/site1/alive/r3"
     assert robot_of(k.events("r7")) == "r7" and robot_of(k.alive("r2")) == "r2"
     with pytest.raises(ValueError, match="fleet name"):

@@ -155,7 +155,7 @@ def test_only_an_operator_may_query_with_a_task(s: dict[str, zenoh.Session]) -> 
 def test_a_viewer_cannot_send_or_query_token_messages(s: dict[str, zenoh.Session]) -> None:
     inbox = Inbox()
     sub = s["agent"].declare_subscriber(K.token_request, inbox)
-    handover = K.token_handover("r3")
+    handover = K.token_query("r3")
     asked: list[bytes] = []
 
     def serve(query: zenoh.Query) -> None:
@@ -187,7 +187,7 @@ def test_a_viewer_cannot_fake_a_robot(s: dict[str, zenoh.Session]) -> None:
     real = s["agent2"].liveliness().declare_token(K.alive("r4"))
     fake = s["viewer"].liveliness().declare_token(K.alive("r5"))
     impostor = s["viewer"].declare_queryable(
-        K.token_handover("r5"), lambda q: q.reply(q.key_expr, b"stolen")
+        K.token_query("r5"), lambda q: q.reply(q.key_expr, b"stolen")
     )
     try:
         seen: set[str] = set()
@@ -210,7 +210,7 @@ def test_a_viewer_cannot_fake_a_robot(s: dict[str, zenoh.Session]) -> None:
         time.sleep(QUIET)
         watch.undeclare()
         assert watched.items == [K.alive("r4").encode()]
-        replies = s["agent"].get(K.token_handover("r5"), payload=b"h", timeout=QUIET)
+        replies = s["agent"].get(K.token_query("r5"), payload=b"h", timeout=QUIET)
         assert [r for r in replies if r.ok] == []
     finally:
         impostor.undeclare()

@@ -92,7 +92,7 @@ def test_bad_token_messages_over_zenoh(
     s = session_for(fleet)
     s.put(fleet.keys.token_request, payload)
     # a forged handover straight to the robot's queryable: must be refused, never taken
-    for reply in s.get(fleet.keys.token_handover(robot), payload=payload, timeout=2.0):
+    for reply in s.get(fleet.keys.token_query(robot), payload=payload, timeout=2.0):
         if reply.ok is not None:
             ack = msgpack.unpackb(reply.ok.payload.to_bytes())
             assert ack["body"]["accepted"] is False
