@@ -7,7 +7,7 @@ Port 0 listens on a free port: the ready line (:data:`READY` and the endpoints) 
 so whoever starts a router never races another process for a port. ``--connect``
 (repeatable) links this router to other routers (several hosts, one fleet). The link
 settings (lease, keep-alive, reconnect back-off) and the project's defaults are those of
-:mod:`deploy.links`, also on a hand-written ``--config``, which is only the base they are
+:mod:`fleet.links`, also on a hand-written ``--config``, which is only the base they are
 merged onto.
 """
 

@@ -13,7 +13,7 @@ the ballot it reserves for the next holder, if any).
   reserved ballot, so no election can slip in between a holder and its successor.
 
 The state must survive a restart (:meth:`dump` / :meth:`load`; the binding writes it
-before it sends the answer, as :class:`~agents.robot.Store` says). An acceptor that lost
+before it sends the answer, as :class:`~token_protocol.actions.Store` says). An acceptor that lost
 its state (``amnesiac``) answers nothing until the operator re-adds it to the roster.
 A short *stickiness* (``sticky_until``, fed by the holder's beacons) makes it refuse the
 Prepares of other robots while a holder is visibly active: that affects only liveness (a
