@@ -32,7 +32,14 @@ from pydantic import BaseModel, Field
 from agents.agent_core import AgentConfig, Plan
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
-from agents.robot import Note, Persist, Publish, RobotAction, RobotConfig, RobotNode
+from agents.robot import (
+    Note,
+    Persist,
+    Publish,
+    RobotAction,
+    RobotConfig,
+    RobotNode,
+)
 from agents.slots import SlotFile
 from agents.view import VIEW_PLANNERS, plan_with_view
 from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
@@ -373,23 +380,20 @@ class AgentProcess:
         self._do(self._query(data, reply))
 
     def _query(self, data: bytes, reply: Any) -> list[RobotAction]:
-        """The one way a token query goes: the node's step; its first actions (stores,
-        written before the answer leaves, and the answer) carried out here, at once; the
-        rest returned for the loop. A query that cannot be read gets no answer (the
-        sender treats it as lost)."""
+        """The one way a token query goes: the node's answer (its stores written before
+        the answer leaves, then the answer) carried out here, at once; what follows
+        (:meth:`RobotNode.after_query`) returned for the loop. A query that cannot be
+        read gets no answer (the sender treats it as lost)."""
         msg = self._decode(data, DIRECT, "token query")
         if msg is None:
             return []
-        actions = self.node.on_query(msg, self.clock.now())
-        for i, a in enumerate(actions):
+        for a in self.node.on_query(msg, self.clock.now()):  # stores, then the answer
             self._trace(lambda a=a: repr(a)[:200])
             if isinstance(a, tp.Store):
                 self._store(a)
             elif isinstance(a, tp.Reply):
                 reply(encode(a.msg))
-            else:
-                return actions[i:]
-        return []
+        return self.node.after_query(self.clock.now())
 
     @_locked
     def _on_roster(self, key: str, data: bytes) -> None:

@@ -14,7 +14,8 @@ key: a task or a cancel; typed: :meth:`submit` a :class:`~fleet.messages.Task`,
 :meth:`cancel` a task id), :meth:`on_broadcast` (a token-protocol broadcast),
 :meth:`on_trajectory` (another robot's committed trajectory; a task waiting for that
 robot's goal asks for the token at once when it leaves), :meth:`on_query` (a token query
-for this robot: an accept, a prepare or a handover), :meth:`on_reply` (the answer to one
+for this robot: an accept, a prepare or a handover; its stores and answer only, then
+:meth:`after_query` for what follows), :meth:`on_reply` (the answer to one
 of this robot's queries, or None: none came; with the driver's measure of how long it
 took, an accepted handover is logged), :meth:`on_peer` (liveliness),
 :meth:`on_progress` (a body's progress), :meth:`on_plan` (the planner's answer),
@@ -240,6 +241,7 @@ class RobotNode:
         self.joined = False
         self.alive: set[str] = set(peers) | {robot}
         self._unpublished: _Unpublished | None = None
+        self._after_query: list[tp.Action] = []  # what follows the last query's answer
         self._trajectories = trajectories if trajectories is not None else TrajectoryCache()
         self._think: (
             tuple[tuple[tuple[int, str, int], int], float, dict[str, Trajectory]] | None
@@ -358,18 +360,26 @@ class RobotNode:
         return self._out(out)
 
     def on_query(self, msg: DirectMessage, now: float) -> list[RobotAction]:
-        """A query for this robot (an accept, a prepare or a handover). The actions begin
-        with what must be done before the answer leaves (:class:`~token_protocol.node.Store`)
-        and the answer (:class:`~token_protocol.node.Reply`; none: stay silent); what
-        follows may wait until the answer has gone. Nothing but stores comes before it."""
+        """A query for this robot (an accept, a prepare or a handover): only what must be
+        done before the answer leaves (:class:`~token_protocol.node.Store`) and the answer
+        (:class:`~token_protocol.node.Reply`; none: stay silent). The driver carries them
+        out at once, then calls :meth:`after_query` for what follows: taking a handed-over
+        token (Φ read, the best response asked for) is work its sender must not wait for."""
+        self._after_query = []
         sender = proposer_of(msg)
         if sender not in self.alive and sender != self.robot:
             return []  # a robot this one cannot see: no answer (the sender retries)
         actions = self.token.on_query(msg, now)
         first: list[RobotAction] = [a for a in actions if isinstance(a, tp.Store)]
         first += [a for a in actions if isinstance(a, tp.Reply)][:1]
-        rest: list[tp.Action] = [a for a in actions if not isinstance(a, (tp.Store, tp.Reply))]
-        return first + self._out(self._token_actions(rest, now))
+        self._after_query = [a for a in actions if not isinstance(a, (tp.Store, tp.Reply))]
+        return first
+
+    def after_query(self, now: float) -> list[RobotAction]:
+        """What follows the answer to the last query (:meth:`on_query`): for a handover,
+        the grant; for an accept or a prepare, nothing."""
+        rest, self._after_query = self._after_query, []
+        return self._out(self._token_actions(rest, now))
 
     def on_reply(
         self,

@@ -1,4 +1,7 @@
-"""``cobra bench planner``: time TERP on realistic tokens."""
+"""``cobra bench``: the planners on realistic tokens (``planner``), one token handover
+over Zenoh (``handover``), the fault-schedule search (``schedules``), the COBRA-vs-ORCA
+sweep with its ``table`` and ``plot``; ``cobra bench batch`` is in :mod:`cobra_cli.batch_cmd`.
+The benches themselves live in :mod:`evaluation` and :mod:`memnet.schedules`."""
 
 from __future__ import annotations
 
@@ -19,7 +22,7 @@ def register(sub: Any) -> None:
     """Register the ``bench`` subcommands."""
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", required=True)
-    p = bsub.add_parser("planner", help="time TERP best responses on realistic tokens")
+    p = bsub.add_parser("planner", help="time best responses (SIPP, TERP) on realistic tokens")
     p.add_argument(
         "--env",
         required=True,

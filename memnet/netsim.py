@@ -408,8 +408,7 @@ class Fleet:
 
         def deliver(q: Query) -> None:
             node, now = self.nodes[q.recipient], self._now(q.recipient)
-            actions = node.on_query(self._unpack(q.payload), now)
-            for i, act in enumerate(actions):  # stores, then the answer; the rest after it
+            for act in node.on_query(self._unpack(q.payload), now):  # stores, then the answer
                 if isinstance(act, tp.Store):
                     self.stores[q.recipient] = act.data  # on "disk" before the answer
                 elif isinstance(act, tp.Reply):
@@ -417,10 +416,7 @@ class Fleet:
                     if isinstance(answer, HandoverAck) and answer.accepted and not answer.reason:
                         self.report.handovers += 1
                     self.net.reply(q, self._pack(answer))
-                else:
-                    self.step(q.recipient, actions[i:])
-                    return
-            self.step(q.recipient, [])
+            self.step(q.recipient, node.after_query(now))
 
         def on_reply(q: Query, data: Any) -> None:
             if answered[0] or self.incarnation[sender] != inc:

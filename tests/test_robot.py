@@ -6,7 +6,14 @@ from typing import Any
 
 from agents.agent_core import Plan
 from agents.journal import Journal
-from agents.robot import Note, Persist, Publish, RobotConfig, RobotNode, departure_of
+from agents.robot import (
+    Note,
+    Persist,
+    Publish,
+    RobotConfig,
+    RobotNode,
+    departure_of,
+)
 from fleet.messages import Event, Task, TrajectoryMsg
 from planner.trajectory import Trajectory
 from token_protocol import node as tp
@@ -49,9 +56,11 @@ class Wire:
             elif isinstance(a, tp.Store):
                 self.stores[robot] = a.data
             elif isinstance(a, tp.Send):
-                acts = self.nodes[a.recipient].on_query(a.msg, now)
+                node = self.nodes[a.recipient]
+                acts = node.on_query(a.msg, now)
                 answer = next((x.msg for x in acts if isinstance(x, tp.Reply)), None)
-                self.run(a.recipient, acts, now)  # stores, then what follows the answer
+                self.run(a.recipient, acts, now)  # the stores
+                self.run(a.recipient, node.after_query(now), now)  # what follows the answer
                 if a.recipient not in self.mute and answer is not None:  # else: lost
                     acts = self.nodes[robot].on_reply(a.recipient, a.msg, answer, now)
                     self.run(robot, acts, now)
@@ -240,7 +249,10 @@ def test_a_query_is_answered_after_its_stores_and_before_anything_else() -> None
     gift = tok.model_copy(update={"holder": "b", "ballot": Ballot(n=5, robot="b", inc=b.token.inc)})
     acts = b.on_query(Handover(token=gift, sender="a", sent_at=2.0), 2.0)
     kinds = [type(a).__name__ for a in acts]
-    assert "Reply" in kinds and set(kinds[: kinds.index("Reply")]) <= {"Store"}, kinds
+    assert kinds[-1] == "Reply" and set(kinds[:-1]) <= {"Store"}, kinds  # the answer alone
+    rest = b.after_query(2.0)  # taking the token: after the answer has gone
+    assert any(isinstance(x, tp.Broadcast) for x in rest) and b.token.is_holder
+    assert b.after_query(2.0) == []  # once
 
 
 def test_an_accepted_handover_is_logged_with_the_drivers_measure() -> None:
