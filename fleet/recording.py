@@ -27,6 +27,7 @@ import msgpack
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fleet.messages import Alert, Event, TokenLog, TrajectoryMsg
+from token_protocol.actions import departure as token_departure
 
 FORMAT: Final = "cobra-recording"
 VERSION: Final = 2
@@ -120,14 +121,10 @@ class Recorder:
 
 
 def departure(knots: Sequence[Sequence[float]]) -> float:
-    """When a trajectory leaves its first position (its end if it never moves)."""
-    x0, y0 = knots[0][1], knots[0][2]
-    last = knots[0][0]
-    for t, x, y in knots:
-        if x != x0 or y != y0:
-            return last
-        last = t
-    return last
+    """When a trajectory leaves its first position (its end if it never moves): the
+    token's definition (:func:`token_protocol.actions.departure`)."""
+    t = token_departure(knots)
+    return knots[-1][0] if t is None else t
 
 
 def write_recording(path: str | Path, rec: Recording) -> Path:

@@ -20,12 +20,12 @@ ROOT = Path(__file__).resolve().parents[1]
 BELOW: dict[str, set[str]] = {
     "planner": set(),
     "token_protocol": set(),
-    "fleet": set(),
+    "fleet": {"token_protocol"},
     "execution": {"planner"},
     "batch": {"planner"},
     "agents": {"planner", "token_protocol", "execution", "fleet"},
-    "simulator": {"planner", "execution", "fleet", "agents"},
-    "viz": {"planner", "fleet"},
+    "simulator": {"planner", "token_protocol", "execution", "fleet", "agents"},
+    "viz": {"planner", "token_protocol", "fleet"},
     "memnet": {"planner", "token_protocol", "execution", "fleet", "agents", "simulator"},
     "deploy": {"planner", "token_protocol", "execution", "fleet", "agents", "simulator", "viz"},
 }

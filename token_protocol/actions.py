@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TypeAlias
 
@@ -201,7 +202,7 @@ def majority(acceptors: list[str] | tuple[str, ...]) -> int:
     return len(acceptors) // 2 + 1
 
 
-def departure(knots: list[list[float]]) -> float | None:
+def departure(knots: Sequence[Sequence[float]]) -> float | None:
     """When the robot leaves the first knot's position (None: it never moves)."""
     x0, y0 = knots[0][1], knots[0][2]
     last = knots[0][0]
