@@ -387,13 +387,14 @@ class AgentProcess:
         msg = self._decode(data, DIRECT, "token query")
         if msg is None:
             return []
-        for a in self.node.on_query(msg, self.clock.now()):  # stores, then the answer
+        now = self.clock.now()
+        for a in self.node.on_query(msg, now):  # stores, then the answer
             self._trace(lambda a=a: repr(a)[:200])
             if isinstance(a, tp.Store):
                 self._store(a)
             elif isinstance(a, tp.Reply):
                 reply(encode(a.msg))
-        return self.node.after_query(self.clock.now())
+        return self.node.after_query(now)
 
     @_locked
     def _on_roster(self, key: str, data: bytes) -> None:

@@ -151,7 +151,8 @@ def network_args(p: argparse.ArgumentParser) -> None:
         "--faults",
         default="",
         help="with --network memnet, what goes wrong, per robot and minute: kill:R[/RESTART_S], "
-        "freeze:R[/S], blip:S[@R], split:S[@R], loss:P, dup:P, reorder:P, delay:A-Bms "
+        "freeze:R[/S], blip:S[@R], split:S[@R], loss:P, dup:P, reorder:P, delay:A-Bms; "
+        "cancel:P[/S] (the operator cancels each task with probability P, within S s) "
         "(e.g. kill:0.05,blip:1.5s)",
     )
 
