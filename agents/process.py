@@ -45,7 +45,7 @@ from agents.view import VIEW_PLANNERS, plan_with_view
 from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
 from fleet.clock import SharedClock
 from fleet.departures import DepartureLog
-from fleet.keys import Keys, check_name, robot_of
+from fleet.keys import ANY, Keys, check_name, robot_of, sender_of
 from fleet.links import LEASE_MS
 from fleet.messages import Progress, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
@@ -59,6 +59,7 @@ from token_protocol.token_messages import (
     Prepare,
     ProtocolError,
     RosterChange,
+    TokenRequest,
     TokenSeen,
     decode,
     encode,
@@ -67,6 +68,24 @@ from token_protocol.token_messages import (
 )
 
 DIRECT = (Accept, Prepare, Handover)
+
+
+def claimed_by(msg: Any) -> str | None:
+    """The robot a token message says sent it (None: a kind no robot sends). A receiver
+    drops it unless that is the robot its key names (:func:`fleet.keys.sender_of`), which
+    the access control lets only that robot's certificate write (:mod:`fleet.acl`)."""
+    if isinstance(msg, TokenRequest):
+        return msg.robot
+    if isinstance(msg, TokenSeen):
+        return msg.holder
+    if isinstance(msg, Accept):
+        return msg.token.ballot.robot
+    if isinstance(msg, Prepare):
+        return msg.ballot.robot
+    if isinstance(msg, Handover):
+        return msg.sender
+    return None
+
 
 TRACE = bool(os.environ.get("COBRA_TRACE"))
 """``COBRA_TRACE=1``: print every action of the robot to stderr (the agent's log)."""
@@ -226,6 +245,10 @@ class AgentProcess:
         self._put_trajectory: Callable[[bytes], None] = self._no_publisher
         self._last_sent: tuple[Any, bytes] | None = None
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
+        self.forged = 0
+        self.duplicate = False
+        """Set when this process gave way to another process of its id."""
+        """Messages dropped because their payload names another robot than their key."""
         self.departures = DepartureLog(cfg.departures_log) if cfg.departures_log else None
         if self.departures is not None:
             x, y = endpoints[cfg.start]
@@ -250,8 +273,8 @@ class AgentProcess:
         self._put_event = self.bus.publisher(k.events(r), self.cfg.cache)
         self._put_trajectory = self.bus.publisher(k.trajectory(r), self.cfg.cache)
         self.bus.queryable(k.all_task_status, self._task_status)
-        self.bus.subscribe(k.task(r), lambda key, data: self._submit(data))
-        self.bus.queryable(k.task(r), lambda key, data, reply: reply(self._submit(data)))
+        self.bus.subscribe(k.task(r), lambda key, data: self._submit(data, key))
+        self.bus.queryable(k.task(r), lambda key, data, reply: reply(self._submit(data, key)))
         self.bus.queryable(k.status(r), lambda key, data, reply: reply(self._status()))
         self.bus.subscribe_raw(k.token_request, lambda key, d: self._received("broadcast", key, d))
         self.bus.subscribe(k.roster, self._on_roster)
@@ -281,10 +304,12 @@ class AgentProcess:
 
     # ------------------------------------------------------------ inputs
     @_locked
-    def _submit(self, data: bytes) -> bytes:
-        """A task or a cancel on the task key: the node's answer."""
+    def _submit(self, data: bytes, key: str) -> bytes:
+        """A task or a cancel on the task key: the node's answer (logged with the operator
+        the key names, which the access control makes true)."""
         self._drain()
         answer, actions = self.node.on_task_message(data, self.clock.now())
+        print(f"{self.robot}: from operator {sender_of(key)}: {answer}"[:300], file=sys.stderr)
         self._do(actions)
         return json.dumps(answer).encode()
 
@@ -319,6 +344,9 @@ class AgentProcess:
                     msg = decode(it.data)
                 except ProtocolError:
                     continue
+                if claimed_by(msg) != sender_of(it.key):
+                    self._forged(it.key, msg)
+                    continue
                 self._trace(lambda m=msg: f"got {m!r}"[:300])
                 self._do(self.node.on_broadcast(msg, it.now))  # type: ignore[arg-type]
                 continue
@@ -326,7 +354,10 @@ class AgentProcess:
                 traj = unpack(it.data, TrajectoryMsg)
             except WireError:
                 continue
-            if traj.robot == self.robot or traj.robot != robot_of(it.key):
+            if traj.robot != robot_of(it.key):
+                self._forged(it.key, traj)
+                continue
+            if traj.robot == self.robot:
                 continue
             remember_knots([list(k) for k in traj.knots])  # the next token decodes from it
             self._do(self.node.on_trajectory(traj, it.now))
@@ -339,6 +370,36 @@ class AgentProcess:
             return
         if msg.robot == robot_of(key):
             self._do(self.node.on_progress(msg, self.clock.now()))
+        else:
+            self._forged(key, msg)
+
+    def on_incarnation(self, me: str) -> Callable[[str, bool], None]:
+        """The handler of this robot's incarnation tokens: when two processes of one id
+        started together (each saw none of the other at its start), the one with the
+        larger session id stops, so at most one goes on once each has seen the other."""
+
+        def seen(key: str, alive: bool) -> None:
+            other = sender_of(key)
+            if not alive or other == me:
+                return
+            if me > other:
+                print(f"agent {self.robot}: {DUPLICATE} ({other}); stopping", file=sys.stderr)
+                self.duplicate = True
+                self.stop.set()
+            else:
+                print(f"agent {self.robot}: {DUPLICATE} ({other}); it stops", file=sys.stderr)
+
+        return seen
+
+    def _forged(self, key: str, msg: Any) -> None:
+        """Count and log a message whose payload names another sender than its key."""
+        self.forged += 1
+        if self.forged <= 10 or self.forged % 100 == 0:
+            print(
+                f"{self.robot}: dropped a {type(msg).__name__} on {key} that names another "
+                f"robot ({self.forged} so far)",
+                file=sys.stderr,
+            )
 
     def _decode(self, data: bytes, kinds: Any, what: str) -> Any:
         """A message of one of ``kinds`` (None, with a log line, for anything else)."""
@@ -365,7 +426,7 @@ class AgentProcess:
         if peek_type(data) not in ("Accept", "Prepare"):
             return False
         with self.mutex:
-            rest = self._query(data, reply)
+            rest = self._query(key, data, reply)
         self.bus.post(self._locked_do, rest)  # empty or not: the loop re-arms the timer
         return True
 
@@ -377,15 +438,18 @@ class AgentProcess:
     def _on_query(self, key: str, data: bytes, reply: Any) -> None:
         """A handover for this robot (or a query :meth:`_on_query_now` did not take)."""
         self._drain()
-        self._do(self._query(data, reply))
+        self._do(self._query(key, data, reply))
 
-    def _query(self, data: bytes, reply: Any) -> list[RobotAction]:
+    def _query(self, key: str, data: bytes, reply: Any) -> list[RobotAction]:
         """The one way a token query goes: the node's answer (its stores written before
         the answer leaves, then the answer) carried out here, at once; what follows
         (:meth:`RobotNode.after_query`) returned for the loop. A query that cannot be
         read gets no answer (the sender treats it as lost)."""
         msg = self._decode(data, DIRECT, "token query")
         if msg is None:
+            return []
+        if claimed_by(msg) != sender_of(key):
+            self._forged(key, msg)
             return []
         now = self.clock.now()
         for a in self.node.on_query(msg, now):  # stores, then the answer
@@ -401,6 +465,11 @@ class AgentProcess:
         msg = self._decode(data, RosterChange, "roster change")
         if msg is None:
             return
+        print(
+            f"{self.robot}: roster change {msg.change_id} ({msg.op} {msg.robot}) from "
+            f"operator {sender_of(key)}",
+            file=sys.stderr,
+        )
         self._drain()
         self._do(self.node.on_broadcast(msg, self.clock.now()))
 
@@ -415,7 +484,10 @@ class AgentProcess:
         """Send one token query now; its answer (or its absence) goes to the node."""
         t0 = time.perf_counter()
         replies = self.bus.query(
-            self.keys.token_query(recipient), self._encoded(msg), self.cfg.ack_timeout, True
+            self.keys.token_query(recipient, self.robot),
+            self._encoded(msg),
+            self.cfg.ack_timeout,
+            True,
         )
         asyncio.ensure_future(self._answered(recipient, msg, replies, t0))
 
@@ -488,7 +560,7 @@ class AgentProcess:
                 self._put_trajectory(pack(a.msg))
                 self._flush_broadcasts()
             else:
-                self.bus.put(self.keys.token_log, pack(a.msg))
+                self.bus.put(self.keys.token_log_of(self.robot), pack(a.msg))
         self.inbox.urgent = self.node.urgent
         self.wake.set()
 
@@ -507,12 +579,12 @@ class AgentProcess:
             self._held_back = [data]
             asyncio.get_running_loop().call_later(self.cfg.beacon_delay, self._flush_broadcasts)
         else:
-            self.bus.put(self.keys.token_request, data)
+            self.bus.put(self.keys.token_broadcast(self.robot), data)
 
     def _flush_broadcasts(self) -> None:
         held, self._held_back = self._held_back or [], None
         for data in held:
-            self.bus.put(self.keys.token_request, data)
+            self.bus.put(self.keys.token_broadcast(self.robot), data)
 
     def _trace(self, text: Any) -> None:
         """Trace line (``COBRA_TRACE=1``); ``text()`` is only formatted when tracing."""
@@ -525,10 +597,33 @@ def ready_line(robot: str) -> str:
     return f"agent {robot}: ready"
 
 
-async def run(cfg: AgentProcessConfig) -> None:
-    """Run one agent until SIGTERM/SIGINT."""
+DUPLICATE = "another process of this robot is alive"
+"""The start of the error line of an agent refused because its id is taken."""
+
+
+async def sole(bus: Bus, keys: Keys, robot: str, lease_ms: int) -> bool:
+    """True once no other process of ``robot`` holds an incarnation token
+    (:meth:`fleet.keys.Keys.incarnation`); False if one still does after two leases and a
+    second (a killed process's token outlives it by up to a lease, so a restart waits)."""
+    end = time.monotonic() + 2 * lease_ms / 1000 + 1.0
+    while True:
+        others = await bus.alive_now(keys.incarnation(robot, ANY), timeout=1.0)
+        if not others:
+            return True
+        if time.monotonic() > end:
+            return False
+        await asyncio.sleep(0.2)
+
+
+async def run(cfg: AgentProcessConfig) -> int:
+    """Run one agent until SIGTERM/SIGINT; 3 if another process of its id is alive."""
     clock = SharedClock(cfg.epoch if cfg.epoch is not None else time.time(), cfg.speed)
-    bus = await open_bus(client_config("agent", cfg.connect, lease_ms=cfg.lease_ms))
+    bus = await open_bus(client_config(cfg.id, cfg.connect, lease_ms=cfg.lease_ms))
+    keys = Keys(cfg.fleet)
+    if not await sole(bus, keys, cfg.id, cfg.lease_ms):
+        print(f"agent {cfg.id}: error: {DUPLICATE} in fleet {cfg.fleet}", file=sys.stderr)
+        bus.close()
+        return 3
     agent = AgentProcess(cfg, bus, clock)
     # modules, site and planner tables live as long as the process: out of the cyclic
     # collector's reach, so a full collection scans only what came later
@@ -539,12 +634,16 @@ async def run(cfg: AgentProcessConfig) -> None:
         loop.add_signal_handler(sig, agent.stop.set)
     try:
         agent.start()
+        me = str(bus.session.info.zid())
+        bus.alive(keys.incarnation(cfg.id, me))
+        bus.watch_alive(keys.incarnation(cfg.id, ANY), agent.on_incarnation(me))
         print(ready_line(cfg.id), file=sys.stderr, flush=True)  # for launchers
         timers = asyncio.ensure_future(agent.timers())
         await agent.stop.wait()
         timers.cancel()
     finally:
         bus.close()
+    return 3 if agent.duplicate else 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -581,5 +680,4 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - one-line user error
         print(f"agent: error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
-    asyncio.run(run(cfg))
-    return 0
+    return asyncio.run(run(cfg))

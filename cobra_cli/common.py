@@ -29,7 +29,8 @@ def run_as_operator(
     """
     import zenoh
 
-    from fleet.bus import CREDS_ENV, ROUTER, client_config, open_bus
+    from fleet.acl import CA, CERTS_ENV, OPERATOR_ENV, cert_path, operator_name
+    from fleet.bus import ROUTER, client_config, open_bus
 
     connect = args.connect or [ROUTER]
     for dest, flag in (
@@ -41,12 +42,17 @@ def run_as_operator(
         if value is not None and not value > 0:
             raise UserError(f"--{flag} must be positive, not {value:g}")
     if args.secure:
-        if not (Path(args.secure) / "users.txt").is_file():
-            raise UserError(f"--secure {args.secure}: no users.txt there")
-        os.environ[CREDS_ENV] = args.secure
+        if not (Path(args.secure) / CA).is_file():
+            raise UserError(f"--secure {args.secure}: no {CA} there (cobra secure init)")
+        if not cert_path(Path(args.secure), operator_name()).is_file():
+            raise UserError(
+                f"--secure {args.secure}: no certificate of operator {operator_name()!r} "
+                f"there (${OPERATOR_ENV} names the operator)"
+            )
+        os.environ[CERTS_ENV] = args.secure
 
     async def main() -> int:
-        bus = await open_bus(client_config("operator", connect))
+        bus = await open_bus(client_config(operator_name(), connect))
         try:
             return await body(bus)
         finally:

@@ -4,9 +4,9 @@
     cobra fleet remove r7 [--fleet demo]
 
 The change is a :class:`~token_protocol.token_messages.RosterChange` on
-``cobra/<fleet>/fleet/roster`` (only the ``operator`` identity may put there, ``--secure
-DIR``); the robot that holds the token proposes it, and it is in force once a majority of
-the acceptors stored it, which that robot reports as a ``roster`` event. An added robot is
+``cobra/<fleet>/fleet/roster/<operator>`` (only operators may put there, each on its own
+key, ``--secure DIR``); the robot that holds the token proposes it, and it is in force
+once a majority of the acceptors stored it, which that robot reports as a ``roster`` event. An added robot is
 reserved in Φ where ``--at`` says it stands until it joins; a removed robot is no longer
 served the token (its last trajectory stays in Φ as an obstacle: take the robot away).
 """
@@ -22,6 +22,7 @@ import time
 from typing import Any
 
 from cobra_cli.common import UserError, run_as_operator
+from fleet.acl import operator_name
 
 
 def register(sub: Any) -> None:
@@ -37,7 +38,10 @@ def register(sub: Any) -> None:
         q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
         q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
         q.add_argument(
-            "--secure", default=None, metavar="DIR", help="connect as 'operator' (DIR/users.txt)"
+            "--secure",
+            default=None,
+            metavar="DIR",
+            help="connect over TLS with the operator's certificate in DIR (cobra secure init)",
         )
         q.add_argument(
             "--timeout", type=float, default=10.0, help="wait this long for the fleet (wall s)"
@@ -85,7 +89,9 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         await asyncio.sleep(0.2)  # the subscription reaches the router
         end = time.monotonic() + args.timeout
         while time.monotonic() < end and not done.done():
-            bus.put(keys.roster, encode(change))  # repeated: a holder may be between turns
+            bus.put(
+                keys.roster_by(operator_name()), encode(change)
+            )  # repeated: a holder may be between turns
             try:
                 ev = await asyncio.wait_for(asyncio.shield(done), timeout=1.0)
             except TimeoutError:

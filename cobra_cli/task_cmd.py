@@ -6,8 +6,9 @@
     cobra task watch [--robot r3] [--for S]
 
 Every subcommand takes ``--connect`` (the fleet's router) and ``--fleet``; ``--secure
-DIR`` connects as the ``operator`` identity with the credentials in DIR (what
-``deploy/local.py --secure`` writes to its log folder as ``creds``). Events are read with
+DIR`` connects over mutual TLS as operator ``$COBRA_OPERATOR`` (default ``operator``) with
+its certificate in DIR (``cobra secure init``; ``deploy/local.py --secure`` makes one in
+its log folder as ``certs``), and tasks go on that operator's key. Events are read with
 an advanced subscriber (:mod:`fleet.bus`): ``watch`` first prints the robots' recent
 events (their caches), then live ones, and what it missed while the router was away;
 a loss it cannot recover is printed as such. Bad input (an unknown robot or task, a
@@ -27,6 +28,8 @@ import time
 from typing import Any
 
 from cobra_cli.common import UserError, run_as_operator
+from fleet.acl import operator_name
+from fleet.keys import robot_of
 
 TERMINAL = ("arrived", "rejected", "cancelled")
 _ID = re.compile(r"^[^/*$?#\s]{1,128}$")
@@ -41,7 +44,10 @@ def register(sub: Any) -> None:
         q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
         q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
         q.add_argument(
-            "--secure", default=None, metavar="DIR", help="connect as 'operator' (DIR/users.txt)"
+            "--secure",
+            default=None,
+            metavar="DIR",
+            help="connect over TLS with the operator's certificate in DIR (cobra secure init)",
         )
         q.add_argument("--timeout", type=float, default=3.0, help="query timeout (wall s)")
 
@@ -190,14 +196,18 @@ def cmd_put(args: argparse.Namespace) -> int:
                 ev = from_json(data, Event)
             except WireError:
                 return
-            if ev.task_id == tid:
+            if ev.task_id == tid and ev.robot == robot_of(key):  # only its robot says so
                 events.put_nowait(ev)
 
         if args.wait:  # before the task goes out: its first events are not missed
             bus.subscribe_reliable(keys.events(robot), on_event, history=1)
             await asyncio.sleep(0.2)
-        replies = await bus.get(keys.task(robot), task.model_dump_json(exclude_none=True).encode(),
-                                timeout=args.timeout, first=True)  # fmt: skip
+        replies = await bus.get(
+            keys.task(robot, operator_name()),
+            task.model_dump_json(exclude_none=True).encode(),
+            timeout=args.timeout,
+            first=True,
+        )
         if not replies:
             return _fail(f"{robot} did not answer within {args.timeout:g} s")
         verdict = json.loads(replies[0])
@@ -250,8 +260,12 @@ def cmd_cancel(args: argparse.Namespace) -> int:
             if len(owners) > 1:
                 raise UserError(f"task {tid!r} is known to {', '.join(owners)}: give --robot")
             robot = owners[0]
-        replies = await bus.get(keys.task(robot), json.dumps({"cancel": tid}).encode(),
-                                timeout=args.timeout, first=True)  # fmt: skip
+        replies = await bus.get(
+            keys.task(robot, operator_name()),
+            json.dumps({"cancel": tid}).encode(),
+            timeout=args.timeout,
+            first=True,
+        )
         if not replies:
             raise UserError(f"no robot {robot!r} answers in fleet {args.fleet!r}")
         answer = json.loads(replies[0])
@@ -276,7 +290,11 @@ def cmd_watch(args: argparse.Namespace) -> int:
     async def body(bus: Any) -> int:
         def on_event(key: str, data: bytes) -> None:
             try:
-                print(format_event(from_json(data, Event)), flush=True)
+                ev = from_json(data, Event)
+                if ev.robot != robot_of(key):
+                    print(f"(dropped: an event on {key} names {ev.robot})", flush=True)
+                    return
+                print(format_event(ev), flush=True)
             except WireError as exc:
                 print(f"(unreadable event on {key}: {exc})", flush=True)
 

@@ -37,6 +37,7 @@ if __package__ in (None, ""):
 
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from deploy.local import Children, agent_args, router_args, spawn_fleet  # noqa: E402
+from fleet.acl import operator_name  # noqa: E402
 from fleet.bus import Bus, client_config, open_bus  # noqa: E402
 from fleet.clock import SharedClock  # noqa: E402
 from fleet.keys import Keys  # noqa: E402
@@ -162,7 +163,7 @@ async def chaos(a: argparse.Namespace) -> int:
         spawn_fleet(
             kids, a.env, starts, connect, epoch, a.speed, a.fleet, report_path, state_dir=state
         )
-        bus = await open_bus(client_config("operator", [connect]))
+        bus = await open_bus(client_config(operator_name(), [connect]))
         watch = Watch(clock)
         disp = Dispatcher(
             bus,
@@ -234,7 +235,7 @@ async def chaos(a: argparse.Namespace) -> int:
                 next_ask = time.time() + 10.0
                 missed += await _finished_unseen(bus, keys, watch)
         missed += await _finished_unseen(bus, keys, watch)
-        bus.put(keys.control, b'{"cmd": "stop"}')
+        bus.put(keys.control_by(operator_name()), b'{"cmd": "stop"}')
         for _ in range(100):
             if report_path.exists():
                 break

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, Field
 
+from fleet.acl import operator_name
 from fleet.bus import ROUTER, Bus
 from fleet.clock import SharedClock
 from fleet.keys import Keys
@@ -142,7 +143,7 @@ class Dispatcher:
 
     def _put(self, robot: str, task: dict[str, str]) -> None:
         self.sent_at[task["task_id"]] = self.wall()
-        self.bus.put(self.keys.task(robot), json.dumps(task).encode())
+        self.bus.put(self.keys.task(robot, operator_name()), json.dumps(task).encode())
 
     def resend(self) -> int:
         """Put again every task unanswered for ``resend_after`` s; how many."""
@@ -267,7 +268,7 @@ async def serve(cfg: DispatcherConfig) -> dict[str, object]:
 
     starts = dict(r.split("=", 1) for r in cfg.robot)
     goals = sorted(set(cfg.goal) | set(starts.values()))
-    bus = await open_bus(client_config("operator", cfg.connect))
+    bus = await open_bus(client_config(operator_name(), cfg.connect))
     disp = Dispatcher(bus, Keys(cfg.fleet), SharedClock(cfg.epoch, cfg.speed), goals, starts,
                       tasks=cfg.tasks, seed=cfg.seed, first_delay=cfg.first_delay)  # fmt: skip
     disp.start()

@@ -42,7 +42,8 @@ from agents.view import VIEW_PLANNERS  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from deploy.router import READY as ROUTER_READY  # noqa: E402
 from execution.delays import add_delay_args  # noqa: E402
-from fleet.bus import CREDS_ENV, PORT, client_config, open_bus  # noqa: E402
+from fleet.acl import CERTS_ENV, operator_name, tls_endpoint  # noqa: E402
+from fleet.bus import PORT, client_config, open_bus  # noqa: E402
 from fleet.clock import SharedClock  # noqa: E402
 from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Event  # noqa: E402
@@ -280,8 +281,8 @@ def component_args(fleet: str, connect: str, epoch: float, speed: float) -> list
 
 def router_args(connect: str, links: Sequence[str] = (), lease_ms: int | None = None) -> list[str]:
     """Command line of our router on ``connect``, linked to the routers ``links``, with
-    its links' lease ``lease_ms`` (secured when ``$COBRA_ZENOH_CREDS`` is set)."""
-    creds = os.environ.get(CREDS_ENV)
+    its links' lease ``lease_ms`` (secured when ``$COBRA_ZENOH_CERTS`` is set)."""
+    creds = os.environ.get(CERTS_ENV)
     args = [PY, "-m", "deploy.router", "--listen", connect]
     args += [x for link in links for x in ("--connect", link)]
     args += ["--lease-ms", str(lease_ms)] if lease_ms is not None else []
@@ -374,8 +375,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--secure",
         action="store_true",
-        help="user/password and access control (deploy/secure): fresh credentials in the "
-        "log folder; every child connects with its role",
+        help="mutual TLS and access control by certificate: a fresh fleet CA and "
+        "certificates in the log folder (certs/); every child connects with its own",
     )
     a = p.parse_args(argv)
     if not 0 <= a.observer_nice <= 19:
@@ -448,10 +449,11 @@ async def launch(a: argparse.Namespace) -> int:
     keys = Keys(a.fleet)
     report_path = logdir / "monitor-report.json"
     if a.secure:
-        from fleet.acl import make_credentials
+        from deploy.certs import init
 
-        make_credentials(logdir / "creds")
-        os.environ[CREDS_ENV] = str(logdir / "creds")  # inherited by every child
+        init(logdir / "certs", a.fleet, list(starts), [operator_name()])
+        os.environ[CERTS_ENV] = str(logdir / "certs")  # inherited by every child
+        connect = tls_endpoint(connect)
     print(
         f"cobra fleet: {a.robots} robots on {env.name}, {a.tasks} tasks each, speed "
         f"{a.speed:g}x; logs in {logdir}" + (" (secure)" if a.secure else ""),
@@ -481,7 +483,7 @@ async def launch(a: argparse.Namespace) -> int:
         )
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)
-        bus = await open_bus(client_config("operator", [connect]))
+        bus = await open_bus(client_config(operator_name(), [connect]))
         if a.view:
             from viz.live import LiveView
 
@@ -512,7 +514,7 @@ async def launch(a: argparse.Namespace) -> int:
         runner = asyncio.ensure_future(disp.run())
         status = await _progress(a, kids, disp, counts, clock)
         usage = kids.usage("r")
-        bus.put(keys.control, json.dumps({"cmd": "stop"}).encode())
+        bus.put(keys.control_by(operator_name()), json.dumps({"cmd": "stop"}).encode())
         for _ in range(100):
             if report_path.exists():
                 break

@@ -1,7 +1,7 @@
 """A Zenoh router started from Python (no separate binary to install).
 
     python -m deploy.router --listen tcp/0.0.0.0:7447 [--connect tcp/hostB:7447 ...] \
-        [--lease-ms 2000] [--secure CREDS_DIR] [--config router.json5]
+        [--lease-ms 2000] [--secure CERTS_DIR] [--config router.json5]
 
 Port 0 listens on a free port: the ready line (:data:`READY` and the endpoints) names it,
 so whoever starts a router never races another process for a port. ``--connect``
@@ -9,6 +9,12 @@ so whoever starts a router never races another process for a port. ``--connect``
 settings (lease, keep-alive, reconnect back-off) and the project's defaults are those of
 :mod:`fleet.links`, also on a hand-written ``--config``, which is only the base they are
 merged onto.
+
+``--secure CERTS_DIR`` (a folder of ``cobra secure init``): TLS links only, mutual
+authentication against the fleet CA, and the access control by certificate of
+``CERTS_DIR/fleet.json`` (:mod:`fleet.acl`). ``SIGHUP`` makes a secured router read that
+manifest again and reopen its session with the new rules (every link is dropped and
+comes back: a robot removed from the manifest has no rights from then on).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
@@ -74,39 +81,86 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--secure",
         default=None,
-        metavar="CREDS_DIR",
-        help="authenticate with CREDS_DIR/users.txt and apply deploy/secure's access control",
+        metavar="CERTS_DIR",
+        help="mutual TLS with the certificates of CERTS_DIR (cobra secure init) and access "
+        "control by certificate from CERTS_DIR/fleet.json (SIGHUP: read it again)",
     )
     a = p.parse_args(argv)
     listen = a.listen or ([] if a.config else [ROUTER])
-    try:
-        conf = router_config(
+
+    def build() -> zenoh.Config:
+        return router_config(
             listen,
             a.connect,
             a.lease_ms,
             secure=Path(a.secure) if a.secure else None,
             config_file=Path(a.config) if a.config else None,
         )
+
+    try:
+        conf = build()
     except RouterConfigError as exc:
         print(f"router: error: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
+    stop, reload = threading.Event(), threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    if a.secure:
+        signal.signal(signal.SIGHUP, lambda *_: reload.set())
     try:
         session = zenoh.open(conf)
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
         print(f"router: cannot start: {exc}".splitlines()[0], file=sys.stderr)
         return 2
     print(f"{READY} {', '.join(_endpoints(session, listen))}", flush=True)
+    exposed = [e for e in listen if not a.secure and not _loopback(e)]
+    if exposed:
+        print(
+            f"router: WARNING: listening on {', '.join(exposed)} without --secure: whoever "
+            "reaches it may read and write the whole fleet in clear (see docs/DEPLOY.md)",
+            file=sys.stderr,
+            flush=True,
+        )
     if a.connect:
         print(f"router linking to {', '.join(a.connect)} (lease {a.lease_ms} ms)", flush=True)
     try:
         while not stop.wait(0.5):  # wake now and then: the signal handler runs on this thread
-            pass
+            if reload.is_set():
+                reload.clear()
+                session = _reload(session, build)
     finally:
         _close(session)
     return 0
+
+
+def _loopback(endpoint: str) -> bool:
+    """Whether ``endpoint`` (``proto/host:port``) listens on this machine only."""
+    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+RELOADED = "router reloaded its access control"
+"""What a secured router prints once it listens again after SIGHUP."""
+
+
+def _reload(session: zenoh.Session, build: Callable[[], zenoh.Config]) -> zenoh.Session:
+    """Reopen the session with the manifest as it is now; a manifest that cannot be read
+    keeps the old session (and says why)."""
+    try:
+        conf = build()
+    except RouterConfigError as exc:
+        print(f"router: reload refused, keeping the old rules: {exc}", flush=True)
+        return session
+    session.close()  # type: ignore[no-untyped-call]  # unannotated in zenoh's stub
+    for _ in range(50):  # the port is free again once the old listener is gone
+        try:
+            new = zenoh.open(conf)
+            print(RELOADED, flush=True)
+            return new
+        except Exception:  # noqa: BLE001 - zenoh raises its own error type
+            time.sleep(0.1)
+    print("router: could not listen again after the reload; exiting", flush=True)
+    sys.exit(2)
 
 
 CLOSE_S = 3.0

@@ -1,57 +1,69 @@
-"""Who may do what on which key: the router's access control, generated from :mod:`fleet.keys`.
+"""Who may do what on which key: a secured fleet's TLS settings and its router's access
+control by certificate, generated from :mod:`fleet.keys`.
 
-A secured router (``python -m deploy.router --secure DIR``) accepts only clients whose
-user/password is in ``DIR/users.txt`` (one ``user:password`` a line) and filters every
-message with a default-deny ``access_control`` block, by username (the *identity*):
+A secured fleet (``cobra secure init``, :mod:`deploy.certs`) has a folder with its CA, one
+certificate per identity (its common name, CN, is the identity) and ``fleet.json``
+(:class:`Manifest`: the fleet, its robots and operators). Every link is TLS with mutual
+authentication against that CA only (:func:`client_settings`, :func:`router_settings`);
+the router then filters every message with a default-deny ``access_control`` block whose
+subjects are certificate common names (:func:`access_control`):
 
-============ ==============================================================================
-identity     may
-============ ==============================================================================
-``agent``    everything the agents and the world do: the token protocol (``token/**``),
-             its ``trajectory``, ``events``, ``status``, ``progress``, ``alive/*``
-             liveliness, ``world/poses``; receive (not send) tasks, roster changes and
-             the world's stop orders (``world/control``)
-``operator`` put a task on ``robots/*/task`` or query with it and read the verdict; put
-             roster changes (the only identity that may); stop a body or the run
-             (``world/control``, ``control``); read everything like a viewer
-``monitor``  read everything like a viewer; publish its alerts, answer tasks for robots
-             that are not alive with a ``rejected`` event, stop the run (``control``)
-``viewer``   read-only: subscribe to anything, query ``robots/*/status`` and
-             ``tasks/*``, watch liveliness
-============ ==============================================================================
+============== ===========================================================================
+identity (CN)  may send
+============== ===========================================================================
+robot ``rX``   on rX's keys only: its trajectory and events (advanced publishers), its
+               token broadcasts (``token/request/rX``) and log, token queries *from* rX
+               (``token/query/*/rX``); serve its status, task and token queryables
+               (``token/query/rX/*``) and task states; its ``alive/rX`` token
+``world``      body facts: progress and ``delayed``/``resumed`` events of every body,
+               poses
+``monitor``    its alerts (an advanced publisher), nothing else
+``viewer``     nothing
+operator ``o`` tasks (``robots/*/task/o``: put or query), roster changes
+               (``fleet/roster/o``), run and world control (``control/o``,
+               ``world/control/o``)
+``router``     everything (a linked router; it applies the same rules to its clients)
+============== ===========================================================================
 
-Advanced publishers (events, trajectories, alerts: :meth:`fleet.bus.Bus.publisher`) also
-use keys under ``<key>/@adv/**`` (their cache queryable, presence token and heartbeat):
-their owners may declare them, readers may find them, query the caches and receive
-heartbeats, never send one. No reader may query, put or declare anything on a task, token,
-liveliness or roster key: a query carries a payload and would inject one.
+Every identity may subscribe to anything of its fleet, watch liveliness, query statuses,
+task states and the advanced publishers' caches, and receive whatever it subscribed or
+served (the egress rule). A certificate of the CA whose CN is in no subject (a revoked
+robot) may do nothing at all: the default is deny.
 
-In the router a message is checked when it comes in (ingress, the sender's identity) and
-again when it goes out (egress, each receiver's identity), so receiving a put needs
-``put`` on egress and receiving a reply ``reply`` on egress. Explicit deny beats allow,
-which beats the default. Denials are silent (dropped, no error).
+A key a sender writes on ends in its own name (:func:`fleet.keys.sender_of`) and only the
+certificate of that name may write there, so a receiver that checks the payload against
+the key knows who sent it (agents/process.py, simulator/*). In the router a message is
+checked when it comes in (ingress, the sender's CN) and when it goes out (egress, each
+receiver's CN); explicit deny beats allow, which beats the default. Denials are silent.
 
-Every key expression in the rules comes from :class:`fleet.keys.Keys` (for every fleet,
-robot and task): a key renamed there is renamed here. This module is pure: it builds the
-config blocks as data (``zenoh.Config`` key → value) for :mod:`fleet.bus` (clients),
-:mod:`fleet.links` (routers) and ``deploy/secure`` (the same as JSON5 files for Zenoh's
-own tools).
+This module is pure: it builds config blocks as data (``zenoh.Config`` key → value).
 """
 
 from __future__ import annotations
 
+import json
 import os
-import secrets
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from fleet.keys import ANY, ROOT, Keys
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-ROLES = ("agent", "operator", "monitor", "viewer")
-"""The identities, one username each."""
-USERS = "users.txt"
-"""Name of the credentials dictionary inside a credentials folder."""
+from fleet.keys import ANY, ROOT, Keys, check_name
+
+WORLD, MONITOR, VIEWER, ROUTER_ID = "world", "monitor", "viewer", "router"
+"""The fixed identities (CNs) besides robots and operators."""
+FIXED = (WORLD, MONITOR, VIEWER, ROUTER_ID)
+OPERATOR = "operator"
+"""The operator identity when none is named (``$COBRA_OPERATOR`` names another)."""
+OPERATOR_ENV = "COBRA_OPERATOR"
+CERTS_ENV = "COBRA_ZENOH_CERTS"
+"""Environment variable: a certificates folder (``cobra secure init --out``); when set,
+every COBRA process connects over mutual TLS with its identity's certificate."""
+CA = "ca.crt"
+"""The fleet CA's certificate inside a certificates folder."""
+MANIFEST = "fleet.json"
+"""The manifest inside a certificates folder."""
 ADVANCED = "@adv"
 """The chunk under which an advanced publisher of ``zenoh.ext`` keeps its own keys."""
 
@@ -69,217 +81,251 @@ ALL_MESSAGES = (
 """The message kinds of Zenoh 1.x access control."""
 
 
+class Manifest(BaseModel):
+    """A secured fleet: its name, robots and operators (``fleet.json``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    fleet: str
+    robots: list[str] = Field(min_length=1)
+    operators: list[str] = Field(default_factory=lambda: [OPERATOR], min_length=1)
+
+    @model_validator(mode="after")
+    def _names(self) -> Manifest:
+        check_name("fleet", self.fleet)
+        names = [*self.robots, *self.operators]
+        for n in names:
+            check_name("identity", n)
+        clash = sorted({n for n in names if names.count(n) > 1 or n in FIXED})
+        if clash:
+            raise ValueError(f"identity names used twice or reserved: {', '.join(clash)}")
+        return self
+
+    def identities(self) -> list[str]:
+        """Every CN of the fleet: robots, operators, then the fixed ones."""
+        return [*self.robots, *self.operators, *FIXED]
+
+    def save(self, folder: Path) -> Path:
+        """Write ``folder/fleet.json`` (mode 0600)."""
+        path = folder / MANIFEST
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(self.model_dump_json(indent=2) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, folder: Path) -> Manifest:
+        """``folder/fleet.json``; FileNotFoundError or ValueError (one line)."""
+        path = folder / MANIFEST
+        if not path.is_file():
+            raise FileNotFoundError(f"no {MANIFEST} in {folder} (cobra secure init --out)")
+        return cls.model_validate(json.loads(path.read_text()))
+
+
+def cert_path(folder: Path, identity: str) -> Path:
+    """The certificate of ``identity`` in a certificates folder."""
+    return folder / f"{identity}.crt"
+
+
+def key_path(folder: Path, identity: str) -> Path:
+    """The private key of ``identity`` in a certificates folder."""
+    return folder / f"{identity}.key"
+
+
+def operator_name() -> str:
+    """This process's operator identity: ``$COBRA_OPERATOR`` or :data:`OPERATOR`."""
+    return os.environ.get(OPERATOR_ENV) or OPERATOR
+
+
 def advanced(key: str) -> str:
     """The keys an advanced publisher on ``key`` declares beside it (cache, heartbeat)."""
     return f"{key}/{ADVANCED}/**"
 
 
 def _rule(
-    rule_id: str,
-    messages: Iterable[str],
-    key_exprs: Iterable[str],
-    flow: str | None = None,
-    permission: str = "allow",
+    rule_id: str, messages: Iterable[str], key_exprs: Iterable[str], flow: str = "ingress"
 ) -> dict[str, Any]:
-    rule: dict[str, Any] = {"id": rule_id, "permission": permission}
-    if flow is not None:
-        rule["flows"] = [flow]
-    rule["messages"] = list(messages)
-    rule["key_exprs"] = list(key_exprs)
-    return rule
+    return {
+        "id": rule_id,
+        "permission": "allow",
+        "flows": [flow],
+        "messages": list(messages),
+        "key_exprs": list(key_exprs),
+    }
 
 
-def rules(keys: Keys | None = None) -> list[dict[str, Any]]:
-    """The access-control rules over ``keys`` (default: every fleet's)."""
-    k = keys or Keys.every_fleet()
-    every = f"{ROOT}/**"
-    published = [k.all_events, k.all_trajectories]  # the agents' advanced publishers
-    adv_published = [advanced(x) for x in published]
-    readable = [*published, k.alerts]  # what readers get with history and recovery
-    adv_readable = [advanced(x) for x in readable]
-    declare_and_read = ["put", "declare_subscriber", "declare_queryable", "query", "reply"]
-    liveliness = ["liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+SERVE = ["declare_queryable", "reply"]
+LIVELINESS_READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+
+
+def _read_rules(k: Keys) -> list[dict[str, Any]]:
+    """What every identity may do: subscribe, query what is queried, receive."""
+    every = f"{k.root}/**"
+    cached = [k.all_events, k.all_trajectories, k.alerts]
     return [
-        # -- agents: the token protocol, their trajectories, events, status, progress,
-        #    world poses; tasks only come in (an agent cannot inject one)
+        _rule("read-subscribe", LIVELINESS_READ, [every]),
         _rule(
-            "agent-own",
-            ["put", "delete", "declare_subscriber", "declare_queryable", "query", "reply"],
-            [
-                k.token_all,
-                k.trajectory(ANY),
-                k.events(ANY),
-                k.status(ANY),
-                k.progress(ANY),
-                k.poses,
-            ],
-        ),  # fmt: skip
-        # -- the world (an agent identity) takes stop orders for bodies from operators
-        _rule("agent-world-control-sub", ["declare_subscriber"], [k.world_control], "ingress"),
-        _rule("agent-world-control-receive", ["put"], [k.world_control], "egress"),
-        _rule("agent-liveliness", liveliness, [k.all_alive]),
-        # -- their advanced publishers (cache queryable, presence token, heartbeat put),
-        #    and the task states every agent serves
-        _rule("agent-advanced", declare_and_read + liveliness, [*adv_published, k.all_task_status]),
-        _rule(
-            "agent-task-serve",
-            ["declare_subscriber", "declare_queryable", "reply"],
-            [k.all_tasks],
-            "ingress",
+            "read-query",
+            ["query"],
+            [k.status(ANY), k.all_task_status, *(advanced(x) for x in cached)],
         ),
-        _rule("agent-task-receive", ["put", "query"], [k.all_tasks], "egress"),
-        # -- roster changes: only operators put them; agents receive them
-        _rule("operator-roster", ["put"], [k.roster], "ingress"),
-        _rule("agent-roster-subscribe", ["declare_subscriber"], [k.roster], "ingress"),
-        _rule("agent-roster-receive", ["put"], [k.roster], "egress"),
-        # -- operators: put a task, or query with it and read the verdict
-        _rule("operator-task", ["put", "query"], [k.all_tasks], "ingress"),
-        _rule("operator-task-verdict", ["reply"], [k.all_tasks], "egress"),
-        # -- the run's control key (stop, report written) and the world's stop orders
-        _rule("control", ["put"], [k.control, k.world_control], "ingress"),
-        # -- the monitor publishes its alerts, and answers tasks for robots that are not
-        #    alive with a "rejected" event on that robot's events key
-        _rule("monitor-publish", ["put"], [k.alerts, k.all_events], "ingress"),
-        _rule(
-            "monitor-advanced",
-            ["put", "declare_queryable", "reply", "liveliness_token"],
-            [advanced(k.alerts), k.alerts],
-        ),
-        # -- readers (monitor, viewer, operator): subscribe to anything, query the status
-        #    and task states only, watch liveliness
-        _rule(
-            "read-subscribe",
-            ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
-            [every],
-            "ingress",
-        ),
-        _rule("read-receive", ["put", "delete", "liveliness_token"], [every], "egress"),
-        _rule("read-status", ["query", "reply"], [k.status(ANY), k.all_task_status]),
-        # advanced subscribers: find the publishers (liveliness), hear their heartbeats,
-        # ask their caches for history and for what they missed ...
-        _rule(
-            "read-advanced",
-            ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"],
-            adv_readable,
-            "ingress",
-        ),
-        # ... and receive the heartbeats, presence and cached samples (a cache answers on
-        # the key the sample was published on); a reader cannot fake a heartbeat
-        _rule(
-            "read-cached", ["put", "reply", "liveliness_token"], readable + adv_readable, "egress"
-        ),
-        # a query carries a payload: on a task or handover key it would inject one
-        _rule(
-            "no-injecting-query",
-            ["query", "put", "delete", "declare_queryable", "liveliness_token"],
-            [k.token_all, k.all_tasks, k.all_alive, k.roster],
-            "ingress",
-            permission="deny",
-        ),
+        # the router hands each identity what it subscribed to, the queries its own
+        # queryables are allowed to serve and the replies to its queries: who may *send*
+        # each of those is the ingress rules' business
+        _rule("receive", ALL_MESSAGES, [every], "egress"),
     ]
 
 
-READ = ["read-subscribe", "read-receive", "read-status", "read-advanced", "read-cached"]
-POLICIES: dict[str, list[str]] = {
-    "agent": [
-        "agent-own",
-        "agent-liveliness",
-        "agent-advanced",
-        "agent-task-serve",
-        "agent-task-receive",
-        "read-advanced",
-        "read-cached",
-        "agent-roster-subscribe",
-        "agent-roster-receive",
-        "agent-world-control-sub",
-        "agent-world-control-receive",
-    ],
-    "operator": ["operator-task", "operator-task-verdict", "operator-roster", *READ, "control"],
-    "monitor": [*READ, "no-injecting-query", "monitor-publish", "monitor-advanced", "control"],
-    "viewer": [*READ, "no-injecting-query"],
-}
-"""The rules (by id) each identity is subject to."""
+def _robot_rules(k: Keys, r: str) -> list[dict[str, Any]]:
+    own = [k.trajectory(r), k.events(r)]  # its advanced publishers
+    adv = [advanced(x) for x in own]
+    return [
+        _rule(
+            f"robot-{r}-publish",
+            ["put"],
+            [*own, *adv, k.token_broadcast(r), k.token_log_of(r)],
+        ),
+        _rule(
+            f"robot-{r}-serve",
+            SERVE,
+            [k.status(r), k.task(r), k.token_query(r), k.all_task_status, *adv],
+        ),
+        _rule(f"robot-{r}-ask", ["query"], [k.token_query(ANY, r), *adv]),
+        _rule(f"robot-{r}-alive", ["liveliness_token"], [k.alive(r), k.incarnation(r, ANY), *adv]),
+    ]
 
 
-def access_control(keys: Keys | None = None) -> dict[str, Any]:
-    """The router's ``access_control`` block: default deny, :func:`rules`, one subject per
-    identity (by username) and :data:`POLICIES`."""
-    return {
-        "enabled": True,
-        "default_permission": "deny",
-        "rules": rules(keys),
-        "subjects": [{"id": f"{role}s", "usernames": [role]} for role in ROLES],
-        "policies": [{"rules": POLICIES[role], "subjects": [f"{role}s"]} for role in ROLES],
-    }
+def _operator_rules(k: Keys, o: str) -> list[dict[str, Any]]:
+    orders = [k.task(ANY, o), k.roster_by(o), k.control_by(o), k.world_control_by(o)]
+    return [
+        _rule(f"operator-{o}-order", ["put"], orders),
+        _rule(f"operator-{o}-task-query", ["query"], [k.task(ANY, o)]),
+    ]
 
 
-# ---------------------------------------------------------------- credentials and configs
-def make_credentials(creds_dir: Path, roles: Iterable[str] = ROLES) -> Path:
-    """Write ``creds_dir/users.txt`` with a fresh random password per role (mode 0600)."""
-    creds_dir.mkdir(parents=True, exist_ok=True)
-    path = creds_dir / USERS
-    lines = [f"{role}:{secrets.token_urlsafe(18)}" for role in roles]
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    return path
-
-
-def read_credentials(creds_dir: Path) -> dict[str, str]:
-    """The ``user -> password`` map of ``creds_dir/users.txt``."""
-    out: dict[str, str] = {}
-    for line in (creds_dir / USERS).read_text().splitlines():
-        if line.strip() and not line.startswith("#"):
-            user, _, password = line.partition(":")
-            out[user.strip()] = password.strip()
+def rules(manifest: Manifest) -> list[dict[str, Any]]:
+    """The access-control rules of ``manifest``'s fleet."""
+    k = Keys(manifest.fleet)
+    out = _read_rules(k)
+    for r in manifest.robots:
+        out += _robot_rules(k, r)
+    for o in manifest.operators:
+        out += _operator_rules(k, o)
+    out += [
+        _rule("world-bodies", ["put"], [k.all_progress, k.all_events, k.poses]),
+        _rule(
+            "monitor-alerts",
+            ["put", *SERVE, "liveliness_token"],
+            [k.alerts, advanced(k.alerts)],
+        ),
+        _rule("router-link", ALL_MESSAGES, [f"{ROOT}/**"]),
+    ]
     return out
 
 
-def client_settings(role: str, password: str) -> dict[str, Any]:
-    """What a client of identity ``role`` adds to its config (config key → value): no
-    scouting, user and password. ValueError for an unknown role."""
-    if role not in ROLES:
-        raise ValueError(f"unknown role {role!r}: one of {', '.join(ROLES)}")
+READ = ["read-subscribe", "read-query", "receive"]
+
+
+def policies(manifest: Manifest) -> dict[str, list[str]]:
+    """The rules (by id) each identity (CN) is subject to."""
+    out: dict[str, list[str]] = {}
+    for r in manifest.robots:
+        out[r] = [*READ, *(x["id"] for x in _robot_rules(Keys(manifest.fleet), r))]
+    for o in manifest.operators:
+        out[o] = [*READ, *(x["id"] for x in _operator_rules(Keys(manifest.fleet), o))]
+    out[WORLD] = [*READ, "world-bodies"]
+    out[MONITOR] = [*READ, "monitor-alerts"]
+    out[VIEWER] = list(READ)
+    out[ROUTER_ID] = ["router-link", "receive"]
+    return out
+
+
+def access_control(manifest: Manifest) -> dict[str, Any]:
+    """The router's ``access_control`` block: default deny, :func:`rules`, one subject
+    per identity (by certificate common name) and :func:`policies`."""
+    pol = policies(manifest)
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules(manifest),
+        "subjects": [{"id": f"cn-{i}", "cert_common_names": [i]} for i in pol],
+        "policies": [{"rules": pol[i], "subjects": [f"cn-{i}"]} for i in pol],
+    }
+
+
+# ---------------------------------------------------------------- TLS settings
+def _tls_common(folder: Path) -> dict[str, Any]:
     return {
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
-        "transport/auth/usrpwd/user": role,
-        "transport/auth/usrpwd/password": password,
+        "transport/link/protocols": ["tls"],
+        "transport/link/tls/root_ca_certificate": str((folder / CA).resolve()),
+        "transport/link/tls/enable_mtls": True,
+        "transport/link/tls/verify_name_on_connect": True,
+        "transport/link/tls/close_link_on_expiration": True,
     }
 
 
-def client_credentials(role: str, creds_dir: Path) -> dict[str, Any]:
-    """:func:`client_settings` of ``role`` with its password from ``creds_dir/users.txt``
-    (KeyError if it has none there)."""
-    if role not in ROLES:
-        raise ValueError(f"unknown role {role!r}: one of {', '.join(ROLES)}")
-    passwords = read_credentials(creds_dir)
-    if role not in passwords:
-        raise KeyError(f"no password for {role!r} in {creds_dir / USERS}")
-    return client_settings(role, passwords[role])
+def _need(path: Path) -> Path:
+    if not path.is_file():
+        raise FileNotFoundError(f"no {path.name} in {path.parent} (cobra secure init --out)")
+    return path.resolve()
 
 
-def router_settings(dictionary: str | Path, keys: Keys | None = None) -> dict[str, Any]:
-    """What a secured router adds to its config: the credentials dictionary (its path as
-    given) and :func:`access_control`."""
+def client_settings(identity: str, folder: Path) -> dict[str, Any]:
+    """What a client of ``identity`` adds to its config (config key → value): TLS only,
+    the fleet CA, its certificate and key. FileNotFoundError (one line) if missing."""
+    _need(folder / CA)
     return {
-        "transport/auth/usrpwd/dictionary_file": str(dictionary),
-        "access_control": access_control(keys),
+        **_tls_common(folder),
+        "transport/link/tls/connect_certificate": str(_need(cert_path(folder, identity))),
+        "transport/link/tls/connect_private_key": str(_need(key_path(folder, identity))),
     }
+
+
+def router_settings(folder: Path) -> dict[str, Any]:
+    """What a secured router adds to its config: TLS only, mutual authentication against
+    the fleet CA, its ``router`` certificate both to listen and to link to other routers,
+    and the :func:`access_control` of ``folder``'s manifest."""
+    cert, key = _need(cert_path(folder, ROUTER_ID)), _need(key_path(folder, ROUTER_ID))
+    _need(folder / CA)
+    return {
+        **_tls_common(folder),
+        "transport/link/tls/listen_certificate": str(cert),
+        "transport/link/tls/listen_private_key": str(key),
+        "transport/link/tls/connect_certificate": str(cert),
+        "transport/link/tls/connect_private_key": str(key),
+        "access_control": access_control(Manifest.load(folder)),
+    }
+
+
+def tls_endpoint(endpoint: str) -> str:
+    """``tcp/host:port`` as ``tls/host:port`` (a secured fleet has TLS links only)."""
+    proto, sep, rest = endpoint.partition("/")
+    return f"tls/{rest}" if sep and proto == "tcp" else endpoint
 
 
 __all__ = [
     "ADVANCED",
     "ALL_MESSAGES",
-    "POLICIES",
-    "ROLES",
-    "USERS",
+    "CA",
+    "CERTS_ENV",
+    "FIXED",
+    "MANIFEST",
+    "MONITOR",
+    "OPERATOR",
+    "OPERATOR_ENV",
+    "ROUTER_ID",
+    "VIEWER",
+    "WORLD",
+    "Manifest",
     "access_control",
     "advanced",
-    "client_credentials",
+    "cert_path",
     "client_settings",
-    "make_credentials",
-    "read_credentials",
+    "key_path",
+    "operator_name",
+    "policies",
     "router_settings",
     "rules",
+    "tls_endpoint",
 ]

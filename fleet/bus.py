@@ -37,7 +37,7 @@ from typing import Any
 import zenoh
 import zenoh.ext as zext
 
-from fleet.acl import client_credentials
+from fleet.acl import CERTS_ENV, client_settings, tls_endpoint
 
 Handler = Callable[[str, bytes], None]
 
@@ -100,21 +100,20 @@ def listening(session: zenoh.Session) -> list[str]:
     return []
 
 
-CREDS_ENV = "COBRA_ZENOH_CREDS"
-"""Environment variable: a folder with ``users.txt`` (:mod:`fleet.acl`); when set, every
-COBRA process connects with user/password of its role to an access-controlled router."""
-
-
 def client_config(
-    role: str, connect: list[str], lease_ms: int | None = None, creds_dir: Path | None = None
+    identity: str, connect: list[str], lease_ms: int | None = None, certs_dir: Path | None = None
 ) -> zenoh.Config:
-    """The client config of a COBRA process of ``role`` (agent, operator, monitor, viewer):
-    plain, or authenticated as ``role`` with its password from ``creds_dir/users.txt``
-    (default: the folder ``$COBRA_ZENOH_CREDS`` names, if set; see :mod:`fleet.acl`)."""
-    if creds_dir is None and (env := os.environ.get(CREDS_ENV)):
-        creds_dir = Path(env)
-    extra = client_credentials(role, creds_dir) if creds_dir is not None else None
-    return zenoh_config("client", connect=connect, lease_ms=lease_ms, extra=extra)
+    """The client config of a COBRA process of ``identity`` (a robot id, ``world``,
+    ``monitor``, ``viewer`` or an operator): plain, or mutual TLS with its certificate
+    from ``certs_dir`` (default: the folder ``$COBRA_ZENOH_CERTS`` names, if set; see
+    :mod:`fleet.acl`); a secured client's ``tcp/`` endpoints are taken as ``tls/``."""
+    if certs_dir is None and (env := os.environ.get(CERTS_ENV)):
+        certs_dir = Path(env)
+    if certs_dir is None:
+        return zenoh_config("client", connect=connect, lease_ms=lease_ms)
+    extra = client_settings(identity, certs_dir)
+    tls = [tls_endpoint(e) for e in connect]
+    return zenoh_config("client", connect=tls, lease_ms=lease_ms, extra=extra)
 
 
 def finish(query: zenoh.Query) -> None:
@@ -305,6 +304,25 @@ class Bus:
         tok = self.session.liveliness().declare_token(key)
         self._decl.append(tok)
         return tok
+
+    def alive_now(self, key: str, timeout: float) -> asyncio.Future[list[str]]:
+        """The liveliness tokens alive on ``key`` now (a liveliness query; never blocks
+        the loop)."""
+        fut: asyncio.Future[list[str]] = self.loop.create_future()
+        out: list[str] = []
+
+        def done() -> None:
+            if not fut.done():
+                fut.set_result(list(out))
+
+        def on_reply(r: zenoh.Reply) -> None:
+            if r.ok is not None:
+                out.append(str(r.ok.key_expr))
+
+        self.session.liveliness().get(
+            key, direct(on_reply, lambda: self.post(done)), timeout=timeout
+        )
+        return fut
 
     def watch_alive(self, key: str, handler: Callable[[str, bool], None]) -> None:
         """``handler(key, alive)`` on the loop when a liveliness token appears/vanishes."""

@@ -38,9 +38,11 @@ class Keys:
         return keys
 
     # robots: JSON for people, msgpack for machines
-    def task(self, robot: str) -> str:
-        """Put a task (JSON); also a queryable that replies accepted/rejected."""
-        return f"{self.root}/robots/{robot}/task"
+    def task(self, robot: str, by: str = ANY) -> str:
+        """Put a task (JSON); also a queryable that replies accepted/rejected. ``by`` is
+        the operator who sends it (the access control lets only that operator's
+        certificate use its chunk); the robot serves every ``by``."""
+        return f"{self.root}/robots/{robot}/task/{by}"
 
     def events(self, robot: str) -> str:
         """A robot's events (JSON)."""
@@ -88,25 +90,40 @@ class Keys:
         return self.trajectory(ANY)
 
     # token protocol (msgpack)
+    # Keys a sender writes on end in its own name (:func:`sender_of`): the access control
+    # (fleet/acl.py) lets only that identity's certificate write there, so a receiver
+    # that checks the payload against the key knows who sent it.
     @property
     def token_request(self) -> str:
-        """Token requests, broadcast."""
-        return f"{self.root}/token/request"
+        """Every robot's token broadcasts (requests, beacons): subscribe here."""
+        return self.token_broadcast(ANY)
 
-    def token_query(self, robot: str) -> str:
-        """Queryable of ``robot`` for the token's direct messages: an accept, a prepare or
-        a handover is a query to it, the reply its answer."""
-        return f"{self.root}/token/query/{robot}"
+    def token_broadcast(self, robot: str) -> str:
+        """Where ``robot`` broadcasts its token requests and beacons."""
+        return f"{self.root}/token/request/{robot}"
+
+    def token_query(self, robot: str, sender: str = ANY) -> str:
+        """Queryable of ``robot`` for the token's direct messages from ``sender``: an
+        accept, a prepare or a handover is a query to it, the reply its answer."""
+        return f"{self.root}/token/query/{robot}/{sender}"
 
     @property
     def roster(self) -> str:
-        """Roster changes (operator only, msgpack :class:`RosterChange`)."""
-        return f"{self.root}/fleet/roster"
+        """Roster changes (operator only, msgpack :class:`RosterChange`): subscribe here."""
+        return self.roster_by(ANY)
+
+    def roster_by(self, operator: str) -> str:
+        """Where ``operator`` puts its roster changes."""
+        return f"{self.root}/fleet/roster/{operator}"
 
     @property
     def token_log(self) -> str:
-        """Holders announce grant/release here (for the monitor)."""
-        return f"{self.root}/token/log"
+        """Holders announce grant/release here (for the monitor): subscribe here."""
+        return self.token_log_of(ANY)
+
+    def token_log_of(self, robot: str) -> str:
+        """Where ``robot`` announces its grants and releases."""
+        return f"{self.root}/token/log/{robot}"
 
     @property
     def token_all(self) -> str:
@@ -117,6 +134,11 @@ class Keys:
     def alive(self, robot: str) -> str:
         """Liveliness token of ``robot``."""
         return f"{self.root}/alive/{robot}"
+
+    def incarnation(self, robot: str, session: str) -> str:
+        """Liveliness token of one process of ``robot`` (its Zenoh session id): two
+        processes of one id show up as two tokens here, not as one on :meth:`alive`."""
+        return f"{self.root}/alive/{robot}/{session}"
 
     @property
     def all_alive(self) -> str:
@@ -131,7 +153,11 @@ class Keys:
     @property
     def world_control(self) -> str:
         """Orders for the world (JSON :class:`fleet.messages.DelayCommand`): stop a body."""
-        return f"{self.root}/world/control"
+        return self.world_control_by(ANY)
+
+    def world_control_by(self, operator: str) -> str:
+        """Where ``operator`` puts its orders for the world."""
+        return f"{self.root}/world/control/{operator}"
 
     @property
     def alerts(self) -> str:
@@ -140,8 +166,18 @@ class Keys:
 
     @property
     def control(self) -> str:
-        """Run control (JSON): the launcher says 'stop' here."""
-        return f"{self.root}/control"
+        """Run control (JSON): the launcher says 'stop' here (subscribe here)."""
+        return self.control_by(ANY)
+
+    def control_by(self, operator: str) -> str:
+        """Where ``operator`` puts its run control."""
+        return f"{self.root}/control/{operator}"
+
+
+def sender_of(key: str) -> str:
+    """The sender a per-sender key names (its last chunk: :meth:`Keys.token_broadcast`,
+    :meth:`Keys.token_query`, :meth:`Keys.task`, :meth:`Keys.roster_by`, ...)."""
+    return key.rsplit("/", 1)[-1]
 
 
 def robot_of(key: str) -> str | None:

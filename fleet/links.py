@@ -19,7 +19,8 @@ a healed link) still wants them short.
 :func:`router_config` builds a router's ``zenoh.Config`` from the command line: the
 project's defaults (multicast scouting off, shared memory off, the admin space on so the
 router can report its endpoints), the link settings, ``listen``/``connect`` endpoints and
-``--secure`` (the authentication and access control of :mod:`fleet.acl`); a hand-written
+``--secure`` (mutual TLS and access control by certificate, :mod:`fleet.acl`: its
+``tcp/`` endpoints are taken as ``tls/``, and it speaks TLS only); a hand-written
 config file is the base those are merged onto. What cannot be merged raises
 :class:`RouterConfigError` (one line).
 """
@@ -33,7 +34,7 @@ from typing import Any
 
 import zenoh
 
-from fleet.acl import USERS, router_settings
+from fleet.acl import router_settings, tls_endpoint
 
 LEASE_MS = 2000
 """Lease of every link of the fleet (ms): a silent link is closed after this long."""
@@ -79,11 +80,11 @@ def apply(conf: zenoh.Config, settings: dict[str, Any]) -> zenoh.Config:
 
 
 def _secure_parts(secure: Path) -> dict[str, Any]:
-    """The authentication and access control of a secured router (:mod:`fleet.acl`)."""
-    dictionary = (secure / USERS).resolve()
-    if not dictionary.is_file():
-        raise RouterConfigError(f"no credentials dictionary at {dictionary}")
-    return router_settings(dictionary)
+    """The TLS settings and access control of a secured router (:mod:`fleet.acl`)."""
+    try:
+        return router_settings(secure)
+    except (OSError, ValueError) as exc:
+        raise RouterConfigError(str(exc).splitlines()[0]) from None
 
 
 def router_config(
@@ -107,15 +108,17 @@ def router_config(
         if mode not in (None, "router"):
             raise RouterConfigError(f"{config_file} sets mode {mode!r}; a router needs 'router'")
         own_acl = json.loads(conf.get_json("access_control/enabled")) is True
-        own_auth = json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file")) is not None
+        own_auth = json.loads(conf.get_json("transport/link/tls/listen_certificate")) is not None
         if secure is not None and (own_acl or own_auth):
             raise RouterConfigError(
-                f"{config_file} has its own authentication or access control; "
+                f"{config_file} has its own TLS certificate or access control; "
                 "drop it or drop --secure"
             )
     else:
         conf = zenoh.Config()
     settings: dict[str, Any] = {"mode": "router", **PROJECT_DEFAULTS, **link_settings(lease_ms)}
+    if secure is not None:  # TLS links only
+        listen, connect = [tls_endpoint(e) for e in listen], [tls_endpoint(e) for e in connect]
     if listen:
         settings["listen/endpoints"] = list(listen)
     if connect:

@@ -208,6 +208,8 @@ class Alert(BaseModel):
         "rejected-task",
         "bad-message",
         "missed-samples",
+        "forged-message",
+        "duplicate-robot",
     ]
     t: float
     robots: list[str] = Field(default_factory=list)

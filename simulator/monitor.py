@@ -29,7 +29,7 @@ from pydantic import BaseModel, Field
 from fleet.bus import ROUTER, client_config, open_bus
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
-from fleet.keys import Keys, robot_of
+from fleet.keys import ANY, Keys, robot_of, sender_of
 from fleet.messages import Alert, Event, Poses, Progress, TokenLog, TrajectoryMsg
 from fleet.recording import Recorder, write_recording
 from fleet.wire import WireError, from_json, to_json, unpack
@@ -92,12 +92,18 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
             put_alert(to_json(a))
             print(f"monitor: ALERT {a.kind} {a.robots} {a.detail}", file=sys.stderr, flush=True)
 
-    def guarded(model: type, decode: object, handler: object) -> object:
+    def guarded(
+        model: type, decode: object, handler: object, owner: Callable[[str], str | None] = robot_of
+    ) -> object:
         def cb(key: str, data: bytes) -> None:
             try:
                 msg = decode(data, model)  # type: ignore[operator]
             except WireError as exc:
                 print(f"monitor: ignored message on {key}: {exc}", file=sys.stderr)
+                return
+            claimed = getattr(msg, "robot", None)
+            if claimed is not None and claimed != owner(key):  # a payload names its key
+                publish(core.on_forged(key, owner(key), claimed, clock.now()))
                 return
             publish(take(msg, handler, recorder))  # type: ignore[arg-type]
 
@@ -120,7 +126,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         guarded(Event, from_json, core.on_event),  # type: ignore[arg-type]
         on_miss=missed,
     )
-    bus.subscribe(keys.token_log, guarded(TokenLog, unpack, core.on_token_log))  # type: ignore[arg-type]
+    bus.subscribe(keys.token_log, guarded(TokenLog, unpack, core.on_token_log, sender_of))  # type: ignore[arg-type]
 
     alive: set[str] = set()
 
@@ -144,11 +150,19 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         bus.put(keys.events(robot), to_json(ev))
 
     bus.watch_alive(keys.all_alive, on_alive)
+
+    def on_incarnation(key: str, is_alive: bool) -> None:
+        robot = robot_of(key)
+        if robot is not None:
+            publish(core.on_incarnation(robot, sender_of(key), is_alive, clock.now()))
+
+    bus.watch_alive(keys.incarnation(ANY, ANY), on_incarnation)
     bus.subscribe(keys.all_tasks, on_task)
 
     def on_control(key: str, data: bytes) -> None:
         try:
             if json.loads(data).get("cmd") == "stop":
+                print(f"monitor: stop from operator {sender_of(key)}", file=sys.stderr)
                 stop.set()
         except (ValueError, AttributeError):
             pass
@@ -173,7 +187,6 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
             tmp = Path(cfg.report + ".tmp")
             tmp.write_text(json.dumps(report, indent=1))
             tmp.replace(cfg.report)
-        bus.put(keys.control, json.dumps({"cmd": "report-written"}).encode())
         bus.close()
     return report
 

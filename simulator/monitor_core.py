@@ -85,6 +85,9 @@ class MonitorCore:
     missed_samples: int = 0
     bodies: BodyJudge = field(default_factory=BodyJudge)
     delays: int = 0
+    forged: int = 0
+    forged_seen: set[tuple[str, str]] = field(default_factory=set)
+    sessions: dict[str, set[str]] = field(default_factory=dict)  # robot -> live processes
 
     def _alert(self, kind: str, t: float, robots: list[str], detail: str) -> Alert:
         a = Alert(kind=kind, t=t, robots=robots, detail=detail)  # type: ignore[arg-type]
@@ -235,6 +238,32 @@ class MonitorCore:
         else:
             return self._close(log.robot, log.t)
         return []
+
+    def on_forged(self, key: str, owner: str | None, claimed: str, t: float) -> list[Alert]:
+        """A message on ``owner``'s key whose payload names ``claimed``: dropped, counted,
+        and alerted once per key and claimed name."""
+        self.forged += 1
+        if (key, claimed) in self.forged_seen:
+            return []
+        self.forged_seen.add((key, claimed))
+        who = sorted({x for x in (owner, claimed) if x})
+        return [self._alert("forged-message", t, who, f"{key} carried {claimed!r}'s message")]
+
+    def on_incarnation(self, robot: str, session: str, alive: bool, t: float) -> list[Alert]:
+        """A process of ``robot`` (Zenoh session ``session``) appeared or vanished; two at
+        once is a ``duplicate-robot`` alert."""
+        live = self.sessions.setdefault(robot, set())
+        if not alive:
+            live.discard(session)
+            return []
+        live.add(session)
+        if len(live) < 2:
+            return []
+        return [
+            self._alert(
+                "duplicate-robot", t, [robot], f"{len(live)} processes: {', '.join(sorted(live))}"
+            )
+        ]
 
     def on_robot_gone(self, robot: str, t: float) -> list[Alert]:
         """Liveliness lost ``robot``: whatever it held, it holds no more."""

@@ -29,10 +29,11 @@ from pydantic import BaseModel, Field, ValidationError
 
 from execution.delays import DelayConfig, Delays
 from execution.executor import Executor
+from fleet.acl import WORLD
 from fleet.bus import ROUTER, client_config, open_bus
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
-from fleet.keys import Keys, robot_of
+from fleet.keys import Keys, robot_of, sender_of
 from fleet.messages import DelayCommand, Event, Poses, Progress, TrajectoryMsg
 from fleet.wire import WireError, from_json, pack, to_json, unpack
 from planner.environment import RADIUS
@@ -136,15 +137,16 @@ async def run(cfg: WorldConfig) -> None:
     keys = Keys(cfg.fleet)
     clock = SharedClock(cfg.epoch, cfg.speed)
     world = make_world(cfg)
-    bus = await open_bus(client_config("agent", cfg.connect))
+    bus = await open_bus(client_config(WORLD, cfg.connect))
 
     def on_traj(key: str, data: bytes) -> None:
         try:
             msg = unpack(data, TrajectoryMsg)
+            if msg.robot != robot_of(key):  # only rX's certificate may write rX's key
+                raise ValueError(f"it names robot {msg.robot!r}")
             world.commit(msg.robot, Trajectory(msg.knots), clock.now())
         except (WireError, ValueError) as exc:
-            print(f"world: ignored trajectory on {key}: {exc}", file=sys.stderr)
-        _ = robot_of(key)
+            print(f"world: ignored trajectory on {key}: {exc}".splitlines()[0], file=sys.stderr)
 
     def on_control(key: str, data: bytes) -> None:
         try:
@@ -152,6 +154,7 @@ async def run(cfg: WorldConfig) -> None:
             if world.executor is None or cmd.robot not in world.executor.bodies:
                 raise ValueError(f"no body {cmd.robot!r} to stop")
             d = math.inf if cmd.duration_s is None else cmd.duration_s
+            print(f"world: stop {cmd.robot} from operator {sender_of(key)}", file=sys.stderr)
             world.executor.stop(cmd.robot, d, clock.now())
         except (WireError, ValidationError, ValueError) as exc:
             print(f"world: ignored control on {key}: {exc}".splitlines()[0], file=sys.stderr)

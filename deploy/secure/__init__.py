@@ -1,59 +1,48 @@
-"""Authenticated, access-controlled Zenoh configs for a COBRA fleet (Zenoh 1.x).
+"""Zenoh configs of a secured COBRA fleet (mutual TLS, access control by certificate).
 
 Who may do what is :mod:`fleet.acl`, generated from the key expressions of
-:mod:`fleet.keys`; this package builds ``zenoh.Config`` objects from it and writes it out
-as JSON5 files for Zenoh's own tools (``zenohd -c router.json5``, a client's ``-c
-viewer.json5``). The files of this folder are that output: ``python -m deploy.secure``
-writes them again (``tests/test_secure_acl.py`` fails when they are stale).
+:mod:`fleet.keys` and a certificates folder's manifest (``cobra secure init``,
+:mod:`deploy.certs`). This package builds the ``zenoh.Config`` of the router and of each
+identity from such a folder, and writes the same as JSON5 files for Zenoh's own tools
+(``zenohd -c DIR/router.json5``, a client's ``-c DIR/viewer.json5``): ``cobra secure
+init`` writes them beside the certificates, ``python -m deploy.secure DIR`` again (after
+an edit of ``DIR/fleet.json``).
 
-:func:`make_credentials` writes a dictionary of random passwords; :func:`router_config`
-and :func:`secure_config` build the router's and an identity's ``zenoh.Config``.
-
-    conf = router_config(listen=["tcp/0.0.0.0:7447"], creds_dir=Path("/etc/cobra"))
-    session = zenoh.open(secure_config("viewer", connect=["tcp/host:7447"], creds_dir=...))
+    conf = router_config(["tls/0.0.0.0:7447"], certs_dir=Path("/etc/cobra/certs"))
+    session = zenoh.open(secure_config("viewer", ["tls/host:7447"], certs_dir=...))
 """
 
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from fleet.acl import ROLES, USERS, client_settings, make_credentials, read_credentials
-from fleet.acl import router_settings as acl_router_settings
-from fleet.bus import ROUTER, client_config
+from fleet.acl import Manifest, client_settings, router_settings
+from fleet.bus import PORT, client_config
 from fleet.links import router_config as links_router_config
 
-HERE = Path(__file__).resolve().parent
-_DEFAULT = (ROUTER,)
-_COMMON = {
-    "scouting/multicast/enabled": False,
-    "scouting/gossip/enabled": False,
-    "transport/shared_memory/enabled": False,  # fleet/bus.py: RSS would grow with the fleet
-}
+TLS_ROUTER = f"tls/127.0.0.1:{PORT}"
+"""The default endpoint of a secured router on this machine."""
+_COMMON = {"transport/shared_memory/enabled": False}  # fleet/bus.py: RSS grew with the fleet
 
 
-def router_config(listen: Sequence[str] = _DEFAULT, creds_dir: Path = HERE) -> zenoh.Config:
-    """The secured router (``python -m deploy.router --secure``) listening on ``listen``,
-    with the dictionary of ``creds_dir``; FileNotFoundError when it has none."""
-    dictionary = (creds_dir / USERS).resolve()
-    if not dictionary.is_file():
-        raise FileNotFoundError(f"no credentials dictionary at {dictionary}")
-    return links_router_config(list(listen), secure=creds_dir)
+def router_config(listen: Sequence[str], certs_dir: Path) -> zenoh.Config:
+    """The secured router listening on ``listen`` with the certificates and manifest of
+    ``certs_dir``; :class:`fleet.links.RouterConfigError` when they are missing."""
+    return links_router_config(list(listen), secure=certs_dir)
 
 
 def secure_config(
-    role: str,
-    connect: Sequence[str] = _DEFAULT,
-    creds_dir: Path = HERE,
-    lease_ms: int | None = None,
+    identity: str, connect: Sequence[str], certs_dir: Path, lease_ms: int | None = None
 ) -> zenoh.Config:
-    """A client of identity ``role`` connecting to ``connect``, its password read from
-    ``creds_dir/users.txt``; ``lease_ms`` as in :func:`fleet.bus.zenoh_config`."""
-    return client_config(role, list(connect), lease_ms, creds_dir=creds_dir)
+    """A client of ``identity`` connecting to ``connect`` with its certificate from
+    ``certs_dir``; ``lease_ms`` as in :func:`fleet.bus.zenoh_config`."""
+    return client_config(identity, list(connect), lease_ms, certs_dir=certs_dir)
 
 
 def nest(settings: Mapping[str, Any]) -> dict[str, Any]:
@@ -84,54 +73,45 @@ def dump(value: Any, indent: str = "") -> str:
 
 
 HEADER = """\
-// GENERATED from fleet/acl.py (the keys of fleet/keys.py) by `python -m deploy.secure`:
-// do not edit; tests/test_secure_acl.py fails when this file is stale.
+// GENERATED from fleet/acl.py and fleet.json by `python -m deploy.secure DIR`: do not
+// edit (edit fleet.json and run it again). Paths are those of the folder when written.
 """
 
 
-def files() -> dict[str, str]:
-    """The JSON5 files of this folder by name: the router and one client per identity."""
-    router = {"mode": "router", "listen/endpoints": list(_DEFAULT), **_COMMON}
-    router |= acl_router_settings(USERS)
-    out = {
-        "router.json5": HEADER
-        + "// A router with user/password authentication and access control. With zenohd,\n"
-        + '// replace "users.txt" by the path of your dictionary (one "user:password" a\n'
-        + "// line); python -m deploy.router --secure DIR applies the same access control.\n"
-        + dump(nest(router))
-        + "\n"
-    }
-    for role in ROLES:
-        client = {"mode": "client", "connect/endpoints": list(_DEFAULT), **_COMMON}
-        client |= client_settings(role, "<from users.txt>")
-        out[f"{role}.json5"] = (
-            HEADER
-            + f'// The client config of the "{role}" identity; secure_config("{role}", ...)\n'
-            + "// builds it with the password from the credentials dictionary.\n"
-            + dump(nest(client))
-            + "\n"
-        )
+def files(certs_dir: Path) -> dict[str, str]:
+    """The JSON5 files of ``certs_dir``'s fleet by name: the router and one client per
+    identity (the router's ``router.json5`` is ``zenohd -c``'s)."""
+    manifest = Manifest.load(certs_dir)
+    router = {"mode": "router", "listen/endpoints": ["tls/0.0.0.0:7447"], **_COMMON}
+    router |= router_settings(certs_dir)
+    out = {"router.json5": HEADER + dump(nest(router)) + "\n"}
+    for ident in manifest.identities():
+        if ident == "router":
+            continue
+        client = {"mode": "client", "connect/endpoints": [TLS_ROUTER], **_COMMON}
+        client |= client_settings(ident, certs_dir)
+        out[f"{ident}.json5"] = HEADER + dump(nest(client)) + "\n"
     return out
 
 
-def write_files(folder: Path = HERE) -> list[Path]:
-    """Write :func:`files` into ``folder``; returns the paths written."""
+def write_files(certs_dir: Path) -> list[Path]:
+    """Write :func:`files` into ``certs_dir`` (mode 0600); returns the paths written."""
     paths = []
-    for name, text in files().items():
-        path = folder / name
-        path.write_text(text)
+    for name, text in files(certs_dir).items():
+        path = certs_dir / name
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(path, 0o600)
         paths.append(path)
     return paths
 
 
 __all__ = [
-    "HERE",
-    "ROLES",
+    "TLS_ROUTER",
     "dump",
     "files",
-    "make_credentials",
     "nest",
-    "read_credentials",
     "router_config",
     "secure_config",
     "write_files",
