@@ -8,7 +8,8 @@ The change is a :class:`~token_protocol.token_messages.RosterChange` on
 key, ``--secure DIR``); the robot that holds the token proposes it, and it is in force
 once a majority of the acceptors stored it, which that robot reports as a ``roster``
 event. An added robot is reserved in Φ where ``--at`` says it stands until it joins; a
-removed robot is no longer served the token (its last trajectory stays in Φ as an obstacle: take the robot away).
+removed robot is no longer served the token (its last trajectory stays in Φ as an
+obstacle: take the robot away).
 """
 
 from __future__ import annotations
