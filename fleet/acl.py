@@ -160,18 +160,15 @@ LIVELINESS_READ = ["declare_subscriber", "declare_liveliness_subscriber", "livel
 def _read_rules(k: Keys) -> list[dict[str, Any]]:
     """What every identity may do: subscribe, query what is queried, receive."""
     every = f"{k.root}/**"
-    cached = [k.all_events, k.all_trajectories, k.alerts]
+    # ``@adv`` is a verbatim chunk: ``**`` does not reach into it, so it is named
+    cached = [advanced(x) for x in (k.all_events, k.all_trajectories, k.alerts)]
     return [
-        _rule("read-subscribe", LIVELINESS_READ, [every]),
-        _rule(
-            "read-query",
-            ["query"],
-            [k.status(ANY), k.all_task_status, *(advanced(x) for x in cached)],
-        ),
+        _rule("read-subscribe", LIVELINESS_READ, [every, *cached]),
+        _rule("read-query", ["query"], [k.status(ANY), k.all_task_status, *cached]),
         # the router hands each identity what it subscribed to, the queries its own
         # queryables are allowed to serve and the replies to its queries: who may *send*
         # each of those is the ingress rules' business
-        _rule("receive", ALL_MESSAGES, [every], "egress"),
+        _rule("receive", ALL_MESSAGES, [every, *cached], "egress"),
     ]
 
 
@@ -184,10 +181,11 @@ def _robot_rules(k: Keys, r: str) -> list[dict[str, Any]]:
             ["put"],
             [*own, *adv, k.token_broadcast(r), k.token_log_of(r)],
         ),
+        # (a cache answers on the key its samples were published on)
         _rule(
             f"robot-{r}-serve",
             SERVE,
-            [k.status(r), k.task(r), k.token_query(r), k.all_task_status, *adv],
+            [*own, k.status(r), k.task(r), k.token_query(r), k.all_task_status, *adv],
         ),
         _rule(f"robot-{r}-ask", ["query"], [k.token_query(ANY, r), *adv]),
         _rule(f"robot-{r}-alive", ["liveliness_token"], [k.alive(r), k.incarnation(r, ANY), *adv]),
