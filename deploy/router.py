@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"router: cannot start: {exc}".splitlines()[0], file=sys.stderr)
         return 2
     print(f"{READY} {', '.join(_endpoints(session, listen))}", flush=True)
-    exposed = [e for e in listen if not a.secure and not _loopback(e)]
+    exposed = [e for e in listen if not a.secure and not loopback(e)]
     if exposed:
         print(
             f"router: WARNING: listening on {', '.join(exposed)} without --secure: whoever "
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _loopback(endpoint: str) -> bool:
+def loopback(endpoint: str) -> bool:
     """Whether ``endpoint`` (``proto/host:port``) listens on this machine only."""
     host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
     return host in ("localhost", "::1") or host.startswith("127.")

@@ -37,7 +37,7 @@ def agent(**kw: Any) -> tuple[AgentProcess, RecordingBus]:
 
 
 def _types(bus: RecordingBus) -> list[str | None]:
-    return [peek_type(d) for k, d in bus.puts if k.endswith("token/request")]
+    return [peek_type(d) for k, d in bus.puts if "/token/request/" in k]
 
 
 async def test_a_beacon_and_what_follows_it_go_out_later_in_order() -> None:
@@ -66,11 +66,13 @@ async def test_an_idle_robot_keeps_beacons_for_later_and_handles_them_in_order()
 
     ap._received(
         "broadcast",
-        "t/token/request",
+        "cobra/t/token/request/r2",
         encode(TokenSeen(holder="r2", ballot=B, seq=1, t=1.0)),
     )
     ap._received(
-        "broadcast", "t/token/request", encode(TokenRequest(robot="r2", inc=1, req_id=1, t=1.0))
+        "broadcast",
+        "cobra/t/token/request/r2",
+        encode(TokenRequest(robot="r2", inc=1, req_id=1, t=1.0)),
     )
     await asyncio.sleep(0.05)
     assert seen == []  # the loop was not woken
@@ -88,7 +90,7 @@ def _handover_logs(bus: RecordingBus) -> list[tuple[int, float | None]]:
     from fleet.messages import TokenLog
     from fleet.wire import unpack
 
-    logs = [unpack(d, TokenLog) for k, d in bus.puts if k.endswith("token/log")]
+    logs = [unpack(d, TokenLog) for k, d in bus.puts if "/token/log/" in k]
     return [(g.seq, g.handover_ms) for g in logs if g.kind == "handover"]
 
 
@@ -148,7 +150,7 @@ async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None
     b = Ballot(n=2, robot="r1", inc=ap.node.token.inc)
     tok = Token(ballot=b, seq=5, phi={}, holder="r1", t=ap.clock.now())
     offer = Handover(token=tok, sender="r2", sent_at=ap.clock.now())
-    ap._on_query("t/token/query/r1", encode(offer), lambda data: order.append("reply"))
+    ap._on_query("cobra/t/token/query/r1/r2", encode(offer), lambda data: order.append("reply"))
     assert order == ["reply", "do"]
     assert ap._held_back  # and then it took the token: its beacon waits for beacon_delay
 
@@ -170,7 +172,7 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
     took: list[bool] = []
 
     def zenoh_thread() -> None:
-        took.append(ap._on_query_now("k", encode(Accept(token=tok)), answers.append))
+        took.append(ap._on_query_now("cobra/t/token/query/r1/r2", encode(Accept(token=tok)), answers.append))
         given = tok.model_copy(update={"holder": "r1", "ballot": Ballot(n=2, robot="r1", inc=1)})
         ho = Handover(token=given, sender="r2", sent_at=1.0)
         took.append(ap._on_query_now("k", encode(ho), answers.append))
@@ -184,3 +186,30 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
     stored = Acceptor("r1", SlotFile(tmp_path / "t-r1.acceptor").read())
     assert stored.accepted is not None and stored.accepted.token.seq == 3  # before the answer
     assert len(posted) == 1  # the rest of the step goes to the loop
+
+
+def test_token_messages_that_name_another_sender_than_their_key_are_dropped() -> None:
+    """A payload must name the robot its key names (the ACL lets only that robot's
+    certificate write there): a broadcast or a token query that does not is counted and
+    dropped, never handed to the node; the robot's own key is what it broadcasts on."""
+    from fleet.keys import Keys
+    from token_protocol.token_messages import Prepare, encode
+
+    async def body() -> None:
+        ap, bus = agent()
+        ap.node.alive.add("r2")
+        k = Keys("t")
+        ap._broadcast(TokenRequest(robot="r1", inc=1, req_id=1, t=1.0))
+        assert bus.puts[-1][0] == k.token_broadcast("r1")
+        forged = encode(TokenRequest(robot="r2", inc=1, req_id=9, t=1.0))
+        ap._received("broadcast", k.token_broadcast("r3"), forged)
+        ap._drain()
+        assert ap.forged == 1
+        replies: list[bytes] = []
+        prepare = encode(Prepare(ballot=Ballot(n=5, robot="r2", inc=1), t=1.0))
+        assert ap._query(k.token_query("r1", "r3"), prepare, replies.append) == []
+        assert replies == [] and ap.forged == 2
+        ap._query(k.token_query("r1", "r2"), prepare, replies.append)  # the same, rightly sent
+        assert len(replies) == 1 and ap.forged == 2
+
+    asyncio.run(body())

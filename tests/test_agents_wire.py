@@ -8,7 +8,7 @@ import msgpack
 import pytest
 
 from fleet.clock import SharedClock
-from fleet.keys import Keys, check_name, robot_of
+from fleet.keys import Keys, check_name, robot_of, sender_of
 from fleet.messages import Event, Task, TrajectoryMsg
 from fleet.wire import MAX_PAYLOAD, WireError, from_json, pack, to_json, unpack
 from planner.trajectory import Trajectory
@@ -17,8 +17,11 @@ from simulator.world import World
 
 def test_keys_are_under_the_fleet_root():
     k = Keys("site1")
-    assert k.task("r3") == "cobra/site1/robots/r3/task"
-    assert k.token_query("r3") == "cobra/site1/token/query/r3"
+    assert k.task("r3", "alice") == "cobra/site1/robots/r3/task/alice"
+    assert k.task("r3") == "cobra/site1/robots/r3/task/*"  # what the robot serves
+    assert k.token_query("r3", "r1") == "cobra/site1/token/query/r3/r1"
+    assert sender_of(k.token_query("r3", "r1")) == "r1" and sender_of(k.roster_by("bob")) == "bob"
+    assert robot_of(k.task("r3", "alice")) == "r3"
     assert k.alive("r3") == "cobra/site1/alive/r3"
     assert robot_of(k.events("r7")) == "r7" and robot_of(k.alive("r2")) == "r2"
     with pytest.raises(ValueError, match="fleet name"):

@@ -41,7 +41,7 @@ def test_state_from_payloads_and_http_endpoints():
         "cobra/demo/robots/*/trajectory",
         "cobra/demo/robots/*/events",
         "cobra/demo/monitor/alerts",
-        "cobra/demo/token/log",
+        "cobra/demo/token/log/*",
         "cobra/demo/robots/*/progress",
     }
     traj = {"robot": "r2", "t_commit": 0.0, "departure": 1.0, "radius": 0.4,

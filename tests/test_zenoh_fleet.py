@@ -131,8 +131,9 @@ async def test_callbacks_run_on_the_loop_and_get_never_blocks_it(fleet: Fleet) -
 
 
 def test_local_launcher_runs_the_dispatched_stream_secured(tmp_path: Path) -> None:
-    """The launcher with --secure: every child authenticates with its role's password at
-    a router with access control (the plain path is what every other fleet test runs)."""
+    """The launcher with --secure: every child connects over mutual TLS with its own
+    certificate to a router with access control by certificate (the plain path is what
+    every other fleet test runs): the whole stream runs under the generated rules."""
     name = unique("l")
     report = tmp_path / "run.json"
     cmd = [
@@ -168,7 +169,11 @@ def test_local_launcher_runs_the_dispatched_stream_secured(tmp_path: Path) -> No
     assert rep["window_violations"] == 0 and rep["token_overlaps"] == 0
     assert rep["handovers"] >= 10
     assert "tasks        : 10/10 completed" in proc.stdout
-    assert "(secure)" in proc.stdout and (tmp_path / "logs" / "creds" / "users.txt").exists()
+    certs = tmp_path / "logs" / "certs"
+    assert "(secure)" in proc.stdout and "router on tls/127.0.0.1:" in proc.stdout
+    assert {p.stat().st_mode & 0o777 for p in certs.iterdir()} == {0o600}
+    logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "logs").glob("*.log"))
+    assert "names another robot" not in logs and "ALERT forged" not in logs
     assert not leftovers(name)
 
 
