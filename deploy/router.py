@@ -88,9 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     listen = a.listen or ([] if a.config else [ROUTER])
 
-    def build() -> zenoh.Config:
+    def build(where: list[str] = listen) -> zenoh.Config:
         return router_config(
-            listen,
+            where,
             a.connect,
             a.lease_ms,
             secure=Path(a.secure) if a.secure else None,
@@ -112,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
         print(f"router: cannot start: {exc}".splitlines()[0], file=sys.stderr)
         return 2
-    print(f"{READY} {', '.join(_endpoints(session, listen))}", flush=True)
+    where = _endpoints(session, listen)
+    print(f"{READY} {', '.join(where)}", flush=True)
     exposed = [e for e in listen if not a.secure and not loopback(e)]
     if exposed:
         print(
@@ -127,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         while not stop.wait(0.5):  # wake now and then: the signal handler runs on this thread
             if reload.is_set():
                 reload.clear()
-                session = _reload(session, build)
+                again = where if any(e.endswith(":0") for e in listen) else listen
+                session = _reload(session, lambda: build(again))  # the same ports
     finally:
         _close(session)
     return 0

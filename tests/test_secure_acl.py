@@ -481,3 +481,56 @@ def test_the_json5_files_parse_and_name_the_certificates(certs: Path) -> None:
         path.write_text(text)
         zenoh.Config.from_file(str(path))
         assert str(certs / acl.CA) in text, name
+
+
+def test_a_revoked_robot_loses_its_rights_when_the_router_reloads(tmp_path: Path) -> None:
+    """``cobra secure revoke`` then SIGHUP: the router reopens on the same port with the new
+    manifest; the robot's session comes back but its puts are no longer forwarded."""
+    import signal
+
+    from cobra_cli.main import main as cobra
+    from deploy.router import READY, RELOADED
+
+    folder = tmp_path / "fleet"
+    init(folder, FLEET, ["r1", "r2"], ["alice"])
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "deploy.router", "--listen", "tls/127.0.0.1:0"]
+        + ["--secure", str(folder)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    sessions: list[zenoh.Session] = []
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert READY in line, line
+        where = line.split(READY, 1)[1].strip()
+        r2, viewer = (zenoh.open(secure_config(n, [where], folder)) for n in ("r2", "viewer"))
+        sessions += [r2, viewer]
+        inbox = Inbox()
+        viewer.declare_subscriber(K.trajectory("r2"), inbox)
+        until_delivered(lambda p: r2.put(K.trajectory("r2"), p), inbox)
+        assert cobra(["secure", "revoke", "r2", "--dir", str(folder)]) == 0
+        proc.send_signal(signal.SIGHUP)
+        assert RELOADED in proc.stdout.readline()
+        # the viewer is back and r1's rights hold
+        r1 = zenoh.open(secure_config("r1", [where], folder))
+        sessions.append(r1)
+        again = Inbox()
+        viewer.declare_subscriber(K.trajectory("r1"), again)
+        until_delivered(lambda p: r1.put(K.trajectory("r1"), p), again)  # rights hold
+        deadline = time.monotonic() + TIMEOUT  # r2 is connected again: denied, not cut off
+        while not list(r2.info.routers_zid()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert list(r2.info.routers_zid())
+        before = len(inbox.items)
+        for _ in range(10):
+            r2.put(K.trajectory("r2"), b"after-revoke")
+            time.sleep(0.05)
+        time.sleep(QUIET)
+        assert inbox.items[before:] == []
+    finally:
+        for x in sessions:
+            x.close()  # type: ignore[no-untyped-call]
+        proc.terminate()
+        proc.wait(timeout=10)
