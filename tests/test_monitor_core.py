@@ -152,3 +152,22 @@ def test_a_task_waiting_for_its_goal_gets_its_deadline_when_planned():
     m.on_event(ev("accepted", 0.0, "c"))
     m.on_event(ev("cancelled", 1.0, "c"))
     assert ("a", "c") not in m.tasks
+
+
+def test_a_forged_message_is_alerted_once_per_key_and_name():
+    c = core()
+    (a,) = c.on_forged("cobra/d/robots/r1/trajectory", "r1", "r2", 1.0)
+    assert a.kind == "forged-message" and a.robots == ["r1", "r2"]
+    assert c.on_forged("cobra/d/robots/r1/trajectory", "r1", "r2", 2.0) == []
+    assert len(c.on_forged("cobra/d/robots/r1/trajectory", "r1", "r3", 2.0)) == 1
+    assert c.forged == 3
+
+
+def test_two_live_processes_of_one_robot_are_alerted():
+    c = core()
+    assert c.on_incarnation("r2", "aa", True, 1.0) == []
+    (a,) = c.on_incarnation("r2", "bb", True, 2.0)
+    assert a.kind == "duplicate-robot" and a.robots == ["r2"] and "aa, bb" in a.detail
+    assert c.on_incarnation("r2", "bb", False, 3.0) == []
+    assert c.on_incarnation("r2", "cc", True, 4.0) != []  # aa is still there
+    assert c.on_incarnation("r3", "dd", True, 4.0) == []
