@@ -55,6 +55,11 @@ def register(sub: Any) -> None:
         default=0.0,
         help="idle time between handovers (in a fleet a plan lies between two: try 50)",
     )
+    h.add_argument(
+        "--secure",
+        action="store_true",
+        help="over mutual TLS with access control (a fresh fleet CA in a temporary folder)",
+    )
     h.set_defaults(func=cmd_handover)
 
     sc = bsub.add_parser(
@@ -239,9 +244,17 @@ def cmd_handover(args: argparse.Namespace) -> int:
 
     if args.robots < 1 or args.knots < 1 or args.samples < 10 or not 0 <= args.gap_ms <= 10000:
         raise UserError("need --robots >= 1, --knots >= 1, --samples >= 10, 0 <= --gap-ms <= 10000")
-    r = asyncio.run(bench(args.robots, args.knots, args.samples, args.port, args.gap_ms / 1000))
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory(prefix="cobra-bench-") as tmp:
+        certs = Path(tmp) / "certs" if args.secure else None
+        r = asyncio.run(
+            bench(args.robots, args.knots, args.samples, args.port, args.gap_ms / 1000, certs)
+        )
     print(
-        f"handover, Φ of {args.robots} x {args.knots} knots ({r['bytes'] / 1024:.0f} KiB): "
+        ("over TLS: " if args.secure else "")
+        + f"handover, Φ of {args.robots} x {args.knots} knots ({r['bytes'] / 1024:.0f} KiB): "
         f"send -> ack p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms; "
         f"encode {r['encode_ms']:.3f} ms, decode {r['decode_ms']:.3f} ms "
         f"({args.samples} handovers, {args.gap_ms:g} ms apart)"

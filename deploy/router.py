@@ -124,12 +124,12 @@ def main(argv: list[str] | None = None) -> int:
         )
     if a.connect:
         print(f"router linking to {', '.join(a.connect)} (lease {a.lease_ms} ms)", flush=True)
+    again = where if any(e.endswith(":0") for e in listen) else listen  # the same ports
     try:
         while not stop.wait(0.5):  # wake now and then: the signal handler runs on this thread
             if reload.is_set():
                 reload.clear()
-                again = where if any(e.endswith(":0") for e in listen) else listen
-                session = _reload(session, lambda: build(again))  # the same ports
+                session = _reload(session, lambda: build(again))
     finally:
         _close(session)
     return 0

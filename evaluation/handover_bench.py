@@ -6,20 +6,24 @@ an encoded ``HandoverAck``), and this process as the sender. It times send → a
 agent does (``Bus.get``, replies by callback), with a Φ of ``robots`` trajectories of
 ``knots`` knots of which one changes per handover, as in a fleet. So it gives the floor
 under the fleet's handover figure: serialisation, two Zenoh hops through the router and
-the thread handovers, with no other process competing for the CPU.
+the thread handovers, with no other process competing for the CPU. ``--secure`` runs the
+same over mutual TLS with the access control of a fresh fleet of two (robots ``a``, ``b``).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import random
 import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
-from fleet.bus import Bus, open_bus, zenoh_config
+from fleet.acl import CERTS_ENV, tls_endpoint
+from fleet.bus import Bus, client_config, open_bus
 from fleet.keys import Keys
 from planner.terp import DELTA
 from token_protocol.token_messages import (
@@ -46,7 +50,7 @@ def _traj(knots: int, rng: random.Random) -> list[list[float]]:
 
 async def serve(connect: str) -> None:
     """The responder: answer every handover with an ack, as an agent does."""
-    bus = await open_bus(zenoh_config("client", connect=[connect]))
+    bus = await open_bus(client_config("b", [connect]))  # secured if $COBRA_ZENOH_CERTS
 
     def on_handover(key: str, data: bytes, reply) -> None:  # type: ignore[no-untyped-def]
         try:
@@ -71,7 +75,7 @@ async def _measure(
 ) -> dict[str, float]:
     rng = random.Random(1)
     phi = _phi(robots, knots, rng)
-    key = Keys(FLEET).token_query("b")
+    key = Keys(FLEET).token_query("b", "a")
     lat, enc, dec = [], [], []
     tok = Token(ballot=Ballot(n=1, robot="b", inc=1), seq=0, phi=phi, holder="b", t=0.0)
     for i in range(samples + 20):  # the first 20 warm up
@@ -106,16 +110,33 @@ async def _measure(
 
 
 async def bench(
-    robots: int, knots: int, samples: int, port: int, gap: float = 0.0
+    robots: int,
+    knots: int,
+    samples: int,
+    port: int,
+    gap: float = 0.0,
+    secure: Path | None = None,
 ) -> dict[str, float]:
     """Start router and responder, time ``samples`` handovers ``gap`` s apart, stop both
-    (port 0: the router takes a free one)."""
+    (port 0: the router takes a free one); ``secure``: an empty folder for a fleet CA and
+    certificates of ``a`` and ``b``, every link mutual TLS with access control."""
     from deploy.router import READY
 
     py = sys.executable
+    env = dict(os.environ)
     listen = f"tcp/127.0.0.1:{port}"
+    extra: list[str] = []
+    if secure is not None:
+        from deploy.certs import init
+
+        init(secure, FLEET, ["a", "b"])
+        env[CERTS_ENV] = str(secure)
+        listen, extra = tls_endpoint(listen), ["--secure", str(secure)]
     router = subprocess.Popen(
-        [py, "-m", "deploy.router", "--listen", listen], stdout=subprocess.PIPE, text=True
+        [py, "-m", "deploy.router", "--listen", listen, *extra],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
     )
     responder = None
     try:
@@ -128,10 +149,11 @@ async def bench(
             [py, "-m", "evaluation.handover_bench", "--serve", connect],
             stdout=subprocess.PIPE,
             text=True,
+            env=env,
         )
         assert responder.stdout is not None
         await asyncio.to_thread(responder.stdout.readline)
-        bus = await open_bus(zenoh_config("client", connect=[connect]))
+        bus = await open_bus(client_config("a", [connect], certs_dir=secure))
         try:
             await asyncio.sleep(0.5)
             return await _measure(bus, robots, knots, samples, gap)

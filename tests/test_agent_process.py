@@ -172,7 +172,8 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
     took: list[bool] = []
 
     def zenoh_thread() -> None:
-        took.append(ap._on_query_now("cobra/t/token/query/r1/r2", encode(Accept(token=tok)), answers.append))
+        accept = encode(Accept(token=tok))
+        took.append(ap._on_query_now("cobra/t/token/query/r1/r2", accept, answers.append))
         given = tok.model_copy(update={"holder": "r1", "ballot": Ballot(n=2, robot="r1", inc=1)})
         ho = Handover(token=given, sender="r2", sent_at=1.0)
         took.append(ap._on_query_now("k", encode(ho), answers.append))
