@@ -36,6 +36,12 @@ def register(sub: Any) -> None:
     v.add_argument("--fleet", default="demo")
     v.add_argument("--port", type=int, default=0, help="HTTP port on 127.0.0.1 (0: any free)")
     v.add_argument("--env", default=None, help="draw this environment under the robots")
+    v.add_argument(
+        "--secure",
+        default=None,
+        metavar="DIR",
+        help="connect over TLS with the viewer certificate in DIR (cobra secure init)",
+    )
     v.set_defaults(func=cmd_view)
 
 
@@ -118,9 +124,12 @@ def cmd_view(args: argparse.Namespace) -> int:
     from fleet.bus import ROUTER
 
     connect = args.connect or [ROUTER]
+    certs = Path(args.secure) if args.secure else None
+    if certs is not None and not (certs / "viewer.crt").is_file():
+        raise UserError(f"--secure {certs}: no viewer.crt there (cobra secure init)")
 
     async def run() -> None:
-        bus = await open_bus(client_config("viewer", connect))
+        bus = await open_bus(client_config("viewer", connect, certs_dir=certs))
         view = LiveView(env)
         view.attach(bus.subscribe_reliable, keys)
         try:

@@ -374,9 +374,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--view-port", type=int, default=0, help="live view HTTP port (0: any free)")
     p.add_argument(
         "--secure",
-        action="store_true",
-        help="mutual TLS and access control by certificate: a fresh fleet CA and "
-        "certificates in the log folder (certs/); every child connects with its own",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="CERTS_DIR",
+        help="mutual TLS and access control by certificate: every child connects with its "
+        "own; the certificates of CERTS_DIR (cobra secure init, for a fleet over several "
+        "hosts) or, without it, a fresh fleet CA in the log folder (certs/)",
     )
     a = p.parse_args(argv)
     if not 0 <= a.observer_nice <= 19:
@@ -426,6 +430,30 @@ def import_site(spec: str, fleet_config: str | None, logdir: Path) -> str:
     return str(out)
 
 
+def _certs(given: Path | None, logdir: Path, fleet: str, robots: list[str]) -> Path:
+    """The certificates folder of a secured run: ``given`` (it must be ``fleet``'s and
+    hold every robot and the operator), or a fresh CA in ``logdir/certs``."""
+    from fleet.acl import Manifest, cert_path
+
+    if given is None:
+        from deploy.certs import init
+
+        init(logdir / "certs", fleet, robots, [operator_name()])
+        return logdir / "certs"
+    try:
+        m = Manifest.load(given)
+    except (OSError, ValueError) as exc:
+        raise EnvError(f"--secure {given}: {exc}".splitlines()[0]) from None
+    missing = [r for r in robots if r not in m.robots]
+    if m.fleet != fleet or missing or not cert_path(given, operator_name()).is_file():
+        raise EnvError(
+            f"--secure {given}: its fleet is {m.fleet!r} with robots "
+            f"{', '.join(m.robots)}; this run needs fleet {fleet!r}, robots "
+            f"{', '.join(robots)} and operator {operator_name()!r}"
+        )
+    return given
+
+
 async def launch(a: argparse.Namespace) -> int:
     """Run the fleet; returns the exit status."""
     logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-run-"))
@@ -448,15 +476,13 @@ async def launch(a: argparse.Namespace) -> int:
     clock = SharedClock(epoch, a.speed)
     keys = Keys(a.fleet)
     report_path = logdir / "monitor-report.json"
-    if a.secure:
-        from deploy.certs import init
-
-        init(logdir / "certs", a.fleet, list(starts), [operator_name()])
-        os.environ[CERTS_ENV] = str(logdir / "certs")  # inherited by every child
+    if a.secure is not None:
+        certs = _certs(Path(a.secure) if a.secure else None, logdir, a.fleet, list(starts))
+        os.environ[CERTS_ENV] = str(certs)  # inherited by every child
         connect = tls_endpoint(connect)
     print(
         f"cobra fleet: {a.robots} robots on {env.name}, {a.tasks} tasks each, speed "
-        f"{a.speed:g}x; logs in {logdir}" + (" (secure)" if a.secure else ""),
+        f"{a.speed:g}x; logs in {logdir}" + (" (secure)" if a.secure is not None else ""),
         flush=True,
     )
     try:

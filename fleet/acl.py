@@ -49,7 +49,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from fleet.keys import ANY, ROOT, Keys, check_name
+from fleet.keys import ANY, Keys, check_name
 
 WORLD, MONITOR, VIEWER, ROUTER_ID = "world", "monitor", "viewer", "router"
 """The fixed identities (CNs) besides robots and operators."""
@@ -157,11 +157,16 @@ SERVE = ["declare_queryable", "reply"]
 LIVELINESS_READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 
 
+def _cached(k: Keys) -> list[str]:
+    """The advanced publishers' own keys: ``@adv`` is a verbatim chunk, which ``**`` does
+    not reach into, so they are named."""
+    return [advanced(x) for x in (k.all_events, k.all_trajectories, k.alerts)]
+
+
 def _read_rules(k: Keys) -> list[dict[str, Any]]:
     """What every identity may do: subscribe, query what is queried, receive."""
     every = f"{k.root}/**"
-    # ``@adv`` is a verbatim chunk: ``**`` does not reach into it, so it is named
-    cached = [advanced(x) for x in (k.all_events, k.all_trajectories, k.alerts)]
+    cached = _cached(k)
     return [
         _rule("read-subscribe", LIVELINESS_READ, [every, *cached]),
         _rule("read-query", ["query"], [k.status(ANY), k.all_task_status, *cached]),
@@ -215,7 +220,7 @@ def rules(manifest: Manifest) -> list[dict[str, Any]]:
             ["put", *SERVE, "liveliness_token"],
             [k.alerts, advanced(k.alerts)],
         ),
-        _rule("router-link", ALL_MESSAGES, [f"{ROOT}/**"]),
+        _rule("router-link", ALL_MESSAGES, [f"{k.root}/**", *_cached(k)]),
     ]
     return out
 

@@ -534,3 +534,50 @@ def test_a_revoked_robot_loses_its_rights_when_the_router_reloads(tmp_path: Path
             x.close()  # type: ignore[no-untyped-call]
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_linked_routers_carry_the_fleet_and_each_applies_the_rules(
+    s: dict[str, zenoh.Session], endpoint: str, certs: Path
+) -> None:
+    """Router B links to the module's router A with the ``router`` certificate: r1 on B
+    reaches a viewer on A, a late monitor on A gets r3's cached event from B, and r1's
+    forgery on B is dropped by B."""
+    from fleet.links import router_config as links_router_config
+
+    b = zenoh.open(links_router_config(["tls/127.0.0.1:0"], [endpoint], secure=certs))
+    on_b: list[zenoh.Session] = []
+    try:
+        where = listening(b)
+        r1, r3 = (zenoh.open(secure_config(n, where, certs)) for n in ("r1", "r3"))
+        on_b += [r1, r3]
+        inbox = Inbox()
+        sub = s["viewer"].declare_subscriber(f"{K.root}/robots/*/trajectory", inbox)
+        until_delivered(lambda p: r1.put(K.trajectory("r1"), p), inbox)
+        r1.put(K.trajectory("r2"), b"forged-over-b")
+        r1.put(K.trajectory("r1"), b"control")
+        assert inbox.wait_for(b"control")
+        time.sleep(QUIET)
+        assert b"forged-over-b" not in inbox.items
+        sub.undeclare()
+        pub = zext.declare_advanced_publisher(
+            r3, K.events("r3"), cache=zext.CacheConfig(max_samples=4),
+            sample_miss_detection=zext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=0.5),
+            publisher_detection=True,
+        )  # fmt: skip
+        pub.put(b"cached-over-b")
+        time.sleep(0.3)
+        box = Inbox()
+        late = zext.declare_advanced_subscriber(
+            s["monitor"], K.all_events, box,
+            history=zext.HistoryConfig(detect_late_publishers=True, max_samples=4),
+            recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+        )  # fmt: skip
+        try:
+            assert box.wait_for(b"cached-over-b")
+        finally:
+            late.undeclare()
+            pub.undeclare()
+    finally:
+        for x in on_b:
+            x.close()  # type: ignore[no-untyped-call]
+        b.close()  # type: ignore[no-untyped-call]
