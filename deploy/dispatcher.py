@@ -38,7 +38,7 @@ from pydantic import BaseModel, Field
 from fleet.acl import operator_name
 from fleet.bus import ROUTER, Bus
 from fleet.clock import SharedClock
-from fleet.keys import Keys
+from fleet.keys import Keys, robot_of
 from fleet.messages import Event
 from fleet.wire import WireError, from_json
 
@@ -98,6 +98,9 @@ class Dispatcher:
         try:
             ev = from_json(data, Event)
         except WireError:
+            return
+        if ev.robot != robot_of(key):  # only that robot (or the world) may write its key
+            print(f"dispatcher: dropped an event on {key} naming {ev.robot}", file=sys.stderr)
             return
         if self.on_event:
             self.on_event(ev)

@@ -29,13 +29,15 @@ def make() -> tuple[Dispatcher, Bus]:
                    {"a": "E0", "b": "E1"}, tasks=5)  # fmt: skip
     d.start()
     for r in ("a", "b"):
-        d._on_event("", to_json(Event(robot=r, kind="joined", t=0.0, goal=d.starts[r])))
+        d._on_event(
+            d.keys.events(r), to_json(Event(robot=r, kind="joined", t=0.0, goal=d.starts[r]))
+        )
     return d, bus
 
 
 def ev(d: Dispatcher, robot: str, kind: str, tid: str, reason: str | None = None) -> None:
     e = Event(robot=robot, kind=kind, t=1.0, task_id=tid, reason=reason)  # type: ignore[arg-type]
-    d._on_event("", to_json(e))
+    d._on_event(d.keys.events(e.robot), to_json(e))
 
 
 def test_a_restarted_robot_with_accepted_tasks_gets_no_extra_task() -> None:
@@ -92,7 +94,9 @@ def test_where_a_robot_stands_is_not_given_away_before_it_departs() -> None:
     d.issue("a")
     ev(d, "a", "accepted", "a-t1")
     goal = bus.puts[-1][1]["goal"]
-    d._on_event("", to_json(Event(robot="a", kind="arrived", t=2.0, task_id="a-t1")))
+    d._on_event(
+        d.keys.events("a"), to_json(Event(robot="a", kind="arrived", t=2.0, task_id="a-t1"))
+    )
     second = bus.puts[-1][1]["goal"]  # a's next task, while a still stands at ``goal``
     assert goal in d.previous.values()
     d.issue("b")
@@ -140,3 +144,14 @@ def test_an_unanswered_task_is_sent_again_until_the_robot_answers() -> None:
     assert d.arrived == 1 and bus.puts[-1][1]["task_id"] == "b-t2"
     t[0] += d.resend_after
     assert d.resend() == 1 and bus.puts[-1][1]["task_id"] == "b-t2"  # b-t1 is done
+
+
+def test_an_event_that_names_another_robot_than_its_key_is_dropped():
+    bus = Bus()
+    d = Dispatcher(bus, Keys("t"), SharedClock(0.0, 1.0), ["E0", "E1"], {"a": "E0"}, tasks=1)
+    d.start()
+    forged = to_json(Event(robot="a", kind="joined", t=0.0, goal="E0"))
+    d._on_event(d.keys.events("b"), forged)  # b's key carrying a's event
+    assert "a" not in d.joined
+    d._on_event(d.keys.events("a"), forged)
+    assert "a" in d.joined
