@@ -137,15 +137,14 @@ def issue(
     hosts: Sequence[str] = (),
     now: dt.datetime | None = None,
 ) -> tuple[bytes, bytes]:
-    """A certificate for identity ``cn`` signed by the CA (PEM cert, PEM key). It names
-    ``cn`` and ``hosts`` as subject alternative names (a router's hosts are checked by
-    the clients that connect to it) and serves both ends of a TLS link."""
+    """A certificate for identity ``cn`` signed by the CA (PEM cert, PEM key), for both
+    ends of a TLS link. ``hosts`` become its subject alternative names: only the router's
+    has any, so only it passes the name check of a client (``verify_name_on_connect``)."""
     now = now or dt.datetime.now(dt.UTC)
     ca_key = serialization.load_pem_private_key(ca_key_pem, password=None)
     assert isinstance(ca_key, ec.EllipticCurvePrivateKey)
     key = _key()
-    dns_ok = re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9\-.]*", cn) is not None
-    names = _san([cn, *hosts] if dns_ok else hosts)
+    names = _san(hosts)  # only the router's certificate names hosts: no other can pose as it
     builder = (
         x509.CertificateBuilder()
         .subject_name(_name(cn, fleet))

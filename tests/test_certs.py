@@ -38,10 +38,10 @@ def test_init_writes_one_private_certificate_per_identity(tmp_path: Path) -> Non
     san = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     names = {str(v) for v in san.get_values_for_type(x509.DNSName)}
     ips = {str(v) for v in san.get_values_for_type(x509.IPAddress)}
-    assert {"router", "localhost", "hostA"} <= names and {"127.0.0.1", "10.0.0.5"} <= ips
+    assert {"localhost", "hostA"} <= names and {"127.0.0.1", "10.0.0.5"} <= ips
     robot = x509.load_pem_x509_certificate(acl.cert_path(out, "r0").read_bytes())
-    san = robot.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-    assert san.get_values_for_type(x509.IPAddress) == []  # a robot cannot pose as the router
+    with pytest.raises(x509.ExtensionNotFound):  # names no host: cannot pose as the router
+        robot.extensions.get_extension_for_class(x509.SubjectAlternativeName)
     assert acl.Manifest.load(out) == m
 
 
