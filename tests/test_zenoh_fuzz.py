@@ -99,6 +99,23 @@ def test_bad_token_messages_over_zenoh(
     SENT["token"] += 1
 
 
+def test_a_payload_that_names_another_robot_than_its_key_is_dropped(
+    fleet: Fleet, session_for
+) -> None:
+    """Without access control anyone may write any key: receivers still check the
+    payload's robot against the key's, drop a forged trajectory (r2 teleported, on r1's
+    key) and the monitor alerts (checked in the report below)."""
+    from fleet.messages import TrajectoryMsg
+    from fleet.wire import pack
+
+    s = session_for(fleet)
+    forged = TrajectoryMsg(robot="r2", t_commit=0.0, departure=0.0, radius=0.4,
+                           knots=[(0.0, 1.0, 1.0), (1e6, 1.0, 1.0)])  # fmt: skip
+    for _ in range(3):
+        s.put(fleet.keys.trajectory("r1"), pack(forged))
+    SENT["forged"] = 3
+
+
 async def test_fleet_survives_and_still_works(fleet: Fleet) -> None:
     assert SENT["task"] + SENT["token"] >= 500, SENT
     assert not fleet.kids.dead(), f"agents died: {fleet.kids.dead()}"
@@ -126,6 +143,8 @@ async def test_fleet_survives_and_still_works(fleet: Fleet) -> None:
         rep = json.loads(fleet.report.read_text())
         assert rep["collisions"] == 0 and rep["token_overlaps"] == 0
         assert rep["rejected_tasks"] > 300  # the agents (and the monitor) said no, loudly
+        forged = [a for a in rep["alerts"] if a["kind"] == "forged-message"]
+        assert SENT.get("forged") and forged and forged[0]["robots"] == ["r1", "r2"]
     finally:
         bus.close()
 
