@@ -160,7 +160,7 @@ LIVELINESS_READ = ["declare_subscriber", "declare_liveliness_subscriber", "livel
 def _cached(k: Keys) -> list[str]:
     """The advanced publishers' own keys: ``@adv`` is a verbatim chunk, which ``**`` does
     not reach into, so they are named."""
-    return [advanced(x) for x in (k.all_events, k.all_trajectories, k.alerts)]
+    return [advanced(x) for x in (k.all_events, k.all_trajectories, k.all_progress, k.alerts)]
 
 
 def _read_rules(k: Keys) -> list[dict[str, Any]]:
@@ -215,6 +215,12 @@ def rules(manifest: Manifest) -> list[dict[str, Any]]:
         out += _operator_rules(k, o)
     out += [
         _rule("world-bodies", ["put"], [k.all_progress, k.all_events, k.poses]),
+        # the world's progress may go out on an advanced publisher (cache, heartbeat)
+        _rule(
+            "world-progress-cache",
+            ["put", *SERVE, "liveliness_token"],
+            [k.all_progress, advanced(k.all_progress)],
+        ),
         _rule(
             "monitor-alerts",
             ["put", *SERVE, "liveliness_token"],
@@ -235,7 +241,7 @@ def policies(manifest: Manifest) -> dict[str, list[str]]:
         out[r] = [*READ, *(x["id"] for x in _robot_rules(Keys(manifest.fleet), r))]
     for o in manifest.operators:
         out[o] = [*READ, *(x["id"] for x in _operator_rules(Keys(manifest.fleet), o))]
-    out[WORLD] = [*READ, "world-bodies"]
+    out[WORLD] = [*READ, "world-bodies", "world-progress-cache"]
     out[MONITOR] = [*READ, "monitor-alerts"]
     out[VIEWER] = list(READ)
     out[ROUTER_ID] = ["router-link", "receive"]
