@@ -66,6 +66,16 @@ def register(sub: Any) -> None:
         "--exhaustive", action="store_true", help="also every step fault of the small run"
     )
     sc.add_argument("--workers", type=int, default=1, help="processes")
+    sc.add_argument(
+        "--edge",
+        action="append",
+        default=None,
+        metavar="KIND",
+        help="also N schedules of a membership or slow-member fault (repeatable; 'all'): "
+        "slow-acceptor, slow-link, remove-running, die-in-verdict, holder-roster-kill, "
+        "lost-handover-restart; stalls are counted and fail the run too",
+    )
+    sc.add_argument("--edge-runs", type=int, default=40, help="schedules per --edge kind")
     sc.add_argument("--json", dest="json_out", default=None, help="write the summary here")
     sc.set_defaults(func=cmd_schedules)
 
@@ -210,6 +220,11 @@ def cmd_schedules(args: argparse.Namespace) -> int:
     parts = [sch.random_schedules(args.random, args.seed)]
     if args.exhaustive:
         parts.insert(0, sch.exhaustive_schedules())
+    kinds = [k for e in args.edge or () for k in (sch.EDGES if e == "all" else (e,))]
+    for kind in kinds:
+        if kind not in sch.EDGES:
+            raise UserError(f"--edge {kind!r}: one of {', '.join(sch.EDGES)} or all")
+        parts.append(sch.edge_schedules(kind, args.edge_runs, args.seed or 25))
     t0 = time.perf_counter()
 
     def progress(t: sch.Tally) -> None:
@@ -226,9 +241,16 @@ def cmd_schedules(args: argparse.Namespace) -> int:
     )
     for line in out["first_findings"]:
         print(f"  unsafe: {line}")
+    if kinds:
+        print(
+            f"edge schedules: {out['stalls']} stalled, {out['removed_grants']} served a "
+            f"removed robot ({out['removed_departures']} it departed)"
+        )
+        for line in out["first_stuck"]:
+            print(f"  stuck: {line}")
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(out, indent=2))
-    return 1 if out["unsafe"] else 0
+    return 1 if out["unsafe"] or (kinds and out["first_stuck"]) else 0
 
 
 def cmd_handover(args: argparse.Namespace) -> int:

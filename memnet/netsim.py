@@ -194,6 +194,12 @@ class NetSimReport:
     """Cancels the operator sent."""
     cancelled: int = 0
     """Tasks the robots cancelled (the others had their trajectory committed, or ended)."""
+    removed_grants: list[tuple[str, float]] = field(default_factory=list)
+    """(robot, t): a robot was granted the token after its removal was in force."""
+    removed_departures: list[tuple[str, float]] = field(default_factory=list)
+    """(robot, t): a robot departed on a plan after its removal was in force."""
+    stalled: list[str] = field(default_factory=list)
+    """Members (neither removed nor dead for good) whose tasks were not all done by the end."""
 
 
 @dataclass(frozen=True)
@@ -242,6 +248,15 @@ class Fleet:
         self.answers: list[TaskAnswer] = []
         """Every answer a robot gave the operator on its task key, in order."""
         self.report = NetSimReport()
+        self.out: set[str] = set()
+        """Robots dead for good: the fleet need not wait for them (nor for removed ones)."""
+        self.removed: dict[str, float] = {}
+        """Robots whose removal is in force (a roster event said so), and since when."""
+        self.last_task: dict[str, str | None] = dict.fromkeys(self.robots)
+        self.arrived: set[str] = set()
+        self.query_filter: Callable[[str, str, Any], str | None] | None = None
+        """Called as ``query_filter(sender, recipient, msg)`` before each token query (the
+        message decoded); it may answer ``"drop"`` or do anything else and answer None."""
         for i, r in enumerate(self.robots):
             self.nodes[r] = RobotNode(
                 r,
@@ -349,6 +364,8 @@ class Fleet:
         if log.kind == "release":
             self.using.pop(robot, None)
             return
+        if robot in self.removed:
+            self.report.removed_grants.append((robot, now))
         lineage = (log.epoch, log.origin)
         for other, lin in self.using.items():
             if other != robot and lin == lineage and not self.net.hosts[other].crashed:
@@ -377,6 +394,8 @@ class Fleet:
         unseen = self.plans.pop(robot, None)
         if unseen is None or msg.task_id is None:
             return  # a join: no plan
+        if robot in self.removed:
+            self.report.removed_departures.append((robot, now))
         for other in unseen:
             self.report.stale.append((robot, other, now))
 
@@ -384,7 +403,15 @@ class Fleet:
         self.events.append(ev)
         if self.cfg.record is not None:
             self.cfg.record.add(ev)
+        if ev.kind == "roster" and ev.reason and ev.task_id is not None:
+            op, _, who = ev.reason.partition(":")[0].partition(" ")
+            if op == "remove":
+                self.removed.setdefault(who, now)
+            elif op == "add":
+                self.removed.pop(who, None)
         if ev.kind == "arrived":
+            if ev.task_id is not None:
+                self.arrived.add(ev.task_id)
             if self.tasks.on_arrival(robot, now):
                 self.net.at(self.net.now, None, partial(self._issue, robot), prio=2)
         elif ev.kind in ("rejected", "cancelled") and ev.task_id is not None:
@@ -405,6 +432,9 @@ class Fleet:
     def _query(self, sender: str, a: tp.Send) -> None:
         inc = self.incarnation[sender]
         answered = [False]
+        if self.query_filter is not None and self.query_filter(sender, a.recipient, a.msg):
+            self.net.sent += 1  # a step all the same
+            return
 
         def deliver(q: Query) -> None:
             node, now = self.nodes[q.recipient], self._now(q.recipient)
@@ -456,6 +486,7 @@ class Fleet:
         task = self.tasks.issue(robot, self.net.now)
         if task is None:
             return
+        self.last_task[robot] = task.task_id
         if self.net.hosts[robot].crashed:
             self.waiting[robot].append(task)  # the dispatcher retries once it is back
             return
@@ -525,8 +556,9 @@ class Fleet:
 
     def inject(self, kind: str, robot: str, duration: float, side: list[str] | None = None) -> None:
         """A fault now: ``kill`` (restart ``duration`` s later with its journal and acceptor
-        state), ``freeze``, ``blip`` (cut off), ``split`` (``side``, by default ``robot``
-        and the robots before it by name, against the rest), each for ``duration`` s."""
+        state), ``die`` (for good), ``freeze``, ``blip`` (cut off), ``split`` (``side``, by
+        default ``robot`` and the robots before it by name, against the rest), each for
+        ``duration`` s."""
         host, now = self.net.hosts[robot], self.net.now
         if kind == "split":
             self.report.splits += 1
@@ -535,7 +567,12 @@ class Fleet:
             return
         if host.crashed or host.frozen:
             return
-        if kind == "kill":
+        if kind == "die":  # for good: no restart
+            self.report.kills += 1
+            self._retire(robot)
+            self.net.crash(robot, now, gone_after=0.05)
+            self.out.add(robot)
+        elif kind == "kill":
             self.report.kills += 1
             self._retire(robot)
             self.net.crash(robot, now, gone_after=0.05)  # a killed process's token vanishes
@@ -549,13 +586,14 @@ class Fleet:
         else:
             raise ValueError(f"unknown fault {kind!r}")
 
-    def roster(self, op: str, robot: str) -> None:
-        """The operator adds or removes ``robot`` (a broadcast every robot receives)."""
+    def roster(self, op: str, robot: str, at: list[float] | None = None) -> None:
+        """The operator adds or removes ``robot`` (a broadcast every robot receives);
+        ``at``: where it stands (an added robot), or where its body stopped (a removed one)."""
         from token_protocol.token_messages import RosterChange
 
         self.report.roster_changes += 1
         msg = RosterChange(op=op, robot=robot, change_id=f"op{self.report.roster_changes}",  # type: ignore[arg-type]
-                           t=self.net.now)  # fmt: skip
+                           t=self.net.now, at=at)  # fmt: skip
         data = self._pack(msg)
         for r in self.robots:
             delay = self.net.rng.uniform(*self.cfg.faults.delay)
@@ -598,6 +636,36 @@ class Fleet:
             self.step(robot, node.submit(task, now)[1])
         self.waiting[robot] = []
 
+    def body_at(self, robot: str) -> list[float]:
+        """Where ``robot``'s body ends up (the end of the last trajectory it published)."""
+        past = self.committed[robot]
+        if past:
+            k = past[-1].to_wire()[-1]
+            return [k[1], k[2]]
+        x, y = self.endpoints[self.tasks.start_of(robot)]
+        return [x, y]
+
+    def done_for(self, robot: str) -> bool:
+        """``robot`` had all of its tasks, and its last one arrived."""
+        last = self.last_task[robot]
+        return self.tasks.remaining[robot] <= 0 and (last is None or last in self.arrived)
+
+    def _on_way(self, robot: str) -> bool:
+        """``robot`` is done, or on its way: it departed on its last task (it arrives by
+        its committed trajectory, perhaps after the end of the run)."""
+        if self.done_for(robot):
+            return True
+        last = self.last_task[robot]
+        rec = next((r for r in self.nodes[robot].core.records if r.task_id == last), None)
+        return self.tasks.remaining[robot] <= 0 and rec is not None and rec.departure is not None
+
+    def members_done(self) -> bool:
+        """Every robot the fleet must serve (not :attr:`out`) is done."""
+        out = self.out | set(self.removed)
+        if self.tasks.all_done() or not out:
+            return self.tasks.all_done()
+        return all(self.done_for(r) for r in self.robots if r not in out)
+
     # -- the run ------------------------------------------------------------------------
     def run(self) -> None:
         for r in self.robots:
@@ -606,9 +674,12 @@ class Fleet:
             self.net.at(t, None, partial(self._issue, r), prio=2)
         self.schedule_faults()
         t, stop = 0.0, self.cfg.max_time
-        while t < stop and not self.tasks.all_done() and not self.net.idle():
+        while t < stop and not self.members_done() and not self.net.idle():
             t = min(stop, t + 1.0)
             self.net.run_until(t)
+        if not self.tasks.all_done():
+            out = self.out | set(self.removed)
+            self.report.stalled = [r for r in self.robots if r not in out and not self._on_way(r)]
 
     def all_records(self) -> dict[str, list[TaskRecord]]:
         out: dict[str, list[TaskRecord]] = {}

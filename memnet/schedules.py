@@ -60,10 +60,17 @@ class Schedule:
     roster: tuple[tuple[float, str, str], ...] = ()
     """(time, "add"/"remove", robot): the operator's changes."""
     max_time: float = 90.0
+    edge: str = ""
+    """One of :data:`EDGES` (a member that is slow, removed, dying...), on robot ``victim``."""
+    victim: str = ""
+    edge_t: float = 0.0
+    """When the edge fault starts (s)."""
 
     def describe(self) -> str:
         """One line to reproduce it."""
         parts = [f"{self.env} seed={self.seed} robots={self.robots} tasks={self.tasks}"]
+        if self.edge:
+            parts.append(f"edge={self.edge}:{self.victim}@{self.edge_t:g}")
         if self.faults:
             parts.append(f"faults={self.faults}")
         if self.steps:
@@ -96,7 +103,15 @@ class Tally:
     cancelled: int = 0
     tasks_done: int = 0
     tasks: int = 0
+    stalls: int = 0
+    """Edge schedules (:data:`EDGES`) in which a member's tasks were not done at the end."""
+    removed_grants: int = 0
+    """Edge schedules in which a removed robot was granted the token after its removal."""
+    removed_departures: int = 0
+    """... and departed on a plan after its removal."""
     findings: list[Finding] = field(default_factory=list)
+    stuck: list[Finding] = field(default_factory=list)
+    """Edge schedules that stalled or served a removed robot (:func:`stuck`)."""
 
     def add(self, rep: NetSimReport, done: int, total: int) -> None:
         """Count one run."""
@@ -111,6 +126,17 @@ class Tally:
         self.cancelled += rep.cancelled
         self.tasks_done += done
         self.tasks += total
+
+
+def stuck(rep: NetSimReport) -> str | None:
+    """Why an edge schedule failed its liveness and membership targets (None: it did
+    not): a member's tasks undone at the end, a removed robot granted the token."""
+    if rep.removed_grants:
+        r, t = rep.removed_grants[0]
+        return f"removed {r} was granted the token at t={t:.3f}"
+    if rep.stalled:
+        return "stall: tasks of " + ",".join(rep.stalled) + " not done"
+    return None
 
 
 def verdict(rep: NetSimReport) -> str | None:
@@ -157,6 +183,13 @@ def run(s: Schedule, tally: Tally) -> Finding | None:
         return f
     done = sum(1 for t in res.tasks if t["arrival"] is not None)
     tally.add(rep, done, s.robots * s.tasks)
+    if s.edge:
+        tally.stalls += 1 if rep.stalled else 0
+        tally.removed_grants += 1 if rep.removed_grants else 0
+        tally.removed_departures += 1 if rep.removed_departures else 0
+        why_stuck = stuck(rep)
+        if why_stuck is not None:
+            tally.stuck.append(Finding(s, why_stuck))
     why = verdict(rep)
     if why is None:
         return None
@@ -192,6 +225,101 @@ def _arm(s: Schedule, fleet: Fleet) -> None:
         fleet.net.tap = tap
     for t, op, robot in s.roster:
         fleet.net.at(t, None, partial(fleet.roster, op, robot))
+    if s.edge:
+        _arm_edge(s, fleet)
+
+
+EDGES = (
+    "slow-acceptor",
+    "slow-link",
+    "remove-running",
+    "die-in-verdict",
+    "holder-roster-kill",
+    "lost-handover-restart",
+)
+"""The membership and slow-member schedules (issue 25): one acceptor answers 1 s late;
+one robot's link adds 0.3–0.6 s each way; a robot removed by the operator keeps running;
+a robot dies for good while its plan waits for its verdict, and the operator removes it
+(saying where its body stopped); a roster change stored by the holder alone, the holder
+killed, then another change; a robot restarted, then every handover to it lost for 3 s
+(its sender settles it by an election)."""
+
+
+def _arm_edge(s: Schedule, fleet: Fleet) -> None:
+    """Place one edge fault (:data:`EDGES`) on ``s.victim`` from ``s.edge_t`` on."""
+    from token_protocol.token_messages import Accept, Handover
+
+    v, t0, net = s.victim, s.edge_t, fleet.net
+    rng = random.Random(f"edge-{s.seed}")
+    if s.edge == "slow-acceptor":
+        net.late[v] = 1.0
+    elif s.edge == "slow-link":
+        net.slow[v] = (0.3, 0.6)
+    elif s.edge == "remove-running":
+        net.at(t0, None, partial(fleet.roster, "remove", v))
+    elif s.edge == "die-in-verdict":
+        armed = [True]
+
+        def dying(src: str, dst: str, msg: object) -> str | None:
+            node = fleet.nodes[src].token
+            if src == v and armed[0] and net.now >= t0 and isinstance(msg, Accept):
+                if node.verdict_pending:
+                    armed[0] = False
+                    after = rng.uniform(0.0, 0.05)  # some of its accepts leave, some not
+                    net.at(net.now + after, None, partial(fleet.inject, "die", v, 0.0))
+                    later = net.now + after + rng.uniform(1.0, 5.0)
+                    net.at(later, None, lambda: fleet.roster("remove", v, fleet.body_at(v)))
+            return None
+
+        fleet.query_filter = dying
+    elif s.edge == "holder-roster-kill":
+        others = [r for r in fleet.robots if r != v]
+        first, second = rng.choice(others), v
+        net.at(t0, None, partial(fleet.roster, "remove", first))
+        state: dict[str, tuple[str, int]] = {}
+
+        def alone(src: str, dst: str, msg: object) -> str | None:
+            if not isinstance(msg, Accept) or net.now < t0:
+                return None
+            if "op1" not in msg.token.roster_done:
+                return None
+            if not state:  # the holder proposing the change: it stores it alone
+                state["holder"] = (src, fleet.incarnation[src])
+                net.at(net.now, None, partial(fleet.inject, "kill", src, rng.uniform(1.0, 6.0)))
+                later = net.now + rng.uniform(0.5, 4.0)
+                net.at(later, None, partial(fleet.roster, "remove", second))
+            return "drop" if state["holder"] == (src, fleet.incarnation[src]) else None
+
+        fleet.query_filter = alone
+    elif s.edge == "lost-handover-restart":
+        net.at(t0, None, partial(fleet.inject, "kill", v, rng.uniform(0.5, 3.0)))
+        lost_from: list[float] = []
+
+        def lost(src: str, dst: str, msg: object) -> str | None:
+            if dst != v or fleet.incarnation[v] == 0 or not isinstance(msg, Handover):
+                return None
+            if not lost_from:
+                lost_from.append(net.now)  # the new incarnation's first handover
+            return "drop" if net.now < lost_from[0] + 3.0 else None
+
+        fleet.query_filter = lost
+    else:
+        raise ValueError(f"unknown edge schedule {s.edge!r} (one of {', '.join(EDGES)})")
+
+
+def edge_schedules(kind: str, n: int = 40, seed: int = 25) -> Iterator[Schedule]:
+    """``n`` schedules of the edge fault ``kind`` (:data:`EDGES`): 4–5 robots (5 for the
+    acceptor faults), hall or office, 2–3 tasks each, no other fault; the victim and the
+    time drawn from ``seed``."""
+    if kind not in EDGES:
+        raise ValueError(f"unknown edge schedule {kind!r} (one of {', '.join(EDGES)})")
+    rng = random.Random(f"{kind}-{seed}")
+    for i in range(n):
+        robots = 5 if kind in ("slow-acceptor", "holder-roster-kill") else rng.randint(4, 5)
+        victim = f"r{rng.randrange(robots)}"
+        yield Schedule(rng.choice(("hall", "office")), seed * 1_000_003 + i, robots,
+                       rng.randint(2, 3), edge=kind, victim=victim,
+                       edge_t=rng.uniform(1.0, 15.0), max_time=150.0)  # fmt: skip
 
 
 def messages_of(s: Schedule) -> int:
@@ -310,9 +438,11 @@ def _run_one(s: Schedule) -> Tally:
 
 def _merge(into: Tally, part: Tally) -> None:
     for name in ("runs", "kills", "freezes", "blips", "splits", "roster_changes", "elections",
-                 "cancels", "cancelled", "tasks_done", "tasks"):  # fmt: skip
+                 "cancels", "cancelled", "tasks_done", "tasks", "stalls", "removed_grants",
+                 "removed_departures"):  # fmt: skip
         setattr(into, name, getattr(into, name) + getattr(part, name))
     into.findings += part.findings
+    into.stuck += part.stuck
 
 
 def summary(t: Tally) -> dict[str, Any]:
@@ -330,5 +460,9 @@ def summary(t: Tally) -> dict[str, Any]:
         "cancelled": t.cancelled,
         "tasks_done": t.tasks_done,
         "tasks": t.tasks,
+        "stalls": t.stalls,
+        "removed_grants": t.removed_grants,
+        "removed_departures": t.removed_departures,
         "first_findings": [f"{f.schedule.describe()}: {f.what}" for f in t.findings[:5]],
+        "first_stuck": [f"{f.schedule.describe()}: {f.what}" for f in t.stuck[:5]],
     }

@@ -16,6 +16,9 @@ later replies are discarded, and the sender's ``closed`` callback says whether a
 came. Events at the same instant run deliveries first, then timers and faults, then
 agents (``prio`` 0, 1, 2).
 
+Slow members: :attr:`VirtualNet.slow` adds a delay to every message from or to a host
+(a slow Wi-Fi link), :attr:`VirtualNet.late` to its answers only (a slow acceptor).
+
 Faults: :meth:`crash` stops a host (calls to it are dropped; what it sent before is still
 delivered unless ``crash_drops_in_flight``), :meth:`revive` starts it again (a restart);
 :meth:`freeze` pauses it (its inputs queue up and run in arrival order when it resumes);
@@ -104,6 +107,11 @@ class VirtualNet:
         self.sent = 0
         """Messages sent so far (each copy of a broadcast counts): the step counter of a
         fault schedule."""
+        self.slow: dict[str, tuple[float, float]] = {}
+        """A slow link: every message from or to the host waits this much more (uniform
+        in ``(min, max)`` s, each way)."""
+        self.late: dict[str, float] = {}
+        """A slow acceptor: the host's answers to queries leave this many seconds late."""
         self.tap: Callable[[int, str, str], str | None] | None = None
         """Called as ``tap(step, src, dst)`` before each send; it may answer ``"drop"`` or
         ``"dup"`` for that message, or do anything else (inject a fault) and answer None."""
@@ -170,6 +178,9 @@ class VirtualNet:
         copies = 2 if rng.random() < self.net.duplicate or verdict == "dup" else 1
         for _ in range(copies):
             t = self.now + rng.uniform(*(delay or self.net.delay))
+            for end in (src, dst):
+                if end in self.slow:
+                    t += rng.uniform(*self.slow[end])
             if rng.random() >= self.net.reorder:
                 t = max(t, self._links.get((src, dst), 0.0))
                 self._links[src, dst] = t
@@ -212,6 +223,9 @@ class VirtualNet:
                 q.on_reply(q, data)
 
         delay = self.net.delay_reply or self.net.delay
+        late = self.late.get(q.recipient, 0.0)
+        if late > 0:
+            delay = (delay[0] + late, delay[1] + late)
         self.send(q.recipient, q.sender, payload, arrive, self.net.drop_reply, delay)
 
     def _arrive(self, src: str, dst: str, payload: object, deliver: Deliver) -> None:

@@ -266,6 +266,11 @@ class TokenNode:
         return self._own
 
     @property
+    def verdict_pending(self) -> bool:
+        """The agent's released entry waits for its verdict (chosen in time or not)."""
+        return self._update is not None
+
+    @property
     def newest_epoch(self) -> int:
         """The newest epoch this node knows of (its token's, or a beacon's)."""
         tok = self._token or self.last_token
