@@ -414,9 +414,8 @@ class AgentProcess:
     def _send(self, recipient: str, msg: Any) -> None:
         """Send one token query now; its answer (or its absence) goes to the node."""
         t0 = time.perf_counter()
-        replies = self.bus.query(
-            self.keys.token_query(recipient), self._encoded(msg), self.cfg.ack_timeout, True
-        )
+        window = self.node.config.token.query_timeout / self.cfg.speed  # late, not lost
+        replies = self.bus.query(self.keys.token_query(recipient), self._encoded(msg), window, True)
         asyncio.ensure_future(self._answered(recipient, msg, replies, t0))
 
     async def _answered(

@@ -481,9 +481,11 @@ class RobotNode:
                     f"{a.change.op} {a.change.robot}: members {len(a.members)}, acceptors "
                     + ",".join(a.acceptors)
                 )
-                ev = Event(
-                    robot=self.robot, kind="roster", t=now, task_id=a.change.change_id, reason=text
-                )
+                if a.refused is not None:
+                    text = f"{a.change.op} {a.change.robot} refused: {a.refused}"
+                refused = True if a.refused is not None else None
+                ev = Event(robot=self.robot, kind="roster", t=now, task_id=a.change.change_id,
+                           reason=text, refused=refused)  # fmt: skip
                 out.append(Publish("events", ev))
             elif isinstance(a, tp.Log):
                 out.append(Note(a.text))

@@ -90,6 +90,9 @@ class Event(BaseModel):
     """delayed: how long the stop lasts (None: unknown); resumed: how long it stood."""
     late_s: float | None = None
     """delayed/resumed: how far the body is behind its committed trajectory (s)."""
+    refused: bool | None = None
+    """roster: True if the holder refused or dropped the change (``reason`` says why:
+    it would change nothing, it was superseded, it was not applied in time)."""
 
 
 TaskStateName = Literal[

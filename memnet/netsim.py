@@ -62,6 +62,9 @@ from simulator.taskstream import ThesisTasks
 from token_protocol import node as tp
 from token_protocol.token_messages import HandoverAck, decode, encode
 
+PATIENCE = 30.0
+"""A member whose latest task waits longer than this (s) at the end of a run is stalled."""
+
 
 class FaultError(ValueError):
     """A ``--faults`` specification that cannot be read (one line)."""
@@ -228,7 +231,7 @@ class Fleet:
             delay=f.delay,
             wire=cfg.wire,
         )
-        self.net = VirtualNet(self.robots, net, cfg.token.ack_timeout)
+        self.net = VirtualNet(self.robots, net, cfg.token.query_timeout)
         self.net.liveliness = self._liveliness
         self.endpoints = {n: env.endpoint_position(n) for n in env.endpoint_names}
         acfg = AgentConfig(cfg.window, cfg.adaptive, cfg.delta, keep_records=None)
@@ -403,7 +406,7 @@ class Fleet:
         self.events.append(ev)
         if self.cfg.record is not None:
             self.cfg.record.add(ev)
-        if ev.kind == "roster" and ev.reason and ev.task_id is not None:
+        if ev.kind == "roster" and ev.reason and ev.task_id is not None and not ev.refused:
             op, _, who = ev.reason.partition(":")[0].partition(" ")
             if op == "remove":
                 self.removed.setdefault(who, now)
@@ -651,13 +654,16 @@ class Fleet:
         return self.tasks.remaining[robot] <= 0 and (last is None or last in self.arrived)
 
     def _on_way(self, robot: str) -> bool:
-        """``robot`` is done, or on its way: it departed on its last task (it arrives by
-        its committed trajectory, perhaps after the end of the run)."""
+        """``robot`` is done or making progress: its latest task departed (it arrives by
+        its committed trajectory, perhaps after the end of the run), or was issued less
+        than :data:`PATIENCE` s before the end."""
         if self.done_for(robot):
             return True
         last = self.last_task[robot]
         rec = next((r for r in self.nodes[robot].core.records if r.task_id == last), None)
-        return self.tasks.remaining[robot] <= 0 and rec is not None and rec.departure is not None
+        if rec is None:
+            return last is None and self.tasks.remaining[robot] > 0  # never issued yet
+        return rec.departure is not None or self.net.now - rec.issued < PATIENCE
 
     def members_done(self) -> bool:
         """Every robot the fleet must serve (not :attr:`out`) is done."""

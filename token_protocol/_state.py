@@ -77,7 +77,7 @@ def _table() -> dict[tuple[State, Event], frozenset[State]]:
     t[_N, Event.WANT] = frozenset({_W})
     t[_W, Event.WANT] = frozenset({_W})
     t[_U, Event.WANT] = frozenset({_U})
-    t[_I, Event.WANT] = frozenset({_U})
+    t[_I, Event.WANT] = frozenset({_U, _I, _P, _H}) | _LOSE  # a removed holder hands over
     for s in (_P, _H, _E):
         t[s, Event.WANT] = frozenset({s})
     for s in (_N, _I, _P, _H, _E):

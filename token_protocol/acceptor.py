@@ -10,7 +10,12 @@ the ballot it reserves for the next holder, if any).
 - ``Accept(token at (b, s), next)``: accept if ``b`` ≥ ``promised``; store it if its
   version is higher than the stored one; then ``promised`` = max(``promised``, ``b``,
   ``next``). Accepting a reservation therefore refuses every Prepare at or below the
-  reserved ballot, so no election can slip in between a holder and its successor.
+  reserved ballot, so no election can slip in between a holder and its successor. A
+  resend of the proposal stored now is answered as the first copy was (ok), even though
+  its reservation raised ``promised`` above its ballot.
+- Membership: a robot that is not on the roster of the stored proposal is refused, as a
+  candidate (Prepare) and as a proposer (Accept), except for the one proposal that hands
+  its token over to a member (issue 25: a removed robot loses its rights at once).
 
 The state must survive a restart (:meth:`dump` / :meth:`load`; the binding writes it
 before it sends the answer, as :class:`~token_protocol.actions.Store` says). An acceptor that lost
@@ -99,6 +104,8 @@ class Acceptor:
             return None, False
         b = msg.ballot
         dup = b == self.promised and self.prepared
+        if not self.is_member(b.robot):
+            return self._promise(b, False, "not a member"), False
         if now < self.sticky_until and not dup and b.robot != self.sticky_holder:
             why = "a holder is active"
             return self._promise(b, False, why), False
@@ -114,12 +121,17 @@ class Acceptor:
             return None, False
         tok = msg.token
         b = tok.ballot
-        if b.key < self.promised.key:
+        cur = self.accepted
+        if cur is not None and cur.token.version == tok.version:  # a resend: same answer
+            ans = Accepted(acceptor=self.robot, ballot=b, seq=tok.seq, ok=True,
+                           promised=self.promised)  # fmt: skip
+            return ans, False
+        handing = msg.next is not None and msg.next.robot in tok.members
+        if b.key < self.promised.key or not (self.is_member(b.robot) or handing):
             ans = Accepted(acceptor=self.robot, ballot=b, seq=tok.seq, ok=False,
                            promised=self.promised)  # fmt: skip
             return ans, False
         changed = False
-        cur = self.accepted
         if cur is None or tok.version > cur.token.version:
             self.accepted, changed = msg, True
         top = b if msg.next is None or msg.next.key <= b.key else msg.next
@@ -127,6 +139,12 @@ class Acceptor:
             self.promised, self.prepared, changed = top, False, True
         ans = Accepted(acceptor=self.robot, ballot=b, seq=tok.seq, ok=True, promised=self.promised)
         return ans, changed
+
+    def is_member(self, robot: str) -> bool:
+        """``robot`` is on the roster of the newest proposal this acceptor stored (or it
+        stored none, or one without a roster): only members may propose or be elected."""
+        cur = self.accepted
+        return cur is None or not cur.token.members or robot in cur.token.members
 
     def holder_seen(self, ballot: Ballot, now: float) -> None:
         """The holder of ``ballot`` beaconed: refuse elections of other robots for

@@ -53,7 +53,12 @@ class TokenConfig:
     size of the acceptor set taken from the roster. ``widen`` (0.03): a proposal goes
     first to just enough acceptors for a quorum (thrifty Paxos); the others get it if no
     quorum has answered this long after, at once if one of the first refuses or is gone,
-    and with every resend (0: to all acceptors at once).
+    and with every resend (0: to all acceptors at once). ``reply_window`` (0: four
+    ``ack_timeout``): how long a query's answer still counts (the drivers' query timeout,
+    :attr:`query_timeout`; a member that answers late is slow, not gone, issue 25).
+    ``roster_ttl`` (10.0): a roster change not applied this long after a node first saw
+    it is dropped (the holder tells the operator), so a failed change never takes effect
+    later.
     """
 
     ack_timeout: float = 0.5
@@ -66,6 +71,14 @@ class TokenConfig:
     sticky: float = 1.5
     acceptors: int = 5
     widen: float = 0.03
+    reply_window: float = 0.0
+    roster_ttl: float = 10.0
+
+    @property
+    def query_timeout(self) -> float:
+        """How long the drivers keep a query open for its answer (``reply_window``, or
+        four ``ack_timeout`` s if 0)."""
+        return self.reply_window if self.reply_window > 0 else 4.0 * self.ack_timeout
 
     def __post_init__(self) -> None:
         if self.ack_timeout <= 0.0 or self.retries < 0 or self.request_repeat <= 0.0:
@@ -76,6 +89,10 @@ class TokenConfig:
             raise ValueError("TokenConfig: need watchdog > heartbeat, sticky >= 0, acceptors >= 1")
         if self.widen < 0.0:
             raise ValueError("TokenConfig: need widen >= 0")
+        if 0.0 < self.reply_window < self.ack_timeout or self.reply_window < 0.0:
+            raise ValueError("TokenConfig: need reply_window 0 or >= ack_timeout")
+        if self.roster_ttl <= 0.0:
+            raise ValueError("TokenConfig: need roster_ttl > 0")
 
 
 @dataclass(frozen=True)
@@ -88,7 +105,8 @@ class Broadcast:
 @dataclass(frozen=True)
 class Send:
     """Send ``msg`` as a query to ``recipient``; feed its answer to ``on_reply`` (or
-    ``on_no_reply`` when none comes within ``ack_timeout``)."""
+    ``on_no_reply`` when none comes within ``TokenConfig.query_timeout``; the node resends
+    on its own timer every ``ack_timeout``)."""
 
     recipient: str
     msg: DirectMessage
@@ -167,11 +185,14 @@ class Recreated:
 
 @dataclass(frozen=True)
 class RosterApplied:
-    """A roster change this node proposed is chosen."""
+    """A roster change is chosen (this node proposed it, or an election of this node
+    found it stored), or, with ``refused``, dropped by the holder and why (it would change
+    nothing, it was superseded, or it was not applied within ``roster_ttl``)."""
 
     change: RosterChange
     members: tuple[str, ...]
     acceptors: tuple[str, ...]
+    refused: str | None = None
 
 
 @dataclass(frozen=True)

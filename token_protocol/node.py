@@ -18,6 +18,7 @@ majority of an acceptor set); Pmax the highest-version proposal among the promis
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
@@ -158,6 +159,32 @@ def _hopeless(sets: Iterable[list[str]], against: set[str]) -> bool:
     return any(len(set(a) - against) < majority(a) for a in sets)
 
 
+def _parked_at(phi: Mapping[str, Knots], change: RosterChange) -> dict[str, Knots]:
+    """Φ after the removal of ``change.robot`` whose body, the operator says, ends up at
+    ``change.at``: of its entry and its ghost (one it follows, the other it never took)
+    only the one that ends there stays, as its entry (both, if both do); if neither does,
+    it is parked there from ``change.t`` (the operator's word, as for an added robot)."""
+    r, g = change.robot, ghost_key(change.robot)
+    x, y = change.at or (0.0, 0.0)
+    out = {k: v for k, v in phi.items() if k not in (r, g)}
+    ends = [k for k in (r, g) if k in phi and math.dist(phi[k][-1][1:], (x, y)) < 1e-3]
+    if len(ends) == 2:
+        out[r], out[g] = phi[r], phi[g]  # both end there: either may be what it follows
+    else:
+        out[r] = phi[ends[0]] if ends else [[change.t, x, y]]
+    return out
+
+
+def _queued(tok: Token, robot: str, inc: int) -> Token:
+    """``tok`` with ``robot`` (incarnation ``inc``) at the end of its queue; a new
+    incarnation's requests start again from 0, so the old one's ``served`` goes."""
+    served = tok.served
+    if tok.incs.get(robot, inc) != inc and robot in served:
+        served = {r: v for r, v in served.items() if r != robot}
+    incs = {**tok.incs, robot: inc}
+    return tok.model_copy(update={"queue": [*tok.queue, robot], "incs": incs, "served": served})
+
+
 class TokenNode:
     """The token protocol of one robot (specification: ``docs/PROTOCOL.md``)."""
 
@@ -195,10 +222,15 @@ class TokenNode:
         self.acceptor.inc = self.inc
         self._members, self._acceptors = members, accs
         self._top: Ballot = ZERO
+        self._held_top: Ballot = ZERO
+        """The highest ballot known to be held (proposed under, beaconed, handed over):
+        unlike ``_top``, not raised by Prepares of elections that may have failed."""
         self._epoch_seen = 0
         self._settling = 0
         self._retry_at: float | None = None
         self._saw_ballot(self.acceptor.promised)  # what this robot knew before a restart
+        if self.acceptor.accepted is not None:
+            self._saw_held(self.acceptor.accepted.token.ballot)
         self._token: Token | None = None
         self._chosen_here = False
         self._using = False
@@ -215,6 +247,8 @@ class TokenNode:
         self._own: Knots | None = TRAJECTORY.validate_python(trajectory) if trajectory else None
         self._confirmed: dict[str, Knots] = {}
         self._changes: dict[str, RosterChange] = {}
+        self._change_seen: dict[str, float] = {}  # when this node first saw each change
+        self._recovering = False  # won an election; its first proposal is not chosen yet
         self.live: set[str] = set(peers) - {robot}
         self._holder: str | None = None
         self._heard = now
@@ -301,6 +335,7 @@ class TokenNode:
         """When ``handle_timer`` must be called next (None: no timer)."""
         repeat = self._next_repeat if self.state is State.WAITING else None
         times = [repeat, self._next_beacon, self._suspicion_due(), self._retry_at]
+        times += [self._roster_due(), *self._change_expiries()]
         if self._prop is not None:
             times += [self._prop.resend, self._prop.widen_at]
         if self._update is not None:
@@ -360,6 +395,8 @@ class TokenNode:
         if isinstance(msg, Accept):
             ans, changed = self.acceptor.on_accept(msg, now)
             self._saw_ballot(msg.token.ballot)
+            if ans is not None and ans.ok:
+                self._saw_held(msg.token.ballot)
         else:
             ans, changed = self.acceptor.on_prepare(msg, now)
             self._saw_ballot(msg.ballot)
@@ -433,6 +470,9 @@ class TokenNode:
                                  epoch=self.newest_epoch)  # fmt: skip
         self._next_req += 1
         if self.state is State.IDLE:
+            tok = self._held()
+            if tok.members and self.robot not in tok.members:
+                return self._serve(now)  # no member any more: it hands the token over
             return self._grant(now)
         if self._token is not None or self._election is not None:
             return []  # served when the proposal, handover or election is settled
@@ -485,27 +525,68 @@ class TokenNode:
         tok = self._token
         if tok is None or not self.is_holder:
             old = self._pending.get(msg.robot)
+            if old is not None and msg.inc < old.inc:
+                return []  # a delayed request of an incarnation that is gone
             if old is None or msg.req_id > old.req_id or msg.inc != old.inc:
                 self._pending.pop(msg.robot, None)
                 self._pending[msg.robot] = msg
             return []
         if msg.robot not in tok.members:
             return self._not_member(msg.robot, now)
+        known = self._token_inc(msg.robot)
+        if msg.inc < known:
+            return []  # a delayed request of an incarnation that is gone
         served = tok.served.get(msg.robot, -1)
-        if msg.robot in tok.queue or (
-            msg.req_id <= served and msg.inc == self._token_inc(msg.robot)
-        ):
+        if msg.robot in tok.queue or (msg.req_id <= served and msg.inc == known):
             return []
-        incs = {**tok.incs, msg.robot: msg.inc}
-        self._token = tok.model_copy(update={"queue": [*tok.queue, msg.robot], "incs": incs})
+        self._token = _queued(tok, msg.robot, msg.inc)
         return self._serve(now) if self.state is State.IDLE else []
 
     def _on_roster(self, msg: RosterChange, now: float) -> list[Action]:
-        tok = self._token
+        tok = self._newest_known()
         if tok is not None and msg.change_id in tok.roster_done:
             return []
-        self._changes.setdefault(msg.change_id, msg)
-        return self._serve(now) if self.state is State.IDLE else []
+        if msg.change_id in self._changes:
+            return []  # the operator repeats it until it hears the answer
+        if now - msg.t > self.config.roster_ttl:
+            return []  # an old copy (the change was dropped)
+        out: list[Action] = []
+        for old in list(self._changes.values()):
+            if old.robot != msg.robot:
+                continue
+            if old.t > msg.t:
+                return []  # a newer change of this robot is pending: this one is superseded
+            out += self._drop_change(old, f"superseded by {msg.op} {msg.robot}")
+        self._changes[msg.change_id] = msg
+        self._change_seen[msg.change_id] = now
+        return out + (self._serve(now) if self.state is State.IDLE else [])
+
+    def _drop_change(self, ch: RosterChange, why: str) -> list[Action]:
+        """Forget a pending change; the holder (its state chosen) tells the operator."""
+        self._changes.pop(ch.change_id, None)
+        self._change_seen.pop(ch.change_id, None)
+        out: list[Action] = [Log(f"roster change {ch.op} {ch.robot} dropped: {why}")]
+        if self._token is not None and self._chosen_here:
+            tok = self._token
+            out.append(RosterApplied(ch, tuple(tok.members), tuple(tok.acceptors), refused=why))
+        return out
+
+    def _settle_changes(self, tok: Token, now: float) -> list[Action]:
+        """Drop the pending changes that are done, expired (not applied within
+        ``roster_ttl`` of being seen) or, with this holder's state chosen, that would
+        change nothing (an add of a member, a remove of a non-member: refused)."""
+        out: list[Action] = []
+        for ch in list(self._changes.values()):
+            if ch.change_id in tok.roster_done:
+                self._changes.pop(ch.change_id, None)
+                self._change_seen.pop(ch.change_id, None)
+            elif now - self._change_seen.get(ch.change_id, now) > self.config.roster_ttl:
+                why = f"not applied within {self.config.roster_ttl:g} s"
+                out += self._drop_change(ch, why)
+            elif self._chosen_here and (ch.op == "add") == (ch.robot in tok.members):
+                why = f"{ch.robot} is {'already' if ch.op == 'add' else 'not'} a member"
+                out += self._drop_change(ch, why)
+        return out
 
     def _on_handover(self, msg: Handover, now: float) -> list[Action]:
         tok = msg.token
@@ -522,13 +603,16 @@ class TokenNode:
         mine = self._token
         if mine is not None and mine.ballot == b:
             return [answer(True, "duplicate")]
-        if b.key < self._top.key or (mine is not None and b.key < mine.ballot.key):
+        if b.key < self._held_top.key or (mine is not None and b.key < mine.ballot.key):
+            # a newer ballot is held (a failed election's ballot does not count: taking
+            # the token under b is safe either way, acceptors that promised more refuse)
             self._saw_ballot(b)
             return [answer(False, "stale-ballot"), Log(f"refused {b.key} from {msg.sender}: stale")]
         out: list[Action] = [answer(True)]
         if self._token is not None or self._election is not None:
             out += self._drop(f"{msg.sender} hands over the newer ballot {b.key}", now, ask=False)
         self._saw_ballot(b)
+        self._saw_held(b)
         self._token, self._chosen_here = tok, True
         self._believe(self.robot, now)
         self._merge_pending()
@@ -567,6 +651,7 @@ class TokenNode:
             return []
         if msg.accepted is not None:
             self._saw_ballot(msg.accepted.token.ballot)
+            self._saw_held(msg.accepted.token.ballot)
             if msg.accepted.next is not None:
                 self._saw_ballot(msg.accepted.next)
         if not msg.ok:
@@ -611,9 +696,10 @@ class TokenNode:
         return out
 
     def _on_token_seen(self, msg: TokenSeen, now: float) -> list[Action]:
-        if msg.holder == self.robot:
+        if msg.holder == self.robot or self._removed(msg.holder, msg.ballot):
             return []
         self._saw_ballot(msg.ballot)
+        self._saw_held(msg.ballot)
         self._epoch_seen = max(self._epoch_seen, msg.epoch)
         self.acceptor.holder_seen(msg.ballot, now)
         f = self._flight
@@ -672,6 +758,15 @@ class TokenNode:
             self._retry_at = None
             if self.state is State.NONE:
                 out += self._elect(now)
+        for cid, seen in list(self._change_seen.items()):
+            ch = self._changes.get(cid)
+            if ch is None:
+                self._change_seen.pop(cid)
+            elif now - seen > self.config.roster_ttl and self._token is None:
+                out += self._drop_change(ch, f"not applied within {self.config.roster_ttl:g} s")
+        due = self._roster_due()
+        if due is not None and now >= due:
+            out += [Log("a roster change waits and no holder is heard of"), *self._elect(now)]
         due = self._suspicion_due()
         if due is not None and now >= due and self.state is State.WAITING:
             if self._holder_ok(now):
@@ -685,7 +780,17 @@ class TokenNode:
     # -- proposing -------------------------------------------------------------------
 
     def _needs_proposal(self, tok: Token) -> bool:
+        if tok.members and self.robot not in tok.members and self._successor(tok) is not None:
+            return True  # a removed holder hands its token to a member
         return bool(tok.queue) or self._change_for(tok) is not None
+
+    def _successor(self, tok: Token) -> str | None:
+        """Whom a holder that is no member (any more) hands the token to: the queue's
+        head, else the first live member by name, else the first member."""
+        members = [m for m in tok.members if m != self.robot]
+        queue = [r for r in tok.queue if r in members]
+        live = [m for m in members if m in self.live]
+        return (queue or live or members or [None])[0]
 
     def _propose_next(self, now: float) -> list[Action]:
         """Propose the held token: the head of the queue gets the next ballot; one roster
@@ -697,6 +802,8 @@ class TokenNode:
             tok = self._apply(tok, change)
         nxt = None
         queue = [r for r in tok.queue if r in tok.members and r != self.robot]
+        if not queue and tok.members and self.robot not in tok.members:
+            queue = [r for r in [self._successor(tok)] if r is not None]  # removed: hand over
         if queue:
             head, queue = queue[0], queue[1:]  # if we want it again, we ask the next holder
             nxt = Ballot(n=max(self._top.n, tok.ballot.n) + 1, robot=head,
@@ -782,6 +889,13 @@ class TokenNode:
         if p.change is not None:
             out.append(RosterApplied(p.change, tuple(tok.members), tuple(tok.acceptors)))
             self._changes.pop(p.change.change_id, None)
+            self._change_seen.pop(p.change.change_id, None)
+        for cid in [c for c in self._changes if c in tok.roster_done]:
+            ch = self._changes.pop(cid)
+            self._change_seen.pop(cid, None)
+            if self._recovering:  # an election found it stored: in force now, say so
+                out.append(RosterApplied(ch, tuple(tok.members), tuple(tok.acceptors)))
+        self._recovering = False
         if p.msg.next is None:
             return out + self._serve(now)
         nxt = p.msg.next
@@ -798,11 +912,13 @@ class TokenNode:
             return []
         self._merge_pending()
         tok = self._held()
-        if self._wants and self._change_for(tok) is None:
-            return self._grant(now)
+        out = self._settle_changes(tok, now)
+        member = self.robot in tok.members or not tok.members
+        if self._wants and member and self._change_for(tok) is None:
+            return out + self._grant(now)
         if self._needs_proposal(tok):
-            return self._propose_next(now)
-        return []
+            return out + self._propose_next(now)
+        return out
 
     def _grant(self, now: float) -> list[Action]:
         tok = self._with_confirmations(self._held())
@@ -966,6 +1082,7 @@ class TokenNode:
         tok = base.model_copy(update={"ballot": e.ballot, "holder": self.robot, "epoch": epoch,
                                       "origin": self.robot, "queue": queue, "t": now})  # fmt: skip
         self._token, self._chosen_here = tok, False
+        self._recovering = True
         self._members, self._acceptors = list(tok.members), list(tok.acceptors)
         self._believe(self.robot, now)
         self._merge_pending()
@@ -998,6 +1115,22 @@ class TokenNode:
         back = min(2**self._tries, 8)
         return self._suspect_since + self.config.regen_delay * (1 + rank) * back
 
+    def _roster_due(self) -> float | None:
+        """When a node that neither holds nor wants the token elects because an
+        operator's roster change waits and no holder was heard of for ``watchdog`` s (the
+        holder died while nobody wanted the token: someone must apply the change)."""
+        if self.state is not State.NONE or not self._changes or self._retry_at is not None:
+            return None
+        since = self._heard
+        if self._suspect_since is not None:
+            since = max(since, self._suspect_since)
+        back = self.config.regen_delay * (1 + self._rank()) * min(2**self._tries, 8)
+        return since + self.config.watchdog + back
+
+    def _change_expiries(self) -> list[float]:
+        ttl = self.config.roster_ttl
+        return [t + ttl + 1e-6 for t in self._change_seen.values()] if self._token is None else []
+
     def _rank(self) -> int:
         holder = self._holder
         cands = sorted((self.live | {self.robot}) - ({holder} if holder else set()))
@@ -1028,6 +1161,10 @@ class TokenNode:
         if b.key > self._top.key:
             self._top = b
 
+    def _saw_held(self, b: Ballot) -> None:
+        if b.key > self._held_top.key:
+            self._held_top = b
+
     def _beacon(self, now: float) -> TokenSeen:
         tok = self._held()
         return TokenSeen(holder=self.robot, ballot=tok.ballot, seq=tok.seq, epoch=tok.epoch, t=now,
@@ -1038,6 +1175,21 @@ class TokenNode:
         inc = tok.incs.get(robot) if tok is not None else None
         return inc if inc is not None else self._incs.get(robot, 0)
 
+    def _newest_known(self) -> Token | None:
+        """The highest-version token this node knows (held, last held, or stored)."""
+        toks = [t for t in (self._token, self.last_token) if t is not None]
+        if self.acceptor.accepted is not None:
+            toks.append(self.acceptor.accepted.token)
+        return max(toks, key=lambda t: t.version) if toks else None
+
+    def _removed(self, robot: str, ballot: Ballot) -> bool:
+        """``robot`` is not on the roster of a token at least as new as ``ballot``: what
+        it says under that ballot is ignored (a removed robot loses its rights at once)."""
+        tok = self._newest_known()
+        if tok is None or not tok.members or robot in tok.members:
+            return False
+        return ballot.key <= tok.ballot.key
+
     def _not_member(self, robot: str, now: float) -> list[Action]:
         if now - self._stale_log < 5.0:
             return []
@@ -1046,18 +1198,16 @@ class TokenNode:
 
     def _merge_pending(self) -> None:
         tok = self._held()
-        queue = list(tok.queue)
-        incs = dict(tok.incs)
         for robot, req in self._pending.items():
-            if robot in queue or robot == self.robot or robot not in tok.members:
+            if robot in tok.queue or robot == self.robot or robot not in tok.members:
                 continue
-            same = req.inc == incs.get(robot, req.inc)
-            if req.req_id > tok.served.get(robot, -1) or not same:
-                queue.append(robot)
-                incs[robot] = req.inc
+            known = tok.incs.get(robot, req.inc)
+            if req.inc < known:
+                continue  # an incarnation that is gone
+            if req.req_id > tok.served.get(robot, -1) or req.inc != known:
+                tok = _queued(tok, robot, req.inc)
         self._pending.clear()
-        if queue != tok.queue:
-            self._token = tok.model_copy(update={"queue": queue, "incs": incs})
+        self._token = tok
 
     def _with_confirmations(self, tok: Token) -> Token:
         """Drop ghosts whose owners published that they departed on their Φ entry."""
@@ -1076,11 +1226,11 @@ class TokenNode:
         chosen under this ballot, so two acceptor changes are never in flight)."""
         if not self._chosen_here:
             return None
-        for ch in self._changes.values():
+        for ch in sorted(self._changes.values(), key=lambda c: c.t):
             if ch.change_id in tok.roster_done:
                 continue
             if (ch.op == "add") == (ch.robot in tok.members):
-                continue  # nothing to do: applied already
+                continue  # nothing to do (refused by _settle_changes)
             return ch
         want = min(self.config.acceptors, len(tok.members))
         if len(tok.acceptors) < want:
@@ -1104,6 +1254,8 @@ class TokenNode:
                 members = [m for m in members if m != change.robot]
                 if change.robot in accs and len(accs) > 1:
                     accs.remove(change.robot)
+                if change.at is not None:  # where the operator says its body ends up
+                    tok = tok.model_copy(update={"phi": _parked_at(tok.phi, change)})
             done = [*done, change.change_id][-ROSTER_MEMORY:]
         queue = [r for r in tok.queue if r in members]
         return tok.model_copy(update={"members": members, "acceptors": accs,
