@@ -231,14 +231,16 @@ def _arm(s: Schedule, fleet: Fleet) -> None:
 
 EDGES = (
     "slow-acceptor",
+    "late-answers",
     "slow-link",
     "remove-running",
     "die-in-verdict",
     "holder-roster-kill",
     "lost-handover-restart",
 )
-"""The membership and slow-member schedules (issue 25): one acceptor answers 1 s late;
-one robot's link adds 0.3–0.6 s each way; a robot removed by the operator keeps running;
+"""The membership and slow-member schedules (issue 25): one acceptor answers 1 s late
+(0.5 s more each way on its link); one only sends its answers 1 s late; one robot's link
+adds 0.3–0.6 s each way; a robot removed by the operator keeps running;
 a robot dies for good while its plan waits for its verdict, and the operator removes it
 (saying where its body stopped); a roster change stored by the holder alone, the holder
 killed, then another change; a robot restarted, then every handover to it lost for 3 s
@@ -252,7 +254,9 @@ def _arm_edge(s: Schedule, fleet: Fleet) -> None:
     v, t0, net = s.victim, s.edge_t, fleet.net
     rng = random.Random(f"edge-{s.seed}")
     if s.edge == "slow-acceptor":
-        net.late[v] = 1.0
+        net.slow[v] = (0.5, 0.5)  # every answer of it comes 1 s after the query
+    elif s.edge == "late-answers":
+        net.late[v] = 1.0  # only its answers wait (it hears everything in time)
     elif s.edge == "slow-link":
         net.slow[v] = (0.3, 0.6)
     elif s.edge == "remove-running":
@@ -315,7 +319,11 @@ def edge_schedules(kind: str, n: int = 40, seed: int = 25) -> Iterator[Schedule]
         raise ValueError(f"unknown edge schedule {kind!r} (one of {', '.join(EDGES)})")
     rng = random.Random(f"{kind}-{seed}")
     for i in range(n):
-        robots = 5 if kind in ("slow-acceptor", "holder-roster-kill") else rng.randint(4, 5)
+        robots = (
+            5
+            if kind in ("slow-acceptor", "late-answers", "holder-roster-kill")
+            else rng.randint(4, 5)
+        )
         victim = f"r{rng.randrange(robots)}"
         yield Schedule(rng.choice(("hall", "office")), seed * 1_000_003 + i, robots,
                        rng.randint(2, 3), edge=kind, victim=victim,

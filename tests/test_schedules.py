@@ -94,3 +94,36 @@ def test_an_idle_holder_whose_roster_proposal_its_own_acceptor_refuses_yields() 
     its own acceptor, yielded through a transition the table did not allow (a crash)."""
     (s,) = [s for s in sch.random_schedules(3217, seed=2026) if s.seed == 2026009294]
     assert sch.run(s, sch.Tally()) is None
+
+
+@pytest.mark.parametrize("kind", sch.EDGES)
+def test_a_slow_removed_or_dying_member_stalls_nothing(kind: str) -> None:
+    """Issue 25's membership and slow-member schedules (10 seeds each here; 40 in
+    BENCHMARKS.md): no member's tasks left waiting, no removed robot served, nothing unsafe."""
+    tally = sch.search(sch.edge_schedules(kind, 10), workers=WORKERS)
+    assert tally.findings == [] and tally.stuck == []
+    assert tally.stalls == 0 and tally.removed_grants == 0
+
+
+def test_the_stall_count_catches_a_starved_restart(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A test that can fail: with the old incarnation's served requests kept (the defect
+    of issue 25), the lost-handover schedules starve the restarted robot."""
+    from token_protocol import node as node_mod
+
+    def keep_served(tok, robot, inc):  # type: ignore[no-untyped-def]
+        incs = {**tok.incs, robot: inc}
+        return tok.model_copy(update={"queue": [*tok.queue, robot], "incs": incs})
+
+    monkeypatch.setattr(node_mod, "_queued", keep_served)
+    tally = sch.search(sch.edge_schedules("lost-handover-restart", 10))
+    assert tally.stalls >= 3 and tally.findings == []
+
+
+def test_the_stall_count_catches_late_answers_thrown_away(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With queries closed after ``ack_timeout`` (before issue 25), a robot whose link
+    adds 0.3–0.6 s each way never hears a quorum: the whole fleet stops."""
+    from token_protocol.actions import TokenConfig
+
+    monkeypatch.setattr(TokenConfig, "query_timeout", property(lambda self: self.ack_timeout))
+    tally = sch.search(islice(sch.edge_schedules("slow-link", 40), 5))
+    assert tally.stalls >= 4 and tally.findings == []

@@ -193,9 +193,15 @@ def test_a_removal_with_where_the_body_stopped_keeps_only_the_trajectory_ending_
     acts = node.on_roster(_removal("r2", at=[1.0, 1.0]), 1.0)
     (acc, *_) = _accepts(acts)
     assert acc.msg.token.phi["r2"] == followed and "r2@start" not in acc.msg.token.phi
-    node2 = _holder("r0", phi=phi)
-    (acc2, *_) = _accepts(node2.on_roster(_removal("r2"), 1.0))
-    assert acc2.msg.token.phi["r2"] == taken and acc2.msg.token.phi["r2@start"] == followed
+    for at in (None, [3.0, 3.0]):  # no word from the operator, or one that fits neither
+        node2 = _holder("r0", phi=phi)
+        (acc2, *_) = _accepts(node2.on_roster(_removal("r2", at=at), 1.0))
+        assert acc2.msg.token.phi["r2"] == taken and acc2.msg.token.phi["r2@start"] == followed
+    # removed without --at: the operator can still say later where the body ended up
+    _choose(node2, [acc2], 1.01)
+    acts = node2.on_roster(_removal("r2", t=2.0, cid="c2", at=[1.0, 1.0]), 2.0)
+    (acc3, *_) = _accepts(acts)
+    assert acc3.msg.token.phi["r2"] == followed and "r2@start" not in acc3.msg.token.phi
 
 
 # -- roster changes that fail ---------------------------------------------------------------

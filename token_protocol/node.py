@@ -159,19 +159,27 @@ def _hopeless(sets: Iterable[list[str]], against: set[str]) -> bool:
     return any(len(set(a) - against) < majority(a) for a in sets)
 
 
+def _no_op(ch: RosterChange, tok: Token) -> bool:
+    """The change would change nothing: an add of a member, a remove of a non-member
+    (unless it says where the body of a robot Φ still reserves ended up)."""
+    if ch.op == "add":
+        return ch.robot in tok.members
+    return ch.robot not in tok.members and (ch.at is None or ghost_key(ch.robot) not in tok.phi)
+
+
 def _parked_at(phi: Mapping[str, Knots], change: RosterChange) -> dict[str, Knots]:
     """Φ after the removal of ``change.robot`` whose body, the operator says, ends up at
     ``change.at``: of its entry and its ghost (one it follows, the other it never took)
-    only the one that ends there stays, as its entry (both, if both do); if neither does,
-    it is parked there from ``change.t`` (the operator's word, as for an added robot)."""
+    only the one that ends there stays, as its entry. If both or neither end there, both
+    stay: ``at`` only picks between what the protocol already reserves, it never
+    invents a position."""
     r, g = change.robot, ghost_key(change.robot)
     x, y = change.at or (0.0, 0.0)
-    out = {k: v for k, v in phi.items() if k not in (r, g)}
     ends = [k for k in (r, g) if k in phi and math.dist(phi[k][-1][1:], (x, y)) < 1e-3]
-    if len(ends) == 2:
-        out[r], out[g] = phi[r], phi[g]  # both end there: either may be what it follows
-    else:
-        out[r] = phi[ends[0]] if ends else [[change.t, x, y]]
+    if len(ends) != 1 or g not in phi:
+        return dict(phi)
+    out = {k: v for k, v in phi.items() if k not in (r, g)}
+    out[r] = phi[ends[0]]
     return out
 
 
@@ -248,6 +256,7 @@ class TokenNode:
         self._confirmed: dict[str, Knots] = {}
         self._changes: dict[str, RosterChange] = {}
         self._change_seen: dict[str, float] = {}  # when this node first saw each change
+        self._dropped: list[str] = []  # changes this node dropped (the newest ROSTER_MEMORY)
         self._recovering = False  # won an election; its first proposal is not chosen yet
         self.live: set[str] = set(peers) - {robot}
         self._holder: str | None = None
@@ -548,8 +557,8 @@ class TokenNode:
             return []
         if msg.change_id in self._changes:
             return []  # the operator repeats it until it hears the answer
-        if now - msg.t > self.config.roster_ttl:
-            return []  # an old copy (the change was dropped)
+        if msg.change_id in self._dropped:
+            return []  # a late copy of a change this node dropped
         out: list[Action] = []
         for old in list(self._changes.values()):
             if old.robot != msg.robot:
@@ -565,6 +574,7 @@ class TokenNode:
         """Forget a pending change; the holder (its state chosen) tells the operator."""
         self._changes.pop(ch.change_id, None)
         self._change_seen.pop(ch.change_id, None)
+        self._dropped = [*self._dropped, ch.change_id][-ROSTER_MEMORY:]
         out: list[Action] = [Log(f"roster change {ch.op} {ch.robot} dropped: {why}")]
         if self._token is not None and self._chosen_here:
             tok = self._token
@@ -583,7 +593,7 @@ class TokenNode:
             elif now - self._change_seen.get(ch.change_id, now) > self.config.roster_ttl:
                 why = f"not applied within {self.config.roster_ttl:g} s"
                 out += self._drop_change(ch, why)
-            elif self._chosen_here and (ch.op == "add") == (ch.robot in tok.members):
+            elif self._chosen_here and _no_op(ch, tok):
                 why = f"{ch.robot} is {'already' if ch.op == 'add' else 'not'} a member"
                 out += self._drop_change(ch, why)
         return out
@@ -790,7 +800,8 @@ class TokenNode:
         members = [m for m in tok.members if m != self.robot]
         queue = [r for r in tok.queue if r in members]
         live = [m for m in members if m in self.live]
-        return (queue or live or members or [None])[0]
+        pick = queue or live or members
+        return pick[0] if pick else None
 
     def _propose_next(self, now: float) -> list[Action]:
         """Propose the held token: the head of the queue gets the next ballot; one roster
@@ -1229,7 +1240,7 @@ class TokenNode:
         for ch in sorted(self._changes.values(), key=lambda c: c.t):
             if ch.change_id in tok.roster_done:
                 continue
-            if (ch.op == "add") == (ch.robot in tok.members):
+            if _no_op(ch, tok):
                 continue  # nothing to do (refused by _settle_changes)
             return ch
         want = min(self.config.acceptors, len(tok.members))
@@ -1248,9 +1259,10 @@ class TokenNode:
                 members = sorted(set(members) | {change.robot})
                 if change.at is not None and change.robot not in tok.phi:
                     x, y = change.at  # it stands there: nobody plans through it
-                    phi = {**tok.phi, change.robot: [[change.t, x, y]]}
+                    t0 = min(change.t, tok.t)  # the operator's clock may not be the fleet's
+                    phi = {**tok.phi, change.robot: [[t0, x, y]]}
                     tok = tok.model_copy(update={"phi": phi})
-            else:
+            else:  # (of a non-member: only where its body ended up, see _no_op)
                 members = [m for m in members if m != change.robot]
                 if change.robot in accs and len(accs) > 1:
                     accs.remove(change.robot)
