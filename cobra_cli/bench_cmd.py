@@ -72,7 +72,7 @@ def register(sub: Any) -> None:
         default=None,
         metavar="KIND",
         help="also N schedules of a membership or slow-member fault (repeatable; 'all'): "
-        "slow-acceptor, late-answers, slow-link, remove-running, die-in-verdict, "
+        "slow-acceptor, late-answers, slow-link, dying-link, remove-running, die-in-verdict, "
         "holder-roster-kill, lost-handover-restart; stalls are counted and fail the run too",
     )
     sc.add_argument("--edge-runs", type=int, default=40, help="schedules per --edge kind")

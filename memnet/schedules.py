@@ -233,6 +233,7 @@ EDGES = (
     "slow-acceptor",
     "late-answers",
     "slow-link",
+    "dying-link",
     "remove-running",
     "die-in-verdict",
     "holder-roster-kill",
@@ -240,7 +241,9 @@ EDGES = (
 )
 """The membership and slow-member schedules (issue 25): one acceptor answers 1 s late
 (0.5 s more each way on its link); one only sends its answers 1 s late; one robot's link
-adds 0.3–0.6 s each way; a robot removed by the operator keeps running;
+adds 0.3–0.6 s each way; from a time on, one adds 1.5–2.5 s each way (answers come
+after every query window: it is as good as gone, but alive); a robot removed by the
+operator keeps running;
 a robot dies for good while its plan waits for its verdict, and the operator removes it
 (saying where its body stopped); a roster change stored by the holder alone, the holder
 killed, then another change; a robot restarted, then every handover to it lost for 3 s
@@ -259,6 +262,9 @@ def _arm_edge(s: Schedule, fleet: Fleet) -> None:
         net.late[v] = 1.0  # only its answers wait (it hears everything in time)
     elif s.edge == "slow-link":
         net.slow[v] = (0.3, 0.6)
+    elif s.edge == "dying-link":
+        net.at(t0, None, lambda: net.slow.__setitem__(v, (1.5, 2.5)))
+        fleet.out.add(v)  # it cannot commit in time any more: only the others must go on
     elif s.edge == "remove-running":
         net.at(t0, None, partial(fleet.roster, "remove", v))
     elif s.edge == "die-in-verdict":

@@ -254,3 +254,24 @@ def test_a_roster_change_with_no_holder_heard_of_starts_an_election() -> None:
 def test_late_answers_still_count_for_a_while() -> None:
     assert TokenConfig().query_timeout == 4 * TokenConfig().ack_timeout
     assert TokenConfig(reply_window=3.0).query_timeout == 3.0
+
+
+def test_a_holder_that_hears_no_quorum_stops_its_heartbeats() -> None:
+    """A dying link: its proposal finds no quorum within the query window, so its
+    heartbeats pause and the others' watchdog can elect (before, they waited for ever)."""
+    from token_protocol.node import Broadcast
+
+    node = _holder("r0")
+    node.want(1.0)
+    node.release({"r0": [[1.0, 0.0, 0.0], [9.0, 4.0, 0.0]]}, 1.0)  # no answer ever comes
+    beacons: list[float] = []
+    t = 1.0
+    while t < 8.0:
+        due = node.get_timer()
+        assert due is not None
+        t = max(t, due)
+        for a in node.handle_timer(t):
+            if isinstance(a, Broadcast) and isinstance(a.msg, TokenSeen):
+                beacons.append(t)
+        t += 1e-3
+    assert beacons and max(beacons) <= 1.0 + 4 * CFG.ack_timeout + CFG.heartbeat  # the window

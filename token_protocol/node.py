@@ -104,6 +104,8 @@ class _Proposal:
     oks: set[str] = field(default_factory=set)
     nos: dict[str, Ballot] = field(default_factory=dict)
     resend: float = 0.0
+    since: float = 0.0
+    """When it was first sent."""
     change: RosterChange | None = None
     sent: set[str] = field(default_factory=set)
     widen_at: float | None = None
@@ -402,13 +404,17 @@ class TokenNode:
             return self._fire(Event.HANDOVER, lambda: self._on_handover(msg, now))
         ans: Accepted | Promise | None
         if isinstance(msg, Accept):
+            member = self.acceptor.is_member(msg.token.ballot.robot)
             ans, changed = self.acceptor.on_accept(msg, now)
-            self._saw_ballot(msg.token.ballot)
+            if member or (ans is not None and ans.ok):  # a removed robot's ballots don't count
+                self._saw_ballot(msg.token.ballot)
             if ans is not None and ans.ok:
                 self._saw_held(msg.token.ballot)
         else:
+            member = self.acceptor.is_member(msg.ballot.robot)
             ans, changed = self.acceptor.on_prepare(msg, now)
-            self._saw_ballot(msg.ballot)
+            if member:
+                self._saw_ballot(msg.ballot)
         out: list[Action] = [Store(self.acceptor.dump())] if changed else []
         return out + ([Reply(ans)] if ans is not None else [])
 
@@ -760,8 +766,9 @@ class TokenNode:
         if self._next_beacon is not None and now >= self._next_beacon:
             if self._token is not None and self._flight is None:
                 self._next_beacon = now + self.config.heartbeat
-                self.acceptor.holder_seen(self._token.ballot, now)
-                out.append(Broadcast(self._beacon(now)))
+                if not self._stuck(now):
+                    self.acceptor.holder_seen(self._token.ballot, now)
+                    out.append(Broadcast(self._beacon(now)))
             else:
                 self._next_beacon = None
         if self._retry_at is not None and now >= self._retry_at:
@@ -829,7 +836,7 @@ class TokenNode:
     def _propose(
         self, tok: Token, nxt: Ballot | None, now: float, *, prior: list[str]
     ) -> list[Action]:
-        p = _Proposal(Accept(token=tok, next=nxt, prior=prior))
+        p = _Proposal(Accept(token=tok, next=nxt, prior=prior), since=now)
         self._prop = p
         if nxt is not None:
             self._saw_ballot(nxt)
@@ -1125,6 +1132,17 @@ class TokenNode:
         rank = self._rank()
         back = min(2**self._tries, 8)
         return self._suspect_since + self.config.regen_delay * (1 + rank) * back
+
+    def _stuck(self, now: float) -> bool:
+        """The holder's proposal has found no quorum for ``query_timeout`` s: its
+        heartbeats pause (a slow or dying holder must not keep the others waiting for it;
+        if it is only slow, its proposal is chosen and they resume). Not at genesis,
+        while the fleet's agents start."""
+        p = self._prop
+        if p is None or now - p.since <= self.config.query_timeout:
+            return False
+        tok = p.msg.token
+        return not (tok.epoch == 0 and tok.seq == 0)
 
     def _roster_due(self) -> float | None:
         """When a node that neither holds nor wants the token elects because an
