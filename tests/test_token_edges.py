@@ -275,3 +275,31 @@ def test_a_holder_that_hears_no_quorum_stops_its_heartbeats() -> None:
                 beacons.append(t)
         t += 1e-3
     assert beacons and max(beacons) <= 1.0 + 4 * CFG.ack_timeout + CFG.heartbeat  # the window
+
+
+def test_a_member_that_never_answered_its_handover_is_passed_over_for_a_while() -> None:
+    """A dying link: the handover to r1 goes unanswered and its sender elects; r1's
+    next request waits a back-off, so the fleet is not handed to it again at once."""
+    from token_protocol.token_messages import Promise
+
+    node = _holder("r0")
+    acts = node.on_request(TokenRequest(robot="r1", inc=1, req_id=0, t=1.0), 1.0)
+    acts = _choose(node, acts, 1.01)
+    assert any(isinstance(a, Send) and isinstance(a.msg, Handover) for a in acts)
+    t, sent = 1.01, []
+    while not any(isinstance(a, Send) and isinstance(a.msg, Prepare) for a in sent):
+        t = node.get_timer() or t + 0.1
+        sent = node.handle_timer(t)  # r1 never answers: retries, then an election
+    prep = next(a.msg for a in sent if isinstance(a, Send) and isinstance(a.msg, Prepare))
+    ok = Promise(acceptor="r2", ballot=prep.ballot, ok=True, promised=prep.ballot, accepted=None)
+    _choose(node, node.on_reply("r2", ok, t + 0.01), t + 0.02)
+    assert node.state is State.IDLE
+    again = node.on_request(TokenRequest(robot="r1", inc=1, req_id=1, t=t + 0.1), t + 0.1)
+    assert not _accepts(again)  # passed over for now
+    t0, later = t, []
+    while not _accepts(later):
+        t = node.get_timer() or t + 0.1
+        assert t <= t0 + 5.2  # its back-off: 5 s after the first unanswered handover
+        later = node.handle_timer(t)
+    acc = _accepts(later)[0]
+    assert t >= t0 + 3.0 and acc.msg.next is not None and acc.msg.next.robot == "r1"

@@ -115,7 +115,7 @@ def _table() -> dict[tuple[State, Event], frozenset[State]]:
     t[_N, Event.TIMER] = _WIN | {_N}  # the sender of an unsettled offer elects again
     t[_W, Event.TIMER] = _WIN | {_W}
     t[_U, Event.TIMER] = frozenset({_U})
-    t[_I, Event.TIMER] = frozenset({_I, _P})
+    t[_I, Event.TIMER] = frozenset({_I, _P, _H}) | _LOSE  # a passed-over robot is due
     t[_P, Event.TIMER] = frozenset({_P})
     t[_H, Event.TIMER] = _WIN | _LOSE
     t[_E, Event.TIMER] = _WIN | _LOSE

@@ -260,6 +260,9 @@ class TokenNode:
         self._change_seen: dict[str, float] = {}  # when this node first saw each change
         self._dropped: list[str] = []  # changes this node dropped (the newest ROSTER_MEMORY)
         self._recovering = False  # won an election; its first proposal is not chosen yet
+        self._passed_until: dict[str, float] = {}
+        """Robots whose handover went unanswered, passed over in the queue until then."""
+        self._unanswered: dict[str, int] = {}  # how often in a row (the back-off doubles)
         self.live: set[str] = set(peers) - {robot}
         self._holder: str | None = None
         self._heard = now
@@ -346,7 +349,7 @@ class TokenNode:
         """When ``handle_timer`` must be called next (None: no timer)."""
         repeat = self._next_repeat if self.state is State.WAITING else None
         times = [repeat, self._next_beacon, self._suspicion_due(), self._retry_at]
-        times += [self._roster_due(), *self._change_expiries()]
+        times += [self._roster_due(), *self._change_expiries(), self._passed_over_until()]
         if self._prop is not None:
             times += [self._prop.resend, self._prop.widen_at]
         if self._update is not None:
@@ -526,7 +529,7 @@ class TokenNode:
             update = (knots, prev, depart_by if depart_by is not None else float("inf"))
         tok = compact(tok.model_copy(update={"phi": phi, "t": now}), now, self.config.keep)
         self._token = tok
-        if update is None and not self._needs_proposal(tok):
+        if update is None and not self._needs_proposal(tok, now):
             return self._serve(now)
         if update is not None:
             v = (tok.ballot.key, tok.seq + 1)  # the version _propose_next gives it
@@ -781,6 +784,11 @@ class TokenNode:
                 self._change_seen.pop(cid)
             elif now - seen > self.config.roster_ttl and self._token is None:
                 out += self._drop_change(ch, f"not applied within {self.config.roster_ttl:g} s")
+        due = self._passed_over_until()
+        if due is not None and now >= due:
+            for r in [r for r, until in self._passed_until.items() if until <= now]:
+                del self._passed_until[r]  # due again
+            out += self._serve(now)
         due = self._roster_due()
         if due is not None and now >= due:
             out += [Log("a roster change waits and no holder is heard of"), *self._elect(now)]
@@ -796,10 +804,23 @@ class TokenNode:
 
     # -- proposing -------------------------------------------------------------------
 
-    def _needs_proposal(self, tok: Token) -> bool:
+    def _needs_proposal(self, tok: Token, now: float) -> bool:
         if tok.members and self.robot not in tok.members and self._successor(tok) is not None:
             return True  # a removed holder hands its token to a member
-        return bool(tok.queue) or self._change_for(tok) is not None
+        return bool(self._ready(tok.queue, now)) or self._change_for(tok) is not None
+
+    def _ready(self, queue: list[str], now: float) -> list[str]:
+        """The queued robots not passed over now (their last handover went unanswered:
+        a slow or dying member waits its back-off, the others go first)."""
+        return [r for r in queue if self._passed_until.get(r, now) <= now]
+
+    def _passed_over_until(self) -> float | None:
+        """When a robot passed over in an idle holder's queue is due again."""
+        tok = self._token
+        if self.state is not State.IDLE or tok is None:
+            return None
+        due = [self._passed_until[r] for r in tok.queue if r in self._passed_until]
+        return min(due) if due else None
 
     def _successor(self, tok: Token) -> str | None:
         """Whom a holder that is no member (any more) hands the token to: the queue's
@@ -822,8 +843,10 @@ class TokenNode:
         queue = [r for r in tok.queue if r in tok.members and r != self.robot]
         if not queue and tok.members and self.robot not in tok.members:
             queue = [r for r in [self._successor(tok)] if r is not None]  # removed: hand over
-        if queue:
-            head, queue = queue[0], queue[1:]  # if we want it again, we ask the next holder
+        ready = self._ready(queue, now)
+        if ready:
+            head = ready[0]  # if we want it again, we ask the next holder
+            queue = [r for r in queue if r != head]
             nxt = Ballot(n=max(self._top.n, tok.ballot.n) + 1, robot=head,
                          inc=self._incs.get(head, self._token_inc(head)))  # fmt: skip
         tok = tok.model_copy(update={"queue": queue, "seq": tok.seq + 1, "t": now})
@@ -934,7 +957,7 @@ class TokenNode:
         member = self.robot in tok.members or not tok.members
         if self._wants and member and self._change_for(tok) is None:
             return out + self._grant(now)
-        if self._needs_proposal(tok):
+        if self._needs_proposal(tok, now):
             return out + self._propose_next(now)
         return out
 
@@ -956,6 +979,8 @@ class TokenNode:
         return [Granted(self._token)]
 
     def _passed(self, f: _Flight, now: float) -> list[Action]:
+        self._unanswered.pop(f.recipient, None)
+        self._passed_until.pop(f.recipient, None)
         self._flight = None
         self.last_token, self._token = f.msg.token, None
         self._chosen_here = False
@@ -970,6 +995,8 @@ class TokenNode:
             ho = f.msg.model_copy(update={"sent_at": now})
             self._flight = _Flight(f.recipient, ho, f.attempt + 1, now + self.config.ack_timeout)
             return [Send(f.recipient, ho)]
+        n = self._unanswered[f.recipient] = self._unanswered.get(f.recipient, 0) + 1
+        self._passed_until[f.recipient] = now + min(60.0, 5.0 * 2 ** (n - 1))  # passed over
         return [Log(f"no answer from {f.recipient}"), *self._settle_by_election(f, now)]
 
     def _settle_by_election(self, f: _Flight, now: float) -> list[Action]:
