@@ -159,6 +159,7 @@ class AgentProcessConfig(BaseModel):
             heartbeat=self.heartbeat * s,
             watchdog=self.watchdog * s,
             sticky=0.75 * self.watchdog * s,
+            roster_ttl=10.0 * s,  # wall s, as `cobra fleet`'s default --timeout
         )
         agent = AgentConfig(
             self.window, self.adaptive, self.delta, keep_records=200, use_progress=self.use_progress

@@ -939,6 +939,7 @@ class TokenNode:
         self._recovering = False
         if p.msg.next is None:
             return out + self._serve(now)
+        out += self._settle_changes(tok, now)  # refusals too, before the token leaves
         nxt = p.msg.next
         given = tok.model_copy(update={"ballot": nxt, "holder": nxt.robot})
         ho = Handover(token=given, sender=self.robot, sent_at=now)
