@@ -1,14 +1,15 @@
 """``cobra fleet add|remove``: change a live fleet's roster, one member at a time.
 
     cobra fleet add r51 --at E5 --env warehouse [--fleet demo] [--connect ENDPOINT]
-    cobra fleet remove r7 [--fleet demo]
+    cobra fleet remove r7 [--at E5 --env warehouse] [--fleet demo]
 
 The change is a :class:`~token_protocol.token_messages.RosterChange` on
 ``cobra/<fleet>/fleet/roster`` (only the ``operator`` identity may put there, ``--secure
 DIR``); the robot that holds the token proposes it, and it is in force once a majority of
 the acceptors stored it, which that robot reports as a ``roster`` event. An added robot is
 reserved in Φ where ``--at`` says it stands until it joins; a removed robot is no longer
-served the token (its last trajectory stays in Φ as an obstacle: take the robot away).
+served the token (its last trajectory stays in Φ as an obstacle: take the robot away;
+``remove --at`` says where its body stopped, so a trajectory it never took is dropped).
 """
 
 from __future__ import annotations
@@ -31,9 +32,15 @@ def register(sub: Any) -> None:
     for op in ("add", "remove"):
         q = fsub.add_parser(op, help=f"{op} one member")
         q.add_argument("robot", help="robot name, e.g. r51")
-        if op == "add":
-            q.add_argument("--at", default=None, help="endpoint where the robot stands")
-            q.add_argument("--env", default="warehouse", help="the fleet's site (for --at)")
+        where = (
+            "endpoint where the robot stands"
+            if op == "add"
+            else "endpoint where the removed robot's body stopped: of its two reservations "
+            "(the trajectory it follows and the one it may not have taken) only the one "
+            "ending there stays (docs/PROTOCOL.md)"
+        )
+        q.add_argument("--at", default=None, help=where)
+        q.add_argument("--env", default="warehouse", help="the fleet's site (for --at)")
         q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
         q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
         q.add_argument(
@@ -55,7 +62,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     at = None
-    if args.op == "add" and args.at is not None:
+    if args.at is not None:
         from planner.envjson import load_environment
 
         try:

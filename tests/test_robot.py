@@ -268,3 +268,18 @@ def test_an_accepted_handover_is_logged_with_the_drivers_measure() -> None:
     assert [(g.kind, g.handover_ms, g.seq) for g in logs] == [("handover", 12.5, tok.seq)]
     no = ack.model_copy(update={"accepted": False, "reason": "stale-ballot"})
     assert not [x for x in a.on_reply("b", offer, no, 3.1, 1.0) if isinstance(x, Publish)]
+
+
+def test_a_roster_change_that_changes_nothing_is_refused_as_an_event() -> None:
+    """Issue 25: `cobra fleet add` of a member gets an explicit refusal at once (before:
+    no answer, the CLI timed out after 10 s with a misleading message)."""
+    from token_protocol.token_messages import RosterChange
+
+    w = Wire(a="E1", b="E2")
+    w.start()
+    change = RosterChange(op="add", robot="b", change_id="c1", t=1.0)
+    for r, n in w.nodes.items():
+        w.run(r, n.on_broadcast(change, 1.0), 1.0)
+    (ev,) = [e for r in "ab" for e in w.events(r, "roster")]
+    assert ev.refused is True and ev.task_id == "c1"
+    assert ev.reason == "add b refused: b is already a member"
