@@ -184,3 +184,23 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
     stored = Acceptor("r1", SlotFile(tmp_path / "t-r1.acceptor").read())
     assert stored.accepted is not None and stored.accepted.token.seq == 3  # before the answer
     assert len(posted) == 1  # the rest of the step goes to the loop
+
+
+async def test_a_token_query_stays_open_for_late_answers() -> None:
+    """Issue 25: a query's answer counts for the query window (4 × ack_timeout), not only
+    for ack_timeout: before, Zenoh dropped a slow member's answers and the fleet stalled."""
+    from token_protocol.token_messages import Prepare
+
+    ap, bus = agent(ack_timeout=0.5)
+    asked: list[float] = []
+
+    def query(selector: str, payload: bytes | None, timeout: float, first: bool = False) -> Any:
+        asked.append(timeout)
+        fut = asyncio.get_running_loop().create_future()
+        fut.set_result([])
+        return fut
+
+    bus.query = query  # type: ignore[attr-defined]
+    ap._send("r2", Prepare(ballot=B, t=1.0))
+    await asyncio.sleep(0.01)
+    assert asked == [2.0]
