@@ -178,6 +178,7 @@ class AgentProcessConfig(BaseModel):
             heartbeat=self.heartbeat * s,
             watchdog=self.watchdog * s,
             sticky=0.75 * self.watchdog * s,
+            roster_ttl=10.0 * s,  # wall s, as `cobra fleet`'s default --timeout
         )
         agent = AgentConfig(
             self.window, self.adaptive, self.delta, keep_records=200, use_progress=self.use_progress
@@ -483,11 +484,9 @@ class AgentProcess:
     def _send(self, recipient: str, msg: Any) -> None:
         """Send one token query now; its answer (or its absence) goes to the node."""
         t0 = time.perf_counter()
+        window = self.node.config.token.query_timeout / self.cfg.speed  # late, not lost
         replies = self.bus.query(
-            self.keys.token_query(recipient, self.robot),
-            self._encoded(msg),
-            self.cfg.ack_timeout,
-            True,
+            self.keys.token_query(recipient, self.robot), self._encoded(msg), window, True
         )
         asyncio.ensure_future(self._answered(recipient, msg, replies, t0))
 
