@@ -95,7 +95,7 @@ class AgentProcessConfig(BaseModel):
     genesis: bool = Field(default=False, description="create the token (one robot per fleet)")
     roster: list[str] = Field(
         default_factory=list,
-        description="with --genesis: the fleet's members, as ID=ENDPOINT (where it stands, "
+        description="with --genesis (needed): the fleet's members, as ID=ENDPOINT (where it stands, "
         "reserved in Φ until it joins) or ID; later changes: cobra fleet add/remove",
     )
     acceptors: list[str] = Field(
@@ -570,6 +570,11 @@ def main(argv: list[str] | None = None) -> int:
             )
         if cfg.start not in env.endpoints:
             raise ValueError(f"--start {cfg.start!r} is not an endpoint of {env.name}")
+        if cfg.genesis and not cfg.roster:  # else it silently made a fleet of one
+            raise ValueError(
+                f"--genesis needs --roster: every member as ID=ENDPOINT (a fleet of one: "
+                f"--roster {cfg.id}={cfg.start})"
+            )
         for entry in cfg.roster:
             robot, _, endpoint = entry.partition("=")
             check_name("robot", robot)

@@ -184,3 +184,15 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
     stored = Acceptor("r1", SlotFile(tmp_path / "t-r1.acceptor").read())
     assert stored.accepted is not None and stored.accepted.token.seq == 3  # before the answer
     assert len(posted) == 1  # the rest of the step goes to the loop
+
+
+def test_genesis_without_a_roster_is_refused_in_one_line(capsys: pytest.CaptureFixture) -> None:
+    from agents.process import main
+
+    start = load_environment("hall").endpoint_names[0]
+    # a port nobody listens on: before the check, this tried to start a fleet of one
+    argv = ["--id", "r0", "--env", "hall", "--start", start, "--genesis",
+            "--connect", "tcp/127.0.0.1:9"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--genesis needs --roster" in err, err
