@@ -42,7 +42,7 @@ from agents.robot import (
 )
 from agents.slots import SlotFile
 from agents.view import VIEW_PLANNERS, plan_with_view
-from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
+from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus_waiting
 from fleet.clock import SharedClock
 from fleet.departures import DepartureLog
 from fleet.keys import Keys, check_name, robot_of
@@ -95,8 +95,8 @@ class AgentProcessConfig(BaseModel):
     genesis: bool = Field(default=False, description="create the token (one robot per fleet)")
     roster: list[str] = Field(
         default_factory=list,
-        description="with --genesis (needed): the fleet's members, as ID=ENDPOINT (where it stands, "
-        "reserved in Φ until it joins) or ID; later changes: cobra fleet add/remove",
+        description="with --genesis (needed): the fleet's members, as ID=ENDPOINT (where "
+        "it stands, reserved in Φ until it joins) or ID; later changes: cobra fleet add/remove",
     )
     acceptors: list[str] = Field(
         default_factory=list,
@@ -528,7 +528,10 @@ def ready_line(robot: str) -> str:
 async def run(cfg: AgentProcessConfig) -> None:
     """Run one agent until SIGTERM/SIGINT."""
     clock = SharedClock(cfg.epoch if cfg.epoch is not None else time.time(), cfg.speed)
-    bus = await open_bus(client_config("agent", cfg.connect, lease_ms=cfg.lease_ms))
+    bus = await open_bus_waiting(
+        lambda: client_config("agent", cfg.connect, lease_ms=cfg.lease_ms),
+        lambda text: print(f"agent {cfg.id}: {text}", file=sys.stderr, flush=True),
+    )
     agent = AgentProcess(cfg, bus, clock)
     # modules, site and planner tables live as long as the process: out of the cyclic
     # collector's reach, so a full collection scans only what came later

@@ -335,3 +335,24 @@ async def open_bus(conf: zenoh.Config) -> Bus:
     """Open a session (in a thread: opening may wait for the router) bound to this loop."""
     session = await asyncio.to_thread(zenoh.open, conf)
     return Bus(session, asyncio.get_running_loop())
+
+
+CONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 2000, "period_increase_factor": 1.5}
+"""Back-off of a client waiting for a router that is not up yet (:func:`open_bus_waiting`)."""
+
+
+async def open_bus_waiting(make: Callable[[], zenoh.Config], say: Callable[[str], None]) -> Bus:
+    """Like :func:`open_bus`, but a router that does not answer yet is waited for (an
+    agent restarted while its router restarts must not exit): ``say`` hears of it once,
+    then Zenoh retries with :data:`CONNECT_RETRY`'s back-off until a router answers.
+    ``make`` builds the config (a config is used up by a failed open)."""
+    try:
+        return await open_bus(make())
+    except zenoh.ZError as exc:
+        if "Unable to connect" not in str(exc):
+            raise
+        say(f"{str(exc).split('!')[0]}: retrying until a router answers")
+    conf = make()
+    conf.insert_json5("connect/timeout_ms", "-1")
+    conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
+    return await open_bus(conf)

@@ -216,3 +216,39 @@ async def test_a_robot_joins_through_the_roster_and_leaves_it(fleet: Fleet) -> N
         del fleet.kids.procs["r9"]
     finally:
         bus.close()
+
+
+def test_an_agent_started_before_its_router_waits_for_it(tmp_path) -> None:
+    """An agent (re)started while its router is down retries the connection, saying so
+    once, and joins when the router is back (it used to exit on "Unable to connect",
+    and a journaled task was lost with it)."""
+    import socket
+
+    from fleetutil import unique
+
+    from agents.process import ready_line
+    from deploy.local import Children, agent_args, start_router_on
+
+    with socket.socket() as s:  # a free port: nobody listens there yet
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ep = f"tcp/127.0.0.1:{port}"
+    kids = Children(tmp_path)
+    fleet = unique("conn")
+    args = agent_args("r0", "E0", "warehouse", ep, time.time(), 1.0, fleet, tmp_path / "state",
+                      ["--genesis", "--roster=r0=E0"])  # fmt: skip
+    try:
+        kids.start("r0", args)
+        log = tmp_path / "r0.log"
+        end = time.monotonic() + 30
+        while "retrying" not in log.read_text() and time.monotonic() < end:
+            assert kids.procs["r0"].poll() is None, log.read_text()[-2000:]
+            time.sleep(0.2)
+        time.sleep(2.0)  # long enough for several retries
+        assert kids.procs["r0"].poll() is None, log.read_text()[-2000:]
+        text = log.read_text()
+        assert text.count("retrying") == 1 and "Traceback" not in text, text[-2000:]
+        start_router_on(kids, ep)
+        kids.wait_ready("r0", ready_line("r0"), timeout=60)
+    finally:
+        kids.stop_all()
