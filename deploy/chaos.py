@@ -7,8 +7,10 @@
 
 Runs the thesis task stream for ``--duration`` seconds of fleet time, killing (SIGKILL) a
 random agent every ``--kill-every`` s — the current token holder half of the time — and
-restarting it 2 s later with the same id; with ``--freeze`` every other fault is a
-SIGSTOP of 3 s instead. Then stops issuing tasks, lets the accepted ones finish, and
+restarting it 2 s later with the same id (the next fault only once it says it is ready:
+``restarts_not_ready`` lists those that were not within 120 s); with ``--freeze`` every
+other fault is a SIGSTOP of 3 s instead. A killed router is restarted 1 s later and
+waited for until it listens. Then stops issuing tasks, lets the accepted ones finish, and
 prints: faults injected, regenerations, how long after a fault of the holder the token was
 regenerated (fleet s), the longest token wait of any task (request to grant, fleet s: the
 longest outage a robot saw, queueing included), tasks accepted / completed / lost, robots
@@ -16,7 +18,8 @@ that completed nothing, collisions, and completions whose ``arrived`` event the 
 or the monitor never received (they read events with advanced subscribers, which recover
 what was published while the router was down; such a completion is found in the robot's
 status instead), with the messages they were told are lost for good. Exit 0 only when
-nothing was lost, nothing collided and every robot completed tasks.
+nothing was lost, nothing collided, every robot completed tasks and every restarted
+agent was ready in time.
 """
 
 from __future__ import annotations
@@ -35,8 +38,9 @@ from typing import Any
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from agents.process import ready_line  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
-from deploy.local import Children, agent_args, router_args, spawn_fleet  # noqa: E402
+from deploy.local import Children, agent_args, spawn_fleet, start_router_on  # noqa: E402
 from fleet.bus import Bus, client_config, open_bus  # noqa: E402
 from fleet.clock import SharedClock  # noqa: E402
 from fleet.keys import Keys  # noqa: E402
@@ -158,6 +162,7 @@ async def chaos(a: argparse.Namespace) -> int:
     )
     faults = {"kill": 0, "freeze": 0, "router": 0, "holder": 0}
     missed: list[str] = []
+    not_ready: list[str] = []  # restarted agents not ready within READY_S
     try:
         spawn_fleet(
             kids, a.env, starts, connect, epoch, a.speed, a.fleet, report_path, state_dir=state
@@ -213,6 +218,9 @@ async def chaos(a: argparse.Namespace) -> int:
                             victim, starts[victim], a.env, connect, epoch, a.speed, a.fleet, state
                         ),
                     )
+                    # the next fault only once the restarted agent is up again
+                    if not await _ready(kids, victim, ready_line(victim)):
+                        not_ready.append(victim)
                 print(
                     f"  t={clock.now():6.1f} s faults {faults} tasks done "
                     f"{len(watch.completed)}/{len(watch.accepted)}",
@@ -224,7 +232,7 @@ async def chaos(a: argparse.Namespace) -> int:
                 kids.procs["router"].send_signal(signal.SIGKILL)
                 kids.procs["router"].wait()
                 await asyncio.sleep(1.0)
-                kids.start("router", router_args(connect))
+                await asyncio.to_thread(start_router_on, kids, connect)  # until it listens
         disp.dispatch = False  # no new tasks; let the accepted ones finish
         drain_end = time.time() + a.drain
         next_ask = time.time() + 10.0
@@ -274,12 +282,28 @@ async def chaos(a: argparse.Namespace) -> int:
         "arrived_events_received_over_1s_late": watch.late.count("arrived"),
         "lost": lost[:20],
         "collisions": rep.get("collisions"),
+        "body_collisions": rep.get("body_collisions"),
         "token_overlaps": rep.get("token_overlaps"),
+        "restarts_not_ready": not_ready,
     }
     print(json.dumps(out, indent=1))
     if a.report:
         Path(a.report).write_text(json.dumps(out | {"monitor": rep}, indent=1))
-    return 0 if not lost and rep.get("collisions") == 0 and not idle else 1
+    return 0 if not lost and rep.get("collisions") == 0 and not idle and not not_ready else 1
+
+
+READY_S = 120.0
+"""Wall seconds a restarted agent has to say it is ready (imports, site, router)."""
+
+
+async def _ready(kids: Children, name: str, marker: str) -> bool:
+    """Wait (off the loop) until the restarted child ``name`` printed ``marker``."""
+    try:
+        await asyncio.to_thread(kids.wait_ready, name, marker, READY_S)
+    except RuntimeError as exc:
+        print(f"  chaos: {exc}", flush=True)
+        return False
+    return True
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -91,6 +91,8 @@ class Children:
     def __init__(self, logdir: Path) -> None:
         self.logdir = logdir
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.offsets: dict[str, int] = {}
+        """Where each child's log stood when it was last started (its own lines follow)."""
 
     def start(self, name: str, args: list[str], nice: int = 0) -> subprocess.Popen[bytes]:
         """Start ``args`` as child ``name``, output to ``logdir/name.log``; ``nice`` lowers
@@ -103,6 +105,7 @@ class Children:
 
         # append: a restarted child keeps the log of its predecessor
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - lives with the child
+        self.offsets[name] = log.tell()
         p = subprocess.Popen(
             args,
             env=CHILD_ENV | dict(os.environ),
@@ -115,16 +118,23 @@ class Children:
         return p
 
     def wait_ready(self, name: str, marker: str, timeout: float = 120.0) -> None:
-        """Wait until child ``name`` printed ``marker`` in its log; RuntimeError if it died
+        """Wait until child ``name`` printed ``marker`` in its log (since it was last
+        started: a restarted child's predecessor does not count); RuntimeError if it died
         or took longer than ``timeout`` s."""
         log = self.logdir / f"{name}.log"
         end = time.monotonic() + timeout
-        while marker not in log.read_text(errors="replace"):
+        while marker not in self.log_since_start(name):
             if self.procs[name].poll() is not None:
                 raise RuntimeError(f"{name} exited during start-up (see {log})")
             if time.monotonic() > end:
                 raise RuntimeError(f"{name} was not ready after {timeout:.0f} s (see {log})")
             time.sleep(0.1)
+
+    def log_since_start(self, name: str) -> str:
+        """What child ``name`` wrote to its log since it was last started."""
+        with open(self.logdir / f"{name}.log", "rb") as f:
+            f.seek(self.offsets.get(name, 0))
+            return f.read().decode(errors="replace")
 
     def dead(self) -> list[str]:
         """Children that exited."""
