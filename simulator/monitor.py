@@ -6,7 +6,10 @@ overlapping bodies in the world poses, task deadlines (a task's
 ``deadline_s`` or the Lemma-34 bound), planning-window violations and overlapping token
 holders. Trajectories and events are read with advanced subscribers (:mod:`fleet.bus`):
 what was published while the router was away is recovered from the robots' caches, and
-what cannot be recovered becomes a ``missed-samples`` alert. Alerts go, on an advanced
+what cannot be recovered becomes a ``missed-samples`` alert. While such replays may still
+be coming (a robot's liveliness lost, or back for less than :data:`SETTLE_S`, or a late
+delivery), pairs with that robot are judged later, against what was current
+(:meth:`~simulator.monitor_core.MonitorCore.flush`). Alerts go, on an advanced
 publisher, to ``cobra/<fleet>/monitor/alerts`` (JSON); on SIGTERM/SIGINT or a
 ``{"cmd": "stop"}`` on the control key it writes the JSON report and exits.
 
@@ -64,6 +67,12 @@ def longest_path_s(env_spec: str) -> float:
     return best / env.robot.vmax
 
 
+SETTLE_S = 3.0
+"""Wall s after a robot is back (or a replay came) before pairs with it are judged: its
+publishers' caches answer within a heartbeat (:data:`fleet.bus.HEARTBEAT_S`) or two."""
+MAX_HOLD_S = 30.0
+"""Wall s a gone robot's pairs wait for it before it is judged by what is known of it."""
+
 READY = "monitor: ready"
 """Printed (stderr) once subscribed: from then on no robot's message is missed."""
 
@@ -78,6 +87,9 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         longest_path_s=longest_path_s(cfg.env),
         window=cfg.window,
         t0_of=lambda s, g: base_duration(env, s, g),
+        # replays come within a few heartbeats (wall s) of a heal: fleet s at this speed
+        settle=SETTLE_S * cfg.speed,
+        max_hold=MAX_HOLD_S * cfg.speed,
     )
     bus = await open_bus(client_config("monitor", cfg.connect))
     put_alert = bus.publisher(keys.alerts)
@@ -129,6 +141,8 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         (alive.add if is_alive else alive.discard)(robot)
         if not is_alive:
             publish(core.on_robot_gone(robot, clock.now()))
+        else:
+            core.on_robot_alive(robot, clock.now())
 
     def on_task(key: str, data: bytes) -> None:
         # a task for a robot that is not in the fleet: nobody else would answer it
@@ -161,6 +175,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
     try:
         while not stop.is_set():
             publish(core.check_deadlines(clock.now()))
+            publish(core.flush(clock.now()))  # checks held while replays came in
             try:
                 await asyncio.wait_for(stop.wait(), timeout=0.5)
             except TimeoutError:

@@ -1,7 +1,11 @@
 """The monitor's logic without I/O: collisions, deadlines, planning windows, token overlap.
 
 * every committed trajectory is checked with the exact judge against every other robot's
-  executed trajectory (its committed trajectories joined in time order);
+  executed trajectory (its committed trajectories joined in time order); while what the
+  monitor knows of the other robot may be stale (it was gone, is back since less than
+  ``settle``, or a replay arrived late), the check waits (:meth:`MonitorCore.flush`):
+  after a heal, replays arrive in any order across robots, and a replayed trajectory
+  judged against another robot's superseded one gave false alerts;
 * world poses are checked pairwise at every update (distance < r_a + r_b);
 * the bodies' executed motion (the world's ``Progress`` knots) is judged exactly, span by
   span (:mod:`simulator.monitor_bodies`): late bodies are what may collide, not plans;
@@ -85,6 +89,17 @@ class MonitorCore:
     missed_samples: int = 0
     bodies: BodyJudge = field(default_factory=BodyJudge)
     delays: int = 0
+    settle: float = 3.0
+    """Fleet s after a robot is seen again (or after a late delivery) during which what
+    the monitor knows of it may still be stale: replays are still coming."""
+    max_hold: float = 30.0
+    """A robot gone this long (fleet s) is judged by what the monitor knows of it."""
+    gone: dict[str, float] = field(default_factory=dict)  # robot -> since when
+    back: dict[str, float] = field(default_factory=dict)  # robot -> settled from then on
+    held_until: float = float("-inf")  # a late delivery: everyone may be stale until then
+    pending: dict[tuple[str, str], float] = field(default_factory=dict)
+    """Held checks: ``(a, b) -> since``: a's executed motion from ``since`` against b's."""
+    held_checks: int = 0
 
     def _alert(self, kind: str, t: float, robots: list[str], detail: str) -> Alert:
         a = Alert(kind=kind, t=t, robots=robots, detail=detail)  # type: ignore[arg-type]
@@ -110,21 +125,60 @@ class MonitorCore:
                 "window-violation", t, [msg.robot],
                 f"trajectory {how} at {t:.3f} s, after its departure {msg.departure:.3f} s",
             ))  # fmt: skip
+        if t != t_recv:  # a replay: any robot's replays may still be on their way
+            self.held_until = max(self.held_until, t_recv + self.settle)
         old = self.executed.get(msg.robot)
         self.executed[msg.robot] = join(old, new) if old is not None else new
         self.radius[msg.robot] = msg.radius
         for other, tr in sorted(self.executed.items()):
             if other == msg.robot:
                 continue
-            c = first_conflict(new, tr, msg.radius, self.radius[other])
-            pair = tuple(sorted((msg.robot, other)))
-            if c is not None and pair not in self.collided:
-                self.collided.add(pair)  # type: ignore[arg-type]
-                out.append(self._alert(
-                    "collision", c[0], list(pair),
-                    f"trajectories of {pair[0]} and {pair[1]} come {c[1]:.3f} m close at "
-                    f"t={c[0]:.3f} s",
-                ))  # fmt: skip
+            if self.unsettled(other, t_recv):  # its newer commits may not be here yet
+                key = (msg.robot, other)
+                self.pending[key] = min(self.pending.get(key, new.start_time), new.start_time)
+                self.held_checks += 1
+                continue
+            out += self._collision(msg.robot, other, new, tr)
+        return out
+
+    def _collision(self, a: str, b: str, ta: Trajectory, tb: Trajectory) -> list[Alert]:
+        c = first_conflict(ta, tb, self.radius[a], self.radius[b])
+        pair = tuple(sorted((a, b)))
+        if c is None or pair in self.collided:
+            return []
+        self.collided.add(pair)  # type: ignore[arg-type]
+        return [self._alert(
+            "collision", c[0], list(pair),
+            f"trajectories of {pair[0]} and {pair[1]} come {c[1]:.3f} m close at t={c[0]:.3f} s",
+        )]  # fmt: skip
+
+    def unsettled(self, robot: str, now: float) -> bool:
+        """May the monitor's view of ``robot``'s trajectories be stale at ``now``? While
+        it is gone (for at most :attr:`max_hold`), for :attr:`settle` after it is back,
+        and for everyone for :attr:`settle` after a late (replayed) delivery."""
+        since = self.gone.get(robot)
+        return (
+            now < self.held_until
+            or (since is not None and now < since + self.max_hold)
+            or now < self.back.get(robot, float("-inf"))
+        )
+
+    def on_robot_alive(self, robot: str, t: float) -> None:
+        """Liveliness sees ``robot`` (again): after an outage its replays are coming."""
+        if self.gone.pop(robot, None) is not None:
+            self.back[robot] = t + self.settle
+
+    def flush(self, now: float, force: bool = False) -> list[Alert]:
+        """Judge the held checks whose robots have settled (``force``: all of them): a's
+        executed motion since the held trajectory's start against b's, both as known now
+        (newer commits were planned against the older ones, so nothing true is hidden
+        and nothing stale is judged)."""
+        out: list[Alert] = []
+        for (a, b), since in sorted(self.pending.items()):
+            if not force and (self.unsettled(a, now) or self.unsettled(b, now)):
+                continue
+            del self.pending[(a, b)]
+            out += self._collision(a, b, _since(self.executed[a], since), self.executed[b])
         return out
 
     def on_missed(self, source: str, n: int, t: float) -> list[Alert]:
@@ -237,7 +291,10 @@ class MonitorCore:
         return []
 
     def on_robot_gone(self, robot: str, t: float) -> list[Alert]:
-        """Liveliness lost ``robot``: whatever it held, it holds no more."""
+        """Liveliness lost ``robot``: whatever it held, it holds no more; what it commits
+        meanwhile (on the other side of a cut) reaches the monitor later."""
+        self.gone.setdefault(robot, t)
+        self.back.pop(robot, None)
         return self._close(robot, t)
 
     def _close(self, robot: str, t: float) -> list[Alert]:
@@ -280,6 +337,7 @@ class MonitorCore:
     def report(self, now: float) -> dict[str, Any]:
         """The final report: per-task rows, counts, handover figures, alerts."""
         self.check_deadlines(now)
+        self.flush(now, force=True)
         rows = []
         for st in sorted(self.tasks.values(), key=lambda s: (s.issued, s.robot)):
             t0 = self.t0_of(st.start, st.goal) if (self.t0_of and st.start) else None
@@ -324,6 +382,7 @@ class MonitorCore:
             "rejected_tasks": kinds.count("rejected-task"),
             "trajectories": self.trajectories,
             "late_deliveries": self.late_deliveries,
+            "held_trajectory_checks": self.held_checks,
             "missed_samples": self.missed_samples,
             "handovers": len(hand),
             "token_handover_p50_ms": _pct(hand, 50),
@@ -339,6 +398,15 @@ class MonitorCore:
             "tasks": rows,
             "alerts": [a.model_dump() for a in self.alerts],
         }
+
+
+def _since(tr: Trajectory, t: float) -> Trajectory:
+    """``tr`` from ``t`` on (all of it if it starts later)."""
+    if t <= tr.start_time:
+        return tr
+    later = [(float(a), float(x), float(y)) for a, (x, y) in zip(tr.t, tr.xy, strict=True)
+             if a > t]  # fmt: skip
+    return Trajectory([(t, *tr.position(t)), *later])
 
 
 def _pct(xs: list[float], q: float) -> float | None:

@@ -31,7 +31,7 @@ def test_separate_trajectories_and_history():
     m = core()
     m.on_trajectory(traj("a", [(0, 0, 0), (5, 5, 0)], 0.0), 0.0)
     # c passes where a *was* before its new plan started: a's executed motion counts
-    m.on_trajectory(traj("a", [(5, 5, 0), (8, 5, 3)], 5.0), 4.0)
+    m.on_trajectory(traj("a", [(5, 5, 0), (8, 5, 3)], 5.0, t_commit=4.0), 4.0)  # live
     alerts = m.on_trajectory(traj("b", [(0, 8, 9), (2, 8, 9), (4, 8, 7)], 2.0), 1.0)
     assert alerts == []
     hit = m.on_trajectory(traj("c", [(2, 2.5, 0), (3, 2.5, 0)], 2.0), 1.0)
@@ -152,3 +152,63 @@ def test_a_task_waiting_for_its_goal_gets_its_deadline_when_planned():
     m.on_event(ev("accepted", 0.0, "c"))
     m.on_event(ev("cancelled", 1.0, "c"))
     assert ("a", "c") not in m.tasks
+
+
+def _cut_off_then_replayed(m: MonitorCore, b_leaves: bool, liveliness: bool = True) -> list:
+    """a parks at (0, 0), b at (5, 0); the monitor is cut off at t=1; meanwhile b leaves
+    (or not) and a, planned after b's commit, drives through b's old spot at t≈10; after
+    the heal at t=20 the trajectories are replayed, a's first."""
+    out = m.on_trajectory(traj("a", [(0, 0, 0), (1, 0, 0)], 0.0), 0.0)
+    out += m.on_trajectory(traj("b", [(0, 5, 0), (1, 5, 0)], 0.0), 0.0)
+    if liveliness:
+        m.on_robot_gone("a", 1.0)
+        m.on_robot_gone("b", 1.0)
+    b_to = (5, 10) if b_leaves else (5, 0)
+    b1 = traj("b", [(3, 5, 0), (8, *b_to)], 3.0, t_commit=2.0)
+    a1 = traj("a", [(5, 0, 0), (15, 10, 0)], 5.0, t_commit=4.0)
+    if liveliness:
+        m.on_robot_alive("a", 20.0)
+        m.on_robot_alive("b", 20.0)
+    out += m.on_trajectory(a1, 20.2)
+    out += m.on_trajectory(b1, 20.3)
+    return out
+
+
+def test_replayed_trajectories_are_not_judged_against_stale_ones():
+    m = core()
+    assert _cut_off_then_replayed(m, b_leaves=True) == []  # a1 vs b parked: was a false alert
+    assert m.flush(21.0) == []  # b still settling
+    assert m.flush(30.0) == []
+    assert m.report(30.0)["trajectory_collisions"] == 0
+
+
+def test_replays_without_a_liveliness_loss_are_held_too():
+    m = core()  # a cut shorter than the lease: only the late deliveries tell
+    assert _cut_off_then_replayed(m, b_leaves=True, liveliness=False) == []
+    assert m.flush(30.0) == [] and m.report(30.0)["trajectory_collisions"] == 0
+
+
+def test_a_real_conflict_in_replayed_trajectories_is_still_reported():
+    m = core()
+    assert _cut_off_then_replayed(m, b_leaves=False) == []  # held, not dropped
+    (hit,) = m.flush(30.0)
+    assert hit.kind == "collision" and hit.robots == ["a", "b"] and 8.5 < hit.t < 10.0
+    assert m.report(31.0)["trajectory_collisions"] == 1
+
+
+def test_a_robot_gone_for_good_is_judged_by_what_is_known_of_it():
+    m = core()
+    m.on_trajectory(traj("b", [(0, 5, 0), (1, 5, 0)], 0.0), 0.0)
+    m.on_robot_gone("b", 1.0)  # killed, never back
+    assert m.on_trajectory(traj("a", [(2, 0, 0), (12, 10, 0)], 2.0, t_commit=2.0), 2.0) == []
+    assert m.flush(10.0) == []  # it may still come back with news
+    (hit,) = m.flush(1.0 + m.max_hold + 0.1)
+    assert hit.robots == ["a", "b"]
+
+
+def test_without_an_outage_conflicts_are_reported_at_once():
+    m = core()
+    m.on_robot_gone("c", 1.0)  # another robot's outage holds nothing between a and b
+    m.on_trajectory(traj("a", [(0, 0, 0), (10, 10, 0)], 0.0), 0.0)
+    (hit,) = m.on_trajectory(traj("b", [(0, 10, 0), (10, 0, 0)], 1.0), 0.5)
+    assert hit.kind == "collision"
