@@ -20,7 +20,7 @@ identity     may
              ``tasks/*``, watch liveliness
 ============ ==============================================================================
 
-Advanced publishers (events, trajectories, alerts: :meth:`fleet.bus.Bus.publisher`) also
+Advanced publishers (events, trajectories, progress, alerts: :meth:`fleet.bus.Bus.publisher`) also
 use keys under ``<key>/@adv/**`` (their cache queryable, presence token and heartbeat):
 their owners may declare them, readers may find them, query the caches and receive
 heartbeats, never send one. No reader may query, put or declare anything on a task, token,
@@ -93,7 +93,8 @@ def rules(keys: Keys | None = None) -> list[dict[str, Any]]:
     """The access-control rules over ``keys`` (default: every fleet's)."""
     k = keys or Keys.every_fleet()
     every = f"{ROOT}/**"
-    published = [k.all_events, k.all_trajectories]  # the agents' advanced publishers
+    # the agents' and the world's advanced publishers
+    published = [k.all_events, k.all_trajectories, k.all_progress]
     adv_published = [advanced(x) for x in published]
     readable = [*published, k.alerts]  # what readers get with history and recovery
     adv_readable = [advanced(x) for x in readable]

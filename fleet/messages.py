@@ -202,6 +202,7 @@ class Alert(BaseModel):
         "collision",
         "pose-collision",
         "body-collision",
+        "body-unknown",
         "missed-deadline",
         "window-violation",
         "token-overlap",

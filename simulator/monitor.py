@@ -126,7 +126,11 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         on_miss=missed,
     )
     bus.subscribe(keys.poses, guarded(Poses, unpack, core.on_poses))  # type: ignore[arg-type]
-    bus.subscribe(keys.all_progress, guarded(Progress, unpack, core.on_progress))  # type: ignore[arg-type]
+    bus.subscribe_reliable(
+        keys.all_progress,
+        guarded(Progress, unpack, core.on_progress),  # type: ignore[arg-type]
+        on_miss=missed,
+    )
     bus.subscribe_reliable(
         keys.all_events,
         guarded(Event, from_json, core.on_event),  # type: ignore[arg-type]

@@ -8,7 +8,8 @@
   judged against another robot's superseded one gave false alerts;
 * world poses are checked pairwise at every update (distance < r_a + r_b);
 * the bodies' executed motion (the world's ``Progress`` knots) is judged exactly, span by
-  span (:mod:`simulator.monitor_bodies`): late bodies are what may collide, not plans;
+  span (:mod:`simulator.monitor_bodies`): late bodies are what may collide, not plans; a
+  hole in a body's progress is a ``body-unknown`` alert, not judged (never a straight line);
 * a task's deadline is its ``deadline_s`` if given, else the bound from Lemma 34 of the
   thesis: issue time + n·(R + w), n = number of robots, R = duration of the longest shortest
   path between two endpoints at v_max, w = planning window; a task that waited for its goal
@@ -188,8 +189,14 @@ class MonitorCore:
 
     def on_progress(self, msg: Progress, force: bool = False) -> list[Alert]:
         """A body's executed motion: judge every span all bodies have reported."""
-        self.bodies.add(msg.robot, msg.knots, self.radius.get(msg.robot, 0.0))
+        hole = self.bodies.add(msg.robot, msg.knots, self.radius.get(msg.robot, 0.0))
         out = []
+        if hole is not None:  # never a straight line across it, never silent either
+            out.append(self._alert(
+                "body-unknown", hole[0], [msg.robot],
+                f"executed motion of {msg.robot} unknown {hole[0]:.3f}-{hole[1]:.3f} s "
+                "(progress lost): not judged there",
+            ))  # fmt: skip
         for a, b, t, d in self.bodies.check(force):
             out.append(self._alert(
                 "body-collision", t, [a, b],
@@ -374,6 +381,7 @@ class MonitorCore:
             "pose_collisions": kinds.count("pose-collision"),
             "body_collisions": kinds.count("body-collision"),
             "body_judged_until": self.bodies.checked,
+            "body_unknown_s": sum(b - a for _, a, b in self.bodies.unknown),
             "delayed_events": self.delays,
             "missed_deadlines": kinds.count("missed-deadline"),
             "window_violations": kinds.count("window-violation"),

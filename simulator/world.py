@@ -11,7 +11,9 @@ frozen for good), waiting at an occurrence boundary for every robot planned to p
 before them. ``--execution timed`` runs late bodies by their plans' clock (they may meet);
 ``plan`` moves bodies exactly as committed (no delays, the behaviour before late robots).
 Each body's executed motion, its last occurrence left and whom it waits for go out as
-``Progress`` (msgpack) on ``cobra/<fleet>/robots/<id>/progress`` at ``progress_hz``;
+``Progress`` (msgpack) on ``cobra/<fleet>/robots/<id>/progress`` at ``progress_hz``, on
+advanced publishers (a router restart loses none; each message starts where the previous
+one ended, so a hole is seen as one);
 ``delayed``/``resumed`` events on the robot's events key.
 
     python -m simulator.world --fleet demo --connect tcp/127.0.0.1:7447 --epoch E --speed 2 \
@@ -24,6 +26,7 @@ import asyncio
 import math
 import signal
 import sys
+from collections.abc import Callable
 
 from pydantic import BaseModel, Field, ValidationError
 
@@ -68,6 +71,7 @@ class World:
     def __init__(self, executor: Executor | None = None) -> None:
         self.trajectories: dict[str, Trajectory] = {}
         self.executor = executor
+        self._sent: dict[str, tuple[float, float, float]] = {}  # last knot sent per body
 
     def commit(self, robot: str, traj: Trajectory, now: float | None = None) -> None:
         """A robot committed a new trajectory (from its start time on it replaces the old)."""
@@ -85,7 +89,9 @@ class World:
         return Poses(t=t, poses={r: ex.position(r, t) for r in sorted(ex.bodies)})
 
     def progress(self, t: float) -> list[Progress]:
-        """Each body's progress since the last call (executed knots up to ``t``)."""
+        """Each body's progress since the last call: its executed knots from the last
+        one sent (so a message that does not start where the previous ended tells of lost
+        messages: :mod:`simulator.monitor_bodies`) up to ``t``."""
         ex = self.executor
         if ex is None:
             return []
@@ -94,6 +100,11 @@ class World:
         out = []
         for r in sorted(ex.bodies):
             knots = ex.executed_since(r, t)
+            last = self._sent.get(r)
+            if last is not None and knots and knots[0][0] > last[0]:
+                knots.insert(0, last)
+            if knots:
+                self._sent[r] = knots[-1]
             out.append(Progress(
                 robot=r, t=t, left=ex.graph.cur[r] - 1, waiting_for=ex.waiting(r),
                 late_s=ex.late(r, t), stopped=ex.stopped(r, t), resume_at=ex.resume_at(r, t),
@@ -165,6 +176,9 @@ async def run(cfg: WorldConfig) -> None:
         loop.add_signal_handler(sig, stop.set)
     period = 1.0 / cfg.rate_hz
     next_progress = 0.0
+    # progress on advanced publishers, one per body: what is published while the router
+    # is away reaches the monitor from their caches (plain puts were lost: a hole)
+    progress_pubs: dict[str, Callable[[bytes], None]] = {}
     try:
         while not stop.is_set():
             now = clock.now()
@@ -174,7 +188,10 @@ async def run(cfg: WorldConfig) -> None:
             if now >= next_progress:
                 next_progress = now + cfg.speed / cfg.progress_hz
                 for pr in world.progress(now):
-                    bus.put(keys.progress(pr.robot), pack(pr))
+                    put = progress_pubs.get(pr.robot)
+                    if put is None:
+                        put = progress_pubs[pr.robot] = bus.publisher(keys.progress(pr.robot))
+                    put(pack(pr))
             try:
                 await asyncio.wait_for(stop.wait(), timeout=period)
             except TimeoutError:

@@ -101,10 +101,11 @@ def test_body_judge_takes_a_body_that_reports_later() -> None:
     j.add("b", [(0.0, 0.0, 3.0), (4.0, 0.0, 3.0)], 0.4)
     assert j.check() == [] and j.checked == 4.0
     j.add("c", [(6.0, 5.0, 0.5), (7.0, 5.0, 0.5)], 0.4)  # joins after the span judged
-    j.add("b", [(8.0, 0.0, 3.0)], 0.4)
+    # each message starts where the previous one ended (else it tells of a hole)
+    j.add("b", [(4.0, 0.0, 3.0), (8.0, 0.0, 3.0)], 0.4)
     assert j.check() == []  # a and c are apart from 6 s on; c was not there before
-    j.add("a", [(9.0, 5.0, 0.0)], 0.4)
-    j.add("c", [(9.0, 5.0, 0.5)], 0.4)
+    j.add("a", [(5.0, 5.0, 0.0), (9.0, 5.0, 0.0)], 0.4)
+    j.add("c", [(7.0, 5.0, 0.5), (9.0, 5.0, 0.5)], 0.4)
     hit = j.check()
     assert hit and hit[0][:2] == ("a", "c")
 
