@@ -277,7 +277,27 @@ class RobotNode:
             "token": self.token.state.value,
             "epoch": self.token.newest_epoch,
             "regenerated": self.token.regenerated,
+            "roster": self.roster(),
         }
+
+    def roster(self) -> dict[str, Any] | None:
+        """The newest roster this robot knows (the token it holds, last held or last
+        accepted as an acceptor): its version ``[ballot key, seq]``, members, acceptors and
+        where Φ has each robot end up (``ends``: robot -> [x, y], ghosts included). What
+        ``cobra fleet add/remove`` checks a change against before sending it (None: no
+        token seen yet)."""
+        acc = self.token.acceptor.accepted
+        seen = [self.token.token, self.token.last_token, acc.token if acc else None]
+        toks = [t for t in seen if t is not None]
+        if not toks:
+            return None
+        tok = max(toks, key=lambda t: t.version)
+        ends: dict[str, list[float]] = {}
+        for key, knots in tok.phi.items():
+            if knots:
+                ends[key] = [float(knots[-1][1]), float(knots[-1][2])]
+        return {"version": [list(tok.ballot.key), tok.seq], "members": list(tok.members),
+                "acceptors": list(tok.acceptors), "ends": ends}  # fmt: skip
 
     def task_status(self, task_id: str) -> TaskState | None:
         """What this robot knows of task ``task_id`` (None: nothing): the answer on

@@ -9,6 +9,12 @@ DIR``); the robot that holds the token proposes it, and it is in force once a ma
 the acceptors stored it, which that robot reports as a ``roster`` event. An added robot is
 reserved in Φ where ``--at`` says it stands until it joins; a removed robot is no longer
 served the token (its last trajectory stays in Φ as an obstacle: take the robot away).
+
+Before sending, the command asks every live robot's status for the newest roster it knows
+(:func:`check_change`): adding a member, removing a robot that is not one, or adding at an
+endpoint where Φ has another robot stand or end up is refused at once, in one line (exit
+2), and nothing is sent. A refusal by the holder (a ``rejected`` event, or a ``roster``
+event whose reason starts with "refused") exits 1 with its reason.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import secrets
 import sys
 import time
@@ -45,6 +52,57 @@ def register(sub: Any) -> None:
         q.set_defaults(func=cmd_fleet, op=op)
 
 
+def check_change(
+    op: str,
+    robot: str,
+    at: tuple[float, float] | None,
+    rosters: list[dict[str, Any]],
+    radius: float,
+) -> str | None:
+    """Why ``op robot`` (``at``: where an added robot stands, m) cannot be right by the
+    newest of ``rosters`` (the robots' status answers, :meth:`agents.robot.RobotNode.roster`),
+    or None (also when no robot answered: nothing to check against). An added robot must
+    not stand within two radii of where Φ has another robot end up (parked, or the
+    reservation of one not joined yet, ghosts included) of that newest version."""
+    from token_protocol.actions import ghost_owner
+
+    def version(r: dict[str, Any]) -> tuple[tuple[Any, ...], int]:
+        return (tuple(r["version"][0]), int(r["version"][1]))
+
+    if not rosters:
+        return None
+    top = max(version(r) for r in rosters)
+    newest = [r for r in rosters if version(r) == top]
+    members = set(newest[0]["members"])
+    if op == "add" and robot in members:
+        return f"{robot} is already a member of the fleet ({len(members)} members)"
+    if op == "remove" and robot not in members:
+        shown = ", ".join(sorted(members)[:12]) + (", ..." if len(members) > 12 else "")
+        return f"{robot} is not a member of the fleet (members: {shown})"
+    if op == "add" and at is not None:
+        for r in newest:
+            for key, (x, y) in sorted(r["ends"].items()):
+                owner = ghost_owner(key) or key
+                d = math.hypot(x - at[0], y - at[1])
+                if owner != robot and d < 2 * radius:
+                    return (f"--at is taken: {owner} stands or ends {d:.2f} m from there "
+                            "(its reservation in Φ)")  # fmt: skip
+    return None
+
+
+async def fleet_rosters(bus: Any, keys: Any, timeout: float = 2.0) -> list[dict[str, Any]]:
+    """The rosters the live robots report in their status (see :func:`check_change`)."""
+    out = []
+    for data in await bus.get(keys.status("*"), None, timeout=timeout):
+        try:
+            ros = json.loads(data).get("roster")
+        except (ValueError, AttributeError):
+            continue
+        if isinstance(ros, dict) and {"version", "members", "ends"} <= set(ros):
+            out.append(ros)
+    return out
+
+
 def cmd_fleet(args: argparse.Namespace) -> int:
     """Send the change and wait until the fleet reports it in force."""
     from fleet.keys import Keys, check_name
@@ -55,6 +113,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     at = None
+    radius = 0.0
     if args.op == "add" and args.at is not None:
         from planner.envjson import load_environment
 
@@ -65,6 +124,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         if args.at not in env.endpoints:
             raise UserError(f"--at {args.at!r} is not an endpoint of {env.name}")
         at = list(env.endpoint_position(args.at))
+        radius = env.robot.radius
     keys = Keys(args.fleet)
     change = RosterChange(op=args.op, robot=args.robot, change_id=secrets.token_hex(6),
                           t=time.time(), at=at)  # fmt: skip
@@ -77,10 +137,17 @@ def cmd_fleet(args: argparse.Namespace) -> int:
                 ev = json.loads(data)
             except ValueError:
                 return
-            if ev.get("kind") == "roster" and ev.get("task_id") == change.change_id:
+            if ev.get("kind") in ("roster", "rejected") and ev.get("task_id") == change.change_id:
                 if not done.done():
                     done.set_result(ev)
 
+        why = check_change(
+            args.op, args.robot, (at[0], at[1]) if at else None, await fleet_rosters(bus, keys),
+            radius,
+        )  # fmt: skip
+        if why is not None:
+            where = f" (--at {args.at})" if args.op == "add" and args.at else ""
+            raise UserError(f"{args.op} {args.robot}{where}: {why}; nothing sent")
         bus.subscribe(keys.all_events, on_event)
         await asyncio.sleep(0.2)  # the subscription reaches the router
         end = time.monotonic() + args.timeout
@@ -90,7 +157,12 @@ def cmd_fleet(args: argparse.Namespace) -> int:
                 ev = await asyncio.wait_for(asyncio.shield(done), timeout=1.0)
             except TimeoutError:
                 continue
-            print(f"roster: {ev.get('reason')} (by {ev.get('robot')})")
+            reason = str(ev.get("reason") or "")
+            if ev.get("kind") == "rejected" or reason.startswith("refused"):
+                print(f"cobra: {args.op} {args.robot} refused by {ev.get('robot')}: {reason}",
+                      file=sys.stderr)  # fmt: skip
+                return 1
+            print(f"roster: {reason} (by {ev.get('robot')})")
             return 0
         print(
             f"cobra: no robot confirmed '{args.op} {args.robot}' within {args.timeout:g} s "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from agents.agent_core import Plan
@@ -268,3 +269,15 @@ def test_an_accepted_handover_is_logged_with_the_drivers_measure() -> None:
     assert [(g.kind, g.handover_ms, g.seq) for g in logs] == [("handover", 12.5, tok.seq)]
     no = ack.model_copy(update={"accepted": False, "reason": "stale-ballot"})
     assert not [x for x in a.on_reply("b", offer, no, 3.1, 1.0) if isinstance(x, Publish)]
+
+
+def test_the_status_tells_the_newest_roster_and_where_phi_has_each_robot_end() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    rosters = [w.nodes[r].status()["roster"] for r in "ab"]
+    for ros in rosters:  # what `cobra fleet add/remove` checks a change against
+        assert ros["members"] == ["a", "b"] and set(ros["acceptors"]) == {"a", "b"}
+    holder = next(r for r in "ab" if w.nodes[r].token.token is not None)
+    ends = w.nodes[holder].status()["roster"]["ends"]
+    assert ends["a"] == [0.0, 0.0] and ends["b"] == [10.0, 0.0]
+    json.dumps(w.nodes["a"].status())  # the status query's answer is JSON

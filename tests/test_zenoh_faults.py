@@ -218,6 +218,33 @@ async def test_a_robot_joins_through_the_roster_and_leaves_it(fleet: Fleet) -> N
         bus.close()
 
 
+async def test_roster_commands_that_cannot_be_right_are_refused_at_once(fleet: Fleet) -> None:
+    """Adding a member, removing a stranger, adding at an endpoint another robot stands on
+    or ends at: one line at once (they used to wait out --timeout and blame the fleet)."""
+    import subprocess
+    import sys
+
+    bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
+    try:
+        st = await wait_status(bus, fleet, "r2", lambda s: s["joined"], 60)
+    finally:
+        bus.close()
+
+    def cobra(*a: str) -> tuple[subprocess.CompletedProcess[str], float]:
+        cmd = [sys.executable, "-m", "cobra_cli", "fleet", *a, "--fleet", fleet.fleet,
+               "--connect", fleet.connect, "--timeout", "30"]  # fmt: skip
+        t = time.monotonic()
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        return out, time.monotonic() - t
+
+    for args, what in ((("add", "r1"), "already a member"), (("remove", "r77"), "not a member"),
+                       (("add", "r8", "--at", st["at"], "--env", "warehouse"), "r2")):  # fmt: skip
+        out, took = cobra(*args)
+        assert out.returncode == 2 and what in out.stderr, (args, out.stdout + out.stderr)
+        assert out.stderr.count("\n") == 1 and "nothing sent" in out.stderr
+        assert took < 15, took  # not the 30 s timeout
+
+
 def test_an_agent_started_before_its_router_waits_for_it(tmp_path) -> None:
     """An agent (re)started while its router is down retries the connection, saying so
     once, and joins when the router is back (it used to exit on "Unable to connect",
