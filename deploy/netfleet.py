@@ -7,7 +7,9 @@
 Each host runs its own Zenoh router (``deploy.router``; host ``i`` links to every host
 ``j < i`` over their direct link), its share of the agents (robot ``rK`` on host
 ``K mod hosts``; ``r0`` creates the token) and a dispatcher (``deploy.dispatcher``) for
-its own robots with its own goals (no two hosts send robots to the same endpoint). Host
+its own robots with its own goals (no two hosts send robots to the same endpoint). The
+five acceptors are spread over the hosts (:func:`spread_acceptors`; ``--acceptors`` that
+sit worse get a warning). Host
 ``h0`` also runs the world and the live monitor, as plain clients of its router: they do
 not carry traffic between hosts, so they cannot heal a partition. Every agent writes the
 trajectories it departs on to ``LOGDIR/departures/<robot>.jsonl``; after the run
@@ -77,6 +79,43 @@ def parse_faults(a: argparse.Namespace) -> list[Fault]:
     return sorted(out, key=lambda f: f.at)
 
 
+def spread_acceptors(host_of: dict[str, int], k: int = 5) -> list[str]:
+    """``k`` acceptors (fewer if there are fewer robots) taken round-robin over the hosts,
+    the hosts with the most robots first, each host's robots by name: no host holds a
+    majority when that can be helped, and with two hosts the majority is where most
+    robots are. (The token's own default, the first five members by name, knows nothing
+    of hosts and can put all of them on one, even the smaller.)"""
+    hosts: dict[int, list[str]] = {}
+    for r in sorted(host_of):
+        hosts.setdefault(host_of[r], []).append(r)
+    order = sorted(hosts, key=lambda h: (-len(hosts[h]), h))
+    out: list[str] = []
+    while len(out) < min(k, len(host_of)):
+        for h in order:
+            if hosts[h] and len(out) < k:
+                out.append(hosts[h].pop(0))
+    return out
+
+
+def placement_warning(acceptors: list[str], host_of: dict[str, int]) -> str | None:
+    """A one-line warning when ``acceptors`` sit worse than :func:`spread_acceptors` would
+    put them: more of them on one host than needed, or their majority on a host with fewer
+    robots than another (cut it off and the bigger side stops); None when they do not."""
+    on = [host_of[a] for a in acceptors if a in host_of]
+    if not on:
+        return None
+    best = [host_of[a] for a in spread_acceptors(host_of, len(acceptors))]
+    worst = max(set(on), key=on.count)
+    robots = {h: list(host_of.values()).count(h) for h in set(host_of.values())}
+    crowded = on.count(worst) > max(best.count(h) for h in set(best))
+    small = on.count(worst) > len(acceptors) // 2 and robots[worst] < max(robots.values())
+    if not (crowded or small):
+        return None
+    return (f"{on.count(worst)} of {len(acceptors)} acceptors are on h{worst} "
+            f"({robots[worst]} of {len(host_of)} robots): cut h{worst} off and the fleet "
+            "stops committing; leave --acceptors out to spread them over the hosts")  # fmt: skip
+
+
 @dataclass
 class NetFleet:
     """A fleet spread over ``bed``'s hosts (module docstring)."""
@@ -94,6 +133,7 @@ class NetFleet:
     duration: float | None = None  # the dispatchers issue tasks this long (wall s)
     timeout: float = 600.0  # the dispatchers give up after this (wall s)
     spy: bool = False  # run the spy (SPY) on h0: :meth:`holder` then knows the holder
+    acceptors: list[str] = field(default_factory=list)  # empty: spread over the hosts
     kids: Children = field(init=False)
     host_of: dict[str, int] = field(default_factory=dict)
     starts: dict[str, str] = field(default_factory=dict)
@@ -113,6 +153,12 @@ class NetFleet:
         self.host_of = {f"r{i}": i % n for i in range(self.robots)}
         free = order[self.robots :]  # goals: split between the hosts, none shared
         self.goals = {h: free[h::n] for h in range(n)}
+        if not self.acceptors:
+            self.acceptors = spread_acceptors(self.host_of)
+        elif unknown := sorted(set(self.acceptors) - set(self.starts)):
+            raise ValueError(f"--acceptors {', '.join(unknown)}: not robots of this fleet")
+        elif why := placement_warning(self.acceptors, self.host_of):
+            print(f"netns: warning: {why}", file=sys.stderr, flush=True)
 
     def robots_on(self, host: int) -> list[str]:
         """The robots host ``host`` runs."""
@@ -174,8 +220,8 @@ class NetFleet:
         """Start (or restart, with its journal and departure log) agent ``robot``."""
         extra = ["--departures-log", str(self.logdir / "departures" / f"{robot}.jsonl"),
                  "--lease-ms", str(self.lease_ms)]  # fmt: skip
-        if genesis:  # five acceptors spread over the hosts (robots rK sit on host K mod N)
-            extra += genesis_args(self.starts, list(self.starts)[:5])
+        if genesis:  # the acceptors, spread over the hosts unless given
+            extra += genesis_args(self.starts, self.acceptors)
         args = agent_args(robot, self.starts[robot], self.env, LOCAL, self.epoch, self.speed,
                           self.fleet, self.logdir / "state", extra)  # fmt: skip
         self._start(self.host_of[robot], robot, args)
@@ -252,7 +298,7 @@ def run_fleet(a: argparse.Namespace) -> int:
     started = time.time()
     with Testbed(a.hosts) as bed:
         fl = NetFleet(bed, logdir, a.env, a.robots, a.tasks, a.seed, a.speed,
-                      lease_ms=a.lease_ms)  # fmt: skip
+                      lease_ms=a.lease_ms, acceptors=a.acceptors or [])  # fmt: skip
         print(f"netns: {a.robots} robots on {a.hosts} hosts ({bed.name}); logs in {logdir}")
         log: list[dict[str, Any]] = []
         try:
@@ -417,6 +463,12 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--split", action="append", help="GROUPS@T+D, e.g. h0,h1/h2@30+6")
     r.add_argument("--timeout", type=float, default=300.0, help="wall s for the tasks")
     r.add_argument("--logdir", default=None)
+    r.add_argument(
+        "--acceptors",
+        action="append",
+        metavar="ROBOT",
+        help="an acceptor (repeatable; default: five spread over the hosts, most robots first)",
+    )
     r.set_defaults(func=run_fleet)
     m = sub.add_parser("measure", help="how fast a cut and a heal between routers are seen")
     m.add_argument("--rounds", type=int, default=3)

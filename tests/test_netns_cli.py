@@ -33,3 +33,24 @@ def test_without_root_every_command_is_one_line(
     assert netns.unavailable() == "network namespaces need root"
     assert netns.main(["cut", "h1"]) == 2
     assert capsys.readouterr().err == "netns.py: error: network namespaces need root\n"
+
+
+def test_acceptors_are_spread_over_the_hosts_by_default(tmp_path) -> None:
+    from deploy.netfleet import NetFleet, placement_warning, spread_acceptors
+
+    # five robots on the smaller host come first by name: the token's default (the first
+    # five members by name) put every acceptor there, and a cut of it stopped the fleet
+    host_of = {f"a{i}": 1 for i in range(5)} | {f"b{i}": 0 for i in range(10)}
+    by_name = sorted(host_of)[:5]
+    assert {host_of[r] for r in by_name} == {1}
+    why = placement_warning(by_name, host_of)
+    assert why is not None and "h1" in why and "5 of 5" in why
+    spread = spread_acceptors(host_of)
+    assert len(spread) == 5 and [host_of[r] for r in spread].count(0) == 3  # the bigger host
+    assert placement_warning(spread, host_of) is None
+    three = {f"r{i}": i % 3 for i in range(9)}
+    counts = [[three[r] for r in spread_acceptors(three)].count(h) for h in range(3)]
+    assert sorted(counts) == [1, 2, 2]  # no host holds a majority
+    fl = NetFleet(Testbed(3, "t25"), tmp_path, robots=9)
+    assert placement_warning(fl.acceptors, fl.host_of) is None
+    assert max([fl.host_of[r] for r in fl.acceptors].count(h) for h in range(3)) == 2
