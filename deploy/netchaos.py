@@ -8,9 +8,9 @@ of the agents per host) issues tasks for ``--duration`` wall seconds while, ever
 ``--kill-every`` s (or as soon as the previous fault is over), one fault strikes, in turn
 among those asked for: ``--partition`` (the hosts split at random into two groups for
 ``--partition-s`` s), ``--blip`` (a random host cut for 0.3-1.9 s, below the 2 s lease),
-and a kill (SIGKILL of a random agent, restarted with its journal 2 s later; not with
-``--no-kill``). Then the accepted tasks finish, and the after-run judge checks every
-robot's own departure log.
+and a kill (SIGKILL of a random agent, restarted with its journal 2 s later and waited
+for until it says it is ready; not with ``--no-kill``). Then the accepted tasks finish,
+and the after-run judge checks every robot's own departure log.
 Output: the faults, tasks issued / finished / unfinished per host, and the judge's
 collisions and jumps (:mod:`deploy.judge`); exit 0 only with no unfinished task, no
 collision and no jump.
@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from agents.process import ready_line
 from deploy.netfleet import NetFleet
 from deploy.testbed import Testbed
 
@@ -68,6 +69,10 @@ def _fault(fl: NetFleet, kind: str, rng: random.Random, a: argparse.Namespace) -
         time.sleep(2.0)
         fl.start_agent(robot)
         what = f"{robot} (on h{fl.host_of[robot]})"
+        try:  # the next fault only once the restarted agent is up again
+            fl.kids.wait_ready(robot, ready_line(robot), timeout=120)
+        except RuntimeError as exc:
+            what += f", not ready: {exc}"
     return {"kind": kind, "what": what, "from": t, "to": fl.fleet_time(time.time()),
             "holder": holder}  # fmt: skip
 
