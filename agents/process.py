@@ -42,7 +42,7 @@ from agents.robot import (
 )
 from agents.slots import SlotFile
 from agents.view import VIEW_PLANNERS, plan_with_view
-from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus
+from fleet.bus import CACHE, ROUTER, Bus, client_config, open_bus_waiting
 from fleet.clock import SharedClock
 from fleet.departures import DepartureLog
 from fleet.keys import ANY, Keys, check_name, robot_of, sender_of
@@ -114,8 +114,8 @@ class AgentProcessConfig(BaseModel):
     genesis: bool = Field(default=False, description="create the token (one robot per fleet)")
     roster: list[str] = Field(
         default_factory=list,
-        description="with --genesis: the fleet's members, as ID=ENDPOINT (where it stands, "
-        "reserved in Φ until it joins) or ID; later changes: cobra fleet add/remove",
+        description="with --genesis (needed): the fleet's members, as ID=ENDPOINT (where "
+        "it stands, reserved in Φ until it joins) or ID; later changes: cobra fleet add/remove",
     )
     acceptors: list[str] = Field(
         default_factory=list,
@@ -617,7 +617,10 @@ async def sole(bus: Bus, keys: Keys, robot: str, lease_ms: int) -> bool:
 async def run(cfg: AgentProcessConfig) -> int:
     """Run one agent until SIGTERM/SIGINT; 3 if another process of its id is alive."""
     clock = SharedClock(cfg.epoch if cfg.epoch is not None else time.time(), cfg.speed)
-    bus = await open_bus(client_config(cfg.id, cfg.connect, lease_ms=cfg.lease_ms))
+    bus = await open_bus_waiting(
+        lambda: client_config(cfg.id, cfg.connect, lease_ms=cfg.lease_ms),
+        lambda text: print(f"agent {cfg.id}: {text}", file=sys.stderr, flush=True),
+    )
     keys = Keys(cfg.fleet)
     if not await sole(bus, keys, cfg.id, cfg.lease_ms):
         print(f"agent {cfg.id}: error: {DUPLICATE} in fleet {cfg.fleet}", file=sys.stderr)
@@ -668,6 +671,11 @@ def main(argv: list[str] | None = None) -> int:
             )
         if cfg.start not in env.endpoints:
             raise ValueError(f"--start {cfg.start!r} is not an endpoint of {env.name}")
+        if cfg.genesis and not cfg.roster:  # else it silently made a fleet of one
+            raise ValueError(
+                f"--genesis needs --roster: every member as ID=ENDPOINT (a fleet of one: "
+                f"--roster {cfg.id}={cfg.start})"
+            )
         for entry in cfg.roster:
             robot, _, endpoint = entry.partition("=")
             check_name("robot", robot)

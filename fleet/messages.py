@@ -205,6 +205,7 @@ class Alert(BaseModel):
         "collision",
         "pose-collision",
         "body-collision",
+        "body-unknown",
         "missed-deadline",
         "window-violation",
         "token-overlap",

@@ -234,3 +234,15 @@ async def test_a_token_query_stays_open_for_late_answers() -> None:
     ap._send("r2", Prepare(ballot=B, t=1.0))
     await asyncio.sleep(0.01)
     assert asked == [2.0]
+
+
+def test_genesis_without_a_roster_is_refused_in_one_line(capsys: pytest.CaptureFixture) -> None:
+    from agents.process import main
+
+    start = load_environment("hall").endpoint_names[0]
+    # a port nobody listens on: before the check, this tried to start a fleet of one
+    argv = ["--id", "r0", "--env", "hall", "--start", start, "--genesis",
+            "--connect", "tcp/127.0.0.1:9"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--genesis needs --roster" in err, err

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from agents.agent_core import Plan
@@ -283,3 +284,15 @@ def test_a_roster_change_that_changes_nothing_is_refused_as_an_event() -> None:
     (ev,) = [e for r in "ab" for e in w.events(r, "roster")]
     assert ev.refused is True and ev.task_id == "c1"
     assert ev.reason == "add b refused: b is already a member"
+
+
+def test_the_status_tells_the_newest_roster_and_where_phi_has_each_robot_end() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    rosters = [w.nodes[r].status()["roster"] for r in "ab"]
+    for ros in rosters:  # what `cobra fleet add/remove` checks a change against
+        assert ros["members"] == ["a", "b"] and set(ros["acceptors"]) == {"a", "b"}
+    holder = next(r for r in "ab" if w.nodes[r].token.token is not None)
+    ends = w.nodes[holder].status()["roster"]["ends"]
+    assert ends["a"] == [0.0, 0.0] and ends["b"] == [10.0, 0.0]
+    json.dumps(w.nodes["a"].status())  # the status query's answer is JSON
