@@ -12,7 +12,16 @@ from planner.environment import EnvError
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from cobra_cli import batch_cmd, bench_cmd, env_cmd, fleet_cmd, sim_cmd, task_cmd, viz_cmd
+    from cobra_cli import (
+        batch_cmd,
+        bench_cmd,
+        env_cmd,
+        fleet_cmd,
+        ros2_cmd,
+        sim_cmd,
+        task_cmd,
+        viz_cmd,
+    )
 
     p = argparse.ArgumentParser(prog="cobra", description="COBRA fleet command line")
     sub = p.add_subparsers(dest="command", required=True)
@@ -23,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     viz_cmd.register(sub)
     task_cmd.register(sub)
     fleet_cmd.register(sub)
+    ros2_cmd.register(sub)
     return p
 
 

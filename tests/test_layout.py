@@ -31,6 +31,7 @@ BELOW: dict[str, set[str]] = {
 }
 """Which of our packages each package may import (the rest may import any below them)."""
 BELOW["evaluation"] = set(BELOW) | {"memnet", "deploy", "batch"}
+BELOW["ros2_bridge"] = {"planner", "token_protocol", "fleet", "viz"}
 BELOW["cobra_cli"] = set(BELOW)
 PACKAGES = tuple(BELOW)
 
