@@ -49,6 +49,7 @@ from fleet.keys import Keys, check_name, robot_of
 from fleet.links import LEASE_MS
 from fleet.messages import Progress, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
+from planner.environment import MARGIN, with_margin
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW, make_planner
 from planner.terp import DELTA, TerpParams
@@ -89,6 +90,13 @@ class AgentProcessConfig(BaseModel):
         description="read the bodies' progress: plan with late robots, arrive by the body",
     )
     delta: float = Field(default=DELTA, gt=0, description="TERP time step δ (s)")
+    margin: float = Field(
+        default=MARGIN,
+        ge=0,
+        allow_inf_nan=False,
+        description="safety margin (m) added to the robot radius in planning and in the "
+        "radius its trajectories are judged with",
+    )
     planner: str = Field(
         default=DEFAULT_PLANNER, description=f"best-response planner: {', '.join(PLANNERS)}"
     )
@@ -184,7 +192,7 @@ class AgentProcess:
         self.cfg, self.bus, self.clock = cfg, bus, clock
         self.keys = Keys(cfg.fleet)
         self.robot = check_name("robot", cfg.id)
-        env = load_environment(cfg.env)
+        env = with_margin(load_environment(cfg.env), cfg.margin)
         self.env = env
         params = TerpParams(cfg.delta, env.robot.radius, env.robot.vmax)
         self.planner = make_planner(cfg.planner, env.roadmap, params, clock=time.monotonic)

@@ -9,6 +9,7 @@ from typing import Any
 
 from cobra_cli.bench_cmd import check_network, network_args
 from cobra_cli.common import UserError
+from planner.environment import MARGIN, EnvError, with_margin
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW
 from planner.terp import DELTA
@@ -37,6 +38,13 @@ def register(sub: Any) -> None:
         "study's cost",
     )
     p.add_argument("--max-time", type=float, default=600.0, help="stop at this virtual time")
+    p.add_argument(
+        "--margin",
+        type=float,
+        default=MARGIN,
+        help=f"safety margin (m) added to the robot radius in planning and in the judge "
+        f"(default {MARGIN:g})",
+    )
     network_args(p)
     from execution.delays import add_delay_args
 
@@ -56,7 +64,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from planner.trajectory import Trajectory
     from simulator.runs import SimConfig
 
-    env = load_environment(args.env)
+    try:
+        env = with_margin(load_environment(args.env), args.margin)
+    except EnvError as exc:
+        raise UserError(f"--margin: {exc}") from None
     if not 1 <= args.robots < len(env.endpoints):  # a task needs a free endpoint
         raise UserError(f"--robots must be 1..{len(env.endpoints) - 1} for {env.name}")
     if args.tasks < 0 or args.window < 0 or args.max_time <= 0:
@@ -80,6 +91,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         "adaptive": args.adaptive, "window": args.window, "delta": delta,
         "planning_cost": args.planning_cost,
     }  # fmt: skip
+    if args.margin:
+        meta["margin"] = args.margin
     source = "memnet" if args.network == "memnet" else "fastsim"
     recorder = Recorder(args.env, env.name, source, meta)
     cfg = SimConfig(
@@ -129,6 +142,17 @@ def cmd_sim(args: argparse.Namespace) -> int:
         + f", makespan {res.makespan:.1f} s, "
         f"{res.handovers} handovers, {len(collisions)} collisions, wall {res.wall_s:.2f} s"
     )
+    summ = res.summary()
+    travel, total = summ["mean_travel_prolongation_s"], summ["mean_total_prolongation_s"]
+    if travel is not None and total is not None:
+        print(
+            f"mean prolongation: travel {travel:.2f} s, total {total:.2f} s"
+            + (
+                f" (safety margin {args.margin:g} m, radius {env.robot.radius:g} m)"
+                if args.margin
+                else ""
+            )
+        )
     if args.execution != "plan":
         print(
             f"execution by {args.execution}: {res.injected_delay_s:.1f} s of delay injected, "

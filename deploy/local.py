@@ -46,7 +46,7 @@ from fleet.bus import CREDS_ENV, PORT, client_config, open_bus  # noqa: E402
 from fleet.clock import SharedClock  # noqa: E402
 from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Event  # noqa: E402
-from planner.environment import EnvError  # noqa: E402
+from planner.environment import MARGIN, EnvError, with_margin  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW  # noqa: E402
 from planner.terp import DELTA  # noqa: E402
@@ -195,6 +195,7 @@ def spawn_fleet(
     observer_nice: int = OBSERVER_NICE,
     world_extra: list[str] | None = None,
     use_progress: bool = False,
+    margin: float = MARGIN,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
@@ -204,7 +205,8 @@ def spawn_fleet(
         connect = start_router_on(kids, connect, links=links)
     common = component_args(fleet, connect, epoch, speed)
     world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
-    world += ["--radius", repr(load_environment(env).robot.radius), *(world_extra or [])]
+    radius = with_margin(load_environment(env), margin).robot.radius
+    world += ["--radius", repr(radius), *(world_extra or [])]
     kids.start("world", world, nice=observer_nice)
     kids.start(
         "monitor",
@@ -237,6 +239,7 @@ def spawn_fleet(
         extra = ["--window", repr(window), "--delta", repr(delta), "--planner", planner]
         extra += ["--adaptive"] if adaptive else []
         extra += ["--use-progress"] if use_progress else []
+        extra += ["--margin", repr(margin)] if margin else []
         if i == 0:  # the genesis robot creates the token with the fleet's roster
             extra += genesis_args(starts)
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
@@ -347,6 +350,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--delta", type=float, default=DELTA, help="TERP time step δ (s)")
     p.add_argument(
+        "--margin",
+        type=float,
+        default=MARGIN,
+        help=f"safety margin (m) added to the robot radius in planning and in the judge "
+        f"(default {MARGIN:g})",
+    )
+    p.add_argument(
         "--use-progress",
         action="store_true",
         help="agents read the bodies' progress: plan around late robots (TERP only), "
@@ -386,6 +396,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         DelayConfig.parse(a.delay_stops, a.delay_slow, a.delay_stop, a.seed)
     except ValueError as exc:
         p.error(str(exc))
+    if not 0.0 <= a.margin < float("inf"):
+        p.error(f"--margin must be a finite number of metres >= 0, not {a.margin:g}")
     if a.use_progress and a.planner not in VIEW_PLANNERS:
         p.error(f"--use-progress needs --planner {' or '.join(VIEW_PLANNERS)} (not {a.planner})")
     if a.execution == "plan" and (a.delay_stops or a.delay_slow or a.delay_stop):
@@ -478,6 +490,7 @@ async def launch(a: argparse.Namespace) -> int:
             observer_nice=a.observer_nice,
             world_extra=world_args(a),
             use_progress=a.use_progress,
+            margin=a.margin,
         )
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Final
 
 import numpy as np
@@ -33,6 +33,9 @@ RADIUS: Final[float] = 0.5
 """The default body radius (m) of a robot (the built-in sites' robots, the planners)."""
 VMAX: Final[float] = 1.0
 """The default top speed (m/s) of a robot."""
+MARGIN: Final[float] = 0.0
+"""The default safety margin (m): added to the body radius in planning and in the judge
+(:func:`with_margin`) for bodies that lag or track their paths with an error."""
 
 
 @dataclass(frozen=True)
@@ -211,6 +214,18 @@ class Environment:
             raise EnvError(f"{where}: two endpoints share one roadmap vertex")
         if not (self.robot.radius > 0 and self.robot.vmax > 0):
             raise EnvError(f"{where}: robot radius and speed must be positive")
+
+
+def with_margin(env: Environment, margin: float) -> Environment:
+    """``env`` with its robots ``margin`` metres wider: every planner, the judge and the
+    trajectories' published radius then use ``radius + margin``. EnvError unless
+    ``margin`` is a finite number >= 0."""
+    if not (margin >= 0.0 and margin < float("inf")):
+        raise EnvError(f"the safety margin must be a finite number of metres >= 0, not {margin}")
+    if margin == 0.0:
+        return env
+    robot = RobotSpec(radius=env.robot.radius + margin, vmax=env.robot.vmax)
+    return replace(env, robot=robot)
 
 
 def make_roadmap(positions: Sequence[Point], edges: Iterable[tuple[int, int]]) -> Roadmap:
