@@ -30,6 +30,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from agents.agent_core import AgentConfig, Plan
+from agents.clockwatch import CLOCK_BOUND
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import (
@@ -148,6 +149,13 @@ class AgentProcessConfig(BaseModel):
         description="append every trajectory the robot departs on here (JSON lines, "
         "fleet/departures.py) for the after-run judge",
     )
+    clock_bound: float = Field(
+        default=CLOCK_BOUND,
+        ge=0,
+        allow_inf_nan=False,
+        description="beyond this offset (wall s) from the routers' time stamps the robot's "
+        "clock is wrong: it stops departing and says so (a 'clock' event)",
+    )
     cache: int = Field(
         default=CACHE,
         ge=1,
@@ -167,11 +175,15 @@ class AgentProcessConfig(BaseModel):
             heartbeat=self.heartbeat * s,
             watchdog=self.watchdog * s,
             sticky=0.75 * self.watchdog * s,
+            keep=self.clock_bound * s,  # a clock up to the bound fast parks nothing moving
         )
         agent = AgentConfig(
             self.window, self.adaptive, self.delta, keep_records=200, use_progress=self.use_progress
         )
-        return RobotConfig(agent=agent, token=token, radius=radius, think=self.think)
+        return RobotConfig(
+            agent=agent, token=token, radius=radius, think=self.think,
+            clock_bound=self.clock_bound * s,
+        )  # fmt: skip
 
 
 def _locked(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -263,6 +275,7 @@ class AgentProcess:
         self.bus.queryable(k.status(r), lambda key, data, reply: reply(self._status()))
         self.bus.subscribe_raw(k.token_request, lambda key, d: self._received("broadcast", key, d))
         self.bus.subscribe(k.roster, self._on_roster)
+        self.bus.subscribe_stamped(k.token_request, self._clock_sample)
         self.bus.subscribe_raw(
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
@@ -311,6 +324,16 @@ class AgentProcess:
     def _status(self) -> bytes:
         self._drain()
         return json.dumps(self.node.status()).encode()
+
+    def _clock_sample(self, key: str, stamp: float, source: str) -> None:
+        """On Zenoh's thread: a router's time stamp, read against our clock at once."""
+        now = self.clock.now()
+        ref = (stamp - self.clock.epoch) * self.clock.speed
+        self.bus.post(self._on_clock, source, ref, now)
+
+    @_locked
+    def _on_clock(self, source: str, ref: float, now: float) -> None:
+        self._do(self.node.on_clock(source, ref, now))
 
     def _received(self, kind: str, key: str, data: bytes) -> None:
         """On Zenoh's thread: queue a broadcast or trajectory; wake the loop if the robot

@@ -68,6 +68,7 @@ from agents.agent_core import (
     ReleaseToken,
     RequestToken,
 )
+from agents.clockwatch import ClockWatch
 from agents.journal import Journal
 from agents.taskbook import PERSISTED, TaskBook, cancel_of
 from fleet.messages import Event, Progress, Task, TaskState, TokenLog, TrajectoryMsg
@@ -122,12 +123,16 @@ class RobotConfig:
     """A robot's settings, in fleet time (s): its logic, its token protocol, its body.
 
     ``think``: fault injection, hold each grant this long before planning (a slow planner).
+    ``clock_bound``: the largest offset of the robot's clock from the fleet's reference
+    (:mod:`agents.clockwatch`, fed by :meth:`RobotNode.on_clock`) with which it departs;
+    its verdicts must come that much before a departure (None: no clock check).
     """
 
     agent: AgentConfig = field(default_factory=AgentConfig)
     token: tp.TokenConfig = field(default_factory=tp.TokenConfig)
     radius: float = RADIUS
     think: float = 0.0
+    clock_bound: float | None = None
 
 
 def departure_of(traj: Trajectory) -> float:
@@ -239,6 +244,9 @@ class RobotNode:
         self.tasks = TaskBook(robot, journal.states if journal is not None else None)
         """Every recent task's state (in the journal, when the robot has one)."""
         self.joined = False
+        self.clock = ClockWatch(config.clock_bound) if config.clock_bound is not None else None
+        """The robot's clock against the fleet's (None: unchecked); beyond the bound it
+        plans no departure (issue 26, item 4, docs/PROTOCOL.md)."""
         self.alive: set[str] = set(peers) | {robot}
         self._unpublished: _Unpublished | None = None
         self._after_query: list[tp.Action] = []  # what follows the last query's answer
@@ -341,6 +349,26 @@ class RobotNode:
         if sender is not None and sender not in self.alive:
             return []
         return self._out(self._token_actions(self.token.on_broadcast(msg, now), now))
+
+    def on_clock(self, source: str, ref: float, now: float) -> list[RobotAction]:
+        """A time stamp ``ref`` of the fleet's reference clock (a router's, by ``source``)
+        on a sample received at ``now``: beyond the bound the robot stops departing
+        (grants are passed on, tasks wait) and says so; back within it, it asks again."""
+        if self.clock is None:
+            return []
+        change = self.clock.sample(source, ref, now)
+        if change is None:
+            return []
+        off, bound = self.clock.offset or 0.0, self.clock.bound
+        if change == "beyond":
+            why = f"clock {off:+.3f} s off the fleet's (bound {bound:g} s): no departures"
+        else:
+            why = f"clock {off:+.3f} s off the fleet's, within {bound:g} s again"
+        ev = Event(robot=self.robot, kind="clock", t=now, reason=why)
+        out: list[RobotAction] = [Publish("events", ev)]
+        if change == "within" and self.joined and self.core.phase == "waiting":
+            out += self._token_actions(self.token.want(now), now)
+        return self._out(out)
 
     def on_trajectory(self, msg: TrajectoryMsg, now: float) -> list[RobotAction]:
         """Another robot's departure: its ghost may go; a task waiting for that robot's
@@ -509,6 +537,8 @@ class RobotNode:
             out += self._replay_journal(mine, now)
             if self.core.phase != "waiting":
                 return out + self._release(phi, now, depart_by=math.inf)
+        if self.clock is not None and self.clock.beyond:
+            return out + self._release(phi, now)  # no departure on this clock: pass it on
         if self.config.think > 0:
             self._think = (token.version, now + self.config.think, phi)
             return out
@@ -572,7 +602,7 @@ class RobotNode:
             if isinstance(a, Emit):
                 out += self._emit(a.event)
             elif isinstance(a, RequestToken):
-                if self.joined:
+                if self.joined and not (self.clock is not None and self.clock.beyond):
                     out += self._token_actions(self.token.want(now), now)
             elif isinstance(a, Plan):
                 out.append(a)
@@ -584,7 +614,10 @@ class RobotNode:
             elif isinstance(a, ReleaseToken):
                 rec = self.core.current
                 moving = self.core.phase == "moving" and rec is not None
-                out += self._release(a.phi, now, rec.departure if moving and rec else None)
+                by = rec.departure if moving and rec else None
+                if by is not None and self.clock is not None:
+                    by -= self.clock.bound  # chosen by then on a clock up to bound off
+                out += self._release(a.phi, now, by)
         return out
 
     def _replay_journal(self, mine: Trajectory, now: float) -> list[RobotAction]:

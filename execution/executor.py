@@ -86,6 +86,10 @@ class Executor:
     progress: list[Progress] = field(default_factory=list)
     keep_progress: bool = False
     """Fill :attr:`progress` (the world publishes it; the fast simulation does not need it)."""
+    clock_offsets: dict[str, float] = field(default_factory=dict)
+    """A body that keeps its own clock: it reads ``t + offset`` at the driver's time ``t``
+    and enters an occurrence when *its* clock reaches the planned start (a fast clock runs
+    the plan early, a slow one late). Precedence still orders it (issue 26, item 4)."""
 
     def __post_init__(self) -> None:
         self.graph = PrecedenceGraph(self.radius, self.delta, self.sub)
@@ -279,8 +283,9 @@ class Executor:
             b.script_from = s.t + 1e-6
             self._start_stop(robot, b, now, s.duration, "stopped (scripted)")
             return
-        if now < nxt.t0 - _EPS:
-            self._wake(robot, nxt.t0)
+        off = self.clock_offsets.get(robot, 0.0)
+        if now + off < nxt.t0 - _EPS:
+            self._wake(robot, nxt.t0 - off)
             return
         if self.precedence:
             block = g.waiting_for((robot, c + 1))

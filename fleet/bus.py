@@ -153,6 +153,19 @@ class Bus:
 
         self._decl.append(self.session.declare_subscriber(key, direct(cb)))
 
+    def subscribe_stamped(self, key: str, sink: Callable[[str, float, str], None]) -> None:
+        """Call ``sink(key, stamp, source)`` on *Zenoh's thread* for every sample on ``key``
+        that carries a time stamp (a router stamps what it forwards): the stamp in Unix
+        seconds and the id of the clock that made it (the router's). For the robots'
+        clock check (:mod:`agents.clockwatch`): ``sink`` must be quick."""
+
+        def cb(sample: zenoh.Sample) -> None:
+            ts = sample.timestamp
+            if ts is not None:
+                sink(str(sample.key_expr), ts.get_time().timestamp(), str(ts.get_id()))
+
+        self._decl.append(self.session.declare_subscriber(key, direct(cb)))
+
     def publisher(self, key: str, cache: int = CACHE) -> Callable[[bytes], None]:
         """An advanced publisher on ``key`` keeping its last ``cache`` samples (see the
         module docstring); returns its ``put(payload)``."""

@@ -5,7 +5,8 @@ A task is ``{"goal": "E17", "task_id": "optional", "deadline_s": optional, "if_b
 Events are what the agent reports about its tasks: accepted, queued (its goal is another
 robot's destination: it waits), rejected (with a reason), planned, replanned, departed,
 arrived, cancelled; the world adds delayed (the body stands still against its
-plan: stopped, or waiting for a robot it must let pass) and resumed. A robot's
+plan: stopped, or waiting for a robot it must let pass) and resumed; ``clock`` says a
+robot's clock went beyond the fleet's bound (it stops departing) or came back. A robot's
 :class:`TaskState` is one task's state as that robot knows it (the answer on
 ``cobra/<fleet>/tasks/<task_id>``, kept in its journal).
 """
@@ -38,6 +39,7 @@ EventKind = Literal[
     "roster",
     "delayed",
     "resumed",
+    "clock",
 ]
 
 

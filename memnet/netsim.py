@@ -158,6 +158,9 @@ class NetSimConfig(SimConfig):
     wire: bool = True
     """Encode every message as on Zenoh (msgpack), as a check of the codecs."""
     token: tp.TokenConfig = field(default_factory=lambda: tp.TokenConfig(regen_delay=0.3))
+    clock_bound: float | None = None
+    """Robots check their clocks against the network's time (stamped on every broadcast,
+    as a router stamps samples) and stop departing beyond this offset (None: no check)."""
 
     @classmethod
     def from_sim(cls, cfg: SimConfig, faults: Faults) -> NetSimConfig:
@@ -226,7 +229,9 @@ class Fleet:
         self.net.liveliness = self._liveliness
         self.endpoints = {n: env.endpoint_position(n) for n in env.endpoint_names}
         acfg = AgentConfig(cfg.window, cfg.adaptive, cfg.delta, keep_records=None)
-        self.rcfg = RobotConfig(agent=acfg, token=cfg.token, radius=env.robot.radius)
+        self.rcfg = RobotConfig(
+            agent=acfg, token=cfg.token, radius=env.robot.radius, clock_bound=cfg.clock_bound
+        )
         self.nodes: dict[str, RobotNode] = {}
         self.shared = TrajectoryCache()  # one process: the planner's caches hit across robots
         self.incarnation = dict.fromkeys(self.robots, 0)
@@ -241,6 +246,8 @@ class Fleet:
         self.events: list[Event] = []
         self.answers: list[TaskAnswer] = []
         """Every answer a robot gave the operator on its task key, in order."""
+        self.on_commit: Callable[[str, float, Trajectory], None] | None = None
+        """Told of every published trajectory (robot, virtual time, trajectory), if set."""
         self.report = NetSimReport()
         for i, r in enumerate(self.robots):
             self.nodes[r] = RobotNode(
@@ -333,6 +340,8 @@ class Fleet:
                 if j.distance > 1e-6:
                     self.report.jumps.append((robot, j.t, j.distance))
             past.append(traj)  # the body follows it from now on
+            if self.on_commit is not None:
+                self.on_commit(robot, self.net.now, traj)
             if self.cfg.record is not None:
                 self.cfg.record.add(msg)
             self.net.broadcast(robot, self._pack(msg), self._on_trajectory)
@@ -396,6 +405,8 @@ class Fleet:
             self.net.at(self.net.now + 1.0, None, partial(self._issue, robot), prio=2)
 
     def _on_broadcast(self, dst: str, data: Any) -> None:
+        if self.cfg.clock_bound is not None:  # the "router" stamps it with the network's time
+            self.step(dst, self.nodes[dst].on_clock("net", self.net.now, self._now(dst)))
         self.step(dst, self.nodes[dst].on_broadcast(self._unpack(data), self._now(dst)))
 
     def _on_trajectory(self, dst: str, data: Any) -> None:
