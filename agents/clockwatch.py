@@ -26,6 +26,10 @@ CLOCK_BOUND: Final[float] = 0.25
 """The default largest offset (wall s) a robot's clock may have from the fleet's before
 it stops departing: the margin its departures and the token's compaction keep."""
 
+CLOCK_PING: Final[float] = 2.0
+"""How often (wall s) every agent puts an empty clock ping for the router to stamp: so
+that even the idle holder, which hears no one else, keeps being measured."""
+
 Change = Literal["beyond", "within"]
 
 

@@ -30,7 +30,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from agents.agent_core import AgentConfig, Plan
-from agents.clockwatch import CLOCK_BOUND
+from agents.clockwatch import CLOCK_BOUND, CLOCK_PING
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import (
@@ -156,6 +156,12 @@ class AgentProcessConfig(BaseModel):
         description="beyond this offset (wall s) from the routers' time stamps the robot's "
         "clock is wrong: it stops departing and says so (a 'clock' event)",
     )
+    clock_offset: float = Field(
+        default=0.0,
+        allow_inf_nan=False,
+        description="fault injection: this robot's wall clock runs this much ahead (s; "
+        "negative: behind)",
+    )
     cache: int = Field(
         default=CACHE,
         ge=1,
@@ -276,6 +282,7 @@ class AgentProcess:
         self.bus.subscribe_raw(k.token_request, lambda key, d: self._received("broadcast", key, d))
         self.bus.subscribe(k.roster, self._on_roster)
         self.bus.subscribe_stamped(k.token_request, self._clock_sample)
+        self.bus.subscribe_stamped(k.clock, self._clock_sample)
         self.bus.subscribe_raw(
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
@@ -288,7 +295,11 @@ class AgentProcess:
 
     async def timers(self) -> None:
         """Fire the node's timer (at least every 0.25 s, to drain the inbox)."""
+        next_ping = 0.0
         while not self.stop.is_set():
+            if time.monotonic() >= next_ping:  # the others' clock check (agents/clockwatch)
+                next_ping = time.monotonic() + CLOCK_PING
+                self.bus.put(self.keys.clock, b"")
             with self.mutex:
                 self._drain()
                 self._do(self.node.handle_timer(self.clock.now()))
@@ -328,7 +339,7 @@ class AgentProcess:
     def _clock_sample(self, key: str, stamp: float, source: str) -> None:
         """On Zenoh's thread: a router's time stamp, read against our clock at once."""
         now = self.clock.now()
-        ref = (stamp - self.clock.epoch) * self.clock.speed
+        ref = self.clock.of_wall(stamp)
         self.bus.post(self._on_clock, source, ref, now)
 
     @_locked
@@ -558,7 +569,8 @@ def ready_line(robot: str) -> str:
 
 async def run(cfg: AgentProcessConfig) -> None:
     """Run one agent until SIGTERM/SIGINT."""
-    clock = SharedClock(cfg.epoch if cfg.epoch is not None else time.time(), cfg.speed)
+    epoch = cfg.epoch if cfg.epoch is not None else time.time()
+    clock = SharedClock(epoch, cfg.speed, cfg.clock_offset)
     bus = await open_bus(client_config("agent", cfg.connect, lease_ms=cfg.lease_ms))
     agent = AgentProcess(cfg, bus, clock)
     # modules, site and planner tables live as long as the process: out of the cyclic

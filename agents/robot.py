@@ -360,10 +360,11 @@ class RobotNode:
         if change is None:
             return []
         off, bound = self.clock.offset or 0.0, self.clock.bound
+        head = f"clock {off:+.3f} s off the fleet's"
         if change == "beyond":
-            why = f"clock {off:+.3f} s off the fleet's (bound {bound:g} s): no departures"
+            why = f"{head} (bound {bound:g} fleet s): no departures"
         else:
-            why = f"clock {off:+.3f} s off the fleet's, within {bound:g} s again"
+            why = f"{head}, within {bound:g} fleet s again"
         ev = Event(robot=self.robot, kind="clock", t=now, reason=why)
         out: list[RobotAction] = [Publish("events", ev)]
         if change == "within" and self.joined and self.core.phase == "waiting":

@@ -107,6 +107,7 @@ def rules(keys: Keys | None = None) -> list[dict[str, Any]]:
             ["put", "delete", "declare_subscriber", "declare_queryable", "query", "reply"],
             [
                 k.token_all,
+                k.clock,
                 k.trajectory(ANY),
                 k.events(ANY),
                 k.status(ANY),

@@ -18,15 +18,23 @@ class SharedClock:
 
     epoch: float
     speed: float = 1.0
+    offset: float = 0.0
+    """Fault injection: this host's wall clock reads ``offset`` s ahead of true time (a
+    badly synchronised computer; issue 26, item 4)."""
 
     def now(self) -> float:
         """Current fleet time (s)."""
-        return (time.time() - self.epoch) * self.speed
+        return (time.time() + self.offset - self.epoch) * self.speed
 
     def wall_delay(self, t: float) -> float:
         """Real seconds from now until fleet time ``t`` (may be negative)."""
         return (t - self.now()) / self.speed
 
     def to_wall(self, t: float) -> float:
-        """Unix time at which fleet time ``t`` happens."""
+        """Unix time at which fleet time ``t`` happens (by this host's clock)."""
         return self.epoch + t / self.speed
+
+    def of_wall(self, unix: float) -> float:
+        """The fleet time of Unix time ``unix`` read on another, true clock (a router's
+        time stamp)."""
+        return (unix - self.epoch) * self.speed

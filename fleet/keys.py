@@ -109,6 +109,12 @@ class Keys:
         return f"{self.root}/token/log"
 
     @property
+    def clock(self) -> str:
+        """Clock pings (empty puts, every robot every few seconds): the router stamps
+        them, and every robot reads the stamps against its own clock."""
+        return f"{self.root}/clock"
+
+    @property
     def token_all(self) -> str:
         """Everything of the token protocol."""
         return f"{self.root}/token/**"
