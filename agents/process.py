@@ -50,10 +50,11 @@ from fleet.keys import Keys, check_name, robot_of
 from fleet.links import LEASE_MS
 from fleet.messages import Progress, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
-from planner.environment import MARGIN, with_margin
+from planner.environment import MARGIN
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW, make_planner
 from planner.terp import DELTA, TerpParams
+from planner.wellformed import with_checked_margin
 from token_protocol import node as tp
 from token_protocol.token_messages import (
     Accept,
@@ -210,7 +211,7 @@ class AgentProcess:
         self.cfg, self.bus, self.clock = cfg, bus, clock
         self.keys = Keys(cfg.fleet)
         self.robot = check_name("robot", cfg.id)
-        env = with_margin(load_environment(cfg.env), cfg.margin)
+        env = with_checked_margin(load_environment(cfg.env), cfg.margin)
         self.env = env
         params = TerpParams(cfg.delta, env.robot.radius, env.robot.vmax)
         self.planner = make_planner(cfg.planner, env.roadmap, params, clock=time.monotonic)

@@ -9,10 +9,11 @@ from typing import Any
 
 from cobra_cli.bench_cmd import check_network, network_args
 from cobra_cli.common import UserError
-from planner.environment import MARGIN, EnvError, with_margin
+from planner.environment import MARGIN, EnvError
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW
 from planner.terp import DELTA
+from planner.wellformed import with_checked_margin
 
 
 def register(sub: Any) -> None:
@@ -65,7 +66,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from simulator.runs import SimConfig
 
     try:
-        env = with_margin(load_environment(args.env), args.margin)
+        env = with_checked_margin(load_environment(args.env), args.margin)
     except EnvError as exc:
         raise UserError(f"--margin: {exc}") from None
     if not 1 <= args.robots < len(env.endpoints):  # a task needs a free endpoint

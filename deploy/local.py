@@ -50,6 +50,7 @@ from planner.environment import MARGIN, EnvError, with_margin  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW  # noqa: E402
 from planner.terp import DELTA  # noqa: E402
+from planner.wellformed import with_checked_margin  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402
 from simulator.world import READY as WORLD_READY  # noqa: E402
 
@@ -442,7 +443,7 @@ async def launch(a: argparse.Namespace) -> int:
     logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-run-"))
     logdir.mkdir(parents=True, exist_ok=True)
     a.env = import_site(a.env, a.fleet_config, logdir)
-    env = load_environment(a.env)
+    env = with_checked_margin(load_environment(a.env), a.margin)
     if not 1 <= a.robots <= len(env.endpoints):
         raise EnvError(f"--robots must be 1..{len(env.endpoints)} for {env.name}")
     if a.speed <= 0 or a.tasks < 0:

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.conflicts import blocked_by_points
-from planner.environment import Environment
+from planner.environment import EnvError, Environment, with_margin
 
 
 @dataclass
@@ -246,3 +246,35 @@ def _blockers(
         out |= vb[px] - allowed
         x = px
     return sorted(out)
+
+
+def largest_margin(env: Environment, upto: float, tol: float = 0.01) -> float:
+    """The largest safety margin (m, within ``tol``, at most ``upto``) for which ``env``
+    stays well-formed (every pair of endpoints joinable past parked robots)."""
+    lo, hi = 0.0, upto
+    while hi - lo > tol:
+        mid = (lo + hi) / 2
+        rep = check_well_formed(env, env.robot.radius + mid, max_reported=0)
+        if rep.connected and rep.failing_pairs == 0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def with_checked_margin(env: Environment, margin: float) -> Environment:
+    """``env`` with robots ``margin`` m wider (:func:`planner.environment.with_margin`),
+    if it stays well-formed for them; else EnvError naming the largest margin that does.
+    (Robots parked closer than the wider bodies allow would touch before anyone moves.)"""
+    wide = with_margin(env, margin)
+    if margin == 0.0:
+        return wide
+    rep = check_well_formed(wide, max_reported=0)
+    if rep.connected and rep.failing_pairs == 0:
+        return wide
+    best = largest_margin(env, margin)
+    raise EnvError(
+        f"{env.name} is not well-formed for robots of radius {wide.robot.radius:g} m "
+        f"({env.robot.radius:g} + margin {margin:g}): {rep.failing_pairs} endpoint pairs "
+        f"cannot be joined past parked robots; the largest margin it allows is {best:.2f} m"
+    )
