@@ -539,7 +539,9 @@ class RobotNode:
             if self.core.phase != "waiting":
                 return out + self._release(phi, now, depart_by=math.inf)
         if self.clock is not None and self.clock.beyond:
-            return out + self._release(phi, now)  # no departure on this clock: pass it on
+            # no departure on this clock: pass the token on, and compact Φ by the fleet's
+            # time (a fast clock would park trajectories that still move)
+            return out + self._release(phi, now - max(0.0, self.clock.offset or 0.0))
         if self.config.think > 0:
             self._think = (token.version, now + self.config.think, phi)
             return out

@@ -17,9 +17,12 @@ JSON, a goal pose far from every endpoint, a robot that does not answer) is a
 from __future__ import annotations
 
 import asyncio
+import faulthandler
 import secrets
 import signal
+import statistics
 import sys
+import time
 from typing import Any, Protocol
 
 from fleet.keys import Keys
@@ -60,6 +63,8 @@ class Bridge:
         self.mine: set[str] = set()
         self.sent = 0
         self.published = 0
+        self.tick_s: list[float] = []
+        """Wall seconds each marker array took to build and publish."""
         self._tasks: set[asyncio.Task[None]] = set()
 
     def attach(self) -> None:
@@ -82,10 +87,13 @@ class Bridge:
     def tick(self) -> int:
         """Publish the markers once; take goal poses of robots seen for the first time."""
         assert self.ros is not None
+        t0 = time.perf_counter()
         for robot in self.scene.robots:
             self.ros.watch_goals(robot)
         self.published += 1
-        return self.ros.publish_markers(self.scene.markers())
+        n = self.ros.publish_markers(self.scene.markers())
+        self.tick_s.append(time.perf_counter() - t0)
+        return n
 
     def _say(self, ev: Event) -> None:
         if self.ros is not None:
@@ -182,6 +190,8 @@ async def serve(cfg: BridgeConfig, env: Environment | None, stop: asyncio.Event)
 def run(cfg: BridgeConfig, env: Environment | None) -> int:
     """``cobra ros2 bridge``: serve until SIGINT/SIGTERM."""
 
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # kill -USR1: where it waits
+
     async def main() -> int:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
@@ -190,8 +200,10 @@ def run(cfg: BridgeConfig, env: Environment | None) -> int:
         print(f"ros2 bridge: fleet {cfg.fleet} -> {cfg.markers_topic}, tasks on "
               f"{cfg.tasks_topic}, events on {cfg.events_topic}", flush=True)  # fmt: skip
         b = await serve(cfg, env, stop)
-        print(f"ros2 bridge: {b.published} marker arrays, {b.sent} tasks sent, "
-              f"{b.scene.bad} bad payloads", file=sys.stderr)  # fmt: skip
+        ms = sorted(1000.0 * s for s in b.tick_s) or [0.0]
+        print(f"ros2 bridge: {b.published} marker arrays (median {statistics.median(ms):.1f} "
+              f"ms, max {ms[-1]:.1f} ms each), {b.sent} tasks sent, {b.scene.bad} bad "
+              f"payloads", file=sys.stderr)  # fmt: skip
         return 0
 
     return asyncio.run(main())

@@ -37,6 +37,8 @@ KINDS = {
 LATCHED = QoSProfile(  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
+SPIN_S = 0.05
+"""The executor's longest wait (s)."""
 EVENTS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)  # type: ignore[no-untyped-call]
 
 
@@ -83,14 +85,19 @@ class RosSide:
 
         self.node.create_subscription(String, tasks_topic, task, EVENTS)
         self._goals: set[str] = set()
+        self._stopping = False
+        self._made: dict[int, tuple[MarkerSpec, Marker]] = {}  # the roadmap: built once
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name="ros2-bridge", daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
+        # short waits: while the executor waits it holds the node, and creating a goal
+        # subscription from the bridge's loop (watch_goals) would wait for a message
         try:
-            self._executor.spin()
+            while self.context.ok() and not self._stopping:
+                self._executor.spin_once(timeout_sec=SPIN_S)
         except ExternalShutdownException:
             pass
 
@@ -110,9 +117,20 @@ class RosSide:
         stamp = self.node.get_clock().now().to_msg()
         clear = Marker(action=Marker.DELETEALL)
         clear.header.frame_id = self.frame
-        arr = MarkerArray(markers=[clear, *(to_marker(s, self.frame, stamp) for s in specs)])
+        arr = MarkerArray(markers=[clear, *(self._marker(s, stamp) for s in specs)])
         self._markers.publish(arr)
         return len(arr.markers)
+
+    def _marker(self, spec: MarkerSpec, stamp: object) -> Marker:
+        """The marker of ``spec``; a static one (the roadmap: the scene hands out the same
+        spec object every time) is converted once and only restamped."""
+        if spec.ns != "roadmap":
+            return to_marker(spec, self.frame, stamp)
+        made = self._made.get(id(spec))
+        if made is None or made[0] is not spec:
+            made = self._made[id(spec)] = (spec, to_marker(spec, self.frame, stamp))
+        made[1].header.stamp = stamp
+        return made[1]
 
     def publish_event(self, text: str) -> None:
         """Publish one task event (JSON text)."""
@@ -120,8 +138,9 @@ class RosSide:
 
     def close(self) -> None:
         """Stop spinning, destroy the node, shut the context down."""
-        self._executor.shutdown(timeout_sec=2.0)
+        self._stopping = True
         self._thread.join(timeout=5.0)
+        self._executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()  # type: ignore[no-untyped-call]
         if self.context.ok():
             rclpy.shutdown(context=self.context)
