@@ -136,3 +136,34 @@ def skew_search(
     from dataclasses import replace
 
     return [skew_run(env, replace(base, seed=s), robot, offset, execution) for s in seeds]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m memnet.clocks``: one line per offset and execution."""
+    import argparse
+
+    from planner.envjson import load_environment
+
+    p = argparse.ArgumentParser(prog="python -m memnet.clocks", description=__doc__)
+    p.add_argument("--env", default="hall")
+    p.add_argument("--robots", type=int, default=6)
+    p.add_argument("--tasks", type=int, default=3, help="tasks per robot")
+    p.add_argument("--seeds", type=int, default=40, help="schedules: seeds 1..N")
+    p.add_argument("--offsets", default="0.1,0.3,1,-0.1,-0.3,-1", help="seconds, comma-separated")
+    a = p.parse_args(argv)
+    env = load_environment(a.env)
+    base = NetSimConfig(robots=a.robots, seed=1, tasks_per_robot=a.tasks,
+                        planning_cost="zero", max_time=300.0)  # fmt: skip
+    for off in (float(x) for x in a.offsets.split(",")):
+        for ex in ("clock", "precedence"):
+            rs = skew_search(env, base, range(1, a.seeds + 1), off, ex)
+            print(f"offset {off:+.1f} s, {ex:10s}: unsafe {sum(not r.safe for r in rs)}/{len(rs)}, "
+                  f"plan conflicts {sum(r.plan_collisions for r in rs)}, body collisions "
+                  f"{sum(r.body_collisions for r in rs)}, deadlocked "
+                  f"{sum(r.deadlock for r in rs)}, tasks done {sum(r.done for r in rs)}/"
+                  f"{sum(r.tasks for r in rs)}", flush=True)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
