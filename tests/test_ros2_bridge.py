@@ -58,6 +58,7 @@ class Client:
         self.node.create_subscription(String, "/cobra/task_events", self._on_event, RELIABLE)
         self.tasks = self.node.create_publisher(String, "/cobra/tasks", RELIABLE)
         self.goal = self.node.create_publisher(PoseStamped, "/r1/goal_pose", RELIABLE)
+        self.stopping = False
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -65,7 +66,8 @@ class Client:
 
     def _spin(self) -> None:
         try:
-            self.ex.spin()
+            while not self.stopping and self.ctx.ok():
+                self.ex.spin_once(timeout_sec=0.05)
         except ExternalShutdownException:
             pass
 
@@ -97,8 +99,9 @@ class Client:
         return self.wait(lambda: next((e for e in self.events if pred(e)), None), timeout, what)
 
     def close(self) -> None:
-        self.ex.shutdown(timeout_sec=2.0)
+        self.stopping = True
         self.thread.join(timeout=5.0)
+        self.ex.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
         rclpy.shutdown(context=self.ctx)
 
