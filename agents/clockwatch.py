@@ -30,6 +30,10 @@ CLOCK_PING: Final[float] = 2.0
 """How often (wall s) every agent puts an empty clock ping for the router to stamp: so
 that even the idle holder, which hears no one else, keeps being measured."""
 
+CLOCK_WINDOW: Final[float] = 10.0
+"""The agents' window (wall s): a robot is judged on its best sample of the last 10 s, so
+a loaded machine that delays every sample for a moment raises no false alarm."""
+
 Change = Literal["beyond", "within"]
 
 

@@ -30,7 +30,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from agents.agent_core import AgentConfig, Plan
-from agents.clockwatch import CLOCK_BOUND, CLOCK_PING
+from agents.clockwatch import CLOCK_BOUND, CLOCK_PING, CLOCK_WINDOW
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import (
@@ -189,7 +189,7 @@ class AgentProcessConfig(BaseModel):
         )
         return RobotConfig(
             agent=agent, token=token, radius=radius, think=self.think,
-            clock_bound=self.clock_bound * s,
+            clock_bound=self.clock_bound * s, clock_window=CLOCK_WINDOW * s,
         )  # fmt: skip
 
 

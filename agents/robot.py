@@ -133,6 +133,8 @@ class RobotConfig:
     radius: float = RADIUS
     think: float = 0.0
     clock_bound: float | None = None
+    clock_window: float = 10.0
+    """The clock check's window (fleet s): its smallest sample is the estimate."""
 
 
 def departure_of(traj: Trajectory) -> float:
@@ -244,7 +246,11 @@ class RobotNode:
         self.tasks = TaskBook(robot, journal.states if journal is not None else None)
         """Every recent task's state (in the journal, when the robot has one)."""
         self.joined = False
-        self.clock = ClockWatch(config.clock_bound) if config.clock_bound is not None else None
+        self.clock = (
+            ClockWatch(config.clock_bound, config.clock_window)
+            if config.clock_bound is not None
+            else None
+        )
         """The robot's clock against the fleet's (None: unchecked); beyond the bound it
         plans no departure (issue 26, item 4, docs/PROTOCOL.md)."""
         self.alive: set[str] = set(peers) | {robot}

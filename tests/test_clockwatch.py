@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from agents.clockwatch import CLOCK_BOUND, ClockWatch
+from agents.clockwatch import CLOCK_BOUND, CLOCK_WINDOW, ClockWatch
 from agents.process import AgentProcessConfig
 from agents.robot import Publish, RobotConfig, RobotNode
 from fleet.messages import Event
@@ -88,3 +88,4 @@ def test_the_agent_keeps_the_bound_in_its_departures_and_compaction() -> None:
     assert cfg.clock_bound == CLOCK_BOUND
     rc = cfg.robot_config(0.5)
     assert rc.clock_bound == CLOCK_BOUND * 4.0 and rc.token.keep == CLOCK_BOUND * 4.0
+    assert rc.clock_window == CLOCK_WINDOW * 4.0
