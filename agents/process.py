@@ -30,6 +30,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from agents.agent_core import AgentConfig, Plan
+from agents.clockwatch import CLOCK_BOUND, CLOCK_PING, CLOCK_WINDOW
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.robot import (
@@ -49,9 +50,11 @@ from fleet.keys import ANY, Keys, check_name, robot_of, sender_of
 from fleet.links import LEASE_MS
 from fleet.messages import Progress, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
+from planner.environment import MARGIN
 from planner.envjson import load_environment
 from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW, make_planner
 from planner.terp import DELTA, TerpParams
+from planner.wellformed import with_checked_margin
 from token_protocol import node as tp
 from token_protocol.token_messages import (
     Accept,
@@ -108,6 +111,13 @@ class AgentProcessConfig(BaseModel):
         description="read the bodies' progress: plan with late robots, arrive by the body",
     )
     delta: float = Field(default=DELTA, gt=0, description="TERP time step δ (s)")
+    margin: float = Field(
+        default=MARGIN,
+        ge=0,
+        allow_inf_nan=False,
+        description="safety margin (m) added to the robot radius in planning and in the "
+        "radius its trajectories are judged with",
+    )
     planner: str = Field(
         default=DEFAULT_PLANNER, description=f"best-response planner: {', '.join(PLANNERS)}"
     )
@@ -159,6 +169,19 @@ class AgentProcessConfig(BaseModel):
         description="append every trajectory the robot departs on here (JSON lines, "
         "fleet/departures.py) for the after-run judge",
     )
+    clock_bound: float = Field(
+        default=CLOCK_BOUND,
+        ge=0,
+        allow_inf_nan=False,
+        description="beyond this offset (wall s) from the routers' time stamps the robot's "
+        "clock is wrong: it stops departing and says so (a 'clock' event)",
+    )
+    clock_offset: float = Field(
+        default=0.0,
+        allow_inf_nan=False,
+        description="fault injection: this robot's wall clock runs this much ahead (s; "
+        "negative: behind)",
+    )
     cache: int = Field(
         default=CACHE,
         ge=1,
@@ -179,11 +202,15 @@ class AgentProcessConfig(BaseModel):
             watchdog=self.watchdog * s,
             sticky=0.75 * self.watchdog * s,
             roster_ttl=10.0 * s,  # wall s, as `cobra fleet`'s default --timeout
+            keep=self.clock_bound * s,  # a clock up to the bound fast parks nothing moving
         )
         agent = AgentConfig(
             self.window, self.adaptive, self.delta, keep_records=200, use_progress=self.use_progress
         )
-        return RobotConfig(agent=agent, token=token, radius=radius, think=self.think)
+        return RobotConfig(
+            agent=agent, token=token, radius=radius, think=self.think,
+            clock_bound=self.clock_bound * s, clock_window=CLOCK_WINDOW * s,
+        )  # fmt: skip
 
 
 def _locked(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -204,7 +231,7 @@ class AgentProcess:
         self.cfg, self.bus, self.clock = cfg, bus, clock
         self.keys = Keys(cfg.fleet)
         self.robot = check_name("robot", cfg.id)
-        env = load_environment(cfg.env)
+        env = with_checked_margin(load_environment(cfg.env), cfg.margin)
         self.env = env
         params = TerpParams(cfg.delta, env.robot.radius, env.robot.vmax)
         self.planner = make_planner(cfg.planner, env.roadmap, params, clock=time.monotonic)
@@ -279,6 +306,8 @@ class AgentProcess:
         self.bus.queryable(k.status(r), lambda key, data, reply: reply(self._status()))
         self.bus.subscribe_raw(k.token_request, lambda key, d: self._received("broadcast", key, d))
         self.bus.subscribe(k.roster, self._on_roster)
+        self.bus.subscribe_stamped(k.token_request, self._clock_sample)
+        self.bus.subscribe_stamped(k.clock, self._clock_sample)
         self.bus.subscribe_raw(
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
@@ -291,7 +320,11 @@ class AgentProcess:
 
     async def timers(self) -> None:
         """Fire the node's timer (at least every 0.25 s, to drain the inbox)."""
+        next_ping = 0.0
         while not self.stop.is_set():
+            if time.monotonic() >= next_ping:  # the others' clock check (agents/clockwatch)
+                next_ping = time.monotonic() + CLOCK_PING
+                self.bus.put(self.keys.clock_of(self.robot), b"")
             with self.mutex:
                 self._drain()
                 self._do(self.node.handle_timer(self.clock.now()))
@@ -329,6 +362,16 @@ class AgentProcess:
     def _status(self) -> bytes:
         self._drain()
         return json.dumps(self.node.status()).encode()
+
+    def _clock_sample(self, key: str, stamp: float, source: str) -> None:
+        """On Zenoh's thread: a router's time stamp, read against our clock at once."""
+        now = self.clock.now()
+        ref = self.clock.of_wall(stamp)
+        self.bus.post(self._on_clock, source, ref, now)
+
+    @_locked
+    def _on_clock(self, source: str, ref: float, now: float) -> None:
+        self._do(self.node.on_clock(source, ref, now))
 
     def _received(self, kind: str, key: str, data: bytes) -> None:
         """On Zenoh's thread: queue a broadcast or trajectory; wake the loop if the robot
@@ -616,7 +659,8 @@ async def sole(bus: Bus, keys: Keys, robot: str, lease_ms: int) -> bool:
 
 async def run(cfg: AgentProcessConfig) -> int:
     """Run one agent until SIGTERM/SIGINT; 3 if another process of its id is alive."""
-    clock = SharedClock(cfg.epoch if cfg.epoch is not None else time.time(), cfg.speed)
+    epoch = cfg.epoch if cfg.epoch is not None else time.time()
+    clock = SharedClock(epoch, cfg.speed, cfg.clock_offset)
     bus = await open_bus_waiting(
         lambda: client_config(cfg.id, cfg.connect, lease_ms=cfg.lease_ms),
         lambda text: print(f"agent {cfg.id}: {text}", file=sys.stderr, flush=True),

@@ -184,7 +184,7 @@ def _robot_rules(k: Keys, r: str) -> list[dict[str, Any]]:
         _rule(
             f"robot-{r}-publish",
             ["put"],
-            [*own, *adv, k.token_broadcast(r), k.token_log_of(r)],
+            [*own, *adv, k.token_broadcast(r), k.token_log_of(r), k.clock_of(r)],
         ),
         # (a cache answers on the key its samples were published on)
         _rule(

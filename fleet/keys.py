@@ -126,6 +126,16 @@ class Keys:
         return f"{self.root}/token/log/{robot}"
 
     @property
+    def clock(self) -> str:
+        """Clock pings (empty puts, every robot every few seconds): the router stamps
+        them, and every robot reads the stamps against its own clock: subscribe here."""
+        return self.clock_of(ANY)
+
+    def clock_of(self, robot: str) -> str:
+        """Where ``robot`` puts its clock pings."""
+        return f"{self.root}/clock/{robot}"
+
+    @property
     def token_all(self) -> str:
         """Everything of the token protocol."""
         return f"{self.root}/token/**"
