@@ -75,6 +75,9 @@ class AgentConfig:
     and, once the own body has reported, report arrival when the body has arrived."""
     late_threshold: float = 0.2
     """A robot this much (s) or more behind its plan is late (with ``use_progress``)."""
+    arrive_within: float = EPS_POS
+    """With ``use_progress``: the body has arrived once its reported position is this close
+    to the goal (m; a measured pose, ``--body ros2``, is never exactly on it)."""
 
 
 @dataclass(frozen=True)
@@ -395,7 +398,8 @@ class AgentCore:
             return True
         t, pos, late = b
         tr = self.trajectory
-        return t >= tr.arrival_time - 1e-9 and late <= 1e-9 and _same_spot(pos, tr.goal)
+        near = math.dist(pos, tr.goal) <= self.config.arrive_within or _same_spot(pos, tr.goal)
+        return t >= tr.arrival_time - 1e-9 and late <= 1e-9 and near
 
     def late_robots(self, now: float) -> tuple[tuple[Trajectory, float, float | None], ...]:
         """Late robots' Φ entries, how late they are at ``now`` (a stopped body gets later

@@ -140,6 +140,24 @@ class AgentProcessConfig(BaseModel):
         description="append every trajectory the robot departs on here (JSON lines, "
         "fleet/departures.py) for the after-run judge",
     )
+    body: str = Field(
+        default="world",
+        pattern="^(world|ros2)$",
+        description="who moves the body: the world process (world), or a ROS 2 body this "
+        "agent drives and reads (ros2: pip install '.[ros2]', --speed 1; docs/ROS2.md)",
+    )
+    ros_pose: str = Field(
+        default="pose",
+        pattern="^(pose|odom)$",
+        description="--body ros2: read geometry_msgs/PoseStamped on /<id>/pose, or "
+        "nav_msgs/Odometry on /<id>/odom",
+    )
+    body_tolerance: float = Field(
+        default=0.3, gt=0, description="--body ros2: a body farther from its path is held (m)"
+    )
+    body_silence: float = Field(
+        default=2.0, gt=0, description="--body ros2: a body without a pose this long is held (s)"
+    )
     cache: int = Field(
         default=CACHE,
         ge=1,
@@ -160,9 +178,12 @@ class AgentProcessConfig(BaseModel):
             watchdog=self.watchdog * s,
             sticky=0.75 * self.watchdog * s,
         )
+        ros2 = self.body == "ros2"  # its own body's progress says when a task is done
         agent = AgentConfig(
-            self.window, self.adaptive, self.delta, keep_records=200, use_progress=self.use_progress
-        )
+            self.window, self.adaptive, self.delta, keep_records=200,
+            use_progress=self.use_progress or ros2,
+            **({"arrive_within": self.body_tolerance} if ros2 else {}),
+        )  # fmt: skip
         return RobotConfig(agent=agent, token=token, radius=radius, think=self.think)
 
 
@@ -530,6 +551,7 @@ async def run(cfg: AgentProcessConfig) -> None:
     clock = SharedClock(cfg.epoch if cfg.epoch is not None else time.time(), cfg.speed)
     bus = await open_bus(client_config("agent", cfg.connect, lease_ms=cfg.lease_ms))
     agent = AgentProcess(cfg, bus, clock)
+    body = _body(cfg, agent, bus, clock)
     # modules, site and planner tables live as long as the process: out of the cyclic
     # collector's reach, so a full collection scans only what came later
     gc.collect()
@@ -538,13 +560,33 @@ async def run(cfg: AgentProcessConfig) -> None:
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, agent.stop.set)
     try:
+        if body is not None:
+            body.start()  # before the robot: its own first trajectory must not be missed
         agent.start()
         print(ready_line(cfg.id), file=sys.stderr, flush=True)  # for launchers
         timers = asyncio.ensure_future(agent.timers())
         await agent.stop.wait()
         timers.cancel()
     finally:
+        if body is not None:
+            body.close()
         bus.close()
+
+
+def _body(cfg: AgentProcessConfig, agent: AgentProcess, bus: Bus, clock: SharedClock) -> Any:
+    """The agent's own body driver: None for the world's bodies, else a ROS 2 body
+    (:mod:`ros2_edge.body`, imported only then: ROS 2 is an optional extra)."""
+    if cfg.body != "ros2":
+        return None
+    from execution.tracking import TrackingConfig
+    from ros2_edge.body import BodySettings, Ros2Body
+
+    tracking = TrackingConfig(
+        tolerance=cfg.body_tolerance, silence=cfg.body_silence, horizon=0.5 * cfg.window
+    )
+    env = agent.env
+    settings = BodySettings(agent.robot, env.robot.radius, cfg.delta, tracking, cfg.ros_pose)
+    return Ros2Body(settings, bus, clock, agent.keys)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -578,6 +620,13 @@ def main(argv: list[str] | None = None) -> int:
                     f"--roster {entry!r}: {endpoint!r} is not an endpoint of {env.name}"
                 )
         check_name("robot", cfg.id)
+        if cfg.body == "ros2":
+            if cfg.speed != 1.0:
+                raise ValueError("--body ros2 runs in real time: --speed 1")
+            from ros2_edge.ros import missing
+
+            if (why := missing()) is not None:
+                raise ValueError(f"--body ros2: {why}")
     except Exception as exc:  # noqa: BLE001 - one-line user error
         print(f"agent: error: {exc}".splitlines()[0], file=sys.stderr)
         return 2

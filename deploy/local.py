@@ -91,6 +91,8 @@ class Children:
     def __init__(self, logdir: Path) -> None:
         self.logdir = logdir
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.env: dict[str, str] = {}
+        """Set for every child started from now on (over the caller's environment)."""
 
     def start(self, name: str, args: list[str], nice: int = 0) -> subprocess.Popen[bytes]:
         """Start ``args`` as child ``name``, output to ``logdir/name.log``; ``nice`` lowers
@@ -105,7 +107,7 @@ class Children:
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - lives with the child
         p = subprocess.Popen(
             args,
-            env=CHILD_ENV | dict(os.environ),
+            env=CHILD_ENV | dict(os.environ) | self.env,
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -195,17 +197,24 @@ def spawn_fleet(
     observer_nice: int = OBSERVER_NICE,
     world_extra: list[str] | None = None,
     use_progress: bool = False,
+    bodies: str = "world",
+    testbot_extra: Sequence[str] = (),
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
     endpoint (with ``start_router`` and port 0, the free port the router took); the
-    router links to the routers ``links``."""
+    router links to the routers ``links``. ``bodies="ros2"``: no world; one ROS 2 test
+    robot per agent instead (:func:`start_testbots`, ``testbot_extra`` its options),
+    each agent drives and reads its own (``--body ros2``)."""
     if start_router:
         connect = start_router_on(kids, connect, links=links)
     common = component_args(fleet, connect, epoch, speed)
-    world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
-    world += ["--radius", repr(load_environment(env).robot.radius), *(world_extra or [])]
-    kids.start("world", world, nice=observer_nice)
+    if bodies == "ros2":
+        start_testbots(kids, env, starts, testbot_extra)
+    else:
+        world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
+        world += ["--radius", repr(load_environment(env).robot.radius), *(world_extra or [])]
+        kids.start("world", world, nice=observer_nice)
     kids.start(
         "monitor",
         [
@@ -226,7 +235,8 @@ def spawn_fleet(
         nice=observer_nice,
     )
     # the robots publish from their first second on (joins): the observers must listen
-    kids.wait_ready("world", WORLD_READY)
+    if bodies != "ros2":
+        kids.wait_ready("world", WORLD_READY)
     kids.wait_ready("monitor", MONITOR_READY)
     time.sleep(0.2)  # their subscriptions reach the router
     starting: list[str] = []  # at most STARTING agents start up at once
@@ -237,12 +247,33 @@ def spawn_fleet(
         extra = ["--window", repr(window), "--delta", repr(delta), "--planner", planner]
         extra += ["--adaptive"] if adaptive else []
         extra += ["--use-progress"] if use_progress else []
+        extra += ["--body", "ros2"] if bodies == "ros2" else []
         if i == 0:  # the genesis robot creates the token with the fleet's roster
             extra += genesis_args(starts)
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
         kids.start(robot, args)
         starting.append(robot)
     return connect
+
+
+def start_testbots(
+    kids: Children, env: str, starts: Mapping[str, str], extra: Sequence[str] = ()
+) -> None:
+    """One ROS 2 test robot per robot (``bot-<robot>``), at its start endpoint, as fast as
+    the site's plans (its v_max), in a ROS domain of this fleet's own on localhost only
+    (set in ``kids.env`` for every child from now on); waits until all are up."""
+    from ros2_edge.ros import local_ros_env
+    from ros2_edge.testbot import READY as TESTBOT_READY
+
+    e = load_environment(env)
+    kids.env.update(local_ros_env())
+    for robot, start in starts.items():
+        x, y = e.endpoint_position(start)
+        args = [PY, "-m", "ros2_edge.testbot", "--robot", robot, "--x", repr(x), "--y", repr(y)]
+        args += ["--v-max", repr(e.robot.vmax), "--seed", str(len(kids.procs)), *extra]
+        kids.start(f"bot-{robot}", args)
+    for robot in starts:
+        kids.wait_ready(f"bot-{robot}", TESTBOT_READY)
 
 
 def genesis_args(starts: Mapping[str, str], acceptors: Sequence[str] = ()) -> list[str]:
@@ -365,6 +396,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         default=OBSERVER_NICE,
         help="world and monitor run this much lower in CPU priority than the agents (0: same)",
     )
+    p.add_argument(
+        "--bodies",
+        choices=("world", "ros2"),
+        default="world",
+        help="who moves the bodies: the world process, or one ROS 2 test robot per robot "
+        "(pip install '.[ros2]'; real time: --speed 1; docs/ROS2.md)",
+    )
     add_delay_args(p, "precedence", "the world moves bodies")
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
     p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
@@ -388,6 +426,15 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         p.error(str(exc))
     if a.use_progress and a.planner not in VIEW_PLANNERS:
         p.error(f"--use-progress needs --planner {' or '.join(VIEW_PLANNERS)} (not {a.planner})")
+    if a.bodies == "ros2":
+        if a.speed != 1.0:
+            p.error("--bodies ros2 runs in real time: --speed 1")
+        if a.delay_stops or a.delay_slow or a.delay_stop:
+            p.error("--bodies ros2: delays are the world's (stop a test robot instead)")
+        from ros2_edge.ros import missing
+
+        if (why := missing()) is not None:
+            p.error(f"--bodies ros2: {why}")
     if a.execution == "plan" and (a.delay_stops or a.delay_slow or a.delay_stop):
         p.error("--execution plan moves bodies exactly as planned: no delays")
     return a
@@ -478,6 +525,7 @@ async def launch(a: argparse.Namespace) -> int:
             observer_nice=a.observer_nice,
             world_extra=world_args(a),
             use_progress=a.use_progress,
+            bodies=a.bodies,
         )
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)

@@ -23,11 +23,29 @@ BELOW: dict[str, set[str]] = {
     "fleet": {"token_protocol"},
     "execution": {"planner"},
     "batch": {"planner"},
-    "agents": {"planner", "token_protocol", "execution", "fleet"},
-    "simulator": {"planner", "token_protocol", "execution", "fleet", "agents"},
+    "ros2_edge": {"planner", "execution", "fleet"},
+    "agents": {"planner", "token_protocol", "execution", "fleet", "ros2_edge"},
+    "simulator": {"planner", "token_protocol", "execution", "fleet", "agents", "ros2_edge"},
     "viz": {"planner", "token_protocol", "fleet"},
-    "memnet": {"planner", "token_protocol", "execution", "fleet", "agents", "simulator"},
-    "deploy": {"planner", "token_protocol", "execution", "fleet", "agents", "simulator", "viz"},
+    "memnet": {
+        "planner",
+        "token_protocol",
+        "execution",
+        "fleet",
+        "agents",
+        "simulator",
+        "ros2_edge",
+    },
+    "deploy": {
+        "planner",
+        "token_protocol",
+        "execution",
+        "fleet",
+        "agents",
+        "simulator",
+        "viz",
+        "ros2_edge",
+    },
 }
 """Which of our packages each package may import (the rest may import any below them)."""
 BELOW["evaluation"] = set(BELOW) | {"memnet", "deploy", "batch"}
@@ -124,3 +142,21 @@ def test_architecture_lists_every_module() -> None:
         if f"`{rel}`" not in text:
             missing.append(rel)
     assert missing == [], "docs/ARCHITECTURE.md does not list: " + ", ".join(missing)
+
+
+ROS = ("rclpy", "geometry_msgs", "nav_msgs", "std_msgs", "visualization_msgs", "builtin_interfaces")
+
+
+def test_only_the_ros2_edge_imports_ros() -> None:
+    """ROS 2 is an optional extra: only ``ros2_edge`` imports it."""
+    bad = []
+    for name, path in MODULES.items():
+        if name.split(".")[0] == "ros2_edge":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = (
+                [a.name for a in node.names] if isinstance(node, ast.Import)
+                else [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            )  # fmt: skip
+            bad += [f"{name}: {n}" for n in names if n.split(".")[0] in ROS]
+    assert bad == [], bad

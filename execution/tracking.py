@@ -1,0 +1,232 @@
+"""Real bodies: progress from reported poses, the part a body may drive now, and holds.
+
+A body that reports where it is (a localisation pose, noisy, off its path by its tracking
+error) instead of being moved by the world needs its robot to do the world's work for it.
+:class:`BodyTracker` is one robot's view of the fleet's precedence graph
+(:class:`execution.precedence.PrecedenceGraph`): every committed trajectory, every other
+body's progress (the last occurrence it left, as its own robot reports it) and its own
+body's progress, derived here from its poses.
+
+* **Progress.** The body has left its current occurrence when it is within ``reach`` of a
+  moving piece's end (or projects past it), or, standing at a point, when it moved more
+  than ``reach`` off that point onto the next piece, or when it is clearly (by half the
+  reach) nearer to a later occurrence it may enter (it cut a corner). It only ever advances into an
+  occurrence it was allowed to enter (below), one at a time and in order, and never while
+  it is off its path.
+* **Allowed.** The part of its trajectory it may drive now (:meth:`BodyTracker.allowed`):
+  from the occurrence it is in up to the last one whose predecessors (the conflicting
+  occurrences planned before it) have all been left, and which is planned to start no later
+  than ``horizon`` after now. The horizon, shorter than the planning window, keeps every
+  body out of occurrences planned after a commit's departure, so a new commit never has to
+  order itself behind an occurrence someone already entered, and every robot's graph
+  orders every conflicting pair the same way.
+* **Holds.** A body not heard of for ``silence`` s, or farther than ``tolerance`` from its
+  allowed path, is *held* (:meth:`BodyTracker.hold`): its allowed part shrinks to the
+  occurrence it is in and its progress stops, so every robot that must let it pass first
+  keeps waiting (it stays reserved from where it was last seen on); the adapter raises an
+  event.
+
+Pure computation: no clock, no I/O; every input carries its time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from execution.precedence import SUB, Occurrence, PrecedenceGraph
+from planner.trajectory import Trajectory
+
+Knot = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """How a reported pose is read against the plan (metres, seconds)."""
+
+    tolerance: float = 0.3
+    """A body farther than this from its allowed path is off it (held)."""
+    reach: float = 0.05
+    """An occurrence's end counts as reached this close (a point as left this far off)."""
+    silence: float = 1.0
+    """A body not heard of for this long is silent (held)."""
+    horizon: float = 1.5
+    """Allowed never reaches into an occurrence planned to start later than now + this
+    (keep it below the planning window)."""
+
+    def __post_init__(self) -> None:
+        if min(self.tolerance, self.reach, self.silence) <= 0 or self.horizon < 0:
+            raise ValueError("tracking: tolerance, reach and silence must be positive")
+        if self.reach >= self.tolerance:
+            raise ValueError("tracking: reach must be smaller than the tolerance")
+
+
+def _project(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    """Parameter of ``p``'s projection on the line a→b (0 at a, 1 at b; a point: 0)."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    dd = dx * dx + dy * dy
+    return 0.0 if dd == 0 else ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / dd
+
+
+def _distance(p: tuple[float, float], o: Occurrence) -> float:
+    """Distance from ``p`` to the segment an occurrence covers."""
+    u = min(1.0, max(0.0, _project(p, o.a, o.b)))
+    return math.hypot(p[0] - o.a[0] - u * (o.b[0] - o.a[0]), p[1] - o.a[1] - u * (o.b[1] - o.a[1]))
+
+
+@dataclass
+class BodyTracker:
+    """Robot ``robot``'s view of everyone's execution (see the module docstring)."""
+
+    robot: str
+    radius: float
+    delta: float
+    config: TrackingConfig = field(default_factory=TrackingConfig)
+    sub: int = SUB
+
+    def __post_init__(self) -> None:
+        self.graph = PrecedenceGraph(self.radius, self.delta, self.sub)
+        self.trajectory: Trajectory | None = None
+        """The own robot's latest committed trajectory."""
+        self.reported_left: dict[str, int] = {}
+        self.last_pose: Knot | None = None
+        self.knots: list[Knot] = []
+        """Own poses not yet handed out (:meth:`take_knots`)."""
+        self.off = False
+
+    # ------------------------------------------------------------------ inputs
+    def commit(self, robot: str, traj: Trajectory) -> None:
+        """``robot`` committed ``traj`` (the own robot's too)."""
+        self.graph.commit(robot, traj)
+        if robot == self.robot:
+            self.trajectory = traj
+        elif robot in self.reported_left:
+            self._catch_up(robot)
+
+    def reported(self, robot: str, left: int) -> None:
+        """Another robot says its body left its occurrences up to index ``left``."""
+        if robot == self.robot:
+            return
+        self.reported_left[robot] = max(left, self.reported_left.get(robot, -1))
+        if robot in self.graph.seq:
+            self._catch_up(robot)
+
+    def pose(self, t: float, x: float, y: float) -> bool:
+        """The own body is at (x, y) at ``t``; True if it left an occurrence."""
+        last = self.last_pose
+        if last is not None and t <= last[0]:
+            return False  # out of order or repeated: the newer one counts
+        self.last_pose = (t, x, y)
+        self.knots.append((t, x, y))
+        if self.robot not in self.graph.seq:
+            return False
+        moved = False
+        g, p = self.graph, (x, y)
+        seq = g.seq[self.robot]
+        end = self.allowed_end(t)
+        c = g.cur[self.robot]
+        if end > c:  # clearly nearer to a later allowed occurrence (a corner cut): there
+            d = [_distance(p, o) for o in seq[c : end + 1]]
+            j = min(range(len(d)), key=d.__getitem__)
+            if j > 0 and d[j] < d[0] - 0.5 * self.config.reach:
+                for _ in range(j):
+                    g.leave(self.robot)
+                moved = True
+        while g.cur[self.robot] < end:
+            c = g.cur[self.robot]
+            o, n = seq[c], seq[c + 1]
+            if _distance(p, n) > self.config.tolerance:
+                break
+            if o.moving:
+                gone = math.dist(p, o.b) <= self.config.reach or _project(p, o.a, o.b) >= 1.0
+            else:
+                gone = not n.moving or (
+                    math.dist(p, o.a) > self.config.reach and _project(p, n.a, n.b) > 0.0
+                )
+            if not gone:
+                break
+            g.leave(self.robot)
+            moved = True
+        self.off = self._off_path(p, t)
+        return moved
+
+    # ------------------------------------------------------------------ outputs
+    def left(self) -> int:
+        """Index of the last occurrence the own body left (-1: none, or no plan yet)."""
+        return self.graph.cur.get(self.robot, 0) - 1
+
+    def allowed_end(self, now: float) -> int:
+        """The last occurrence the own body may be in at ``now`` (the one place where this
+        module asks the precedence graph how far a robot may go)."""
+        g, r = self.graph, self.robot
+        seq, i = g.seq[r], g.cur[r]
+        limit = now + self.config.horizon
+        while i + 1 < len(seq) and seq[i + 1].t0 <= limit and not g.waiting_for((r, i + 1)):
+            i += 1
+        return i
+
+    def waiting_for(self, now: float) -> list[str]:
+        """The robots the own body waits for at the end of its allowed part."""
+        if self.robot not in self.graph.seq:
+            return []
+        g, r = self.graph, self.robot
+        i = self.allowed_end(now)
+        if i + 1 >= len(g.seq[r]) or g.seq[r][i + 1].t0 > now + self.config.horizon:
+            return []
+        return sorted({n[0] for n in g.waiting_for((r, i + 1))})
+
+    def hold(self, now: float) -> str | None:
+        """Why the own body is held at ``now`` (None: it is not)."""
+        last = self.last_pose
+        if last is None or now - last[0] > self.config.silence:
+            since = "ever" if last is None else f"{now - last[0]:.1f} s"
+            return f"body silent (no pose for {since})"
+        if self.off:
+            return f"body off its path (more than {self.config.tolerance:g} m)"
+        return None
+
+    def allowed(self, now: float) -> list[Knot]:
+        """The planned knots the own body may drive now: from the start of the occurrence
+        it is in to the end of the last one it may enter; held: that occurrence only."""
+        if self.robot not in self.graph.seq:
+            return []
+        g = self.graph
+        seq, c = g.seq[self.robot], g.cur[self.robot]
+        end = c if self.hold(now) is not None else self.allowed_end(now)
+        out: list[Knot] = []
+        for o in seq[c : end + 1]:
+            for t, (x, y) in ((o.t0, o.a), (o.t1, o.b)):
+                if math.isfinite(t) and (not out or out[-1] != (t, x, y)):
+                    out.append((t, x, y))
+        return out
+
+    def late(self, t: float) -> float:
+        """How far the own body is behind its plan at ``t`` (s), from its last pose."""
+        if self.robot not in self.graph.seq or self.last_pose is None:
+            return 0.0
+        seq, c = self.graph.seq[self.robot], self.graph.cur[self.robot]
+        o = seq[c]
+        if o.moving:
+            u = min(1.0, max(0.0, _project(self.last_pose[1:], o.a, o.b)))
+            return max(0.0, t - (o.t0 + u * (o.t1 - o.t0)))
+        return max(0.0, t - seq[c + 1].t0) if c + 1 < len(seq) else 0.0
+
+    def take_knots(self) -> list[Knot]:
+        """The own poses since the last call (the body's executed motion, as measured)."""
+        out, self.knots = self.knots, []
+        return out
+
+    # ------------------------------------------------------------------ internals
+    def _catch_up(self, robot: str) -> None:
+        g = self.graph
+        target = self.reported_left[robot] + 1
+        while g.cur[robot] < target and g.cur[robot] + 1 < len(g.seq[robot]):
+            g.leave(robot)
+
+    def _off_path(self, p: tuple[float, float], t: float) -> bool:
+        seq, c = self.graph.seq[self.robot], self.graph.cur[self.robot]
+        end = max(c, self.allowed_end(t))
+        return min(_distance(p, o) for o in seq[c : end + 1]) > self.config.tolerance
+
+
+__all__ = ["BodyTracker", "Knot", "TrackingConfig"]
