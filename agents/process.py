@@ -280,7 +280,7 @@ class AgentProcess:
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
         self.bus.queryable(k.token_query(r), self._on_query, now=self._on_query_now)
-        if self.cfg.use_progress:  # issue 15: late robots (agents/view.py)
+        if self.cfg.use_progress or self.cfg.body == "ros2":  # late robots; own body
             self.bus.subscribe(k.all_progress, self._on_progress)
         self.bus.alive(k.alive(r))
         self.bus.watch_alive(k.all_alive, self._on_alive)

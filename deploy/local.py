@@ -199,6 +199,7 @@ def spawn_fleet(
     use_progress: bool = False,
     bodies: str = "world",
     testbot_extra: Sequence[str] = (),
+    ros_domain: int | None = None,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
@@ -210,7 +211,7 @@ def spawn_fleet(
         connect = start_router_on(kids, connect, links=links)
     common = component_args(fleet, connect, epoch, speed)
     if bodies == "ros2":
-        start_testbots(kids, env, starts, testbot_extra)
+        start_testbots(kids, env, starts, testbot_extra, ros_domain)
     else:
         world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
         world += ["--radius", repr(load_environment(env).robot.radius), *(world_extra or [])]
@@ -257,16 +258,21 @@ def spawn_fleet(
 
 
 def start_testbots(
-    kids: Children, env: str, starts: Mapping[str, str], extra: Sequence[str] = ()
+    kids: Children,
+    env: str,
+    starts: Mapping[str, str],
+    extra: Sequence[str] = (),
+    domain: int | None = None,
 ) -> None:
     """One ROS 2 test robot per robot (``bot-<robot>``), at its start endpoint, as fast as
-    the site's plans (its v_max), in a ROS domain of this fleet's own on localhost only
-    (set in ``kids.env`` for every child from now on); waits until all are up."""
+    the site's plans (its v_max), in ROS domain ``domain`` (None: a random one) on
+    localhost only (set in ``kids.env`` for every child from now on); waits until all
+    are up."""
     from ros2_edge.ros import local_ros_env
     from ros2_edge.testbot import READY as TESTBOT_READY
 
     e = load_environment(env)
-    kids.env.update(local_ros_env())
+    kids.env.update(local_ros_env(domain))
     for robot, start in starts.items():
         x, y = e.endpoint_position(start)
         args = [PY, "-m", "ros2_edge.testbot", "--robot", robot, "--x", repr(x), "--y", repr(y)]
@@ -403,6 +409,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="who moves the bodies: the world process, or one ROS 2 test robot per robot "
         "(pip install '.[ros2]'; real time: --speed 1; docs/ROS2.md)",
     )
+    p.add_argument(
+        "--ros-domain",
+        type=int,
+        default=None,
+        help="--bodies ros2: the ROS domain id (default: a random one, so parallel fleets "
+        "do not hear each other)",
+    )
     add_delay_args(p, "precedence", "the world moves bodies")
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
     p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
@@ -474,6 +487,7 @@ def import_site(spec: str, fleet_config: str | None, logdir: Path) -> str:
 
 async def launch(a: argparse.Namespace) -> int:
     """Run the fleet; returns the exit status."""
+    t_launch = time.time()
     logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-run-"))
     logdir.mkdir(parents=True, exist_ok=True)
     a.env = import_site(a.env, a.fleet_config, logdir)
@@ -504,6 +518,9 @@ async def launch(a: argparse.Namespace) -> int:
         f"{a.speed:g}x; logs in {logdir}" + (" (secure)" if a.secure else ""),
         flush=True,
     )
+    started: float | None = None
+    disp_joined: list[float] = []
+    bots: dict[str, float] = {}
     try:
         connect = spawn_fleet(
             kids,
@@ -526,7 +543,9 @@ async def launch(a: argparse.Namespace) -> int:
             world_extra=world_args(a),
             use_progress=a.use_progress,
             bodies=a.bodies,
+            ros_domain=a.ros_domain,
         )
+        started = time.time() - t_launch
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)
         bus = await open_bus(client_config("operator", [connect]))
@@ -557,15 +576,23 @@ async def launch(a: argparse.Namespace) -> int:
             on_event=on_event,
         )
         disp.start()
+
+        async def joined() -> None:
+            await disp.all_joined.wait()
+            disp_joined.append(time.time() - t_launch)
+
+        waiter = asyncio.ensure_future(joined())
         runner = asyncio.ensure_future(disp.run())
         status = await _progress(a, kids, disp, counts, clock)
         usage = kids.usage("r")
+        bots = kids.usage("bot-r")
         bus.put(keys.control, json.dumps({"cmd": "stop"}).encode())
         for _ in range(100):
             if report_path.exists():
                 break
             await asyncio.sleep(0.1)
         runner.cancel()
+        waiter.cancel()
         if a.view:
             view.stop()
         bus.close()
@@ -576,6 +603,11 @@ async def launch(a: argparse.Namespace) -> int:
         return 1
     rep = json.loads(report_path.read_text())
     rep["agents"] = usage
+    rep["started_s"] = started
+    rep["joined_s"] = disp_joined[0] if disp_joined else None
+    if a.bodies == "ros2":
+        rep["testbots"] = bots
+        rep["ros_domain"] = kids.env.get("ROS_DOMAIN_ID")
     rep["robots"] = a.robots
     rep["env"] = env.name
     rep["speed"] = a.speed

@@ -39,6 +39,10 @@ from planner.trajectory import Trajectory
 
 Knot = tuple[float, float, float]
 
+WINDOW = 30
+"""A pose is compared with at most this many occurrences ahead of the one the body is in
+(a few metres of path: bounded work per pose however late the body is)."""
+
 
 @dataclass(frozen=True)
 class TrackingConfig:
@@ -126,7 +130,7 @@ class BodyTracker:
         end = self.allowed_end(t)
         c = g.cur[self.robot]
         if end > c:  # clearly nearer to a later allowed occurrence (a corner cut): there
-            d = [_distance(p, o) for o in seq[c : end + 1]]
+            d = [_distance(p, o) for o in seq[c : min(end, c + WINDOW) + 1]]
             j = min(range(len(d)), key=d.__getitem__)
             if j > 0 and d[j] < d[0] - 0.5 * self.config.reach:
                 for _ in range(j):
@@ -225,7 +229,7 @@ class BodyTracker:
 
     def _off_path(self, p: tuple[float, float], t: float) -> bool:
         seq, c = self.graph.seq[self.robot], self.graph.cur[self.robot]
-        end = max(c, self.allowed_end(t))
+        end = min(max(c, self.allowed_end(t)), c + WINDOW)
         return min(_distance(p, o) for o in seq[c : end + 1]) > self.config.tolerance
 
 

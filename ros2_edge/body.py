@@ -201,10 +201,10 @@ class Ros2Body:
             print(f"body {self.s.robot} {now:.3f}: {kind}: {hold or self.held}", file=sys.stderr)
         self.held = hold
         allowed = self.tracker.allowed(now)
-        if not allowed or allowed == self._allowed:
-            return False
         old = self._allowed
-        grew = old is not None and len(allowed) > len(old) and allowed[: len(old)] == old
+        if not allowed or (old is not None and allowed[-1] == old[-1]):
+            return False  # the same end: the path published still holds
+        grew = old is not None and allowed[-1][0] > old[-1][0] and old[-1] in allowed
         self._allowed = allowed
         self._allowed_pub.publish(ros.path_msg(self._unix(allowed), time.time()))
         return grew

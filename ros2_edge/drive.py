@@ -15,6 +15,7 @@ the node around it). Defaults from the Open-RMF fleet configs (tinyRobot: linear
 
 from __future__ import annotations
 
+import bisect
 import math
 import random
 from dataclasses import dataclass, field
@@ -89,6 +90,7 @@ class Tracker:
     corner: float = 0.35
     """A heading change (rad) at a path point above which the body stops there to turn."""
     path: list[Stamped] = field(default_factory=list)
+    stamps: list[float] = field(default_factory=list)
     s: list[float] = field(default_factory=list)
     corners: list[float] = field(default_factory=list)
     """Arc lengths of the path's corners (where the body must stand to turn)."""
@@ -98,6 +100,7 @@ class Tracker:
     def follow(self, path: list[Stamped], x: float, y: float) -> None:
         """A new path to follow (it starts near where the body is)."""
         self.path = list(path)
+        self.stamps = [k[0] for k in self.path]
         self.s = [0.0]
         for (_, x0, y0), (_, x1, y1) in zip(self.path, self.path[1:], strict=False):
             self.s.append(self.s[-1] + math.hypot(x1 - x0, y1 - y0))
@@ -118,32 +121,34 @@ class Tracker:
         p, ss = self.path, self.s
         if s <= 0 or len(p) == 1:
             return p[0][1], p[0][2]
-        for i in range(1, len(p)):
-            if ss[i] >= s:
-                seg = ss[i] - ss[i - 1]
-                u = 0.0 if seg == 0 else (s - ss[i - 1]) / seg
-                return (p[i - 1][1] + u * (p[i][1] - p[i - 1][1]),
-                        p[i - 1][2] + u * (p[i][2] - p[i - 1][2]))  # fmt: skip
-        return p[-1][1], p[-1][2]
+        i = bisect.bisect_left(ss, s)
+        if i >= len(p):
+            return p[-1][1], p[-1][2]
+        seg = ss[i] - ss[i - 1]
+        u = 0.0 if seg == 0 else (s - ss[i - 1]) / seg
+        return (p[i - 1][1] + u * (p[i][1] - p[i - 1][1]),
+                p[i - 1][2] + u * (p[i][2] - p[i - 1][2]))  # fmt: skip
 
     def _reference(self, t: float) -> float:
         """Arc length where the plan is at ``t`` (by the stamps; the end after the last)."""
         p, ss = self.path, self.s
         if t <= p[0][0]:
             return 0.0
-        for i in range(1, len(p)):
-            if p[i][0] >= t:
-                dt = p[i][0] - p[i - 1][0]
-                u = 1.0 if dt <= 0 else (t - p[i - 1][0]) / dt
-                return ss[i - 1] + u * (ss[i] - ss[i - 1])
-        return ss[-1]
+        i = bisect.bisect_left(self.stamps, t)
+        if i >= len(p):
+            return ss[-1]
+        dt = p[i][0] - p[i - 1][0]
+        u = 1.0 if dt <= 0 else (t - p[i - 1][0]) / dt
+        return ss[i - 1] + u * (ss[i] - ss[i - 1])
 
     def _project(self, x: float, y: float) -> None:
         """Move :attr:`at` forward to the nearest path point within 1 m ahead."""
         p, ss = self.path, self.s
         best, best_d = self.at, math.inf
-        for i in range(1, len(p)):
-            if ss[i] < self.at or ss[i - 1] > self.at + 1.0:
+        for i in range(max(1, bisect.bisect_left(ss, self.at)), len(p)):
+            if ss[i - 1] > self.at + 1.0:
+                break
+            if ss[i] < self.at:
                 continue
             (_, x0, y0), (_, x1, y1) = p[i - 1], p[i]
             seg = ss[i] - ss[i - 1]
@@ -166,7 +171,8 @@ class Tracker:
         gap = ref - self.at
         to_end = end - self.at
         ahead = min(end, self.at + self.lookahead)
-        corner = next((c for c in self.corners if c > self.at + 0.02), None)
+        k = bisect.bisect_right(self.corners, self.at + 0.02)
+        corner = self.corners[k] if k < len(self.corners) else None
         if corner is not None:
             ahead = min(ahead, corner)  # aim no further than the next corner
         tx, ty = self._point(ahead)
@@ -182,7 +188,9 @@ class Tracker:
         v = max(0.0, v_ref + self.k_v * gap)
         if gap <= 0.0 and dist > 0.02 and to_end < self.lookahead:
             v = self.k_v * dist  # settle on the end point
-        stop_at = next((c for c in self.corners if c > self.at + 0.02), end)
+        k = bisect.bisect_right(self.corners, self.at + 0.02)
+        corner = self.corners[k] if k < len(self.corners) else None
+        stop_at = end if corner is None else corner
         to_stop = max(0.0, stop_at - self.at)
         v = min(v, math.sqrt(2.0 * lim.a_max * to_stop) + 0.05, lim.v_max)
         return v * math.cos(err), w

@@ -102,15 +102,18 @@ def run(cfg: TestbotConfig) -> None:
         signal.signal(sig, lambda *_: stop.set())
     print(READY, file=sys.stderr, flush=True)
     dt = 1.0 / cfg.control_hz
-    every = max(1, round(cfg.control_hz / cfg.rate_hz))
-    n = 0
-    nxt = time.monotonic()
+    pose_every = 1.0 / cfg.rate_hz
+    nxt = last = next_pose = time.monotonic()
     try:
         while not stop.is_set():
-            now = time.time()
-            bot.step(now, dt)
-            n += 1
-            if n % every == 0:
+            now, mono = time.time(), time.monotonic()
+            elapsed = min(0.5, mono - last)  # the time that passed, however late we run
+            last = mono
+            steps = max(1, math.ceil(elapsed / dt - 1e-9))
+            for k in range(steps):
+                bot.step(now - elapsed + (k + 1) * elapsed / steps, elapsed / steps)
+            if mono >= next_pose:
+                next_pose = max(next_pose + pose_every, mono)
                 x, y, yaw = bot.fix()
                 msg: Any = ros.pose_stamped(now + cfg.clock_offset, x, y, yaw)
                 if cfg.publish == "odom":
@@ -122,7 +125,7 @@ def run(cfg: TestbotConfig) -> None:
                     odom.twist.twist.angular.z = bot.body.w
                     msg = odom
                 pub.publish(msg)
-            nxt += dt
+            nxt = max(nxt + dt, time.monotonic())
             stop.wait(max(0.0, nxt - time.monotonic()))
     finally:
         spin.close()

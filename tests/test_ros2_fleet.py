@@ -1,8 +1,8 @@
 """ROS 2 bodies end to end: agents with ``--body ros2``, one test robot each, no world.
 
-An independent rclpy node (:class:`Recorder`, nothing of ours) records every
-``/<robot>/pose``; the checks are on what it heard. Skipped without ROS 2
-(``pip install '.[ros2]'``).
+An independent rclpy node (:class:`ros2_edge.recorder.Recorder`: a plain subscriber,
+no code of the robots) records every ``/<robot>/pose``; the checks are on what it heard.
+Skipped without ROS 2 (``pip install '.[ros2]'``).
 """
 
 from __future__ import annotations
@@ -12,11 +12,9 @@ import json
 import math
 import os
 import signal
-import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from ros2_edge.ros import missing
@@ -31,6 +29,7 @@ from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Progress  # noqa: E402
 from fleet.wire import unpack  # noqa: E402
 from planner.environment import RADIUS  # noqa: E402
+from ros2_edge.recorder import Recorder  # noqa: E402
 from tests.fleetutil import Events, leftovers, submit, unique  # noqa: E402
 
 NOISE = 0.02
@@ -38,62 +37,6 @@ ALLOWANCE = 6 * NOISE
 """Reported poses carry localisation noise (σ 2 cm each): two bodies planned exactly 2r
 apart are reported up to ~6σ closer. Without a planning margin (``--margin``) the check is
 2r less this allowance."""
-
-
-class Recorder:
-    """Every pose of ``robots`` as heard on ROS 2: (stamp, x, y) per robot."""
-
-    def __init__(self, robots: list[str]) -> None:
-        import rclpy
-        from geometry_msgs.msg import PoseStamped
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node("pose_recorder", context=self.ctx)
-        self.poses: dict[str, list[tuple[float, float, float]]] = {r: [] for r in robots}
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        for r in robots:
-            self.node.create_subscription(
-                PoseStamped, f"/{r}/pose", lambda m, r=r: self._got(r, m), qos
-            )
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
-        self.thread = threading.Thread(target=self.ex.spin, daemon=True)
-        self.thread.start()
-
-    def _got(self, robot: str, m: object) -> None:
-        s = m.header.stamp  # type: ignore[attr-defined]
-        p = m.pose.position  # type: ignore[attr-defined]
-        self.poses[robot].append((s.sec + s.nanosec * 1e-9, p.x, p.y))
-
-    def closest(self) -> tuple[float, str, str, float]:
-        """The smallest distance between two robots' reported poses (interpolated at each
-        other's stamps): (distance, robot, robot, stamp)."""
-        best = (math.inf, "", "", 0.0)
-        names = sorted(self.poses)
-        arr = {r: np.array(sorted(self.poses[r])) for r in names if len(self.poses[r]) > 1}
-        for i, a in enumerate(names):
-            for b in names[i + 1 :]:
-                if a not in arr or b not in arr:
-                    continue
-                pa, pb = arr[a], arr[b]
-                t = pa[:, 0][(pa[:, 0] >= pb[0, 0]) & (pa[:, 0] <= pb[-1, 0])]
-                if not len(t):
-                    continue
-                xa = np.interp(t, pa[:, 0], pa[:, 1]), np.interp(t, pa[:, 0], pa[:, 2])
-                xb = np.interp(t, pb[:, 0], pb[:, 1]), np.interp(t, pb[:, 0], pb[:, 2])
-                d = np.hypot(xa[0] - xb[0], xa[1] - xb[1])
-                k = int(np.argmin(d))
-                if d[k] < best[0]:
-                    best = (float(d[k]), a, b, float(t[k]))
-        return best
-
-    def close(self) -> None:
-        self.ex.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.ctx.try_shutdown()
 
 
 class RosFleet:
