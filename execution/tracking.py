@@ -107,13 +107,17 @@ class BodyTracker:
         elif robot in self.reported_left:
             self._catch_up(robot)
 
-    def reported(self, robot: str, left: int) -> None:
-        """Another robot says its body left its occurrences up to index ``left``."""
+    def reported(self, robot: str, left: int) -> bool:
+        """Another robot says its body left its occurrences up to index ``left``; True if
+        that is news (its body got further in this graph)."""
         if robot == self.robot:
-            return
+            return False
         self.reported_left[robot] = max(left, self.reported_left.get(robot, -1))
-        if robot in self.graph.seq:
-            self._catch_up(robot)
+        if robot not in self.graph.seq:
+            return False
+        before = self.graph.cur[robot]
+        self._catch_up(robot)
+        return self.graph.cur[robot] != before
 
     def pose(self, t: float, x: float, y: float) -> bool:
         """The own body is at (x, y) at ``t``; True if it left an occurrence."""
@@ -151,7 +155,7 @@ class BodyTracker:
                 break
             g.leave(self.robot)
             moved = True
-        self.off = self._off_path(p, t)
+        self.off = self._off_path(p, g.cur[self.robot], end)
         return moved
 
     # ------------------------------------------------------------------ outputs
@@ -227,9 +231,9 @@ class BodyTracker:
         while g.cur[robot] < target and g.cur[robot] + 1 < len(g.seq[robot]):
             g.leave(robot)
 
-    def _off_path(self, p: tuple[float, float], t: float) -> bool:
-        seq, c = self.graph.seq[self.robot], self.graph.cur[self.robot]
-        end = min(max(c, self.allowed_end(t)), c + WINDOW)
+    def _off_path(self, p: tuple[float, float], c: int, end: int) -> bool:
+        seq = self.graph.seq[self.robot]
+        end = min(max(c, end), c + WINDOW)
         return min(_distance(p, o) for o in seq[c : end + 1]) > self.config.tolerance
 
 

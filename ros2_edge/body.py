@@ -51,7 +51,7 @@ class BodySettings:
     delta: float
     tracking: TrackingConfig
     pose_source: str = "pose"
-    progress_hz: float = 5.0
+    progress_hz: float = 2.0
     check_hz: float = 10.0
 
 
@@ -171,7 +171,8 @@ class Ros2Body:
             return
         if msg.robot != robot_of(key) or msg.robot == self.s.robot:
             return
-        self.tracker.reported(msg.robot, msg.left)
+        if not self.tracker.reported(msg.robot, msg.left):
+            return  # nothing new (most messages: more measured poses only)
         now = self.clock.now()
         if self._refresh(now):
             self.latency.allowed_ms.append((now - msg.t) * 1000.0)
