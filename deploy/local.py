@@ -211,7 +211,7 @@ def spawn_fleet(
         connect = start_router_on(kids, connect, links=links)
     common = component_args(fleet, connect, epoch, speed)
     if bodies == "ros2":
-        start_testbots(kids, env, starts, testbot_extra, ros_domain)
+        start_testbots(kids, env, starts, testbot_extra, ros_domain, wait=False)
     else:
         world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
         world += ["--radius", repr(load_environment(env).robot.radius), *(world_extra or [])]
@@ -236,7 +236,12 @@ def spawn_fleet(
         nice=observer_nice,
     )
     # the robots publish from their first second on (joins): the observers must listen
-    if bodies != "ros2":
+    if bodies == "ros2":
+        from ros2_edge.testbot import READY as TESTBOT_READY
+
+        for robot in starts:  # they started up while the monitor did
+            kids.wait_ready(f"bot-{robot}", TESTBOT_READY)
+    else:
         kids.wait_ready("world", WORLD_READY)
     kids.wait_ready("monitor", MONITOR_READY)
     time.sleep(0.2)  # their subscriptions reach the router
@@ -263,11 +268,12 @@ def start_testbots(
     starts: Mapping[str, str],
     extra: Sequence[str] = (),
     domain: int | None = None,
+    wait: bool = True,
 ) -> None:
     """One ROS 2 test robot per robot (``bot-<robot>``), at its start endpoint, as fast as
     the site's plans (its v_max), in ROS domain ``domain`` (None: a random one) on
     localhost only (set in ``kids.env`` for every child from now on); waits until all
-    are up."""
+    are up (``wait``)."""
     from ros2_edge.ros import local_ros_env
     from ros2_edge.testbot import READY as TESTBOT_READY
 
@@ -278,8 +284,9 @@ def start_testbots(
         args = [PY, "-m", "ros2_edge.testbot", "--robot", robot, "--x", repr(x), "--y", repr(y)]
         args += ["--v-max", repr(e.robot.vmax), "--seed", str(len(kids.procs)), *extra]
         kids.start(f"bot-{robot}", args)
-    for robot in starts:
-        kids.wait_ready(f"bot-{robot}", TESTBOT_READY)
+    if wait:
+        for robot in starts:
+            kids.wait_ready(f"bot-{robot}", TESTBOT_READY)
 
 
 def genesis_args(starts: Mapping[str, str], acceptors: Sequence[str] = ()) -> list[str]:

@@ -142,7 +142,10 @@ async def test_a_body_that_stops_publishing_holds_its_successors(tmp_path: Path)
             assert planned.arrival is not None
             await asyncio.sleep(max(0.0, planned.arrival - (time.time() - f.epoch)) + 8)
             assert not [e for e in events.items if e.robot == "r0" and e.kind == "arrived"]
-            assert any(p.robot == "r0" and "r1" in p.waiting_for for p in progress)
+            mine = [p for p in progress if p.robot == "r0"]
+            assert mine and mine[-1].waiting_for == ["r1"], mine[-1:]  # still held by r1
+            frozen = [p.left for p in progress if p.robot == "r1"][-3:]
+            assert len(set(frozen)) == 1, frozen  # r1's progress stands still
         finally:
             bot.send_signal(signal.SIGCONT)
         await events.wait_for(lambda e: e.robot == "r0" and e.kind == "arrived", 90)
