@@ -97,6 +97,7 @@ class Ros2Body:
         self._allowed_pub: Any = None
         self._next_progress = 0.0
         self._since = clock.now()
+        self._bad_frame = False
         self._waiting: list[str] = []
         self._latest: dict[str, tuple[float, list[Any]]] = {}
 
@@ -133,7 +134,13 @@ class Ros2Body:
         pose = msg.pose.pose if hasattr(msg, "child_frame_id") else msg.pose
         sent = ros.seconds(msg.header.stamp)
         x, y = float(pose.position.x), float(pose.position.y)
-        if msg.header.frame_id not in ("", ros.FRAME, "odom") or self._loop is None:
+        if msg.header.frame_id not in ("", ros.FRAME, "odom"):
+            if not self._bad_frame:  # said once: the body stays silent to us (held)
+                self._bad_frame = True
+                print(f"body {self.s.robot}: ignored poses in frame {msg.header.frame_id!r}, "
+                      f"not {ros.FRAME!r}", file=sys.stderr)  # fmt: skip
+            return
+        if self._loop is None:
             return
         self._loop.call_soon_threadsafe(self._on_pose, x, y, sent, time.time())
 
