@@ -63,6 +63,8 @@ class Latency:
     """A pose's stamp → its arrival here (the body's ROS leg, same-host clocks)."""
     allowed_ms: list[float] = field(default_factory=list)
     """Another body's pose (its arrival at its robot) → this robot's allowed part grew."""
+    lag_ms: list[float] = field(default_factory=list)
+    """How much later than asked the agent's loop woke the periodic check (its queue)."""
 
     def summary(self) -> str:
         """One line: count, p50 and p95 of each."""
@@ -74,7 +76,8 @@ class Latency:
             return (f"n={len(s)} p50={s[len(s) // 2]:.1f} ms "
                     f"p95={s[min(len(s) - 1, int(0.95 * len(s)))]:.1f} ms")  # fmt: skip
 
-        return f"pose->here {q(self.ros_ms)}; progress->allowed {q(self.allowed_ms)}"
+        return (f"pose->here {q(self.ros_ms)}; progress->allowed {q(self.allowed_ms)}; "
+                f"loop lag {q(self.lag_ms)}")  # fmt: skip
 
 
 class Ros2Body:
@@ -192,7 +195,9 @@ class Ros2Body:
             self._refresh(now)
             if now >= self._next_progress:
                 self._publish_progress(now)
+            t0 = time.monotonic()
             await asyncio.sleep(period)
+            self.latency.lag_ms.append((time.monotonic() - t0 - period) * 1000.0)
 
     # ------------------------------------------------------------ outputs
     def _refresh(self, now: float) -> bool:
