@@ -182,6 +182,24 @@ class AgentProcessConfig(BaseModel):
         description="fault injection: this robot's wall clock runs this much ahead (s; "
         "negative: behind)",
     )
+    body: str = Field(
+        default="world",
+        pattern="^(world|ros2)$",
+        description="who moves the body: the world process (world), or a ROS 2 body this "
+        "agent drives and reads (ros2: pip install '.[ros2]', --speed 1; docs/ROS2.md)",
+    )
+    ros_pose: str = Field(
+        default="pose",
+        pattern="^(pose|odom)$",
+        description="--body ros2: read geometry_msgs/PoseStamped on /<id>/pose, or "
+        "nav_msgs/Odometry on /<id>/odom",
+    )
+    body_tolerance: float = Field(
+        default=0.3, gt=0, description="--body ros2: a body farther from its path is held (m)"
+    )
+    body_silence: float = Field(
+        default=2.0, gt=0, description="--body ros2: a body without a pose this long is held (s)"
+    )
     cache: int = Field(
         default=CACHE,
         ge=1,
@@ -204,9 +222,12 @@ class AgentProcessConfig(BaseModel):
             roster_ttl=10.0 * s,  # wall s, as `cobra fleet`'s default --timeout
             keep=self.clock_bound * s,  # a clock up to the bound fast parks nothing moving
         )
+        ros2 = self.body == "ros2"  # its own body's progress says when a task is done
         agent = AgentConfig(
-            self.window, self.adaptive, self.delta, keep_records=200, use_progress=self.use_progress
-        )
+            self.window, self.adaptive, self.delta, keep_records=200,
+            use_progress=self.use_progress or ros2,
+            **({"arrive_within": self.body_tolerance} if ros2 else {}),
+        )  # fmt: skip
         return RobotConfig(
             agent=agent, token=token, radius=radius, think=self.think,
             clock_bound=self.clock_bound * s, clock_window=CLOCK_WINDOW * s,
@@ -312,7 +333,7 @@ class AgentProcess:
             k.all_trajectories, lambda key, d: self._received("trajectory", key, d)
         )
         self.bus.queryable(k.token_query(r), self._on_query, now=self._on_query_now)
-        if self.cfg.use_progress:  # issue 15: late robots (agents/view.py)
+        if self.cfg.use_progress or self.cfg.body == "ros2":  # late robots; own body
             self.bus.subscribe(k.all_progress, self._on_progress)
         self.bus.alive(k.alive(r))
         self.bus.watch_alive(k.all_alive, self._on_alive)
@@ -671,6 +692,7 @@ async def run(cfg: AgentProcessConfig) -> int:
         bus.close()
         return 3
     agent = AgentProcess(cfg, bus, clock)
+    body = _body(cfg, agent, bus, clock)
     # modules, site and planner tables live as long as the process: out of the cyclic
     # collector's reach, so a full collection scans only what came later
     gc.collect()
@@ -679,6 +701,8 @@ async def run(cfg: AgentProcessConfig) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, agent.stop.set)
     try:
+        if body is not None:
+            body.start()  # before the robot: its own first trajectory must not be missed
         agent.start()
         me = str(bus.session.info.zid())
         bus.alive(keys.incarnation(cfg.id, me))
@@ -688,8 +712,26 @@ async def run(cfg: AgentProcessConfig) -> int:
         await agent.stop.wait()
         timers.cancel()
     finally:
+        if body is not None:
+            body.close()
         bus.close()
     return 3 if agent.duplicate else 0
+
+
+def _body(cfg: AgentProcessConfig, agent: AgentProcess, bus: Bus, clock: SharedClock) -> Any:
+    """The agent's own body driver: None for the world's bodies, else a ROS 2 body
+    (:mod:`ros2_edge.body`, imported only then: ROS 2 is an optional extra)."""
+    if cfg.body != "ros2":
+        return None
+    from execution.tracking import TrackingConfig
+    from ros2_edge.body import BodySettings, Ros2Body
+
+    tracking = TrackingConfig(
+        tolerance=cfg.body_tolerance, silence=cfg.body_silence, horizon=0.5 * cfg.window
+    )
+    env = agent.env
+    settings = BodySettings(agent.robot, env.robot.radius, cfg.delta, tracking, cfg.ros_pose)
+    return Ros2Body(settings, bus, clock, agent.keys)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -728,6 +770,13 @@ def main(argv: list[str] | None = None) -> int:
                     f"--roster {entry!r}: {endpoint!r} is not an endpoint of {env.name}"
                 )
         check_name("robot", cfg.id)
+        if cfg.body == "ros2":
+            if cfg.speed != 1.0:
+                raise ValueError("--body ros2 runs in real time: --speed 1")
+            from ros2_edge.ros import missing
+
+            if (why := missing()) is not None:
+                raise ValueError(f"--body ros2: {why}")
     except Exception as exc:  # noqa: BLE001 - one-line user error
         print(f"agent: error: {exc}".splitlines()[0], file=sys.stderr)
         return 2

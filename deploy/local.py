@@ -95,6 +95,8 @@ class Children:
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.offsets: dict[str, int] = {}
         """Where each child's log stood when it was last started (its own lines follow)."""
+        self.env: dict[str, str] = {}
+        """Set for every child started from now on (over the caller's environment)."""
 
     def start(self, name: str, args: list[str], nice: int = 0) -> subprocess.Popen[bytes]:
         """Start ``args`` as child ``name``, output to ``logdir/name.log``; ``nice`` lowers
@@ -110,7 +112,7 @@ class Children:
         self.offsets[name] = log.tell()
         p = subprocess.Popen(
             args,
-            env=CHILD_ENV | dict(os.environ),
+            env=CHILD_ENV | dict(os.environ) | self.env,
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -208,18 +210,26 @@ def spawn_fleet(
     world_extra: list[str] | None = None,
     use_progress: bool = False,
     margin: float = MARGIN,
+    bodies: str = "world",
+    testbot_extra: Sequence[str] = (),
+    ros_domain: int | None = None,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
     endpoint (with ``start_router`` and port 0, the free port the router took); the
-    router links to the routers ``links``."""
+    router links to the routers ``links``. ``bodies="ros2"``: no world; one ROS 2 test
+    robot per agent instead (:func:`start_testbots`, ``testbot_extra`` its options),
+    each agent drives and reads its own (``--body ros2``)."""
     if start_router:
         connect = start_router_on(kids, connect, links=links)
     common = component_args(fleet, connect, epoch, speed)
-    world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
     radius = with_margin(load_environment(env), margin).robot.radius
-    world += ["--radius", repr(radius), *(world_extra or [])]
-    kids.start("world", world, nice=observer_nice)
+    if bodies == "ros2":
+        start_testbots(kids, env, starts, testbot_extra, ros_domain, wait=False)
+    else:
+        world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
+        world += ["--radius", repr(radius), *(world_extra or [])]
+        kids.start("world", world, nice=observer_nice)
     kids.start(
         "monitor",
         [
@@ -240,7 +250,13 @@ def spawn_fleet(
         nice=observer_nice,
     )
     # the robots publish from their first second on (joins): the observers must listen
-    kids.wait_ready("world", WORLD_READY)
+    if bodies == "ros2":
+        from ros2_edge.testbot import READY as TESTBOT_READY
+
+        for robot in starts:  # they started up while the monitor did
+            kids.wait_ready(f"bot-{robot}", TESTBOT_READY)
+    else:
+        kids.wait_ready("world", WORLD_READY)
     kids.wait_ready("monitor", MONITOR_READY)
     time.sleep(0.2)  # their subscriptions reach the router
     starting: list[str] = []  # at most STARTING agents start up at once
@@ -252,12 +268,40 @@ def spawn_fleet(
         extra += ["--adaptive"] if adaptive else []
         extra += ["--use-progress"] if use_progress else []
         extra += ["--margin", repr(margin)] if margin else []
+        extra += ["--body", "ros2"] if bodies == "ros2" else []
         if i == 0:  # the genesis robot creates the token with the fleet's roster
             extra += genesis_args(starts)
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
         kids.start(robot, args)
         starting.append(robot)
     return connect
+
+
+def start_testbots(
+    kids: Children,
+    env: str,
+    starts: Mapping[str, str],
+    extra: Sequence[str] = (),
+    domain: int | None = None,
+    wait: bool = True,
+) -> None:
+    """One ROS 2 test robot per robot (``bot-<robot>``), at its start endpoint, as fast as
+    the site's plans (its v_max), in ROS domain ``domain`` (None: a random one) on
+    localhost only (set in ``kids.env`` for every child from now on); waits until all
+    are up (``wait``)."""
+    from ros2_edge.ros import local_ros_env
+    from ros2_edge.testbot import READY as TESTBOT_READY
+
+    e = load_environment(env)
+    kids.env.update(local_ros_env(domain))
+    for robot, start in starts.items():
+        x, y = e.endpoint_position(start)
+        args = [PY, "-m", "ros2_edge.testbot", "--robot", robot, "--x", repr(x), "--y", repr(y)]
+        args += ["--v-max", repr(e.robot.vmax), "--seed", str(len(kids.procs)), *extra]
+        kids.start(f"bot-{robot}", args)
+    if wait:
+        for robot in starts:
+            kids.wait_ready(f"bot-{robot}", TESTBOT_READY)
 
 
 def genesis_args(starts: Mapping[str, str], acceptors: Sequence[str] = ()) -> list[str]:
@@ -387,6 +431,20 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         default=OBSERVER_NICE,
         help="world and monitor run this much lower in CPU priority than the agents (0: same)",
     )
+    p.add_argument(
+        "--bodies",
+        choices=("world", "ros2"),
+        default="world",
+        help="who moves the bodies: the world process, or one ROS 2 test robot per robot "
+        "(pip install '.[ros2]'; real time: --speed 1; docs/ROS2.md)",
+    )
+    p.add_argument(
+        "--ros-domain",
+        type=int,
+        default=None,
+        help="--bodies ros2: the ROS domain id (default: a random one, so parallel fleets "
+        "do not hear each other)",
+    )
     add_delay_args(p, "precedence", "the world moves bodies")
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
     p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
@@ -416,6 +474,15 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         p.error(f"--margin must be a finite number of metres >= 0, not {a.margin:g}")
     if a.use_progress and a.planner not in VIEW_PLANNERS:
         p.error(f"--use-progress needs --planner {' or '.join(VIEW_PLANNERS)} (not {a.planner})")
+    if a.bodies == "ros2":
+        if a.speed != 1.0:
+            p.error("--bodies ros2 runs in real time: --speed 1")
+        if a.delay_stops or a.delay_slow or a.delay_stop:
+            p.error("--bodies ros2: delays are the world's (stop a test robot instead)")
+        from ros2_edge.ros import missing
+
+        if (why := missing()) is not None:
+            p.error(f"--bodies ros2: {why}")
     if a.execution == "plan" and (a.delay_stops or a.delay_slow or a.delay_stop):
         p.error("--execution plan moves bodies exactly as planned: no delays")
     return a
@@ -479,6 +546,7 @@ def _certs(given: Path | None, logdir: Path, fleet: str, robots: list[str]) -> P
 
 async def launch(a: argparse.Namespace) -> int:
     """Run the fleet; returns the exit status."""
+    t_launch = time.time()
     logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-run-"))
     logdir.mkdir(parents=True, exist_ok=True)
     a.env = import_site(a.env, a.fleet_config, logdir)
@@ -508,6 +576,9 @@ async def launch(a: argparse.Namespace) -> int:
         f"{a.speed:g}x; logs in {logdir}" + (" (secure)" if a.secure is not None else ""),
         flush=True,
     )
+    started: float | None = None
+    disp_joined: list[float] = []
+    bots: dict[str, float] = {}
     try:
         connect = spawn_fleet(
             kids,
@@ -530,7 +601,10 @@ async def launch(a: argparse.Namespace) -> int:
             world_extra=world_args(a),
             use_progress=a.use_progress,
             margin=a.margin,
+            bodies=a.bodies,
+            ros_domain=a.ros_domain,
         )
+        started = time.time() - t_launch
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)
         bus = await open_bus(client_config(operator_name(), [connect]))
@@ -561,15 +635,23 @@ async def launch(a: argparse.Namespace) -> int:
             on_event=on_event,
         )
         disp.start()
+
+        async def joined() -> None:
+            await disp.all_joined.wait()
+            disp_joined.append(time.time() - t_launch)
+
+        waiter = asyncio.ensure_future(joined())
         runner = asyncio.ensure_future(disp.run())
         status = await _progress(a, kids, disp, counts, clock)
         usage = kids.usage("r")
+        bots = kids.usage("bot-r")
         bus.put(keys.control_by(operator_name()), json.dumps({"cmd": "stop"}).encode())
         for _ in range(100):
             if report_path.exists():
                 break
             await asyncio.sleep(0.1)
         runner.cancel()
+        waiter.cancel()
         if a.view:
             view.stop()
         bus.close()
@@ -580,6 +662,11 @@ async def launch(a: argparse.Namespace) -> int:
         return 1
     rep = json.loads(report_path.read_text())
     rep["agents"] = usage
+    rep["started_s"] = started
+    rep["joined_s"] = disp_joined[0] if disp_joined else None
+    if a.bodies == "ros2":
+        rep["testbots"] = bots
+        rep["ros_domain"] = kids.env.get("ROS_DOMAIN_ID")
     rep["robots"] = a.robots
     rep["env"] = env.name
     rep["speed"] = a.speed

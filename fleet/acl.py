@@ -178,7 +178,8 @@ def _read_rules(k: Keys) -> list[dict[str, Any]]:
 
 
 def _robot_rules(k: Keys, r: str) -> list[dict[str, Any]]:
-    own = [k.trajectory(r), k.events(r)]  # its advanced publishers
+    own = [k.trajectory(r), k.events(r), k.progress(r)]  # its advanced publishers
+    # (progress: a robot that drives a ROS 2 body reports it itself, ros2_edge)
     adv = [advanced(x) for x in own]
     return [
         _rule(
