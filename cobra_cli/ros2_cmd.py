@@ -2,7 +2,7 @@
 
 The flags are generated from :class:`ros2_bridge.config.BridgeConfig`; the bridge itself
 (:mod:`ros2_bridge.bridge`, rclpy) is imported only when the command runs, so ``cobra``
-works without the ``[ros2]`` extra. See ``docs/ROS2_BRIDGE.md``.
+works without the ``[ros2]`` extra. See ``docs/ROS2.md`` (the bridge).
 """
 
 from __future__ import annotations
