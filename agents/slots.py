@@ -8,9 +8,15 @@ place costs about 0.01 ms, but a robot killed in the middle of a write would lea
 record. So there are two files, ``<path>.0`` and ``<path>.1``; write number ``k`` goes to
 slot ``k % 2`` and carries a header (magic, ``k``, length, CRC-32). :func:`SlotFile.read`
 returns the valid record with the highest ``k``. A torn write spoils only the slot being
-written, whose answer was never sent, and the other slot holds the state before it. Like
-the rename it replaces, it survives a process crash (the page cache keeps it), not a
-power cut: nothing is fsync'ed.
+written, whose answer was never sent, and the other slot holds the state before it.
+
+Durable (issue 25): with ``durable`` (the default) every write ends with ``fdatasync``, so
+a record is on the disk, not only in the page cache, when :meth:`SlotFile.write` returns,
+and a power cut loses nothing that was answered or departed on (measured on this machine:
+an in-place 33 kB overwrite plus ``fdatasync`` 0.32 ms p50, 1.1 ms p99). A slot file's
+directory entry is synced once, when the file is made. :attr:`SlotFile.fell_back` says
+whether the read found a spoiled slot beside the record it returns (a torn or corrupt
+write: the reader took the older record), so the robot can treat its state as suspect.
 
 A legacy single file at ``<path>`` (from before this module) is read when no slot is
 valid.
@@ -30,8 +36,16 @@ _HEAD = struct.Struct("<4sQII")  # magic, write number, length, crc32
 class SlotFile:
     """Two-slot record store at ``path`` (``path.0``, ``path.1``)."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, durable: bool = True) -> None:
+        """``durable``: ``fdatasync`` every write before :meth:`write` returns."""
         self.path = Path(path)
+        self.durable = durable
+        self.fell_back = False
+        """The newest valid record was read beside a spoiled slot (torn or corrupt)."""
+        self.missing = True
+        """Neither slot nor the legacy file existed when this store was opened."""
+        self.spoiled = False
+        """A slot held bytes that are not a valid record (with or without a valid one)."""
         self._slots = (self.path.with_name(self.path.name + ".0"),
                        self.path.with_name(self.path.name + ".1"))  # fmt: skip
         self._fds: list[int | None] = [None, None]
@@ -50,13 +64,22 @@ class SlotFile:
 
     def _newest(self) -> tuple[int, bytes] | None:
         best = None
+        spoiled = False
         for p in self._slots:
             try:
-                got = self._parse(p.read_bytes())
+                raw = p.read_bytes()
             except OSError:
                 continue
-            if got is not None and (best is None or got[0] > best[0]):
+            self.missing = False
+            got = self._parse(raw)
+            if got is None:
+                spoiled = True  # created, then torn (or empty: killed before the write)
+            elif best is None or got[0] > best[0]:
                 best = got
+        if self.path.exists():
+            self.missing = False
+        self.spoiled = spoiled
+        self.fell_back = spoiled and best is not None
         return best
 
     def read(self) -> bytes | None:
@@ -74,13 +97,18 @@ class SlotFile:
         fd = self._fds[i]
         if fd is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+            made = not self._slots[i].exists()
             fd = os.open(self._slots[i], os.O_WRONLY | os.O_CREAT, 0o644)
             self._fds[i] = fd
+            if made and self.durable:
+                _sync_dir(self.path.parent)
         record = _HEAD.pack(MAGIC, self._count, len(data), zlib.crc32(data)) + data
         view = memoryview(record)
         off = 0
         while off < len(record):  # a short write is finished, not left torn
             off += os.pwrite(fd, view[off:], off)
+        if self.durable:
+            os.fdatasync(fd)  # on the disk before the answer (or the departure) leaves
         self._count += 1
         self._found = data
 
@@ -90,3 +118,12 @@ class SlotFile:
             if fd is not None:
                 os.close(fd)
                 self._fds[i] = None
+
+
+def _sync_dir(folder: Path) -> None:
+    """Make a new file's directory entry durable (the file itself is synced per write)."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+import pytest
 
 from agents.slots import SlotFile
 
@@ -44,3 +47,33 @@ def test_legacy_single_file_is_read_when_no_slot_is_valid(tmp_path: Path) -> Non
     assert s.read() == b"old format"
     s.write(b"new")
     assert SlotFile(tmp_path / "r1.acceptor").read() == b"new"
+
+
+def test_a_read_says_when_it_fell_back_or_found_nothing(tmp_path: Path) -> None:
+    fresh = SlotFile(tmp_path / "r1.acceptor")
+    assert fresh.missing and not fresh.fell_back and not fresh.spoiled
+    fresh.write(b"A" * 100)
+    fresh.write(b"B" * 100)
+    fresh.close()
+    clean = SlotFile(tmp_path / "r1.acceptor")
+    assert not clean.missing and not clean.fell_back and not clean.spoiled
+    slot1 = tmp_path / "r1.acceptor.1"
+    slot1.write_bytes(slot1.read_bytes()[:40])  # the write of B torn by a power cut
+    torn = SlotFile(tmp_path / "r1.acceptor")
+    assert torn.read() == b"A" * 100 and torn.fell_back and torn.spoiled
+    (tmp_path / "r1.acceptor.0").write_bytes(b"")  # nothing valid at all
+    gone = SlotFile(tmp_path / "r1.acceptor")
+    assert gone.read() is None and gone.spoiled and not gone.fell_back and not gone.missing
+
+
+def test_durable_writes_call_fdatasync(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    synced: list[int] = []
+    real = os.fdatasync
+    monkeypatch.setattr(os, "fdatasync", lambda fd: (synced.append(fd), real(fd))[1])
+    s = SlotFile(tmp_path / "r1.acceptor")
+    s.write(b"x")
+    s.write(b"y")
+    assert len(synced) == 2
+    lazy = SlotFile(tmp_path / "r2.acceptor", durable=False)
+    lazy.write(b"z")
+    assert len(synced) == 2 and SlotFile(tmp_path / "r2.acceptor").read() == b"z"
