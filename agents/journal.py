@@ -5,11 +5,12 @@ ids of the last :data:`KEEP_FINISHED` finished tasks (the robot can still say wh
 it finished after a restart, though its events may have been lost meanwhile). The robot
 core changes it and asks its driver to persist it (:class:`agents.robot.Persist`); the
 Zenoh agent writes it as JSON into the two slots of an :class:`agents.slots.SlotFile`
-(:func:`write_journal`; overwritten in place and ``fdatasync``'ed before the write returns,
-like the acceptor's state, so it survives a power cut) and reads it back on restart with :func:`read_journal`
-(a journal from before the slots, one JSON file at the path itself, is read too). A
-temporary file renamed over the old one, with fsync, cost 3.5 ms per write on the
-robot's event loop (``docs/BENCHMARKS.md``), one of them on every commit.
+(:func:`write_journal`; overwritten in place and ``fdatasync``'ed before the write
+returns, like the acceptor's state, so it survives a power cut) and reads it back on
+restart with :func:`read_journal` (a journal from before the slots, one JSON file at
+the path itself, is read too). A temporary file renamed over the old one, with fsync,
+cost 3.5 ms per write on the robot's event loop (``docs/BENCHMARKS.md``), one of them on
+every commit; an in-place overwrite with ``fdatasync`` about 0.3 ms.
 It also keeps the last trajectory the robot departed on, written before it departs: a
 restarted robot takes its position from there, never from Φ alone. On restart a task
 whose goal is where that trajectory ends (it finished the move while the agent was down)

@@ -32,6 +32,7 @@ from pydantic import BaseModel, Field
 from agents.agent_core import AgentConfig, Plan
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
+from agents.marker import Marker, boot_id, judge, read_marker, write_marker
 from agents.robot import (
     Note,
     Persist,
@@ -201,6 +202,15 @@ class AgentProcess:
             SlotFile(self.journal_path.with_suffix(".acceptor")) if self.journal_path else None
         )
         stored = self.store.read() if self.store is not None else None
+        # issue 25: how far the stored state holds (agents/marker.py), then the new marker
+        self.marker = SlotFile(self.journal_path.with_suffix(".run")) if self.journal_path else None
+        self.trust = None
+        if self.marker is not None and self.journal_file is not None and self.store is not None:
+            self.boot = boot_id()
+            self.trust = judge(read_marker(self.marker), self.journal_file, self.store, self.boot)
+            write_marker(self.marker, Marker(self.boot, clean=False, durable=True))
+            if self.trust.why != "trusted":
+                print(f"agent {self.robot}: stored state: {self.trust.why}", file=sys.stderr)
         endpoints = {n: env.endpoint_position(n) for n in env.endpoint_names}
         self.node = RobotNode(
             self.robot,
@@ -215,6 +225,8 @@ class AgentProcess:
             acceptors=tuple(cfg.acceptors) or None,
             stored=stored,
             parked=self._parked(cfg.roster, env, clock.now()),
+            amnesiac=self.trust is not None and self.trust.amnesiac,
+            blank=self.trust is not None and self.trust.blank and not cfg.genesis,
         )
         self.mutex = threading.RLock()
         """Held by whatever runs the node: the loop, or Zenoh's thread for an acceptor's
@@ -261,6 +273,8 @@ class AgentProcess:
         self.bus.queryable(k.token_query(r), self._on_query, now=self._on_query_now)
         if self.cfg.use_progress:  # issue 15: late robots (agents/view.py)
             self.bus.subscribe(k.all_progress, self._on_progress)
+        else:  # issue 25: the own body's pose, for the interlock
+            self.bus.subscribe(k.progress(r), self._on_progress)
         self.bus.alive(k.alive(r))
         self.bus.watch_alive(k.all_alive, self._on_alive)
         self._do(self.node.start(self.clock.now()))
@@ -493,9 +507,14 @@ class AgentProcess:
         self.wake.set()
 
     def _store(self, a: tp.Store) -> None:
-        """Write the acceptor's state (a process crash keeps it: page cache)."""
+        """Write the acceptor's state (synced: on the disk before the answer leaves)."""
         if self.store is not None:
             self.store.write(a.data)
+
+    def clean_stop(self) -> None:
+        """After the last write of a stop on a signal: mark the state as cleanly left."""
+        if self.marker is not None and self.trust is not None:
+            write_marker(self.marker, Marker(self.boot, clean=True, durable=True))
 
     def _broadcast(self, msg: Any) -> None:
         """Put a broadcast; a beacon (and whatever follows it) waits ``beacon_delay``, or
@@ -545,6 +564,8 @@ async def run(cfg: AgentProcessConfig) -> None:
         timers.cancel()
     finally:
         bus.close()
+    with agent.mutex:  # a signal, not a crash: no write comes after this
+        agent.clean_stop()
 
 
 def main(argv: list[str] | None = None) -> int:

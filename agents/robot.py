@@ -49,6 +49,16 @@ What it decides (the protocol and its safety argument: ``docs/PROTOCOL.md``):
 - **Who takes part.** Broadcasts and handovers count only from robots whose liveliness
   token this robot sees.
 - **Departure** of a committed trajectory: :func:`departure_of`, the one definition.
+- **Amnesia** (issue 25): a robot whose stored state is in doubt (``amnesiac``: missing,
+  torn, or not synced before a reboot; ``blank``: none at all) neither asks for the token
+  nor answers as an acceptor until its acceptor has recovered from a quorum
+  (:attr:`~token_protocol.node.TokenNode.amnesiac`); it then takes its position from the
+  chosen Φ, never from its journal.
+- **The physical interlock**: once the body's pose is known (its own
+  :class:`~fleet.messages.Progress`), the robot joins only where its body is and never
+  plans a departure while its body is more than ``RobotConfig.interlock`` from the
+  trajectory it follows; it says so with an ``interlock`` event. A body stranded off
+  every endpoint takes no task (it needs the operator).
 """
 
 from __future__ import annotations
@@ -67,6 +77,7 @@ from agents.agent_core import (
     Plan,
     ReleaseToken,
     RequestToken,
+    endpoint_at,
 )
 from agents.journal import Journal
 from agents.taskbook import PERSISTED, TaskBook, cancel_of
@@ -128,6 +139,8 @@ class RobotConfig:
     token: tp.TokenConfig = field(default_factory=tp.TokenConfig)
     radius: float = RADIUS
     think: float = 0.0
+    interlock: float = 0.5
+    """How far (m) the body may be from where its trajectory says before it is not moved."""
 
 
 def departure_of(traj: Trajectory) -> float:
@@ -210,6 +223,9 @@ class RobotNode:
         stored: bytes | None = None,
         inc: int | None = None,
         parked: Mapping[str, list[list[float]]] | None = None,
+        amnesiac: bool = False,
+        blank: bool = False,
+        await_pose: bool = False,
     ) -> None:
         """``journal``: the robot's journal (None: tasks live in memory only);
         ``restarted``: the robot ran before under this name (its journal existed); its
@@ -218,7 +234,9 @@ class RobotNode:
         simulated in one process); ``roster`` / ``acceptors``: the fleet's members and
         acceptor set at genesis; ``stored``: this robot's acceptor state (None after a
         restart: it lost it, and answers no acceptor query); ``parked``: for the genesis
-        robot, where every member stands (Φ reserves them before they join)."""
+        robot, where every member stands (Φ reserves them before they join);
+        ``amnesiac`` / ``blank``: its stored state is in doubt / absent (module docstring);
+        ``await_pose``: join only once the body's pose is known (after a power cut)."""
         self.robot = robot
         self.endpoints = dict(endpoints)
         self.config = config
@@ -229,11 +247,13 @@ class RobotNode:
         own = None if restarted else self.core.trajectory.to_wire()
         if restarted and journal is not None and journal.trajectory is not None:
             own = journal.trajectory
+        if amnesiac or blank:
+            own = None  # learned from the chosen Φ, never from a journal in doubt
         self.token = tp.TokenNode(
             robot, config.token, now, genesis=genesis, phi=parked, trajectory=own,
             peers=peers,
             roster=roster, acceptors=acceptors, stored=stored,
-            amnesiac=restarted and stored is None, inc=inc,
+            amnesiac=(restarted and stored is None) or amnesiac, inc=inc, blank=blank,
         )  # fmt: skip
         self.journal = journal
         self.tasks = TaskBook(robot, journal.states if journal is not None else None)
@@ -247,6 +267,14 @@ class RobotNode:
             tuple[tuple[tuple[int, str, int], int], float, dict[str, Trajectory]] | None
         ) = None
         self._released_at: float | None = None
+        self._await_join = False  # start() waits for recovery (and the pose, if asked)
+        self._await_pose = await_pose
+        self._body: tuple[float, float, float, bool] | None = None
+        """(t, x, y, stopped): where the body was at fleet time t (its progress, lateness
+        taken off); a stopped body stays there."""
+        self._interlocked = False
+        self.stranded = False
+        """The body stands off every endpoint, away from its trajectory: it takes no task."""
 
     # ---------------------------------------------------------------- observation
     @property
@@ -288,7 +316,8 @@ class RobotNode:
     def start(self, now: float) -> list[RobotAction]:
         """Store the new incarnation, then ask for the token once to join the fleet."""
         out = self._token_actions(self.token.boot(), now)
-        return self._out(out + self._token_actions(self.token.want(now), now))
+        self._await_join = True  # recovery first (and the body's pose, if asked)
+        return self._out(out + self._maybe_join(now))
 
     def on_task_message(self, data: bytes, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
         """Bytes on the robot's task key: a task (:meth:`submit`) or a cancel request
@@ -309,6 +338,10 @@ class RobotNode:
             except WireError as exc:
                 ev = Event(robot=self.robot, kind="rejected", t=now, reason=f"bad task: {exc}")
                 return {"accepted": False, "reason": ev.reason}, [Publish("events", ev)]
+        if self.stranded:
+            why = "the body stands off the roadmap, away from its trajectory (interlock)"
+            ev = Event(robot=self.robot, kind="rejected", t=now, task_id=task.task_id, reason=why)
+            return {"accepted": False, "reason": why}, self._out([Publish("events", ev)])
         actions = self.core.handle_task(task, now)
         for a in actions:
             if isinstance(a, Emit) and a.event.kind == "rejected":
@@ -396,6 +429,7 @@ class RobotNode:
             acts = self.token.on_no_reply(recipient, query, now)
             return self._out(self._token_actions(acts, now))
         out = self._token_actions(self.token.on_reply(recipient, answer, now), now)
+        out += self._maybe_join(now)
         if isinstance(answer, HandoverAck) and answer.accepted and isinstance(query, Handover):
             log = TokenLog(robot=self.robot, kind="handover", t=now, epoch=query.token.epoch,
                            seq=answer.seq, handover_ms=elapsed_ms)  # fmt: skip
@@ -417,10 +451,15 @@ class RobotNode:
     def on_progress(self, msg: Progress, now: float) -> list[RobotAction]:
         """A body's progress, from the world (used with ``AgentConfig.use_progress``)."""
         pos = (msg.knots[-1][1], msg.knots[-1][2]) if msg.knots else None
+        extra: list[RobotAction] = []
+        if msg.robot == self.robot and msg.knots:
+            t, x, y = msg.knots[-1]
+            self._body = (t - msg.late_s, x, y, msg.stopped and msg.resume_at is None)
+            extra = self._maybe_join(now)
         acts = self.core.handle_progress(
             msg.robot, msg.t, msg.late_s, msg.stopped, pos, now, msg.resume_at
         )
-        return self._out(self._core_actions(acts, now))
+        return self._out(extra + self._core_actions(acts, now))
 
     def on_plan(self, traj: Trajectory | None, n: int, now: float) -> list[RobotAction]:
         """The planner's answer to :class:`Plan` number ``n`` (None: no plan in time)."""
@@ -437,6 +476,43 @@ class RobotNode:
             if self.token.state is tp.State.USING and held is not None and held.version == th[0]:
                 out += self._core_actions(self.core.handle_token(th[2], now), now)
         return self._out(out)
+
+    # ---------------------------------------------------------------- amnesia, interlock
+    def _maybe_join(self, now: float) -> list[RobotAction]:
+        """Ask for the token to join once the acceptor has recovered (and the body's pose
+        is known, if :meth:`__init__` was told to wait for it)."""
+        if not self._await_join or self.token.amnesiac:
+            return []
+        if self._await_pose and self._body is None:
+            return []
+        self._await_join = False
+        return self._token_actions(self.token.want(now), now)
+
+    def _body_far(self, traj: Trajectory, now: float) -> tuple[float, float] | None:
+        """Where the body is, if it is farther than the interlock's tolerance from where
+        ``traj`` says it is (None: near, or the pose is unknown)."""
+        body = self._body
+        if body is None:
+            return None
+        t, x, y, stopped = body
+        ex, ey = traj.position(max(now if stopped else t, traj.start_time))
+        if math.hypot(ex - x, ey - y) <= self.config.interlock:
+            self._interlocked = False
+            return None
+        return (x, y)
+
+    def _interlock(
+        self, where: tuple[float, float], traj: Trajectory, now: float
+    ) -> list[RobotAction]:
+        """The alert (once until the body is back where it should be)."""
+        if self._interlocked:
+            return []
+        self._interlocked = True
+        ex, ey = traj.position(max(now, traj.start_time))
+        d = math.hypot(ex - where[0], ey - where[1])
+        why = (f"body at ({where[0]:.2f}, {where[1]:.2f}), {d:.2f} m from its trajectory: "
+               "not moving it")  # fmt: skip
+        return [Publish("events", Event(robot=self.robot, kind="interlock", t=now, reason=why))]
 
     # ---------------------------------------------------------------- the task book
     def _out(self, actions: list[RobotAction]) -> list[RobotAction]:
@@ -499,6 +575,11 @@ class RobotNode:
             if mine is None:  # the world learns where it stands
                 x, y = self.endpoints[self.start_endpoint]
                 mine = Trajectory.stationary(x, y, now)
+            far = self._body_far(mine, now)
+            if far is not None:  # the body is elsewhere (halted at a power cut): stay there
+                out += self._interlock(far, mine, now)
+                mine = Trajectory.stationary(far[0], far[1], now)
+            self.stranded = endpoint_at(self.endpoints, mine.goal) is None
             if token.phi.get(self.robot) != mine.to_wire():
                 self._unpublished = _Unpublished(mine, None, None)
             self.core.handle_join(mine)
@@ -506,7 +587,8 @@ class RobotNode:
             self.joined = True
             ev = Event(robot=self.robot, kind="joined", t=now, goal=self.core.at)
             out.append(Publish("events", ev))
-            out += self._replay_journal(mine, now)
+            if not self.stranded:
+                out += self._replay_journal(mine, now)
             if self.core.phase != "waiting":
                 return out + self._release(phi, now, depart_by=math.inf)
         if self.config.think > 0:
@@ -575,7 +657,13 @@ class RobotNode:
                 if self.joined:
                     out += self._token_actions(self.token.want(now), now)
             elif isinstance(a, Plan):
-                out.append(a)
+                far = self._body_far(self.core.trajectory, now)
+                if far is None and not self.stranded:
+                    out.append(a)
+                    continue
+                if far is not None:  # no departure from where the body is not: no plan
+                    out += self._interlock(far, self.core.trajectory, now)
+                out += self._core_actions(self.core.handle_plan(None, now, a.n), now)
             elif isinstance(a, Commit):
                 rec = self.core.current
                 self._unpublished = _Unpublished(

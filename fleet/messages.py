@@ -38,6 +38,7 @@ EventKind = Literal[
     "roster",
     "delayed",
     "resumed",
+    "interlock",
 ]
 
 

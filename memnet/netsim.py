@@ -21,6 +21,16 @@ operator cancel each task with probability P, up to S s (default 3 s) after it w
 (a cancelled task is replaced, as a refused one is). The liveliness lease is ``lease``
 (2 s).
 
+Storage faults (issue 25): ``powercut:R[/D]`` cuts one robot's power (its body halts where
+it is, its agent restarts ``D`` s later, default 5 s); ``lostdisk:R[/D]`` the same, and it
+restarts with no stored state at all (a replaced disk); ``sitecut:R[/D]`` cuts every robot
+at once (R per minute for the whole fleet); ``torn:R[/D]`` a power cut in the middle of
+the acceptor's write of an answer it had already given (a disk that lied about its
+flush): that record is lost, and the slot it spoiled says so. Each restart is told how
+its state was left, as the Zenoh agent judges it (:mod:`agents.marker`), and is given its
+body's pose. ``nosync`` runs the storage as it was before issue 25: a power cut loses the
+last write of the journal and of the acceptor, nothing is detected, and no pose is given.
+
 The operator's side (:class:`Fleet`): :meth:`Fleet.cancel` sends a cancel to a robot's
 task key (its answer lands in :attr:`Fleet.answers`), :meth:`Fleet.status` asks every
 robot that answers what it knows of a task (``cobra task status``), :meth:`Fleet.inject`
@@ -48,8 +58,8 @@ from agents.robot import (
     RobotNode,
     TrajectoryCache,
 )
-from execution.motion import jump
-from fleet.messages import Event, TaskState, TokenLog, TrajectoryMsg
+from execution.motion import executed_motion, jump
+from fleet.messages import Event, Progress, TaskState, TokenLog, TrajectoryMsg
 from fleet.wire import pack, unpack
 from memnet.vnet import NetConfig, Query, VirtualNet
 from planner.collision import check_all
@@ -86,6 +96,13 @@ class Faults:
     cancel: float = 0.0
     """Probability that the operator cancels a task (not a rate)."""
     cancel_within: float = 3.0
+    powercut: float = 0.0
+    lostdisk: float = 0.0
+    sitecut: float = 0.0
+    torn: float = 0.0
+    power_after: float = 5.0
+    """How long a cut robot stays off (s) (``powercut``, ``lostdisk``, ``sitecut``, ``torn``)."""
+    nosync: bool = False
 
     @classmethod
     def parse(cls, spec: str) -> Faults:
@@ -94,7 +111,14 @@ class Faults:
         for part in (p.strip() for p in spec.split(",") if p.strip()):
             name, _, value = part.partition(":")
             try:
-                if name in ("kill", "freeze"):
+                if name == "nosync":
+                    kw["nosync"] = True
+                elif name in ("powercut", "lostdisk", "sitecut", "torn"):
+                    rate, _, dur = value.partition("/")
+                    kw[name] = _rate(rate)
+                    if dur:
+                        kw["power_after"] = _seconds(dur)
+                elif name in ("kill", "freeze"):
                     rate, _, dur = value.partition("/")
                     kw[name] = _rate(rate)
                     if dur:
@@ -124,7 +148,8 @@ class Faults:
                 else:
                     raise FaultError(
                         f"unknown fault {name!r} "
-                        "(kill, freeze, blip, split, loss, dup, reorder, delay, cancel)"
+                        "(kill, freeze, blip, split, loss, dup, reorder, delay, cancel, "
+                        "powercut, lostdisk, sitecut, torn, nosync)"
                     )
             except (ValueError, TypeError) as exc:
                 if isinstance(exc, FaultError):
@@ -194,6 +219,10 @@ class NetSimReport:
     """Cancels the operator sent."""
     cancelled: int = 0
     """Tasks the robots cancelled (the others had their trajectory committed, or ended)."""
+    powercuts: int = 0
+    """Robots whose power was cut (each of a site-wide cut counts)."""
+    interlocks: int = 0
+    """``interlock`` events: a robot refused to move a body that was not where it thought."""
 
 
 @dataclass(frozen=True)
@@ -226,12 +255,16 @@ class Fleet:
         self.net.liveliness = self._liveliness
         self.endpoints = {n: env.endpoint_position(n) for n in env.endpoint_names}
         acfg = AgentConfig(cfg.window, cfg.adaptive, cfg.delta, keep_records=None)
-        self.rcfg = RobotConfig(agent=acfg, token=cfg.token, radius=env.robot.radius)
+        self.rcfg = RobotConfig(
+            agent=acfg, token=cfg.token, radius=env.robot.radius, interlock=1e-3
+        )  # fmt: skip  (bodies here are exact)
         self.nodes: dict[str, RobotNode] = {}
         self.shared = TrajectoryCache()  # one process: the planner's caches hit across robots
         self.incarnation = dict.fromkeys(self.robots, 0)
         self.journals: dict[str, dict[str, Any]] = {}
         self.stores: dict[str, bytes] = {}  # each robot's acceptor state ("disk")
+        self.unsynced: dict[str, tuple[Any, Any]] = {}  # nosync: (journal, store) before the last
+        self.halts: dict[str, Trajectory] = {}  # a body that halted at a power cut, until it moves
         self.plans: dict[str, list[str]] = {}  # robot -> others its current plan did not see
         self.using: dict[str, tuple[int, str]] = {}  # robot -> lineage of its grant
         self._last_fire: dict[str, tuple[float | None, int]] = {}
@@ -291,10 +324,12 @@ class Fleet:
             if isinstance(a, Publish):
                 self._publish(robot, a.msg, now)
             elif isinstance(a, Persist):
+                self._unsynced(robot, journal=self.journals.get(robot))
                 self.journals[robot] = a.data
             elif isinstance(a, tp.Broadcast):
                 self.net.broadcast(robot, self._pack(a.msg), self._on_broadcast)
             elif isinstance(a, tp.Store):
+                self._unsynced(robot, store=self.stores.get(robot))
                 self.stores[robot] = a.data
             elif isinstance(a, tp.Send):
                 self._query(robot, a)
@@ -306,6 +341,14 @@ class Fleet:
         if t is not None:
             inc = self.incarnation[robot]
             self.net.wake(robot, t, partial(self._timer, robot, inc))
+
+    _KEEP = object()
+
+    def _unsynced(self, robot: str, journal: Any = _KEEP, store: Any = _KEEP) -> None:
+        """Remember what the disk held before this write (a power cut may lose it)."""
+        j, st = self.unsynced.get(robot, (None, None))
+        self.unsynced[robot] = (j if journal is Fleet._KEEP else journal,
+                                st if store is Fleet._KEEP else store)  # fmt: skip
 
     def _timer(self, robot: str, inc: int, now: float) -> None:
         if self.incarnation[robot] != inc:
@@ -333,6 +376,7 @@ class Fleet:
                 if j.distance > 1e-6:
                     self.report.jumps.append((robot, j.t, j.distance))
             past.append(traj)  # the body follows it from now on
+            self.halts.pop(robot, None)
             if self.cfg.record is not None:
                 self.cfg.record.add(msg)
             self.net.broadcast(robot, self._pack(msg), self._on_trajectory)
@@ -361,8 +405,8 @@ class Fleet:
         seen = {tuple(tuple(k) for k in tr.to_wire()) for tr in reserved}
         out = []
         for other, past in self.committed.items():
-            if other == robot or not past:
-                continue
+            if other == robot or not past or self.halts.get(other) is past[-1]:
+                continue  # a halted body follows no trajectory: it is a fault, not a plan
             knots = tuple(tuple(k) for k in past[-1].to_wire())
             if knots in seen or (knots[-1][0] < now and (knots[-1],) in seen):
                 continue
@@ -382,6 +426,8 @@ class Fleet:
 
     def _event(self, robot: str, ev: Event, now: float) -> None:
         self.events.append(ev)
+        if ev.kind == "interlock":
+            self.report.interlocks += 1
         if self.cfg.record is not None:
             self.cfg.record.add(ev)
         if ev.kind == "arrived":
@@ -410,6 +456,7 @@ class Fleet:
             node, now = self.nodes[q.recipient], self._now(q.recipient)
             for act in node.on_query(self._unpack(q.payload), now):  # stores, then the answer
                 if isinstance(act, tp.Store):
+                    self._unsynced(q.recipient, store=self.stores.get(q.recipient))
                     self.stores[q.recipient] = act.data  # on "disk" before the answer
                 elif isinstance(act, tp.Reply):
                     answer = act.msg
@@ -499,7 +546,10 @@ class Fleet:
     # -- faults -------------------------------------------------------------------------
     def schedule_faults(self) -> None:
         f, rng, horizon = self.cfg.faults, self.net.rng, self.cfg.max_time
-        for kind, rate in (("kill", f.kill), ("freeze", f.freeze), ("blip", f.blip)):
+        per_robot = (("kill", f.kill), ("freeze", f.freeze), ("blip", f.blip),
+                     ("powercut", f.powercut), ("lostdisk", f.lostdisk),
+                     ("torn", f.torn))  # fmt: skip
+        for kind, rate in per_robot:
             if rate <= 0:
                 continue
             for r in self.robots:
@@ -507,10 +557,11 @@ class Fleet:
                 while t < horizon:
                     self.net.at(t, None, partial(self._fault, kind, r))
                     t += rng.expovariate(rate / 60.0)
-        t = rng.expovariate(f.split / 60.0) if f.split > 0 else horizon
-        while t < horizon:  # a rate for the whole fleet
-            self.net.at(t, None, partial(self._fault, "split", self.robots[0]))
-            t += rng.expovariate(f.split / 60.0)
+        for kind, rate in (("split", f.split), ("sitecut", f.sitecut)):
+            t = rng.expovariate(rate / 60.0) if rate > 0 else horizon
+            while t < horizon:  # a rate for the whole fleet
+                self.net.at(t, None, partial(self._fault, kind, self.robots[0]))
+                t += rng.expovariate(rate / 60.0)
 
     def _fault(self, kind: str, robot: str) -> None:
         f = self.cfg.faults
@@ -521,7 +572,7 @@ class Fleet:
             self.inject("split", robot, f.split_for, side=half)
             return
         durations = {"kill": f.restart_after, "freeze": f.freeze_for, "blip": f.blip_for}
-        self.inject(kind, robot, durations[kind])
+        self.inject(kind, robot, durations.get(kind, f.power_after))
 
     def inject(self, kind: str, robot: str, duration: float, side: list[str] | None = None) -> None:
         """A fault now: ``kill`` (restart ``duration`` s later with its journal and acceptor
@@ -532,6 +583,13 @@ class Fleet:
             self.report.splits += 1
             group = side if side is not None else [r for r in self.robots if r <= robot]
             self.net.partition([group], now, now + duration, gone_after=self.cfg.lease)
+            return
+        if kind == "sitecut":
+            for r in self.robots:
+                self._cut(r, duration, "powercut")
+            return
+        if kind in ("powercut", "lostdisk", "torn"):
+            self._cut(robot, duration, kind)
             return
         if host.crashed or host.frozen:
             return
@@ -561,6 +619,33 @@ class Fleet:
             delay = self.net.rng.uniform(*self.cfg.faults.delay)
             self.net.at(self.net.now + delay, r, partial(self._on_broadcast, r, data), prio=0)
 
+    def _cut(self, robot: str, duration: float, how: str) -> None:
+        """Cut ``robot``'s power now (``how``: powercut, lostdisk, torn): the body halts
+        where it is; with ``nosync`` the last write of each store is lost, with ``torn``
+        the acceptor's last one (detected)."""
+        host, now = self.net.hosts[robot], self.net.now
+        if host.crashed:
+            return
+        self.report.powercuts += 1
+        self._retire(robot)
+        self.net.crash(robot, now, gone_after=0.05)
+        starts = self.tasks.start_positions()
+        x, y = executed_motion(self.committed[robot], starts.get(robot)).position(now)
+        halt = Trajectory.stationary(x, y, now)
+        self.committed[robot].append(halt)
+        self.halts[robot] = halt
+        j, st = self.unsynced.pop(robot, (None, None))
+        for lost, data, keep in (
+            (self.cfg.faults.nosync, self.journals, j),
+            (self.cfg.faults.nosync or how == "torn", self.stores, st),
+        ):
+            if lost:
+                if keep is None:
+                    data.pop(robot, None)
+                else:
+                    data[robot] = keep
+        self.net.at(now + duration, None, partial(self._restart, robot, how))
+
     def _retire(self, robot: str) -> None:
         """Keep the task records of the incarnation that dies (its plan dies with it)."""
         self.plans.pop(robot, None)
@@ -570,10 +655,20 @@ class Fleet:
                 self.records[robot][rec.task_id] = rec
         self.incarnation[robot] += 1
 
-    def _restart(self, robot: str) -> None:
+    def _restart(self, robot: str, how: str = "kill") -> None:
+        """Start ``robot`` again with what its disk holds (``how`` it went down: kill,
+        powercut, lostdisk or torn; see the module docstring)."""
         self.net.revive(robot)
         now = self._now(robot)
         alive = tuple(r for r in self.robots if not self.net.hosts[r].crashed)
+        nosync = self.cfg.faults.nosync
+        if how == "lostdisk":
+            self.journals.pop(robot, None)
+            self.stores.pop(robot, None)
+        pose = None
+        if how != "kill" and not nosync:
+            starts = self.tasks.start_positions()
+            pose = executed_motion(self.committed[robot], starts.get(robot)).position(now)
         node = RobotNode(
             robot,
             self.endpoints,
@@ -581,13 +676,20 @@ class Fleet:
             self.rcfg,
             now,
             journal=Journal(self.journals.get(robot)),
-            restarted=True,
+            restarted=how != "lostdisk",  # the agent sees no journal on a new disk
             peers=alive,
             trajectories=self.shared,
             roster=tuple(self.robots),
             stored=self.stores.get(robot),
+            amnesiac=how == "torn" and not nosync,
+            blank=how == "lostdisk" and not nosync,
+            await_pose=pose is not None,
         )
         self.nodes[robot] = node
+        if pose is not None:  # the body's pose, as the world publishes it
+            msg = Progress(robot=robot, t=now, left=-1, stopped=True,
+                           knots=[(now, pose[0], pose[1])])  # fmt: skip
+            self.step(robot, node.on_progress(msg, now))
         for other in alive:
             if other != robot:
                 self.net.at(

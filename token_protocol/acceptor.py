@@ -13,8 +13,15 @@ the ballot it reserves for the next holder, if any).
   reserved ballot, so no election can slip in between a holder and its successor.
 
 The state must survive a restart (:meth:`dump` / :meth:`load`; the binding writes it
-before it sends the answer, as :class:`~token_protocol.actions.Store` says). An acceptor that lost
-its state (``amnesiac``) answers nothing until the operator re-adds it to the roster.
+durably before it sends the answer, as :class:`~token_protocol.actions.Store` says). An
+acceptor whose state may have lost answered writes (``amnesiac``: its store was missing,
+torn, or written without ``fdatasync`` before a reboot) answers no Prepare and no Accept
+until it has *recovered* (:meth:`recover`): learned the ballot floor and the newest
+proposal from a quorum of the other acceptors, which it asks with a *probe*, a Prepare of
+ballot ``n`` = 0 that every acceptor refuses while saying what it holds (:meth:`on_prepare`;
+``reason`` "probe", "amnesiac" or "blank"). The flag is stored with the state
+(:meth:`dump`), so it lasts over further restarts until recovery completes. ``blank``:
+the robot had no state at all (a first start, or a replaced disk: they look the same).
 A short *stickiness* (``sticky_until``, fed by the holder's beacons) makes it refuse the
 Prepares of other robots while a holder is visibly active: that affects only liveness (a
 returning minority does not depose a working holder), never safety.
@@ -46,16 +53,19 @@ class Acceptor:
         stored: bytes | None = None,
         *,
         amnesiac: bool = False,
+        blank: bool = False,
         sticky: float = 0.0,
     ) -> None:
-        """``sticky``: how long an accept or a holder's beacon keeps other elections off."""
+        """``sticky``: how long an accept or a holder's beacon keeps other elections off;
+        ``amnesiac`` / ``blank``: see the module docstring (a stored flag stays set)."""
         self.robot = robot
         self.sticky = sticky
         self.promised: Ballot = ZERO
         self.prepared = False
         """``promised`` came from a Prepare of exactly that ballot (duplicates re-promise)."""
         self.accepted: Accept | None = None
-        self.amnesiac = amnesiac
+        self.amnesiac = amnesiac or blank
+        self.blank = blank
         self.sticky_until = -1.0
         self.sticky_holder: str | None = None
         self.inc = 0
@@ -73,6 +83,8 @@ class Acceptor:
                 "prepared": self.prepared,
                 "accepted": acc,
                 "inc": self.inc,
+                "amnesiac": self.amnesiac,
+                "blank": self.blank,
             }
         )
         return data
@@ -86,18 +98,40 @@ class Acceptor:
             accepted = decode(acc) if acc is not None else None
             prepared = bool(raw.get("prepared", False))
             inc = int(raw.get("inc", 0))
+            amnesiac, blank = bool(raw.get("amnesiac", False)), bool(raw.get("blank", False))
         except (KeyError, TypeError, ValueError) as exc:
             raise ProtocolError(f"bad acceptor state: {exc}") from None
         if accepted is not None and not isinstance(accepted, Accept):
             raise ProtocolError("bad acceptor state: accepted is not an Accept")
         self.promised, self.accepted, self.prepared, self.inc = promised, accepted, prepared, inc
+        self.blank = self.blank or blank  # flags stored before recovery stay set
+        self.amnesiac = self.amnesiac or amnesiac or self.blank
+
+    def recover(self, floor: Ballot, newest: Accept | None) -> bool:
+        """Take what a quorum of the other acceptors holds: promise at least ``floor``,
+        keep the newest proposal among theirs and this one's; answer again. True if the
+        state changed (store it)."""
+        if not self.amnesiac:
+            return False
+        if floor.key > self.promised.key:
+            self.promised, self.prepared = floor, False
+        cur = self.accepted
+        if newest is not None and (cur is None or newest.token.version > cur.token.version):
+            self.accepted = newest
+        self.amnesiac = self.blank = False
+        return True
 
     # ---------------------------------------------------------------- inputs
     def on_prepare(self, msg: Prepare, now: float) -> tuple[Promise | None, bool]:
-        """The answer to a Prepare (None: stay silent) and whether the state changed."""
+        """The answer to a Prepare (None: stay silent) and whether the state changed; a
+        probe (ballot ``n`` = 0) is refused, with what this acceptor holds, even when
+        amnesiac."""
+        b = msg.ballot
+        if b.n == 0:
+            why = "blank" if self.blank else "amnesiac" if self.amnesiac else "probe"
+            return self._promise(b, False, why), False
         if self.amnesiac:
             return None, False
-        b = msg.ballot
         dup = b == self.promised and self.prepared
         if now < self.sticky_until and not dup and b.robot != self.sticky_holder:
             why = "a holder is active"

@@ -176,16 +176,19 @@ class TokenNode:
         stored: bytes | None = None,
         amnesiac: bool = False,
         inc: int | None = None,
+        blank: bool = False,
     ) -> None:
         """``roster``: the fleet's members at genesis (every node should be given the
         same; the genesis node's is what counts); ``acceptors``: the acceptor set (default:
         the first ``config.acceptors`` members by name); ``trajectory``: the one this
         robot follows now (a journal's last departed trajectory, or its parked start);
         ``stored``: this robot's acceptor state from before a restart; ``amnesiac``: it had
-        one and lost it; ``inc``: its incarnation (default: one more than the stored one)."""
+        one and lost it (or may have: it recovers from a quorum, :meth:`amnesiac`); ``blank``:
+        it has no state at all; ``inc``: its incarnation (default: one more than the
+        stored one)."""
         self.robot = robot
         self.config = cfg = config if config is not None else TokenConfig()
-        self.acceptor = Acceptor(robot, stored, amnesiac=amnesiac, sticky=cfg.sticky)
+        self.acceptor = Acceptor(robot, stored, amnesiac=amnesiac, blank=blank, sticky=cfg.sticky)
         members = sorted(set(roster) | {robot}) if genesis else sorted(set(roster))
         accs = list(acceptors) if acceptors is not None else members[: cfg.acceptors]
         stored_tok = self.acceptor.accepted.token if self.acceptor.accepted else None
@@ -225,7 +228,12 @@ class TokenNode:
         self.last_token: Token | None = None
         self.regenerated = 0
         self.elections = 0
+        self._probe: dict[str, Promise] | None = {} if self.acceptor.amnesiac else None
+        """An amnesiac acceptor's probe answers so far (None: not recovering)."""
+        self._probe_at: float | None = None
         self._boot: list[Action] = [Store(self.acceptor.dump())]
+        if self._probe is not None:
+            self._boot += self._send_probe(now)
         if genesis:
             b = Ballot(n=1, robot=robot, inc=self.inc)
             self._top = b
@@ -259,6 +267,12 @@ class TokenNode:
     def token(self) -> Token | None:
         """The token held (or in flight); else None."""
         return self._token
+
+    @property
+    def amnesiac(self) -> bool:
+        """This robot's acceptor may have lost answered writes and has not yet recovered
+        from a quorum (it answers no Prepare or Accept meanwhile)."""
+        return self.acceptor.amnesiac
 
     @property
     def own(self) -> Knots | None:
@@ -295,7 +309,7 @@ class TokenNode:
     def get_timer(self) -> float | None:
         """When ``handle_timer`` must be called next (None: no timer)."""
         repeat = self._next_repeat if self.state is State.WAITING else None
-        times = [repeat, self._next_beacon, self._suspicion_due(), self._retry_at]
+        times = [repeat, self._next_beacon, self._suspicion_due(), self._retry_at, self._probe_at]
         if self._prop is not None:
             times += [self._prop.resend, self._prop.widen_at]
         if self._update is not None:
@@ -557,6 +571,8 @@ class TokenNode:
 
     def _on_promise(self, sender: str, msg: Promise, now: float) -> list[Action]:
         self._saw_ballot(msg.promised)
+        if msg.ballot.n == 0:
+            return self._on_probe(sender, msg, now)
         e = self._election
         if e is None or msg.ballot != e.ballot:
             return []
@@ -667,6 +683,8 @@ class TokenNode:
             self._retry_at = None
             if self.state is State.NONE:
                 out += self._elect(now)
+        if self._probe_at is not None and now >= self._probe_at:
+            out += self._send_probe(now)
         due = self._suspicion_due()
         if due is not None and now >= due and self.state is State.WAITING:
             if self._holder_ok(now):
@@ -1005,6 +1023,50 @@ class TokenNode:
         if h == self.robot:
             return self._token is not None
         return h in self.live and now < self._heard + self.config.watchdog
+
+    # -- recovery of an amnesiac acceptor ----------------------------------------------
+
+    def _send_probe(self, now: float) -> list[Action]:
+        """Ask the other acceptors what they hold (a Prepare of ballot 0: all refuse it)."""
+        if self._probe is None:
+            self._probe_at = None
+            return []
+        self._probe_at = now + self.config.ack_timeout
+        msg = Prepare(ballot=Ballot(n=0, robot=self.robot, inc=self.inc), t=now)
+        return [Send(a, msg) for a in self._acceptors if a != self.robot and a not in self._probe]
+
+    def _on_probe(self, sender: str, msg: Promise, now: float) -> list[Action]:
+        """A probe answer: recover once a quorum of the others (without this robot, whose
+        memory is in doubt) has said what it holds. Blank acceptors count only while every
+        other answer shows a fleet that has chosen nothing beyond its genesis proposal (a
+        fleet's first start, when every robot is blank)."""
+        got = self._probe
+        if got is None or msg.ballot.robot != self.robot or msg.ballot.inc != self.inc:
+            return []
+        if msg.accepted is not None:
+            self._saw_ballot(msg.accepted.token.ballot)
+        got[sender] = msg
+        good = {a: m for a, m in got.items() if m.reason == "probe"}
+        fresh = all(m.accepted is None or m.accepted.token.seq == 0 for m in good.values())
+        if fresh:
+            good |= {a: m for a, m in got.items() if m.reason == "blank"}
+        accs = [m.accepted for m in good.values() if m.accepted is not None]
+        newest = max(accs, key=lambda a: a.token.version) if accs else None
+        sets = [list(self._acceptors)]
+        if newest is not None:
+            sets += [list(s) for s in (newest.token.acceptors, newest.prior) if s]
+        others = set(good) - {self.robot}
+        if not all(len(others & (set(a) - {self.robot})) >= majority(a) for a in sets):
+            return []
+        floor = max((m.promised for m in good.values()), key=lambda b: b.key)
+        self._probe, self._probe_at = None, None
+        self.acceptor.recover(floor, newest)
+        self._saw_ballot(floor)
+        if newest is not None and not self._members:
+            tok = newest.token
+            self._members, self._acceptors = list(tok.members), list(tok.acceptors)
+        why = f"recovered from {','.join(sorted(good))}: floor {floor.key}"
+        return [Store(self.acceptor.dump()), Log(why)]
 
     # -- helpers --------------------------------------------------------------------
 
