@@ -65,6 +65,17 @@ def register(sub: Any) -> None:
     sc.add_argument(
         "--exhaustive", action="store_true", help="also every step fault of the small run"
     )
+    sc.add_argument(
+        "--storage",
+        default=None,
+        help="instead of the random schedules: --random schedules of each storage case "
+        "(powercut, lostdisk, sitecut, torn, or all; comma-separated)",
+    )
+    sc.add_argument(
+        "--nosync",
+        action="store_true",
+        help="with --storage: the storage as before issue 25 (unsynced, nothing detected)",
+    )
     sc.add_argument("--workers", type=int, default=1, help="processes")
     sc.add_argument("--json", dest="json_out", default=None, help="write the summary here")
     sc.set_defaults(func=cmd_schedules)
@@ -152,8 +163,10 @@ def network_args(p: argparse.ArgumentParser) -> None:
         default="",
         help="with --network memnet, what goes wrong, per robot and minute: kill:R[/RESTART_S], "
         "freeze:R[/S], blip:S[@R], split:S[@R], loss:P, dup:P, reorder:P, delay:A-Bms; "
-        "cancel:P[/S] (the operator cancels each task with probability P, within S s) "
-        "(e.g. kill:0.05,blip:1.5s)",
+        "cancel:P[/S] (the operator cancels each task with probability P, within S s); "
+        "powercut:R[/S], lostdisk:R[/S], torn:R[/S], sitecut:R[/S] (power cuts: the body "
+        "halts; a lost disk, a torn write, every robot at once), nosync (storage as before "
+        "issue 25) (e.g. kill:0.05,blip:1.5s)",
     )
 
 
@@ -208,6 +221,14 @@ def cmd_schedules(args: argparse.Namespace) -> int:
     if args.random < 0 or args.workers < 1:
         raise UserError("need --random >= 0 and --workers >= 1")
     parts = [sch.random_schedules(args.random, args.seed)]
+    if args.storage:
+        cases = sch.STORAGE_CASES if args.storage == "all" else args.storage.split(",")
+        bad = [c for c in cases if c not in sch.STORAGE_CASES]
+        if bad:
+            raise UserError(
+                f"--storage {bad[0]!r}: choose from {', '.join(sch.STORAGE_CASES)}, all"
+            )
+        parts = [sch.storage_schedules(args.random, c, args.seed, args.nosync) for c in cases]
     if args.exhaustive:
         parts.insert(0, sch.exhaustive_schedules())
     t0 = time.perf_counter()
@@ -221,7 +242,8 @@ def cmd_schedules(args: argparse.Namespace) -> int:
     print(
         f"{out['schedules']} schedules, {out['unsafe']} unsafe; faults: {out['kills']} kills, "
         f"{out['freezes']} freezes, {out['blips']} blips, {out['splits']} splits, "
-        f"{out['roster_changes']} roster changes; {out['elections']} elections; tasks "
+        f"{out['roster_changes']} roster changes, {out['powercuts']} power cuts "
+        f"({out['interlocks']} interlocks); {out['elections']} elections; tasks "
         f"{out['tasks_done']}/{out['tasks']} done; {out['wall_s']} s"
     )
     for line in out["first_findings"]:

@@ -19,7 +19,9 @@ when any of these fails:
   (:func:`planner.collision.check_all`).
 
 :func:`exhaustive` tries every single fault at every step of a short run, and pairs of
-faults a few steps apart; :func:`random_search` draws schedules from a seed. Both return
+faults a few steps apart; :func:`random_search` draws schedules from a seed;
+:func:`storage_schedules` draws the storage cases of issue 25 (power cuts, lost disks,
+site-wide cuts, torn writes; ``nosync``: the storage as it was before). Both return
 :class:`Finding` s (empty: nothing unsafe) and count what they ran.
 ``cobra bench schedules`` runs them from the command line.
 """
@@ -94,6 +96,8 @@ class Tally:
     elections: int = 0
     cancels: int = 0
     cancelled: int = 0
+    powercuts: int = 0
+    interlocks: int = 0
     tasks_done: int = 0
     tasks: int = 0
     findings: list[Finding] = field(default_factory=list)
@@ -109,6 +113,8 @@ class Tally:
         self.elections += rep.elections
         self.cancels += rep.cancels
         self.cancelled += rep.cancelled
+        self.powercuts += rep.powercuts
+        self.interlocks += rep.interlocks
         self.tasks_done += done
         self.tasks += total
 
@@ -278,6 +284,31 @@ def random_schedules(n: int, seed: int = 0) -> Iterator[Schedule]:
                        max_time=120.0)  # fmt: skip
 
 
+STORAGE_CASES = ("powercut", "lostdisk", "sitecut", "torn")
+"""The storage faults of :func:`storage_schedules` (:mod:`memnet.netsim`)."""
+
+
+def storage_schedules(n: int, case: str, seed: int = 0, nosync: bool = False) -> Iterator[Schedule]:
+    """``n`` schedules of storage fault ``case`` (one of :data:`STORAGE_CASES`) drawn from
+    ``seed``: 3–5 robots, hall or office, 1–3 tasks each, cuts at 1–3 per robot and
+    minute (site-wide: 0.5–2 per minute) lasting 0.5–4 s, with light message loss and
+    reordering in half of them; ``nosync`` runs each as the storage was before issue 25
+    (the same draws)."""
+    if case not in STORAGE_CASES:
+        raise ValueError(f"unknown storage case {case!r} ({', '.join(STORAGE_CASES)})")
+    rng = random.Random(f"storage-{case}-{seed}")
+    for i in range(n):
+        robots = rng.randint(3, 5)
+        lo, hi = (0.5, 2.0) if case == "sitecut" else (1.0, 3.0)
+        parts = [f"{case}:{rng.uniform(lo, hi):.2f}/{rng.uniform(0.5, 4):.2f}"]
+        if rng.random() < 0.5:
+            parts += [f"loss:{rng.uniform(0, 0.1):.2f}", f"reorder:{rng.uniform(0, 0.3):.2f}"]
+        if nosync:
+            parts.append("nosync")
+        yield Schedule(rng.choice(("hall", "office")), seed * 1_000_003 + i, robots,
+                       rng.randint(1, 3), ",".join(parts), max_time=120.0)  # fmt: skip
+
+
 def search(
     schedules: Iterable[Schedule],
     progress: Callable[[Tally], None] | None = None,
@@ -310,7 +341,8 @@ def _run_one(s: Schedule) -> Tally:
 
 def _merge(into: Tally, part: Tally) -> None:
     for name in ("runs", "kills", "freezes", "blips", "splits", "roster_changes", "elections",
-                 "cancels", "cancelled", "tasks_done", "tasks"):  # fmt: skip
+                 "cancels", "cancelled", "powercuts", "interlocks", "tasks_done",
+                 "tasks"):  # fmt: skip
         setattr(into, name, getattr(into, name) + getattr(part, name))
     into.findings += part.findings
 
@@ -328,6 +360,8 @@ def summary(t: Tally) -> dict[str, Any]:
         "elections": t.elections,
         "cancels": t.cancels,
         "cancelled": t.cancelled,
+        "powercuts": t.powercuts,
+        "interlocks": t.interlocks,
         "tasks_done": t.tasks_done,
         "tasks": t.tasks,
         "first_findings": [f"{f.schedule.describe()}: {f.what}" for f in t.findings[:5]],
