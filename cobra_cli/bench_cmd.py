@@ -243,7 +243,8 @@ def cmd_schedules(args: argparse.Namespace) -> int:
         f"{out['schedules']} schedules, {out['unsafe']} unsafe; faults: {out['kills']} kills, "
         f"{out['freezes']} freezes, {out['blips']} blips, {out['splits']} splits, "
         f"{out['roster_changes']} roster changes, {out['powercuts']} power cuts "
-        f"({out['interlocks']} interlocks); {out['elections']} elections; tasks "
+        f"({out['interlocks']} interlocks, {out['halt_contact_runs']} runs with a contact "
+        f"against a halted body); {out['elections']} elections; tasks "
         f"{out['tasks_done']}/{out['tasks']} done; {out['wall_s']} s"
     )
     for line in out["first_findings"]:

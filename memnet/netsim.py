@@ -57,6 +57,7 @@ from agents.robot import (
     RobotConfig,
     RobotNode,
     TrajectoryCache,
+    departure_of,
 )
 from execution.motion import executed_motion, jump
 from fleet.messages import Event, Progress, TaskState, TokenLog, TrajectoryMsg
@@ -223,6 +224,9 @@ class NetSimReport:
     """Robots whose power was cut (each of a site-wide cut counts)."""
     interlocks: int = 0
     """``interlock`` events: a robot refused to move a body that was not where it thought."""
+    halt_contacts: list[tuple[str, str, float, float]] = field(default_factory=list)
+    """Contacts with a body halted by a power cut, of a robot on a plan committed before
+    the fleet could know (left out of :attr:`collisions`; see :func:`_excuse_halts`)."""
 
 
 @dataclass(frozen=True)
@@ -265,6 +269,12 @@ class Fleet:
         self.stores: dict[str, bytes] = {}  # each robot's acceptor state ("disk")
         self.unsynced: dict[str, tuple[Any, Any]] = {}  # nosync: (journal, store) before the last
         self.halts: dict[str, Trajectory] = {}  # a body that halted at a power cut, until it moves
+        self.commit_times: dict[str, list[float]] = {r: [] for r in self.robots}
+        """When each of :attr:`committed` was published (a halt: when the power went)."""
+        self.halt_spans: dict[str, list[list[float]]] = {r: [] for r in self.robots}
+        """[cut, known, moved]: a body halted at ``cut``; the fleet heard where it stands
+        at ``known`` (its first publication after the restart); it moved on at ``moved``
+        (inf: never)."""
         self.plans: dict[str, list[str]] = {}  # robot -> others its current plan did not see
         self.using: dict[str, tuple[int, str]] = {}  # robot -> lineage of its grant
         self._last_fire: dict[str, tuple[float | None, int]] = {}
@@ -376,7 +386,13 @@ class Fleet:
                 if j.distance > 1e-6:
                     self.report.jumps.append((robot, j.t, j.distance))
             past.append(traj)  # the body follows it from now on
+            self.commit_times[robot].append(now)
             self.halts.pop(robot, None)
+            for span in self.halt_spans[robot]:
+                if span[1] == math.inf:
+                    span[1] = now
+                if span[2] == math.inf and len({(k[1], k[2]) for k in msg.knots}) > 1:
+                    span[2] = departure_of(traj)
             if self.cfg.record is not None:
                 self.cfg.record.add(msg)
             self.net.broadcast(robot, self._pack(msg), self._on_trajectory)
@@ -633,7 +649,9 @@ class Fleet:
         x, y = executed_motion(self.committed[robot], starts.get(robot)).position(now)
         halt = Trajectory.stationary(x, y, now)
         self.committed[robot].append(halt)
+        self.commit_times[robot].append(now)
         self.halts[robot] = halt
+        self.halt_spans[robot].append([now, math.inf, math.inf])
         j, st = self.unsynced.pop(robot, (None, None))
         for lost, data, keep in (
             (self.cfg.faults.nosync, self.journals, j),
@@ -724,6 +742,55 @@ class Fleet:
         return out
 
 
+def _from(traj: Trajectory, t: float) -> Trajectory:
+    """``traj`` from time ``t`` on."""
+    x, y = traj.position(t)
+    return Trajectory([(t, x, y), *[tuple(k) for k in traj.to_wire() if k[0] > t]])
+
+
+def _excuse_halts(
+    fleet: Fleet,
+    executed: dict[str, Trajectory],
+    collisions: list[tuple[str, str, float, float]],
+    radius: float,
+) -> tuple[list[tuple[str, str, float, float]], list[tuple[str, str, float, float]]]:
+    """Split the collisions: a body halted by a power cut, hit by a robot that follows a
+    plan committed before the fleet could know where the halted body stands (a physical
+    stop, which only execution by precedence holds off), against all the others. A pair
+    whose first contact is excused is checked again after it."""
+    from planner.collision import first_conflict
+
+    def excused(h: str, o: str, t: float) -> float | None:
+        """The end of the excuse (None: not excused)."""
+        for cut, known, moved in fleet.halt_spans[h]:
+            if not cut <= t <= moved:
+                continue
+            times = fleet.commit_times[o]
+            starts = [tr.start_time for tr in fleet.committed[o]]
+            i = max((k for k, st in enumerate(starts) if st <= t), default=None)
+            if i is None or times[i] < known:  # until it moves, or ``o`` takes a newer plan
+                nxt = min((st for st in starts if st > t), default=math.inf)
+                return max(t + 1e-3, min(moved, nxt))  # strictly later: no livelock
+        return None
+
+    kept, halted = [], []
+    for a, b, t, d in collisions:
+        while True:
+            end = excused(a, b, t)
+            end = excused(b, a, t) if end is None else end
+            if end is None:
+                kept.append((a, b, t, d))
+                break
+            halted.append((a, b, t, d))
+            if end == math.inf:
+                break
+            c = first_conflict(_from(executed[a], end), _from(executed[b], end), radius, radius)
+            if c is None:
+                break
+            t, d = c
+    return kept, halted
+
+
 def run_netsim(
     env: Environment,
     cfg: NetSimConfig,
@@ -749,6 +816,7 @@ def run_netsim(
     )
     collisions = check_all(executed, env.robot.radius) if cfg.check_collisions else []
     report = fleet.report
+    collisions, report.halt_contacts = _excuse_halts(fleet, executed, collisions, env.robot.radius)
     report.elections = sum(n.token.elections for n in fleet.nodes.values())
     report.collisions = list(collisions)
     report.messages = fleet.net.delivered

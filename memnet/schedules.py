@@ -16,7 +16,9 @@ when any of these fails:
   trajectory every other robot was following at that moment;
 - **no jump**: every departed trajectory starts where the body stands;
 - **no collision**: the motion every body executed, checked pairwise with the exact judge
-  (:func:`planner.collision.check_all`).
+  (:func:`planner.collision.check_all`); a contact with a body halted by a power cut, of
+  a robot on a plan committed before the fleet could know where that body stands, is
+  counted apart (``halt_contacts``: a physical stop, which the protocol cannot undo).
 
 :func:`exhaustive` tries every single fault at every step of a short run, and pairs of
 faults a few steps apart; :func:`random_search` draws schedules from a seed;
@@ -98,6 +100,9 @@ class Tally:
     cancelled: int = 0
     powercuts: int = 0
     interlocks: int = 0
+    halt_contacts: int = 0
+    """Runs with a contact against a body halted by a power cut (not unsafe: see
+    :attr:`memnet.netsim.NetSimReport.halt_contacts`)."""
     tasks_done: int = 0
     tasks: int = 0
     findings: list[Finding] = field(default_factory=list)
@@ -115,6 +120,7 @@ class Tally:
         self.cancelled += rep.cancelled
         self.powercuts += rep.powercuts
         self.interlocks += rep.interlocks
+        self.halt_contacts += bool(rep.halt_contacts)
         self.tasks_done += done
         self.tasks += total
 
@@ -341,7 +347,7 @@ def _run_one(s: Schedule) -> Tally:
 
 def _merge(into: Tally, part: Tally) -> None:
     for name in ("runs", "kills", "freezes", "blips", "splits", "roster_changes", "elections",
-                 "cancels", "cancelled", "powercuts", "interlocks", "tasks_done",
+                 "cancels", "cancelled", "powercuts", "interlocks", "halt_contacts", "tasks_done",
                  "tasks"):  # fmt: skip
         setattr(into, name, getattr(into, name) + getattr(part, name))
     into.findings += part.findings
@@ -362,6 +368,7 @@ def summary(t: Tally) -> dict[str, Any]:
         "cancelled": t.cancelled,
         "powercuts": t.powercuts,
         "interlocks": t.interlocks,
+        "halt_contact_runs": t.halt_contacts,
         "tasks_done": t.tasks_done,
         "tasks": t.tasks,
         "first_findings": [f"{f.schedule.describe()}: {f.what}" for f in t.findings[:5]],
