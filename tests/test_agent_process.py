@@ -160,7 +160,13 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
     from token_protocol.acceptor import Acceptor
     from token_protocol.token_messages import Accept, Accepted, Handover, Token, decode, encode
 
+    from agents.marker import Marker, boot_id, write_marker
+
+    # a robot that stopped cleanly before: its state is trusted (a blank one recovers first)
+    SlotFile(tmp_path / "t-r1.acceptor").write(Acceptor("r1").dump())
+    write_marker(SlotFile(tmp_path / "t-r1.run"), Marker(boot_id(), clean=True, durable=True))
     ap, bus = agent(state_dir=str(tmp_path))
+    assert ap.trust is not None and ap.trust.why == "trusted"
     ap.node.alive.add("r2")
     tok = Token(ballot=B, seq=3, phi={}, holder="r2", t=1.0, members=["r1", "r2"],
                 acceptors=["r1", "r2"])  # fmt: skip
