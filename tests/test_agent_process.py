@@ -190,3 +190,21 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
     stored = Acceptor("r1", SlotFile(tmp_path / "t-r1.acceptor").read())
     assert stored.accepted is not None and stored.accepted.token.seq == 3  # before the answer
     assert len(posted) == 1  # the rest of the step goes to the loop
+
+
+def test_the_agent_judges_its_stored_state_and_marks_a_clean_stop(tmp_path: Any) -> None:
+    first, _ = agent(state_dir=str(tmp_path))
+    assert first.trust is not None and first.trust.blank and first.node.token.amnesiac
+    from token_protocol.node import Store
+
+    for a in first.node.token.boot():  # the boot store (start() would carry it out)
+        if isinstance(a, Store):
+            first._store(a)
+    first.clean_stop()
+    again, _ = agent(state_dir=str(tmp_path))
+    assert again.trust is not None and again.trust.why == "trusted"
+    assert again.node.token.amnesiac  # the blank flag is stored until it recovers
+    slot = tmp_path / "t-r1.acceptor.0"
+    slot.write_bytes(slot.read_bytes()[:5])  # a torn write
+    torn, _ = agent(state_dir=str(tmp_path))
+    assert torn.trust is not None and torn.trust.amnesiac and torn.node.token.amnesiac

@@ -268,3 +268,87 @@ def test_an_accepted_handover_is_logged_with_the_drivers_measure() -> None:
     assert [(g.kind, g.handover_ms, g.seq) for g in logs] == [("handover", 12.5, tok.seq)]
     no = ack.model_copy(update={"accepted": False, "reason": "stale-ballot"})
     assert not [x for x in a.on_reply("b", offer, no, 3.1, 1.0) if isinstance(x, Publish)]
+
+
+def _restart_b(w: Wire, now: float, saved: dict, **kw: Any) -> RobotNode:
+    nb = RobotNode("b", EP, "E2", CFG, now, journal=Journal(saved), restarted=True,
+                   peers=w.names, stored=w.stores["b"], **kw)  # fmt: skip
+    w.nodes["b"] = nb
+    return nb
+
+
+def _departed_b(w: Wire) -> dict:
+    """b departs from E2 to E4 (t 4.55..14.55) and journals it."""
+    w.nodes["b"] = RobotNode("b", EP, "E2", CFG, 0.0, journal=Journal(), peers=w.names)
+    w.start()
+    w.run("b", w.nodes["b"].submit(b'{"goal": "E4", "task_id": "k1"}', 1.0)[1], 1.0)
+    w.answer("b", 1.5)
+    for t in (2.0, 2.5):
+        w.tick("b", t)
+    assert w.trajectories("b")[-1].task_id == "k1"
+    return w.persisted["b"]
+
+
+def _pose(robot: str, t: float, x: float, y: float) -> Any:
+    from fleet.messages import Progress
+
+    return Progress(robot=robot, t=t, left=-1, stopped=True, knots=[(t, x, y)])
+
+
+def test_a_body_halted_by_a_power_cut_is_joined_where_it_stands_and_said_so() -> None:
+    w = Wire(a="E1", b="E2")
+    saved = _departed_b(w)
+    # the power goes at t=9.55, halfway: the body halts at (5, 5); the journal says E4
+    nb = _restart_b(w, 30.0, saved, await_pose=True)
+    w.run("b", nb.start(30.0), 30.0)
+    assert not w.nodes["b"].joined  # no pose yet: it asks for nothing
+    w.run("b", nb.on_progress(_pose("b", 30.0, 5.0, 5.0), 30.0), 30.0)
+    for t in (31.0, 32.0, 33.0, 34.0, 35.0):
+        w.tick("a", t)
+        w.tick("b", t)
+    assert nb.joined and w.events("b", "interlock")
+    assert "from its trajectory" in (w.events("b", "interlock")[0].reason or "")
+    joined = w.trajectories("b")[-1]
+    assert joined.knots[0][1:] == (5.0, 5.0) and joined.knots[-1][1:] == (5.0, 5.0)
+    assert nb.stranded  # (5, 5) is no endpoint: it takes no task
+    answer, _ = nb.submit(b'{"goal": "E1", "task_id": "k3"}', 36.0)
+    assert not answer["accepted"] and "interlock" in answer["reason"]
+    assert not any(e.task_id == "k1" for e in w.events("b", "arrived"))  # not "finished"
+
+
+def test_no_plan_leaves_while_the_body_is_not_where_its_trajectory_says() -> None:
+    w = Wire(a="E1", b="E2")
+    w.start()
+    b = w.nodes["b"]
+    w.run("b", b.on_progress(_pose("b", 0.5, 7.0, 0.0), 0.5), 0.5)  # pushed 3 m off E2
+    w.plans.clear()
+    w.run("b", b.submit(b'{"goal": "E4", "task_id": "t9"}', 1.0)[1], 1.0)
+    assert "b" not in w.plans  # no plan asked for
+    (ev,) = w.events("b", "interlock")
+    assert "3.00 m" in (ev.reason or "")
+    assert not [m for m in w.trajectories("b") if m.task_id == "t9"]
+    w.run("b", b.on_progress(_pose("b", 20.0, 10.0, 0.0), 20.0), 20.0)  # back at E2
+    for t in (21.0, 22.0, 23.0, 24.0, 25.0, 26.0):
+        w.tick("a", t)
+        w.tick("b", t)
+    assert "b" in w.plans  # it plans again
+
+
+def test_an_amnesiac_robot_asks_for_nothing_until_its_acceptor_recovered() -> None:
+    w = Wire(a="E1", b="E2", c="E3")  # three acceptors: b needs both others to recover
+    saved = _departed_b(w)
+    w.mute.add("a")  # a's answers are lost: b cannot recover yet
+    nb = _restart_b(w, 30.0, saved, amnesiac=True)
+    w.run("b", nb.start(30.0), 30.0)
+    for t in (30.5, 31.0, 31.5):
+        w.tick("b", t)
+    assert nb.token.amnesiac and not nb.joined
+    asked = [m for r, m in w.published if r == "b" and getattr(m, "t", 0.0) >= 30.0]
+    assert not [m for m in asked if isinstance(m, Event) and m.kind == "joined"]
+    assert nb.token.own is None  # the journal in doubt is not where it stands
+    w.mute.clear()
+    for t in (32.0, 33.0, 34.0, 35.0, 36.0, 37.0, 38.0):
+        for r in "abc":
+            w.tick(r, t)
+    assert not nb.token.amnesiac and nb.joined
+    assert nb.core.at == "E4"  # learned from the chosen Φ
