@@ -151,3 +151,28 @@ def test_a_cancel_spec_is_read() -> None:
     for bad in ("cancel:2", "cancel:0.5/0s", "cancel:x"):
         with pytest.raises(FaultError):
             Faults.parse(bad)
+
+
+def test_storage_fault_specs_are_read() -> None:
+    f = Faults.parse("powercut:2/1.5,lostdisk:1,sitecut:0.5,torn:3,nosync")
+    assert (f.powercut, f.lostdisk, f.sitecut, f.torn, f.power_after) == (2.0, 1.0, 0.5, 3.0, 1.5)
+    assert f.nosync and not Faults.parse("powercut:1").nosync
+    with pytest.raises(FaultError) as e:
+        Faults.parse("powercut:x")
+    assert "\n" not in str(e.value)
+
+
+def _storage_run(spec: str) -> object:
+    from memnet.schedules import TOKEN
+
+    cfg = NetSimConfig(robots=4, seed=1, tasks_per_robot=3, planning_cost="zero",
+                       max_time=120.0, faults=Faults.parse(spec), token=TOKEN)  # fmt: skip
+    return run_netsim(load_environment("hall"), cfg)[1]
+
+
+def test_after_a_power_cut_the_robot_stays_where_its_body_halted() -> None:
+    before = _storage_run("powercut:2/2,nosync")  # as before issue 25
+    assert before.powercuts > 0 and before.jumps  # type: ignore[attr-defined]
+    after = _storage_run("powercut:2/2")
+    assert after.powercuts > 0 and after.interlocks > 0  # type: ignore[attr-defined]
+    assert after.jumps == after.stale == after.overlaps == after.collisions == []  # type: ignore[attr-defined]

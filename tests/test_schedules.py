@@ -94,3 +94,14 @@ def test_an_idle_holder_whose_roster_proposal_its_own_acceptor_refuses_yields() 
     its own acceptor, yielded through a transition the table did not allow (a crash)."""
     (s,) = [s for s in sch.random_schedules(3217, seed=2026) if s.seed == 2026009294]
     assert sch.run(s, sch.Tally()) is None
+
+
+def test_power_cuts_lost_disks_and_torn_writes_are_safe_and_were_not_before() -> None:
+    for case in sch.STORAGE_CASES:
+        tally = sch.search(sch.storage_schedules(8, case, seed=5), workers=WORKERS)
+        assert tally.findings == [], (case, tally.findings[:1])
+        assert tally.powercuts > 8 * 3
+    before = sch.search(sch.storage_schedules(8, "powercut", seed=5, nosync=True))
+    assert len(before.findings) >= 4  # unsynced, undetected: the restart trusts its journal
+    with pytest.raises(ValueError):
+        next(sch.storage_schedules(1, "flood"))
