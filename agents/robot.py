@@ -283,6 +283,12 @@ class RobotNode:
         released plan waits for its verdict); else beacons and trajectories may wait."""
         return self._unpublished is not None or self.token.state is not tp.State.NONE
 
+    @property
+    def joining(self) -> bool:
+        """The robot joined with an entry Φ does not hold yet (its commit is pending)."""
+        u = self._unpublished
+        return u is not None and u.task_id is None
+
     def next_timer(self) -> float | None:
         """When :meth:`handle_timer` must be called next (None: nothing scheduled)."""
         times = [self.core.next_timer(), self.token.get_timer()]

@@ -226,7 +226,8 @@ class NetSimReport:
     """``interlock`` events: a robot refused to move a body that was not where it thought."""
     halt_contacts: list[tuple[str, str, float, float]] = field(default_factory=list)
     """Contacts with a body halted by a power cut, of a robot on a plan committed before
-    the fleet could know (left out of :attr:`collisions`; see :func:`_excuse_halts`)."""
+    the fleet could know (left out of :attr:`collisions`; see :func:`_excuse_halts`): before
+    the halted robot joined again, nobody could know where it stands."""
 
 
 @dataclass(frozen=True)
@@ -271,10 +272,11 @@ class Fleet:
         self.halts: dict[str, Trajectory] = {}  # a body that halted at a power cut, until it moves
         self.commit_times: dict[str, list[float]] = {r: [] for r in self.robots}
         """When each of :attr:`committed` was published (a halt: when the power went)."""
-        self.halt_spans: dict[str, list[list[float]]] = {r: [] for r in self.robots}
-        """[cut, known, moved]: a body halted at ``cut``; the fleet heard where it stands
-        at ``known`` (its first publication after the restart); it moved on at ``moved``
-        (inf: never)."""
+        self.halt_spans: dict[str, list[list[Any]]] = {r: [] for r in self.robots}
+        """[cut, known, moved, halt]: a body halted at ``cut`` (``halt``: its stationary
+        motion from then); from ``known`` on, Φ holds what
+        its restarted robot says of itself (its join, published or, if Φ held that
+        already, joined); it moved on at ``moved`` (inf: never)."""
         self.plans: dict[str, list[str]] = {}  # robot -> others its current plan did not see
         self.using: dict[str, tuple[int, str]] = {}  # robot -> lineage of its grant
         self._last_fire: dict[str, tuple[float | None, int]] = {}
@@ -389,8 +391,7 @@ class Fleet:
             self.commit_times[robot].append(now)
             self.halts.pop(robot, None)
             for span in self.halt_spans[robot]:
-                if span[1] == math.inf:
-                    span[1] = now
+                span[1] = min(span[1], now)
                 if span[2] == math.inf and len({(k[1], k[2]) for k in msg.knots}) > 1:
                     span[2] = departure_of(traj)
             if self.cfg.record is not None:
@@ -420,12 +421,15 @@ class Fleet:
         ``reserved`` (as it is, or parked at its end once it ended)."""
         seen = {tuple(tuple(k) for k in tr.to_wire()) for tr in reserved}
         out = []
+        halts = {id(sp[3]) for spans in self.halt_spans.values() for sp in spans}
         for other, past in self.committed.items():
             if other == robot or not past or self.halts.get(other) is past[-1]:
                 continue  # a halted body follows no trajectory: it is a fault, not a plan
             knots = tuple(tuple(k) for k in past[-1].to_wire())
             if knots in seen or (knots[-1][0] < now and (knots[-1],) in seen):
                 continue
+            if id(past[-1]) in halts and any(_parks_at(tr, past[-1]) for tr in reserved):
+                continue  # it joined where Φ had it parked already, and its body halted there
             out.append(other)
         return out
 
@@ -444,6 +448,10 @@ class Fleet:
         self.events.append(ev)
         if ev.kind == "interlock":
             self.report.interlocks += 1
+        elif ev.kind == "joined" and not self.nodes[robot].joining:
+            self.halts.pop(robot, None)  # Φ holds what it says of itself already
+            for span in self.halt_spans[robot]:
+                span[1] = min(span[1], now)
         if self.cfg.record is not None:
             self.cfg.record.add(ev)
         if ev.kind == "arrived":
@@ -651,7 +659,7 @@ class Fleet:
         self.committed[robot].append(halt)
         self.commit_times[robot].append(now)
         self.halts[robot] = halt
-        self.halt_spans[robot].append([now, math.inf, math.inf])
+        self.halt_spans[robot].append([now, math.inf, math.inf, halt])
         j, st = self.unsynced.pop(robot, (None, None))
         for lost, data, keep in (
             (self.cfg.faults.nosync, self.journals, j),
@@ -742,6 +750,12 @@ class Fleet:
         return out
 
 
+def _parks_at(entry: Trajectory, halt: Trajectory) -> bool:
+    """Φ's ``entry`` has the robot standing where ``halt`` holds it, from then on."""
+    (x, y), (hx, hy) = entry.goal, halt.start
+    return entry.end_time <= halt.start_time and abs(x - hx) < 1e-9 and abs(y - hy) < 1e-9
+
+
 def _from(traj: Trajectory, t: float) -> Trajectory:
     """``traj`` from time ``t`` on."""
     x, y = traj.position(t)
@@ -755,14 +769,15 @@ def _excuse_halts(
     radius: float,
 ) -> tuple[list[tuple[str, str, float, float]], list[tuple[str, str, float, float]]]:
     """Split the collisions: a body halted by a power cut, hit by a robot that follows a
-    plan committed before the fleet could know where the halted body stands (a physical
-    stop, which only execution by precedence holds off), against all the others. A pair
+    plan committed before the halted robot joined again (before that, nobody could know
+    where it stands: a physical stop, which only execution by precedence holds off),
+    against all the others. A pair
     whose first contact is excused is checked again after it."""
     from planner.collision import first_conflict
 
     def excused(h: str, o: str, t: float) -> float | None:
         """The end of the excuse (None: not excused)."""
-        for cut, known, moved in fleet.halt_spans[h]:
+        for cut, known, moved, _ in fleet.halt_spans[h]:
             if not cut <= t <= moved:
                 continue
             times = fleet.commit_times[o]

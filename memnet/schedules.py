@@ -371,5 +371,17 @@ def summary(t: Tally) -> dict[str, Any]:
         "halt_contact_runs": t.halt_contacts,
         "tasks_done": t.tasks_done,
         "tasks": t.tasks,
+        "findings_by_kind": _kinds(t.findings),
         "first_findings": [f"{f.schedule.describe()}: {f.what}" for f in t.findings[:5]],
     }
+
+
+def _kinds(findings: list[Finding]) -> dict[str, int]:
+    """How many findings of each kind (the checker's first complaint per schedule)."""
+    words = (("both used", "overlap"), ("did not see", "stale"), ("starts", "jump"),
+             ("collide", "collision"), ("livelock", "livelock"))  # fmt: skip
+    out: dict[str, int] = {}
+    for f in findings:
+        kind = next((k for w, k in words if w in f.what), "other")
+        out[kind] = out.get(kind, 0) + 1
+    return out

@@ -156,11 +156,10 @@ async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None
 async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) -> None:
     import threading
 
+    from agents.marker import Marker, boot_id, write_marker
     from agents.slots import SlotFile
     from token_protocol.acceptor import Acceptor
     from token_protocol.token_messages import Accept, Accepted, Handover, Token, decode, encode
-
-    from agents.marker import Marker, boot_id, write_marker
 
     # a robot that stopped cleanly before: its state is trusted (a blank one recovers first)
     SlotFile(tmp_path / "t-r1.acceptor").write(Acceptor("r1").dump())

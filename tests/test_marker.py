@@ -45,7 +45,9 @@ def test_first_start_is_blank_and_a_clean_stop_or_a_crash_is_trusted(tmp_path: P
     assert _judge(tmp_path) == "ok"  # a process crash: the page cache kept every write
 
 
-def test_a_power_cut_is_amnesia_without_synced_writes_and_a_halted_body_with(tmp_path: Path) -> None:
+def test_a_power_cut_is_amnesia_unsynced_and_a_halted_body_synced(
+    tmp_path: Path,
+) -> None:
     _ran(tmp_path, Marker("B1", clean=False, durable=False))
     assert _judge(tmp_path, boot="B2") == "amnesiac"
     _ran(tmp_path, Marker("B1", clean=False, durable=True))
