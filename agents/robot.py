@@ -269,9 +269,9 @@ class RobotNode:
         self._released_at: float | None = None
         self._await_join = False  # start() waits for recovery (and the pose, if asked)
         self._await_pose = await_pose
-        self._body: tuple[float, float, float, bool] | None = None
-        """(t, x, y, stopped): where the body was at fleet time t (its progress, lateness
-        taken off); a stopped body stays there."""
+        self._body: tuple[float, float, float, float, bool] | None = None
+        """(t, x, y, late, stopped): where the body was at fleet time t, how late it was
+        (s), and whether it is stopped for good (it stays there)."""
         self._interlocked = False
         self.stranded = False
         """The body stands off every endpoint, away from its trajectory: it takes no task."""
@@ -460,7 +460,7 @@ class RobotNode:
         extra: list[RobotAction] = []
         if msg.robot == self.robot and msg.knots:
             t, x, y = msg.knots[-1]
-            self._body = (t - msg.late_s, x, y, msg.stopped and msg.resume_at is None)
+            self._body = (t, x, y, msg.late_s, msg.stopped and msg.resume_at is None)
             extra = self._maybe_join(now)
         acts = self.core.handle_progress(
             msg.robot, msg.t, msg.late_s, msg.stopped, pos, now, msg.resume_at
@@ -494,14 +494,20 @@ class RobotNode:
         self._await_join = False
         return self._token_actions(self.token.want(now), now)
 
-    def _body_far(self, traj: Trajectory, now: float) -> tuple[float, float] | None:
+    def _body_far(
+        self, traj: Trajectory, now: float, late_ok: bool = False
+    ) -> tuple[float, float] | None:
         """Where the body is, if it is farther than the interlock's tolerance from where
-        ``traj`` says it is (None: near, or the pose is unknown)."""
+        ``traj`` says it is, its lateness taken off (None: near, or the pose is unknown).
+        ``late_ok``: a late body that still goes on is left to the world's execution by
+        precedence (it may be finishing an earlier trajectory)."""
         body = self._body
         if body is None:
             return None
-        t, x, y, stopped = body
-        ex, ey = traj.position(max(now if stopped else t, traj.start_time))
+        t, x, y, late, stopped = body
+        if late_ok and late > 0.0 and not stopped:
+            return None
+        ex, ey = traj.position(max(now if stopped else t - late, traj.start_time))
         if math.hypot(ex - x, ey - y) <= self.config.interlock:
             self._interlocked = False
             return None
@@ -518,7 +524,8 @@ class RobotNode:
         d = math.hypot(ex - where[0], ey - where[1])
         why = (f"body at ({where[0]:.2f}, {where[1]:.2f}), {d:.2f} m from its trajectory: "
                "not moving it")  # fmt: skip
-        return [Publish("events", Event(robot=self.robot, kind="interlock", t=now, reason=why))]
+        ev = Event(robot=self.robot, kind="interlock", t=now, reason=why)
+        return [Note(f"interlock: {why}"), Publish("events", ev)]
 
     # ---------------------------------------------------------------- the task book
     def _out(self, actions: list[RobotAction]) -> list[RobotAction]:
@@ -663,7 +670,7 @@ class RobotNode:
                 if self.joined:
                     out += self._token_actions(self.token.want(now), now)
             elif isinstance(a, Plan):
-                far = self._body_far(self.core.trajectory, now)
+                far = self._body_far(self.core.trajectory, now, late_ok=True)
                 if far is None and not self.stranded:
                     out.append(a)
                     continue
