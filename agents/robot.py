@@ -551,6 +551,12 @@ class RobotNode:
     # ---------------------------------------------------------------- token side
     def _token_actions(self, actions: list[tp.Action], now: float) -> list[RobotAction]:
         out: list[RobotAction] = []
+        for i, a in enumerate(actions):  # a handover need not wait for the journal's sync
+            if isinstance(a, tp.Committed):
+                sends = [x for x in actions[i + 1 :] if isinstance(x, tp.Send)]
+                rest = [x for x in actions[i + 1 :] if not isinstance(x, tp.Send)]
+                actions = [*actions[:i], *sends, a, *rest]
+                break
         for a in actions:
             if isinstance(a, (tp.Broadcast, tp.Send, tp.Store)):
                 out.append(a)

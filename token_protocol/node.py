@@ -770,8 +770,8 @@ class TokenNode:
         out: list[Action] = [Send(a, p.msg) for a in targets if a != self.robot]
         if self.robot in targets:  # our own acceptor answers at once
             ans, changed = self.acceptor.on_accept(p.msg, now)
-            if changed:
-                out.insert(0, Store(self.acceptor.dump()))
+            if changed:  # stored while the queries travel, before anything acts on its vote
+                out.append(Store(self.acceptor.dump()))
             if ans is not None:
                 out += self._on_accepted(self.robot, ans, now)
         return out
