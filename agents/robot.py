@@ -508,7 +508,11 @@ class RobotNode:
         if late_ok and late > 0.0 and not stopped:
             return None
         ex, ey = traj.position(max(now if stopped else t - late, traj.start_time))
-        if math.hypot(ex - x, ey - y) <= self.config.interlock:
+        off = math.hypot(ex - x, ey - y)
+        if stopped:  # a body stopped for good follows no motion: none of it may be left
+            later = [math.hypot(k[1] - x, k[2] - y) for k in traj.to_wire() if k[0] > now]
+            off = max([off, *later])
+        if off <= self.config.interlock:
             self._interlocked = False
             return None
         return (x, y)

@@ -352,3 +352,23 @@ def test_an_amnesiac_robot_asks_for_nothing_until_its_acceptor_recovered() -> No
             w.tick(r, t)
     assert not nb.token.amnesiac and nb.joined
     assert nb.core.at == "E4"  # learned from the chosen Φ
+
+
+def test_a_body_halted_before_its_departure_does_not_rejoin_on_that_departure() -> None:
+    w = Wire(a="E1", b="E2", c="E3")
+    saved = _departed_b(w)  # committed at 2.0, departs E2 at 4.55
+    nb = _restart_b(w, 3.0, saved, await_pose=True)  # cut at 2.8, still at E2
+    w.run("b", nb.start(3.0), 3.0)
+    w.run("b", nb.on_progress(_pose("b", 3.0, 10.0, 0.0), 3.0), 3.0)
+    for t in (3.2, 3.4, 3.6, 3.8, 4.0, 4.2, 4.4, 4.6, 5.0, 6.0, 7.0, 8.0):
+        for r in "abc":
+            w.tick(r, t)
+    assert nb.joined and w.events("b", "interlock")  # its journal's move would not happen
+    assert nb.core.at == "E2" and not nb.stranded
+    w.answer("b", 8.5)  # the replayed task is planned again, from where the body stands
+    for t in (9.0, 9.5, 10.0):
+        for r in "abc":
+            w.tick(r, t)
+    again = w.trajectories("b")[-1]
+    assert again.task_id == "k1" and again.knots[0][0] >= 7.0
+    assert again.knots[0][1:] == (10.0, 0.0)

@@ -105,3 +105,10 @@ def test_power_cuts_lost_disks_and_torn_writes_are_safe_and_were_not_before() ->
     assert len(before.findings) >= 4  # unsynced, undetected: the restart trusts its journal
     with pytest.raises(ValueError):
         next(sch.storage_schedules(1, "flood"))
+
+
+def test_the_storage_schedules_that_found_bugs_stay_safe() -> None:
+    # a robot cut before its departure rejoined on that departure, which its body never made
+    s = sch.Schedule("hall", 1000019, 3, 2, "lostdisk:1.33/0.66,loss:0.01,reorder:0.28",
+                     max_time=120.0)  # fmt: skip
+    assert sch.run(s, sch.Tally()) is None
