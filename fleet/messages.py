@@ -209,6 +209,7 @@ class Alert(BaseModel):
         "rejected-task",
         "bad-message",
         "missed-samples",
+        "interlock",
     ]
     t: float
     robots: list[str] = Field(default_factory=list)

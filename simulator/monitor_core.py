@@ -182,6 +182,8 @@ class MonitorCore:
         if ev.kind == "delayed":
             self.delays += 1
             return []
+        if ev.kind == "interlock":  # a body that is not where its robot's trajectory says
+            return [self._alert("interlock", ev.t, [ev.robot], ev.reason or "")]
         if ev.kind == "rejected":
             self.tasks.pop(key, None)
             return [self._alert("rejected-task", ev.t, [ev.robot], ev.reason or "")]

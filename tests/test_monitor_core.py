@@ -152,3 +152,10 @@ def test_a_task_waiting_for_its_goal_gets_its_deadline_when_planned():
     m.on_event(ev("accepted", 0.0, "c"))
     m.on_event(ev("cancelled", 1.0, "c"))
     assert ("a", "c") not in m.tasks
+
+
+def test_an_interlock_is_an_alert():
+    m = core()
+    why = "body at (5.00, 5.00), 4.29 m from its trajectory: not moving it"
+    (alert,) = m.on_event(Event(robot="a", kind="interlock", t=3.0, reason=why))
+    assert alert.kind == "interlock" and alert.robots == ["a"] and alert.detail == why
