@@ -226,7 +226,7 @@ class AgentProcess:
             stored=stored,
             parked=self._parked(cfg.roster, env, clock.now()),
             amnesiac=self.trust is not None and self.trust.amnesiac,
-            blank=self.trust is not None and self.trust.blank and not cfg.genesis,
+            blank=(self.trust is None or self.trust.blank) and not cfg.genesis,  # no folder: blank
         )
         self.mutex = threading.RLock()
         """Held by whatever runs the node: the loop, or Zenoh's thread for an acceptor's

@@ -91,10 +91,9 @@ def test_blank_answers_count_only_while_the_fleet_has_chosen_nothing_but_genesis
     p = _probes(r1.boot())[0].msg
     from_g = [a for a in g.on_query(p, 0.1) if not isinstance(a, Store)][0].msg  # type: ignore[attr-defined]
     r1.on_reply("r0", from_g, 0.1)
+    assert r1.amnesiac  # r0 and itself: two of five
     r1.on_reply("r2", Acceptor("r2", blank=True).on_prepare(p, 0.1)[0], 0.1)  # type: ignore[arg-type]
-    assert r1.amnesiac
-    r1.on_reply("r3", Acceptor("r3", blank=True).on_prepare(p, 0.1)[0], 0.1)  # type: ignore[arg-type]
-    assert not r1.amnesiac
+    assert not r1.amnesiac  # r0, r2 and itself, all with nothing beyond genesis
     # a live fleet (a proposal beyond genesis chosen): a blank answer counts for nothing
     _, nodes, last = _chosen_fleet()
     assert last.token.seq > 0
@@ -121,3 +120,20 @@ def test_a_refused_accept_carries_no_state_from_an_amnesiac() -> None:
     _, _, last = _chosen_fleet()
     assert acc.on_accept(last, 0.0) == (None, False)
     assert isinstance(Accepted, type) and isinstance(Promise, type)
+
+
+def test_a_blank_robot_of_a_new_two_robot_fleet_recovers_with_the_genesis_answer() -> None:
+    pair = ["r0", "r1"]
+    g = TokenNode("r0", TokenConfig(widen=0.0), 0.0, genesis=True, roster=pair, peers=pair)
+    g.boot()
+    r1 = TokenNode("r1", TokenConfig(widen=0.0), 0.0, roster=pair, peers=pair, blank=True)
+    (probe,) = _probes(r1.boot())
+    (ans,) = [a for a in g.on_query(probe.msg, 0.1) if not isinstance(a, Store)]
+    r1.on_reply("r0", ans.msg, 0.1)  # type: ignore[attr-defined]
+    assert not r1.amnesiac
+    # an amnesiac (not blank) one of two never counts itself: it waits for the operator
+    r1b = TokenNode("r1", TokenConfig(widen=0.0), 0.0, roster=pair, peers=pair, amnesiac=True)
+    (probe,) = _probes(r1b.boot())
+    (ans,) = [a for a in g.on_query(probe.msg, 0.1) if not isinstance(a, Store)]
+    r1b.on_reply("r0", ans.msg, 0.1)  # type: ignore[attr-defined]
+    assert r1b.amnesiac

@@ -1037,9 +1037,9 @@ class TokenNode:
 
     def _on_probe(self, sender: str, msg: Promise, now: float) -> list[Action]:
         """A probe answer: recover once a quorum of the others (without this robot, whose
-        memory is in doubt) has said what it holds. Blank acceptors count only while every
-        other answer shows a fleet that has chosen nothing beyond its genesis proposal (a
-        fleet's first start, when every robot is blank)."""
+        memory is in doubt) has said what it holds. Blank acceptors, this one included,
+        count only while every other answer shows a fleet that has chosen nothing beyond
+        its genesis proposal (a fleet's first start, when every robot is blank)."""
         got = self._probe
         if got is None or msg.ballot.robot != self.robot or msg.ballot.inc != self.inc:
             return []
@@ -1055,8 +1055,10 @@ class TokenNode:
         sets = [list(self._acceptors)]
         if newest is not None:
             sets += [list(s) for s in (newest.token.acceptors, newest.prior) if s]
-        others = set(good) - {self.robot}
-        if not all(len(others & (set(a) - {self.robot})) >= majority(a) for a in sets):
+        counted = set(good) - {self.robot}
+        if fresh and self.acceptor.blank:  # nothing to forget in a fleet that chose nothing
+            counted.add(self.robot)
+        if not all(len(counted & set(a)) >= majority(a) for a in sets):
             return []
         floor = max((m.promised for m in good.values()), key=lambda b: b.key)
         self._probe, self._probe_at = None, None
