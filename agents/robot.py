@@ -595,6 +595,12 @@ class RobotNode:
         if not self.joined:
             own = self.token.own  # the journal's (or its start), never Φ's word alone
             mine = Trajectory.from_wire(own) if own is not None else phi.get(self.robot)
+            if (
+                own is None
+                and mine is not None
+                and len({(k[1], k[2]) for k in mine.to_wire()}) == 1
+            ):
+                mine = Trajectory.stationary(mine.goal[0], mine.goal[1], now)  # parked: from now
             if mine is None:  # the world learns where it stands
                 x, y = self.endpoints[self.start_endpoint]
                 mine = Trajectory.stationary(x, y, now)

@@ -150,6 +150,12 @@ class _Election:
     give_up: float = 0.0
 
 
+def _same_stand(a: Knots, b: Knots) -> bool:
+    """Both entries stand still at one same spot (one holds every place the other does)."""
+    spots = {(k[1], k[2]) for k in a} | {(k[1], k[2]) for k in b}
+    return len(spots) == 1
+
+
 def _quorum(sets: Iterable[list[str]], have: set[str]) -> bool:
     return all(len(have & set(a)) >= majority(a) for a in sets)
 
@@ -473,7 +479,7 @@ class TokenNode:
             prev = self._own if self._own is not None else tok.phi.get(self.robot)
             phi[self.robot] = knots
             phi.pop(ghost_key(self.robot), None)
-            if prev is not None and prev != knots:
+            if prev is not None and prev != knots and not _same_stand(prev, knots):
                 phi[ghost_key(self.robot)] = prev  # followed if this one is not chosen in time
             if depart_by is None:
                 depart_by = departure(knots)
