@@ -40,6 +40,7 @@ EventKind = Literal[
     "delayed",
     "resumed",
     "clock",
+    "interlock",
 ]
 
 
@@ -216,6 +217,7 @@ class Alert(BaseModel):
         "missed-samples",
         "forged-message",
         "duplicate-robot",
+        "interlock",
     ]
     t: float
     robots: list[str] = Field(default_factory=list)

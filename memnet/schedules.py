@@ -16,10 +16,14 @@ when any of these fails:
   trajectory every other robot was following at that moment;
 - **no jump**: every departed trajectory starts where the body stands;
 - **no collision**: the motion every body executed, checked pairwise with the exact judge
-  (:func:`planner.collision.check_all`).
+  (:func:`planner.collision.check_all`); a contact with a body halted by a power cut, of
+  a robot on a plan committed before the fleet could know where that body stands, is
+  counted apart (``halt_contacts``: a physical stop, which the protocol cannot undo).
 
 :func:`exhaustive` tries every single fault at every step of a short run, and pairs of
-faults a few steps apart; :func:`random_search` draws schedules from a seed. Both return
+faults a few steps apart; :func:`random_search` draws schedules from a seed;
+:func:`storage_schedules` draws the storage cases of issue 25 (power cuts, lost disks,
+site-wide cuts, torn writes; ``nosync``: the storage as it was before). Both return
 :class:`Finding` s (empty: nothing unsafe) and count what they ran.
 ``cobra bench schedules`` runs them from the command line.
 """
@@ -101,6 +105,11 @@ class Tally:
     elections: int = 0
     cancels: int = 0
     cancelled: int = 0
+    powercuts: int = 0
+    interlocks: int = 0
+    halt_contacts: int = 0
+    """Runs with a contact against a body halted by a power cut (not unsafe: see
+    :attr:`memnet.netsim.NetSimReport.halt_contacts`)."""
     tasks_done: int = 0
     tasks: int = 0
     stalls: int = 0
@@ -124,6 +133,9 @@ class Tally:
         self.elections += rep.elections
         self.cancels += rep.cancels
         self.cancelled += rep.cancelled
+        self.powercuts += rep.powercuts
+        self.interlocks += rep.interlocks
+        self.halt_contacts += bool(rep.halt_contacts)
         self.tasks_done += done
         self.tasks += total
 
@@ -420,6 +432,31 @@ def random_schedules(n: int, seed: int = 0) -> Iterator[Schedule]:
                        max_time=120.0)  # fmt: skip
 
 
+STORAGE_CASES = ("powercut", "lostdisk", "sitecut", "torn")
+"""The storage faults of :func:`storage_schedules` (:mod:`memnet.netsim`)."""
+
+
+def storage_schedules(n: int, case: str, seed: int = 0, nosync: bool = False) -> Iterator[Schedule]:
+    """``n`` schedules of storage fault ``case`` (one of :data:`STORAGE_CASES`) drawn from
+    ``seed``: 3–5 robots, hall or office, 1–3 tasks each, cuts at 1–3 per robot and
+    minute (site-wide: 0.5–2 per minute) lasting 0.5–4 s, with light message loss and
+    reordering in half of them; ``nosync`` runs each as the storage was before issue 25
+    (the same draws)."""
+    if case not in STORAGE_CASES:
+        raise ValueError(f"unknown storage case {case!r} ({', '.join(STORAGE_CASES)})")
+    rng = random.Random(f"storage-{case}-{seed}")
+    for i in range(n):
+        robots = rng.randint(3, 5)
+        lo, hi = (0.5, 2.0) if case == "sitecut" else (1.0, 3.0)
+        parts = [f"{case}:{rng.uniform(lo, hi):.2f}/{rng.uniform(0.5, 4):.2f}"]
+        if rng.random() < 0.5:
+            parts += [f"loss:{rng.uniform(0, 0.1):.2f}", f"reorder:{rng.uniform(0, 0.3):.2f}"]
+        if nosync:
+            parts.append("nosync")
+        yield Schedule(rng.choice(("hall", "office")), seed * 1_000_003 + i, robots,
+                       rng.randint(1, 3), ",".join(parts), max_time=120.0)  # fmt: skip
+
+
 def search(
     schedules: Iterable[Schedule],
     progress: Callable[[Tally], None] | None = None,
@@ -452,8 +489,8 @@ def _run_one(s: Schedule) -> Tally:
 
 def _merge(into: Tally, part: Tally) -> None:
     for name in ("runs", "kills", "freezes", "blips", "splits", "roster_changes", "elections",
-                 "cancels", "cancelled", "tasks_done", "tasks", "stalls", "removed_grants",
-                 "removed_departures"):  # fmt: skip
+                 "cancels", "cancelled", "powercuts", "interlocks", "halt_contacts", "tasks_done",
+                 "tasks", "stalls", "removed_grants", "removed_departures"):  # fmt: skip
         setattr(into, name, getattr(into, name) + getattr(part, name))
     into.findings += part.findings
     into.stuck += part.stuck
@@ -472,11 +509,26 @@ def summary(t: Tally) -> dict[str, Any]:
         "elections": t.elections,
         "cancels": t.cancels,
         "cancelled": t.cancelled,
+        "powercuts": t.powercuts,
+        "interlocks": t.interlocks,
+        "halt_contact_runs": t.halt_contacts,
         "tasks_done": t.tasks_done,
         "tasks": t.tasks,
         "stalls": t.stalls,
         "removed_grants": t.removed_grants,
         "removed_departures": t.removed_departures,
+        "findings_by_kind": _kinds(t.findings),
         "first_findings": [f"{f.schedule.describe()}: {f.what}" for f in t.findings[:5]],
         "first_stuck": [f"{f.schedule.describe()}: {f.what}" for f in t.stuck[:5]],
     }
+
+
+def _kinds(findings: list[Finding]) -> dict[str, int]:
+    """How many findings of each kind (the checker's first complaint per schedule)."""
+    words = (("both used", "overlap"), ("did not see", "stale"), ("starts", "jump"),
+             ("collide", "collision"), ("livelock", "livelock"))  # fmt: skip
+    out: dict[str, int] = {}
+    for f in findings:
+        kind = next((k for w, k in words if w in f.what), "other")
+        out[kind] = out.get(kind, 0) + 1
+    return out

@@ -158,11 +158,16 @@ async def test_a_handover_is_answered_before_the_robot_takes_the_token() -> None
 async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) -> None:
     import threading
 
+    from agents.marker import Marker, boot_id, write_marker
     from agents.slots import SlotFile
     from token_protocol.acceptor import Acceptor
     from token_protocol.token_messages import Accept, Accepted, Handover, Token, decode, encode
 
+    # a robot that stopped cleanly before: its state is trusted (a blank one recovers first)
+    SlotFile(tmp_path / "t-r1.acceptor").write(Acceptor("r1").dump())
+    write_marker(SlotFile(tmp_path / "t-r1.run"), Marker(boot_id(), clean=True, durable=True))
     ap, bus = agent(state_dir=str(tmp_path))
+    assert ap.trust is not None and ap.trust.why == "trusted"
     ap.node.alive.add("r2")
     tok = Token(ballot=B, seq=3, phi={}, holder="r2", t=1.0, members=["r1", "r2"],
                 acceptors=["r1", "r2"])  # fmt: skip
@@ -189,15 +194,24 @@ async def test_an_accept_is_stored_and_answered_on_zenohs_thread(tmp_path: Any) 
     assert len(posted) == 1  # the rest of the step goes to the loop
 
 
-def test_token_messages_that_name_another_sender_than_their_key_are_dropped() -> None:
+def test_token_messages_that_name_another_sender_than_their_key_are_dropped(
+    tmp_path: Any,
+) -> None:
     """A payload must name the robot its key names (the ACL lets only that robot's
     certificate write there): a broadcast or a token query that does not is counted and
     dropped, never handed to the node; the robot's own key is what it broadcasts on."""
+    from agents.marker import Marker, boot_id, write_marker
+    from agents.slots import SlotFile
     from fleet.keys import Keys
+    from token_protocol.acceptor import Acceptor
     from token_protocol.token_messages import Prepare, encode
 
+    # a trusted state (a blank robot answers no Prepare until it recovered)
+    SlotFile(tmp_path / "t-r1.acceptor").write(Acceptor("r1").dump())
+    write_marker(SlotFile(tmp_path / "t-r1.run"), Marker(boot_id(), clean=True, durable=True))
+
     async def body() -> None:
-        ap, bus = agent()
+        ap, bus = agent(state_dir=str(tmp_path))
         ap.node.alive.add("r2")
         k = Keys("t")
         ap._broadcast(TokenRequest(robot="r1", inc=1, req_id=1, t=1.0))
@@ -246,3 +260,21 @@ def test_genesis_without_a_roster_is_refused_in_one_line(capsys: pytest.CaptureF
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--genesis needs --roster" in err, err
+
+
+def test_the_agent_judges_its_stored_state_and_marks_a_clean_stop(tmp_path: Any) -> None:
+    first, _ = agent(state_dir=str(tmp_path))
+    assert first.trust is not None and first.trust.blank and first.node.token.amnesiac
+    from token_protocol.node import Store
+
+    for a in first.node.token.boot():  # the boot store (start() would carry it out)
+        if isinstance(a, Store):
+            first._store(a)
+    first.clean_stop()
+    again, _ = agent(state_dir=str(tmp_path))
+    assert again.trust is not None and again.trust.why == "trusted"
+    assert again.node.token.amnesiac  # the blank flag is stored until it recovers
+    slot = tmp_path / "t-r1.acceptor.0"
+    slot.write_bytes(slot.read_bytes()[:5])  # a torn write
+    torn, _ = agent(state_dir=str(tmp_path))
+    assert torn.trust is not None and torn.trust.amnesiac and torn.node.token.amnesiac

@@ -231,3 +231,10 @@ def test_without_an_outage_conflicts_are_reported_at_once():
     m.on_trajectory(traj("a", [(0, 0, 0), (10, 10, 0)], 0.0), 0.0)
     (hit,) = m.on_trajectory(traj("b", [(0, 10, 0), (10, 0, 0)], 1.0), 0.5)
     assert hit.kind == "collision"
+
+
+def test_an_interlock_is_an_alert():
+    m = core()
+    why = "body at (5.00, 5.00), 4.29 m from its trajectory: not moving it"
+    (alert,) = m.on_event(Event(robot="a", kind="interlock", t=3.0, reason=why))
+    assert alert.kind == "interlock" and alert.robots == ["a"] and alert.detail == why

@@ -127,3 +127,21 @@ def test_the_stall_count_catches_late_answers_thrown_away(monkeypatch: pytest.Mo
     monkeypatch.setattr(TokenConfig, "query_timeout", property(lambda self: self.ack_timeout))
     tally = sch.search(islice(sch.edge_schedules("slow-link", 40), 5))
     assert tally.stalls >= 4 and tally.findings == []
+
+
+def test_power_cuts_lost_disks_and_torn_writes_are_safe_and_were_not_before() -> None:
+    for case in sch.STORAGE_CASES:
+        tally = sch.search(sch.storage_schedules(8, case, seed=5), workers=WORKERS)
+        assert tally.findings == [], (case, tally.findings[:1])
+        assert tally.powercuts > 8 * 3
+    before = sch.search(sch.storage_schedules(8, "powercut", seed=5, nosync=True))
+    assert len(before.findings) >= 4  # unsynced, undetected: the restart trusts its journal
+    with pytest.raises(ValueError):
+        next(sch.storage_schedules(1, "flood"))
+
+
+def test_the_storage_schedules_that_found_bugs_stay_safe() -> None:
+    # a robot cut before its departure rejoined on that departure, which its body never made
+    s = sch.Schedule("hall", 1000019, 3, 2, "lostdisk:1.33/0.66,loss:0.01,reorder:0.28",
+                     max_time=120.0)  # fmt: skip
+    assert sch.run(s, sch.Tally()) is None
