@@ -37,11 +37,12 @@ from agents.agent_core import (
 from evaluation.fifo_token import LocalToken
 from execution.delays import Delays
 from execution.executor import Executor
-from execution.planning_view import forecast, late_obstacle
+from execution.precedence import PrecedenceGraph
+from execution.planning_view import forecast, late_view
 from fleet.messages import Event, TokenLog
 from planner.collision import check_all
 from planner.environment import Environment
-from planner.reservations import Occupancy
+from planner.planners import BestResponsePlanner, Obstacle
 from planner.terp import TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
 from simulator.metrics import RunResult, executed_trajectories, task_rows
@@ -53,8 +54,11 @@ from simulator.runs import (
 from simulator.taskstream import ThesisTasks
 
 
-def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = None) -> RunResult:
-    """Simulate one COBRA run; raises :class:`CollisionError` if trajectories collide."""
+def run_cobra(
+    env: Environment, cfg: SimConfig, planner: BestResponsePlanner | None = None
+) -> RunResult:
+    """Simulate one COBRA run (``planner``: TERP if none is given); raises
+    :class:`CollisionError` if trajectories collide."""
     wall0 = time.perf_counter()
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
@@ -216,17 +220,18 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
 
 def late_obstacles(
     ex: Executor | None,
-    planner: TerpPlanner,
+    planner: BestResponsePlanner,
     phi: dict[str, Trajectory],
     robot: str,
     now: float,
     cfg: SimConfig,
-) -> list[Occupancy]:
+) -> list[Obstacle]:
     """The planning view for ``robot`` planning at ``now``: every other late robot's
     predicted remaining motion (from its progress) as an extra obstacle."""
     if ex is None:
         return []
-    g, out = ex.graph, []
+    g: PrecedenceGraph = ex.graph
+    out: list[Obstacle] = []
     resume = {}
     if cfg.view_stop_ends:  # what the bodies' ``delayed`` events said
         resume = {r: t for r in ex.bodies if (t := ex.resume_at(r, now)) is not None}
@@ -234,17 +239,7 @@ def late_obstacles(
     for r, traj in sorted(phi.items()):
         if r == robot or r not in g.seq:
             continue
-        occ = planner.mapper.occupancy(traj, planner.params.radius)
-        o = late_obstacle(
-            occ,
-            g.seq[r],
-            g.cur[r],
-            ex.entered[r],
-            now,
-            planner.params.delta,
-            cfg.view_late_s,
-            fc.get(r),
+        out += late_view(
+            planner, traj, g.seq[r], g.cur[r], ex.entered[r], now, cfg.view_late_s, fc.get(r)
         )
-        if o is not None:
-            out.append(o)
     return out

@@ -51,6 +51,19 @@ class Progress:
     knots: list[tuple[float, float, float]]
 
 
+@dataclass(frozen=True)
+class Event:
+    """One event the executor processed: ``robot`` at ``t``, woken by ``by`` (``""``: it
+    scheduled itself; ``"input"``: a commit or a stop; else the robot whose leaving an
+    occurrence released it), in ``state`` (occurrence, moving, fraction, stop end, waits)
+    before it."""
+
+    t: float
+    robot: str
+    by: str
+    state: tuple[int, bool, float, float, int]
+
+
 @dataclass
 class _Body:
     knots: list[tuple[float, float, float]]
@@ -59,6 +72,12 @@ class _Body:
     seg_t: float = 0.0
     u0: float = 0.0
     rate: float = 0.0
+    finish: float = 0.0
+    """When the piece being driven ends if nothing stops the body again (its remaining
+    driving time, fixed when it is entered and shifted by each stop: never a sum of
+    fractions, whose rounding could leave it forever just short of 1)."""
+    remaining: float = 0.0
+    """Seconds of driving left on the piece when a stop held it."""
     stop_end: float = -math.inf
     stop_reason: str = ""
     stopped_at: float = 0.0
@@ -86,11 +105,13 @@ class Executor:
     progress: list[Progress] = field(default_factory=list)
     keep_progress: bool = False
     """Fill :attr:`progress` (the world publishes it; the fast simulation does not need it)."""
+    trace: list[Event] | None = None
+    """If a list: every event processed is appended (for tests of the event loop)."""
 
     def __post_init__(self) -> None:
         self.graph = PrecedenceGraph(self.radius, self.delta, self.sub)
         self.bodies: dict[str, _Body] = {}
-        self._heap: list[tuple[float, int, str]] = []
+        self._heap: list[tuple[float, int, str, str]] = []
         self._n = 0
         self._waiters: dict[Node, set[str]] = {}
         self.now = 0.0
@@ -115,19 +136,23 @@ class Executor:
             return
         self.graph.commit(robot, traj)
         self.bodies[robot].arrived = False
-        self._wake(robot, now)  # others meet their new predecessors at their next boundary
+        self._wake(robot, now, "input")  # others meet their new predecessors at their next boundary
 
     def stop(self, robot: str, duration: float, now: float) -> None:
         """Stop ``robot`` now for ``duration`` seconds (inf: frozen for good)."""
         self.run_until(now)
         self.delays.add_stop(ScriptedStop(robot, now, duration))
-        self._wake(robot, now)
+        self._wake(robot, now, "input")
 
     def run_until(self, t: float) -> None:
         """Carry out everything that happens up to ``t``."""
         while self._heap and self._heap[0][0] <= t + _EPS:
-            when, _, robot = heapq.heappop(self._heap)
+            when, _, robot, by = heapq.heappop(self._heap)
             self.now = max(self.now, when)
+            if self.trace is not None:
+                b = self.bodies[robot]
+                st = (self.graph.cur[robot], b.moving, b.u0, b.stop_end, len(b.waiting))
+                self.trace.append(Event(self.now, robot, by, st))
             self._step(robot, self.now)
         self.now = max(self.now, t)
 
@@ -191,9 +216,9 @@ class Executor:
         return find_cycle(self.graph) if self.precedence else None
 
     # ------------------------------------------------------------------ internals
-    def _wake(self, robot: str, t: float) -> None:
+    def _wake(self, robot: str, t: float, by: str = "") -> None:
         self._n += 1
-        heapq.heappush(self._heap, (t, self._n, robot))
+        heapq.heappush(self._heap, (t, self._n, robot, by))
 
     def late(self, robot: str, t: float) -> float:
         """How far ``robot``'s body is behind its plan at ``t`` (s)."""
@@ -222,7 +247,7 @@ class Executor:
             self._knot(b, b.stop_end, b.pos)
             self._note(robot, "resumed", now, b.stop_reason, now - b.stopped_at)
             if b.moving:
-                b.seg_t = now
+                b.seg_t, b.finish = now, now + b.remaining
             b.stop_end = -math.inf
         if b.moving and not self._drive(robot, b, now):
             return
@@ -230,23 +255,28 @@ class Executor:
 
     def _start_stop(self, robot: str, b: _Body, now: float, d: float, why: str) -> None:
         b.stop_end, b.stopped_at, b.stop_reason = now + d, now, why
+        b.remaining = max(0.0, b.finish - now)
         b.injected += d if math.isfinite(d) else 0.0  # frozen for good: counted apart
         self._note(robot, "delayed", now, why, d)
         if math.isfinite(b.stop_end):
             self._wake(robot, b.stop_end)
 
     def _drive(self, robot: str, b: _Body, now: float) -> bool:
-        """Move along the current piece up to ``now``; True once it is finished."""
+        """Move along the current piece up to ``now``; True once it is finished.
+
+        The piece is finished when ``now`` reaches ``b.finish`` (the very instant this
+        method scheduled itself for), so every wake it schedules is strictly later than
+        ``now``: the executor's time advances on every event."""
         g = self.graph
         o = g.occ((robot, g.cur[robot]))
         dt = now - b.seg_t
-        u = min(1.0, b.u0 + b.rate * dt)
         b.until_stop -= dt
-        p = (o.a[0] + u * (o.b[0] - o.a[0]), o.a[1] + u * (o.b[1] - o.a[1]))
-        if u >= 1.0 - 1e-12:
+        if now >= b.finish - _EPS:
             self._knot(b, now, o.b)
             b.moving = False
             return True
+        u = min(1.0, b.u0 + b.rate * dt)
+        p = (o.a[0] + u * (o.b[0] - o.a[0]), o.a[1] + u * (o.b[1] - o.a[1]))
         self._knot(b, now, p)
         b.seg_t, b.u0 = now, u
         s = self.delays.scripted(robot, b.script_from)
@@ -258,9 +288,8 @@ class Executor:
             b.until_stop = self.delays.moving_until_stop(robot)
             self._start_stop(robot, b, now, self.delays.stop_duration(robot), "stopped")
             return False
-        finish = now + (1.0 - u) / b.rate
-        nxt = min(finish, now + b.until_stop, s.t if s is not None else math.inf)
-        self._wake(robot, max(nxt, now))
+        nxt = min(b.finish, now + b.until_stop, s.t if s is not None else math.inf)
+        self._wake(robot, nxt)
         return False
 
     def _boundary(self, robot: str, b: _Body, now: float) -> None:
@@ -312,13 +341,14 @@ class Executor:
             self.progress.append(Progress(robot, left[1], now, b.knots[b.sent :]))
             b.sent = len(b.knots) - 1
         for w in sorted(self._waiters.pop(left, set())):
-            self._wake(w, now)
+            self._wake(w, now, robot)
         o = g.occ((robot, g.cur[robot]))
         if o.moving:
             f = self.delays.speed_factor(robot)
             dur = o.t1 - o.t0
             b.injected += dur / f - dur
             b.moving, b.seg_t, b.u0, b.rate = True, now, 0.0, f / dur
+            b.finish = now + dur / f
             if self._drive(robot, b, now):
                 self._boundary(robot, b, now)
             return

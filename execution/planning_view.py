@@ -13,6 +13,13 @@ wait for L there anyway). More constraints only: whatever is planned against the
 also valid against Φ, so safety and the graph's acyclicity are untouched; if nothing can be
 planned against the view the caller plans against Φ alone (completeness as before).
 
+The same view for a planner in continuous time (SIPP: ``occupancy`` is None, its
+``extra`` are :class:`planner.sipp.Hold`s): each remaining occurrence of L from the one
+it is in is a disc covering that piece of its path (its midpoint, r + half its length),
+standing from the piece's planned start to its predicted end (:func:`holds`), the same
+union as the smear, without the δ grid. :func:`view_obstacles` and :func:`shifted_view`
+build whichever form the planner's ``occupancy`` says; no planner is named.
+
 Notation: o = an occurrence with planned [o.t0, o.t1]; (t0', t1') its predicted interval;
 δ the step; an occupancy entry (s, x) blocks element x's table row during step s.
 
@@ -28,7 +35,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from execution.precedence import SUB, Node, Occurrence, PrecedenceGraph, occurrences
+from planner.planners import BestResponsePlanner, Obstacle
 from planner.reservations import Occupancy
+from planner.sipp import Hold
 from planner.trajectory import Trajectory
 
 _EPS = 1e-9
@@ -221,6 +230,92 @@ def shifted_obstacle(
     return smeared(occ, seq, cur, predicted_times(seq, cur, entered, now, resume), delta)
 
 
+def holds(
+    seq: Sequence[Occurrence],
+    cur: int,
+    times: Sequence[tuple[float, float]],
+    radius: float,
+    pad: float = 0.0,
+) -> list[Hold]:
+    """The late robot's extra obstacle in continuous time: every occurrence of ``seq``
+    from ``cur`` on but the park (in Φ already) and the instants between pieces (their
+    point is in both neighbours), as a disc covering it (``radius`` + half its length,
+    at its midpoint) from its planned start to its predicted end (``times``, as for
+    :func:`smeared`), widened by ``pad`` on both sides: a piece of the planner's own
+    path (δ/sub long) that comes within 2r of it is then planned wholly before or after
+    it, as precedence orders them (the δ grid does that for TERP)."""
+    if cur >= len(seq) or len(times) != len(seq) - cur:
+        raise ValueError("planning view: times must cover seq[cur:]")
+    out: list[Hold] = []
+    for o, (_, t1p) in zip(seq[cur:], times, strict=True):
+        if math.isinf(o.t1) or (o.t0 == o.t1 and o.a == o.b):
+            continue
+        half = 0.5 * math.dist(o.a, o.b)
+        mx, my = 0.5 * (o.a[0] + o.b[0]), 0.5 * (o.a[1] + o.b[1])
+        end = max(o.t1, t1p) if math.isfinite(t1p) else o.t1
+        out.append(Hold(mx, my, radius + half, o.t0 - pad, end + pad))
+    return out
+
+
+def view_obstacles(
+    planner: BestResponsePlanner,
+    traj: Trajectory,
+    seq: Sequence[Occurrence],
+    cur: int,
+    times: Sequence[tuple[float, float]],
+    delta: float,
+) -> list[Obstacle]:
+    """One late robot (on ``traj``, occurrences ``seq``, in ``seq[cur]``, predicted
+    ``times`` from there) as ``planner``'s extra obstacles: the smeared occupancy for a
+    step-grid planner, :func:`holds` for one in continuous time."""
+    occ = planner.occupancy(traj)
+    if occ is not None:
+        return [smeared(occ, seq, cur, times, delta)]
+    return list(holds(seq, cur, times, planner.params.radius, delta / SUB))
+
+
+def late_view(
+    planner: BestResponsePlanner,
+    traj: Trajectory,
+    seq: Sequence[Occurrence],
+    cur: int,
+    entered_at: float,
+    now: float,
+    threshold: float,
+    times: Sequence[tuple[float, float]] | None = None,
+) -> list[Obstacle]:
+    """:func:`late_obstacle` for any planner: the robot's extra obstacles if it is
+    predicted ``threshold`` s or more late (else none)."""
+    if cur + 1 >= len(seq):
+        return []
+    if times is None:
+        times = predicted_times(seq, cur, entered_at, now)
+    if lateness(seq[cur:], times) < threshold:
+        return []
+    return view_obstacles(planner, traj, seq, cur, times, planner.params.delta)
+
+
+def shifted_view(
+    planner: BestResponsePlanner,
+    traj: Trajectory,
+    late: float,
+    now: float,
+    sub: int = SUB,
+    resume: float | None = None,
+) -> list[Obstacle]:
+    """:func:`shifted_obstacle` for any planner (the agents' view: each robot alone, from
+    how late its body is)."""
+    delta = planner.params.delta
+    seq = occurrences(traj, delta, sub)
+    t0s = np.array([o.t0 for o in seq])
+    cur = max(0, int(np.searchsorted(t0s, now - late - _EPS, side="right")) - 1)
+    if cur + 1 >= len(seq) or (late <= 0 and resume is None):
+        return []
+    entered = min(now, seq[cur].t0 + late)
+    times = predicted_times(seq, cur, entered, now, resume)
+    return view_obstacles(planner, traj, seq, cur, times, delta)
+
+
 def _ranks(n: np.ndarray) -> np.ndarray:
     """0, 1, …, n[0]-1, 0, 1, …, n[1]-1, … (for repeated entries)."""
     total = int(n.sum())
@@ -230,6 +325,10 @@ def _ranks(n: np.ndarray) -> np.ndarray:
 
 __all__ = [
     "forecast",
+    "holds",
+    "late_view",
+    "shifted_view",
+    "view_obstacles",
     "late_obstacle",
     "lateness",
     "predicted_times",

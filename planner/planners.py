@@ -5,20 +5,28 @@
 
 Both planners share one interface, :class:`BestResponsePlanner`: ``plan(start, goal, t_min,
 t_depart, reserved, deadline=None, extra=()) -> Trajectory | None`` with vertex ids, plus
-``params``, ``stats`` and ``occupancy(traj)``: a trajectory in the form ``extra`` takes (the
-planning view's obstacles, :mod:`execution.planning_view`), or None for a planner that
-takes no extra obstacles (SIPP: continuous time, no step grid).
+``params``, ``stats`` and ``occupancy(traj)``. ``extra`` are more obstacles (the planning
+view of late robots, :mod:`execution.planning_view`) in the form the planner takes: a
+planner whose ``occupancy(traj)`` gives a step-grid :class:`~planner.reservations.Occupancy`
+(TERP) takes those; one whose ``occupancy`` is None (SIPP: continuous time) takes
+:class:`~planner.sipp.Hold`s (a disc standing somewhere during an interval). The view
+builds whichever the planner's ``occupancy`` says (:func:`execution.planning_view.view_obstacles`):
+no planner is named anywhere.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from typing import Final, Protocol
+from typing import Any, Final, Protocol
 
 from planner.environment import Roadmap
 from planner.reservations import Occupancy
+from planner.sipp import Hold, SippPlanner
 from planner.terp import PlanStats, Reserved, TerpParams, TerpPlanner
 from planner.trajectory import Trajectory
+
+Obstacle = Occupancy | Hold
+"""An ``extra`` obstacle: a step-grid occupancy (TERP) or a hold (SIPP)."""
 
 PLANNERS: Final[tuple[str, ...]] = ("terp", "terp-ref", "sipp")
 """Planner names accepted by :func:`make_planner` (and ``--planner`` on the CLI)."""
@@ -48,16 +56,17 @@ class BestResponsePlanner(Protocol):
         t_depart: float,
         reserved: Iterable[Reserved],
         deadline: float | None = None,
-        extra: Sequence[Occupancy] = (),
+        extra: Sequence[Any] = (),
     ) -> Trajectory | None:
         """Best response from ``start`` to ``goal`` avoiding ``reserved`` and ``extra``
-        (obstacles made from :meth:`occupancy`); ``deadline``: an instant of the planner's
-        clock, past which it returns None."""
+        (:data:`Obstacle`s of this planner's form, see the module docstring; each
+        planner types its own); ``deadline``: an instant of the planner's clock, past
+        which it returns None."""
         ...
 
     def occupancy(self, traj: Trajectory) -> Occupancy | None:
-        """``traj`` (a body of our radius) as an ``extra`` obstacle is built from; None:
-        this planner takes no extra obstacles."""
+        """``traj`` (a body of our radius) on the step grid, what a grid planner's
+        ``extra`` is built from; None: this planner takes :class:`~planner.sipp.Hold`s."""
         ...
 
 
@@ -77,7 +86,5 @@ def make_planner(
     if name == "sipp":
         if reference_cost:
             raise ValueError("planner: --reference-cost is a TERP option")
-        from planner.sipp import SippPlanner
-
         return SippPlanner(roadmap, params, clock=clock)
     raise ValueError(f"planner: unknown planner {name!r} (choose from {', '.join(PLANNERS)})")

@@ -34,6 +34,11 @@ Tables per host (no state between plans but these): shortest-path times from and
 vertex asked for (Dijkstra, kept per vertex; one table on two-way roadmaps), the directed
 edges with their boxes, and the vertices as point boxes.
 
+Extra obstacles (the planning view of late robots, :mod:`execution.planning_view`) are
+:class:`Hold`s: a disc standing at a point during a closed time interval, one more
+linear piece (velocity 0, finite end) for the interval computations. They only add
+constraints; the judge's check below is against Φ alone.
+
 Every returned plan is checked with the independent judge
 (:func:`planner.collision.first_conflicting`); a plan that fails it (a defect) is refused
 (``stats.result = "judge"``).
@@ -76,6 +81,43 @@ Flat = tuple[list[int], list[float], list[float]]
 Runs = tuple[dict[int, tuple[int, int]], list[float], list[float]]
 """Intervals of the ids that have some: id i owns ``lo[a:b]`` with ``(a, b) = off[i]``."""
 _NO_RUNS: Final[tuple[int, int]] = (0, 0)
+
+
+@dataclass(frozen=True)
+class Hold:
+    """An extra obstacle in continuous time: a disc of ``radius`` at (``x``, ``y``) at
+    every instant of [``t0``, ``t1``] (e.g. a late robot somewhere on a short piece of its
+    path until it is predicted to have left it)."""
+
+    x: float
+    y: float
+    radius: float
+    t0: float
+    t1: float
+
+
+def _hold_pieces(holds: Sequence[Hold], radius: float, t_from: float) -> _Pieces:
+    """Holds ending at or after ``t_from`` as standing pieces."""
+    keep = [h for h in holds if h.t1 >= t_from and h.t1 >= h.t0]
+    n = len(keep)
+    t0 = np.array([h.t0 for h in keep], dtype=np.float64)
+    t1 = np.array([h.t1 for h in keep], dtype=np.float64)
+    p0 = np.array([(h.x, h.y) for h in keep], dtype=np.float64).reshape(n, 2)
+    rr = radius + np.array([h.radius for h in keep], dtype=np.float64)
+    box = np.vstack(((p0 - rr[:, None]).T, (p0 + rr[:, None]).T)).reshape(4, n)
+    return _Pieces(t0, t1, p0, np.zeros((n, 2)), rr, box)
+
+
+def _concat(a: _Pieces, b: _Pieces) -> _Pieces:
+    """Φ's pieces and the holds' in one batch."""
+    return _Pieces(
+        np.concatenate((a.t0, b.t0)),
+        np.concatenate((a.t1, b.t1)),
+        np.concatenate((a.p0, b.p0)),
+        np.concatenate((a.w, b.w)),
+        np.concatenate((a.rr, b.rr)),
+        np.hstack((a.box, b.box)),
+    )
 
 
 @dataclass
@@ -330,7 +372,8 @@ class SippPlanner(DrivenClock):
 
     # ------------------------------------------------------------------ plan
     def occupancy(self, traj: Trajectory) -> None:
-        """None: SIPP plans in continuous time and takes no step-grid obstacles."""
+        """None: SIPP plans in continuous time; its ``extra`` obstacles are
+        :class:`Hold`s, not step-grid occupancies."""
         return None
 
     def plan(
@@ -341,13 +384,14 @@ class SippPlanner(DrivenClock):
         t_depart: float,
         reserved: Iterable[Reserved],
         deadline: float | None = None,
-        extra: Sequence[Occupancy] = (),
+        extra: Sequence[Occupancy | Hold] = (),
     ) -> Trajectory | None:
-        """Earliest-arrival trajectory (same contract as :meth:`TerpPlanner.plan`, but no
-        ``extra`` obstacles: :meth:`occupancy` is None, and a non-empty ``extra`` is refused
-        with :class:`ValueError`)."""
-        if extra:
-            raise ValueError("sipp: no extra obstacles (they are on TERP's step grid)")
+        """Earliest-arrival trajectory (same contract as :meth:`TerpPlanner.plan`);
+        ``extra``: :class:`Hold`s to avoid as well (step-grid occupancies are refused
+        with :class:`ValueError`: :meth:`occupancy` is None)."""
+        holds = [h for h in extra if isinstance(h, Hold)]
+        if len(holds) != len(extra):
+            raise ValueError("sipp: extra obstacles must be holds (not TERP's step grid)")
         self._check_deadline(deadline)
         t_start = self.now()
         r = self.params.radius
@@ -359,6 +403,8 @@ class SippPlanner(DrivenClock):
             rads.append(rad)
         rad_arr = np.asarray(rads, dtype=np.float64)
         ph = _pieces(trajs, rad_arr, r, t_min)
+        if holds:
+            ph = _concat(ph, _hold_pieces(holds, r, t_min))
         self.stats = PlanStats(table_s=self.now() - t_start)
         path = self._search(start, goal, t_min, max(t_min, t_depart), ph, deadline)
         self.stats.search_s = self.now() - t_start - self.stats.table_s

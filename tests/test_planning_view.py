@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
+import pytest
 from test_precedence import corridor
 
 from evaluation.fastsim import run_cobra
@@ -14,7 +16,10 @@ from execution.precedence import PrecedenceGraph, find_cycle, occurrences
 from fleet.recording import Recorder
 from planner.builtin import builtin
 from planner.collision import check_all
+from planner.planners import make_planner
 from planner.reservations import Occupancy
+from planner.sipp import Hold
+from planner.terp import TerpParams
 from planner.trajectory import Trajectory
 from simulator.runs import SimConfig
 
@@ -98,12 +103,17 @@ def late_corridor(view: bool, rec: Recorder | None = None) -> SimConfig:
     )
 
 
-def test_planning_view_late_robot_in_a_corridor_no_queue_behind_it() -> None:
+@pytest.mark.parametrize("name", ["terp", "sipp"])
+def test_planning_view_late_robot_in_a_corridor_no_queue_behind_it(name: str) -> None:
+    """The same for both planners, through the one interface (TERP's smeared grid
+    occupancy, SIPP's holds)."""
     env = corridor()
+    params = TerpParams(delta=0.5, radius=env.robot.radius, vmax=env.robot.vmax)
+    planner = make_planner(name, env.roadmap, params, clock=time.monotonic)
     out = {}
     for view in (False, True):
         rec = Recorder("corridor", env.name, "fastsim", {})
-        res = run_cobra(env, late_corridor(view, rec))
+        res = run_cobra(env, late_corridor(view, rec), planner)
         assert res.collisions == 0 and res.deadlocks == 0 and res.success
         assert not check_all(res.executed, env.robot.radius)
         commits = [c for c in rec.rec.commits if c.task_id is not None]
@@ -120,13 +130,39 @@ def test_planning_view_late_robot_in_a_corridor_no_queue_behind_it() -> None:
     assert a0["r1"] - p0["r1"] > 5.0 and off0["r1"] > 3.0
     # with it both planned their wait for r0: their bodies did exactly what they planned
     # (no wait by precedence), and r1 arrived sooner
-    assert off1["r1"] < 1e-6 and off1["r2"] < 1e-6
-    assert abs(a1["r1"] - p1["r1"]) < 1e-6 and a1["r1"] < a0["r1"]
+    # (SIPP: within one piece, δ/3 at 1 m/s: its continuous plan may graze a hold's edge
+    # where precedence, on pieces, makes the body wait that long)
+    tol = 1e-6 if name == "terp" else 0.5 / 3 + 1e-6
+    assert off1["r1"] < tol and off1["r2"] < tol
+    assert abs(a1["r1"] - p1["r1"]) < tol and a1["r1"] < a0["r1"]
     assert a1["r0"] == a0["r0"]  # the late robot is not delayed by the others' view
 
 
-def test_planning_view_with_random_delays_is_safe_and_complete() -> None:
+def test_sipp_avoids_a_hold_and_refuses_grid_obstacles() -> None:
+    """A hold is an obstacle for exactly its interval: SIPP waits it out, then goes."""
+    env = corridor()
+    sipp = make_planner("sipp", env.roadmap, TerpParams(delta=0.5, radius=0.4, vmax=1.0))
+    w, e = env.endpoint_vertex("W"), env.endpoint_vertex("E")
+    free = sipp.plan(w, e, 0.0, 0.0, [])
+    assert free is not None and free.arrival_time == 12.0
+    held = sipp.plan(w, e, 0.0, 0.0, [], extra=[Hold(6.0, 0.0, 0.5, 0.0, 20.0)])
+    assert held is not None and held.arrival_time > 20.0 + 5.0
+    assert min(math.dist(p, (6.0, 0.0)) for p in held.positions(np.arange(0, 20, 0.01))) >= 0.9
+    with pytest.raises(ValueError, match="holds"):
+        sipp.plan(w, e, 0.0, 0.0, [], extra=[sipp_grid_obstacle()])
+
+
+def sipp_grid_obstacle() -> Occupancy:
+    """Any step-grid occupancy (SIPP must refuse it)."""
+    z = np.zeros(0, dtype=np.int64)
+    return Occupancy(z, z, (), 0, -1, z)
+
+
+@pytest.mark.parametrize("name", ["terp", "sipp"])
+def test_planning_view_with_random_delays_is_safe_and_complete(name: str) -> None:
     env = builtin("warehouse")
+    params = TerpParams(radius=env.robot.radius, vmax=env.robot.vmax)
+    planner = make_planner(name, env.roadmap, params, clock=time.monotonic)
     cfg = SimConfig(
         robots=10,
         seed=3,
@@ -136,7 +172,7 @@ def test_planning_view_with_random_delays_is_safe_and_complete() -> None:
         planning_view=True,
         fail_on_collision=False,
     )
-    res = run_cobra(env, cfg)
+    res = run_cobra(env, cfg, planner)
     assert res.view_plans > 0  # late robots were seen
     assert res.collisions == 0 and res.deadlocks == 0 and res.success
     assert not check_all(res.executed, env.robot.radius)

@@ -1,0 +1,177 @@
+"""The executor's event loop: time advances on every event, for any trajectories and stops."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from evaluation.fastsim import run_cobra
+from execution.delays import DelayConfig, Delays, ScriptedStop
+from execution.executor import Event, Executor
+from planner.builtin import builtin
+from planner.planners import make_planner
+from planner.terp import TerpParams
+from planner.trajectory import Trajectory
+from simulator.runs import SimConfig
+
+
+@contextmanager
+def deadline(seconds: int) -> Iterator[None]:
+    """Fail (not hang) if the block runs longer than ``seconds`` of wall time."""
+
+    def fire(signum: int, frame: object) -> None:
+        raise TimeoutError(f"still running after {seconds} s")
+
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def stalls(trace: list[Event]) -> list[tuple[Event, Event]]:
+    """Events a robot scheduled for itself that found it at the instant, and in the state,
+    of its previous event: nothing happened in between, so its time did not advance."""
+    last: dict[str, Event] = {}
+    out = []
+    for e in trace:
+        p = last.get(e.robot)
+        if p is not None and e.by == "" and e.t == p.t and e.state == p.state:
+            out.append((p, e))
+        last[e.robot] = e
+    return out
+
+
+def test_short_piece_after_a_stop_no_longer_hangs_sipp_with_delays() -> None:
+    """Issue 28: `cobra sim --env warehouse --robots 20 --tasks 2 --seed 3 --execution
+    precedence --delay-stops 1:2-10` ran forever (a piece of SIPP's continuous-time plan
+    0.013 s long, resumed after a stop at 0.999999999998886 of its way: the next wake
+    rounded to the same instant)."""
+    env = builtin("warehouse")
+    params = TerpParams(radius=env.robot.radius, vmax=env.robot.vmax)
+    planner = make_planner("sipp", env.roadmap, params, clock=time.monotonic)
+    cfg = SimConfig(
+        robots=20,
+        seed=3,
+        tasks_per_robot=2,
+        planning_cost="zero",
+        execution="precedence",
+        delays=DelayConfig.parse("1:2-10", seed=3),
+        fail_on_collision=False,
+    )
+    with deadline(60):
+        r = run_cobra(env, cfg, planner)  # type: ignore[arg-type]
+    assert r.success and r.collisions == 0 and r.deadlocks == 0
+    assert sum(1 for t in r.tasks if t["arrival"] is not None) == 40
+
+
+def test_stop_one_ulp_before_a_short_piece_ends_then_resume_in_the_next_binade() -> None:
+    """The hang of issue 28 reduced: a 0.013 s piece stopped one ulp before its end (at
+    0.999999999998886 of its way) and resumed after t = 128, where one ulp is twice as
+    long: the rest of the piece, 1.4e-14 s, rounded to nothing, and the body woke itself
+    at the same instant forever."""
+    t0, t1 = 117.20391052434003, 117.21666666666667
+    x1 = 31.587243857673364
+    tr = Trajectory([(t0, 31.6, 8.4), (t1, x1, 8.4), (t1 + 1.0, x1, 8.4)])
+    for d in (11.0, 15.021):
+        stop = ScriptedStop("r0", t1 - math.ulp(t1), d)
+        ex = Executor(0.5, 0.65, Delays(DelayConfig(script=(stop,))), trace=[])
+        ex.start("r0", Trajectory.stationary(31.6, 8.4, 0.0))
+        ex.commit("r0", tr, 0.0)
+        with deadline(10):
+            ex.run_until(400.0)
+        assert ex.trace is not None and stalls(ex.trace) == [] and len(ex.trace) < 20
+        assert ex.arrived("r0") and ex.position("r0", 400.0) == (x1, 8.4)
+
+
+_coord = st.floats(0.0, 6.0, allow_nan=False)
+
+
+@st.composite
+def trajectory(draw: st.DrawFn, grid: bool) -> Trajectory:
+    """A trajectory of up to 8 knots: TERP's (times on the δ = 0.5 grid) or SIPP's (any
+    float times, some pieces a few milliseconds or a few ulps long)."""
+    n = draw(st.integers(2, 8))
+    t = draw(st.sampled_from([117.2, 61.0]) | st.floats(0.0, 3.0))  # (128, 64: binades end)
+    x, y = draw(_coord), draw(_coord)
+    knots = [(t, x, y)]
+    for _ in range(n - 1):
+        if grid:
+            dt = 0.5 * draw(st.integers(1, 4))
+            t = (round(t / 0.5) + round(dt / 0.5)) * 0.5
+        else:
+            dt = draw(st.sampled_from([0.013, 0.001, 1e-6, 1e-12, 0.1]) | st.floats(1e-9, 3.0))
+            nt = t + dt
+            if nt <= t:
+                continue
+            t = nt
+        stay = draw(st.booleans())
+        if not stay:  # at most v_max = 1 m/s
+            step = min(1.0, dt)
+            x = min(6.0, max(0.0, x + draw(st.floats(-step, step)) * 0.7))
+            y = min(6.0, max(0.0, y + draw(st.floats(-step, step)) * 0.7))
+        knots.append((t, x, y))
+    return Trajectory(knots)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    grid=st.booleans(),
+    data=st.data(),
+    rate=st.sampled_from([0.0, 6.0, 60.0]),
+    lo=st.sampled_from([0.0, 1e-9, 0.5]),
+    precedence=st.booleans(),
+)
+def test_time_advances_on_every_event_for_any_trajectories_and_stops(
+    grid: bool, data: st.DataObject, rate: float, lo: float, precedence: bool
+) -> None:
+    """SIPP-like and TERP-like trajectories of three robots, random and scripted stops
+    (some a nanosecond long, some just before a piece ends), by precedence or by the
+    clock: the loop ends, its clock never runs back, and no robot is ever woken by
+    itself at the same instant in the same state (the hang of issue 28)."""
+    trajs = [data.draw(trajectory(grid)) for _ in range(3)]
+
+    def when(r: int) -> float:
+        """A stop time: anywhere, or a few ulps before the end of a planned piece (a
+        knot, or a cut of the δ/3 grid; short pieces first), where a body on time is
+        about to finish it."""
+        ts = trajs[r].t.tolist()
+        h = 0.5 / 3
+        ends = sorted(ts[1:], key=lambda t: min(b - a for a, b in zip(ts, ts[1:]) if b == t))
+        ends += [k * h for k in range(math.ceil(ts[0] / h), math.ceil(ts[-1] / h))]
+        end = data.draw(st.sampled_from(ends) | st.floats(0.0, 12.0))
+        return max(0.0, end - data.draw(st.sampled_from([1, 2, 0, 3, 50])) * math.ulp(end))
+
+    stops = tuple(
+        ScriptedStop(f"r{r}", when(r), d)
+        for r, d in data.draw(
+            st.lists(
+                st.tuples(st.integers(0, 2), st.sampled_from([11.0, 1e-12, 1e-6, 0.3, 2.0, 70.0])),
+                max_size=5,
+            )
+        )
+    )
+    cfg = DelayConfig(stop_rate_per_min=rate, stop_min_s=lo, stop_max_s=lo + 1.0, script=stops)
+    ex = Executor(0.3, 0.5, Delays(cfg), precedence=precedence, trace=[])
+    for i, tr in enumerate(trajs):
+        ex.start(f"r{i}", Trajectory.stationary(*tr.start, 0.0))
+    for i, tr in enumerate(trajs):
+        ex.commit(f"r{i}", tr, 0.0)
+    with deadline(20):
+        for t in (1.0, 5.0, 400.0):
+            ex.run_until(t)
+    assert ex.trace is not None and ex.trace
+    times = [e.t for e in ex.trace]
+    assert times == sorted(times)
+    assert stalls(ex.trace) == []
+    for i in range(3):  # what was executed is a trajectory, and it ends where it stands
+        tr = ex.executed(f"r{i}")
+        assert math.dist(tr.position(400.0), ex.position(f"r{i}", 400.0)) < 1e-6
