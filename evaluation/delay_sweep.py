@@ -5,9 +5,12 @@ bodies exactly on their plans (``plan``, no delays), by precedence without delay
 (``precedence-0``), and with the injected delays by precedence (``precedence``), by
 precedence with the planning view (``view``: late robots' predicted motion as extra
 obstacles, from their progress; ``view-stops``: also knowing when a stopped body goes on)
-and by the clock (``timed``). Every run's executed motion is judged with
-:func:`planner.collision.check_all`. Planning costs no virtual time
-(``planning_cost="zero"``), so the runs are deterministic per seed.
+by precedence with switchable order (``switch``: an on-time robot passes a meeting
+first when the late one has not reached it, :meth:`execution.precedence.PrecedenceGraph.switch`),
+both (``view+switch``), and by the clock (``timed``). Every run's executed motion is
+judged with :func:`planner.collision.check_all`. Planning costs no virtual time
+(``planning_cost="zero"``), so the runs are deterministic per seed. The planner is the
+default best response (``--planner``, SIPP since issue 14; the sweep before issue 28 ran TERP).
 
     python -m evaluation.delay_sweep --envs warehouse,office --robots 10,30,50 --seeds 10 \\
         --stops 1:2-10 --csv delays.csv --table delays.md --png docs/img/delay_cost.png
@@ -24,21 +27,31 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-MODES = ("plan", "precedence-0", "precedence", "view", "view-stops", "timed")
+from planner.planners import DEFAULT_PLANNER, PLANNERS
+
+MODES = (
+    "plan", "precedence-0", "precedence", "view", "view-stops", "switch", "view+switch", "timed"
+)  # fmt: skip
 
 
-def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
-    """One run: (env, robots, seed, mode, stops, max_time) -> a row."""
+def one(job: tuple[str, int, int, str, str, float, str]) -> dict[str, Any]:
+    """One run: (env, robots, seed, mode, stops, max_time, planner) -> a row."""
     from evaluation.fastsim import run_cobra
     from execution.delays import DelayConfig
     from planner.envjson import load_environment
+    from planner.planners import make_planner
+    from planner.terp import TerpParams
     from simulator.runs import SimConfig
 
-    env_name, n, seed, mode, stops, max_time = job
+    env_name, n, seed, mode, stops, max_time, planner_name = job
     env = load_environment(env_name)
-    late = mode in ("precedence", "view", "view-stops", "timed")
+    late = mode in ("precedence", "view", "view-stops", "switch", "view+switch", "timed")
     delays = DelayConfig.parse(stops, seed=seed) if late else None
     execution = {"plan": "plan", "timed": "timed"}.get(mode, "precedence")
+    if mode.endswith("switch"):
+        execution = "switch"
+    params = TerpParams(radius=env.robot.radius, vmax=env.robot.vmax)
+    planner = make_planner(planner_name, env.roadmap, params, clock=time.monotonic)
     cfg = SimConfig(
         robots=n,
         seed=seed,
@@ -51,15 +64,16 @@ def one(job: tuple[str, int, int, str, str, float]) -> dict[str, Any]:
         fail_on_collision=False,
     )
     t0 = time.perf_counter()
-    r = run_cobra(env, cfg)
+    r = run_cobra(env, cfg, planner)
     s = r.summary()
     return {
-        "env": env_name, "robots": n, "seed": seed, "mode": mode,
+        "env": env_name, "robots": n, "seed": seed, "mode": mode, "planner": planner_name,
         "tasks": s["tasks"], "done": s["tasks_completed"], "success": r.success,
         "collisions": r.collisions, "deadlocks": r.deadlocks,
         "travel_prolongation": s["mean_travel_prolongation_s"],
         "injected_s": r.injected_delay_s, "overlap_edges": r.overlap_edges,
         "view_plans": r.view_plans, "view_fallbacks": r.view_fallbacks,
+        "switches": r.switches,
         "makespan": r.makespan, "wall_s": time.perf_counter() - t0,
     }  # fmt: skip
 
@@ -101,7 +115,7 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out) + "\n"
 
 
-DELAYED = ("precedence", "view", "view-stops")
+DELAYED = ("precedence", "view", "view-stops", "switch", "view+switch")
 """The modes with delays executed by precedence (their cost of delays is compared)."""
 
 
@@ -160,6 +174,8 @@ LABELS = {
     "precedence": "precedence, with delays",
     "view": "precedence + planning view, with delays",
     "view-stops": "precedence + view knowing stop ends",
+    "switch": "precedence, switchable order",
+    "view+switch": "switchable order + planning view",
     "timed": "timed, with delays (collides)",
 }
 
@@ -209,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--modes", default=",".join(MODES), help="a subset of " + ",".join(MODES))
     p.add_argument("--max-time", type=float, default=1500.0)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--planner", default=DEFAULT_PLANNER, help="best response (default: SIPP)")
     p.add_argument("--csv", default=None)
     p.add_argument("--table", default=None, help="write the markdown tables here")
     p.add_argument("--png", default=None)
@@ -218,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         from execution.delays import DelayConfig
 
         DelayConfig.parse(a.stops)
+        if a.planner not in PLANNERS:
+            raise ValueError(f"--planner {a.planner!r}: choose from {', '.join(PLANNERS)}")
         sizes = [int(x) for x in a.robots.split(",")]
         modes = a.modes.split(",")
         if not set(modes) <= set(MODES):
@@ -226,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"delay_sweep: {exc}", file=sys.stderr)
         return 2
     jobs = [  # seed by seed: a sweep cut short still covers every site and size
-        (e, n, s, m, a.stops, a.max_time)
+        (e, n, s, m, a.stops, a.max_time, a.planner)
         for s in range(a.first_seed, a.first_seed + a.seeds)
         for e in a.envs.split(",")
         for n in sizes

@@ -87,7 +87,12 @@ def run_cobra(
     stats = {"view_plans": 0, "view_fallbacks": 0}
     if cfg.execution != "plan":
         ex = Executor(
-            env.robot.radius, cfg.delta, Delays(cfg.delays), cfg.execution == "precedence"
+            env.robot.radius,
+            cfg.delta,
+            Delays(cfg.delays),
+            cfg.execution in ("precedence", "switch"),
+            switching=cfg.execution == "switch",
+            horizon=cfg.window,
         )
     for robot_id, agent in agents.items():
         if recorder is not None:
@@ -212,6 +217,7 @@ def run_cobra(
         result.injected_delay_s = sum(ex.injected(r) for r in agents)
         result.overlap_edges = ex.graph.overlaps
         result.view_plans, result.view_fallbacks = stats["view_plans"], stats["view_fallbacks"]
+        result.switches = ex.graph.switches
         result.executed = executed
     if collisions and cfg.fail_on_collision:
         raise collision_error(env, cfg, collisions)

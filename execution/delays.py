@@ -30,10 +30,11 @@ def add_delay_args(p: argparse.ArgumentParser, execution: str, what: str) -> Non
     ``--delay-*`` options, for the command lines that run late bodies."""
     p.add_argument(
         "--execution",
-        choices=["plan", "precedence", "timed"],
+        choices=["plan", "precedence", "switch", "timed"],
         default=execution,
-        help=f"how {what}: exactly as planned (no delays), late bodies by precedence, or "
-        "late bodies by the plans' clock",
+        help=f"how {what}: exactly as planned (no delays), late bodies by precedence, by "
+        "precedence with switchable order (an on-time robot passes a late one's meeting "
+        "first), or late bodies by the plans' clock",
     )
     p.add_argument("--delay-stops", default=None, help="random stops RATE_PER_MIN:MIN_S-MAX_S")
     p.add_argument("--delay-slow", type=float, default=None, help="share of pieces at half speed")

@@ -6,7 +6,13 @@ planned, hence never faster than v_max), drives a moving piece at its planned sp
 slower (:mod:`execution.delays`), and stands still while stopped. With ``precedence`` it
 enters an occurrence only once every conflicting occurrence planned before it has been
 left; without it (*timed* execution, what the world did before) a late body simply runs its
-plan late, and may meet someone.
+plan late, and may meet someone. With ``switching`` (issue 28), a body held at a boundary by
+a late robot L tries to pass first: if its stretch of conflicts with L (planned to end within
+``horizon``, the planning window, less one piece) is predicted to be done before L can reach
+its first occurrence in it, and L has not entered any, the meeting is turned round
+(:meth:`execution.precedence.PrecedenceGraph.switch`, kept only if the graph stays
+acyclic). The prediction only chooses; what makes it safe is that every conflicting pair is
+still ordered.
 
 Sans-IO and event-driven: the driver calls :meth:`Executor.run_until` with its clock and
 :meth:`Executor.next_time` says when something next happens; outputs are read from
@@ -23,7 +29,9 @@ import math
 from dataclasses import dataclass, field
 
 from execution.delays import Delays, ScriptedStop
-from execution.precedence import SUB, Node, PrecedenceGraph, find_cycle
+from execution.planning_view import predicted_times
+from execution.precedence import SUB, Allowed, Node, PrecedenceGraph, allowed, find_cycle
+from planner.planners import PLANNING_WINDOW
 from planner.trajectory import Trajectory
 
 _EPS = 1e-9
@@ -107,6 +115,11 @@ class Executor:
     """Fill :attr:`progress` (the world publishes it; the fast simulation does not need it)."""
     trace: list[Event] | None = None
     """If a list: every event processed is appended (for tests of the event loop)."""
+    switching: bool = False
+    """Switchable order (see module docstring; needs ``precedence``)."""
+    horizon: float = PLANNING_WINDOW
+    """A switched stretch must be planned to end within this (s, the planning window: a
+    plan committed later departs after it, so it cannot close a cycle through it)."""
 
     def __post_init__(self) -> None:
         self.graph = PrecedenceGraph(self.radius, self.delta, self.sub)
@@ -211,6 +224,10 @@ class Executor:
         """Seconds of delay injected into ``robot`` (stops and slow driving)."""
         return self.bodies[robot].injected
 
+    def allowed(self, robot: str) -> Allowed:
+        """How far ``robot``'s body may go now (:func:`execution.precedence.allowed`)."""
+        return allowed(self.graph, robot)
+
     def deadlock(self) -> list[Node] | None:
         """A wait cycle among the robots, if any (None: no deadlock)."""
         return find_cycle(self.graph) if self.precedence else None
@@ -313,6 +330,8 @@ class Executor:
             return
         if self.precedence:
             block = g.waiting_for((robot, c + 1))
+            if block and self.switching and self._switch(robot, block, now):
+                block = g.waiting_for((robot, c + 1))
             if block:
                 if not b.waiting:
                     b.wait_since = now
@@ -330,6 +349,29 @@ class Executor:
                 else:
                     self._note(robot, "resumed", now, "precedence", now - b.wait_since)
         self._enter(robot, b, now)
+
+    def _switch(self, robot: str, block: list[Node], now: float) -> bool:
+        """Try to pass each late robot in ``block`` first; True if any meeting turned."""
+        g, done = self.graph, False
+        mine = None
+        for late in sorted({n[0] for n in block}):
+            m = g.meeting(robot, late, now + self.horizon - self.delta / self.sub)
+            if m is None:
+                continue
+            lb = self.bodies[late]
+            resume = lb.stop_end if lb.stop_end > now else None
+            if resume is not None and math.isinf(resume):
+                t_late = math.inf  # frozen for good
+            else:
+                c = g.cur[late]
+                ts = predicted_times(g.seq[late][: m.late_from + 1], c, self.entered[late], now, resume)
+                t_late = ts[m.late_from - c][0]
+            if mine is None:
+                c = g.cur[robot]
+                mine = predicted_times(g.seq[robot], c, self.entered[robot], now)
+            if mine[m.first_to - g.cur[robot]][1] <= t_late and g.switch(m):
+                done = True
+        return done
 
     def _enter(self, robot: str, b: _Body, now: float) -> None:
         g = self.graph

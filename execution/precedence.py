@@ -26,6 +26,18 @@ Unlike the planner's synchronous conflict table (:mod:`planner.conflicts`, the s
 both sides), conflicts here are static (any relative timing): a synchronous table is not
 enough once bodies are late (a follower two pieces behind a stopped robot would hit it).
 
+Switchable order (issue 28; after the switchable/bidirectional temporal plan graphs of
+Berndt et al., SADG, T-RO 2024, and Su, Veerapaneni & Li, BTPG, AAAI 2024, written anew for
+occurrences): :meth:`PrecedenceGraph.meeting` finds where robot X, about to enter its next
+occurrence, meets robot L's path: X's occurrences from the next one to the last within a
+planned horizon that conflict with any live occurrence of L, and L's occurrences they
+conflict with. :meth:`PrecedenceGraph.switch` turns that meeting round (X first) when L has
+not entered any of its occurrences in it: every edge L → X into the stretch is removed and
+every conflicting L occurrence a waits for the last X occurrence of the stretch it conflicts
+with, so every conflicting pair is still ordered (the only thing safety rests on); it is
+kept only if the event graph stays acyclic (a bounded search from L's first occurrence in the
+meeting; a search cut short refuses). :func:`allowed` says how far a robot may go now.
+
 Pure computation: no clock, no I/O; progress comes in through :meth:`PrecedenceGraph.leave`.
 """
 
@@ -150,6 +162,35 @@ def segment_distance(a0: _F, a1: _F, b0: _F, b1: _F) -> _F:
     return out
 
 
+@dataclass(frozen=True)
+class Meeting:
+    """X = ``first`` would pass L = ``late``'s path first: X's occurrences ``first_from``
+    to ``first_to`` conflict with L's; ``pairs``: per conflicting L occurrence a, the last
+    of X's in the stretch it conflicts with (a, b); ``late_from`` the least such a."""
+
+    first: str
+    late: str
+    first_from: int
+    first_to: int
+    late_from: int
+    pairs: tuple[tuple[int, int], ...]
+
+
+@dataclass(frozen=True)
+class Allowed:
+    """How far ``robot`` may go now (:func:`allowed`): it may enter every occurrence up to
+    ``index`` without waiting for anybody (still never before their planned starts), and
+    must then stop at ``point`` (the end of that occurrence, planned at ``t_planned``)
+    until ``waiting_for`` (the occurrences of others it waits for there) are left; at its
+    plan's end ``waiting_for`` is empty."""
+
+    robot: str
+    index: int
+    point: tuple[float, float]
+    t_planned: float
+    waiting_for: tuple[Node, ...]
+
+
 @dataclass
 class PrecedenceGraph:
     """The dependency graph of every robot's committed occurrences (see module docstring).
@@ -169,6 +210,10 @@ class PrecedenceGraph:
     """Edges between occurrences whose planned intervals overlap (see module docstring)."""
     flips: int = 0
     """Edges that had to point at an occurrence its robot had already entered (expected 0)."""
+    switches: int = 0
+    """Meetings turned round (:meth:`switch`)."""
+    refused: int = 0
+    """Switches refused because they could have closed a cycle (or the search was cut)."""
     _arr: dict[str, tuple[_F, _F, NDArray[np.object_]]] = field(default_factory=dict)
     _rank: dict[str, int] = field(default_factory=dict)
 
@@ -231,6 +276,84 @@ class PrecedenceGraph:
             raise ValueError(f"precedence: {robot} has no occurrence after {c}")
         self.cur[robot] = c + 1
         return (robot, c + 1)
+
+    # --------------------------------------------------------------- switching
+    def meeting(self, first: str, late: str, t_end: float) -> Meeting | None:
+        """Where ``first``, about to enter its next occurrence, meets ``late``'s live path
+        among its occurrences planned to end by ``t_end`` (see module docstring); None:
+        no conflict there, or ``late`` has already entered one of its occurrences in it."""
+        j, seq = self.cur[first] + 1, self.seq[first]
+        cl, lseq = self.cur[late], self.seq[late]
+        xab, xt, _ = self._arrays(first)
+        k = j
+        while k < len(seq) - 1 and xt[k, 1] <= t_end:
+            k += 1  # X's stretch lies in j..k-1, never its park
+        if k == j or cl >= len(lseq):
+            return None
+        lab = self._arrays(late)[0][cl:]
+        qa = np.repeat(xab[j:k], len(lab), axis=0)
+        pa = np.tile(lab, (k - j, 1))
+        d = segment_distance(qa[:, :2], qa[:, 2:], pa[:, :2], pa[:, 2:])
+        hit = (d < self.contact).reshape(k - j, len(lab))
+        bs, cols = np.nonzero(hit)
+        if len(bs) == 0 or int(cols.min()) == 0:
+            return None  # no meeting, or L is in it already
+        last: dict[int, int] = {}
+        for b, a in zip((bs + j).tolist(), (cols + cl).tolist(), strict=True):
+            last[a] = max(last.get(a, b), b)
+        pairs = tuple(sorted(last.items()))
+        return Meeting(first, late, j, int(bs.max()) + j, pairs[0][0], pairs)
+
+    def switch(self, m: Meeting, budget: int = 5000) -> bool:
+        """Turn meeting ``m`` round (``m.first`` passes first) if that keeps the event
+        graph acyclic; False (nothing changed) if it might not, or ``m.late`` has entered
+        an occurrence of it since."""
+        x, lr = m.first, m.late
+        if self.cur[lr] >= m.late_from or self.cur[x] >= m.first_from:
+            return False
+        removed = [
+            (p, (x, b))
+            for b in range(m.first_from, m.first_to + 1)
+            for p in self.preds.get((x, b), ())
+            if p[0] == lr
+        ]
+        added = [((x, b), (lr, a)) for a, b in m.pairs if (x, b) not in self.preds.get((lr, a), ())]
+        for p, q in removed:
+            self.preds[q].discard(p)
+            self.succs[p].discard(q)
+        for p, q in added:
+            self.preds.setdefault(q, set()).add(p)
+            self.succs.setdefault(p, set()).add(q)
+        if self._reaches(x, (lr, m.late_from), m.first_to + 1, budget):
+            for p, q in added:
+                self.preds[q].discard(p)
+                self.succs[p].discard(q)
+            for p, q in removed:
+                self.preds.setdefault(q, set()).add(p)
+                self.succs.setdefault(p, set()).add(q)
+            self.refused += 1
+            return False
+        self.switches += 1
+        return True
+
+    def _reaches(self, x: str, start: Node, upto: int, budget: int) -> bool:
+        """Might "enter ``start``" lead to "enter (x, c)" for some c ≤ ``upto`` (True also
+        when the search needs more than ``budget`` events)? x's later events are not
+        followed: they can lead to none of its earlier ones in an acyclic graph."""
+        stack, seen = [start], {start}
+        while stack:
+            n = stack.pop()
+            if n[0] == x:
+                if n[1] <= upto:
+                    return True
+                continue
+            for m in self.after(n):
+                if m not in seen:
+                    if len(seen) >= budget:
+                        return True
+                    seen.add(m)
+                    stack.append(m)
+        return False
 
     # --------------------------------------------------------------- internals
     def _arrays(self, robot: str) -> tuple[_F, _F, NDArray[np.object_]]:
@@ -402,6 +525,17 @@ class PrecedenceGraph:
         return False
 
 
+def allowed(g: PrecedenceGraph, robot: str) -> Allowed:
+    """How far ``robot`` may go now, given what every robot has left (see
+    :class:`Allowed`); changes when an order is switched. The executor's body, the world's
+    and a ROS 2 body's controller all ask this one function."""
+    seq, i = g.seq[robot], g.cur[robot]
+    while i + 1 < len(seq) and not g.waiting_for((robot, i + 1)):
+        i += 1
+    block = tuple(g.waiting_for((robot, i + 1))) if i + 1 < len(seq) else ()
+    return Allowed(robot, i, seq[i].b, seq[i].t1, block)
+
+
 def find_cycle(g: PrecedenceGraph) -> list[Node] | None:
     """A cycle of the event graph over live occurrences, or None (no deadlock possible).
 
@@ -435,4 +569,14 @@ def find_cycle(g: PrecedenceGraph) -> list[Node] | None:
     return None
 
 
-__all__ = ["SUB", "Occurrence", "PrecedenceGraph", "find_cycle", "occurrences", "segment_distance"]
+__all__ = [
+    "SUB",
+    "Allowed",
+    "Meeting",
+    "Occurrence",
+    "PrecedenceGraph",
+    "allowed",
+    "find_cycle",
+    "occurrences",
+    "segment_distance",
+]

@@ -155,7 +155,7 @@ class RunResult:
     wall_s: float = 0.0
     handovers: int = 0
     execution: str = "plan"
-    """How bodies moved: "plan" (exactly as committed), "precedence" or "timed"."""
+    """How bodies moved: "plan" (exactly as committed), "precedence", "switch" or "timed"."""
     deadlocks: int = 0
     injected_delay_s: float = 0.0
     overlap_edges: int = 0
@@ -163,6 +163,8 @@ class RunResult:
     """Plans made against the planning view (late robots as extra obstacles)."""
     view_fallbacks: int = 0
     """Plans for which the planning view left no plan, so Φ alone was used."""
+    switches: int = 0
+    """Meetings whose order was switched (``execution="switch"``)."""
     executed: dict[str, Trajectory] = field(default_factory=dict, repr=False)
 
     def column(self, key: str) -> list[float]:

@@ -30,7 +30,8 @@ class SimConfig(StreamConfig):
     adaptive: bool = False
     planning_cost: Literal["measured", "zero"] = "measured"
     check_collisions: bool = True
-    execution: Literal["plan", "precedence", "timed"] = "plan"
+    execution: Literal["plan", "precedence", "switch", "timed"] = "plan"
+    """``switch``: by precedence, with switchable order (:mod:`execution.precedence`)."""
     delays: DelayConfig = field(default_factory=DelayConfig)
     planning_view: bool = False
     """With precedence or timed execution: a robot plans against Φ plus every late robot's
