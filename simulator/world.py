@@ -50,8 +50,9 @@ class WorldConfig(BaseModel):
     rate_hz: float = Field(default=10.0, gt=0, description="pose publications per second")
     execution: str = Field(
         default="precedence",
-        pattern="^(precedence|timed|plan)$",
-        description="how bodies follow their plans: precedence, timed or plan",
+        pattern="^(precedence|switch|timed|plan)$",
+        description="how bodies follow their plans: precedence, switch (precedence with "
+        "switchable order), timed or plan",
     )
     delay_stops: str | None = Field(default=None, description="RATE_PER_MIN:MIN_S-MAX_S")
     delay_slow: float | None = Field(default=None, description="share of pieces at half speed")
@@ -123,7 +124,8 @@ def make_world(cfg: WorldConfig) -> World:
             raise ValueError("--execution plan moves bodies exactly as planned: no delays")
         return World()
     dc = DelayConfig.parse(cfg.delay_stops, cfg.delay_slow, cfg.delay_stop, cfg.delay_seed)
-    ex = Executor(cfg.radius, cfg.delta, Delays(dc), cfg.execution == "precedence")
+    by_order = cfg.execution in ("precedence", "switch")
+    ex = Executor(cfg.radius, cfg.delta, Delays(dc), by_order, switching=cfg.execution == "switch")
     return World(ex)
 
 

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from evaluation.fastsim import run_cobra
 from execution.delays import DelayConfig, Delays, ScriptedStop
 from execution.executor import Event, Executor
+from planner.collision import check_all
 from planner.builtin import builtin
 from planner.planners import make_planner
 from planner.terp import TerpParams
@@ -175,3 +176,113 @@ def test_time_advances_on_every_event_for_any_trajectories_and_stops(
     for i in range(3):  # what was executed is a trajectory, and it ends where it stands
         tr = ex.executed(f"r{i}")
         assert math.dist(tr.position(400.0), ex.position(f"r{i}", 400.0)) < 1e-6
+
+
+# ---------------------------------------------------------------- switchable order
+def lattice_traj(draw: st.DrawFn, start: tuple[int, int], t0: float) -> Trajectory:
+    """A walk on the unit lattice of [0, 4]², one step per second, with waits."""
+    x, y = start
+    knots = [(t0, float(x), float(y))]
+    t = t0
+    for _ in range(draw(st.integers(1, 8))):
+        dx, dy = draw(st.sampled_from([(1, 0), (-1, 0), (0, 1), (0, -1), (0, 0)]))
+        x, y = min(4, max(0, x + dx)), min(4, max(0, y + dy))
+        t += draw(st.sampled_from([1.0, 1.0, 1.5, 0.013]))
+        knots.append((t, float(x), float(y)))
+    return Trajectory(knots)
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), rate=st.sampled_from([3.0, 12.0]), seed=st.integers(0, 2**16))
+def test_switchable_order_never_collides_under_random_delays(
+    data: st.DataObject, rate: float, seed: int
+) -> None:
+    """Safety rests on the ordering alone: four robots on random lattice walks (which
+    may cross, follow and meet head on), random and scripted stops, meetings switched
+    whenever the executor likes: the exact judge finds no collision in what the bodies
+    executed (random walks may meet head on, so a wait cycle is possible here even
+    without switching: only safety is asserted)."""
+    starts = data.draw(st.lists(st.sampled_from([(0, 0), (4, 0), (0, 4), (4, 4), (2, 2)]),
+                                min_size=4, max_size=4, unique=True))  # fmt: skip
+    trajs = [
+        lattice_traj(data.draw, s, data.draw(st.sampled_from([0.0, 0.5, 2.0]))) for s in starts
+    ]
+    stops = tuple(
+        ScriptedStop(f"r{r}", t, d)
+        for r, t, d in data.draw(
+            st.lists(
+                st.tuples(
+                    st.integers(0, 3), st.floats(0, 10), st.sampled_from([2.0, 8.0, math.inf])
+                ),
+                max_size=3,
+            )
+        )
+    )
+    cfg = DelayConfig(
+        stop_rate_per_min=rate, stop_min_s=1.0, stop_max_s=6.0, script=stops, seed=seed
+    )
+    ex = Executor(0.3, 0.5, Delays(cfg), switching=True, horizon=3.0)
+    for i, tr in enumerate(trajs):
+        ex.start(f"r{i}", Trajectory.stationary(*tr.start, 0.0))
+    for i, tr in enumerate(trajs):
+        ex.commit(f"r{i}", tr, 0.0)
+    with deadline(20):
+        for t in range(1, 80):
+            ex.run_until(float(t))
+    executed = {f"r{i}": ex.executed(f"r{i}") for i in range(4)}
+    assert check_all(executed, 0.3) == []
+
+
+def test_switch_lets_an_on_time_robot_cross_before_a_stopped_one_and_moves_allowed() -> None:
+    """r0 drives W→E along y = 0 and stops 2 m before the crossing at x = 6 for 30 s; r1
+    was planned to cross x = 6 (S→N) after r0. By precedence r1 waits for r0; switched,
+    r1 crosses first, its allowed segment reaches past the crossing at once, r0's
+    stops short of it until r1 is through, and nobody collides."""
+    r0 = Trajectory([(0.0, 0.0, 0.0), (12.0, 12.0, 0.0)])
+    r1 = Trajectory([(0.0, 6.0, -5.0), (8.0, 6.0, -5.0), (18.0, 6.0, 5.0)])
+    out = {}
+    for switching in (False, True):
+        stop = ScriptedStop("r0", 4.0, 30.0)
+        ex = Executor(0.4, 0.5, Delays(DelayConfig(script=(stop,))), switching=switching)
+        ex.start("r0", Trajectory.stationary(0.0, 0.0, 0.0))
+        ex.start("r1", Trajectory.stationary(6.0, -5.0, 0.0))
+        ex.commit("r0", r0, 0.0)
+        ex.commit("r1", r1, 0.0)
+        ex.run_until(12.6)  # r1 has reached the crossing's edge (y = -0.8 at 12.2)
+        a0, a1 = ex.allowed("r0"), ex.allowed("r1")
+        ex.run_until(200.0)
+        arr = dict(ex.arrivals)
+        assert check_all({r: ex.executed(r) for r in ("r0", "r1")}, 0.4) == []
+        out[switching] = (a0, a1, arr, ex.graph.switches)
+    (b0, b1, arr_p, n_p), (s0, s1, arr_s, n_s) = out[False], out[True]
+    assert n_p == 0 and n_s == 1
+    assert b1.point[1] < -0.7 and b1.waiting_for and b1.waiting_for[0][0] == "r0"
+    assert s1.point[1] > 0.7 and not any(n[0] == "r0" for n in s1.waiting_for)
+    assert s0.point[0] < 6.0 - 0.7 and any(n[0] == "r1" for n in s0.waiting_for)
+    assert arr_s["r1"] < 18.5 < arr_p["r1"]  # r1 on time instead of behind r0
+    assert arr_s["r0"] <= arr_p["r0"] + 1e-9  # and r0 no later for it
+
+
+def test_fleet_switching_with_random_delays_is_safe_deadlock_free_and_complete() -> None:
+    """The fast simulation, SIPP, heavy random stops, several seeds: the exact judge over
+    executed motion finds nothing, no deadlock, every task done, and meetings were
+    switched (the test exercises what it claims)."""
+    env = builtin("warehouse")
+    params = TerpParams(radius=env.robot.radius, vmax=env.robot.vmax)
+    planner = make_planner("sipp", env.roadmap, params, clock=time.monotonic)
+    switched = 0
+    for seed in range(1, 6):
+        cfg = SimConfig(
+            robots=14,
+            seed=seed,
+            tasks_per_robot=2,
+            planning_cost="zero",
+            execution="switch",
+            delays=DelayConfig.parse("3:2-10", seed=seed),
+            fail_on_collision=False,
+        )
+        r = run_cobra(env, cfg, planner)  # type: ignore[arg-type]
+        assert check_all(r.executed, env.robot.radius) == []
+        assert r.collisions == 0 and r.deadlocks == 0 and r.success
+        switched += r.switches
+    assert switched > 0
