@@ -318,6 +318,7 @@ class PrecedenceGraph:
             if p[0] == lr
         ]
         added = [((x, b), (lr, a)) for a, b in m.pairs if (x, b) not in self.preds.get((lr, a), ())]
+        added += self._beyond(m)
         for p, q in removed:
             self.preds[q].discard(p)
             self.succs[p].discard(q)
@@ -335,6 +336,28 @@ class PrecedenceGraph:
             return False
         self.switches += 1
         return True
+
+    def _beyond(self, m: Meeting) -> list[tuple[Node, Node]]:
+        """Edges L_a → X_b' for each L occurrence a of the meeting and the first X
+        occurrence b' after the stretch it conflicts with: an edge L_a → X_b removed from
+        the stretch stood for those too (only the first X occurrence waiting for L_a is
+        kept, the later ones follow from X's order), so they are made explicit."""
+        x, lr = m.first, m.late
+        xab = self._arrays(x)[0][m.first_to + 1 :]
+        if len(xab) == 0:
+            return []
+        lab = self._arrays(lr)[0]
+        out: list[tuple[Node, Node]] = []
+        for a, _ in m.pairs:
+            row = np.tile(lab[a], (len(xab), 1))
+            hit = np.flatnonzero(
+                segment_distance(row[:, :2], row[:, 2:], xab[:, :2], xab[:, 2:]) < self.contact
+            )
+            if len(hit):
+                q = (x, m.first_to + 1 + int(hit[0]))
+                if (lr, a) not in self.preds.get(q, ()):
+                    out.append(((lr, a), q))
+        return out
 
     def _reaches(self, x: str, start: Node, upto: int, budget: int) -> bool:
         """Might "enter ``start``" lead to "enter (x, c)" for some c ≤ ``upto`` (True also
@@ -477,7 +500,9 @@ class PrecedenceGraph:
         """Order the conflicting pair ``q`` (just committed), ``p`` (live); False: their
         planned intervals overlap and ``overlap`` is not set yet (ordered afterwards)."""
         oq, op = self.occ(q), self.occ(p)
-        if op.t1 <= oq.t0 + _TOL:
+        if self.cur[p[0]] >= p[1]:  # p already entered: it goes first, whatever the times
+            first, then = p, q  # (an entered park or wait overlaps q: no edge was made)
+        elif op.t1 <= oq.t0 + _TOL:
             first, then = p, q
         elif oq.t1 <= op.t0 + _TOL:
             first, then = q, p

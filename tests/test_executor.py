@@ -184,7 +184,7 @@ def lattice_traj(draw: st.DrawFn, start: tuple[int, int], t0: float) -> Trajecto
     x, y = start
     knots = [(t0, float(x), float(y))]
     t = t0
-    for _ in range(draw(st.integers(1, 8))):
+    for _ in range(draw(st.integers(1, 16))):
         dx, dy = draw(st.sampled_from([(1, 0), (-1, 0), (0, 1), (0, -1), (0, 0)]))
         x, y = min(4, max(0, x + dx)), min(4, max(0, y + dy))
         t += draw(st.sampled_from([1.0, 1.0, 1.5, 0.013]))
@@ -192,10 +192,15 @@ def lattice_traj(draw: st.DrawFn, start: tuple[int, int], t0: float) -> Trajecto
     return Trajectory(knots)
 
 
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=st.data(), rate=st.sampled_from([3.0, 12.0]), seed=st.integers(0, 2**16))
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    data=st.data(),
+    rate=st.sampled_from([3.0, 12.0]),
+    seed=st.integers(0, 2**16),
+    horizon=st.sampled_from([1.0, 2.0, 3.0]),
+)
 def test_switchable_order_never_collides_under_random_delays(
-    data: st.DataObject, rate: float, seed: int
+    data: st.DataObject, rate: float, seed: int, horizon: float
 ) -> None:
     """Safety rests on the ordering alone: four robots on random lattice walks (which
     may cross, follow and meet head on), random and scripted stops, meetings switched
@@ -221,13 +226,13 @@ def test_switchable_order_never_collides_under_random_delays(
     cfg = DelayConfig(
         stop_rate_per_min=rate, stop_min_s=1.0, stop_max_s=6.0, script=stops, seed=seed
     )
-    ex = Executor(0.3, 0.5, Delays(cfg), switching=True, horizon=3.0)
+    ex = Executor(0.3, 0.5, Delays(cfg), switching=True, horizon=horizon)
     for i, tr in enumerate(trajs):
         ex.start(f"r{i}", Trajectory.stationary(*tr.start, 0.0))
     for i, tr in enumerate(trajs):
         ex.commit(f"r{i}", tr, 0.0)
     with deadline(20):
-        for t in range(1, 80):
+        for t in range(1, 120):
             ex.run_until(float(t))
     executed = {f"r{i}": ex.executed(f"r{i}") for i in range(4)}
     assert check_all(executed, 0.3) == []
