@@ -110,7 +110,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         ncfg = NetSimConfig.from_sim(cfg, Faults.parse(args.faults))
         res, report = run_netsim(env, ncfg, planner)  # type: ignore[arg-type]
     else:
-        res = run_cobra(env, cfg, planner)  # type: ignore[arg-type]
+        res = run_cobra(env, cfg, planner)
     # the exact judge, as run_cobra would, but kept as alerts in the recording (its
     # commits begin with every robot's parked start)
     rec = recorder.rec

@@ -37,13 +37,13 @@ from agents.agent_core import (
 from evaluation.fifo_token import LocalToken
 from execution.delays import Delays
 from execution.executor import Executor
-from execution.precedence import PrecedenceGraph
 from execution.planning_view import forecast, late_view
+from execution.precedence import PrecedenceGraph
 from fleet.messages import Event, TokenLog
 from planner.collision import check_all
 from planner.environment import Environment
-from planner.planners import BestResponsePlanner, Obstacle
-from planner.terp import TerpParams, TerpPlanner
+from planner.planners import BestResponsePlanner, Obstacle, make_planner
+from planner.terp import TerpParams
 from planner.trajectory import Trajectory
 from simulator.metrics import RunResult, executed_trajectories, task_rows
 from simulator.runs import (
@@ -62,7 +62,7 @@ def run_cobra(
     wall0 = time.perf_counter()
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
-        planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
+        planner = make_planner("terp", env.roadmap, params, clock=time.monotonic)
     tasks = ThesisTasks.from_config(env, cfg)
     ep_pos = {n: env.endpoint_position(n) for n in env.endpoint_names}
     acfg = AgentConfig(planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta)

@@ -364,7 +364,9 @@ class Executor:
                 t_late = math.inf  # frozen for good
             else:
                 c = g.cur[late]
-                ts = predicted_times(g.seq[late][: m.late_from + 1], c, self.entered[late], now, resume)
+                ts = predicted_times(
+                    g.seq[late][: m.late_from + 1], c, self.entered[late], now, resume
+                )
                 t_late = ts[m.late_from - c][0]
             if mine is None:
                 c = g.cur[robot]

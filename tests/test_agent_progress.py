@@ -74,19 +74,26 @@ def test_plan_with_view_waits_for_a_late_robot_and_falls_back_to_phi() -> None:
 
 
 def test_plan_with_view_takes_any_planner_of_the_one_interface() -> None:
-    """SIPP takes no extra obstacles (``occupancy`` is None): the view plans it against Φ
-    alone, exactly as without late robots; TERP's step-grid obstacles are refused."""
+    """SIPP (``occupancy`` None) takes the view as holds through the same call: behind the
+    late r0 as it will really drive, Φ alone when the view leaves no plan; TERP's
+    step-grid obstacles are refused (issue 28)."""
     from planner.planners import make_planner
 
     env = corridor()
+    rec = Recorder("corridor", env.name, "fastsim", {})
+    run_cobra(env, late_corridor(False, rec))
+    r0 = Trajectory(rec.rec.commits_of("r0")[0].knots)
     params = TerpParams(delta=0.5, radius=0.4, vmax=1.0)
     sipp = make_planner("sipp", env.roadmap, params)
-    r0 = Trajectory.stationary(*env.endpoint_position("W"))  # parked at its start
     s, g = env.endpoint_vertex("D1"), env.endpoint_vertex("D2")
     plain = Plan("D1", "D2", 10.0, 13.0, (r0,))
     late = Plan("D1", "D2", 10.0, 13.0, (r0,), late=((r0, 14.0, None),))
     a, b = plan_with_view(sipp, s, g, plain, None), plan_with_view(sipp, s, g, late, None)
-    assert sipp.occupancy(r0) is None and a is not None and a == b
+    assert sipp.occupancy(r0) is None and a is not None and b is not None
+    assert a.arrival_time < 28.0 and b.arrival_time >= r0.arrival_time + 14.0
+    stuck = Plan("D1", "D2", 10.0, 13.0, (r0,), late=((r0, 1e4, None),))
+    c = plan_with_view(sipp, s, g, stuck, None)
+    assert c is not None and c.arrival_time == a.arrival_time
     occ = TerpPlanner(env.roadmap, params).occupancy(r0)
-    with pytest.raises(ValueError, match="no extra obstacles"):
+    with pytest.raises(ValueError, match="holds"):
         sipp.plan(s, g, 10.0, 13.0, [r0], None, [occ])

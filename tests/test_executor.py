@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from evaluation.fastsim import run_cobra
 from execution.delays import DelayConfig, Delays, ScriptedStop
 from execution.executor import Event, Executor
-from planner.collision import check_all
 from planner.builtin import builtin
+from planner.collision import check_all
 from planner.planners import make_planner
 from planner.terp import TerpParams
 from planner.trajectory import Trajectory
@@ -69,7 +69,7 @@ def test_short_piece_after_a_stop_no_longer_hangs_sipp_with_delays() -> None:
         fail_on_collision=False,
     )
     with deadline(60):
-        r = run_cobra(env, cfg, planner)  # type: ignore[arg-type]
+        r = run_cobra(env, cfg, planner)
     assert r.success and r.collisions == 0 and r.deadlocks == 0
     assert sum(1 for t in r.tasks if t["arrival"] is not None) == 40
 
@@ -146,7 +146,9 @@ def test_time_advances_on_every_event_for_any_trajectories_and_stops(
         about to finish it."""
         ts = trajs[r].t.tolist()
         h = 0.5 / 3
-        ends = sorted(ts[1:], key=lambda t: min(b - a for a, b in zip(ts, ts[1:]) if b == t))
+        ends = sorted(
+            ts[1:], key=lambda t: min(b - a for a, b in zip(ts, ts[1:], strict=False) if b == t)
+        )
         ends += [k * h for k in range(math.ceil(ts[0] / h), math.ceil(ts[-1] / h))]
         end = data.draw(st.sampled_from(ends) | st.floats(0.0, 12.0))
         return max(0.0, end - data.draw(st.sampled_from([1, 2, 0, 3, 50])) * math.ulp(end))
@@ -259,7 +261,7 @@ def test_switch_lets_an_on_time_robot_cross_before_a_stopped_one_and_moves_allow
         arr = dict(ex.arrivals)
         assert check_all({r: ex.executed(r) for r in ("r0", "r1")}, 0.4) == []
         out[switching] = (a0, a1, arr, ex.graph.switches)
-    (b0, b1, arr_p, n_p), (s0, s1, arr_s, n_s) = out[False], out[True]
+    (_b0, b1, arr_p, n_p), (s0, s1, arr_s, n_s) = out[False], out[True]
     assert n_p == 0 and n_s == 1
     assert b1.point[1] < -0.7 and b1.waiting_for and b1.waiting_for[0][0] == "r0"
     assert s1.point[1] > 0.7 and not any(n[0] == "r0" for n in s1.waiting_for)
@@ -286,7 +288,7 @@ def test_fleet_switching_with_random_delays_is_safe_deadlock_free_and_complete()
             delays=DelayConfig.parse("3:2-10", seed=seed),
             fail_on_collision=False,
         )
-        r = run_cobra(env, cfg, planner)  # type: ignore[arg-type]
+        r = run_cobra(env, cfg, planner)
         assert check_all(r.executed, env.robot.radius) == []
         assert r.collisions == 0 and r.deadlocks == 0 and r.success
         switched += r.switches
