@@ -291,11 +291,20 @@ class PrecedenceGraph:
         if k == j or cl >= len(lseq):
             return None
         lab = self._arrays(late)[0][cl:]
-        qa = np.repeat(xab[j:k], len(lab), axis=0)
-        pa = np.tile(lab, (k - j, 1))
+        w = xab[j:k]  # only L's occurrences near the stretch's box can conflict with it
+        c = self.contact
+        lo = np.minimum(w[:, :2], w[:, 2:]).min(axis=0) - c
+        hi = np.maximum(w[:, :2], w[:, 2:]).max(axis=0) + c
+        near = np.flatnonzero(
+            np.all(np.minimum(lab[:, :2], lab[:, 2:]) <= hi, axis=1)
+            & np.all(np.maximum(lab[:, :2], lab[:, 2:]) >= lo, axis=1)
+        )
+        qa = np.repeat(w, len(near), axis=0)
+        pa = np.tile(lab[near], (k - j, 1))
         d = segment_distance(qa[:, :2], qa[:, 2:], pa[:, :2], pa[:, 2:])
-        hit = (d < self.contact).reshape(k - j, len(lab))
-        bs, cols = np.nonzero(hit)
+        hit = (d < c).reshape(k - j, len(near))
+        bs, cn = np.nonzero(hit)
+        cols = near[cn]
         if len(bs) == 0 or int(cols.min()) == 0:
             return None  # no meeting, or L is in it already
         last: dict[int, int] = {}
