@@ -114,3 +114,18 @@ def test_world_refuses_delays_with_exact_execution() -> None:
         make_world(WorldConfig(epoch=0, execution="plan", delay_stops="1:2-10"))
     with pytest.raises(ValueError, match="delay-stops"):
         make_world(WorldConfig(epoch=0, delay_stops="lots"))
+
+
+def test_world_switching_late_robot_no_body_collision_and_allowed_moves_on() -> None:
+    """``--execution switch``: the world's executor switches order; r0 stopped in the
+    corridor, r2 crossing behind it: the monitor sees no collision of bodies, and once
+    everybody is through, every robot's allowed segment (what a body controller asks)
+    waits for nobody."""
+    w = world("switch", "r0@6+15")
+    assert w.executor is not None and w.executor.switching
+    mon, _ = drive(w, until=60.0)
+    assert not [a for a in mon.alerts if a.kind == "collision"]
+    ex = w.executor
+    for r in ("r0", "r1", "r2"):
+        a = ex.allowed(r)
+        assert a.index >= ex.graph.cur[r] and a.waiting_for == ()  # all done by t = 60
