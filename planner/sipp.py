@@ -69,6 +69,14 @@ GROW: Final[float] = 4.0
 """Factor of the slack from one round to the next."""
 ROUNDS: Final[int] = 4
 """Bounded rounds before the unbounded one."""
+EXEC_SUB: Final[int] = 3
+"""Pieces per δ step of execution by precedence (``execution.precedence.SUB``). Bodies
+wait at the ends of pieces up to v_max·δ/3 long, and two pieces conflict when their swept
+sets come within 2r: a plan only 2r clear of another at every instant (what continuous
+time alone gives) can pass so close that two robots' simultaneous pieces conflict both
+ways, a wait cycle whichever is ordered first (issue 28: deadlocks in most 50-robot runs
+with delays). Half a piece of extra clearance per robot keeps simultaneous pieces apart,
+as TERP's step-grid conflict table does by construction."""
 PAD_S: Final[float] = 1e-6
 """Seconds by which every window is widened (selection ⊇ what the search touches)."""
 
@@ -270,6 +278,16 @@ class SippPlanner(DrivenClock):
     """The first round's slack (s); ``inf``: one unbounded round."""
     grow: float = GROW
     """Factor of the slack from one round to the next."""
+    margin: float | None = None
+    """Extra clearance per robot (m) between our plan and Φ: contact 2r + 2·margin. None:
+    half a piece of execution by precedence, v_max·δ/(2·EXEC_SUB) (see :data:`EXEC_SUB`)."""
+
+    @property
+    def clearance(self) -> float:
+        """The margin in effect (m)."""
+        if self.margin is not None:
+            return self.margin
+        return self.params.vmax * self.params.delta / (2 * EXEC_SUB)
 
     def __post_init__(self) -> None:
         rm = self.roadmap
@@ -402,9 +420,10 @@ class SippPlanner(DrivenClock):
             trajs.append(tr)
             rads.append(rad)
         rad_arr = np.asarray(rads, dtype=np.float64)
-        ph = _pieces(trajs, rad_arr, r, t_min)
+        m2 = 2.0 * self.clearance
+        ph = _pieces(trajs, rad_arr, r + m2, t_min)
         if holds:
-            ph = _concat(ph, _hold_pieces(holds, r, t_min))
+            ph = _concat(ph, _hold_pieces(holds, r + m2, t_min))
         self.stats = PlanStats(table_s=self.now() - t_start)
         path = self._search(start, goal, t_min, max(t_min, t_depart), ph, deadline)
         self.stats.search_s = self.now() - t_start - self.stats.table_s
