@@ -37,12 +37,13 @@ from agents.agent_core import (
 from evaluation.fifo_token import LocalToken
 from execution.delays import Delays
 from execution.executor import Executor
-from execution.planning_view import forecast, late_obstacle
+from execution.planning_view import forecast, late_view
+from execution.precedence import PrecedenceGraph
 from fleet.messages import Event, TokenLog
 from planner.collision import check_all
 from planner.environment import Environment
-from planner.reservations import Occupancy
-from planner.terp import TerpParams, TerpPlanner
+from planner.planners import BestResponsePlanner, Obstacle, make_planner
+from planner.terp import TerpParams
 from planner.trajectory import Trajectory
 from simulator.metrics import RunResult, executed_trajectories, task_rows
 from simulator.runs import (
@@ -53,12 +54,15 @@ from simulator.runs import (
 from simulator.taskstream import ThesisTasks
 
 
-def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = None) -> RunResult:
-    """Simulate one COBRA run; raises :class:`CollisionError` if trajectories collide."""
+def run_cobra(
+    env: Environment, cfg: SimConfig, planner: BestResponsePlanner | None = None
+) -> RunResult:
+    """Simulate one COBRA run (``planner``: TERP if none is given); raises
+    :class:`CollisionError` if trajectories collide."""
     wall0 = time.perf_counter()
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
-        planner = TerpPlanner(env.roadmap, params, clock=time.monotonic)
+        planner = make_planner("terp", env.roadmap, params, clock=time.monotonic)
     tasks = ThesisTasks.from_config(env, cfg)
     ep_pos = {n: env.endpoint_position(n) for n in env.endpoint_names}
     acfg = AgentConfig(planning_window=cfg.window, adaptive=cfg.adaptive, delta=cfg.delta)
@@ -83,7 +87,12 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
     stats = {"view_plans": 0, "view_fallbacks": 0}
     if cfg.execution != "plan":
         ex = Executor(
-            env.robot.radius, cfg.delta, Delays(cfg.delays), cfg.execution == "precedence"
+            env.robot.radius,
+            cfg.delta,
+            Delays(cfg.delays),
+            cfg.execution in ("precedence", "switch"),
+            switching=cfg.execution == "switch",
+            horizon=cfg.window,
         )
     for robot_id, agent in agents.items():
         if recorder is not None:
@@ -208,6 +217,7 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
         result.injected_delay_s = sum(ex.injected(r) for r in agents)
         result.overlap_edges = ex.graph.overlaps
         result.view_plans, result.view_fallbacks = stats["view_plans"], stats["view_fallbacks"]
+        result.switches = ex.graph.switches
         result.executed = executed
     if collisions and cfg.fail_on_collision:
         raise collision_error(env, cfg, collisions)
@@ -216,17 +226,18 @@ def run_cobra(env: Environment, cfg: SimConfig, planner: TerpPlanner | None = No
 
 def late_obstacles(
     ex: Executor | None,
-    planner: TerpPlanner,
+    planner: BestResponsePlanner,
     phi: dict[str, Trajectory],
     robot: str,
     now: float,
     cfg: SimConfig,
-) -> list[Occupancy]:
+) -> list[Obstacle]:
     """The planning view for ``robot`` planning at ``now``: every other late robot's
     predicted remaining motion (from its progress) as an extra obstacle."""
     if ex is None:
         return []
-    g, out = ex.graph, []
+    g: PrecedenceGraph = ex.graph
+    out: list[Obstacle] = []
     resume = {}
     if cfg.view_stop_ends:  # what the bodies' ``delayed`` events said
         resume = {r: t for r in ex.bodies if (t := ex.resume_at(r, now)) is not None}
@@ -234,17 +245,7 @@ def late_obstacles(
     for r, traj in sorted(phi.items()):
         if r == robot or r not in g.seq:
             continue
-        occ = planner.mapper.occupancy(traj, planner.params.radius)
-        o = late_obstacle(
-            occ,
-            g.seq[r],
-            g.cur[r],
-            ex.entered[r],
-            now,
-            planner.params.delta,
-            cfg.view_late_s,
-            fc.get(r),
+        out += late_view(
+            planner, traj, g.seq[r], g.cur[r], ex.entered[r], now, cfg.view_late_s, fc.get(r)
         )
-        if o is not None:
-            out.append(o)
     return out
