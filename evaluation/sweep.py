@@ -42,7 +42,7 @@ OUR_COLUMNS = [
 TASK_COLUMNS = [
     "env", "method", "planner", "robots", "seed", "robot", "task_id", "start", "goal", "issued",
     "token_wait", "plan_ms", "replans", "window", "departure", "arrival", "t0",
-    "travel_prolongation", "touch_prolongation", "total_prolongation", "rejected",
+    "travel_prolongation", "touch_prolongation", "total_prolongation", "rejected", "cancelled",
 ]  # fmt: skip
 
 

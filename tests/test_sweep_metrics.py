@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from evaluation.sweep import RunSpec, group, ref_row, run_one
+from evaluation.sweep import TASK_COLUMNS, RunSpec, group, ref_row, run_one
 from planner.trajectory import Trajectory
 from simulator.metrics import first_touch
 
@@ -26,6 +26,9 @@ def test_sweep_writes_touch_and_rest_columns(planner):
     run = run_one(spec)
     assert not run["error"] and run["summary"]["success"]
     tasks = run["tasks"]
+    # every field of a task row has its column in tasks.csv (a "cancelled" field without
+    # one made `cobra bench sweep` end in a traceback after its last run)
+    assert tasks and all(set(t) <= set(TASK_COLUMNS) for t in tasks)
     assert all(t["touch_prolongation"] <= t["travel_prolongation"] + 1e-9 for t in tasks)
     row = ref_row(run)
     assert row["planner"] == planner and row["avgProlongT"] <= row["avgProlongR"]
