@@ -246,6 +246,7 @@ def spawn_fleet(
             "--report",
             str(report_path),
             *(["--record", str(Path(record).resolve())] if record else []),
+            *(["--margin", repr(margin)] if margin else []),
         ],
         nice=observer_nice,
     )

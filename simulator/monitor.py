@@ -54,6 +54,13 @@ class MonitorConfig(BaseModel):
     speed: float = Field(default=1.0, gt=0, description="fleet time runs this much faster")
     report: str | None = Field(default=None, description="write the report (JSON) here")
     record: str | None = Field(default=None, description="write a recording (.cobra) here")
+    margin: float = Field(
+        default=0.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="the robots' planning margin (m, --margin): plans are judged with it, "
+        "bodies' executed motion without it",
+    )
 
 
 def longest_path_s(env_spec: str) -> float:
@@ -90,6 +97,7 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         # replays come within a few heartbeats (wall s) of a heal: fleet s at this speed
         settle=SETTLE_S * cfg.speed,
         max_hold=MAX_HOLD_S * cfg.speed,
+        margin=cfg.margin,
     )
     bus = await open_bus(client_config("monitor", cfg.connect))
     put_alert = bus.publisher(keys.alerts)

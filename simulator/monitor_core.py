@@ -72,6 +72,9 @@ class MonitorCore:
     t0_of: Any = None  # callable (start, goal) -> t0 seconds, optional
     executed: dict[str, Trajectory] = field(default_factory=dict)
     radius: dict[str, float] = field(default_factory=dict)
+    margin: float = 0.0
+    """The planning margin (m) inside each published radius: plans are judged with it,
+    bodies without it (a body inside another's margin but 2r clear touches nothing)."""
     tasks: dict[tuple[str, str], MonitorTask] = field(default_factory=dict)
     alerts: list[Alert] = field(default_factory=list)
     holds: dict[str, tuple[tuple[int, str], float]] = field(default_factory=dict)
@@ -192,7 +195,8 @@ class MonitorCore:
 
     def on_progress(self, msg: Progress, force: bool = False) -> list[Alert]:
         """A body's executed motion: judge every span all bodies have reported."""
-        hole = self.bodies.add(msg.robot, msg.knots, self.radius.get(msg.robot, 0.0))
+        body_r = max(0.0, self.radius.get(msg.robot, 0.0) - self.margin)
+        hole = self.bodies.add(msg.robot, msg.knots, body_r)
         out = []
         if hole is not None:  # never a straight line across it, never silent either
             out.append(self._alert(

@@ -57,3 +57,19 @@ def test_the_monitor_says_which_motion_it_could_not_judge() -> None:
     assert [x.kind for x in out] == ["body-unknown"] and out[0].robots == ["a"]
     rep = m.report(9.0)
     assert rep["body_collisions"] == 0 and rep["body_unknown_s"] == 4.0
+
+
+def test_bodies_are_judged_without_the_planning_margin() -> None:
+    """With ``--margin`` the published radius includes the margin (0.5 + 0.1 here): plans
+    must keep it, but two bodies 1.1 m apart (inside the margins, 2r clear) touch nothing."""
+
+    def run(margin: float) -> dict:
+        m = MonitorCore(robots=2, longest_path_s=10.0, window=3.0, margin=margin)
+        m.radius = {"a": 0.6, "b": 0.6}
+        m.bodies.min_span = 0.0
+        for robot, x in (("a", 0.0), ("b", 1.1)):
+            m.on_progress(Progress(robot=robot, t=2.0, left=-1, knots=parked(0, 2, x, 0.0)))
+        return m.report(3.0)
+
+    assert run(0.1)["body_collisions"] == 0
+    assert run(0.0)["body_collisions"] == 1  # the same, judged with the margin: reported
