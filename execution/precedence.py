@@ -214,8 +214,13 @@ class PrecedenceGraph:
     """Meetings turned round (:meth:`switch`)."""
     refused: int = 0
     """Switches refused because they could have closed a cycle (or the search was cut)."""
+    turn_overlaps: bool = True
+    """Turn an overlap edge round when it would close a cycle. A graph that is one of many
+    (each robot's own, :mod:`execution.tracking`) must not: whether an edge closes a cycle
+    depends on what that graph holds, so two robots could order one pair both ways; there
+    an overlap is ordered by planned start, then robot name, on every robot alike (a cycle
+    then costs liveness, never safety)."""
     _arr: dict[str, tuple[_F, _F, NDArray[np.object_]]] = field(default_factory=dict)
-    _rank: dict[str, int] = field(default_factory=dict)
 
     @property
     def contact(self) -> float:
@@ -239,7 +244,6 @@ class PrecedenceGraph:
         """Robot ``robot`` exists, at the start of ``traj`` (its first trajectory)."""
         if robot in self.seq:
             raise ValueError(f"precedence: robot {robot!r} started twice")
-        self._rank[robot] = len(self._rank)
         self.seq[robot] = []
         self.cur[robot] = 0
         self._append(robot, occurrences(traj, self.delta, self.sub))
@@ -519,9 +523,13 @@ class PrecedenceGraph:
             return False
         else:  # an overlap (never reduced: it may be turned round, which is just as safe)
             self.overlaps += 1
-            kq, kp = (oq.t0, self._rank[q[0]]), (op.t0, self._rank[p[0]])
+            kq, kp = (oq.t0, q[0]), (op.t0, p[0])  # the same on every robot's graph
             first, then = (q, p) if kq < kp else (p, q)
-            if self._closes_cycle(first, then) and not self._closes_cycle(then, first):
+            if (
+                self.turn_overlaps
+                and self._closes_cycle(first, then)
+                and not self._closes_cycle(then, first)
+            ):
                 first, then = then, first
         if first == q and self.cur[p[0]] >= p[1]:  # p already entered: it must go first
             self.flips += 1

@@ -89,7 +89,8 @@ class BodyTracker:
     sub: int = SUB
 
     def __post_init__(self) -> None:
-        self.graph = PrecedenceGraph(self.radius, self.delta, self.sub)
+        # one robot's graph of many: overlaps ordered alike everywhere, never turned round
+        self.graph = PrecedenceGraph(self.radius, self.delta, self.sub, turn_overlaps=False)
         self.trajectory: Trajectory | None = None
         """The own robot's latest committed trajectory."""
         self.reported_left: dict[str, int] = {}

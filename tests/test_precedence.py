@@ -212,3 +212,32 @@ def test_replacing_a_late_robots_rest_keeps_the_waits_it_implied() -> None:
     waits = {p for n in crossing for p in g.waiting_for(n)}
     assert waits and max(p[1] for p in waits if p[0] == "a") >= max(first_pass) - 1
     assert find_cycle(g) is None
+
+
+def _overlap_edges(order: tuple[str, str], turn: bool) -> set[tuple[tuple, tuple]]:
+    """b follows a 1.05 m behind on one line (synchronously 2r clear, swept pieces not):
+    their simultaneous pieces conflict with overlapping planned intervals. Returns the
+    edges (first, then) between occurrences whose planned intervals overlap."""
+    a = Trajectory([(0.0, 0.0, 0.0), (3.0, 3.0, 0.0)])
+    b = Trajectory([(0.0, -1.05, 0.0), (3.0, 1.95, 0.0)])
+    g = PrecedenceGraph(0.5, 0.65, turn_overlaps=turn)
+    for r in order:
+        g.start(r, {"a": a, "b": b}[r])
+    assert g.overlaps > 0  # the case meant
+    out = set()
+    for q, ps in g.preds.items():
+        for p in ps:
+            oq, op = g.occ(q), g.occ(p)
+            entered = p[1] == 0 or q[1] == 0  # both start in their first: it goes first
+            if p[0] != q[0] and op.t1 > oq.t0 + 1e-9 and oq.t1 > op.t0 + 1e-9 and not entered:
+                out.add((p, q))
+    return out
+
+
+def test_overlaps_are_ordered_alike_whatever_order_a_graph_learnt_the_robots_in() -> None:
+    """Each robot's own graph (ROS 2 bodies) must order every pair as every other robot's
+    does: an overlap goes by planned start, then robot name, not by when a graph first
+    saw each robot."""
+    ab, ba = _overlap_edges(("a", "b"), False), _overlap_edges(("b", "a"), False)
+    assert ab and ab == ba
+    assert all(first[0] == "a" for first, _ in ab)  # same start: by name
