@@ -29,7 +29,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from fleet.bus import ROUTER, client_config, open_bus
+from fleet.bus import ROUTER, client_config, open_bus_waiting
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import ANY, Keys, robot_of, sender_of
@@ -99,7 +99,10 @@ async def run(cfg: MonitorConfig) -> dict[str, object]:
         max_hold=MAX_HOLD_S * cfg.speed,
         margin=cfg.margin,
     )
-    bus = await open_bus(client_config("monitor", cfg.connect))
+    bus = await open_bus_waiting(
+        lambda: client_config("monitor", cfg.connect),
+        lambda text: print(f"monitor: {text}", file=sys.stderr, flush=True),
+    )
     put_alert = bus.publisher(keys.alerts)
     stop = asyncio.Event()
     recorder = None

@@ -33,7 +33,7 @@ from pydantic import BaseModel, Field, ValidationError
 from execution.delays import DelayConfig, Delays
 from execution.executor import Executor
 from fleet.acl import WORLD
-from fleet.bus import ROUTER, client_config, open_bus
+from fleet.bus import ROUTER, client_config, open_bus_waiting
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of, sender_of
@@ -150,7 +150,10 @@ async def run(cfg: WorldConfig) -> None:
     keys = Keys(cfg.fleet)
     clock = SharedClock(cfg.epoch, cfg.speed)
     world = make_world(cfg)
-    bus = await open_bus(client_config(WORLD, cfg.connect))
+    bus = await open_bus_waiting(
+        lambda: client_config(WORLD, cfg.connect),
+        lambda text: print(f"world: {text}", file=sys.stderr, flush=True),
+    )
 
     def on_traj(key: str, data: bytes) -> None:
         try:

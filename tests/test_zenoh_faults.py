@@ -279,3 +279,43 @@ def test_an_agent_started_before_its_router_waits_for_it(tmp_path) -> None:
         kids.wait_ready("r0", ready_line("r0"), timeout=60)
     finally:
         kids.stop_all()
+
+
+def test_world_and_monitor_started_before_their_router_wait_for_it(tmp_path) -> None:
+    """The world and the monitor (re)started while the router is down retry the
+    connection, saying so once, and come up when it is back (they used to exit with
+    "Unable to connect", leaving a fleet without bodies or judge)."""
+    import socket
+
+    from fleetutil import unique
+
+    from deploy.local import PY, Children, component_args, start_router_on
+    from simulator.monitor import READY as MONITOR_READY
+    from simulator.world import READY as WORLD_READY
+
+    with socket.socket() as s:  # a free port: nobody listens there yet
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ep = f"tcp/127.0.0.1:{port}"
+    kids = Children(tmp_path)
+    common = component_args(unique("obs"), ep, time.time(), 1.0)
+    try:
+        kids.start("world", [PY, "-m", "simulator.world", *common])
+        kids.start("monitor", [PY, "-m", "simulator.monitor", *common, "--env", "warehouse",
+                               "--robots", "1", "--report", str(tmp_path / "m.json")])  # fmt: skip
+        end = time.monotonic() + 30
+        for name in ("world", "monitor"):
+            log = tmp_path / f"{name}.log"
+            while "retrying" not in log.read_text() and time.monotonic() < end:
+                assert kids.procs[name].poll() is None, log.read_text()[-2000:]
+                time.sleep(0.2)
+        time.sleep(1.5)  # several retries
+        for name in ("world", "monitor"):
+            text = (tmp_path / f"{name}.log").read_text()
+            assert kids.procs[name].poll() is None, text[-2000:]
+            assert text.count("retrying") == 1 and "Traceback" not in text, text[-2000:]
+        start_router_on(kids, ep)
+        kids.wait_ready("world", WORLD_READY, timeout=60)
+        kids.wait_ready("monitor", MONITOR_READY, timeout=60)
+    finally:
+        kids.stop_all()
