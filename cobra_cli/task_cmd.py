@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import re
 import secrets
 import signal
 import sys
@@ -30,9 +29,9 @@ from typing import Any
 from cobra_cli.common import UserError, run_as_operator
 from fleet.acl import operator_name
 from fleet.keys import robot_of
+from fleet.messages import TASK_ID
 
 TERMINAL = ("arrived", "rejected", "cancelled")
-_ID = re.compile(r"^[^/*$?#\s]{1,128}$")
 
 
 def register(sub: Any) -> None:
@@ -60,11 +59,16 @@ def register(sub: Any) -> None:
         "--if-busy",
         choices=("wait", "reject"),
         default="wait",
-        help="when the goal is another robot's destination (default wait)",
+        help="when the goal is another robot's destination (default wait); reject: wait "
+        "for the robot's verdict, exit 1 if it refuses",
     )
     put.add_argument("--wait", action="store_true", help="print its events until it ends")
     put.add_argument(
-        "--wait-timeout", type=float, default=600.0, help="give up waiting after (wall s)"
+        "--wait-timeout",
+        type=float,
+        default=600.0,
+        help="give up waiting after (wall s); also how long --if-busy reject waits for the "
+        "robot's verdict (it knows whether the goal is taken once it plans)",
     )
     common(put)
     put.set_defaults(func=cmd_put)
@@ -143,8 +147,11 @@ def _robot(name: str) -> str:
 
 
 def _task_id(tid: str) -> str:
-    if not _ID.match(tid):
-        raise UserError(f"task id {tid!r} must be 1-128 characters without / * $ ? # or spaces")
+    if not TASK_ID.match(tid):
+        raise UserError(
+            f"task id {tid!r} must be 1-128 characters without / * $ ? # or spaces, "
+            "not starting with @"
+        )
     return tid
 
 
@@ -162,6 +169,25 @@ async def _records(bus: Any, keys: Any, tid: str, timeout: float) -> list[dict[s
         if isinstance(rec, dict) and rec.get("task_id") == tid:
             out.append(rec)
     return out
+
+
+async def _settled(
+    bus: Any, keys: Any, robot: str, tid: str, timeout: float, patience: float
+) -> dict[str, Any] | None:
+    """The robot's final answer to an accepted ``--if-busy reject`` task: whether its goal
+    is another robot's destination is only known once the robot holds the token (Φ), so
+    its record is read until it leaves ``accepted`` (planned: accepted; rejected or
+    cancelled: not); None if it has not decided after ``patience`` wall s."""
+    end = time.monotonic() + patience
+    while time.monotonic() < end:
+        for rec in await _records(bus, keys, tid, timeout):
+            if rec.get("robot") != robot or rec.get("state") == "accepted":
+                continue
+            if rec["state"] in ("rejected", "cancelled"):
+                return {"accepted": False, "reason": rec.get("reason") or rec["state"]}
+            return {"accepted": True}
+        await asyncio.sleep(0.2)
+    return None
 
 
 def _fail(text: str) -> int:
@@ -211,6 +237,14 @@ def cmd_put(args: argparse.Namespace) -> int:
         if not replies:
             return _fail(f"{robot} did not answer within {args.timeout:g} s")
         verdict = json.loads(replies[0])
+        if verdict.get("accepted") and task.if_busy == "reject":
+            settled = await _settled(bus, keys, robot, tid, args.timeout, args.wait_timeout)
+            if settled is None:
+                return _fail(
+                    f"{robot} accepted task {tid} but had not planned it after "
+                    f"{args.wait_timeout:g} s: it may still be refused (cobra task status {tid})"
+                )
+            verdict = settled
         if not verdict.get("accepted"):
             return _fail(f"{robot} rejected task {tid}: {verdict.get('reason')}")
         print(f"{robot} accepted task {tid} to {task.goal}", flush=True)

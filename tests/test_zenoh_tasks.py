@@ -114,3 +114,18 @@ async def test_bad_input_is_one_line(
     got, out, err = await cobra(fleet, *args)
     assert got == code and len(err.strip().splitlines()) == 1, (out, err)
     assert err.startswith(message), err
+
+
+async def test_put_if_busy_reject_prints_the_robots_final_answer(fleet: Fleet) -> None:
+    # the robot accepts the task at once and refuses it when it plans (only then does it
+    # know Φ): the command must wait for that verdict, not print "accepted" and exit 0
+    bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
+    try:
+        e3 = await at(bus, fleet, "r3")
+    finally:
+        bus.close()
+    code, out, err = await cobra(fleet, "put", "r2", e3, "--id", "rj-1", "--if-busy", "reject")
+    assert (code, out) == (1, ""), (out, err)
+    assert err.strip() == f"cobra: r2 rejected task rj-1: goal {e3} is the destination of robot r3"
+    code, out, err = await cobra(fleet, "put", "r2", "E7", "--id", "rj-2", "--if-busy", "reject")
+    assert (code, out.strip()) == (0, "r2 accepted task rj-2 to E7"), err
