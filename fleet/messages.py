@@ -14,6 +14,7 @@ robot's clock went beyond the fleet's bound (it stops departing) or came back. A
 from __future__ import annotations
 
 import math
+import re
 from typing import Any, Literal
 
 from pydantic import (
@@ -43,6 +44,11 @@ EventKind = Literal[
     "interlock",
 ]
 
+TASK_ID = re.compile(r"^[^/*$?#@\s][^/*$?#\s]{0,127}$")
+"""A task id usable as one chunk of a key expression (``cobra/<fleet>/tasks/<id>``), so
+that it can be queried and cancelled: 1-128 characters, none of ``/ * $ ? #`` or spaces,
+not starting with ``@`` (Zenoh's verbatim chunks, which wildcards do not match)."""
+
 
 class Task(BaseModel):
     """A relocation task: go to endpoint ``goal``."""
@@ -62,6 +68,16 @@ class Task(BaseModel):
     def _finite(cls, v: float | None) -> float | None:
         if v is not None and not math.isfinite(v):
             raise ValueError("deadline_s must be a finite number of seconds")
+        return v
+
+    @field_validator("task_id")
+    @classmethod
+    def _key_safe(cls, v: str | None) -> str | None:
+        if v is not None and not TASK_ID.match(v):
+            raise ValueError(
+                f"task id {v!r} must be 1-128 characters without / * $ ? # or spaces, "
+                "not starting with @"
+            )
         return v
 
 
