@@ -30,9 +30,21 @@ def run_as_operator(
     import zenoh
 
     from fleet.acl import CA, CERTS_ENV, OPERATOR_ENV, cert_path, operator_name
-    from fleet.bus import ROUTER, client_config, open_bus
+    from fleet.bus import (
+        ROUTER,
+        EndpointError,
+        check_endpoint,
+        client_config,
+        open_bus,
+        session_error,
+    )
 
     connect = args.connect or [ROUTER]
+    for endpoint in connect:
+        try:
+            check_endpoint(endpoint)
+        except EndpointError as exc:
+            raise UserError(f"--connect: {exc}") from None
     for dest, flag in (
         ("timeout", "timeout"),
         ("wait_timeout", "wait-timeout"),
@@ -61,5 +73,5 @@ def run_as_operator(
     try:
         return asyncio.run(main())
     except zenoh.ZError as exc:
-        reason = str(exc).split("  at ")[0].strip().splitlines()[0]
+        reason = session_error(exc, connect, operator_name())
         raise UserError(f"cannot connect to {', '.join(connect)}: {reason}") from None

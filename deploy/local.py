@@ -43,7 +43,7 @@ from deploy.dispatcher import Dispatcher  # noqa: E402
 from deploy.router import READY as ROUTER_READY  # noqa: E402
 from execution.delays import add_delay_args  # noqa: E402
 from fleet.acl import CERTS_ENV, operator_name, tls_endpoint  # noqa: E402
-from fleet.bus import PORT, client_config, open_bus  # noqa: E402
+from fleet.bus import PORT, EndpointError, check_endpoint, client_config, open_bus  # noqa: E402
 from fleet.clock import SharedClock  # noqa: E402
 from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Event  # noqa: E402
@@ -463,6 +463,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         "hosts) or, without it, a fresh fleet CA in the log folder (certs/)",
     )
     a = p.parse_args(argv)
+    given = [("--connect", a.connect)] if a.connect else []
+    for flag, endpoint in given + [("--link", e) for e in a.link]:
+        try:
+            check_endpoint(endpoint)
+        except EndpointError as exc:
+            p.error(f"{flag}: {exc}")
     if not 0 <= a.observer_nice <= 19:
         p.error(f"--observer-nice must be between 0 and 19, not {a.observer_nice}")
     try:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import socket
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -37,7 +38,7 @@ from typing import Any
 import zenoh
 import zenoh.ext as zext
 
-from fleet.acl import CERTS_ENV, client_settings, tls_endpoint
+from fleet.acl import CA, CERTS_ENV, cert_path, client_settings, tls_endpoint
 
 Handler = Callable[[str, bytes], None]
 
@@ -52,6 +53,94 @@ CACHE = 64
 HEARTBEAT_S = 1.0
 """Period (wall s) of an advanced publisher's sporadic heartbeat (only sent when it
 published since the last one): how soon a subscriber learns it missed the last sample."""
+
+PROTOCOLS = ("tcp", "tls", "udp", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+"""The link protocols an endpoint may name (Zenoh's)."""
+_HOST_PORT = ("tcp", "tls", "udp", "quic", "ws")
+
+
+class EndpointError(ValueError, zenoh.ZError):  # type: ignore[misc]  # final in the stub only
+    """A malformed Zenoh endpoint (one line). Also a :class:`zenoh.ZError`, so whoever
+    reports a failed session reports this one too."""
+
+
+def check_endpoint(endpoint: str) -> str:
+    """``endpoint`` if it is ``PROTOCOL/ADDRESS`` (``HOST:PORT`` for IP protocols, port
+    0-65535); :class:`EndpointError` with one line otherwise. Every ``--connect``,
+    ``--listen`` and ``--link`` goes through here (via :func:`zenoh_config`, the router's
+    config and the command lines), instead of Zenoh's multi-line parse error."""
+    proto, sep, rest = endpoint.partition("/")
+    addr = rest.split("?")[0].split("#")[0]
+    example = "e.g. tcp/127.0.0.1:7447"
+    if not sep or not addr:
+        raise EndpointError(f"endpoint {endpoint!r} is not PROTOCOL/ADDRESS ({example})")
+    if proto not in PROTOCOLS:
+        raise EndpointError(
+            f"endpoint {endpoint!r}: unknown protocol {proto!r} (one of {', '.join(PROTOCOLS)})"
+        )
+    if proto in _HOST_PORT:
+        host, colon, port = addr.rpartition(":")
+        if not colon or not host or not port.isdigit() or int(port) > 65535:
+            raise EndpointError(
+                f"endpoint {endpoint!r}: the address must be HOST:PORT, port 0-65535 ({example})"
+            )
+    return endpoint
+
+
+def _listens(endpoint: str, timeout: float = 1.0) -> bool | None:
+    """Whether something accepts TCP connections at a ``tcp/``/``tls/`` endpoint (None:
+    another protocol, not probed)."""
+    proto, _, rest = endpoint.partition("/")
+    if proto not in ("tcp", "tls"):
+        return None
+    host, _, port = rest.split("?")[0].split("#")[0].rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def why_unreachable(connect: list[str], identity: str, certs_dir: Path | None = None) -> str:
+    """One line on why a client of ``identity`` opened no session with ``connect``:
+    nothing listens there, or a router listens but refused the session (secured and we
+    have no certificates, or ours are not of its fleet). ``certs_dir`` as in
+    :func:`client_config`."""
+    if certs_dir is None and (env := os.environ.get(CERTS_ENV)):
+        certs_dir = Path(env)
+    up = [e for e in connect if _listens(e)]
+    if not up:
+        return f"no router listens at {', '.join(connect)}"
+    where = ", ".join(up)
+    if certs_dir is None:
+        return (
+            f"something listens at {where} but took no session without certificates: if it "
+            f"is a secured router, set ${CERTS_ENV}=DIR (or give --secure DIR), DIR holding "
+            f"{CA} and {identity}.crt/.key (cobra secure init)"
+        )
+    return (
+        f"something listens at {where} but took no TLS session as {identity!r} with "
+        f"{cert_path(certs_dir, identity)} and {certs_dir / CA}: is it a router secured "
+        f"with the same fleet CA?"
+    )
+
+
+def _who(conf: zenoh.Config) -> tuple[list[str], str]:
+    """The endpoints a client config connects to and the identity its certificate names
+    (``<identity>.crt``; ``<identity>`` for a plain client)."""
+    connect = json.loads(conf.get_json("connect/endpoints")) or []
+    cert = json.loads(conf.get_json("transport/link/tls/connect_certificate"))
+    return [str(e) for e in connect], Path(cert).stem if cert else "<identity>"
+
+
+def session_error(exc: Exception, connect: list[str], identity: str) -> str:
+    """A failed session open as one line: :func:`why_unreachable` when no router took
+    it, else Zenoh's own reason without its source paths."""
+    text = str(exc)
+    if "Unable to connect" in text:
+        return why_unreachable(connect, identity)
+    return text.split(" at /")[0].strip().splitlines()[0]
+
 
 MissHandler = Callable[[str, int], None]
 """``on_miss(source, n)``: ``n`` samples of ``source`` (the key it published on, or its
@@ -79,6 +168,8 @@ def zenoh_config(
     # of every peer it received from, so RSS grew with the fleet (router ~1 GB at 50
     # robots). Our messages are small and SHM does not cross hosts: off.
     c.insert_json5("transport/shared_memory/enabled", "false")
+    for e in [*(connect or []), *(listen or [])]:
+        check_endpoint(e)
     if connect:
         c.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
@@ -382,7 +473,7 @@ async def open_bus_waiting(make: Callable[[], zenoh.Config], say: Callable[[str]
     except zenoh.ZError as exc:
         if "Unable to connect" not in str(exc):
             raise
-        say(f"{str(exc).split('!')[0]}: retrying until a router answers")
+        say(f"{session_error(exc, *_who(make()))}: retrying until a router answers")
     conf = make()
     conf.insert_json5("connect/timeout_ms", "-1")
     conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))

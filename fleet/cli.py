@@ -60,6 +60,15 @@ def model_from_args(model: type[M], ns: argparse.Namespace, **given: Any) -> M:
     """``model`` from parsed flags (flags not given keep the model's defaults)."""
     values = {k: v for k in model.model_fields if (v := getattr(ns, k, None)) is not None}
     values.update({k: v for k, v in given.items() if v is not None})
+    for name in ("connect", "listen"):  # one line, not Zenoh's parse error later
+        value = values.get(name)
+        for endpoint in [value] if isinstance(value, str) else value or []:
+            from fleet.bus import check_endpoint
+
+            try:
+                check_endpoint(endpoint)
+            except ValueError as exc:
+                raise ConfigError(f"--{name}: {exc}") from None
     try:
         return model.model_validate(values)
     except ValidationError as exc:

@@ -35,6 +35,7 @@ from typing import Any
 import zenoh
 
 from fleet.acl import router_settings, tls_endpoint
+from fleet.bus import check_endpoint
 
 LEASE_MS = 2000
 """Lease of every link of the fleet (ms): a silent link is closed after this long."""
@@ -117,6 +118,11 @@ def router_config(
     else:
         conf = zenoh.Config()
     settings: dict[str, Any] = {"mode": "router", **PROJECT_DEFAULTS, **link_settings(lease_ms)}
+    for endpoint in [*listen, *connect]:
+        try:
+            check_endpoint(endpoint)
+        except ValueError as exc:
+            raise RouterConfigError(str(exc)) from None
     if secure is not None:  # TLS links only
         listen, connect = [tls_endpoint(e) for e in listen], [tls_endpoint(e) for e in connect]
     if listen:
