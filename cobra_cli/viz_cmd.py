@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import shutil
 import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -70,6 +71,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
         rec = read_recording(args.recording)
     except RecordingError as exc:
         raise UserError(str(exc)) from None
+    if args.frame is not None and not rec.t_start <= args.frame <= rec.t_end:
+        raise UserError(
+            f"--frame {args.frame:g} is outside the recording ({rec.t_start:.1f}-{rec.t_end:.1f} s)"
+        )
     env = _env(args.env or rec.env)
     t_from = rec.t_start if args.t_from is None else args.t_from
     t_to = rec.t_end if args.t_to is None else args.t_to
@@ -97,7 +102,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             raise ReplayError("MP4 needs ffmpeg, which is not installed (write a .gif or .html)")
         scene = Scene(env, tl, args.width, step=args.speed / args.fps)
         writer = write_gif if kind == ".gif" else write_mp4
-        n = writer(scene, times, out, args.fps)
+        n = writer(scene, times, out, args.fps, _Progress(out.name))
         scene.close()
     except ReplayError as exc:
         raise UserError(str(exc)) from None
@@ -106,6 +111,29 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"in {time.perf_counter() - t0:.1f} s"
     )
     return 0
+
+
+class _Progress:
+    """Rendering progress on stderr: one updated line on a terminal, else a line per
+    tenth of the frames."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.tty = sys.stderr.isatty()
+        self.shown = -1
+        self.t0 = time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        tenth = done * 10 // total
+        if not self.tty and tenth == self.shown:
+            return
+        self.shown = tenth
+        line = (
+            f"{self.name}: frame {done}/{total} ({100 * done // total}%, "
+            f"{time.perf_counter() - self.t0:.1f} s)"
+        )
+        end = "\n" if not self.tty or done == total else ""
+        print(("\r" if self.tty else "") + line, end=end, file=sys.stderr, flush=True)
 
 
 def cmd_view(args: argparse.Namespace) -> int:

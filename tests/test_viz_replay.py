@@ -160,3 +160,18 @@ def test_html_plays_in_headless_chromium_without_console_errors(run, tmp_path):
         r'data-robot="r1"[^>]*data-state="alert"',
         run_chromium(out.as_uri() + "#t=6.5", budget_ms=500).dom,
     )
+
+
+def test_replay_shows_progress_and_refuses_a_frame_outside_the_recording(run, tmp_path, capsys):
+    # issue 29: a GIF took 14.5 s without a word, and --frame 9999 drew an empty picture
+    out = tmp_path / "short.gif"
+    assert main(["replay", str(run), "--out", str(out), "--to", "2", "--width", "200"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("short.gif: frame 1/5 (20%, ") and err[-1].startswith(
+        "short.gif: frame 5/5 (100%, "
+    ), err
+    png = tmp_path / "late.png"
+    assert main(["replay", str(run), "--out", str(png), "--frame", "9999"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("cobra: error: --frame 9999 is outside the recording (0.0-"), err
+    assert len(err.splitlines()) == 1 and not png.exists()

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import shutil
 import subprocess
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import matplotlib
@@ -159,15 +159,25 @@ def _palette(first: Image.Image) -> Image.Image:
     return both.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
 
 
-def frames(scene: Scene, times: list[float]) -> Iterator[Image.Image]:
-    """Rendered frames, one per time."""
-    for t in times:
+Progress = Callable[[int, int], None]
+"""``progress(done, total)``: ``done`` of ``total`` frames are rendered."""
+
+
+def frames(
+    scene: Scene, times: list[float], progress: Progress | None = None
+) -> Iterator[Image.Image]:
+    """Rendered frames, one per time; ``progress`` hears of each one."""
+    for i, t in enumerate(times):
         yield scene.render(t)
+        if progress is not None:
+            progress(i + 1, len(times))
 
 
-def write_gif(scene: Scene, times: list[float], out: Path, fps: float) -> int:
+def write_gif(
+    scene: Scene, times: list[float], out: Path, fps: float, progress: Progress | None = None
+) -> int:
     """Write an animated GIF; returns the number of frames."""
-    it = frames(scene, times)
+    it = frames(scene, times, progress)
     first = next(it)
     pal = _palette(first)
 
@@ -187,7 +197,9 @@ def write_gif(scene: Scene, times: list[float], out: Path, fps: float) -> int:
     return len(times)
 
 
-def write_mp4(scene: Scene, times: list[float], out: Path, fps: float) -> int:
+def write_mp4(
+    scene: Scene, times: list[float], out: Path, fps: float, progress: Progress | None = None
+) -> int:
     """Write an H.264 MP4 through ffmpeg; :class:`ReplayError` if ffmpeg is missing."""
     exe = shutil.which("ffmpeg")
     if exe is None:
@@ -202,7 +214,7 @@ def write_mp4(scene: Scene, times: list[float], out: Path, fps: float) -> int:
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
     assert proc.stdin is not None
     try:
-        for im in frames(scene, times):
+        for im in frames(scene, times, progress):
             proc.stdin.write(im.tobytes())
     finally:
         proc.stdin.close()
