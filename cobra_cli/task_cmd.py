@@ -177,7 +177,9 @@ async def _settled(
     """The robot's final answer to an accepted ``--if-busy reject`` task: whether its goal
     is another robot's destination is only known once the robot holds the token (Φ), so
     its record is read until it leaves ``accepted`` (planned: accepted; rejected or
-    cancelled: not); None if it has not decided after ``patience`` wall s."""
+    cancelled: not). A task queued behind one that waits for its goal is not decided
+    before that one goes: then ``{"accepted": True, "behind": head task's record}``.
+    None if it has not decided after ``patience`` wall s."""
     end = time.monotonic() + patience
     while time.monotonic() < end:
         for rec in await _records(bus, keys, tid, timeout):
@@ -186,6 +188,12 @@ async def _settled(
             if rec["state"] in ("rejected", "cancelled"):
                 return {"accepted": False, "reason": rec.get("reason") or rec["state"]}
             return {"accepted": True}
+        status = await bus.get(keys.status(robot), None, timeout=timeout, first=True)
+        queue = json.loads(status[0]).get("queue", []) if status else []
+        if tid in queue and queue.index(tid) > 0:
+            for head in await _records(bus, keys, queue[0], timeout):
+                if head.get("robot") == robot and head.get("state") == "queued":
+                    return {"accepted": True, "behind": head}
         await asyncio.sleep(0.2)
     return None
 
@@ -247,7 +255,14 @@ def cmd_put(args: argparse.Namespace) -> int:
             verdict = settled
         if not verdict.get("accepted"):
             return _fail(f"{robot} rejected task {tid}: {verdict.get('reason')}")
-        print(f"{robot} accepted task {tid} to {task.goal}", flush=True)
+        line = f"{robot} accepted task {tid} to {task.goal}"
+        if (head := verdict.get("behind")) is not None:  # --if-busy reject, not decided yet
+            line += (
+                f"; not decided yet: it waits behind task {head['task_id']} ({head['state']}: "
+                f"{head.get('reason')}), and whether {task.goal} is free is known when its "
+                f"turn comes (cobra task status {tid})"
+            )
+        print(line, flush=True)
         if not args.wait:
             return 0
         end = time.monotonic() + args.wait_timeout

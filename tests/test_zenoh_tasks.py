@@ -116,16 +116,33 @@ async def test_bad_input_is_one_line(
     assert err.startswith(message), err
 
 
-async def test_put_if_busy_reject_prints_the_robots_final_answer(fleet: Fleet) -> None:
+async def test_put_if_busy_reject_prints_the_robots_final_answer(
+    fleet: Fleet, capsys: pytest.CaptureFixture[str]
+) -> None:
     # the robot accepts the task at once and refuses it when it plans (only then does it
     # know Φ): the command must wait for that verdict, not print "accepted" and exit 0
+    from cobra_cli.main import main
+
+    async def put(*args: str) -> tuple[int, str, str]:  # in this process: no start-up
+        argv = ["task", *args, "--connect", fleet.connect, "--fleet", fleet.fleet]
+        code = await asyncio.to_thread(main, argv)
+        out, err = capsys.readouterr()
+        return code, out, err
+
     bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
     try:
         e3 = await at(bus, fleet, "r3")
     finally:
         bus.close()
-    code, out, err = await cobra(fleet, "put", "r2", e3, "--id", "rj-1", "--if-busy", "reject")
+    code, out, err = await put("put", "r2", e3, "--id", "rj-1", "--if-busy", "reject")
     assert (code, out) == (1, ""), (out, err)
     assert err.strip() == f"cobra: r2 rejected task rj-1: goal {e3} is the destination of robot r3"
-    code, out, err = await cobra(fleet, "put", "r2", "E7", "--id", "rj-2", "--if-busy", "reject")
+    code, out, err = await put("put", "r2", "E7", "--id", "rj-2", "--if-busy", "reject")
     assert (code, out.strip()) == (0, "r2 accepted task rj-2 to E7"), err
+    # behind a task that waits for its goal, nothing is decided: it says so, not hangs
+    code, out, err = await put("put", "r4", e3, "--id", "rj-w")
+    assert code == 0, err
+    code, out, err = await put("put", "r4", "E9", "--id", "rj-3", "--if-busy", "reject")
+    assert code == 0 and "not decided yet: it waits behind task rj-w (queued: goal " in out, err
+    code, out, err = await put("cancel", "rj-w")
+    assert code == 0, err
