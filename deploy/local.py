@@ -23,6 +23,7 @@ import argparse
 import asyncio
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -47,11 +48,11 @@ from fleet.bus import PORT, EndpointError, check_endpoint, client_config, open_b
 from fleet.clock import SharedClock  # noqa: E402
 from fleet.keys import Keys  # noqa: E402
 from fleet.messages import Event  # noqa: E402
-from planner.environment import MARGIN, EnvError, with_margin  # noqa: E402
+from planner.environment import MARGIN, EnvError, Environment, with_margin  # noqa: E402
 from planner.envjson import load_environment  # noqa: E402
 from planner.planners import DEFAULT_PLANNER, PLANNERS, PLANNING_WINDOW  # noqa: E402
 from planner.terp import DELTA  # noqa: E402
-from planner.wellformed import with_checked_margin  # noqa: E402
+from planner.wellformed import check_well_formed, largest_margin  # noqa: E402
 from simulator.monitor import READY as MONITOR_READY  # noqa: E402
 from simulator.world import READY as WORLD_READY  # noqa: E402
 
@@ -374,17 +375,46 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--env", default="warehouse")
+    p.add_argument(
+        "--env",
+        default="warehouse",
+        help="the site: built-in name (hall, office, warehouse, warehouse-xl), ICAPS .xml, "
+        "project .json, or a site file (.building.yaml, nav graph, map.yaml, .map) "
+        "(default warehouse)",
+    )
     p.add_argument(
         "--fleet-config", default=None, help="Open-RMF fleet config for a site file (footprint)"
     )
-    p.add_argument("--robots", type=int, default=10)
-    p.add_argument("--tasks", type=int, default=4, help="tasks per robot")
-    p.add_argument("--speed", type=float, default=1.0, help="fleet clock speed factor")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--fleet", default="demo")
+    p.add_argument(
+        "--robots", type=int, default=10, help="agents r0 … r{N-1}, one process each (default 10)"
+    )
+    p.add_argument(
+        "--tasks",
+        type=int,
+        default=4,
+        help="tasks per robot of the thesis task stream (default 4; none with --no-dispatch)",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="fleet clock speed: fleet seconds per wall second (default 1; 2 = twice as fast)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=1,
+        help="where robots start, the task stream, delays (default 1)",
+    )
+    p.add_argument(
+        "--fleet", default="demo", help="fleet name: keys cobra/<fleet>/… (default demo)"
+    )
     p.add_argument("--report", default=None, help="write the summary as JSON here")
-    p.add_argument("--no-dispatch", action="store_true", help="inject tasks yourself")
+    p.add_argument(
+        "--no-dispatch",
+        action="store_true",
+        help="no task stream: send tasks yourself (cobra task put); runs until --timeout or Ctrl-C",
+    )
     p.add_argument("--connect", default=None, help="use this router instead of starting one")
     p.add_argument(
         "--link",
@@ -397,8 +427,18 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--port", type=int, default=PORT, help="port of the router we start (0: any free port)"
     )
-    p.add_argument("--window", type=float, default=PLANNING_WINDOW)
-    p.add_argument("--adaptive", action="store_true")
+    p.add_argument(
+        "--window",
+        type=float,
+        default=PLANNING_WINDOW,
+        help=f"planning window w: a robot departs w fleet s after it got the token "
+        f"(default {PLANNING_WINDOW:g})",
+    )
+    p.add_argument(
+        "--adaptive",
+        action="store_true",
+        help="adaptive planning window: start at one δ, double while planning is late",
+    )
     p.add_argument(
         "--planner",
         choices=PLANNERS,
@@ -414,6 +454,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         f"(default {MARGIN:g})",
     )
     p.add_argument(
+        "--allow-ill-formed",
+        action="store_true",
+        help="run a site that is not well-formed for the robots (with margin) anyway, with a "
+        "warning: robots may then wait for each other for ever (cobra env check)",
+    )
+    p.add_argument(
         "--use-progress",
         action="store_true",
         help="agents read the bodies' progress: plan around late robots (TERP only), "
@@ -425,7 +471,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         default=30.0,
         help="first tasks come after a random delay in [0, this] s",
     )
-    p.add_argument("--timeout", type=float, default=600.0, help="give up after this fleet time")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=600.0,
+        help="give up after this fleet time (--no-dispatch: stop then), default 600 s",
+    )
     p.add_argument(
         "--observer-nice",
         type=int,
@@ -551,35 +602,86 @@ def _certs(given: Path | None, logdir: Path, fleet: str, robots: list[str]) -> P
     return given
 
 
+def site_label(spec: str) -> str:
+    """How the launcher names a site: a built-in by its name, a file by its file name (a
+    project JSON exported from ``hall`` and edited still says ``hall`` inside)."""
+    from planner.sites import parse_spec
+
+    path, _ = parse_spec(spec)
+    return Path(path).name if Path(path).exists() else spec
+
+
+def checked_site(
+    env: Environment, margin: float, label: str, spec: str, allow: bool = False
+) -> Environment:
+    """``env`` with robots ``margin`` m wider, if it is a well-formed infrastructure for
+    them (else robots may wait for each other for ever); otherwise EnvError, or with
+    ``allow`` a warning on stderr and the site as it is."""
+    wide = with_margin(env, margin)
+    rep = check_well_formed(wide, max_reported=0)
+    if rep.connected and rep.failing_pairs == 0:
+        return wide
+    radius = f"{wide.robot.radius:g} m" + (
+        f" ({env.robot.radius:g} + margin {margin:g})" if margin else ""
+    )
+    why = (
+        "its roadmap is not connected"
+        if not rep.connected
+        else f"{rep.failing_pairs} endpoint pairs cannot be joined past parked robots"
+    )
+    text = f"{label} is not well-formed for robots of radius {radius}: {why}"
+    if margin and rep.connected:
+        text += f" (the largest margin it allows is {largest_margin(env, margin):.2f} m)"
+    if not allow:
+        raise EnvError(f"{text}; cobra env check {spec} says which; --allow-ill-formed runs it")
+    print(
+        f"local.py: WARNING: {text}: robots may wait for each other for ever",
+        file=sys.stderr,
+        flush=True,
+    )
+    return wide
+
+
 async def launch(a: argparse.Namespace) -> int:
     """Run the fleet; returns the exit status."""
     t_launch = time.time()
+    made = a.logdir is None or not Path(a.logdir).exists()
     logdir = Path(a.logdir or tempfile.mkdtemp(prefix="cobra-run-"))
     logdir.mkdir(parents=True, exist_ok=True)
-    a.env = import_site(a.env, a.fleet_config, logdir)
-    env = with_checked_margin(load_environment(a.env), a.margin)
-    if not 1 <= a.robots <= len(env.endpoints):
-        raise EnvError(f"--robots must be 1..{len(env.endpoints)} for {env.name}")
-    if a.speed <= 0 or a.tasks < 0:
-        raise EnvError("--speed must be positive and --tasks non-negative")
-    rng = np.random.default_rng(a.seed)
-    names = env.endpoint_names
-    starts = {
-        f"r{i}": names[int(k)]
-        for i, k in enumerate(rng.choice(len(names), size=a.robots, replace=False))
-    }
+    label = site_label(a.env)
+    try:
+        spec, a.env = a.env, import_site(a.env, a.fleet_config, logdir)
+        env = checked_site(load_environment(a.env), a.margin, label, spec, a.allow_ill_formed)
+        if not 1 <= a.robots <= len(env.endpoints):
+            raise EnvError(f"--robots must be 1..{len(env.endpoints)} for {label}")
+        if a.speed <= 0 or a.tasks < 0:
+            raise EnvError("--speed must be positive and --tasks non-negative")
+        try:
+            keys = Keys(a.fleet)
+        except ValueError as exc:
+            raise EnvError(f"--fleet: {exc}") from None
+        rng = np.random.default_rng(a.seed)
+        names = env.endpoint_names
+        starts = {
+            f"r{i}": names[int(k)]
+            for i, k in enumerate(rng.choice(len(names), size=a.robots, replace=False))
+        }
+        connect = a.connect or f"tcp/127.0.0.1:{a.port}"
+        if a.secure is not None:
+            certs = _certs(Path(a.secure) if a.secure else None, logdir, a.fleet, list(starts))
+            os.environ[CERTS_ENV] = str(certs)  # inherited by every child
+            connect = tls_endpoint(connect)
+    except EnvError:
+        if made:  # a refused start leaves no empty run folder behind
+            shutil.rmtree(logdir, ignore_errors=True)
+        raise
     kids = Children(logdir)
-    connect = a.connect or f"tcp/127.0.0.1:{a.port}"
     epoch = time.time()
     clock = SharedClock(epoch, a.speed)
-    keys = Keys(a.fleet)
     report_path = logdir / "monitor-report.json"
-    if a.secure is not None:
-        certs = _certs(Path(a.secure) if a.secure else None, logdir, a.fleet, list(starts))
-        os.environ[CERTS_ENV] = str(certs)  # inherited by every child
-        connect = tls_endpoint(connect)
+    stream = "no task stream (--no-dispatch)" if a.no_dispatch else f"{a.tasks} tasks each"
     print(
-        f"cobra fleet: {a.robots} robots on {env.name}, {a.tasks} tasks each, speed "
+        f"cobra fleet: {a.robots} robots on {label}, {stream}, speed "
         f"{a.speed:g}x; logs in {logdir}" + (" (secure)" if a.secure is not None else ""),
         flush=True,
     )
@@ -621,13 +723,14 @@ async def launch(a: argparse.Namespace) -> int:
             view = LiveView(env)
             view.attach(bus.subscribe_reliable, keys)
             print(f"live view: {view.start(a.view_port)}", flush=True)
-        counts = {"accepted": 0, "rejected": 0, "arrived": 0}
+        counts = {"accepted": 0, "rejected": 0, "arrived": 0, "cancelled": 0}
+        inline = sys.stdout.isatty() and not a.no_dispatch  # the progress line is redrawn
 
         def on_event(ev: Event) -> None:
             if ev.kind in counts:
                 counts[ev.kind] += 1
             if ev.kind == "rejected":
-                print(f"\nrejected: {ev.robot} {ev.task_id}: {ev.reason}", flush=True)
+                print(("\n" if inline else "") + rejected_line(ev), flush=True)
 
         disp = Dispatcher(
             bus,
@@ -649,7 +752,7 @@ async def launch(a: argparse.Namespace) -> int:
 
         waiter = asyncio.ensure_future(joined())
         runner = asyncio.ensure_future(disp.run())
-        status = await _progress(a, kids, disp, counts, clock)
+        status = await follow(a, kids, disp, counts, clock, connect, t_launch)
         usage = kids.usage("r")
         bots = kids.usage("bot-r")
         bus.put(keys.control_by(operator_name()), json.dumps({"cmd": "stop"}).encode())
@@ -675,7 +778,7 @@ async def launch(a: argparse.Namespace) -> int:
         rep["testbots"] = bots
         rep["ros_domain"] = kids.env.get("ROS_DOMAIN_ID")
     rep["robots"] = a.robots
-    rep["env"] = env.name
+    rep["env"] = label
     rep["speed"] = a.speed
     rep["status"] = status
     _summary(rep)
@@ -685,7 +788,7 @@ async def launch(a: argparse.Namespace) -> int:
     if a.summary_png:
         from viz.plots import plot_run_summary
 
-        plot_run_summary(rep["tasks"], a.summary_png, title=f"{env.name}: {a.robots} robots")
+        plot_run_summary(rep["tasks"], a.summary_png, title=f"{label}: {a.robots} robots")
         print(f"wrote {a.summary_png}")
     if a.record and Path(a.record).exists():
         print(f"wrote {a.record}")
@@ -699,18 +802,54 @@ async def launch(a: argparse.Namespace) -> int:
     return 0 if ok and status == "done" else 1
 
 
-async def _progress(
+def rejected_line(ev: Event) -> str:
+    """The launcher's line for a robot's ``rejected`` event (a task it could not read has
+    no id)."""
+    what = f"task {ev.task_id}" if ev.task_id else "a task"
+    return f"{ev.robot} rejected {what}: {ev.reason}"
+
+
+def ready_note(a: argparse.Namespace, joined: int, after_s: float, connect: str) -> str:
+    """The line saying every robot joined: what comes next (the task stream, or how to
+    send tasks yourself)."""
+    head = f"fleet ready: {joined}/{a.robots} robots joined after {after_s:.1f} s"
+    if a.no_dispatch:
+        return f"{head}; send tasks: cobra task put r0 GOAL --connect {connect} --fleet {a.fleet}"
+    return f"{head}; issuing {a.robots * a.tasks} tasks"
+
+
+def progress_line(a: argparse.Namespace, t: float, joined: int, counts: Mapping[str, int]) -> str:
+    """The progress line: with the task stream, done of its total; without
+    (``--no-dispatch``), what the robots were sent."""
+    head = f"  t={t:7.1f} s  joined {joined}/{a.robots}  "
+    if a.no_dispatch:
+        return head + (
+            f"tasks accepted {counts['accepted']}, done {counts['arrived']}, "
+            f"rejected {counts['rejected']}, cancelled {counts['cancelled']}"
+        )
+    return (
+        head + f"tasks done {counts['arrived']}/{a.robots * a.tasks}  rejected {counts['rejected']}"
+    )
+
+
+async def follow(
     a: argparse.Namespace,
     kids: Children,
     disp: Dispatcher,
     counts: dict[str, int],
     clock: SharedClock,
+    connect: str,
+    t_launch: float,
 ) -> str:
+    """Show the run's progress until it ends: ``done`` (every task of the stream arrived;
+    ``--no-dispatch``: ``--timeout`` reached), ``timeout`` or ``child-died``. Says once
+    when every robot has joined (``fleet ready``)."""
     total = a.robots * a.tasks
     start = time.time()
-    tty = sys.stdout.isatty()
-    last_line = ""
+    inline = sys.stdout.isatty() and not a.no_dispatch  # one line, redrawn
+    last_state: tuple[int, ...] = ()
     last_print = 0.0
+    ready = False
     while True:
         dead = kids.dead()
         if dead:
@@ -720,22 +859,28 @@ async def _progress(
             )
             return "child-died"
         joined = len(disp.joined)
-        line = (
-            f"  t={clock.now():7.1f} s  joined {joined}/{a.robots}  tasks done "
-            f"{counts['arrived']}/{total}  rejected {counts['rejected']}"
-        )
-        if tty:
+        line = progress_line(a, clock.now(), joined, counts)
+        state = (joined, *counts.values())
+        if inline:
             print("\r" + line, end="", flush=True)
-        elif line != last_line and time.time() - last_print > 5.0:
+        elif a.no_dispatch:  # a line when something changed: the user types meanwhile
+            if state != last_state:
+                print(line, flush=True)
+        elif time.time() - last_print > 5.0:
             print(line, flush=True)
-            last_line, last_print = line, time.time()
-        if a.no_dispatch:
-            if disp.all_joined.is_set() and not sys.stdin.isatty():
-                pass
-        elif counts["arrived"] >= total and joined == a.robots:
+            last_print = time.time()
+        last_state = state
+        if not ready and disp.all_joined.is_set():
+            ready = True
+            note = ready_note(a, joined, time.time() - t_launch, connect)
+            print(("\n" if inline else "") + note, flush=True)
+        if not a.no_dispatch and counts["arrived"] >= total and joined == a.robots:
             print(flush=True)
             return "done"
         if clock.now() > a.timeout or time.time() - start > a.timeout / a.speed + 120:
+            if a.no_dispatch:
+                print(f"cobra fleet: --timeout {a.timeout:g} s reached, stopping", flush=True)
+                return "done"
             print("\ncobra fleet: timed out", file=sys.stderr)
             return "timeout"
         await asyncio.sleep(0.5)
