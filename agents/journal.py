@@ -19,7 +19,10 @@ is reported done; the others are queued again.
 ``states`` holds the task records of :class:`agents.taskbook.TaskBook`
 (:class:`~fleet.messages.TaskState`: state and times of each recent task), persisted as
 their JSON; a journal written before it existed reads as having none, and an unreadable
-record is left out.
+record is left out. A task of several stops keeps the index of the stop it heads for
+(``stop``, :meth:`Journal.reach`); ``holds`` says who paused the robot (``robot``,
+``fleet``) and ``body_held`` whether it told its body to hold: a restarted robot stays
+paused. Older journals have neither (not paused).
 """
 
 from __future__ import annotations
@@ -48,6 +51,10 @@ class Journal:
         is or will stop, written before it departs."""
         self.states: dict[str, TaskState] = {}
         """Task records by task id (the robot's task book keeps them)."""
+        self.holds: list[str] = []
+        """Who paused the robot (empty: running)."""
+        self.body_held = False
+        """The robot told its body to hold (and not yet to go on)."""
         self._dumped: dict[str, tuple[TaskState, dict[str, Any]]] = {}
         if data and isinstance(data.get("states"), dict):
             for k, v in data["states"].items():
@@ -55,6 +62,10 @@ class Journal:
                 if st is not None:
                     self.states[st.task_id] = st
         if data:
+            holds = data.get("holds")
+            if isinstance(holds, list):
+                self.holds = sorted({str(h) for h in holds if h in ("robot", "fleet")})
+            self.body_held = data.get("body_held") is True
             try:
                 self.tasks = {t["task_id"]: t for t in data.get("tasks", [])}
                 self.finished = [str(t) for t in data.get("finished", [])][-KEEP_FINISHED:]
@@ -79,6 +90,11 @@ class Journal:
             self.finished = [*self.finished, task_id][-KEEP_FINISHED:]
         return True
 
+    def reach(self, task_id: str, stop: int) -> None:
+        """A task of several stops heads for stop ``stop`` now (after a restart: from there)."""
+        if task_id in self.tasks:
+            self.tasks[task_id] = {**self.tasks[task_id], "stop": stop}
+
     def depart(self, knots: list[list[float]]) -> None:
         """The robot departs on ``knots`` (persist before it moves)."""
         self.trajectory = [list(k) for k in knots]
@@ -96,6 +112,8 @@ class Journal:
         }
         if self.trajectory is not None:
             data["trajectory"] = self.trajectory
+        if self.holds or self.body_held:
+            data["holds"], data["body_held"] = list(self.holds), self.body_held
         return data
 
     def _states(self) -> dict[str, dict[str, Any]]:

@@ -2,9 +2,11 @@
 
 A thin adapter: it moves bytes between Zenoh and the node, arms the node's timer, runs the
 planner in a worker thread, writes the journal and the acceptor's state and carries out the
-node's other actions in order. Every decision is the node's, task states and cancels
-included (:meth:`agents.robot.RobotNode.on_task_message`,
-:meth:`~agents.robot.RobotNode.task_status`); every token query goes one way
+node's other actions in order. Every decision is the node's, task states, cancels and
+the operator's pause and resume included (:meth:`agents.robot.RobotNode.on_task_message`,
+:meth:`~agents.robot.RobotNode.task_status`; a query for task ``*`` is answered with every
+record, one JSON list; a :class:`~agents.robot.Hold` goes out on the robot's ``hold`` key,
+which the world obeys); every token query goes one way
 (:meth:`AgentProcess._query`). One
 asyncio loop; Zenoh callbacks are handed to it (:mod:`fleet.bus`); an idle robot's
 beacons and trajectories wait in :mod:`agents.inbox` until its next input or tick.
@@ -35,6 +37,7 @@ from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.marker import Marker, boot_id, judge, read_marker, write_marker
 from agents.robot import (
+    Hold,
     Note,
     Persist,
     Publish,
@@ -49,7 +52,7 @@ from fleet.clock import SharedClock
 from fleet.departures import DepartureLog
 from fleet.keys import ANY, Keys, check_name, robot_of, sender_of
 from fleet.links import LEASE_MS
-from fleet.messages import Progress, TrajectoryMsg
+from fleet.messages import BodyHold, Progress, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
 from planner.environment import MARGIN
 from planner.envjson import load_environment
@@ -304,6 +307,7 @@ class AgentProcess:
         self.inbox = Inbox()
         self._put_event: Callable[[bytes], None] = self._no_publisher
         self._put_trajectory: Callable[[bytes], None] = self._no_publisher
+        self._put_hold: Callable[[bytes], None] = self._no_publisher
         self._last_sent: tuple[Any, bytes] | None = None
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
         self.forged = 0
@@ -333,6 +337,7 @@ class AgentProcess:
         k, r = self.keys, self.robot
         self._put_event = self.bus.publisher(k.events(r), self.cfg.cache)
         self._put_trajectory = self.bus.publisher(k.trajectory(r), self.cfg.cache)
+        self._put_hold = self.bus.publisher(k.hold(r), 4)  # a late world reads the last one
         self.bus.queryable(k.all_task_status, self._task_status)
         self.bus.subscribe(k.task(r), lambda key, data: self._submit(data, key))
         self.bus.queryable(k.task(r), lambda key, data, reply: reply(self._submit(data, key)))
@@ -385,7 +390,11 @@ class AgentProcess:
     @_locked
     def _task_status(self, key: str, data: bytes, reply: Any) -> None:
         """Answer for a task of this robot (other robots' tasks: no answer)."""
-        state = self.node.task_status(key.rsplit("/", 1)[-1])
+        tid = key.rsplit("/", 1)[-1]
+        if tid == ANY:  # every task of this robot, as one JSON list (cobra task list)
+            reply(json.dumps([s.model_dump() for s in self.node.task_states()]).encode())
+            return
+        state = self.node.task_status(tid)
         if state is not None:
             reply(json.dumps(state.model_dump()).encode())
 
@@ -396,7 +405,7 @@ class AgentProcess:
     @_locked
     def _status(self) -> bytes:
         self._drain()
-        return json.dumps(self.node.status()).encode()
+        return json.dumps(self.node.status(self.clock.now())).encode()
 
     def _clock_sample(self, key: str, stamp: float, source: str) -> None:
         """On Zenoh's thread: a router's time stamp, read against our clock at once."""
@@ -627,6 +636,9 @@ class AgentProcess:
                 self._send(a.recipient, a.msg)
             elif isinstance(a, Plan):
                 asyncio.ensure_future(self._plan(a))
+            elif isinstance(a, Hold):  # the world holds the body (ROS 2 bodies: not yet)
+                msg = BodyHold(robot=self.robot, hold=a.hold, t=self.clock.now(), seq=a.seq)
+                self._put_hold(to_json(msg))
         # Publications wake many processes (a trajectory: every robot, the world and the
         # monitor), so they leave after this step's queries, and a held-back beacon goes
         # with the trajectory: the fleet is woken once per commit, not twice.

@@ -68,6 +68,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeAlias
 
+from pydantic import ValidationError
+
 from agents.agent_core import (
     Action,
     AgentConfig,
@@ -81,8 +83,16 @@ from agents.agent_core import (
 )
 from agents.clockwatch import ClockWatch
 from agents.journal import Journal
-from agents.taskbook import PERSISTED, TaskBook, cancel_of
-from fleet.messages import Event, Progress, Task, TaskState, TokenLog, TrajectoryMsg
+from agents.taskbook import PERSISTED, TaskBook, cancel_of, command_of
+from fleet.messages import (
+    Event,
+    Progress,
+    RobotCommand,
+    Task,
+    TaskState,
+    TokenLog,
+    TrajectoryMsg,
+)
 from fleet.wire import MAX_PAYLOAD, WireError, from_json
 from planner.environment import RADIUS
 from planner.trajectory import Trajectory
@@ -121,9 +131,23 @@ class Note:
     text: str
 
 
+@dataclass(frozen=True)
+class Hold:
+    """Tell the body to hold at its next safe point (``hold``) or to go on: the driver
+    carries it (:class:`fleet.messages.BodyHold` on the robot's ``hold`` key, which the
+    world obeys); ``seq`` grows with every order."""
+
+    hold: bool
+    seq: int
+
+
 RobotAction: TypeAlias = (
-    Publish | Persist | Note | tp.Broadcast | tp.Send | tp.Store | tp.Reply | Plan
+    Publish | Persist | Note | Hold | tp.Broadcast | tp.Send | tp.Store | tp.Reply | Plan
 )
+
+LEG = "#"
+"""Leg ids of a task of several stops: ``<task_id>#<i>`` for stop i > 0 (task ids have no
+``#``); the core sees each leg as a task of its own, the fleet only the task."""
 
 _WRITE = Persist({})
 """Where the journal must be written (the node puts the fresh journal there)."""
@@ -198,6 +222,19 @@ class TrajectoryCache:
                 del seen[self.KEEP :]
             out[robot] = hit
         return out
+
+
+@dataclass
+class _Stops:
+    """A task of several stops in progress: the stop its current leg heads for
+    (``index``); ``dwell_until``: it stands at the stop before until then (the next leg
+    is not given to the core yet); ``deadline``: the task's, in fleet s."""
+
+    task: Task
+    tid: str
+    index: int = 0
+    dwell_until: float | None = None
+    deadline: float | None = None
 
 
 @dataclass
@@ -289,6 +326,15 @@ class RobotNode:
         self._interlocked = False
         self.stranded = False
         """The body stands off every endpoint, away from its trajectory: it takes no task."""
+        # the operator's side (pause, several stops, wait timeouts): see "operator" below
+        self.holds: set[str] = set(journal.holds) if journal is not None else set()
+        """Who paused the robot (``robot``, ``fleet``): no departure while any holds it."""
+        self._body_held = journal.body_held if journal is not None else False
+        self._hold_seq = 0
+        self._stops: dict[str, _Stops] = {}
+        self._wait_until: dict[str, tuple[float, float]] = {}  # core task id -> (until, s)
+        self._timed_out: dict[str, str] = {}  # core task id -> why its wait ended
+        self._suppressed = False  # a token request was held back (paused, dwelling)
 
     # ---------------------------------------------------------------- observation
     @property
@@ -305,28 +351,43 @@ class RobotNode:
 
     def next_timer(self) -> float | None:
         """When :meth:`handle_timer` must be called next (None: nothing scheduled)."""
-        times = [self.core.next_timer(), self.token.get_timer()]
+        core = None if self._frozen() else self.core.next_timer()
+        times = [core, self.token.get_timer(), *self._operator_times()]
         if self._think is not None:
             times.append(self._think[1])
         due = [t for t in times if t is not None]
         return min(due) if due else None
 
-    def status(self) -> dict[str, Any]:
-        """What an operator wants to know about this robot."""
+    def status(self, now: float | None = None) -> dict[str, Any]:
+        """What an operator wants to know about this robot (``now``: its fleet time, put
+        in as ``t``): :func:`fleet.operator.fleet_list` reads it."""
         core = self.core
+        goal = core.trajectory.goal
+        body = self._body
         return {
             "robot": self.robot,
             "joined": self.joined,
             "phase": core.phase,
             "at": core.at,
-            "queue": [rec.task_id for _, rec in core.queue],
-            "current": core.current.task_id if core.current else None,
+            "queue": self._public_queue(),
+            "current": self._public_id(core.current.task_id) if core.current else None,
+            "stop": self._current_stop(),
             "finished": self.journal.finished if self.journal else core.finished(),
             "token": self.token.state.value,
             "epoch": self.token.newest_epoch,
             "regenerated": self.token.regenerated,
             "roster": self.roster(),
+            "position": [float(goal[0]), float(goal[1])],
+            "paused": bool(self.holds),
+            "holds": sorted(self.holds),
+            "late_s": body[3] if body is not None else 0.0,
+            "stopped": bool(body[4]) if body is not None else False,
+            "t": now,
         }
+
+    def task_states(self) -> list[TaskState]:
+        """Every task record this robot keeps, oldest first (``cobra task list``)."""
+        return list(self.tasks.records.values())
 
     def roster(self) -> dict[str, Any] | None:
         """The newest roster this robot knows (the token it holds, last held or last
@@ -368,6 +429,13 @@ class RobotNode:
             return {"cancelled": False, "reason": f"bad cancel: {exc}"}, []
         if cancel is not None:
             return self.cancel(cancel, now)
+        try:
+            cmd = command_of(data)
+        except WireError as exc:
+            return {"robot": self.robot, "ok": False, "paused": bool(self.holds),
+                    "reason": f"bad command: {exc}"}, []  # fmt: skip
+        if cmd is not None:
+            return self.command(cmd, now)
         return self.submit(data, now)
 
     def submit(self, task: bytes | Task, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
@@ -382,6 +450,8 @@ class RobotNode:
             why = "the body stands off the roadmap, away from its trajectory (interlock)"
             ev = Event(robot=self.robot, kind="rejected", t=now, task_id=task.task_id, reason=why)
             return {"accepted": False, "reason": why}, self._out([Publish("events", ev)])
+        if len(task.stops) > 1:
+            return self._submit_stops(task, now)
         actions = self.core.handle_task(task, now)
         for a in actions:
             if isinstance(a, Emit) and a.event.kind == "rejected":
@@ -401,6 +471,8 @@ class RobotNode:
         """Cancel ``task_id`` (:meth:`agents.agent_core.AgentCore.handle_cancel`: a queued
         task or one being planned; never one whose trajectory is committed): the answer
         for the sender, and actions."""
+        if task_id in self._stops:
+            return self._cancel_stops(task_id, now)
         why, actions = self.core.handle_cancel(task_id, now)
         if why is not None:
             return {"cancelled": False, "task_id": task_id, "reason": why}, []
@@ -528,8 +600,9 @@ class RobotNode:
 
     def handle_timer(self, now: float) -> list[RobotAction]:
         """Time has passed: the logic's, the token's and the thinking time's timers."""
-        out = self._core_actions(self.core.handle_timer(now), now)
+        out = [] if self._frozen() else self._core_actions(self.core.handle_timer(now), now)
         out += self._token_actions(self.token.handle_timer(now), now)
+        out += self._operator_timers(now)
         th = self._think
         if th is not None and now >= th[1]:
             self._think = None
@@ -677,6 +750,9 @@ class RobotNode:
                 out += self._replay_journal(mine, now)
             if self.core.phase != "waiting":
                 return out + self._release(phi, now, depart_by=math.inf)
+        if self._gated():  # paused or dwelling: no departure now, the token goes on
+            self._suppressed = True
+            return out + self._release(phi, now)
         if self.clock is not None and self.clock.beyond:
             # no departure on this clock: pass the token on, and compact Φ by the fleet's
             # time (a fast clock would park trajectories that still move)
@@ -745,7 +821,10 @@ class RobotNode:
                 out += self._emit(a.event)
             elif isinstance(a, RequestToken):
                 if self.joined and not (self.clock is not None and self.clock.beyond):
-                    out += self._token_actions(self.token.want(now), now)
+                    if self._gated():  # paused, or standing at a stop: asked for later
+                        self._suppressed = True
+                    else:
+                        out += self._token_actions(self.token.want(now), now)
             elif isinstance(a, Plan):
                 far = self._body_far(self.core.trajectory, now, late_ok=True)
                 if far is None and not self.stranded:
@@ -774,7 +853,15 @@ class RobotNode:
             return []
         out: list[RobotAction] = []
         for entry in self.journal.pending():
-            task = Task.model_validate(entry["task"])
+            try:
+                task = Task.model_validate(entry["task"])
+            except ValidationError as exc:
+                out.append(Note(f"journal: task {entry.get('task_id')} unreadable, dropped: "
+                                f"{str(exc).splitlines()[0]}"))  # fmt: skip
+                continue
+            if len(task.stops) > 1:
+                out += self._replay_stops(task, entry, mine, now)
+                continue
             if self.core.knows(task.task_id):
                 continue  # accepted before the robot joined: queued already
             if task.goal == self.core.at and mine.arrival_time <= now:
@@ -793,7 +880,10 @@ class RobotNode:
         return out
 
     def _emit(self, ev: Event) -> list[RobotAction]:
-        out: list[RobotAction] = []
+        mapped, out = self._map_event(ev)
+        if mapped is None:
+            return out
+        ev = mapped
         if self.journal is not None and ev.kind in ("arrived", "rejected", "cancelled"):
             # a task that ended is never replayed (a cancelled one is not finished)
             if self.journal.done(ev.task_id, finished=ev.kind == "arrived"):
@@ -821,3 +911,277 @@ class RobotNode:
         origin = self.token.lineage[1] if self.token.lineage[0] == epoch else ""
         log = TokenLog(robot=self.robot, kind=kind, t=now, epoch=epoch, seq=seq, origin=origin)  # type: ignore[arg-type]
         return Publish("token_log", log)
+
+    # ---------------------------------------------------------------- operator: pause
+    # (issue 29) Pause: no departure is planned while any hold is on (requests for the
+    # token are held back, a grant is passed on unchanged, a plan being made is dropped
+    # and its task queued again); a robot on its way tells its body to hold at its next
+    # safe point (:class:`Hold`), and its core's clock stands still meanwhile (no
+    # departure nor arrival is reported for a body that does not move). Φ keeps its
+    # committed trajectory: by precedence every robot planned through where the body stands
+    # waits for it (docs/PROTOCOL.md, "Pause"). Tasks are accepted and queued meanwhile.
+    def command(self, cmd: RobotCommand, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
+        """An operator command (pause, resume): the answer for its sender, and actions."""
+        if cmd.command == "pause":
+            return self.pause(now, cmd.scope)
+        return self.resume(now, cmd.scope)
+
+    def pause(self, now: float, by: str = "robot") -> tuple[dict[str, Any], list[RobotAction]]:
+        """Hold the robot (``by``: ``robot`` or ``fleet``); see the section comment."""
+        out: list[RobotAction] = []
+        first = not self.holds
+        if by not in self.holds:
+            self.holds.add(by)
+            if first:
+                out += self._pause_now(now)
+            why = f"paused ({by}): {self._pause_text()}"
+            ev = Event(robot=self.robot, kind="paused", t=now, by=by, reason=why,
+                       task_id=self._public_id(self.core.current.task_id)
+                       if self.core.current else None)  # fmt: skip
+            out += [Note(why), Publish("events", ev), *self._save_holds()]
+        return self._command_answer(True), self._out(out)
+
+    def resume(self, now: float, by: str = "robot") -> tuple[dict[str, Any], list[RobotAction]]:
+        """Lift the hold of ``by`` (a robot resume lifts every hold, a fleet resume only
+        the fleet's): with none left the body goes on and the robot asks for the token."""
+        before = set(self.holds)
+        if by == "robot":
+            self.holds.clear()
+        else:
+            self.holds.discard("fleet")
+        out: list[RobotAction] = []
+        if before != self.holds:
+            if not self.holds:
+                if self._body_held:
+                    self._body_held = False
+                    out.append(self._hold(False, now))
+                out += self._lift_gate(now)
+            left = ", ".join(sorted(self.holds))
+            why = f"still paused by {left}" if left else "resumed"
+            ev = Event(robot=self.robot, kind="unpaused", t=now, by=by, reason=why)
+            out += [Note(f"unpaused ({by}): {why}"), Publish("events", ev), *self._save_holds()]
+        return self._command_answer(True), self._out(out)
+
+    def _pause_now(self, now: float) -> list[RobotAction]:
+        core, out = self.core, []
+        tok = self.token.token
+        if core.phase == "planning" and self.token.state is tp.State.USING and tok is not None:
+            self._think = None  # the plan is dropped: the task waits at the head of the queue
+            out += self._core_actions(core.handle_revoked("paused by the operator", now), now)
+            out += self._release(self._phi(tok), now)
+        if core.phase == "moving":
+            self._body_held = True
+            out.append(self._hold(True, now))
+        return out
+
+    def _pause_text(self) -> str:
+        phase = self.core.phase
+        if phase == "moving":
+            return "the body holds at its next safe point, Φ keeps its trajectory"
+        return f"{phase}: no departure until resumed; tasks are queued"
+
+    def _hold(self, hold: bool, now: float) -> Hold:
+        self._hold_seq = max(self._hold_seq + 1, int(max(0.0, now) * 1000))
+        return Hold(hold, self._hold_seq)
+
+    def _save_holds(self) -> list[RobotAction]:
+        if self.journal is None:
+            return []
+        self.journal.holds, self.journal.body_held = sorted(self.holds), self._body_held
+        return [_WRITE]
+
+    def _command_answer(self, ok: bool, reason: str | None = None) -> dict[str, Any]:
+        return {"robot": self.robot, "ok": ok, "paused": bool(self.holds),
+                "holds": sorted(self.holds), "phase": self.core.phase,
+                "reason": reason or self._pause_text() if self.holds else reason}  # fmt: skip
+
+    def _frozen(self) -> bool:
+        """Paused on its way: the core's clock (departure, arrival) stands still."""
+        return bool(self.holds) and self.core.phase == "moving" and self._body_held
+
+    def _gated(self) -> bool:
+        """No token now: paused, or standing at a stop of a task of several stops."""
+        return bool(self.holds) or any(s.dwell_until is not None for s in self._stops.values())
+
+    def _lift_gate(self, now: float) -> list[RobotAction]:
+        """Ask for the token held back while the robot was gated, if it still wants it."""
+        if self._gated() or not self._suppressed or not self.joined:
+            return []
+        self._suppressed = False
+        if self.core.phase != "waiting" or (self.clock is not None and self.clock.beyond):
+            return []
+        return self._token_actions(self.token.want(now), now)
+
+    # ---------------------------------------------------------------- operator: timers
+    def _operator_times(self) -> list[float]:
+        out = [s.dwell_until for s in self._stops.values() if s.dwell_until is not None]
+        return out + [u for u, _ in self._wait_until.values()]
+
+    def _operator_timers(self, now: float) -> list[RobotAction]:
+        """Wait timeouts that ran out, dwells that ended, a gate that lifted."""
+        out: list[RobotAction] = []
+        for leg, (until, wait) in list(self._wait_until.items()):
+            if now < until - 1e-9:
+                continue
+            del self._wait_until[leg]
+            rec = self.tasks.get(self._public_id(leg))
+            if rec is None or rec.state != "queued":
+                continue
+            self._timed_out[leg] = (f"goal {rec.goal} was still another robot's destination "
+                                    f"after waiting {wait:g} s (wait_timeout_s)")  # fmt: skip
+            why, acts = self.core.handle_cancel(leg, now)
+            if why is None:
+                out += self._core_actions(acts, now)
+            else:
+                self._timed_out.pop(leg, None)
+        for st in list(self._stops.values()):
+            if st.dwell_until is not None and now >= st.dwell_until - 1e-9:
+                st.dwell_until = None
+                out += self._next_leg(st, now)
+        return out + self._lift_gate(now)
+
+    # ---------------------------------------------------------------- operator: stops
+    # A task of several stops is given to the core one leg at a time (the leg to stop i
+    # has the id ``<task>#<i>``, the first one the task's own id); the next leg goes to
+    # the head of the core's queue once the dwell at the stop before is over, and until
+    # then the robot asks for no token (it stands at its stop, parked in Φ). The leg's
+    # events are the task's, with ``stop``/``stops``; a leg's arrival but the last is
+    # ``reached``.
+    @staticmethod
+    def _leg_id(tid: str, i: int) -> str:
+        return tid if i == 0 else f"{tid}{LEG}{i}"
+
+    @staticmethod
+    def _public_id(core_id: str) -> str:
+        return core_id.split(LEG, 1)[0]
+
+    def _public_queue(self) -> list[str]:
+        out: list[str] = []
+        for _, rec in self.core.queue:
+            tid = self._public_id(rec.task_id)
+            if tid not in out:
+                out.append(tid)
+        return out
+
+    def _current_stop(self) -> int | None:
+        cur = self.core.current
+        if cur is not None and self._public_id(cur.task_id) in self._stops:
+            st = self._stops[self._public_id(cur.task_id)]
+            return st.index
+        return None
+
+    def _leg_task(self, st: _Stops, i: int, now: float) -> Task:
+        last = i == len(st.task.stops) - 1
+        left = None if st.deadline is None or not last else max(1e-3, st.deadline - now)
+        return Task(goal=st.task.stops[i], task_id=self._leg_id(st.tid, i), deadline_s=left,
+                    if_busy=st.task.if_busy, wait_timeout_s=st.task.wait_timeout_s)  # fmt: skip
+
+    def _submit_stops(self, task: Task, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
+        """A task of several stops arrives: check every stop, give the core its first leg."""
+        bad = [g for g in task.stops if g not in self.endpoints]
+        known = task.task_id is not None and (task.task_id in self._stops)
+        why = (f"stop {bad[0]!r} is not an endpoint" if bad
+               else f"duplicate task id {task.task_id!r}" if known else None)  # fmt: skip
+        if why is not None:
+            ev = Event(robot=self.robot, kind="rejected", t=now, task_id=task.task_id,
+                       goal=task.stops[0], reason=why)  # fmt: skip
+            return {"accepted": False, "reason": why, "task_id": task.task_id}, self._out(
+                [Publish("events", ev)]
+            )
+        first = Task(goal=task.stops[0], task_id=task.task_id, if_busy=task.if_busy,
+                     wait_timeout_s=task.wait_timeout_s)  # fmt: skip
+        actions = self.core.handle_task(first, now)
+        for a in actions:
+            if isinstance(a, Emit) and a.event.kind == "rejected":
+                answer = {"accepted": False, "reason": a.event.reason, "task_id": a.event.task_id}
+                return answer, self._out(self._core_actions(actions, now))
+        tid = next(a.event.task_id for a in actions
+                   if isinstance(a, Emit) and a.event.kind == "accepted")  # fmt: skip
+        assert tid is not None
+        deadline = now + task.deadline_s if task.deadline_s is not None else None
+        full = task.model_copy(update={"task_id": tid})
+        self._stops[tid] = _Stops(full, tid, deadline=deadline)
+        out: list[RobotAction] = []
+        if self.journal is not None:
+            self.journal.add(tid, full.model_dump(exclude_none=True), now)
+            out.append(_WRITE)
+        return {"accepted": True, "task_id": tid}, self._out(out + self._core_actions(actions, now))
+
+    def _next_leg(self, st: _Stops, now: float) -> list[RobotAction]:
+        """The dwell is over: the next leg, at the head of the core's queue."""
+        leg = self._leg_task(st, st.index, now)
+        acts = self.core.handle_task(leg, now)
+        q = self.core.queue
+        if q and q[-1][1].task_id == leg.task_id:
+            q.rotate(1)  # it goes on with the task the robot is in the middle of
+        return self._core_actions(acts, now)
+
+    def _cancel_stops(self, tid: str, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
+        st = self._stops[tid]
+        leg = self._leg_id(tid, st.index)
+        if st.dwell_until is not None:  # standing at a stop: its next leg is not out yet
+            ev = Event(robot=self.robot, kind="cancelled", t=now, task_id=leg,
+                       goal=st.task.stops[st.index - 1])  # fmt: skip
+            return {"cancelled": True, "task_id": tid}, self._out(
+                self._emit(ev) + self._lift_gate(now)
+            )
+        why, actions = self.core.handle_cancel(leg, now)
+        if why is not None:
+            why = why.replace(repr(leg), repr(tid)).replace(leg, tid)
+            return {"cancelled": False, "task_id": tid, "reason": why}, []
+        return {"cancelled": True, "task_id": tid}, self._out(self._core_actions(actions, now))
+
+    def _replay_stops(
+        self, task: Task, entry: dict[str, Any], mine: Trajectory, now: float
+    ) -> list[RobotAction]:
+        """After a restart: a task of several stops goes on from the stop it headed for."""
+        tid = task.task_id
+        if tid is None or tid in self._stops:
+            return []
+        n = len(task.stops)
+        i = min(max(0, int(entry.get("stop", 0))), n - 1)
+        st = self._stops[tid] = _Stops(task, tid, index=i)
+        if task.stops[i] == self.core.at and mine.arrival_time <= now:
+            ev = Event(robot=self.robot, kind="arrived", t=now, task_id=self._leg_id(tid, i),
+                       goal=task.stops[i], reason="finished while the agent was down")  # fmt: skip
+            return self._emit(ev)
+        acts = self.core.handle_task(self._leg_task(st, i, now), now)
+        return self._core_actions([a for a in acts if not isinstance(a, RequestToken)], now)
+
+    def _map_event(self, ev: Event) -> tuple[Event | None, list[RobotAction]]:
+        """A core event as the fleet sees it: a wait that timed out is a rejection, a leg's
+        event is its task's (None: not shown, a later leg's acceptance); and what follows."""
+        tid = ev.task_id
+        if tid is None:
+            return ev, []
+        if ev.kind == "cancelled" and tid in self._timed_out:
+            ev = ev.model_copy(update={"kind": "rejected", "reason": self._timed_out.pop(tid)})
+        if ev.kind == "queued":
+            task = next((t for t, r in self.core.queue if r.task_id == tid), None)
+            if task is not None and task.wait_timeout_s and tid not in self._wait_until:
+                self._wait_until[tid] = (ev.t + task.wait_timeout_s, task.wait_timeout_s)
+        elif ev.kind in ("planned", "rejected", "cancelled", "arrived"):
+            self._wait_until.pop(tid, None)
+        pub = self._public_id(tid)
+        st = self._stops.get(pub)
+        if st is None:
+            return ev, []
+        i = int(tid.split(LEG, 1)[1]) if LEG in tid else 0
+        n = len(st.task.stops)
+        upd: dict[str, Any] = {"task_id": pub, "stop": i, "stops": n}
+        out: list[RobotAction] = []
+        if ev.kind == "accepted":
+            if i > 0:
+                return None, []
+            upd |= {"goals": st.task.stops, "deadline": st.deadline}
+        elif ev.kind == "arrived" and i < n - 1:
+            dwell = st.task.dwell(i)
+            st.index, st.dwell_until = i + 1, ev.t + dwell
+            text = f"stop {i + 1} of {n}, on to {st.task.stops[i + 1]} after {dwell:g} s"
+            upd |= {"kind": "reached", "reason": f"{ev.reason}; {text}" if ev.reason else text}
+            if self.journal is not None:
+                self.journal.reach(pub, i + 1)
+                out.append(_WRITE)
+        if ev.kind in ("arrived", "rejected", "cancelled") and upd.get("kind") != "reached":
+            del self._stops[pub]
+        return ev.model_copy(update=upd), out

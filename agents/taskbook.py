@@ -11,13 +11,16 @@ way worth keeping (:data:`PERSISTED`).
 
 Event → state: accepted → ``accepted``; queued → ``queued``; planned → ``planned``;
 departed → ``departed``; arrived, rejected, cancelled → the terminal state of that name;
-replanned → back to ``accepted`` if the plan was void (withdrawn), else unchanged. An
+replanned → back to ``accepted`` if the plan was void (withdrawn), else unchanged;
+``reached`` (a stop of several but the last) → unchanged, at that stop (``stop``). An
+event with a ``stop`` index moves the record's ``stop`` and ``goal`` there. An
 ``accepted`` for a task in a terminal state starts a new record (an id used again); one
 for a live task is its replay after a restart (state ``accepted``, first times kept). A
 ``rejected`` event naming a live task as a duplicate is about the new submission, not
 the task, and changes nothing.
 
-:func:`cancel_of` tells a cancel request (``{"cancel": "<task_id>"}``) from a task on the
+:func:`cancel_of` tells a cancel request (``{"cancel": "<task_id>"}``) and
+:func:`command_of` an operator command (``{"command": "pause"}``) from a task on the
 robot's task key.
 """
 
@@ -26,7 +29,7 @@ from __future__ import annotations
 import json
 from typing import Any, get_args
 
-from fleet.messages import Cancel, Event, TaskState, TaskStateName
+from fleet.messages import Cancel, Event, RobotCommand, TaskState, TaskStateName
 from fleet.wire import MAX_PAYLOAD, from_json
 
 STATES: tuple[str, ...] = get_args(TaskStateName)
@@ -34,7 +37,7 @@ STATES: tuple[str, ...] = get_args(TaskStateName)
 TERMINAL = frozenset({"arrived", "rejected", "cancelled"})
 KEEP = 200
 """Records a robot keeps (the oldest finished ones go first)."""
-PERSISTED = frozenset({"accepted", "queued", "arrived", "rejected", "cancelled"})
+PERSISTED = frozenset({"accepted", "queued", "reached", "arrived", "rejected", "cancelled"})
 """Events whose record change is written at once; the others (planned, departed,
 replanned) go with the next write: after a restart the robot takes such a task up again
 from ``accepted`` anyway."""
@@ -85,6 +88,11 @@ class TaskBook:
             else:
                 self.records[tid] = rec.model_copy(update={"replans": replans, "reason": ev.reason})
             return True
+        if ev.kind == "reached":
+            self.records[tid] = rec.model_copy(
+                update={"stop": ev.stop, "goal": ev.goal, "reason": ev.reason, "t": ev.t}
+            )
+            return True
         if ev.kind not in STATES:
             return False  # not a task state (delayed, resumed: the world's)
         more = {}
@@ -111,6 +119,8 @@ class TaskBook:
 def _enter(rec: TaskState, state: str, ev: Event, reason: str | None, **more: Any) -> TaskState:
     """``rec`` in ``state`` since ``ev``; ``reason``: why (None: no reason given)."""
     times = rec.times if state in rec.times else {**rec.times, state: ev.t}
+    if ev.stop is not None:
+        more = {"stop": ev.stop, "goal": ev.goal, **more}
     return rec.model_copy(update={"state": state, "t": ev.t, "times": times, "reason": reason,
                                   **more})  # fmt: skip
 
@@ -125,6 +135,8 @@ def _new(robot: str, tid: str, ev: Event) -> TaskState:
         times={ev.kind: ev.t},
         reason=ev.reason,
         deadline=ev.deadline,
+        goals=ev.goals,
+        stop=ev.stop,
     )
 
 
@@ -140,3 +152,17 @@ def cancel_of(data: bytes) -> str | None:
     if not isinstance(raw, dict) or "cancel" not in raw:
         return None
     return from_json(data, Cancel, limit=MAX_PAYLOAD).cancel
+
+
+def command_of(data: bytes) -> RobotCommand | None:
+    """An operator command (``{"command": "pause"}``), None if ``data`` is not one;
+    :class:`WireError` for a malformed command."""
+    if b'"command"' not in data:
+        return None
+    try:
+        raw = json.loads(data)
+    except ValueError:
+        return None
+    if not isinstance(raw, dict) or "command" not in raw:
+        return None
+    return from_json(data, RobotCommand, limit=MAX_PAYLOAD)

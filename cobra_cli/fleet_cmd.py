@@ -1,9 +1,18 @@
-"""``cobra fleet add|remove``: change a live fleet's roster, one member at a time.
+"""``cobra fleet``: list a live fleet, stop or resume it, change its roster.
 
+    cobra fleet list [--json] [--fleet demo] [--connect ENDPOINT]
+    cobra fleet stop|resume [--fleet demo]
     cobra fleet add r51 --at E5 --env warehouse [--fleet demo] [--connect ENDPOINT]
     cobra fleet remove r7 [--at E5 --env warehouse] [--fleet demo]
 
-The change is a :class:`~token_protocol.token_messages.RosterChange` on
+``list`` asks every robot's status (:func:`fleet.operator.fleet_list`): one line per
+robot (member, acceptor, where it stands, state, task, last heard, roster version),
+members that do not answer included as ``silent``; ``--json`` one JSON object per line.
+``stop`` pauses every robot at its next safe point (:func:`fleet.operator.fleet_command`;
+operator only, on each robot's task key), ``resume`` lets the robots a fleet stop
+paused go on (a robot paused on its own, ``cobra robot pause``, stays paused).
+
+A roster change is a :class:`~token_protocol.token_messages.RosterChange` on
 ``cobra/<fleet>/fleet/roster/<operator>`` (only operators may put there, each on its own
 key, ``--secure DIR``); the robot that holds the token proposes it, and it is in force
 once a majority of the acceptors stored it, which that robot reports as a ``roster``
@@ -13,33 +22,65 @@ obstacle: take the robot away; ``remove --at`` says where its body stopped, so a
 trajectory it never took is dropped).
 
 Before sending, the command asks every live robot's status for the newest roster it knows
-(:func:`check_change`): adding a member, removing a robot that is not one, or adding at an
-endpoint where Φ has another robot stand or end up is refused at once, in one line (exit
-2), and nothing is sent. A refusal by the holder (a ``rejected`` event, or a ``roster``
-event with ``refused: true``) exits 1 with its reason.
+(:func:`fleet.operator.check_change`): adding a member, removing a robot that is not one,
+or adding at an endpoint where Φ has another robot stand or end up is refused at once, in
+one line (exit 2), and nothing is sent. A refusal by the holder (a ``rejected`` event, or
+a ``roster`` event with ``refused: true``) exits 1 with its reason.
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
-import json
-import math
-import secrets
 import sys
 import time
 from typing import Any
 
 from cobra_cli.common import UserError, run_as_operator
 from fleet.acl import operator_name
+from fleet.operator import FleetRow, check_change, fleet_rosters
+
+__all__ = ["check_change", "fleet_rosters", "format_row", "register"]
+
+
+def _common(q: argparse.ArgumentParser, timeout: float) -> None:
+    q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
+    q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
+    q.add_argument(
+        "--secure",
+        default=None,
+        metavar="DIR",
+        help="connect over TLS with the operator's certificate in DIR (cobra secure init)",
+    )
+    text = f"wait this long (wall s, default {timeout:g})"
+    q.add_argument("--timeout", type=float, default=timeout, help=text)
 
 
 def register(sub: Any) -> None:
-    """Register ``fleet add`` and ``fleet remove``."""
-    p = sub.add_parser("fleet", help="add a robot to a live fleet's roster, or remove one")
+    """Register ``fleet list|stop|resume|add|remove``."""
+    p = sub.add_parser(
+        "fleet",
+        help="list a live fleet, stop or resume it, add a robot to its roster or remove one",
+        description="List a live fleet, stop or resume every robot, change its roster.",
+    )
     fsub = p.add_subparsers(dest="fleet_command", required=True)
+    ls = fsub.add_parser(
+        "list",
+        help="every robot: member, acceptor, where, state, task, last heard, roster version",
+        description="One line per robot of the fleet (members that do not answer: silent).",
+    )
+    ls.add_argument("--json", action="store_true", help="one JSON object per robot and line")
+    _common(ls, 2.0)
+    ls.set_defaults(func=cmd_list)
+    for op, text in (
+        ("stop", "pause every robot at its next safe point (operator only)"),
+        ("resume", "let every robot a fleet stop paused go on (operator only)"),
+    ):
+        q = fsub.add_parser(op, help=text, description=text[0].upper() + text[1:] + ".")
+        q.add_argument("--json", action="store_true", help="every robot's answer as JSON")
+        _common(q, 3.0)
+        q.set_defaults(func=cmd_stop, op=op)
     for op in ("add", "remove"):
-        q = fsub.add_parser(op, help=f"{op} one member")
+        q = fsub.add_parser(op, help=f"{op} one member", description=f"{op.title()} one member.")
         q.add_argument("robot", help="robot name, e.g. r51")
         where = (
             "endpoint where the robot stands"
@@ -50,81 +91,102 @@ def register(sub: Any) -> None:
         )
         q.add_argument("--at", default=None, help=where)
         q.add_argument("--env", default="warehouse", help="the fleet's site (for --at)")
-        q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
-        q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
-        q.add_argument(
-            "--secure",
-            default=None,
-            metavar="DIR",
-            help="connect over TLS with the operator's certificate in DIR (cobra secure init)",
-        )
-        q.add_argument(
-            "--timeout", type=float, default=15.0, help="wait this long for the fleet (wall s)"
-        )
+        _common(q, 15.0)
         q.set_defaults(func=cmd_fleet, op=op)
 
 
-def check_change(
-    op: str,
-    robot: str,
-    at: tuple[float, float] | None,
-    rosters: list[dict[str, Any]],
-    radius: float,
-) -> str | None:
-    """Why ``op robot`` (``at``: where an added robot stands, m) cannot be right by the
-    newest of ``rosters`` (the robots' status answers, :meth:`agents.robot.RobotNode.roster`),
-    or None (also when no robot answered: nothing to check against). An added robot must
-    not stand within two radii of where Φ has another robot end up (parked, or the
-    reservation of one not joined yet, ghosts included) of that newest version."""
-    from token_protocol.actions import ghost_owner
+def _keys(fleet: str) -> Any:
+    from fleet.keys import Keys
 
-    def version(r: dict[str, Any]) -> tuple[tuple[Any, ...], int]:
-        return (tuple(r["version"][0]), int(r["version"][1]))
-
-    if not rosters:
-        return None
-    top = max(version(r) for r in rosters)
-    newest = [r for r in rosters if version(r) == top]
-    members = set(newest[0]["members"])
-    if op == "add" and robot in members:
-        return f"{robot} is already a member of the fleet ({len(members)} members)"
-    if op == "remove" and robot not in members:
-        shown = ", ".join(sorted(members)[:12]) + (", ..." if len(members) > 12 else "")
-        return f"{robot} is not a member of the fleet (members: {shown})"
-    if op == "add" and at is not None:
-        for r in newest:
-            for key, (x, y) in sorted(r["ends"].items()):
-                owner = ghost_owner(key) or key
-                d = math.hypot(x - at[0], y - at[1])
-                if owner != robot and d < 2 * radius:
-                    return (f"--at is taken: {owner} stands or ends {d:.2f} m from there "
-                            "(its reservation in Φ)")  # fmt: skip
-    return None
+    try:
+        return Keys(fleet)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
 
 
-async def fleet_rosters(bus: Any, keys: Any, timeout: float = 2.0) -> list[dict[str, Any]]:
-    """The rosters the live robots report in their status (see :func:`check_change`)."""
-    out = []
-    for data in await bus.get(keys.status("*"), None, timeout=timeout):
-        try:
-            ros = json.loads(data).get("roster")
-        except (ValueError, AttributeError):
-            continue
-        if isinstance(ros, dict) and {"version", "members", "ends"} <= set(ros):
-            out.append(ros)
-    return out
+def _ago(heard: float | None) -> str:
+    return "-" if heard is None else f"{max(0.0, time.time() - heard):.1f}s ago"
+
+
+def format_row(row: FleetRow) -> str:
+    """One readable line for a robot of ``cobra fleet list``."""
+    role = ("member" if row.member else "guest") + (",acceptor" if row.acceptor else "")
+    where = row.endpoint or "-"
+    if row.position is not None:
+        where += f" ({row.position[0]:.1f}, {row.position[1]:.1f})"
+    task = row.task or "-"
+    if row.stop is not None:
+        task += f" stop {row.stop + 1}"
+    if row.queue:
+        task += f" +{len(row.queue)} queued"
+    extra = []
+    if row.paused:
+        extra.append("paused by " + ",".join(row.holds))
+    if row.stopped:
+        extra.append("body stopped")
+    elif row.delayed:
+        extra.append(f"body {row.late_s:.1f}s late")
+    ballot = "-" if row.ballot is None else f"{'.'.join(str(b) for b in row.ballot)}#{row.seq}"
+    heard = _ago(row.heard) if row.answered else "silent"
+    line = (f"{row.robot:<6} {role:<16} {row.state:<9} at {where:<22} task {task:<18} "
+            f"heard {heard:<10} roster {ballot}")  # fmt: skip
+    return line + (f"  [{'; '.join(extra)}]" if extra else "")
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    """``cobra fleet list``."""
+    from fleet.operator import fleet_list
+
+    keys = _keys(args.fleet)
+
+    async def body(bus: Any) -> int:
+        rows = await fleet_list(bus, keys, args.timeout)
+        if not rows:
+            print(f"cobra: no robot of fleet {args.fleet!r} answers", file=sys.stderr)
+            return 1
+        for row in rows:
+            print(row.model_dump_json() if args.json else format_row(row))
+        return 0
+
+    return run_as_operator(args, body)
+
+
+def cmd_stop(args: argparse.Namespace) -> int:
+    """``cobra fleet stop|resume``."""
+    from fleet.operator import fleet_command
+
+    keys = _keys(args.fleet)
+
+    async def body(bus: Any) -> int:
+        res = await fleet_command(bus, keys, args.op, operator_name(), args.timeout)
+        if args.json:
+            print(res.model_dump_json())
+        else:
+            for a in res.answers:
+                state = "paused" if a.paused else "running"
+                why = f" ({a.reason})" if a.reason else ""
+                print(f"{a.robot:<6} {'ok' if a.ok else 'refused':<8} {state}{why}")
+            verb = "stopped" if args.op == "stop" else "resumed"
+            for r in res.silent:
+                print(f"{r:<6} silent   (no answer: not {verb})")
+        if not res.answers:
+            print(f"cobra: no robot of fleet {args.fleet!r} answered", file=sys.stderr)
+            return 1
+        return 0 if all(a.ok for a in res.answers) and not res.silent else 1
+
+    return run_as_operator(args, body)
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:
     """Send the change and wait until the fleet reports it in force."""
-    from fleet.keys import Keys, check_name
-    from token_protocol.token_messages import RosterChange, encode
+    from fleet.keys import check_name
+    from fleet.operator import RosterRefused, roster_change
 
     try:
         check_name("robot", args.robot)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    at = None
+    at: tuple[float, float] | None = None
     radius = 0.0
     if args.at is not None:
         from planner.envjson import load_environment
@@ -135,54 +197,26 @@ def cmd_fleet(args: argparse.Namespace) -> int:
             raise UserError(f"--env {args.env}: {exc}".splitlines()[0]) from None
         if args.at not in env.endpoints:
             raise UserError(f"--at {args.at!r} is not an endpoint of {env.name}")
-        at = list(env.endpoint_position(args.at))
-        radius = env.robot.radius
-    keys = Keys(args.fleet)
-    change = RosterChange(op=args.op, robot=args.robot, change_id=secrets.token_hex(6),
-                          t=time.time(), at=at)  # fmt: skip
+        x, y = env.endpoint_position(args.at)
+        at, radius = (float(x), float(y)), env.robot.radius
+    keys = _keys(args.fleet)
 
     async def body(bus: Any) -> int:
-        done: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
-
-        def on_event(key: str, data: bytes) -> None:
-            try:
-                ev = json.loads(data)
-            except ValueError:
-                return
-            if ev.get("kind") in ("roster", "rejected") and ev.get("task_id") == change.change_id:
-                if not done.done():
-                    done.set_result(ev)
-
-        why = check_change(
-            args.op, args.robot, (at[0], at[1]) if at else None, await fleet_rosters(bus, keys),
-            radius,
-        )  # fmt: skip
-        if why is not None:
+        try:
+            res = await roster_change(bus, keys, args.op, args.robot, at, operator_name(),
+                                      args.timeout, radius)  # fmt: skip
+        except RosterRefused as exc:
             where = f" (--at {args.at})" if args.op == "add" and args.at else ""
-            raise UserError(f"{args.op} {args.robot}{where}: {why}; nothing sent")
-        bus.subscribe(keys.all_events, on_event)
-        await asyncio.sleep(0.2)  # the subscription reaches the router
-        end = time.monotonic() + args.timeout
-        while time.monotonic() < end and not done.done():
-            bus.put(
-                keys.roster_by(operator_name()), encode(change)
-            )  # repeated: a holder may be between turns
-            try:
-                ev = await asyncio.wait_for(asyncio.shield(done), timeout=1.0)
-            except TimeoutError:
-                continue
-            reason = str(ev.get("reason") or "")
-            if ev.get("kind") == "rejected" or ev.get("refused"):
-                print(f"cobra: {args.op} {args.robot} refused by {ev.get('robot')}: {reason}",
-                      file=sys.stderr)  # fmt: skip
-                return 1
-            print(f"roster: {reason} (by {ev.get('robot')})")
+            raise UserError(f"{args.op} {args.robot}{where}: {exc}; nothing sent") from None
+        if res.ok:
+            print(f"roster: {res.reason} (by {res.by_robot})")
             return 0
-        print(
-            f"cobra: no robot confirmed '{args.op} {args.robot}' within {args.timeout:g} s "
-            "(is the fleet running, and a majority of its acceptors up?)",
-            file=sys.stderr,
-        )
+        if not res.confirmed:
+            print(f"cobra: {res.reason} (is the fleet running, and a majority of its "
+                  "acceptors up?)", file=sys.stderr)  # fmt: skip
+            return 1
+        print(f"cobra: {args.op} {args.robot} refused by {res.by_robot}: {res.reason}",
+              file=sys.stderr)  # fmt: skip
         return 1
 
     return run_as_operator(args, body)

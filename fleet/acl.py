@@ -11,7 +11,8 @@ subjects are certificate common names (:func:`access_control`):
 ============== ===========================================================================
 identity (CN)  may send
 ============== ===========================================================================
-robot ``rX``   on rX's keys only: its trajectory and events (advanced publishers), its
+robot ``rX``   on rX's keys only: its trajectory, events and body orders (``hold``;
+               advanced publishers), its
                token broadcasts (``token/request/rX``) and log, token queries *from* rX
                (``token/query/*/rX``); serve its status, task and token queryables
                (``token/query/rX/*``) and task states; its ``alive/rX`` token
@@ -160,7 +161,10 @@ LIVELINESS_READ = ["declare_subscriber", "declare_liveliness_subscriber", "livel
 def _cached(k: Keys) -> list[str]:
     """The advanced publishers' own keys: ``@adv`` is a verbatim chunk, which ``**`` does
     not reach into, so they are named."""
-    return [advanced(x) for x in (k.all_events, k.all_trajectories, k.all_progress, k.alerts)]
+    return [
+        advanced(x)
+        for x in (k.all_events, k.all_trajectories, k.all_progress, k.all_holds, k.alerts)
+    ]
 
 
 def _read_rules(k: Keys) -> list[dict[str, Any]]:
@@ -178,7 +182,7 @@ def _read_rules(k: Keys) -> list[dict[str, Any]]:
 
 
 def _robot_rules(k: Keys, r: str) -> list[dict[str, Any]]:
-    own = [k.trajectory(r), k.events(r), k.progress(r)]  # its advanced publishers
+    own = [k.trajectory(r), k.events(r), k.progress(r), k.hold(r)]  # advanced publishers
     # (progress: a robot that drives a ROS 2 body reports it itself, ros2_edge)
     adv = [advanced(x) for x in own]
     return [

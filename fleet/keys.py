@@ -41,7 +41,10 @@ class Keys:
     def task(self, robot: str, by: str = ANY) -> str:
         """Put a task (JSON); also a queryable that replies accepted/rejected. ``by`` is
         the operator who sends it (the access control lets only that operator's
-        certificate use its chunk); the robot serves every ``by``."""
+        certificate use its chunk); the robot serves every ``by``. A cancel
+        (``{"cancel": id}``) and an operator command (:class:`fleet.messages.RobotCommand`:
+        pause, resume) go here too; ``task(ANY, by)`` asks every robot at once
+        (``cobra fleet stop``)."""
         return f"{self.root}/robots/{robot}/task/{by}"
 
     def events(self, robot: str) -> str:
@@ -51,6 +54,16 @@ class Keys:
     def status(self, robot: str) -> str:
         """Queryable: the robot's state as JSON (joined, phase, position, queue)."""
         return f"{self.root}/robots/{robot}/status"
+
+    def hold(self, robot: str) -> str:
+        """The robot core's order to its body (JSON :class:`fleet.messages.BodyHold`, an
+        advanced publisher): hold at the next safe point, or go on. The world carries it."""
+        return f"{self.root}/robots/{robot}/hold"
+
+    @property
+    def all_holds(self) -> str:
+        """Every robot's body orders (the world subscribes here)."""
+        return self.hold(ANY)
 
     def trajectory(self, robot: str) -> str:
         """A robot's committed trajectory (msgpack)."""
