@@ -1073,8 +1073,11 @@ class RobotNode:
     def _leg_task(self, st: _Stops, i: int, now: float) -> Task:
         last = i == len(st.task.stops) - 1
         left = None if st.deadline is None or not last else max(1e-3, st.deadline - now)
-        return Task(goal=st.task.stops[i], task_id=self._leg_id(st.tid, i), deadline_s=left,
-                    if_busy=st.task.if_busy, wait_timeout_s=st.task.wait_timeout_s)  # fmt: skip
+        # built, not validated: a leg's id has the ``#`` no task id given to a robot has
+        return Task.model_construct(
+            goal=st.task.stops[i], task_id=self._leg_id(st.tid, i), deadline_s=left,
+            if_busy=st.task.if_busy, wait_timeout_s=st.task.wait_timeout_s,
+        )  # fmt: skip
 
     def _submit_stops(self, task: Task, now: float) -> tuple[dict[str, Any], list[RobotAction]]:
         """A task of several stops arrives: check every stop, give the core its first leg."""

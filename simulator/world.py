@@ -16,6 +16,14 @@ advanced publishers (a router restart loses none; each message starts where the 
 one ended, so a hole is seen as one);
 ``delayed``/``resumed`` events on the robot's events key.
 
+A paused robot (``cobra robot pause``, issue 29) tells its body to hold
+(:class:`fleet.messages.BodyHold` on ``cobra/<fleet>/robots/<id>/hold``, only that robot's
+certificate may write there): the world stops the body where it is, or at its next
+departure if it stands, in stops of :attr:`World.hold_chunk` fleet s renewed while the
+hold lasts (shown as one ``delayed`` event, "held", with no end, and one ``resumed``), and
+lets it go on within one chunk of the order to go on. Execution by precedence keeps every
+other body off it meanwhile (docs/PROTOCOL.md, "Pause").
+
     python -m simulator.world --fleet demo --connect tcp/127.0.0.1:7447 --epoch E --speed 2 \
         --delay-stops 1:2-10
 """
@@ -37,7 +45,7 @@ from fleet.bus import ROUTER, client_config, open_bus
 from fleet.cli import config_or_exit
 from fleet.clock import SharedClock
 from fleet.keys import Keys, robot_of, sender_of
-from fleet.messages import DelayCommand, Event, Poses, Progress, TrajectoryMsg
+from fleet.messages import BodyHold, DelayCommand, Event, Poses, Progress, TrajectoryMsg
 from fleet.wire import WireError, from_json, pack, to_json, unpack
 from planner.environment import RADIUS
 from planner.terp import DELTA
@@ -70,10 +78,54 @@ class WorldConfig(BaseModel):
 class World:
     """Bodies: the latest trajectory per robot (``executor`` None) or executed by it."""
 
-    def __init__(self, executor: Executor | None = None) -> None:
+    def __init__(self, executor: Executor | None = None, hold_chunk: float = 1.0) -> None:
         self.trajectories: dict[str, Trajectory] = {}
         self.executor = executor
         self._sent: dict[str, tuple[float, float, float]] = {}  # last knot sent per body
+        self.hold_chunk = hold_chunk
+        """How long (fleet s) each stop of a held body lasts (renewed while it is held)."""
+        self.held: set[str] = set()
+        """Bodies whose robot said hold (paused)."""
+        self._hold_seq: dict[str, int] = {}
+        self._pending: set[str] = set()  # a hold stop ordered, not yet begun
+        self._renewed: dict[str, float] = {}  # the stop end a renewal was ordered for
+        self._noted: set[str] = set()  # its "held" delayed event went out
+
+    def hold(self, msg: BodyHold, now: float) -> bool:
+        """A robot's order to its body (a stale one, by ``seq``, is ignored); True if
+        it changed anything."""
+        ex = self.executor
+        if ex is None or msg.robot not in ex.bodies or msg.seq <= self._hold_seq.get(msg.robot, -1):
+            return False
+        self._hold_seq[msg.robot] = msg.seq
+        if msg.hold and msg.robot not in self.held:
+            self.held.add(msg.robot)
+            self.tick_holds(now)
+            return True
+        if not msg.hold and msg.robot in self.held:
+            self.held.discard(msg.robot)
+            self._pending.discard(msg.robot)
+            return True
+        return False
+
+    def tick_holds(self, now: float) -> None:
+        """Keep every held body stopped: a new stop when none is on or ordered, a renewal
+        when the one on ends within half a chunk."""
+        ex = self.executor
+        if ex is None:
+            return
+        ex.run_until(now)
+        for r in sorted(self.held):
+            if ex.stopped(r, now):
+                self._pending.discard(r)
+                end = ex.resume_at(r, now)
+                if end is not None and end - now < self.hold_chunk / 2:
+                    if self._renewed.get(r, -math.inf) < end:
+                        self._renewed[r] = end
+                        ex.stop(r, self.hold_chunk, now)
+            elif r not in self._pending:
+                self._pending.add(r)
+                ex.stop(r, self.hold_chunk, now)
 
     def commit(self, robot: str, traj: Trajectory, now: float | None = None) -> None:
         """A robot committed a new trajectory (from its start time on it replaces the old)."""
@@ -107,9 +159,10 @@ class World:
                 knots.insert(0, last)
             if knots:
                 self._sent[r] = knots[-1]
+            resume = None if r in self.held else ex.resume_at(r, t)  # held: no end known
             out.append(Progress(
                 robot=r, t=t, left=ex.graph.cur[r] - 1, waiting_for=ex.waiting(r),
-                late_s=ex.late(r, t), stopped=ex.stopped(r, t), resume_at=ex.resume_at(r, t),
+                late_s=ex.late(r, t), stopped=ex.stopped(r, t), resume_at=resume,
                 knots=knots,
             ))  # fmt: skip
         return out
@@ -119,12 +172,20 @@ class World:
         ex = self.executor
         if ex is None:
             return []
-        out = [
-            Event(robot=n.robot, kind=n.kind, t=n.t, reason=n.reason,  # type: ignore[arg-type]
-                  delay_s=n.delay_s if n.delay_s is None or math.isfinite(n.delay_s) else None,
-                  late_s=n.late_s)
-            for n in ex.notes
-        ]  # fmt: skip
+        out = []
+        for n in ex.notes:
+            reason, delay = n.reason, n.delay_s
+            if n.robot in self.held:  # one "delayed" for the whole hold, no "resumed"
+                if n.kind == "resumed" or n.robot in self._noted:
+                    continue
+                self._noted.add(n.robot)
+                reason, delay = "held: its robot is paused", None
+            elif n.kind == "resumed" and n.robot in self._noted:
+                self._noted.discard(n.robot)
+                reason = "its robot resumed"
+            out.append(Event(robot=n.robot, kind=n.kind, t=n.t, reason=reason,  # type: ignore[arg-type]
+                             delay_s=delay if delay is None or math.isfinite(delay) else None,
+                             late_s=n.late_s))  # fmt: skip
         ex.notes.clear()
         return out
 
@@ -138,7 +199,8 @@ def make_world(cfg: WorldConfig) -> World:
     dc = DelayConfig.parse(cfg.delay_stops, cfg.delay_slow, cfg.delay_stop, cfg.delay_seed)
     by_order = cfg.execution in ("precedence", "switch")
     ex = Executor(cfg.radius, cfg.delta, Delays(dc), by_order, switching=cfg.execution == "switch")
-    return World(ex)
+    # a held body's stops outlast a few of the loop's periods (fleet s)
+    return World(ex, hold_chunk=max(1.0, 4.0 * cfg.speed / cfg.rate_hz))
 
 
 READY = "world: ready"
@@ -172,7 +234,19 @@ async def run(cfg: WorldConfig) -> None:
         except (WireError, ValidationError, ValueError) as exc:
             print(f"world: ignored control on {key}: {exc}".splitlines()[0], file=sys.stderr)
 
+    def on_hold(key: str, data: bytes) -> None:
+        try:
+            msg = from_json(data, BodyHold)
+            if msg.robot != robot_of(key):  # only rX's certificate may write rX's key
+                raise ValueError(f"it names robot {msg.robot!r}")
+            if world.hold(msg, clock.now()):
+                what = "hold" if msg.hold else "go on"
+                print(f"world: {msg.robot} says {what}", file=sys.stderr)
+        except (WireError, ValueError) as exc:
+            print(f"world: ignored hold on {key}: {exc}".splitlines()[0], file=sys.stderr)
+
     bus.subscribe_reliable(keys.all_trajectories, on_traj)  # recovered after an outage
+    bus.subscribe_reliable(keys.all_holds, on_hold, history=1)  # the last order of each
     bus.subscribe(keys.world_control, on_control)
     print(READY, file=sys.stderr, flush=True)  # the launcher starts the robots after this
     stop = asyncio.Event()
@@ -187,6 +261,7 @@ async def run(cfg: WorldConfig) -> None:
     try:
         while not stop.is_set():
             now = clock.now()
+            world.tick_holds(now)
             bus.put(keys.poses, pack(world.poses(now)))
             for ev in world.events():
                 bus.put(keys.events(ev.robot), to_json(ev))

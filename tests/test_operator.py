@@ -124,3 +124,39 @@ def test_commands_report_answers_and_silent_members() -> None:
     assert [a.robot for a in res.answers] == ["r1"] and res.silent == ["r2", "r3", "r10"]
     none = asyncio.run(robot_command(bus, K, "r9", "pause", "op", 0.1))
     assert not none.ok and "did not answer" in (none.reason or "")
+
+
+def test_one_task_model_for_one_goal_or_several_stops() -> None:
+    import pytest
+    from pydantic import ValidationError
+
+    old = Task.model_validate({"goal": "E17"})
+    assert old.stops == ["E17"] and old.dwell(0) == 0.0 and old.goals is None
+    many = Task.model_validate({"goals": ["E5", "E17"], "dwell_s": [5, 0], "wait_timeout_s": 9})
+    assert many.goal == "E17" and many.stops == ["E5", "E17"] and many.dwell(0) == 5.0
+    assert Task.model_validate(many.model_dump()) == many  # its dump reads back
+    for bad in (
+        {"goals": ["E5", "E17"], "goal": "E5"},
+        {"goals": []},
+        {"goal": "E1", "task_id": "x/y*z"},
+        {"goals": ["E1"], "dwell_s": [1, 2]},
+        {"goal": "E1", "dwell_s": -1},
+        {"goal": "E1", "wait_timeout_s": 0},
+    ):
+        with pytest.raises(ValidationError):
+            Task.model_validate(bad)
+
+
+def test_journals_keep_holds_and_stops_and_old_ones_still_load() -> None:
+    from agents.journal import Journal
+
+    old = Journal({"tasks": [{"task_id": "a", "task": {"goal": "E1"}, "issued": 1.0}],
+                   "finished": ["z"]})  # fmt: skip
+    assert old.holds == [] and not old.body_held and old.pending()[0]["task_id"] == "a"
+    j = Journal()
+    j.add("m", {"goals": ["E1", "E2"], "task_id": "m"}, 0.0)
+    j.reach("m", 1)
+    j.holds, j.body_held = ["fleet"], True
+    back = Journal(j.data())
+    assert back.holds == ["fleet"] and back.body_held and back.pending()[0]["stop"] == 1
+    assert "holds" not in Journal().data()  # unpaused journals are as before
