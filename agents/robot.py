@@ -335,6 +335,7 @@ class RobotNode:
         self._wait_until: dict[str, tuple[float, float]] = {}  # core task id -> (until, s)
         self._timed_out: dict[str, str] = {}  # core task id -> why its wait ended
         self._suppressed = False  # a token request was held back (paused, dwelling)
+        self._catching_up = False  # resumed on its way: the core waits for the late body
 
     # ---------------------------------------------------------------- observation
     @property
@@ -954,6 +955,7 @@ class RobotNode:
             if not self.holds:
                 if self._body_held:
                     self._body_held = False
+                    self._catching_up = True
                     out.append(self._hold(False, now))
                 out += self._lift_gate(now)
             left = ", ".join(sorted(self.holds))
@@ -996,8 +998,21 @@ class RobotNode:
                 "reason": reason or self._pause_text() if self.holds else reason}  # fmt: skip
 
     def _frozen(self) -> bool:
-        """Paused on its way: the core's clock (departure, arrival) stands still."""
-        return bool(self.holds) and self.core.phase == "moving" and self._body_held
+        """Paused on its way, or resumed and its body (by its progress) still behind its
+        plan: the core's clock (departure, arrival) stands still, so the stop is reached
+        when the body is there, not when the plan said."""
+        if self.core.phase != "moving":
+            self._catching_up = False
+            return False
+        if bool(self.holds) and self._body_held:
+            return True
+        body = self._body
+        if not self._catching_up or body is None:
+            return False
+        if body[3] > self.config.agent.late_threshold or body[4]:
+            return True
+        self._catching_up = False
+        return False
 
     def _gated(self) -> bool:
         """No token now: paused, or standing at a stop of a task of several stops."""

@@ -17,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
         bench_cmd,
         env_cmd,
         fleet_cmd,
+        robot_cmd,
         ros2_cmd,
         secure_cmd,
         sim_cmd,
@@ -33,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     viz_cmd.register(sub)
     task_cmd.register(sub)
     fleet_cmd.register(sub)
+    robot_cmd.register(sub)
     secure_cmd.register(sub)
     ros2_cmd.register(sub)
     return p

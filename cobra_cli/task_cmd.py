@@ -1,6 +1,9 @@
 """``cobra task``: give a live fleet a task, follow it, ask how it is doing, cancel it.
 
     cobra task put r3 E17 [--deadline S] [--id ID] [--if-busy wait|reject] [--wait]
+    cobra task put r3 E5 E17 --dwell 10 [--busy-timeout S]   (stops in order)
+    cobra task put any E17 [--env warehouse]                 (the nearest idle robot)
+    cobra task list [--robot r3] [--state queued] [--json]
     cobra task status ID
     cobra task cancel ID
     cobra task watch [--robot r3] [--for S]
@@ -32,6 +35,7 @@ from fleet.acl import operator_name
 from fleet.keys import robot_of
 
 TERMINAL = ("arrived", "rejected", "cancelled")
+STATES = ("accepted", "queued", "planned", "departed", "arrived", "rejected", "cancelled")
 _ID = re.compile(r"^[^/*$?#\s]{1,128}$")
 
 
@@ -51,9 +55,36 @@ def register(sub: Any) -> None:
         )
         q.add_argument("--timeout", type=float, default=3.0, help="query timeout (wall s)")
 
-    put = tsub.add_parser("put", help="give a robot a relocation task")
-    put.add_argument("robot", help="robot name, e.g. r3")
-    put.add_argument("goal", help="endpoint to go to, e.g. E17")
+    put = tsub.add_parser(
+        "put",
+        help="give a robot a relocation task (one goal, or several stops in order)",
+        description="Give a robot a task: go to one endpoint, or visit several in order.",
+    )
+    put.add_argument(
+        "robot", help="robot name, e.g. r3, or 'any': the nearest idle robot (see --env)"
+    )
+    put.add_argument(
+        "goal", nargs="+", help="endpoint to go to, e.g. E17; several: stops in that order"
+    )
+    put.add_argument(
+        "--dwell",
+        default=None,
+        metavar="S[,S...]",
+        help="seconds (fleet) to stand at each stop but the last: one value, or one per stop",
+    )
+    put.add_argument(
+        "--busy-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --if-busy wait: reject the task if its goal is still another robot's "
+        "destination after S fleet s",
+    )
+    put.add_argument(
+        "--env",
+        default="warehouse",
+        help="the fleet's site (for 'any': where the robots and the goal are)",
+    )
     put.add_argument("--deadline", type=float, default=None, help="deadline (fleet s from now)")
     put.add_argument("--id", default=None, help="task id (default: <robot>-<random>)")
     put.add_argument(
@@ -68,6 +99,17 @@ def register(sub: Any) -> None:
     )
     common(put)
     put.set_defaults(func=cmd_put)
+
+    ls = tsub.add_parser(
+        "list",
+        help="every task the robots keep: one line each (oldest first)",
+        description="Every task the live robots keep a record of, one line each.",
+    )
+    ls.add_argument("--robot", default=None, help="only this robot's tasks")
+    ls.add_argument("--state", default=None, choices=STATES, help="only tasks in this state")
+    ls.add_argument("--json", action="store_true", help="one JSON record per line")
+    common(ls)
+    ls.set_defaults(func=cmd_list)
 
     st = tsub.add_parser("status", help="the state of a task, with times")
     st.add_argument("id", help="task id")
@@ -177,14 +219,18 @@ def cmd_put(args: argparse.Namespace) -> int:
     from fleet.messages import Event, Task
     from fleet.wire import WireError, from_json
 
+    if args.robot == "any":
+        return _put_any(args)
     keys, robot = _keys(args.fleet), _robot(args.robot)
     tid = _task_id(args.id) if args.id else f"{robot}-{secrets.token_hex(3)}"
     try:
-        task = Task(goal=args.goal, task_id=tid, deadline_s=args.deadline, if_busy=args.if_busy)
+        task = Task.model_validate(task_fields(args, tid))
     except ValidationError as exc:
         e = exc.errors()[0]
-        where = {"deadline_s": "--deadline", "task_id": "--id"}.get(str(e["loc"][0]), "goal")
-        raise UserError(f"{where}: {e['msg']}") from None
+        flags = {"deadline_s": "--deadline", "task_id": "--id", "dwell_s": "--dwell",
+                 "wait_timeout_s": "--busy-timeout"}  # fmt: skip
+        where = flags.get(str(e["loc"][0]), "goal") if e["loc"] else "task"
+        raise UserError(f"{where}: {e['msg'].removeprefix('Value error, ')}") from None
 
     async def body(bus: Any) -> int:
         if not await _alive(bus, keys, robot, args.timeout):
@@ -311,6 +357,93 @@ def cmd_watch(args: argparse.Namespace) -> int:
             await asyncio.wait_for(stop.wait(), timeout=args.duration)
         except TimeoutError:
             pass
+        return 0
+
+    return run_as_operator(args, body)
+
+
+# ---------------------------------------------------------------- issue 29: stops, any, list
+def task_fields(args: argparse.Namespace, tid: str) -> dict[str, Any]:
+    """The task ``cobra task put`` describes: one goal or several stops (``--dwell``:
+    one value for every stop, or one per stop), ``--busy-timeout``."""
+    goals: list[str] = list(args.goal) if isinstance(args.goal, list) else [args.goal]
+    out: dict[str, Any] = {"task_id": tid, "if_busy": args.if_busy}
+    if len(goals) > 1:
+        out["goals"] = goals
+    else:
+        out["goal"] = goals[0]
+    if args.deadline is not None:
+        out["deadline_s"] = args.deadline
+    if getattr(args, "busy_timeout", None) is not None:
+        out["wait_timeout_s"] = args.busy_timeout
+    dwell = getattr(args, "dwell", None)
+    if dwell is not None:
+        try:
+            values = [float(v) for v in str(dwell).split(",")]
+        except ValueError:
+            raise UserError(f"--dwell {dwell!r}: give seconds, e.g. 10 or 10,5,0") from None
+        if len(goals) == 1:
+            raise UserError("--dwell: a task of one goal has no stop to stand at")
+        out["dwell_s"] = values[0] if len(values) == 1 else values
+    return out
+
+
+def _put_any(args: argparse.Namespace) -> int:
+    """``cobra task put any ...``: pick the nearest idle robot, then put the task there."""
+    from fleet.operator import fleet_list, nearest_idle
+    from planner.envjson import load_environment
+
+    keys = _keys(args.fleet)
+    try:
+        env = load_environment(args.env)
+    except Exception as exc:  # noqa: BLE001 - one line for any unreadable site
+        raise UserError(f"--env {args.env}: {exc}".splitlines()[0]) from None
+    first = args.goal[0] if isinstance(args.goal, list) else args.goal
+    if first not in env.endpoints:
+        raise UserError(f"goal {first!r} is not an endpoint of {env.name} (--env)")
+    goal = env.endpoint_position(first)
+
+    async def pick(bus: Any) -> int:
+        best = nearest_idle(await fleet_list(bus, keys, args.timeout), (goal[0], goal[1]))
+        if best is None:
+            return _fail(f"no robot of fleet {args.fleet!r} is idle (cobra fleet list)")
+        args.robot = best.robot
+        return 0
+
+    rc = run_as_operator(args, pick)
+    if rc != 0:
+        return rc
+    print(f"the nearest idle robot to {first} is {args.robot}", flush=True)
+    return cmd_put(args)
+
+
+def format_task(rec: Any) -> str:
+    """One readable line for a task record (:class:`fleet.messages.TaskState`)."""
+    goal = rec.goal or "-"
+    if rec.goals:
+        i = rec.stop if rec.stop is not None else 0
+        goal = " → ".join(f"[{g}]" if k == i else g for k, g in enumerate(rec.goals))
+    when = f"t={rec.t:8.1f}"
+    why = f"  ({rec.reason})" if rec.reason else ""
+    return f"{when}  {rec.robot:<6} {rec.task_id:<14} {rec.state:<9} {goal}{why}"
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    """``cobra task list``."""
+    from fleet.operator import task_list
+
+    keys = _keys(args.fleet)
+    robot = _robot(args.robot) if args.robot else None
+
+    async def body(bus: Any) -> int:
+        recs = await task_list(bus, keys, robot, args.state, args.timeout)
+        if not recs:
+            which = f" of {robot}" if robot else ""
+            state = f" in state {args.state}" if args.state else ""
+            print(f"(no task{which}{state} known to fleet {args.fleet!r})", file=sys.stderr)
+            return 0
+        for rec in recs:
+            print(rec.model_dump_json() if args.json else format_task(rec))
         return 0
 
     return run_as_operator(args, body)

@@ -307,9 +307,12 @@ class Bus:
                 if first:
                     self.post(finish)
 
+        # no consolidation: every robot answers a wildcard query (``robots/*/status``) on
+        # the query's own key, and Zenoh's default keeps one reply per key
         self.session.get(
-            selector, direct(on_reply, lambda: self.post(finish)), payload=payload, timeout=timeout
-        )
+            selector, direct(on_reply, lambda: self.post(finish)), payload=payload,
+            timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE,
+        )  # fmt: skip
         return fut
 
     def alive(self, key: str) -> Any:
