@@ -967,7 +967,13 @@ class RobotNode:
     def _pause_now(self, now: float) -> list[RobotAction]:
         core, out = self.core, []
         tok = self.token.token
-        if core.phase == "planning" and self.token.state is tp.State.USING and tok is not None:
+        using = self.token.state is tp.State.USING and tok is not None
+        if self._think is not None and using and core.phase == "waiting":
+            self._think = None  # held for the slow planner: passed on without a plan
+            self._suppressed = True
+            assert tok is not None
+            out += self._release(self._phi(tok), now)
+        if core.phase == "planning" and using and tok is not None:
             self._think = None  # the plan is dropped: the task waits at the head of the queue
             out += self._core_actions(core.handle_revoked("paused by the operator", now), now)
             out += self._release(self._phi(tok), now)

@@ -4,6 +4,7 @@ the robots ordered, judged by the exact judge (planner.collision)."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import random
@@ -136,6 +137,30 @@ def test_pausing_while_planning_drops_the_plan_and_requeues_the_task() -> None:
     assert "replanned" in kinds and "planned" not in kinds
     send(fleet, 20.0, "r1", {"command": "resume"})
     fleet.net.run_until(90.0)
+    assert fleet.status("a")["r1"].state == "arrived"
+
+
+def test_pausing_while_the_grant_is_held_for_thinking_passes_it_on_unplanned() -> None:
+    fleet = manual(robots=2)
+    node = fleet.nodes["r1"]
+    node.config = dataclasses.replace(node.config, think=2.0)  # a slow planner
+    fleet.net.run_until(3.0)
+    send(fleet, 3.0, "r1", {"goal": far_goal(fleet, "r1"), "task_id": "a"})
+    seen: list[float] = []
+
+    def pause_when_thinking() -> None:
+        if node._think is not None and not seen:
+            seen.append(fleet.net.now)
+            fleet._task_message("r1", b'{"command": "pause"}')
+        elif not seen:
+            fleet.net.at(fleet.net.now + 0.01, None, pause_when_thinking)
+
+    fleet.net.at(3.0, None, pause_when_thinking)
+    fleet.net.run_until(30.0)
+    assert seen and node.core.phase == "waiting" and node.token.state.value != "using"
+    assert "planned" not in [e.kind for e in events(fleet, "r1", "a")]
+    send(fleet, 30.0, "r1", {"command": "resume"})
+    fleet.net.run_until(120.0)
     assert fleet.status("a")["r1"].state == "arrived"
 
 

@@ -114,3 +114,49 @@ async def test_bad_input_is_one_line(
     got, out, err = await cobra(fleet, *args)
     assert got == code and len(err.strip().splitlines()) == 1, (out, err)
     assert err.startswith(message), err
+
+
+async def cli(fleet: Fleet, *args: str, timeout: float = 60) -> tuple[int, str, str]:
+    """``python -m cobra_cli ARGS`` against the fleet: exit status, stdout, stderr."""
+    cmd = [sys.executable, "-m", "cobra_cli", *args, "--connect", fleet.connect,
+           "--fleet", fleet.fleet]  # fmt: skip
+    proc = await asyncio.create_subprocess_exec(
+        *cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    out, err = await asyncio.wait_for(proc.communicate(), timeout=timeout)
+    return proc.returncode or 0, out.decode(), err.decode()
+
+
+async def test_console_lists_pauses_and_runs_a_task_of_two_stops(fleet: Fleet) -> None:
+    """Issue 29 over real processes: ``cobra fleet list``, ``cobra robot pause`` (a task
+    of two stops waits), ``cobra task list``, resume (it runs: reached, arrived), and a
+    fleet stop every robot answers."""
+    bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
+    ev = Events()
+    bus.subscribe(fleet.keys.all_events, ev)
+    try:
+        code, out, err = await cli(fleet, "fleet", "list")
+        assert code == 0, err
+        assert [ln.split()[0] for ln in out.splitlines()] == ["r0", "r1", "r2", "r3", "r4"], out
+        code, out, err = await cli(fleet, "robot", "pause", "r2")
+        assert code == 0 and out.startswith("r2 paused (by robot)"), (out, err)
+        code, _, err = await cli(fleet, "task", "put", "r2", "E41", "E43", "--dwell", "1",
+                                 "--id", "s-1")  # fmt: skip
+        assert code == 0, err
+        code, out, err = await cli(fleet, "task", "list", "--robot", "r2", "--json")
+        (rec,) = [r for r in map(json.loads, out.splitlines()) if r["task_id"] == "s-1"]
+        assert rec["state"] == "accepted" and rec["goals"] == ["E41", "E43"], out
+        code, out, _ = await cli(fleet, "fleet", "list", "--json")
+        (r2,) = [r for r in map(json.loads, out.splitlines()) if r["robot"] == "r2"]
+        assert r2["paused"] and r2["queue"] == ["s-1"] and r2["state"] == "paused"
+        code, out, err = await cli(fleet, "robot", "resume", "r2")
+        assert code == 0 and out.startswith("r2 running"), (out, err)
+        reached = await ev.wait_for(lambda e: e.task_id == "s-1" and e.kind == "reached", 60)
+        done = await ev.wait_for(lambda e: e.task_id == "s-1" and e.kind == "arrived", 60)
+        assert (reached.stop, reached.goal, done.stop, done.goal) == (0, "E41", 1, "E43")
+        code, out, err = await cli(fleet, "fleet", "stop")
+        assert code == 0 and len([ln for ln in out.splitlines() if " ok " in ln]) == 5, out
+        code, out, err = await cli(fleet, "fleet", "resume")
+        assert code == 0 and out.count("running") == 5, out
+    finally:
+        bus.close()
