@@ -129,8 +129,10 @@ async def cli(fleet: Fleet, *args: str, timeout: float = 60) -> tuple[int, str, 
 
 async def test_console_lists_pauses_and_runs_a_task_of_two_stops(fleet: Fleet) -> None:
     """Issue 29 over real processes: ``cobra fleet list``, ``cobra robot pause`` (a task
-    of two stops waits), ``cobra task list``, resume (it runs: reached, arrived), and a
-    fleet stop every robot answers."""
+    of two stops waits), the task list, resume (it runs: reached, arrived), and a fleet
+    stop every robot answers; the CLI where its lines matter, else fleet/operator.py."""
+    from fleet.operator import fleet_command, fleet_list, robot_command, task_list
+
     bus = await open_bus(zenoh_config("client", connect=[fleet.connect]))
     ev = Events()
     bus.subscribe(fleet.keys.all_events, ev)
@@ -143,20 +145,19 @@ async def test_console_lists_pauses_and_runs_a_task_of_two_stops(fleet: Fleet) -
         code, _, err = await cli(fleet, "task", "put", "r2", "E41", "E43", "--dwell", "1",
                                  "--id", "s-1")  # fmt: skip
         assert code == 0, err
-        code, out, err = await cli(fleet, "task", "list", "--robot", "r2", "--json")
-        (rec,) = [r for r in map(json.loads, out.splitlines()) if r["task_id"] == "s-1"]
-        assert rec["state"] == "accepted" and rec["goals"] == ["E41", "E43"], out
-        code, out, _ = await cli(fleet, "fleet", "list", "--json")
-        (r2,) = [r for r in map(json.loads, out.splitlines()) if r["robot"] == "r2"]
-        assert r2["paused"] and r2["queue"] == ["s-1"] and r2["state"] == "paused"
-        code, out, err = await cli(fleet, "robot", "resume", "r2")
-        assert code == 0 and out.startswith("r2 running"), (out, err)
+        (rec,) = await task_list(bus, fleet.keys, robot="r2", state="accepted")
+        assert rec.task_id == "s-1" and rec.goals == ["E41", "E43"], rec
+        (r2,) = [r for r in await fleet_list(bus, fleet.keys) if r.robot == "r2"]
+        assert r2.paused and r2.queue == ["s-1"] and r2.state == "paused", r2
+        ans = await robot_command(bus, fleet.keys, "r2", "resume", "operator")
+        assert ans.ok and not ans.paused, ans
         reached = await ev.wait_for(lambda e: e.task_id == "s-1" and e.kind == "reached", 60)
         done = await ev.wait_for(lambda e: e.task_id == "s-1" and e.kind == "arrived", 60)
         assert (reached.stop, reached.goal, done.stop, done.goal) == (0, "E41", 1, "E43")
         code, out, err = await cli(fleet, "fleet", "stop")
         assert code == 0 and len([ln for ln in out.splitlines() if " ok " in ln]) == 5, out
-        code, out, err = await cli(fleet, "fleet", "resume")
-        assert code == 0 and out.count("running") == 5, out
+        res = await fleet_command(bus, fleet.keys, "resume", "operator")
+        assert [a.robot for a in res.answers if a.ok and not a.paused] == [
+            "r0", "r1", "r2", "r3", "r4"]  # fmt: skip
     finally:
         bus.close()
