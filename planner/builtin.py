@@ -9,6 +9,8 @@
   shelf faces, and a column of 15 loading-dock bays in the west wall (127).
 * ``warehouse-xl``: the warehouse grown 4x (92 m x 80 m): 2 x 2 shelf blocks, docks in the
   west and east walls (508 endpoints), for 200-robot benchmarks.
+* ``warehouse-xxl``: 3 x 4 shelf blocks (135 m x 161 m), docks in the west and east walls
+  (1466 endpoints), for 1000-robot benchmarks.
 
 The roadmaps come from :func:`planner.roadmap_build.build_grid_roadmap` with the COBRA
 grid (1.3 m), anchored so that endpoints sit on grid vertices 0.6 m from walls and shelves.
@@ -132,16 +134,19 @@ def office() -> Environment:
 
 
 def _warehouse(name: str, blocks_x: int, blocks_y: int) -> Environment:
-    """``blocks_x`` (1, or 2 mirrored) x ``blocks_y`` blocks of 7 shelf rows, with dock bays.
+    """``blocks_x`` x ``blocks_y`` blocks of 7 shelf rows, with dock bays.
 
+    Blocks stand 33 grid columns (42.9 m) apart in x and 31 grid rows (40.3 m) in y; an odd
+    block lists its picking places east to west (the mirror of its west neighbour, which it
+    equals in position). Docks line the west wall, and the east wall when ``blocks_x`` > 1.
     Laid out with the west wall at x = 0 and shifted east by the bay depth at the end.
     """
     rows, shelf_d = 7, 1.4  # shelf rows per block, shelf depth (m)
     bay_w, bay_d = 1.4, 1.1  # dock bay width and depth (m)
-    block_rows = 31  # grid rows per block: blocks stack grid-aligned, 40.3 m apart
-    w = 45.0 if blocks_x == 1 else _g(68) + MARGIN
+    block_rows, block_cols = 31, 33  # grid rows / columns from one block to the next
+    w = 45.0 if blocks_x == 1 else _g(35 + block_cols * (blocks_x - 1)) + MARGIN
     h = 40.0 + (blocks_y - 1) * block_rows * SPACING
-    shelf_cols = range(5, 31)  # grid columns in front of a shelf (x 7.1 … 39.6)
+    shelf_cols = range(5, 31)  # grid columns in front of a shelf (x 7.1 … 39.6), block 0
     pick = list(range(7, 29, 3))  # grid columns of the 8 picking places along a shelf face
 
     obstacles: list[Poly] = []
@@ -151,21 +156,21 @@ def _warehouse(name: str, blocks_x: int, blocks_y: int) -> Environment:
             y0 = _g(2 + 4 * k + block_rows * by) + MARGIN
             y1 = round(y0 + shelf_d, 9)
             for bx in range(blocks_x):
-                xa, xb = _g(shelf_cols[0] - 1) + MARGIN, _g(shelf_cols[-1] + 1) - MARGIN
-                xs = [_g(c) for c in pick]
-                if bx == 1:  # the east block mirrors the west one
-                    xa, xb = round(w - xb, 9), round(w - xa, 9)
-                    xs = [round(w - x, 9) for x in xs]
+                dc = block_cols * bx
+                xa = _g(shelf_cols[0] - 1 + dc) + MARGIN
+                xb = _g(shelf_cols[-1] + 1 + dc) - MARGIN
+                cols = pick if bx % 2 == 0 else pick[::-1]
                 obstacles.append(_rect(xa, y0, xb, y1))
-                for x in xs:
+                for c in cols:
+                    x = _g(c + dc)
                     ends += [(x, round(y0 - MARGIN, 9)), (x, round(y1 + MARGIN, 9))]
     bays = [_g(j) for j in range(1, 1000, 2) if _g(j) + bay_w / 2 <= h - 0.3]
     ends += [(MARGIN - bay_d, y) for y in bays]
-    if blocks_x == 2:
+    if blocks_x > 1:
         ends += [(round(w + bay_d - MARGIN, 9), y) for y in bays]
     # boundary, counter-clockwise, with the bays as notches in the west (and east) wall
     bnd: Poly = [(0.0, 0.0), (w, 0.0)]
-    if blocks_x == 2:
+    if blocks_x > 1:
         for y in bays:
             b0, b1 = round(y - bay_w / 2, 9), round(y + bay_w / 2, 9)
             bnd += [(w, b0), (w + bay_d, b0), (w + bay_d, b1), (w, b1)]
@@ -194,12 +199,19 @@ def warehouse_xl() -> Environment:
     return _warehouse("warehouse-xl", 2, 2)
 
 
+@cache
+def warehouse_xxl() -> Environment:
+    """3 x 4 warehouse blocks (135 m x 161 m): 84 shelf rows, docks on two sides."""
+    return _warehouse("warehouse-xxl", 3, 4)
+
+
 #: The built-in environments by name; each call returns the cached instance.
 BUILTIN: dict[str, Callable[[], Environment]] = {
     "hall": hall,
     "office": office,
     "warehouse": warehouse,
     "warehouse-xl": warehouse_xl,
+    "warehouse-xxl": warehouse_xxl,
 }
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import shapely
 
+from planner import builtin as b
 from planner.builtin import BUILTIN, builtin
 from planner.environment import EnvError
 from planner.wellformed import check_well_formed
@@ -22,13 +23,11 @@ EXPECTED = {
 }
 
 
-def test_the_four_sites_are_built_in():
-    assert sorted(BUILTIN) == sorted(NAMES)
+def test_the_sites_are_built_in():
+    assert sorted(BUILTIN) == sorted([*NAMES, "warehouse-xxl"])
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_every_edge_is_collision_free(name):
-    env = builtin(name)
+def _assert_edges_collision_free(env) -> None:
     r = env.robot.radius
     free = env.free_space()
     walls = free.boundary
@@ -43,6 +42,11 @@ def test_every_edge_is_collision_free(name):
     assert shapely.distance(shapely.points(rm.pos), walls).min() >= r - 1e-9
     assert rm.lengths.max() <= 1.5 * 1.3 + 1e-9
     assert nx.is_connected(rm.graph())
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_edge_is_collision_free(name):
+    _assert_edges_collision_free(builtin(name))
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -75,6 +79,56 @@ def test_xl_is_four_warehouses():
     small, big = builtin("warehouse"), builtin("warehouse-xl")
     assert len(big.obstacles) == 4 * len(small.obstacles) == 28
     assert len(big.endpoints) == 4 * len(small.endpoints)
+
+
+def test_the_generator_tiles_blocks_by_translation():
+    """A small instance of the generator behind warehouse-xxl (3 x 1 blocks): each block
+    is block 0 moved 33 grid columns (42.9 m) east, every block has the same picking
+    places, docks line both walls, and the site is collision-free and well-formed."""
+    one, three = b._warehouse("w1", 1, 1), b._warehouse("w3", 3, 1)
+    _assert_edges_collision_free(three)
+    rep = check_well_formed(three)
+    assert rep.connected and rep.well_formed, rep.failures[:5]
+    shelves = [np.asarray(ob) for ob in three.obstacles]
+    assert len(shelves) == 3 * len(one.obstacles) == 21
+    pitch = 33 * b.SPACING
+    for k in range(7):  # per shelf row: blocks 0, 1, 2 in order
+        row = shelves[3 * k : 3 * k + 3]
+        for bx in (1, 2):
+            assert np.allclose(row[bx], row[0] + [bx * pitch, 0.0])
+    pos = three.roadmap.pos[list(three.endpoints.values())]
+    docks = pos[:, 0] < b.MARGIN + 1e-9
+    east = pos[:, 0] > pos[:, 0].max() - 1e-9
+    assert docks.sum() == east.sum() == 15  # the same bays in the west and east walls
+    picks = pos[~docks & ~east]
+    assert len(picks) == 3 * 112
+    rel = picks[:, 0] - picks[:, 0].min()
+    base = picks[rel < 30]
+    assert len(base) == 112
+    for bx in (1, 2):  # the same picking places in every block
+        a = picks[(rel >= bx * pitch - 1e-6) & (rel < bx * pitch + 30)]
+        moved = np.unique(np.round(base + [bx * pitch, 0.0], 6), axis=0)
+        assert np.array_equal(np.unique(np.round(a, 6), axis=0), moved)
+
+
+def test_xxl_is_a_thousand_robot_site():
+    """warehouse-xxl: 3 x 4 blocks, >= 1200 endpoints 2r apart (its well-formedness check
+    takes ~12 s, so CI checks the generator on a small instance above instead)."""
+    env = builtin("warehouse-xxl")
+    env.validate()
+    small = builtin("warehouse")
+    assert len(env.obstacles) == 12 * len(small.obstacles) == 84
+    b0 = np.asarray(env.boundary)
+    w, h = b0.max(axis=0) - b0.min(axis=0)
+    assert 130 <= w <= 140 and 155 <= h <= 165, (w, h)
+    assert len(env.endpoints) >= 1200
+    assert env.endpoint_names == [f"E{i}" for i in range(len(env.endpoints))]
+    assert env.source == "builtin:warehouse-xxl"
+    pos = env.roadmap.pos[list(env.endpoints.values())]
+    d = np.hypot(*(pos[:, None, :] - pos[None, :, :]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    assert d.min() >= 2 * env.robot.radius
+    assert nx.is_connected(env.roadmap.graph())
 
 
 def test_hall_endpoints_are_along_the_walls():
@@ -122,7 +176,6 @@ def test_built_in_sites_are_cached_per_host(tmp_path, monkeypatch) -> None:
     the generated one, without building (and so without the geometry library)."""
     import numpy as np
 
-    from planner import builtin as b
 
     monkeypatch.setenv("COBRA_CACHE_DIR", str(tmp_path))
     stale = b.cache_file("hall").with_name("hall-0000000000000000.json")
