@@ -198,11 +198,7 @@ def conflict_table(
                 return ConflictTable(elements, indptr, indices, contact)
         except (OSError, ValueError):
             pass
-    pairs = _sync_pairs(elements, contact)
-    order = np.lexsort((pairs[1], pairs[0]))
-    rows, cols = pairs[0][order], pairs[1][order]
-    indptr = np.searchsorted(rows, np.arange(elements.n + 1)).astype(np.int64)
-    indices = cols.astype(np.int32)
+    indptr, indices = _sync_pairs(elements, contact)
     if use_cache:
         try:
             folder.mkdir(parents=True, exist_ok=True)
@@ -218,22 +214,41 @@ def conflict_table(
     return ConflictTable(elements, indptr, indices, contact)
 
 
-def _sync_pairs(elements: Elements, contact: float) -> np.ndarray:
-    """All (x, y) element pairs that conflict when occupied during the same step.
+#: Elements per batch of candidate queries while building a table (bounds the memory).
+_BATCH = 1 << 13
 
-    Candidates come from a static geometric query (a superset: the synchronous distance is
-    never below the static one), then the exact synchronous distance filters them.
+
+def _sync_pairs(elements: Elements, contact: float) -> tuple[np.ndarray, np.ndarray]:
+    """All element pairs that conflict when occupied during the same step, as CSR:
+    ``(indptr, indices)``, row x listing its y in increasing order.
+
+    Candidates are the pairs whose bounding boxes come within ``contact`` (+EPS) of each
+    other, from the spatial index in batches of query elements: a superset, as the
+    synchronous distance is never below the distance of the boxes. The exact synchronous
+    distance then filters them (numpy, no per-pair geometry call).
     """
+    import shapely
+
     index = ElementIndex(elements)
-    cand = np.asarray(index.tree.query(index.geoms, predicate="dwithin", distance=contact + EPS))
-    x, y = cand[0], cand[1]
-    keep = np.zeros(len(x), dtype=bool)
-    chunk = 1 << 20
-    for lo in range(0, len(x), chunk):
-        xs, ys = x[lo : lo + chunk], y[lo : lo + chunk]
-        d = sync_distance(elements.a[xs], elements.b[xs], elements.a[ys], elements.b[ys])
-        keep[lo : lo + chunk] = d < contact + EPS
-    return np.stack([x[keep], y[keep]]).astype(np.int64)
+    reach = contact + EPS
+    lo = np.minimum(elements.a, elements.b) - reach
+    hi = np.maximum(elements.a, elements.b) + reach
+    counts = np.zeros(elements.n, dtype=np.int64)
+    cols: list[np.ndarray] = [np.zeros(0, dtype=np.int32)]
+    for first in range(0, elements.n, _BATCH):
+        last = min(elements.n, first + _BATCH)
+        bl, tr = lo[first:last], hi[first:last]
+        boxes = shapely.box(bl[:, 0], bl[:, 1], tr[:, 0], tr[:, 1])
+        q, y = np.asarray(index.tree.query(boxes), dtype=np.int64)
+        x = q + first
+        d = sync_distance(elements.a[x], elements.b[x], elements.a[y], elements.b[y])
+        keep = d < reach
+        q, y = q[keep], y[keep]
+        order = np.lexsort((y, q))
+        cols.append(y[order].astype(np.int32))
+        counts[first:last] = np.bincount(q, minlength=last - first)
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return indptr, np.concatenate(cols)
 
 
 def blocked_by_points(

@@ -110,3 +110,28 @@ def test_symmetric(radius, tmp_path, monkeypatch):
     pairs = {(x, int(y)) for x in range(t.elements.n) for y in t.row(x)}
     assert all((y, x) in pairs for x, y in pairs)
     assert all((x, x) in pairs for x in range(t.elements.n))
+
+
+def test_table_is_the_same_in_small_batches(monkeypatch):
+    """Built in batches of 7 query elements (many batches, rows split across none), the
+    table equals the one-batch build, and every row is sorted and symmetric."""
+    from planner import conflicts
+
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(0, 8, size=(16, 2))
+    edges = [
+        (i, j) for i in range(16) for j in range(i + 1, 16) if np.hypot(*(pts[i] - pts[j])) < 2.5
+    ]
+    rm = make_roadmap([tuple(p) for p in pts], edges)
+    one = conflict_table(rm, 0.3, 0.65, use_cache=False)
+    monkeypatch.setattr(conflicts, "_BATCH", 7)
+    many = conflict_table(rm, 0.3, 0.65, use_cache=False)
+    assert one.elements.n > 7 * 20
+    assert np.array_equal(one.indptr, many.indptr)
+    assert np.array_equal(one.indices, many.indices)
+    pairs = set()
+    for x in range(many.elements.n):
+        row = many.row(x).tolist()
+        assert row == sorted(set(row))
+        pairs.update((x, y) for y in row)
+    assert all((y, x) in pairs for x, y in pairs)
