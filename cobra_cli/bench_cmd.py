@@ -60,6 +60,13 @@ def register(sub: Any) -> None:
         action="store_true",
         help="over mutual TLS with access control (a fresh fleet CA in a temporary folder)",
     )
+    h.add_argument(
+        "--acceptors",
+        type=int,
+        default=5,
+        help="also time bare commit rounds to this many acceptor processes (0: none)",
+    )
+    h.add_argument("--quorum", type=int, default=3, help="acceptors asked per round")
     h.set_defaults(func=cmd_handover)
 
     sc = bsub.add_parser(
@@ -289,14 +296,26 @@ def cmd_handover(args: argparse.Namespace) -> int:
 
     if args.robots < 1 or args.knots < 1 or args.samples < 10 or not 0 <= args.gap_ms <= 10000:
         raise UserError("need --robots >= 1, --knots >= 1, --samples >= 10, 0 <= --gap-ms <= 10000")
+    if not 0 <= args.acceptors <= 15 or (args.acceptors and not 1 <= args.quorum <= args.acceptors):
+        raise UserError("need 0 <= --acceptors <= 15 and 1 <= --quorum <= --acceptors")
     import tempfile
     from pathlib import Path
 
     with tempfile.TemporaryDirectory(prefix="cobra-bench-") as tmp:
         certs = Path(tmp) / "certs" if args.secure else None
-        r = asyncio.run(
-            bench(args.robots, args.knots, args.samples, args.port, args.gap_ms / 1000, certs)
+        out = asyncio.run(
+            bench(
+                args.robots,
+                args.knots,
+                args.samples,
+                args.port,
+                args.gap_ms / 1000,
+                certs,
+                args.acceptors,
+                args.quorum,
+            )
         )
+    r = out["handover"]
     print(
         ("over TLS: " if args.secure else "")
         + f"handover, Φ of {args.robots} x {args.knots} knots ({r['bytes'] / 1024:.0f} KiB): "
@@ -304,6 +323,13 @@ def cmd_handover(args: argparse.Namespace) -> int:
         f"encode {r['encode_ms']:.3f} ms, decode {r['decode_ms']:.3f} ms "
         f"({args.samples} handovers, {args.gap_ms:g} ms apart)"
     )
+    if "round" in out:
+        c = out["round"]
+        print(
+            f"bare commit round: one Accept ({c['bytes'] / 1024:.0f} KiB) to {args.quorum} of "
+            f"{args.acceptors} acceptors that do nothing, until all answer: "
+            f"p50 {c['p50_ms']:.2f} ms, p99 {c['p99_ms']:.2f} ms ({args.samples} rounds)"
+        )
     return 0
 
 

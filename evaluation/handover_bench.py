@@ -8,6 +8,14 @@ agent does (``Bus.get``, replies by callback), with a Φ of ``robots`` trajector
 under the fleet's handover figure: serialisation, two Zenoh hops through the router and
 the thread handovers, with no other process competing for the CPU. ``--secure`` runs the
 same over mutual TLS with the access control of a fresh fleet of two (robots ``a``, ``b``).
+
+The bare commit round (issue 27): with ``acceptors`` > 0 it also starts that many acceptor
+processes (``c0`` …) whose handlers do nothing (on Zenoh's thread, as an agent's acceptor
+answers: no decode, no store, a ready-made ``Accepted``), and times rounds in which this
+process sends one encoded ``Accept`` (the token with the same Φ) to ``quorum`` of them at
+once (turning with the round, as thrifty accepts do) and waits for all their answers: the
+floor under the fleet's commit figure (release → chosen by a majority), with the fleet's
+message size and process hops but no storage, no decoding and no other process competing.
 """
 
 from __future__ import annotations
@@ -27,6 +35,8 @@ from fleet.bus import Bus, client_config, open_bus
 from fleet.keys import Keys
 from planner.terp import DELTA
 from token_protocol.token_messages import (
+    Accept,
+    Accepted,
     Ballot,
     Handover,
     HandoverAck,
@@ -48,9 +58,25 @@ def _traj(knots: int, rng: random.Random) -> list[list[float]]:
     return [[t0 + DELTA * k, rng.uniform(0, 50), rng.uniform(0, 50)] for k in range(knots)]
 
 
-async def serve(connect: str) -> None:
-    """The responder: answer every handover with an ack, as an agent does."""
-    bus = await open_bus(client_config("b", [connect]))  # secured if $COBRA_ZENOH_CERTS
+async def serve(connect: str, name: str = "b") -> None:
+    """The responder: answer every handover with an ack, as an agent does; an acceptor
+    (``name`` not ``b``) answers every query at once with a ready-made ``Accepted``."""
+    bus = await open_bus(client_config(name, [connect]))  # secured if $COBRA_ZENOH_CERTS
+    if name != "b":
+        ballot = Ballot(n=1, robot="a", inc=1)
+        ok = encode(Accepted(acceptor=name, ballot=ballot, seq=0, ok=True, promised=ballot))
+
+        def now(key: str, data: bytes, reply) -> bool:  # type: ignore[no-untyped-def]
+            reply(ok)
+            return True
+
+        bus.queryable(Keys(FLEET).token_query(name), lambda k, d, reply: None, now=now)
+        print("ready", flush=True)
+        try:
+            await asyncio.Event().wait()
+        finally:
+            bus.close()
+        return
 
     def on_handover(key: str, data: bytes, reply) -> None:  # type: ignore[no-untyped-def]
         try:
@@ -109,6 +135,37 @@ async def _measure(
     }
 
 
+async def _measure_round(
+    bus: Bus, robots: int, knots: int, samples: int, acceptors: int, quorum: int, gap: float
+) -> dict[str, float]:
+    """Rounds of one ``Accept`` to ``quorum`` of the acceptors at once, until all answer."""
+    rng = random.Random(2)
+    names = [f"c{i}" for i in range(acceptors)]
+    keys = {a: Keys(FLEET).token_query(a, "a") for a in names}
+    ballot = Ballot(n=1, robot="a", inc=1)
+    tok = Token(ballot=ballot, seq=0, phi=_phi(robots, knots, rng), holder="a", t=0.0)
+    lat: list[float] = []
+    size = 0
+    for i in range(samples + 20):  # the first 20 warm up
+        new = {**tok.phi, f"r{i % robots}": _traj(knots, rng)}
+        tok = tok.model_copy(update={"phi": new, "seq": i})
+        t0 = time.perf_counter()
+        data = encode(Accept(token=tok))  # encoded once for all, as the agent does
+        size = len(data)
+        asked = [names[(i + j) % acceptors] for j in range(quorum)]
+        pending = [bus.query(keys[a], data, 2.0, True) for a in asked]
+        answers = await asyncio.gather(*pending)
+        ms = (time.perf_counter() - t0) * 1000
+        if not all(answers):
+            raise RuntimeError("an acceptor did not answer")
+        if gap:
+            await asyncio.sleep(gap)
+        if i >= 20:
+            lat.append(ms)
+    q = statistics.quantiles(lat, n=100)
+    return {"bytes": size, "p50_ms": statistics.median(lat), "p99_ms": q[98]}
+
+
 async def bench(
     robots: int,
     knots: int,
@@ -116,10 +173,14 @@ async def bench(
     port: int,
     gap: float = 0.0,
     secure: Path | None = None,
-) -> dict[str, float]:
+    acceptors: int = 0,
+    quorum: int = 3,
+) -> dict[str, dict[str, float]]:
     """Start router and responder, time ``samples`` handovers ``gap`` s apart, stop both
     (port 0: the router takes a free one); ``secure``: an empty folder for a fleet CA and
-    certificates of ``a`` and ``b``, every link mutual TLS with access control."""
+    certificates of ``a``, ``b`` and the acceptors, every link mutual TLS with access
+    control. ``acceptors`` > 0: also ``samples`` bare commit rounds to ``quorum`` of that
+    many acceptor processes. Returns ``{"handover": ..., "round": ...}`` (no round: none)."""
     from deploy.router import READY
 
     py = sys.executable
@@ -129,7 +190,7 @@ async def bench(
     if secure is not None:
         from deploy.certs import init
 
-        init(secure, FLEET, ["a", "b"])
+        init(secure, FLEET, ["a", "b", *(f"c{i}" for i in range(acceptors))])
         env[CERTS_ENV] = str(secure)
         listen, extra = tls_endpoint(listen), ["--secure", str(secure)]
     router = subprocess.Popen(
@@ -139,6 +200,7 @@ async def bench(
         env=env,
     )
     responder = None
+    others: list[subprocess.Popen[str]] = []
     try:
         assert router.stdout is not None
         line = await asyncio.to_thread(router.stdout.readline)
@@ -151,16 +213,31 @@ async def bench(
             text=True,
             env=env,
         )
-        assert responder.stdout is not None
-        await asyncio.to_thread(responder.stdout.readline)
+        for i in range(acceptors):
+            others.append(
+                subprocess.Popen(
+                    [py, "-m", "evaluation.handover_bench", "--serve", connect, "--name", f"c{i}"],
+                    stdout=subprocess.PIPE,
+                    text=True,
+                    env=env,
+                )
+            )
+        for proc in (responder, *others):
+            assert proc.stdout is not None
+            await asyncio.to_thread(proc.stdout.readline)
         bus = await open_bus(client_config("a", [connect], certs_dir=secure))
         try:
             await asyncio.sleep(0.5)
-            return await _measure(bus, robots, knots, samples, gap)
+            out = {"handover": await _measure(bus, robots, knots, samples, gap)}
+            if acceptors:
+                out["round"] = await _measure_round(
+                    bus, robots, knots, samples, acceptors, quorum, gap
+                )
+            return out
         finally:
             bus.close()
     finally:
-        procs = [p for p in (responder, router) if p is not None]
+        procs = [p for p in (responder, *others, router) if p is not None]
         for p in procs:
             p.terminate()
         for p in procs:  # never leave a router behind (it would hold the port)
@@ -175,9 +252,10 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m evaluation.handover_bench --serve ENDPOINT`` (the responder)."""
     p = argparse.ArgumentParser(prog="python -m evaluation.handover_bench")
     p.add_argument("--serve", required=True)
+    p.add_argument("--name", default="b", help="b: the handover responder; else an acceptor")
     a = p.parse_args(argv)
     try:
-        asyncio.run(serve(a.serve))
+        asyncio.run(serve(a.serve, a.name))
     except KeyboardInterrupt:
         pass
     return 0
