@@ -8,7 +8,9 @@ listens on, serves or publishes."""
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import functools
 import io
 import re
 import shlex
@@ -114,15 +116,21 @@ def zenoh_problem(argv: list[str]) -> str:
     return ""
 
 
+@functools.cache
+def cobra_parser() -> argparse.ArgumentParser:
+    """``cobra``'s parser, built once."""
+    from cobra_cli.main import build_parser
+
+    return build_parser()
+
+
 def problem(command: str) -> str | None:
     """What is wrong with a documented command (empty if nothing; None: not ours to check)."""
     argv, template = words(command)
     if not argv:
         return None
     if argv[0] == "cobra":
-        from cobra_cli.main import build_parser
-
-        return parsed(build_parser().parse_args, argv[1:], template)
+        return parsed(cobra_parser().parse_args, argv[1:], template)
     if argv[0] == "zenoh":
         return zenoh_problem(argv)
     if argv[0] != "python" or len(argv) < 2:
@@ -138,7 +146,6 @@ def problem(command: str) -> str | None:
                 return None
         return parsed(parse, rest, template)
     if prog in MODELS:
-        import argparse
         import importlib
 
         from fleet.cli import add_model_args
