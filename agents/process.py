@@ -4,8 +4,8 @@ A thin adapter: it moves bytes between Zenoh and the node, arms the node's timer
 planner in a worker thread, writes the journal and the acceptor's state and carries out the
 node's other actions in order. Every decision is the node's, task states, cancels and
 the operator's pause and resume included (:meth:`agents.robot.RobotNode.on_task_message`,
-:meth:`~agents.robot.RobotNode.task_status`; a query for task ``*`` is answered with every
-record, one JSON list; a :class:`~agents.robot.Hold` goes out on the robot's ``hold`` key,
+:meth:`~agents.robot.RobotNode.task_status`, every record at once on
+``robots/<id>/tasks``; a :class:`~agents.robot.Hold` goes out on the robot's ``hold`` key,
 which the world obeys); every token query goes one way
 (:meth:`AgentProcess._query`). One
 asyncio loop; Zenoh callbacks are handed to it (:mod:`fleet.bus`); an idle robot's
@@ -342,6 +342,7 @@ class AgentProcess:
         self.bus.subscribe(k.task(r), lambda key, data: self._submit(data, key))
         self.bus.queryable(k.task(r), lambda key, data, reply: reply(self._submit(data, key)))
         self.bus.queryable(k.status(r), lambda key, data, reply: reply(self._status()))
+        self.bus.queryable(k.task_list(r), lambda key, data, reply: reply(self._task_list()))
         self.bus.subscribe_raw(k.token_request, lambda key, d: self._received("broadcast", key, d))
         self.bus.subscribe(k.roster, self._on_roster)
         self.bus.subscribe_stamped(k.token_request, self._clock_sample)
@@ -390,17 +391,18 @@ class AgentProcess:
     @_locked
     def _task_status(self, key: str, data: bytes, reply: Any) -> None:
         """Answer for a task of this robot (other robots' tasks: no answer)."""
-        tid = key.rsplit("/", 1)[-1]
-        if tid == ANY:  # every task of this robot, as one JSON list (cobra task list)
-            reply(json.dumps([s.model_dump() for s in self.node.task_states()]).encode())
-            return
-        state = self.node.task_status(tid)
+        state = self.node.task_status(key.rsplit("/", 1)[-1])
         if state is not None:
             reply(json.dumps(state.model_dump()).encode())
 
     @staticmethod
     def _no_publisher(data: bytes) -> None:
         raise RuntimeError("the agent publishes only once started")
+
+    @_locked
+    def _task_list(self) -> bytes:
+        """Every task record of this robot, one JSON list (``cobra task list``)."""
+        return json.dumps([s.model_dump() for s in self.node.task_states()]).encode()
 
     @_locked
     def _status(self) -> bytes:

@@ -173,7 +173,11 @@ def _read_rules(k: Keys) -> list[dict[str, Any]]:
     cached = _cached(k)
     return [
         _rule("read-subscribe", LIVELINESS_READ, [every, *cached]),
-        _rule("read-query", ["query"], [k.status(ANY), k.all_task_status, *cached]),
+        _rule(
+            "read-query",
+            ["query"],
+            [k.status(ANY), k.all_task_status, k.all_task_lists, *cached],
+        ),
         # the router hands each identity what it subscribed to, the queries its own
         # queryables are allowed to serve and the replies to its queries: who may *send*
         # each of those is the ingress rules' business
@@ -195,7 +199,15 @@ def _robot_rules(k: Keys, r: str) -> list[dict[str, Any]]:
         _rule(
             f"robot-{r}-serve",
             SERVE,
-            [*own, k.status(r), k.task(r), k.token_query(r), k.all_task_status, *adv],
+            [
+                *own,
+                k.status(r),
+                k.task(r),
+                k.token_query(r),
+                k.all_task_status,
+                k.task_list(r),
+                *adv,
+            ],  # fmt: skip
         ),
         _rule(f"robot-{r}-ask", ["query"], [k.token_query(ANY, r), *adv]),
         _rule(f"robot-{r}-alive", ["liveliness_token"], [k.alive(r), k.incarnation(r, ANY), *adv]),

@@ -116,6 +116,23 @@ def client_config(
     return zenoh_config("client", connect=tls, lease_ms=lease_ms, extra=extra)
 
 
+def reply_key(served: str, asked: str) -> str:
+    """The key a queryable on ``served`` answers a query on ``asked`` with: the two merged
+    chunk by chunk (a ``*`` of one takes the other's chunk), so a robot answers a query for
+    every robot (``robots/*/status``) on its own key (``robots/r3/status``), which the access
+    control lets it reply on (not on the query's wildcard); the query's key when the two
+    do not line up."""
+    a, b = served.split("/"), asked.split("/")
+    if len(a) != len(b) or "**" in a or "**" in b:
+        return asked
+    out = []
+    for x, y in zip(a, b, strict=True):
+        if x != y and "*" not in (x, y):
+            return asked
+        out.append(y if x == "*" else x)
+    return "/".join(out)
+
+
 def finish(query: zenoh.Query) -> None:
     """Finish a query (its querier stops waiting once every queryable has finished it)."""
     query.drop()  # type: ignore[no-untyped-call]  # zenoh 1.x's stub leaves drop() unannotated
@@ -250,7 +267,7 @@ class Bus:
                 if not done:
                     done = True
                     try:
-                        query.reply(query.key_expr, data)
+                        query.reply(reply_key(key, k), data)
                     finally:
                         finish(query)
 
@@ -266,7 +283,7 @@ class Bus:
             k = str(query.key_expr)
             if now is not None:
                 try:
-                    if now(k, payload, lambda d: query.reply(query.key_expr, d)):
+                    if now(k, payload, lambda d: query.reply(reply_key(key, k), d)):
                         finish(query)
                         return
                 except Exception as exc:  # noqa: BLE001 - never lose the Zenoh thread

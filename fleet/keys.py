@@ -73,6 +73,16 @@ class Keys:
         """Queryable: one task's state and times (JSON), answered by the robot owning it."""
         return f"{self.root}/tasks/{task_id}"
 
+    def task_list(self, robot: str) -> str:
+        """Queryable: every task record ``robot`` keeps, one JSON list (``cobra task list``;
+        query :attr:`all_task_lists` for every robot's, each answers on its own key)."""
+        return f"{self.root}/robots/{robot}/tasks"
+
+    @property
+    def all_task_lists(self) -> str:
+        """Every robot's task list (:meth:`task_list`)."""
+        return self.task_list(ANY)
+
     @property
     def all_task_status(self) -> str:
         """What every robot serves the task states on (it answers for its own tasks)."""

@@ -11,8 +11,9 @@ Reading (any identity may):
   Unix s) and its fleet time, the roster version (``ballot``, ``seq``), paused (and by
   whom), delayed/stopped (its body, from the world's progress).
 - ``await task_list(bus, keys, robot=None, state=None, timeout)`` →
-  ``list[TaskState]``: the task records every robot serves on ``cobra/<fleet>/tasks/*``
-  (its task book: newest :data:`agents.taskbook.KEEP`), oldest first, filtered.
+  ``list[TaskState]``: the task records every robot serves on
+  ``cobra/<fleet>/robots/<id>/tasks`` (its task book: the newest 200), oldest first,
+  filtered.
 
 Acting (an operator identity ``by``: the access control lets only that certificate
 use the key chunk ``by``):
@@ -236,7 +237,7 @@ async def task_list(
     """The task records the robots serve (module docstring), by the time they entered
     their state; ``robot``/``state``: only those."""
     out: list[TaskState] = []
-    for data in await bus.get(keys.all_task_status, None, timeout=timeout):
+    for data in await bus.get(keys.all_task_lists, None, timeout=timeout):
         try:
             raw = json.loads(data)
         except ValueError:

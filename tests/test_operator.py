@@ -106,7 +106,7 @@ def test_task_list_reads_lists_and_single_records_and_filters() -> None:
     bus = FakeBus()
     a = TaskState(task_id="a", robot="r1", state="arrived", times={"accepted": 1.0})
     b = TaskState(task_id="b", robot="r2", state="queued", times={"accepted": 0.5})
-    bus.serve(K.all_task_status, lambda s, p: [json.dumps([a.model_dump()]).encode(),
+    bus.serve(K.all_task_lists, lambda s, p: [json.dumps([a.model_dump()]).encode(),
                                                 b.model_dump_json().encode(), b"junk"])  # fmt: skip
     assert [t.task_id for t in asyncio.run(task_list(bus, K, timeout=0.1))] == ["b", "a"]
     assert [t.task_id for t in asyncio.run(task_list(bus, K, robot="r1", timeout=0.1))] == ["a"]

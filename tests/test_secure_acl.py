@@ -26,7 +26,7 @@ import zenoh.ext as zext
 from deploy.certs import init
 from deploy.secure import files, router_config, secure_config
 from fleet import acl
-from fleet.bus import Bus, listening
+from fleet.bus import Bus, listening, reply_key
 from fleet.keys import ANY, Keys
 from token_protocol.token_messages import TokenRequest, encode
 
@@ -468,6 +468,38 @@ def test_readers_get_a_robots_cached_events_and_task_states(
             sub.undeclare()
         tasks.undeclare()
         pub.undeclare()
+
+
+def test_every_robot_answers_a_query_for_every_robot_on_its_own_key(
+    s: dict[str, zenoh.Session],
+) -> None:
+    """``cobra fleet list|stop`` and ``cobra task list`` ask every robot at once
+    (``robots/*/...``): each answers on its own key (:func:`fleet.bus.reply_key`), which
+    its rules let it reply on; an answer on the query's wildcard key is dropped."""
+    decl = []
+    for r in ("r1", "r2", "r3"):
+        for served in (K.status(r), K.task_list(r), K.task(r)):
+
+            def answer(q: zenoh.Query, served: str = served, r: str = r) -> None:
+                key = reply_key(served, str(q.key_expr)) if r != "r3" else q.key_expr
+                q.reply(key, r.encode())
+
+            decl.append(s[r].declare_queryable(served, answer))
+    time.sleep(0.3)
+    try:
+        for sel, who in ((K.status(ANY), "viewer"), (K.all_task_lists, "monitor"),
+                         (K.task(ANY, "alice"), "alice")):  # fmt: skip
+            got = sorted(
+                x.ok.payload.to_bytes()
+                for x in s[who].get(
+                    sel, timeout=TIMEOUT, consolidation=zenoh.ConsolidationMode.NONE
+                )
+                if x.ok
+            )
+            assert got == [b"r1", b"r2"], (sel, got)  # r3 answered on the wildcard: dropped
+    finally:
+        for d in decl:
+            d.undeclare()
 
 
 def test_the_json5_files_parse_and_name_the_certificates(certs: Path) -> None:
