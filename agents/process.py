@@ -308,6 +308,9 @@ class AgentProcess:
         self._put_event: Callable[[bytes], None] = self._no_publisher
         self._put_trajectory: Callable[[bytes], None] = self._no_publisher
         self._put_hold: Callable[[bytes], None] = self._no_publisher
+        self.hold_body: Callable[[bool], None] | None = None
+        """The own body's hold (a ROS 2 body, :meth:`ros2_edge.body.Ros2Body.pause`); the
+        world's bodies read the hold key instead."""
         self._last_sent: tuple[Any, bytes] | None = None
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
         self.forged = 0
@@ -638,9 +641,11 @@ class AgentProcess:
                 self._send(a.recipient, a.msg)
             elif isinstance(a, Plan):
                 asyncio.ensure_future(self._plan(a))
-            elif isinstance(a, Hold):  # the world holds the body (ROS 2 bodies: not yet)
+            elif isinstance(a, Hold):  # the world holds the body, or the ROS 2 body itself
                 msg = BodyHold(robot=self.robot, hold=a.hold, t=self.clock.now(), seq=a.seq)
                 self._put_hold(to_json(msg))
+                if self.hold_body is not None:
+                    self.hold_body(a.hold)
         # Publications wake many processes (a trajectory: every robot, the world and the
         # monitor), so they leave after this step's queries, and a held-back beacon goes
         # with the trajectory: the fleet is woken once per commit, not twice.
@@ -726,6 +731,8 @@ async def run(cfg: AgentProcessConfig) -> int:
         return 3
     agent = AgentProcess(cfg, bus, clock)
     body = _body(cfg, agent, bus, clock)
+    if body is not None:
+        agent.hold_body = body.pause
     # modules, site and planner tables live as long as the process: out of the cyclic
     # collector's reach, so a full collection scans only what came later
     gc.collect()

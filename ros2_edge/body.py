@@ -103,6 +103,8 @@ class Ros2Body:
         self._bad_frame = False
         self._waiting: list[str] = []
         self._latest: dict[str, tuple[float, list[Any]]] = {}
+        self.paused = False
+        """Its robot is paused (issue 29): the allowed part ends with the piece it drives."""
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:
@@ -201,6 +203,20 @@ class Ros2Body:
             await asyncio.sleep(period)
             self.latency.lag_ms.append((time.monotonic() - t0 - period) * 1000.0)
 
+    def pause(self, hold: bool) -> None:
+        """Its robot says hold (paused) or go on: while held, the body may drive to the
+        end of the occurrence it is in, no further (its next safe point)."""
+        self.paused = hold
+        self._refresh(self.clock.now())
+
+    def _paused_part(self, allowed: list[Any]) -> list[Any]:
+        """``allowed`` cut at the end of the occurrence the body is in."""
+        g, r = self.tracker.graph, self.s.robot
+        if not self.paused or r not in g.seq or not allowed:
+            return allowed
+        end = g.seq[r][g.cur[r]].t1
+        return [k for k in allowed if k[0] <= end + 1e-9] or allowed[:1]
+
     # ------------------------------------------------------------ outputs
     def _refresh(self, now: float) -> bool:
         """Publish the allowed part if it changed and raise or clear a hold; True if the
@@ -208,6 +224,8 @@ class Ros2Body:
         hold = self.tracker.hold(now) if self.s.robot in self.tracker.graph.seq else None
         if self.tracker.last_pose is None and now - self._since < START_GRACE:
             hold = None  # still discovering the body: no alert yet (it stays put anyway)
+        if hold is None and self.paused:
+            hold = "paused by its robot"
         if (hold is None) != (self.held is None):
             kind: Literal["delayed", "resumed"] = "delayed" if hold is not None else "resumed"
             ev = Event(robot=self.s.robot, kind=kind, t=now, reason=hold or self.held,
@@ -215,7 +233,7 @@ class Ros2Body:
             self.bus.put(self.keys.events(self.s.robot), to_json(ev))
             print(f"body {self.s.robot} {now:.3f}: {kind}: {hold or self.held}", file=sys.stderr)
         self.held = hold
-        allowed = self.tracker.allowed(now)
+        allowed = self._paused_part(self.tracker.allowed(now))
         old = self._allowed
         if not allowed or (old is not None and allowed[-1] == old[-1]):
             return False  # the same end: the path published still holds
