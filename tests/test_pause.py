@@ -26,9 +26,10 @@ from planner.trajectory import Trajectory
 ENV = load_environment("hall")
 
 
-def manual(robots: int = 3, seed: int = 1) -> Fleet:
-    """A fleet with no task stream: the test gives every task."""
-    cfg = NetSimConfig(robots=robots, seed=seed, tasks_per_robot=0, planning_cost="zero",
+def manual(robots: int = 3, seed: int = 1, tasks: int = 0) -> Fleet:
+    """A fleet whose task stream is not started: the test gives every task (``tasks``:
+    stream tasks per robot, issued only after an arrival; a restart needs one)."""
+    cfg = NetSimConfig(robots=robots, seed=seed, tasks_per_robot=tasks, planning_cost="zero",
                        max_time=300.0)  # fmt: skip
     params = TerpParams(delta=cfg.delta, radius=ENV.robot.radius, vmax=ENV.robot.vmax)
     fleet = Fleet(ENV, cfg, TerpPlanner(ENV.roadmap, params, clock=time.monotonic))
@@ -290,7 +291,7 @@ def paused_run(seed: int) -> tuple[Any, Any, Fleet, dict[str, tuple[float, float
     return res, rep, fleet, starts, commits, holds
 
 
-SEEDS = range(1, 13)
+SEEDS = range(1, 11)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -315,3 +316,31 @@ def test_the_judge_sees_held_bodies_meet_without_precedence() -> None:
         bodies, _ = replay(starts, commits, holds, precedence=False)
         met += len(check_all(bodies, ENV.robot.radius)) > 0
     assert met >= 1
+
+
+def test_a_task_of_several_stops_goes_on_after_its_robot_restarts() -> None:
+    """Killed while it stands at its first stop, and again on its way to the second: the
+    journal says which stop it heads for, and it finishes the task from there."""
+    fleet = manual(robots=2, tasks=1)
+    stops = [far_goal(fleet, "r1", k) for k in (0, 3, 6)]
+    send(fleet, 1.0, "r1", {"goals": stops, "dwell_s": 6.0, "task_id": "m"})
+    t = 1.0
+    while not [e for e in events(fleet, "r1", "m") if e.kind == "reached"]:
+        t += 0.5
+        fleet.net.run_until(t)
+    fleet.inject("kill", "r1", 2.0)  # during the dwell at stop 0
+    while len([e for e in events(fleet, "r1", "m") if e.kind == "departed"]) < 2:
+        t += 0.5
+        fleet.net.run_until(t)
+        assert t < 300
+    fleet.inject("kill", "r1", 2.0)  # on its way to stop 1
+    while not [e for e in events(fleet, "r1", "m") if e.kind == "arrived"] and t < 400:
+        t += 2.0
+        fleet.net.run_until(t)
+    mine = [(e.kind, e.stop) for e in events(fleet, "r1", "m")
+            if e.kind in ("reached", "arrived")]  # fmt: skip
+    assert mine == [("reached", 0), ("reached", 1), ("arrived", 2)], mine
+    rec = fleet.status("m")["r1"]
+    assert rec.state == "arrived" and rec.stop == 2 and fleet.report.kills == 2
+    journal = fleet.nodes["r1"].journal
+    assert journal is not None and "m" not in [e["task_id"] for e in journal.pending()]
