@@ -22,6 +22,7 @@ robot's clock went beyond the fleet's bound (it stops departing) or came back. A
 from __future__ import annotations
 
 import math
+import re
 from typing import Any, Literal
 
 from pydantic import (
@@ -55,9 +56,12 @@ EventKind = Literal[
     "interlock",
 ]
 
+TASK_ID = re.compile(r"^[^/*$?#@\s][^/*$?#\s]{0,127}$")
+"""A task id usable as one chunk of a key expression (``cobra/<fleet>/tasks/<id>``), so
+that it can be queried and cancelled: 1-128 characters, none of ``/ * $ ? #`` or spaces,
+not starting with ``@`` (Zenoh's verbatim chunks, which wildcards do not match)."""
 
-TASK_ID = r"^[^/*$?#\s]{1,128}$"
-"""A task id: usable as the last chunk of a key (no ``/ * $ ? #``, no spaces)."""
+
 MAX_STOPS = 32
 """The most stops one task may have."""
 
@@ -82,7 +86,7 @@ class Task(BaseModel):
     dwell_s: float | list[float] | None = Field(
         default=None, description="seconds to stand at each stop but the last"
     )
-    task_id: str | None = Field(default=None, pattern=TASK_ID)
+    task_id: str | None = Field(default=None, max_length=128)
     deadline_s: float | None = Field(default=None, gt=0)
     if_busy: Literal["wait", "reject"] = Field(
         default="wait",
@@ -123,6 +127,16 @@ class Task(BaseModel):
     @classmethod
     def _finite(cls, v: float | None) -> float | None:
         return _check_finite("deadline_s", v)
+
+    @field_validator("task_id")
+    @classmethod
+    def _key_safe(cls, v: str | None) -> str | None:
+        if v is not None and not TASK_ID.match(v):
+            raise ValueError(
+                f"task id {v!r} must be 1-128 characters without / * $ ? # or spaces, "
+                "not starting with @"
+            )
+        return v
 
     @field_validator("wait_timeout_s")
     @classmethod
