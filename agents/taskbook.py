@@ -12,7 +12,8 @@ way worth keeping (:data:`PERSISTED`).
 Event → state: accepted → ``accepted``; queued → ``queued``; planned → ``planned``;
 departed → ``departed``; arrived, rejected, cancelled → the terminal state of that name;
 replanned → back to ``accepted`` if the plan was void (withdrawn), else unchanged;
-``reached`` (a stop of several but the last) → unchanged, at that stop (``stop``). An
+``reached`` (a stop of several but the last) → unchanged, at that stop (``stop``, and
+``times["reached <i>"]``). An
 event with a ``stop`` index moves the record's ``stop`` and ``goal`` there. An
 ``accepted`` for a task in a terminal state starts a new record (an id used again); one
 for a live task is its replay after a restart (state ``accepted``, first times kept). A
@@ -88,10 +89,11 @@ class TaskBook:
             else:
                 self.records[tid] = rec.model_copy(update={"replans": replans, "reason": ev.reason})
             return True
-        if ev.kind == "reached":
-            self.records[tid] = rec.model_copy(
-                update={"stop": ev.stop, "goal": ev.goal, "reason": ev.reason, "t": ev.t}
-            )
+        if ev.kind == "reached":  # ``times`` gets "reached <i>" (a stop's index, from 0)
+            times = {**rec.times, f"reached {ev.stop}": ev.t}
+            self.records[tid] = rec.model_copy(update={
+                "stop": ev.stop, "goal": ev.goal, "reason": ev.reason, "t": ev.t, "times": times,
+            })  # fmt: skip
             return True
         if ev.kind not in STATES:
             return False  # not a task state (delayed, resumed: the world's)

@@ -199,6 +199,7 @@ def test_a_task_of_several_stops_reaches_each_dwells_and_arrives_at_the_last() -
     assert departs[1] >= reached[0].t + 4.0 and departs[2] >= reached[1].t + 2.0  # dwells
     rec = fleet.status("m")["r1"]
     assert rec.state == "arrived" and rec.goals == stops and rec.stop == 2 and rec.goal == stops[2]
+    assert rec.times["reached 0"] == reached[0].t and rec.times["reached 1"] == reached[1].t
     after = fleet.status("after")["r1"]  # queued behind it: it went after the last stop
     assert after.state == "arrived" and after.times["departed"] > rec.times["arrived"]
     assert not [e for e in fleet.events if e.task_id and "#" in e.task_id]  # legs stay inside
