@@ -128,6 +128,16 @@ class Task(BaseModel):
     def _finite(cls, v: float | None) -> float | None:
         return _check_finite("deadline_s", v)
 
+    @field_validator("task_id")
+    @classmethod
+    def _key_safe(cls, v: str | None) -> str | None:
+        if v is not None and not TASK_ID.match(v):
+            raise ValueError(
+                f"task id {v!r} must be 1-128 characters without / * $ ? # or spaces, "
+                "not starting with @"
+            )
+        return v
+
     @field_validator("wait_timeout_s")
     @classmethod
     def _finite_wait(cls, v: float | None) -> float | None:
