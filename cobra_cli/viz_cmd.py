@@ -31,16 +31,28 @@ def register(sub: Any) -> None:
     p.add_argument("--env", default=None, help="environment spec, if the recorded one moved")
     p.set_defaults(func=cmd_replay)
 
-    v = sub.add_parser("view", help="live web view of a running fleet (over Zenoh)")
+    v = sub.add_parser(
+        "view",
+        help="live web console of a running fleet (over Zenoh): map, robots, tasks, actions",
+        description="Serve the operator console on http://127.0.0.1:PORT: the live map, the "
+        "robot table, task queue and history, and buttons to give and cancel tasks, pause "
+        "robots, stop the fleet and change the roster. Without --secure it acts as "
+        "$COBRA_OPERATOR (default operator); with --secure DIR it reads as the viewer and "
+        "acts only once the page names an operator whose certificate is in DIR.",
+    )
     v.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
-    v.add_argument("--fleet", default="demo")
+    v.add_argument("--fleet", default="demo", help="fleet name (default demo)")
     v.add_argument("--port", type=int, default=0, help="HTTP port on 127.0.0.1 (0: any free)")
     v.add_argument("--env", default=None, help="draw this environment under the robots")
     v.add_argument(
         "--secure",
         default=None,
         metavar="DIR",
-        help="connect over TLS with the viewer certificate in DIR (cobra secure init)",
+        help="connect over TLS as the viewer (read-only) with the certificates in DIR "
+        "(cobra secure init); the page acts as an operator of DIR once named there",
+    )
+    v.add_argument(
+        "--read-only", action="store_true", help="serve the map and tables without actions"
     )
     v.set_defaults(func=cmd_view)
 
@@ -108,10 +120,31 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _operators(certs: Path) -> list[str]:
+    """The operators a secured view may act as: those of DIR's fleet.json (or, without
+    one, every identity but the fixed ones) that have a certificate and key in DIR."""
+    from fleet.acl import CA, FIXED, MANIFEST, Manifest, cert_path, key_path
+
+    if (certs / MANIFEST).is_file():
+        try:
+            names = Manifest.load(certs).operators
+        except (OSError, ValueError) as exc:
+            raise UserError(f"--secure {certs}: {exc}".splitlines()[0]) from None
+    else:
+        names = [p.stem for p in certs.glob("*.crt") if p.name != CA and p.stem not in FIXED]
+    have = [n for n in names if cert_path(certs, n).is_file()]
+    return sorted(n for n in have if key_path(certs, n).is_file())
+
+
 def cmd_view(args: argparse.Namespace) -> int:
-    """Serve the live view until Ctrl-C."""
-    from fleet.bus import client_config, open_bus
+    """Serve the live console until Ctrl-C."""
+    import os
+
+    from fleet.acl import CERTS_ENV, operator_name
+    from fleet.bus import ROUTER, client_config, open_bus
     from fleet.keys import Keys
+    from viz.console import Console
+    from viz.console_page import install
     from viz.live import LiveView
 
     try:
@@ -121,23 +154,32 @@ def cmd_view(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise UserError("--port must be 0..65535")
     env = _env(args.env) if args.env else None
-    from fleet.bus import ROUTER
-
     connect = args.connect or [ROUTER]
-    certs = Path(args.secure) if args.secure else None
+    given = args.secure or os.environ.get(CERTS_ENV)
+    certs = Path(given) if given else None
     if certs is not None and not (certs / "viewer.crt").is_file():
         raise UserError(f"--secure {certs}: no viewer.crt there (cobra secure init)")
+    operators = _operators(certs) if certs is not None else []
 
     async def run() -> None:
         bus = await open_bus(client_config("viewer", connect, certs_dir=certs))
         view = LiveView(env)
+        console = None
+        if not args.read_only:
+            console = Console(keys, connect, env, certs, operator_name(), operators)
+            install(view, console)
         view.attach(bus.subscribe_reliable, keys)
         try:
             url = view.start(args.port)
         except ValueError as exc:
             bus.close()
             raise UserError(str(exc)) from None
-        print(f"live view of fleet {args.fleet}: {url}", flush=True)
+        if console is not None:
+            console.start(bus)
+        how = ("read-only" if console is None else
+               f"read-only until an operator is named ({', '.join(operators) or 'none'} here)"
+               if certs else f"acting as {operator_name()}")  # fmt: skip
+        print(f"live view of fleet {args.fleet}: {url} ({how})", flush=True)
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -146,6 +188,8 @@ def cmd_view(args: argparse.Namespace) -> int:
             await stop.wait()
         finally:
             view.stop()
+            if console is not None:
+                console.close()
             bus.close()
 
     import zenoh
@@ -153,6 +197,6 @@ def cmd_view(args: argparse.Namespace) -> int:
     try:
         asyncio.run(run())
     except zenoh.ZError as exc:  # a bad endpoint, no router
-        reason = str(exc).split("  at ")[0].strip()
+        reason = str(exc).split("  at ")[0].strip().splitlines()[0]
         raise UserError(f"cannot connect to {', '.join(connect)}: {reason}") from None
     return 0

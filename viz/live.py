@@ -12,6 +12,10 @@ caller's asyncio loop, see ``fleet.bus``) and serves, on ``http://127.0.0.1:PORT
   a robot's ``late`` is ``"yield"`` while its body waits at a boundary for a robot planned
   to pass first (world ``Progress``), ``"stop"`` while a delay holds it.
 
+The operator console (:mod:`viz.console_page`) plugs in through ``routes`` (more GET
+paths), ``post`` (the page's actions), ``event_listeners`` (each robot event, on the
+loop) and ``set_page``.
+
 Payloads are decoded leniently (msgpack poses and trajectories, JSON events and alerts);
 a malformed one is counted in ``bad`` and ignored.
 """
@@ -88,7 +92,19 @@ class LiveView:
         self.server: ThreadingHTTPServer | None = None
         self.host = "127.0.0.1"
         self._page = page("COBRA fleet, live", BODY, LIVE_JS).encode()
+        self.routes: dict[str, Callable[[], bytes]] = {}
+        self.post: Callable[[str, bytes], tuple[int, bytes]] | None = None
+        self.event_listeners: list[Handler] = []
         self._env_json = json.dumps(env_geometry(env) if env else None).encode()
+
+    def set_page(self, html: str) -> None:
+        """Serve ``html`` at ``/`` instead of the plain live page."""
+        self._page = html.encode()
+
+    def moving(self) -> tuple[dict[str, tuple[float, float]], dict[str, str]]:
+        """(latest world poses, robots late: ``"yield"`` or ``"stop"``), copies."""
+        with self.lock:
+            return dict(self.poses), dict(self.late)
 
     # ------------------------------------------------------------------ feeds
     def attach(self, subscribe: Callable[[str, Handler], None], keys: Any) -> None:
@@ -145,6 +161,8 @@ class LiveView:
 
     def on_event(self, key: str, data: bytes) -> None:
         """A task event (JSON): waiting from ``accepted`` to ``planned``; ``arrived`` counts."""
+        for listener in self.event_listeners:
+            listener(key, data)
         d = self._decode(data, False)
         if d is None or not isinstance(d.get("robot"), str):
             return
@@ -253,11 +271,38 @@ class LiveView:
                     body, ctype = view._env_json, "application/json"
                 elif path == "/state.json":
                     body, ctype = json.dumps(view.snapshot()).encode(), "application/json"
+                elif path in view.routes:
+                    body, ctype = view.routes[path](), "application/json"
                 else:
                     self.send_error(404)
                     return
                 self.send_response(200)
                 self.send_header("Content-Type", ctype)
+                self.send_header("Content-Length", str(len(body)))
+                self.send_header("Cache-Control", "no-store")
+                self.end_headers()
+                self.wfile.write(body)
+
+            def do_POST(self) -> None:  # noqa: N802 - http.server API
+                path = self.path.split("?", 1)[0]
+                origin = self.headers.get("Origin")
+                host = self.headers.get("Host", "")
+                try:
+                    n = int(self.headers.get("Content-Length") or 0)
+                except ValueError:
+                    n = -1
+                if view.post is None:
+                    code, body = 404, b'{"ok": false, "text": "this view does not act"}'
+                elif origin is not None and origin != f"http://{host}":
+                    code, body = 403, b'{"ok": false, "text": "another site may not act here"}'
+                elif not 0 <= n <= 65536:
+                    code, body = 400, b'{"ok": false, "text": "request too large"}'
+                elif "json" not in (self.headers.get("Content-Type") or ""):
+                    code, body = 415, b'{"ok": false, "text": "send JSON"}'
+                else:
+                    code, body = view.post(path, self.rfile.read(n))
+                self.send_response(code)
+                self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(body)))
                 self.send_header("Cache-Control", "no-store")
                 self.end_headers()

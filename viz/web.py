@@ -2,9 +2,11 @@
 
 Everything is inline (no external URLs): :func:`page` wraps the CSS, the renderer
 (:data:`FLEET_JS`) and a page script into one HTML document. The renderer draws the
-environment once and then, on each ``update(robots, hud)``, one ``<g class="robot"
-data-robot=ID data-x=X data-y=Y>`` per robot (disc of its radius with its id), its path
-ahead, goal and state rings; y is flipped (SVG y grows downwards).
+environment once (an endpoint is a ``<circle class="ep" data-endpoint=NAME>``) and then, on
+each ``update(robots, hud)``, one ``<g class="robot" data-robot=ID data-x=X data-y=Y>``
+per robot (disc of its radius with its id), its path ahead, goal and state rings; y is
+flipped (SVG y grows downwards). ``toWorld`` and ``nearestEndpoint`` turn a click into an
+endpoint (the console's goals).
 """
 
 from __future__ import annotations
@@ -91,10 +93,27 @@ class FleetView {
     for (let i = 0; i < e.length; i += 4)
       d.push(`M${e[i]} ${-e[i + 1]}L${e[i + 2]} ${-e[i + 3]}`);
     el("path", {d: d.join(""), stroke: "#9ecae1", "stroke-width": 0.04, fill: "none"}, g);
+    this.endpoints = env.endpoints;
     for (const name in env.endpoints) {
       const p = env.endpoints[name];
-      el("circle", {cx: p[0], cy: -p[1], r: 0.18, fill: "#d94801"}, g);
+      const c = el("circle", {cx: p[0], cy: -p[1], r: 0.18, fill: "#d94801",
+                              "class": "ep", "data-endpoint": name}, g);
+      el("title", {}, c).textContent = name;
     }
+  }
+  toWorld(clientX, clientY) {  // a page pixel -> metres
+    const m = this.svg.getScreenCTM();
+    if (!m) return null;
+    const p = new DOMPoint(clientX, clientY).matrixTransform(m.inverse());
+    return [p.x, -p.y];
+  }
+  nearestEndpoint(xy, within) {  // the endpoint nearest xy (m), if within that distance
+    let best = null, bd = within;
+    for (const name in (this.endpoints || {})) {
+      const p = this.endpoints[name], d = Math.hypot(p[0] - xy[0], p[1] - xy[1]);
+      if (d <= bd) { best = name; bd = d; }
+    }
+    return best;
   }
   fit(robots) {  // no environment: grow the view to contain every robot seen
     let b = this.bounds ? this.bounds.slice() : null;
@@ -179,8 +198,11 @@ LEGEND = (
 )
 
 
-def page(title: str, body: str, script: str, data: dict[str, Any] | None = None) -> str:
-    """One self-contained HTML document: CSS, renderer, optional JSON data, page script."""
+def page(
+    title: str, body: str, script: str, data: dict[str, Any] | None = None, css: str = ""
+) -> str:
+    """One self-contained HTML document: CSS (and ``css``), renderer, optional JSON data,
+    page script."""
     blob = ""
     if data is not None:
         text = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
@@ -190,6 +212,6 @@ def page(title: str, body: str, script: str, data: dict[str, Any] | None = None)
         f"<title>{html.escape(title)}</title>\n"
         '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
         '<link rel="icon" href="data:,">\n'
-        f"<style>{CSS}</style></head>\n<body>\n{body}\n{blob}"
+        f"<style>{CSS}{css}</style></head>\n<body>\n{body}\n{blob}"
         f"<script>{FLEET_JS}\n{script}</script>\n</body></html>\n"
     )
