@@ -10,6 +10,7 @@ field (focus by a click, then ``Input.insertText``), and take a screenshot.
 from __future__ import annotations
 
 import base64
+import fcntl
 import json
 import os
 import subprocess
@@ -20,6 +21,14 @@ from pathlib import Path
 from typing import Any
 
 from tests.chromium import FLAGS, find_chromium
+
+
+def _high(fds: tuple[int, int]) -> tuple[int, int]:
+    """The pipe's ends moved above fd 10 (bash's ``3<&N 4>&M`` must not clobber them)."""
+    out = tuple(fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 10) for fd in fds)
+    for fd in fds:
+        os.close(fd)
+    return out[0], out[1]
 
 
 class BrowserError(RuntimeError):
@@ -34,17 +43,17 @@ class Browser:
         if exe is None:
             raise FileNotFoundError("chromium is not installed (apt-get install chromium)")
         self._profile = tempfile.TemporaryDirectory(prefix="cobra-cdp-")
-        to_r, self._to_w = os.pipe()  # we write commands, chromium reads them on fd 3
-        self._from_r, from_w = os.pipe()  # chromium writes answers on fd 4
+        to_r, self._to_w = _high(os.pipe())  # we write commands, chromium reads them on fd 3
+        self._from_r, from_w = _high(os.pipe())  # chromium writes answers on fd 4
         flags = [f for f in FLAGS if not f.startswith(("--enable-logging", "--v="))]
         args = [*flags, f"--user-data-dir={self._profile.name}", "--remote-debugging-pipe",
                 f"--window-size={window[0]},{window[1]}", "about:blank"]  # fmt: skip
         self.proc = subprocess.Popen(
-            ["sh", "-c", f'exec "$0" "$@" 3<&{to_r} 4>&{from_w}', exe, *args],
+            ["bash", "-c", f'exec "$0" "$@" 3<&{to_r} 4>&{from_w}', exe, *args],
             pass_fds=(to_r, from_w),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
+            stderr=open(Path(self._profile.name) / "stderr.log", "wb"),  # noqa: SIM115
         )
         os.close(to_r)
         os.close(from_w)
@@ -97,7 +106,10 @@ class Browser:
             msg: dict[str, Any] = {"id": mid, "method": method, "params": params}
             if session:
                 msg["sessionId"] = self.session
-            os.write(self._to_w, json.dumps(msg).encode() + b"\0")
+            try:
+                os.write(self._to_w, json.dumps(msg).encode() + b"\0")
+            except BrokenPipeError:
+                raise BrowserError(f"{method}: chromium is gone: {self._stderr()}") from None
         end = time.monotonic() + timeout
         with self._cond:
             while mid not in self._answers and -1 not in self._answers:
@@ -107,8 +119,14 @@ class Browser:
                 self._cond.wait(left)
             ans = self._answers.pop(mid, None) or self._answers[-1]
         if "error" in ans:
-            raise BrowserError(f"{method}: {ans['error'].get('message')}")
+            raise BrowserError(f"{method}: {ans['error'].get('message')} {self._stderr()}")
         return ans.get("result", {})
+
+    def _stderr(self) -> str:
+        try:
+            return (Path(self._profile.name) / "stderr.log").read_text()[-1500:]
+        except OSError:
+            return ""
 
     # ---------------------------------------------------------------- page
     def goto(self, url: str) -> None:

@@ -1,11 +1,12 @@
 """The operator console: the live view's page that acts on the fleet.
 
 :class:`Console` runs on the view process's asyncio loop beside a
-:class:`viz.live.LiveView`. It asks every robot for its status once a second (a query
-that never blocks the loop: the replies come on Zenoh's threads and are posted to it),
-keeps the robots' events, and answers the page's actions (``POST /api/action``, from the
-HTTP server's threads: each is handed to the loop and waited for there, with a time-out,
-so the loop never waits for the page).
+:class:`viz.live.LiveView`. It asks every robot it knows of (liveliness, roster, poses,
+events) for its status once a second (one query per robot, never blocking the loop: the
+replies come on Zenoh's threads and are posted to it), keeps the robots' events, and
+answers the page's actions (``POST /api/action``, from the HTTP server's threads: each is
+handed to the loop and waited for there, with a time-out, so the loop never waits for
+the page).
 
 Identity. Without ``--secure`` the console acts as ``$COBRA_OPERATOR`` (default
 ``operator``): the fleet has no authentication then. With ``--secure DIR`` the view
@@ -33,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet.bus import Bus, client_config, direct, open_bus
-from fleet.keys import Keys, check_name
+from fleet.keys import ANY, Keys, check_name, robot_of
 from planner.environment import Environment
 from viz.board import Board
 
@@ -87,6 +88,7 @@ class Console:
         )
         self._poller: asyncio.Task[None] | None = None
         self._waiting: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        self.alive: set[str] = set()
         from viz.actions import ACTIONS
 
         self.actions: dict[str, Act] = dict(ACTIONS)
@@ -103,6 +105,7 @@ class Console:
         self.bus = bus
         if not self.secure:
             self.buses[self.operator] = bus
+        bus.watch_alive(self.keys.all_alive, self.on_alive)
         self._poller = asyncio.ensure_future(self._poll())
 
     def on_event(self, key: str, data: bytes) -> None:
@@ -153,11 +156,30 @@ class Console:
         )
         return fut
 
+    def on_alive(self, key: str, alive: bool) -> None:
+        """A robot's liveliness token came or went (on the loop): a robot to ask."""
+        robot = robot_of(key)
+        if alive and robot is not None and robot != ANY and key == self.keys.alive(robot):
+            self.alive.add(robot)
+
+    def robots_known(self) -> list[str]:
+        """Every robot the console knows of: alive, roster members, posed, heard."""
+        poses, _ = self.poses()
+        with self.lock:
+            roster = self.board.roster()
+            names = self.alive | set(poses) | set(self.board.heard)
+            names |= set(roster["members"]) if roster else set()
+        return sorted(names)
+
     async def ask_status(self, timeout: float = 1.0) -> None:
-        """Ask every robot for its status, into the board."""
-        for key, data in await self.query(self.keys.status("*"), None, timeout):
-            with self.lock:
-                self.board.on_status(key, data, time.monotonic())
+        """Ask every known robot for its status, into the board: one query per robot (a
+        robot answers on the key it was asked on, and a secured router lets robot rX
+        answer only on its own key, so a ``robots/*/status`` query gets no answer there)."""
+        asks = [self.query(self.keys.status(r), None, timeout) for r in self.robots_known()]
+        for replies in await asyncio.gather(*asks):
+            for key, data in replies:
+                with self.lock:
+                    self.board.on_status(key, data, time.monotonic())
 
     async def bus_for(self, operator: str) -> Bus:
         """The session acting as ``operator`` (opened on first use in secure mode)."""

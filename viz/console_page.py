@@ -3,11 +3,12 @@
 The panel (polls ``board.json`` twice a second) has the identity line (``--secure``: an
 operator name to act as, read-only until then), fleet stop/resume, the last answers, the
 robot table (state, task, position, last heard, delayed/stopped, paused, pause/resume),
-the task form (a robot or "any idle"; goals typed or clicked on the map, several in
-order), the task queue (cancel) and history with times, and the roster (add/remove).
-Every button posts ``{"op", ...}`` to ``api/action`` and shows the answer's one line.
-Tables are updated cell by cell (rows keyed by id), so a button under the mouse stays
-where it is between polls.
+the task form (a robot or "any idle", also picked by clicking it on the map or its name
+in the table; goals typed or clicked on the map, several in order), the task queue
+(cancel) and history with times, and the roster (add/remove). Every button posts
+``{"op", ...}`` to ``api/action`` and shows the answer's one line. Tables are updated
+cell by cell (rows keyed by id), so a button under the mouse stays where it is between
+polls.
 """
 
 from __future__ import annotations
@@ -197,7 +198,19 @@ $("login-btn").onclick = async () => {
   const a = await act({op: "login", as: name});
   if (a.ok) { me = name; sessionStorage.setItem("cobra-operator", name); }
 };
-$("fleet").addEventListener("click", ev => {  // a goal from the map
+function pick(robot) {
+  const sel = $("task-robot");
+  if (!Array.from(sel.options).some(o => o.value === robot)) return;
+  sel.value = robot;
+  say(true, "robot " + robot + " picked for the next task");
+}
+$("robots").addEventListener("click", ev => {  // a robot from the table (its name)
+  const td = ev.target.closest("td");
+  if (td && td.cellIndex === 0) pick(td.parentElement.dataset.key);
+});
+$("fleet").addEventListener("click", ev => {  // a robot or a goal from the map
+  const g = ev.target.closest && ev.target.closest("g.robot");
+  if (g) { pick(g.dataset.robot); return; }
   const xy = view.toWorld(ev.clientX, ev.clientY);
   const name = xy && view.nearestEndpoint(xy, 1.0);
   if (!name) return;
