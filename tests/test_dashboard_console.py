@@ -257,3 +257,50 @@ def test_dashboard_cancel_a_queued_task(site: Site, browser: Any) -> None:
     # the first goes on and arrives
     browser.wait(f"(document.querySelector('#history tr[data-key=\"{first}\"]') || "
                  "{textContent: ''}).textContent.includes('arrived')", timeout=40)  # fmt: skip
+
+
+def late_of(b: Any, robot: str) -> str:
+    """The robot table's late column of ``robot``."""
+    cells = row(b, "robots", robot)
+    return cells[5] if cells else ""
+
+
+def test_dashboard_pause_a_robot_and_its_successors_wait(site: Site, browser: Any) -> None:
+    open_console(browser, site)
+    # r3 crosses the aisle at y 18.8 westwards; paused at once, its body holds at its start
+    a = submit(browser, "r3", ["E48"])
+    browser.click('#robots tr[data-key="r3"] button.pause')
+    assert message(browser, "r3 paused|did not").startswith("r3 paused")
+    browser.wait("(document.querySelector('#robots tr[data-key=\"r3\"]') || {textContent: ''})"
+                 ".textContent.includes('by robot')")  # fmt: skip
+    # r1 parks at E52, on r3's way: planned after r3, it must let r3 pass first
+    b = submit(browser, "r1", ["E52"])
+    browser.wait("(document.querySelector('#robots tr[data-key=\"r1\"]') || {children: []})"
+                 ".children[5].textContent === 'yields'", timeout=30)  # fmt: skip
+    time.sleep(1.0)  # while r3 is held, r1 still waits and neither arrives
+    assert late_of(browser, "r1") == "yields"
+    for tid in (a, b):
+        assert row(browser, "history", tid) is None, row(browser, "history", tid)
+    browser.click('#robots tr[data-key="r3"] button.pause')  # its label reads "resume" now
+    assert message(browser, "r3 resumed|did not").startswith("r3 resumed")
+    for tid in (a, b):
+        browser.wait(f"(document.querySelector('#history tr[data-key=\"{tid}\"]') || "
+                     "{textContent: ''}).textContent.includes('arrived')", timeout=40)  # fmt: skip
+
+
+def test_dashboard_fleet_stop_resume_and_a_multi_stop_task(site: Site, browser: Any) -> None:
+    open_console(browser, site)
+    browser.click("#fleet-stop")
+    assert message(browser, "fleet stopped|refused|no answer") == "fleet stopped: 4 of 4 robots"
+    browser.wait("document.getElementById('fleet-state').textContent === 'stopped'")
+    # a task given meanwhile is accepted and waits: r0 visits E1 then E3
+    tid = submit(browser, "r0", ["E1", "E3"])
+    time.sleep(1.5)
+    cells = row(browser, "queue", tid)
+    assert cells is not None and cells[3] in ("accepted", "queued"), cells
+    assert cells[2] == "E1 → E3", cells
+    browser.click("#fleet-resume")
+    assert message(browser, "fleet resumed|refused|no answer") == "fleet resumed: 4 of 4 robots"
+    browser.wait(f"(document.querySelector('#history tr[data-key=\"{tid}\"]') || "
+                 "{textContent: ''}).textContent.includes('arrived')", timeout=40)  # fmt: skip
+    assert browser.eval("document.getElementById('fleet-state').textContent") == "running"

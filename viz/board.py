@@ -8,7 +8,8 @@ dropped and counted in ``bad``, as is one that does not parse.
 
 A task's state follows its robot's events as the robot's own task book does (accepted,
 queued, planned, departed, then arrived, rejected or cancelled); ``times`` holds the fleet
-time it first entered each state. A record from the robot (its task-state answer) replaces
+time it first entered each state (and ``stop N`` when it reached stop N of several). A
+record from the robot (its task-state answer) replaces
 what the events said when it is newer (its ``t``).
 """
 
@@ -87,6 +88,10 @@ class Board:
             return
         if kind == "replanned" and tid in self.tasks and self.tasks[tid]["state"] == "planned":
             kind = "accepted"  # the plan was withdrawn: it waits for the token again
+        if kind == "reached" and tid in self.tasks and isinstance(d.get("stop"), int):
+            rec = self.tasks[tid]  # a stop of several but the last: the state stays
+            rec["times"].setdefault(f"stop {d['stop'] + 1}", t)
+            return
         if kind not in TASK_KINDS:
             return
         rec = self.tasks.get(tid)
@@ -171,10 +176,15 @@ class Board:
         stale_s: float = 5.0,
     ) -> list[dict[str, Any]]:
         """The robot table: every robot with a status, a pose or an event."""
-        names = set(self.status) | set(poses) | set(self.heard)
+        from fleet.operator import newest_roster, row_of
+
+        roster = newest_roster(list(self.status.values()))
+        members = set(roster["members"]) if roster else set()
+        names = set(self.status) | set(poses) | set(self.heard) | members
         out = []
         for r in sorted(names, key=_natural):
             st = self.status.get(r, {})
+            row = row_of(st, roster) if st else None
             heard = self.heard.get(r)
             current = st.get("current")
             if current is None:
@@ -187,6 +197,8 @@ class Board:
                 "id": r,
                 "joined": st.get("joined"),
                 "phase": st.get("phase"),
+                "state": row.state if row else "silent" if r in members else "unknown",
+                "member": r in members,
                 "at": st.get("at"),
                 "task": current,
                 "goal": cur["goal"] if cur else None,
@@ -197,6 +209,7 @@ class Board:
                 "stale": heard is None or wall - heard > stale_s,
                 "late": late.get(r),
                 "paused": bool(st.get("paused")),
+                "holds": list(st.get("holds") or []),
                 "token": st.get("token"),
             })  # fmt: skip
         return out

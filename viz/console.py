@@ -25,7 +25,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import json
-import math
 import threading
 import time
 from collections import deque
@@ -275,27 +274,39 @@ class Console:
             }
 
     def fleet_state(self) -> str | None:
-        """The fleet's run state as the robots report it (``stopped`` if any says so)."""
-        states = {st.get("fleet") for st in self.board.status.values()} - {None}
-        if "stopped" in states:
+        """``stopped`` while a robot is held by a fleet stop, ``running`` once robots
+        answer, None before."""
+        if any("fleet" in (st.get("holds") or []) for st in self.board.status.values()):
             return "stopped"
-        return "running" if states or self.board.status else None
+        return "running" if self.board.status else None
+
+    def rows(self) -> list[Any]:
+        """The robots' statuses as :class:`fleet.operator.FleetRow` rows."""
+        from fleet.operator import newest_roster, row_of
+
+        with self.lock:
+            answers = list(self.board.status.values())
+        roster = newest_roster(answers)
+        return [row_of(a, roster) for a in answers]
+
+    def rosters(self) -> list[dict[str, Any]]:
+        """The rosters the robots' statuses report (for the roster check)."""
+        with self.lock:
+            found = [st.get("roster") for st in self.board.status.values()]
+        return [
+            r for r in found if isinstance(r, dict) and {"version", "members", "ends"} <= set(r)
+        ]
 
     def nearest_idle(self, goal: str) -> str | None:
-        """The idle robot nearest to endpoint ``goal`` (straight line), or None."""
-        idle = self.board.idle_robots()
-        if not idle:
-            return None
-        poses, _ = self.poses()
+        """The idle robot standing nearest to endpoint ``goal`` (straight line, by
+        :func:`fleet.operator.nearest_idle`), or None."""
+        from fleet.operator import nearest_idle
+
         if self.env is None or goal not in self.env.endpoints:
-            return idle[0]
-        gx, gy = self.env.endpoint_position(goal)
-
-        def dist(r: str) -> float:
-            p = poses.get(r)
-            return math.inf if p is None else math.hypot(p[0] - gx, p[1] - gy)
-
-        return min(idle, key=lambda r: (dist(r), r))
+            return None
+        x, y = self.env.endpoint_position(goal)
+        best = nearest_idle(self.rows(), (float(x), float(y)))
+        return None if best is None else best.robot
 
     def check_robot(self, name: Any) -> str:
         """A robot name from the page; ActionError if malformed."""

@@ -129,10 +129,7 @@ function sync(tbody, rows, cells, buttons) {  // rows keyed by row.key; cells: r
     prev = tr;
   }
 }
-function robotState(r) {
-  if (r.joined === false) return "joining";
-  return r.phase || (r.joined ? "?" : "unknown");
-}
+function robotState(r) { return r.state + (r.member === false ? " (not a member)" : ""); }
 function render(b) {
   board = b; mode = b.mode;
   if (!mode.secure) { $("identity").textContent = "acting as " + mode.operator +
@@ -148,7 +145,7 @@ function render(b) {
              r.heard_s === null ? "never" : r.heard_s.toFixed(1) + " s ago",
              [r.late === "stop" ? "stopped" : r.late === "yield" ? "yields" : "",
               r.late ? "late-" + r.late : ""],
-             [r.paused ? "paused" : "", r.paused ? "paused" : ""]],
+             [r.paused ? "by " + r.holds.join(", ") : "", r.paused ? "paused" : ""]],
        [{cls: "pause", label: r => r.paused ? "resume" : "pause",
          click: (id, e) => act({op: e.dataset.label === "resume" ? "resume" : "pause",
                                 robot: id})}]);
