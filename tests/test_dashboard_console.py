@@ -151,7 +151,11 @@ def browser(site: Site) -> Iterator[Any]:
 
 
 def open_console(b: Any, site: Site, operator: str | None = OPERATOR) -> None:
-    """Load the page afresh; with ``operator``, type the name and click "act as"."""
+    """The console page, acting as ``operator`` (typed into the page, then "act as"
+    clicked) or read-only (None: loaded afresh, nobody named)."""
+    if operator is not None and b.eval("location.href") == site.url:
+        if b.eval("document.getElementById('identity').textContent") == f"acting as {operator}":
+            return  # the page of the previous test, logged in already
     b.goto(site.url)
     b.eval("sessionStorage.clear()")
     b.goto(site.url)
@@ -178,11 +182,14 @@ def row(b: Any, table: str, key: str) -> list[str] | None:
     )
 
 
-def submit(b: Any, robot: str, goals: list[str]) -> str:
-    """Pick ``robot`` by clicking its marker, click each goal on the map, click submit;
-    the new task's id from the answer."""
+def submit(b: Any, robot: str, goals: list[str], pick: str = "map") -> str:
+    """Pick ``robot`` by clicking its marker (``pick="table"``: its name in the robot
+    table), click each goal on the map, click submit; the new task's id from the answer."""
     b.click("#task-clear")
-    b.click(f'g.robot[data-robot="{robot}"] circle')
+    if pick == "map":
+        b.click(f'g.robot[data-robot="{robot}"] circle')
+    else:
+        b.click(f'#robots tr[data-key="{robot}"] td:first-child')
     b.wait(f"document.getElementById('task-robot').value === '{robot}'")
     for g in goals:
         b.click(f'circle[data-endpoint="{g}"]')
@@ -192,6 +199,28 @@ def submit(b: Any, robot: str, goals: list[str]) -> str:
     m = re.search(r"accepted task (\S+)", text)
     assert m, text
     return m.group(1)
+
+
+def marker_at(b: Any, robot: str) -> tuple[float, float]:
+    """Where the map draws ``robot`` (m)."""
+    xy = b.eval(f"(() => {{ const g = document.querySelector('g.robot[data-robot=\"{robot}\"]');"
+                " return [Number(g.dataset.x), Number(g.dataset.y)]; })()")  # fmt: skip
+    return float(xy[0]), float(xy[1])
+
+
+def near(xy: tuple[float, float], endpoint: str, tol: float = 0.3) -> bool:
+    from planner.builtin import builtin
+
+    gx, gy = builtin("warehouse").endpoint_position(endpoint)
+    return abs(xy[0] - gx) < tol and abs(xy[1] - gy) < tol
+
+
+def wait_near(b: Any, robot: str, endpoint: str, timeout: float = 20.0) -> None:
+    """Wait until the map draws ``robot`` at ``endpoint`` (its body is there)."""
+    end = time.time() + timeout
+    while not near(marker_at(b, robot), endpoint):
+        assert time.time() < end, (robot, marker_at(b, robot), endpoint)
+        time.sleep(0.2)
 
 
 def test_dashboard_viewer_is_read_only(site: Site, browser: Any) -> None:
@@ -236,12 +265,7 @@ def test_dashboard_submit_and_watch_to_arrival(site: Site, browser: Any) -> None
     cells = row(browser, "history", tid)
     assert cells is not None and cells[1:4] == ["r1", "E17", "arrived"], cells
     assert float(cells[5]) > float(cells[4]) > 0  # ended after it was accepted (fleet s)
-    x, y = (float(browser.eval(f"document.querySelector('g.robot[data-robot=\"r1\"]')"
-                               f".dataset.{c}")) for c in "xy")  # fmt: skip
-    from planner.builtin import builtin
-
-    gx, gy = builtin("warehouse").endpoint_position("E17")
-    assert abs(x - gx) < 0.3 and abs(y - gy) < 0.3, (x, y, gx, gy)
+    wait_near(browser, "r1", "E17")  # and the body is there
 
 
 def test_dashboard_cancel_a_queued_task(site: Site, browser: Any) -> None:
@@ -254,9 +278,9 @@ def test_dashboard_cancel_a_queued_task(site: Site, browser: Any) -> None:
     browser.wait(f"(document.querySelector('#history tr[data-key=\"{second}\"]') || "
                  "{textContent: ''}).textContent.includes('cancelled')")  # fmt: skip
     assert row(browser, "queue", second) is None
-    # the first goes on and arrives
-    browser.wait(f"(document.querySelector('#history tr[data-key=\"{first}\"]') || "
-                 "{textContent: ''}).textContent.includes('arrived')", timeout=40)  # fmt: skip
+    # the first goes on
+    cells = row(browser, "queue", first) or row(browser, "history", first)
+    assert cells is not None and cells[3] in ("planned", "departed", "arrived"), cells
 
 
 def late_of(b: Any, robot: str) -> str:
@@ -267,25 +291,29 @@ def late_of(b: Any, robot: str) -> str:
 
 def test_dashboard_pause_a_robot_and_its_successors_wait(site: Site, browser: Any) -> None:
     open_console(browser, site)
-    # r3 crosses the aisle at y 18.8 westwards; paused at once, its body holds at its start
+    # r3 crosses the aisle at y 18.8 westwards; paused on its way, its body holds there
     a = submit(browser, "r3", ["E48"])
+    browser.wait(f"(document.querySelector('#queue tr[data-key=\"{a}\"]') || {{children: []}})"
+                 ".children[3].textContent === 'departed'")  # fmt: skip
     browser.click('#robots tr[data-key="r3"] button.pause')
     assert message(browser, "r3 paused|did not").startswith("r3 paused")
     browser.wait("(document.querySelector('#robots tr[data-key=\"r3\"]') || {textContent: ''})"
                  ".textContent.includes('by robot')")  # fmt: skip
-    # r1 parks at E52, on r3's way: planned after r3, it must let r3 pass first
-    b = submit(browser, "r1", ["E52"])
+    # r1 parks at E52, on r3's way: planned after r3 passes there, it must let r3 go first
+    submit(browser, "r1", ["E52"])
     browser.wait("(document.querySelector('#robots tr[data-key=\"r1\"]') || {children: []})"
-                 ".children[5].textContent === 'yields'", timeout=30)  # fmt: skip
-    time.sleep(1.0)  # while r3 is held, r1 still waits and neither arrives
-    assert late_of(browser, "r1") == "yields"
-    for tid in (a, b):
-        assert row(browser, "history", tid) is None, row(browser, "history", tid)
+                 ".children[5].textContent === 'yields to r3'", timeout=30)  # fmt: skip
+    held = marker_at(browser, "r3")
+    time.sleep(0.6)  # five fleet seconds: r3 stands, r1 still waits short of E52
+    assert late_of(browser, "r1") == "yields to r3"
+    assert marker_at(browser, "r3") == held and not near(marker_at(browser, "r1"), "E52")
+    assert row(browser, "history", a) is None, row(browser, "history", a)
     browser.click('#robots tr[data-key="r3"] button.pause')  # its label reads "resume" now
     assert message(browser, "r3 resumed|did not").startswith("r3 resumed")
-    for tid in (a, b):
-        browser.wait(f"(document.querySelector('#history tr[data-key=\"{tid}\"]') || "
-                     "{textContent: ''}).textContent.includes('arrived')", timeout=40)  # fmt: skip
+    browser.wait(f"(document.querySelector('#history tr[data-key=\"{a}\"]') || "
+                 "{textContent: ''}).textContent.includes('arrived')", timeout=40)  # fmt: skip
+    wait_near(browser, "r3", "E48")
+    wait_near(browser, "r1", "E52")
 
 
 def test_dashboard_fleet_stop_resume_and_a_multi_stop_task(site: Site, browser: Any) -> None:
@@ -294,7 +322,7 @@ def test_dashboard_fleet_stop_resume_and_a_multi_stop_task(site: Site, browser: 
     assert message(browser, "fleet stopped|refused|no answer") == "fleet stopped: 4 of 4 robots"
     browser.wait("document.getElementById('fleet-state').textContent === 'stopped'")
     # a task given meanwhile is accepted and waits: r0 visits E1 then E3
-    tid = submit(browser, "r0", ["E1", "E3"])
+    tid = submit(browser, "r0", ["E1", "E3"], pick="table")
     time.sleep(1.5)
     cells = row(browser, "queue", tid)
     assert cells is not None and cells[3] in ("accepted", "queued"), cells

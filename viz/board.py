@@ -89,8 +89,8 @@ class Board:
         if kind == "replanned" and tid in self.tasks and self.tasks[tid]["state"] == "planned":
             kind = "accepted"  # the plan was withdrawn: it waits for the token again
         if kind == "reached" and tid in self.tasks and isinstance(d.get("stop"), int):
-            rec = self.tasks[tid]  # a stop of several but the last: the state stays
-            rec["times"].setdefault(f"stop {d['stop'] + 1}", t)
+            # a stop of several but the last: the state stays
+            self.tasks[tid]["times"].setdefault(f"stop {d['stop'] + 1}", t)
             return
         if kind not in TASK_KINDS:
             return

@@ -84,6 +84,7 @@ class LiveView:
         self.colors: dict[str, str] = {}
         self.waiting: dict[str, str | None] = {}
         self.late: dict[str, str] = {}  # robot -> "yield" (precedence) | "stop" (held)
+        self.yields_to: dict[str, list[str]] = {}  # robot -> whom it lets pass first
         self.accepted: set[tuple[str, str | None]] = set()
         self.done = 0
         self.holder: str | None = None
@@ -102,9 +103,14 @@ class LiveView:
         self._page = html.encode()
 
     def moving(self) -> tuple[dict[str, tuple[float, float]], dict[str, str]]:
-        """(latest world poses, robots late: ``"yield"`` or ``"stop"``), copies."""
+        """(latest world poses, robots late: ``"yield"`` or ``"stop"``, a yielding robot's
+        ``"yield to r3 r5"``), copies."""
         with self.lock:
-            return dict(self.poses), dict(self.late)
+            late = dict(self.late)
+            for r, whom in self.yields_to.items():
+                if late.get(r) == "yield":
+                    late[r] = "yield to " + " ".join(whom)
+            return dict(self.poses), late
 
     # ------------------------------------------------------------------ feeds
     def attach(self, subscribe: Callable[[str, Handler], None], keys: Any) -> None:
@@ -182,7 +188,12 @@ class LiveView:
         if d is None or not isinstance(d.get("robot"), str):
             return
         state = "yield" if d.get("waiting_for") else "stop" if d.get("stopped") else ""
+        whom = d.get("waiting_for")
         with self.lock:
+            if isinstance(whom, list) and whom:
+                self.yields_to[d["robot"]] = [str(w) for w in whom][:8]
+            else:
+                self.yields_to.pop(d["robot"], None)
             if state:
                 self.late[d["robot"]] = state
             else:
