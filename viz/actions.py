@@ -1,9 +1,9 @@
 """What the console's buttons do: one coroutine per action, on the view's loop.
 
 Each takes ``(console, bus, operator, request)`` (``bus``: the session acting as
-``operator``), checks the request (one-line :class:`viz.console.ActionError` on bad
+``operator``), checks the request (one-line :class:`ActionError` on bad
 input), sends the order on the operator's own key and returns the fleet's answer as one
-line, or raises :class:`~viz.console.ActionError` with the reason it was refused.
+line, or raises :class:`ActionError` with the reason it was refused.
 
 The orders are :mod:`fleet.operator`'s (the same as ``cobra task|robot|fleet``):
 
@@ -21,12 +21,37 @@ from __future__ import annotations
 
 import asyncio
 import json
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal, Protocol
 
 from fleet.bus import Bus
+from fleet.keys import Keys
+from planner.environment import Environment
+from viz.board import Board
 
-if TYPE_CHECKING:
-    from viz.console import Console
+
+class ActionError(Exception):
+    """An action the console refuses (one line: bad input, no right, nobody answered)."""
+
+
+class Console(Protocol):
+    """What an action needs of the console (:class:`viz.console.Console`)."""
+
+    keys: Keys
+    env: Environment | None
+    board: Board
+
+    def check_robot(self, name: Any) -> str: ...
+
+    def check_endpoint(self, name: Any, what: str = "goal") -> str: ...
+
+    def nearest_idle(self, goal: str) -> str | None: ...
+
+    def robots_known(self) -> list[str]: ...
+
+    def rosters(self) -> list[dict[str, Any]]: ...
+
+    async def ask_status(self, timeout: float = 1.0) -> None: ...
+
 
 MAX_GOALS = 20
 """Stops one task may have."""
@@ -37,8 +62,6 @@ QUERY_TIMEOUT = 3.0
 
 
 def _error(text: str) -> Exception:
-    from viz.console import ActionError
-
     return ActionError(text)
 
 
@@ -117,9 +140,9 @@ async def act_robot(console: Console, bus: Bus, operator: str, req: dict[str, An
     robot = console.check_robot(req.get("robot"))
     cmd: Literal["pause", "resume"] = "pause" if req["op"] == "pause" else "resume"
     ans = await robot_command(bus, console.keys, robot, cmd, operator, QUERY_TIMEOUT)
-    await console.ask_status()  # the table shows it at once
     if not ans.ok:
         raise _error(f"{robot} did not {cmd}: {ans.reason}")
+    await console.ask_status()  # the table shows it at once
     held = f" (held by {', '.join(ans.holds)})" if ans.holds else ""
     return f"{robot} {'paused' if ans.paused else 'resumed'}{held}"
 

@@ -35,6 +35,7 @@ from typing import Any
 from fleet.bus import Bus, client_config, direct, open_bus
 from fleet.keys import ANY, Keys, check_name, robot_of
 from planner.environment import Environment
+from viz.actions import ACTIONS, ActionError
 from viz.board import Board
 
 READ_ONLY = "read-only: the viewer may not act (name an operator with a certificate)"
@@ -46,10 +47,6 @@ STATUS_TIMEOUT = 2.5
 """Wall seconds the robots have to answer a status query (a loaded host is slow)."""
 POLL_S = 1.0
 """How often the robots' statuses are asked (wall s)."""
-
-
-class ActionError(Exception):
-    """An action the console refuses (one line: bad input, no right, nobody answered)."""
 
 
 Act = Callable[["Console", Bus, str, dict[str, Any]], Awaitable[str]]
@@ -88,8 +85,6 @@ class Console:
         self._poller: asyncio.Task[None] | None = None
         self._waiting: dict[str, asyncio.Future[dict[str, Any]]] = {}
         self.alive: set[str] = set()
-        from viz.actions import ACTIONS
-
         self.actions: dict[str, Act] = dict(ACTIONS)
 
     @property
@@ -174,6 +169,8 @@ class Console:
         """Ask every known robot for its status, into the board: one query per robot (a
         robot answers on the key it was asked on, and a secured router lets robot rX
         answer only on its own key, so a ``robots/*/status`` query gets no answer there)."""
+        if self.bus is None:
+            return  # not connected yet
         asks = [self.query(self.keys.status(r), None, timeout) for r in self.robots_known()]
         for replies in await asyncio.gather(*asks):
             for key, data in replies:
