@@ -174,6 +174,17 @@ def message(b: Any, pattern: str, timeout: float = 12.0) -> str:
     return str(b.eval("document.getElementById('msg').textContent"))
 
 
+def cell(table: str, key: str, i: int | None = None) -> str:
+    """JavaScript: the text of cell ``i`` of row ``key`` of ``table`` (the whole row's
+    text without ``i``), '' if there is no such row."""
+    tr = f"document.querySelector('#{table} tr[data-key=\"{key}\"]')"
+    return (
+        f"({tr}?.children[{i}]?.textContent ?? '')"
+        if i is not None
+        else f"({tr}?.textContent ?? '')"
+    )
+
+
 def row(b: Any, table: str, key: str) -> list[str] | None:
     """The cells of the row ``key`` of table ``table`` (None: no such row)."""
     return b.eval(  # type: ignore[no-any-return]
@@ -293,16 +304,14 @@ def test_dashboard_pause_a_robot_and_its_successors_wait(site: Site, browser: An
     open_console(browser, site)
     # r3 crosses the aisle at y 18.8 westwards; paused on its way, its body holds there
     a = submit(browser, "r3", ["E48"])
-    browser.wait(f"(document.querySelector('#queue tr[data-key=\"{a}\"]') || {{children: []}})"
-                 ".children[3].textContent === 'departed'")  # fmt: skip
+    browser.wait(f"{cell('queue', a, 3)} === 'departed'")
     browser.click('#robots tr[data-key="r3"] button.pause')
     assert message(browser, "r3 paused|did not").startswith("r3 paused")
     browser.wait("(document.querySelector('#robots tr[data-key=\"r3\"]') || {textContent: ''})"
                  ".textContent.includes('by robot')")  # fmt: skip
     # r1 parks at E52, on r3's way: planned after r3 passes there, it must let r3 go first
     submit(browser, "r1", ["E52"])
-    browser.wait("(document.querySelector('#robots tr[data-key=\"r1\"]') || {children: []})"
-                 ".children[5].textContent === 'yields to r3'", timeout=30)  # fmt: skip
+    browser.wait(f"{cell('robots', 'r1', 5)} === 'yields to r3'", timeout=30)
     held = marker_at(browser, "r3")
     time.sleep(0.6)  # five fleet seconds: r3 stands, r1 still waits short of E52
     assert late_of(browser, "r1") == "yields to r3"
@@ -332,3 +341,22 @@ def test_dashboard_fleet_stop_resume_and_a_multi_stop_task(site: Site, browser: 
     browser.wait(f"(document.querySelector('#history tr[data-key=\"{tid}\"]') || "
                  "{textContent: ''}).textContent.includes('arrived')", timeout=40)  # fmt: skip
     assert browser.eval("document.getElementById('fleet-state').textContent") == "running"
+
+
+def test_dashboard_roster_add_and_remove(site: Site, browser: Any) -> None:
+    open_console(browser, site)
+    browser.type("#roster-robot", "r9")
+    browser.type("#roster-at", "E126")
+    browser.click("#roster-add")
+    assert "add r9" in message(browser, r"roster: |refused|no robot", timeout=15)
+    browser.wait("document.getElementById('roster').textContent.includes('r9')", timeout=10)
+    # a member that never started: the table says it is silent
+    browser.wait(f"{cell('robots', 'r9', 1)} === 'silent'")
+    browser.click("#roster-add")  # again: refused at once, nothing sent
+    assert (
+        message(browser, "already") == "add r9: r9 is already a member of the fleet "
+        "(5 members); nothing sent"
+    )
+    browser.click("#roster-remove")
+    assert "remove r9" in message(browser, r"roster: remove|refused|no robot", timeout=15)
+    browser.wait("!document.getElementById('roster').textContent.includes('r9')", timeout=10)
