@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import re
 import shutil
 import signal
 import time
@@ -153,8 +154,17 @@ def cmd_view(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     if not 0 <= args.port <= 65535:
         raise UserError("--port must be 0..65535")
-    env = _env(args.env) if args.env else None
+    env = None
+    if args.env:
+        try:
+            env = load_environment(args.env)
+        except EnvError as exc:
+            raise UserError(f"--env: {exc}".splitlines()[0]) from None
     connect = args.connect or [ROUTER]
+    for e in connect:
+        if not re.fullmatch(r"[a-z0-9]+/\S+", e):
+            raise UserError(f"--connect {e!r}: an endpoint is <protocol>/<address>, "
+                            "e.g. tcp/127.0.0.1:7447")  # fmt: skip
     given = args.secure or os.environ.get(CERTS_ENV)
     certs = Path(given) if given else None
     if certs is not None and not (certs / "viewer.crt").is_file():
@@ -197,6 +207,6 @@ def cmd_view(args: argparse.Namespace) -> int:
     try:
         asyncio.run(run())
     except zenoh.ZError as exc:  # a bad endpoint, no router
-        reason = str(exc).split("  at ")[0].strip().splitlines()[0]
+        reason = re.split(r"\s+at /", str(exc).strip())[0].splitlines()[0]
         raise UserError(f"cannot connect to {', '.join(connect)}: {reason}") from None
     return 0

@@ -110,10 +110,10 @@ class Board:
             rec["goal"] = d["goal"]
         if rec["state"] in TERMINAL and kind not in TERMINAL:
             return  # a late event of a task that already ended
+        if kind != rec["state"] or d.get("reason"):  # a reason is about the state it gives
+            rec["reason"] = str(d["reason"])[:200] if d.get("reason") else None
         rec["state"], rec["t"] = kind, t
         rec["times"].setdefault(kind, t)
-        if d.get("reason"):
-            rec["reason"] = str(d["reason"])[:200]
         for f in ("departure", "arrival"):
             if _num(d.get(f)) is not None:
                 rec[f] = _num(d[f])

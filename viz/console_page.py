@@ -141,7 +141,8 @@ function render(b) {
   sync($("robots").tBodies[0], b.robots.map(r => Object.assign({key: r.id,
         cls: r.stale ? "stale" : ""}, r)),
        r => [r.id, robotState(r), r.task ? r.task + (r.goal ? " → " + r.goal : "") : "",
-             r.x === null ? esc(r.at) : `${r.at ? r.at + " " : ""}(${fmt(r.x)}, ${fmt(r.y)})`,
+             r.x === null || r.state === "idle" ? esc(r.at) : `(${fmt(r.x)}, ${fmt(r.y)})` +
+               (r.at ? " → " + r.at : ""),
              r.heard_s === null ? "never" : r.heard_s.toFixed(1) + " s ago",
              [r.late === "stop" ? "stopped" : r.late ? r.late.replace("yield", "yields") : "",
               r.late ? "late-" + r.late.split(" ")[0] : ""],
