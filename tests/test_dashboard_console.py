@@ -153,12 +153,14 @@ def browser(site: Site) -> Iterator[Any]:
 def open_console(b: Any, site: Site, operator: str | None = OPERATOR) -> None:
     """The console page, acting as ``operator`` (typed into the page, then "act as"
     clicked) or read-only (None: loaded afresh, nobody named)."""
-    if operator is not None and b.eval("location.href") == site.url:
-        if b.eval("document.getElementById('identity').textContent") == f"acting as {operator}":
-            return  # the page of the previous test, logged in already
-    b.goto(site.url)
-    b.eval("sessionStorage.clear()")
-    b.goto(site.url)
+    here = b.eval("location.href") == site.url
+    who = b.eval("document.getElementById('identity')?.textContent") if here else None
+    if operator is not None and who == f"acting as {operator}":
+        return  # the page of the previous test, logged in already
+    if operator is None or who != "read-only viewer":
+        b.goto(site.url)
+        b.eval("sessionStorage.clear()")
+        b.goto(site.url)
     b.wait("Number(document.body.dataset.board || 0) > 0 && "
            "document.querySelectorAll('#robots tbody tr').length === 4")  # fmt: skip
     if operator is not None:

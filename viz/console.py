@@ -183,6 +183,9 @@ class Console:
         if bus is None:
             assert self.certs is not None
             bus = await open_bus(client_config(operator, self.connect, certs_dir=self.certs))
+            if operator in self.buses:  # another request opened one meanwhile
+                bus.close()
+                return self.buses[operator]
             self.buses[operator] = bus
         return bus
 
