@@ -314,6 +314,7 @@ def test_dashboard_pause_a_robot_and_its_successors_wait(site: Site, browser: An
     # r1 parks at E52, on r3's way: planned after r3 passes there, it must let r3 go first
     submit(browser, "r1", ["E52"])
     browser.wait(f"{cell('robots', 'r1', 5)} === 'yields to r3'", timeout=30)
+    browser.wait(f"{cell('robots', 'r3', 5)} === 'stopped'")  # its body stands
     held = marker_at(browser, "r3")
     time.sleep(0.6)  # five fleet seconds: r3 stands, r1 still waits short of E52
     assert late_of(browser, "r1") == "yields to r3"
