@@ -38,7 +38,7 @@ class Site:
     def __init__(self, tmp: Path) -> None:
         sys.path.insert(0, str(ROOT))
         from deploy.certs import init
-        from deploy.local import Children, spawn_fleet
+        from deploy.local import Children, spawn_fleet, start_router_on
         from fleet.acl import CERTS_ENV
 
         self.fleet = unique("dash")
@@ -48,14 +48,16 @@ class Site:
         os.environ[CERTS_ENV] = str(self.certs)  # the router and every child: TLS
         self.kids = Children(tmp)
         self.report = tmp / "report.json"
-        self.connect = spawn_fleet(
-            self.kids, "warehouse", STARTS, "tls/127.0.0.1:0", time.time(), SPEED, self.fleet,
-            self.report, state_dir=tmp / "state",
-        )  # fmt: skip
+        # the router first, then the view starts up while world, monitor and agents do
+        self.connect = start_router_on(self.kids, "tls/127.0.0.1:0")
         self.view = subprocess.Popen(
             [sys.executable, "-m", "cobra_cli", "view", "--connect", self.connect, "--fleet",
              self.fleet, "--env", "warehouse", "--port", "0", "--secure", str(self.certs)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
+        )  # fmt: skip
+        spawn_fleet(
+            self.kids, "warehouse", STARTS, self.connect, time.time(), SPEED, self.fleet,
+            self.report, state_dir=tmp / "state", start_router=False,
         )  # fmt: skip
         assert self.view.stdout is not None
         line = self.view.stdout.readline()
@@ -197,13 +199,16 @@ def row(b: Any, table: str, key: str) -> list[str] | None:
 
 def submit(b: Any, robot: str, goals: list[str], pick: str = "map") -> str:
     """Pick ``robot`` by clicking its marker (``pick="table"``: its name in the robot
-    table), click each goal on the map, click submit; the new task's id from the answer."""
+    table; ``robot="any"``, ``pick="button"``: the "any idle" button), click each goal on
+    the map, click submit; the new task's id from the answer."""
     b.click("#task-clear")
     if pick == "map":
         b.click(f'g.robot[data-robot="{robot}"] circle')
+    elif robot == "any":
+        b.click("#task-any")
     else:
         b.click(f'#robots tr[data-key="{robot}"] td:first-child')
-    b.wait(f"document.getElementById('task-robot').value === '{robot}'")
+    b.wait(f"document.getElementById('task-robot').value === '{robot}'")  # "any": any idle
     for g in goals:
         b.click(f'circle[data-endpoint="{g}"]')
     assert b.eval("document.getElementById('task-goals').value") == " ".join(goals)
@@ -344,6 +349,10 @@ def test_dashboard_fleet_stop_resume_and_a_multi_stop_task(site: Site, browser: 
     browser.wait(f"(document.querySelector('#history tr[data-key=\"{tid}\"]') || "
                  "{textContent: ''}).textContent.includes('arrived')", timeout=40)  # fmt: skip
     assert browser.eval("document.getElementById('fleet-state').textContent") == "running"
+    # any idle robot: r0 now stands at E3, the nearest to E2 of the idle ones
+    browser.wait(f"{cell('robots', 'r0', 1)} === 'idle'")
+    tid = submit(browser, "any", ["E2"], pick="button")
+    assert message(browser, "accepted").startswith(f"r0 accepted task {tid} to E2")
 
 
 def test_dashboard_roster_add_and_remove(site: Site, browser: Any) -> None:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import json
+import sys
 import threading
 import time
 from collections import deque
@@ -83,7 +84,6 @@ class Console:
             {},
         )
         self._poller: asyncio.Task[None] | None = None
-        self._waiting: dict[str, asyncio.Future[dict[str, Any]]] = {}
         self.alive: set[str] = set()
         self.actions: dict[str, Act] = dict(ACTIONS)
 
@@ -103,28 +103,16 @@ class Console:
         self._poller = asyncio.ensure_future(self._poll())
 
     def on_event(self, key: str, data: bytes) -> None:
-        """A robot's event (on the loop); it ends a wait of :meth:`expect` if it names one."""
+        """A robot's event (on the loop)."""
         with self.lock:
             self.board.on_event(key, data, time.monotonic())
-        if self._waiting:
-            d = load(data)
-            fut = self._waiting.get(str(d.get("task_id"))) if isinstance(d, dict) else None
-            if fut is not None and not fut.done() and d.get("kind") in ("roster", "rejected"):
-                fut.set_result(d)
-
-    def expect(self, change_id: str) -> asyncio.Future[dict[str, Any]]:
-        """A future for the ``roster`` (or ``rejected``) event of change ``change_id``."""
-        assert self.loop is not None
-        fut = self._waiting[change_id] = self.loop.create_future()
-        return fut
-
-    def unexpect(self, change_id: str) -> None:
-        """Stop waiting for change ``change_id``."""
-        self._waiting.pop(change_id, None)
 
     async def _poll(self) -> None:
         while True:
-            await self.ask_status(STATUS_TIMEOUT)
+            try:
+                await self.ask_status(STATUS_TIMEOUT)
+            except Exception as exc:  # noqa: BLE001 - a failed round is only skipped
+                print(f"console: status round failed: {exc!r}"[:200], file=sys.stderr)
             await asyncio.sleep(POLL_S)
 
     def query(self, selector: str, payload: bytes | None, timeout: float,

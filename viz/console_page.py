@@ -33,6 +33,7 @@ SIDE = """<div id="side">
 </thead><tbody></tbody></table></section>
 <section id="new-task"><h3>New task</h3>
 <label>robot <select id="task-robot"><option value="any">any idle</option></select></label>
+<button id="task-any" title="the idle robot nearest the first goal">any idle</button>
 <label>goals <input id="task-goals" size="22" placeholder="E5 E17 (or click the map)"></label>
 <label>if busy <select id="task-busy"><option>wait</option><option>reject</option></select>
 </label>
@@ -185,6 +186,8 @@ function pollBoard() {
 $("task-submit").onclick = () => act({op: "task", robot: $("task-robot").value,
   goals: $("task-goals").value, if_busy: $("task-busy").value});
 $("task-clear").onclick = () => { $("task-goals").value = ""; };
+$("task-any").onclick = () => { $("task-robot").value = "any";
+                               say(true, "the nearest idle robot gets the next task"); };
 $("fleet-stop").onclick = () => act({op: "stop"});
 $("fleet-resume").onclick = () => act({op: "go"});
 $("roster-add").onclick = () => act({op: "add", robot: $("roster-robot").value,
