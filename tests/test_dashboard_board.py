@@ -218,3 +218,16 @@ def test_http_actions_need_json_from_the_page_itself(loop) -> None:
         assert 'id="task-submit"' in page and "FleetView" in page
     finally:
         view.stop()
+
+
+def test_a_read_only_view_does_not_act() -> None:
+    view = LiveView(builtin("warehouse"))  # cobra view --read-only: no console installed
+    url = view.start(0)
+    try:
+        body = json.dumps({"op": "task", "robot": "r1", "goals": "E5"}).encode()
+        code, a = post(url + "api/action", body, {"Content-Type": "application/json"})
+        assert (code, a) == (404, {"ok": False, "text": "this view does not act"})
+        with urllib.request.urlopen(url, timeout=5) as r:
+            assert b"task-submit" not in r.read()
+    finally:
+        view.stop()
