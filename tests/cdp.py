@@ -174,9 +174,21 @@ class Browser:
             raise BrowserError(f"nothing visible matches {selector!r}")
         return box[0], box[1]
 
-    def click(self, selector: str) -> None:
-        """Click the element ``selector`` where a person would: at its centre."""
-        self.click_at(*self.centre(selector))
+    def click(self, selector: str, tries: int = 20, over: str | None = None) -> None:
+        """Click the element ``selector`` where a person would: at its centre, once the
+        element there is that one, or inside ``over`` (a page that moves under the mouse
+        is waited for)."""
+        sel = json.dumps(over or selector)
+        for _ in range(tries):
+            x, y = self.centre(selector)
+            hit = self.eval(f"(() => {{ const e = document.elementFromPoint({x}, {y});"
+                            f" const t = document.querySelector({sel});"
+                            " return !!e && !!t && (e === t || t.contains(e)); })()")  # fmt: skip
+            if hit:
+                self.click_at(x, y)
+                return
+            time.sleep(0.1)
+        raise BrowserError(f"{selector!r} stays covered or moves: not clicked")
 
     def type(self, selector: str, text: str) -> None:
         """Click into the field ``selector``, clear it and type ``text``."""

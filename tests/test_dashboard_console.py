@@ -203,14 +203,14 @@ def submit(b: Any, robot: str, goals: list[str], pick: str = "map") -> str:
     the map, click submit; the new task's id from the answer."""
     b.click("#task-clear")
     if pick == "map":
-        b.click(f'g.robot[data-robot="{robot}"] circle')
+        b.click(f'g.robot[data-robot="{robot}"]')
     elif robot == "any":
         b.click("#task-any")
     else:
         b.click(f'#robots tr[data-key="{robot}"] td:first-child')
     b.wait(f"document.getElementById('task-robot').value === '{robot}'")  # "any": any idle
     for g in goals:
-        b.click(f'circle[data-endpoint="{g}"]')
+        b.click(f'circle[data-endpoint="{g}"]', over="svg#fleet")  # a path may cross it
     assert b.eval("document.getElementById('task-goals').value") == " ".join(goals)
     b.click("#task-submit")
     text = message(b, "accepted task|rejected|did not|no idle")
@@ -360,7 +360,8 @@ def test_dashboard_roster_add_and_remove(site: Site, browser: Any) -> None:
     browser.type("#roster-robot", "r9")
     browser.type("#roster-at", "E126")
     browser.click("#roster-add")
-    assert "add r9" in message(browser, r"roster: |refused|no robot", timeout=15)
+    text = message(browser, r"roster: |refused|no robot", timeout=25)
+    assert text.startswith("roster: add r9: members 5,"), text
     browser.wait("document.getElementById('roster').textContent.includes('r9')", timeout=10)
     # a member that never started: the table says it is silent
     browser.wait(f"{cell('robots', 'r9', 1)} === 'silent'")
@@ -370,5 +371,6 @@ def test_dashboard_roster_add_and_remove(site: Site, browser: Any) -> None:
         "(5 members); nothing sent"
     )
     browser.click("#roster-remove")
-    assert "remove r9" in message(browser, r"roster: remove|refused|no robot", timeout=15)
+    text = message(browser, r"roster: |refused|no robot", timeout=25)
+    assert text.startswith("roster: remove r9: members 4,"), text
     browser.wait("!document.getElementById('roster').textContent.includes('r9')", timeout=10)

@@ -13,14 +13,17 @@ The orders are :mod:`fleet.operator`'s (the same as ``cobra task|robot|fleet``):
 * ``cancel``: ``task_id`` (its robot from the board, or ``robot``);
 * ``pause`` / ``resume``: one robot (``robot``);
 * ``stop`` / ``go``: the whole fleet (every robot it knows, each on its own key);
-* ``add`` / ``remove``: a roster change (``robot``, ``at``: an endpoint), confirmed by
-  the holder's ``roster`` event.
+* ``add`` / ``remove``: a roster change (``robot``, ``at``: an endpoint), checked by
+  :func:`fleet.operator.check_change`, sent as ``roster_change`` sends it and confirmed
+  by the holder's ``roster`` event (:func:`act_roster` says why not through it).
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import secrets
+import time
 from typing import Any, Literal, Protocol
 
 from fleet.bus import Bus
@@ -52,10 +55,14 @@ class Console(Protocol):
 
     async def ask_status(self, timeout: float = 1.0) -> None: ...
 
+    def expect(self, change_id: str) -> asyncio.Future[dict[str, Any]]: ...
+
+    def unexpect(self, change_id: str) -> None: ...
+
 
 MAX_GOALS = 20
 """Stops one task may have."""
-ROSTER_TIMEOUT = 6.0
+ROSTER_TIMEOUT = 15.0
 """Wall seconds a roster change may take to be confirmed."""
 QUERY_TIMEOUT = 3.0
 """Wall seconds a robot has to answer an order."""
@@ -186,8 +193,15 @@ async def act_fleet(console: Console, bus: Bus, operator: str, req: dict[str, An
 
 
 async def act_roster(console: Console, bus: Bus, operator: str, req: dict[str, Any]) -> str:
-    """Add a robot to the roster (standing at endpoint ``at``) or remove one."""
-    from fleet.operator import RosterRefused, check_change, roster_change
+    """Add a robot to the roster (standing at endpoint ``at``) or remove one.
+
+    Checked with :func:`fleet.operator.check_change` against the rosters of the
+    console's statuses, then sent as ``fleet.operator.roster_change`` does (again each
+    second: a holder may be between turns) and confirmed by the holder's event, which the
+    console already follows (``roster_change`` itself first asks ``robots/*/status``,
+    which a secured router leaves unanswered, and subscribes anew on every call)."""
+    from fleet.operator import check_change
+    from token_protocol.token_messages import RosterChange, encode
 
     op = req["op"]
     robot = console.check_robot(req.get("robot"))
@@ -204,16 +218,25 @@ async def act_roster(console: Console, bus: Bus, operator: str, req: dict[str, A
     why = check_change(op, robot, at, console.rosters(), radius)
     if why is not None:
         raise _error(f"{op} {robot}: {why}; nothing sent")
+    change = RosterChange(op=op, robot=robot, change_id=secrets.token_hex(6), t=time.time(),
+                          at=list(at) if at is not None else None)  # fmt: skip
+    done = console.expect(change.change_id)
+    end = time.monotonic() + ROSTER_TIMEOUT
     try:
-        res = await roster_change(bus, console.keys, op, robot, at, operator, ROSTER_TIMEOUT,
-                                  radius)  # fmt: skip
-    except RosterRefused as exc:
-        raise _error(f"{op} {robot}: {exc}; nothing sent") from None
-    await console.ask_status()
-    if not res.ok:
-        raise _error(f"{op} {robot} refused by {res.by_robot}: {res.reason}"
-                     if res.confirmed else res.reason)  # fmt: skip
-    return f"roster: {res.reason} (by {res.by_robot})"
+        while time.monotonic() < end:
+            bus.put(console.keys.roster_by(operator), encode(change))
+            try:
+                ev = await asyncio.wait_for(asyncio.shield(done), timeout=1.0)
+            except TimeoutError:
+                continue
+            reason = str(ev.get("reason") or "")
+            if ev.get("kind") == "rejected" or ev.get("refused"):
+                raise _error(f"{op} {robot} refused by {ev.get('robot')}: {reason}")
+            await console.ask_status()
+            return f"roster: {reason} (by {ev.get('robot')})"
+    finally:
+        console.unexpect(change.change_id)
+    raise _error(f"no robot confirmed '{op} {robot}' within {ROSTER_TIMEOUT:g} s")
 
 
 ACTIONS = {

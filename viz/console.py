@@ -42,7 +42,7 @@ from viz.board import Board
 READ_ONLY = "read-only: the viewer may not act (name an operator with a certificate)"
 NON_OPERATORS = frozenset({"viewer", "world", "monitor", "router"})
 """Identities of a certificates folder that are never operators."""
-ACTION_TIMEOUT = 8.0
+ACTION_TIMEOUT = 20.0
 """Wall seconds a page's action may take (the fleet's answer included)."""
 STATUS_TIMEOUT = 2.5
 """Wall seconds the robots have to answer a status query (a loaded host is slow)."""
@@ -85,6 +85,7 @@ class Console:
         )
         self._poller: asyncio.Task[None] | None = None
         self.alive: set[str] = set()
+        self._waiting: dict[str, asyncio.Future[dict[str, Any]]] = {}
         self.actions: dict[str, Act] = dict(ACTIONS)
 
     @property
@@ -103,9 +104,24 @@ class Console:
         self._poller = asyncio.ensure_future(self._poll())
 
     def on_event(self, key: str, data: bytes) -> None:
-        """A robot's event (on the loop)."""
+        """A robot's event (on the loop); it ends a wait of :meth:`expect` if it names one."""
         with self.lock:
             self.board.on_event(key, data, time.monotonic())
+        if self._waiting:
+            d = load(data)
+            fut = self._waiting.get(str(d.get("task_id"))) if isinstance(d, dict) else None
+            if fut is not None and not fut.done() and d.get("kind") in ("roster", "rejected"):
+                fut.set_result(d)
+
+    def expect(self, change_id: str) -> asyncio.Future[dict[str, Any]]:
+        """A future for the ``roster`` (or ``rejected``) event of change ``change_id``."""
+        assert self.loop is not None
+        fut = self._waiting[change_id] = self.loop.create_future()
+        return fut
+
+    def unexpect(self, change_id: str) -> None:
+        """Stop waiting for change ``change_id``."""
+        self._waiting.pop(change_id, None)
 
     async def _poll(self) -> None:
         while True:

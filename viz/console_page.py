@@ -62,7 +62,9 @@ CSS = """
         background: #fff; }
 #side h3 { margin: 10px 0 4px; font-size: 13px; }
 #side table { border-collapse: collapse; width: 100%; font: 12px ui-monospace, monospace; }
-#side th, #side td { border-bottom: 1px solid #eee; padding: 2px 4px; text-align: left; }
+#side th, #side td { border-bottom: 1px solid #eee; padding: 2px 4px; text-align: left;
+                     white-space: nowrap; }
+#side section { overflow-x: auto; }
 #side label { margin-right: 8px; }
 #side .right { float: right; }
 .msg { min-height: 18px; margin: 6px 0; padding: 3px 6px; border-radius: 3px; }
