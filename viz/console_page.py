@@ -29,7 +29,8 @@ SIDE = """<div id="side">
  <button id="fleet-resume" class="act">resume fleet</button></span></section>
 <div id="msg" class="msg"></div>
 <section><h3>Robots</h3><table id="robots"><thead><tr><th>robot</th><th>state</th>
-<th>task</th><th>position</th><th>heard</th><th>late</th><th>paused</th><th></th></tr>
+<th>task</th><th>position</th><th title="since its status last answered">heard</th>
+<th>late</th><th>paused</th><th></th></tr>
 </thead><tbody></tbody></table></section>
 <section id="new-task"><h3>New task</h3>
 <label>robot <select id="task-robot"><option value="any">any idle</option></select></label>
@@ -58,7 +59,7 @@ BODY = f'<div id="main"><div id="left">{MAP_BODY}</div>{SIDE}</div>'
 CSS = """
 #main { display: flex; height: 100vh; }
 #left { flex: 1; min-width: 300px; }
-#side { width: 640px; overflow-y: auto; border-left: 1px solid #ccc; padding: 6px 10px;
+#side { width: 680px; overflow-y: auto; border-left: 1px solid #ccc; padding: 6px 10px;
         background: #fff; }
 #side h3 { margin: 10px 0 4px; font-size: 13px; }
 #side table { border-collapse: collapse; width: 100%; font: 12px ui-monospace, monospace; }
@@ -144,9 +145,8 @@ function render(b) {
   sync($("robots").tBodies[0], b.robots.map(r => Object.assign({key: r.id,
         cls: r.stale ? "stale" : ""}, r)),
        r => [r.id, robotState(r), r.task ? r.task + (r.goal ? " → " + r.goal : "") : "",
-             r.x === null || r.state === "idle" ? esc(r.at) : `(${fmt(r.x)}, ${fmt(r.y)})` +
-               (r.at ? " → " + r.at : ""),
-             r.heard_s === null ? "never" : r.heard_s.toFixed(1) + " s ago",
+             r.x === null || r.state === "idle" ? esc(r.at) : `(${fmt(r.x)}, ${fmt(r.y)})`,
+             r.heard_s === null ? "never" : r.heard_s.toFixed(1) + " s",
              [r.late === "stop" ? "stopped" : r.late ? r.late.replace("yield", "yields") : "",
               r.late ? "late-" + r.late.split(" ")[0] : ""],
              [r.paused ? "by " + r.holds.join(", ") : "", r.paused ? "paused" : ""]],
