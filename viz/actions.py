@@ -157,9 +157,9 @@ async def act_robot(console: Console, bus: Bus, operator: str, req: dict[str, An
 async def act_fleet(console: Console, bus: Bus, operator: str, req: dict[str, Any]) -> str:
     """Stop (pause every robot, as a fleet stop) or resume the fleet.
 
-    Each known robot is asked on its own task key (``fleet.operator.fleet_command`` asks
-    ``robots/*/task/<by>`` at once, and a secured router drops a robot's reply on that
-    wildcard key)."""
+    Each robot the console knows of is asked on its own task key (as
+    ``fleet.operator.fleet_command`` does with one query on ``robots/*/task/<by>``), so
+    a known robot that does not answer is named in the answer."""
     from fleet.messages import CommandAnswer, RobotCommand
 
     stop = req["op"] == "stop"
@@ -198,8 +198,8 @@ async def act_roster(console: Console, bus: Bus, operator: str, req: dict[str, A
     Checked with :func:`fleet.operator.check_change` against the rosters of the
     console's statuses, then sent as ``fleet.operator.roster_change`` does (again each
     second: a holder may be between turns) and confirmed by the holder's event, which the
-    console already follows (``roster_change`` itself first asks ``robots/*/status``,
-    which a secured router leaves unanswered, and subscribes anew on every call)."""
+    console already follows (``roster_change`` itself asks every status again and
+    subscribes anew on every call, and the bus cannot unsubscribe)."""
     from fleet.operator import check_change
     from token_protocol.token_messages import RosterChange, encode
 

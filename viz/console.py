@@ -170,9 +170,9 @@ class Console:
         return sorted(names)
 
     async def ask_status(self, timeout: float = 1.0) -> None:
-        """Ask every known robot for its status, into the board: one query per robot (a
-        robot answers on the key it was asked on, and a secured router lets robot rX
-        answer only on its own key, so a ``robots/*/status`` query gets no answer there)."""
+        """Ask every known robot for its status, into the board: one query per robot, on
+        its own key (the answer's key names the robot its payload must name; a robot
+        that stops answering goes stale in the table)."""
         if self.bus is None:
             return  # not connected yet
         asks = [self.query(self.keys.status(r), None, timeout) for r in self.robots_known()]
