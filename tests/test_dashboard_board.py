@@ -55,8 +55,21 @@ def test_board_follows_task_events_and_keeps_history() -> None:
     b.on_event(K.events("r2"), ev("r2", "reached", 6.0, task_id="m", stop=0, stops=2), 11.2)
     queue, history = b.task_lists()
     assert [(t["task_id"], t["state"], t["t"]) for t in history] == [("a", "arrived", 9.0)]
-    assert queue[0]["goal"] == "E1 → E3" and queue[0]["times"]["stop 1"] == 6.0
+    assert queue[0]["goal"] == "E1 → E3" and queue[0]["times"]["reached 0"] == 6.0
     assert b.fleet_t == 9.5 and b.bad == 0
+    # the robot's own records (robots/<id>/tasks): an older one changes nothing, a newer
+    # one (a task the events never showed, or that ended since) is taken
+    rec = {"task_id": "a", "robot": "r1", "goal": "E5", "state": "departed", "t": 2.5,
+           "times": {"accepted": 1.0}}  # fmt: skip
+    b.on_task_record(rec)
+    assert b.tasks["a"]["state"] == "arrived"
+    b.on_task_record(rec | {"task_id": "old", "state": "cancelled", "t": 0.5,
+                            "reason": "cancelled by alice"})  # fmt: skip
+    b.on_task_record({"task_id": "x", "robot": "r1", "state": "flying", "t": 1.0})
+    queue, history = b.task_lists()
+    assert [(t["task_id"], t["state"]) for t in history] == [("a", "arrived"),
+                                                              ("old", "cancelled")]  # fmt: skip
+    assert history[1]["reason"] == "cancelled by alice" and b.bad == 1
 
 
 def test_board_drops_what_names_another_robot_and_reads_wildcard_status_answers() -> None:

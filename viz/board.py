@@ -8,7 +8,8 @@ dropped and counted in ``bad``, as is one that does not parse.
 
 A task's state follows its robot's events as the robot's own task book does (accepted,
 queued, planned, departed, then arrived, rejected or cancelled); ``times`` holds the fleet
-time it first entered each state (and ``stop N`` when it reached stop N of several). A
+time it first entered each state (and ``reached I`` when it reached stop I, from 0, of
+several, as the robot's record says). A
 record from the robot (its task-state answer) replaces
 what the events said when it is newer (its ``t``).
 """
@@ -90,7 +91,7 @@ class Board:
             kind = "accepted"  # the plan was withdrawn: it waits for the token again
         if kind == "reached" and tid in self.tasks and isinstance(d.get("stop"), int):
             # a stop of several but the last: the state stays
-            self.tasks[tid]["times"].setdefault(f"stop {d['stop'] + 1}", t)
+            self.tasks[tid]["times"].setdefault(f"reached {d['stop']}", t)
             return
         if kind not in TASK_KINDS:
             return
@@ -129,8 +130,8 @@ class Board:
             self.bad += 1
             return
         old = self.tasks.get(tid)
-        if old is not None and old["robot"] == robot and old["t"] > t:
-            return
+        if old is not None and old["robot"] == robot and old["t"] >= t:
+            return  # the events said as much, or more
         got = rec.get("times")
         times: dict[str, Any] = got if isinstance(got, dict) else {}
         goals = rec.get("goals")

@@ -2,8 +2,9 @@
 
 :class:`Console` runs on the view process's asyncio loop beside a
 :class:`viz.live.LiveView`. It asks every robot it knows of (liveliness, roster, poses,
-events) for its status once a second (one query per robot, never blocking the loop: the
-replies come on Zenoh's threads and are posted to it), keeps the robots' events, and
+events) for its status once a second and for its task records every few seconds (one
+query per robot, never blocking the loop: the replies come on Zenoh's threads and are
+posted to it), keeps the robots' events, and
 answers the page's actions (``POST /api/action``, from the HTTP server's threads: each is
 handed to the loop and waited for there, with a time-out, so the loop never waits for
 the page).
@@ -47,6 +48,8 @@ ACTION_TIMEOUT = 20.0
 STATUS_TIMEOUT = 2.5
 """Wall seconds the robots have to answer a status query (a loaded host is slow)."""
 POLL_S = 1.0
+TASKS_EVERY = 5
+"""Every how many status rounds the robots' task records are asked too."""
 """How often the robots' statuses are asked (wall s)."""
 
 
@@ -124,11 +127,15 @@ class Console:
         self._waiting.pop(change_id, None)
 
     async def _poll(self) -> None:
+        rounds = 0
         while True:
             try:
                 await self.ask_status(STATUS_TIMEOUT)
+                if rounds % TASKS_EVERY == 0:
+                    await self.ask_tasks(STATUS_TIMEOUT)
             except Exception as exc:  # noqa: BLE001 - a failed round is only skipped
                 print(f"console: status round failed: {exc!r}"[:200], file=sys.stderr)
+            rounds += 1
             await asyncio.sleep(POLL_S)
 
     def query(self, selector: str, payload: bytes | None, timeout: float,
@@ -180,6 +187,23 @@ class Console:
             for key, data in replies:
                 with self.lock:
                     self.board.on_status(key, data, time.monotonic())
+
+    async def ask_tasks(self, timeout: float = 1.0) -> None:
+        """Ask every known robot for its task records (``robots/<id>/tasks``), into the
+        board: the history of tasks whose events came before the console listened."""
+        if self.bus is None:
+            return
+        robots = self.robots_known()
+        asks = [self.query(self.keys.task_list(r), None, timeout) for r in robots]
+        for robot, replies in zip(robots, await asyncio.gather(*asks), strict=True):
+            for key, data in replies:
+                recs = load(data)
+                if robot_of(key) != robot or not isinstance(recs, list):
+                    continue
+                with self.lock:
+                    for rec in recs:
+                        if isinstance(rec, dict) and rec.get("robot") == robot:
+                            self.board.on_task_record(rec)
 
     async def bus_for(self, operator: str) -> Bus:
         """The session acting as ``operator`` (opened on first use in secure mode)."""
