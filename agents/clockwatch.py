@@ -30,6 +30,20 @@ CLOCK_PING: Final[float] = 2.0
 """How often (wall s) every agent puts an empty clock ping for the router to stamp: so
 that even the idle holder, which hears no one else, keeps being measured."""
 
+PINGS_HEARD: Final[float] = 2.0
+"""About how many clock pings a second a robot of a large fleet hears from the others in
+all (issue 27): each robot pings every ``n / PINGS_HEARD`` s when it sees ``n`` others,
+so the fleet delivers ~``PINGS_HEARD`` per robot and second (100/s at 50 robots) instead
+of ``n / CLOCK_PING`` (1250/s), still ~20 samples per :data:`CLOCK_WINDOW`."""
+
+
+def ping_interval(peers: int, u: float = 0.5) -> float:
+    """Wall seconds to a robot's next clock ping when it sees ``peers`` other live robots:
+    :data:`CLOCK_PING`, or ``peers / PINGS_HEARD`` if longer, times ``0.5 + u`` for a
+    ``u`` drawn from [0, 1) (robots started together do not ping in bursts)."""
+    return max(CLOCK_PING, peers / PINGS_HEARD) * (0.5 + u)
+
+
 CLOCK_WINDOW: Final[float] = 10.0
 """The agents' window (wall s): a robot is judged on its best sample of the last 10 s, so
 a loaded machine that delays every sample for a moment raises no false alarm."""

@@ -19,6 +19,7 @@ import functools
 import gc
 import json
 import os
+import random
 import signal
 import sys
 import threading
@@ -30,7 +31,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from agents.agent_core import AgentConfig, Plan
-from agents.clockwatch import CLOCK_BOUND, CLOCK_PING, CLOCK_WINDOW
+from agents.clockwatch import CLOCK_BOUND, CLOCK_WINDOW, ping_interval
 from agents.inbox import Inbox
 from agents.journal import Journal, read_journal, write_journal
 from agents.marker import Marker, boot_id, judge, read_marker, write_marker
@@ -358,7 +359,8 @@ class AgentProcess:
         next_ping = 0.0
         while not self.stop.is_set():
             if time.monotonic() >= next_ping:  # the others' clock check (agents/clockwatch)
-                next_ping = time.monotonic() + CLOCK_PING
+                gap = ping_interval(len(self.node.token.live), random.random())
+                next_ping = time.monotonic() + gap
                 self.bus.put(self.keys.clock_of(self.robot), b"")
             with self.mutex:
                 self._drain()

@@ -89,3 +89,19 @@ def test_the_agent_keeps_the_bound_in_its_departures_and_compaction() -> None:
     rc = cfg.robot_config(0.5)
     assert rc.clock_bound == CLOCK_BOUND * 4.0 and rc.token.keep == CLOCK_BOUND * 4.0
     assert rc.clock_window == CLOCK_WINDOW * 4.0
+
+
+def test_a_large_fleet_pings_less_but_every_robot_still_hears_enough() -> None:
+    """Small fleets ping every CLOCK_PING s (spread by the random factor); with n peers a
+    robot hears n / mean interval pings a second: about PINGS_HEARD, never below the
+    window's min_samples (3 per CLOCK_WINDOW) even at the slowest factor."""
+    from agents.clockwatch import CLOCK_PING, PINGS_HEARD, ping_interval
+
+    assert ping_interval(0) == ping_interval(4) == CLOCK_PING
+    assert ping_interval(3, 0.0) == CLOCK_PING / 2 and ping_interval(3, 0.999) < 1.5 * CLOCK_PING
+    for n in (5, 49, 999):
+        heard = n / ping_interval(n)  # the factor's mean is 1
+        assert heard <= max(PINGS_HEARD, n / CLOCK_PING) + 1e-9
+        slowest = n / ping_interval(n, 0.999999) * CLOCK_WINDOW
+        assert slowest >= 3
+    assert 49 / ping_interval(49) == PINGS_HEARD  # 100 deliveries a second at 50 robots
