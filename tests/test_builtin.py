@@ -176,7 +176,6 @@ def test_built_in_sites_are_cached_per_host(tmp_path, monkeypatch) -> None:
     the generated one, without building (and so without the geometry library)."""
     import numpy as np
 
-
     monkeypatch.setenv("COBRA_CACHE_DIR", str(tmp_path))
     stale = b.cache_file("hall").with_name("hall-0000000000000000.json")
     stale.parent.mkdir(parents=True)

@@ -14,4 +14,3 @@ def test_handover_and_bare_round_are_timed() -> None:
     h, r = out["handover"], out["round"]
     assert 0 < h["p50_ms"] <= h["p99_ms"] and 0 < r["p50_ms"] <= r["p99_ms"]
     assert abs(r["bytes"] - h["bytes"]) < 200
-
