@@ -321,7 +321,7 @@ class SippPlanner(DrivenClock):
         self._cell = max(0.5, med + 2.0 * self.params.radius)
         self._vbox = np.vstack((rm.pos.T, rm.pos.T))  # vertices as point boxes
         self._qbox = np.hstack((self._ebox, self._vbox))  # elements: edges, then vertices
-        self._to: dict[int, tuple[F, list[float]]] = {}
+        self._to: dict[int, F] = {}
         self._from: dict[int, F] = {}
 
     # ------------------------------------------------------------------ tables
@@ -370,15 +370,21 @@ class SippPlanner(DrivenClock):
         return q[once], items[once]
 
     def _dist_to(self, goal: int) -> tuple[F, list[float]]:
+        """Shortest-path times to ``goal`` as an array and as a list (for the A*). Only
+        the array is kept: a list of floats costs four times its memory (~340 KB per goal
+        on warehouse-xxl, 0.5 GB for all 1466 goals), and making it again from the
+        array gives the same floats."""
         got = self._to.get(goal)
         if got is None:
-            d = _dijkstra(self._preds, goal)
-            got = self._to[goal] = (np.asarray(d), d)
-        return got
+            got = self._to[goal] = np.asarray(_dijkstra(self._preds, goal))
+        return got, got.tolist()
 
     def _dist_from(self, start: int) -> F:
         if not self.roadmap.oneway_from:  # two-way roadmap: from = to
-            return self._dist_to(start)[0]
+            got = self._to.get(start)
+            if got is None:
+                got = self._to[start] = np.asarray(_dijkstra(self._preds, start))
+            return got
         got = self._from.get(start)
         if got is None:
             got = self._from[start] = np.asarray(_dijkstra(self._succ, start))
