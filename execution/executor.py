@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass, field
 
 from execution.delays import Delays, ScriptedStop
-from execution.planning_view import lateness, predicted_times
+from execution.planning_view import predicted_times
 from execution.precedence import SUB, Allowed, Node, PrecedenceGraph, allowed, find_cycle
 from planner.planners import PLANNING_WINDOW
 from planner.trajectory import Trajectory
@@ -124,13 +124,6 @@ class Executor:
     horizon: float = PLANNING_WINDOW
     """A switched stretch must be planned to end within this (s, the planning window: a
     plan committed later departs after it, so it cannot close a cycle through it)."""
-
-    retiming: bool = False
-    """Re-time a late body's remaining occurrences to when it is predicted to run them
-    (:meth:`PrecedenceGraph.retime`), when it is ``retime_late_s`` or more behind."""
-    retime_late_s: float = 1.0
-    retimes: int = 0
-    """Re-timings done."""
 
     def __post_init__(self) -> None:
         self.graph = PrecedenceGraph(self.radius, self.delta, self.sub)
@@ -288,8 +281,6 @@ class Executor:
         self._note(robot, "delayed", now, why, d)
         if math.isfinite(b.stop_end):
             self._wake(robot, b.stop_end)
-            if self.retiming:
-                self._retime(robot, now, b.stop_end)
 
     def _drive(self, robot: str, b: _Body, now: float) -> bool:
         """Move along the current piece up to ``now``; True once it is finished.
@@ -354,8 +345,6 @@ class Executor:
                 b.waiting = block
                 for n in block:
                     self._waiters.setdefault(n, set()).add(robot)
-                if self.retiming:
-                    self._retime(robot, now, self._release(block, now))
                 return
             if b.waiting:
                 b.waiting = []
@@ -391,43 +380,12 @@ class Executor:
                 done = True
         return done
 
-    def _release(self, block: list[Node], now: float) -> float:
-        """When the occurrences ``block`` are predicted to be left (their planned ends,
-        as late as their robots are now)."""
-        g, t = self.graph, now
-        for n in block:
-            o = g.occ(n)
-            if math.isfinite(o.t1):
-                t = max(t, o.t1 + self.late(n[0], now))
-        return t
-
-    def _retime(self, robot: str, now: float, resume: float | None) -> bool:
-        """Re-time ``robot``'s remaining occurrences to its predicted times (from its
-        progress; ``resume``: when it goes on) if it is ``retime_late_s`` or more late;
-        robots waiting for one of them look again."""
-        g = self.graph
-        c, seq = g.cur[robot], g.seq[robot]
-        if c + 1 >= len(seq):
-            return False
-        ts = predicted_times(seq, c, self.entered[robot], now, resume)
-        if lateness(seq[c:], ts) < self.retime_late_s:
-            return False
-        if not g.retime(robot, ts[1:]):
-            return False
-        self.retimes += 1
-        for n in [n for n in self._waiters if n[0] == robot and n[1] > c]:
-            for w in sorted(self._waiters.pop(n)):
-                self._wake(w, now, robot)
-        return True
-
     def _enter(self, robot: str, b: _Body, now: float) -> None:
         g = self.graph
         left = (robot, g.cur[robot])
         self._knot(b, now, b.pos)
         g.leave(robot)
         self.entered[robot] = now
-        if self.retiming and now - g.occ((robot, g.cur[robot])).t0 >= self.retime_late_s:
-            self._retime(robot, now, None)
         if self.keep_progress:
             self.progress.append(Progress(robot, left[1], now, b.knots[b.sent :]))
             b.sent = len(b.knots) - 1

@@ -214,10 +214,6 @@ class PrecedenceGraph:
     """Meetings turned round (:meth:`switch`)."""
     refused: int = 0
     """Switches refused because they could have closed a cycle (or the search was cut)."""
-    retimed: int = 0
-    """Re-timings kept (:meth:`retime`)."""
-    retime_refused: int = 0
-    """Re-timings refused because they could have closed a cycle (or the search was cut)."""
     turn_overlaps: bool = True
     """Turn an overlap edge round when it would close a cycle. A graph that is one of many
     (each robot's own, :mod:`execution.tracking`) must not: whether an edge closes a cycle
@@ -284,83 +280,6 @@ class PrecedenceGraph:
             raise ValueError(f"precedence: {robot} has no occurrence after {c}")
         self.cur[robot] = c + 1
         return (robot, c + 1)
-
-    def retime(self, robot: str, times: list[tuple[float, float]], budget: int = 20000) -> bool:
-        """Give ``robot``'s occurrences after the one it is in the planned intervals
-        ``times`` (same geometry; a late body's predicted times): they are forgotten and
-        appended again, so every conflicting pair with them is ordered anew by planned
-        time, exactly as a commit orders it (an occurrence already entered goes first).
-        Kept only if no cycle of the event graph is reachable from "enter" its next
-        occurrence (every new cycle would be; a search of more than ``budget`` events
-        refuses); False: refused, nothing changed."""
-        seq, c = self.seq[robot], self.cur[robot]
-        if len(times) != len(seq) - c - 1:
-            raise ValueError("precedence: retime needs times for every occurrence after cur")
-        if not times:
-            return False
-        tail = seq[c + 1 :]
-        old = self._incident(robot, c + 1)
-        old_c = set(self.succs.get((robot, c), ()))
-        new = [Occurrence(t0, t1, o.a, o.b) for o, (t0, t1) in zip(tail, times, strict=True)]
-        self._replace_tail(robot, c, new)
-        if not self._cycle_from((robot, c + 1), budget):
-            self.retimed += 1
-            return True
-        for i in range(c + 1, len(seq)):
-            self._forget((robot, i))
-        for q in set(self.succs.get((robot, c), ())) - old_c:
-            self.succs[(robot, c)].discard(q)
-            self.preds[q].discard((robot, c))
-        del seq[c + 1 :]
-        seq.extend(tail)
-        self._arr.pop(robot, None)
-        for p, q in old:
-            self.preds.setdefault(q, set()).add(p)
-            self.succs.setdefault(p, set()).add(q)
-        self.retime_refused += 1
-        return False
-
-    def _replace_tail(self, robot: str, c: int, new: list[Occurrence]) -> None:
-        """``robot``'s occurrences after ``c`` become ``new``, ordered anew."""
-        seq = self.seq[robot]
-        lost: set[Node] = set()
-        for i in range(c + 1, len(seq)):
-            lost |= self._forget((robot, i))
-        del seq[c + 1 :]
-        self._arr.pop(robot, None)
-        self._restore(robot, {q for q in lost if q[0] != robot})
-        self._append(robot, new)
-
-    def _incident(self, robot: str, i0: int) -> list[tuple[Node, Node]]:
-        """Every edge touching ``robot``'s occurrences from ``i0`` on."""
-        out: list[tuple[Node, Node]] = []
-        for i in range(i0, len(self.seq[robot])):
-            n = (robot, i)
-            out += [(p, n) for p in self.preds.get(n, ())]
-            out += [(n, q) for q in self.succs.get(n, ())]
-        return out
-
-    def _cycle_from(self, root: Node, budget: int) -> bool:
-        """Is a cycle of the event graph reachable from "enter ``root``" (True also when
-        the search needs more than ``budget`` events)?"""
-        state: dict[Node, int] = {root: 1}
-        stack: list[tuple[Node, Iterator[Node]]] = [(root, iter(self.after(root)))]
-        while stack:
-            n, it = stack[-1]
-            nxt = next(it, None)
-            if nxt is None:
-                state[n] = 2
-                stack.pop()
-                continue
-            s = state.get(nxt, 0)
-            if s == 1:
-                return True
-            if s == 0:
-                if len(state) >= budget:
-                    return True
-                state[nxt] = 1
-                stack.append((nxt, iter(self.after(nxt))))
-        return False
 
     # --------------------------------------------------------------- switching
     def meeting(self, first: str, late: str, t_end: float) -> Meeting | None:
