@@ -6,7 +6,8 @@ bodies exactly on their plans (``plan``, no delays), by precedence without delay
 precedence with the planning view (``view``: late robots' predicted motion as extra
 obstacles, from their progress; ``view-stops``: also knowing when a stopped body goes on)
 by precedence with switchable order (``switch``: an on-time robot passes a meeting
-first when the late one has not reached it, :meth:`execution.precedence.PrecedenceGraph.switch`),
+first when the late one has not reached it, :meth:`execution.precedence.PrecedenceGraph.switch`;
+``switch-long``: a stretch goes on over a whole passage through the late robot's path),
 both (``view+switch``), and by the clock (``timed``). Every run's executed motion is
 judged with :func:`planner.collision.check_all`. Planning costs no virtual time
 (``planning_cost="zero"``), so the runs are deterministic per seed. The planner is the
@@ -30,13 +31,20 @@ from typing import Any
 from planner.planners import DEFAULT_PLANNER, PLANNERS
 
 MODES = (
-    "plan", "precedence-0", "precedence", "view", "view-stops", "switch", "view+switch", "timed"
+    "plan", "precedence-0", "precedence", "view", "view-stops", "switch", "switch-long",
+    "view+switch", "timed",
 )  # fmt: skip
+SWITCH_EXTEND = 10.0
+"""``switch-long``: a switched stretch may go on this many s past the horizon, so that it
+never ends in the middle of a passage (:meth:`execution.precedence.PrecedenceGraph.meeting`)."""
 
 
-def one(job: tuple[str, int, int, str, str, float, str]) -> dict[str, Any]:
-    """One run: (env, robots, seed, mode, stops, max_time, planner) -> a row."""
-    from evaluation.fastsim import run_cobra
+Job = tuple[str, int, int, str, str, float, str]
+"""(env, robots, seed, mode, stops, max_time, planner)."""
+
+
+def setup(job: Job) -> tuple[Any, Any, Any]:
+    """The environment, :class:`simulator.runs.SimConfig` and planner of one run."""
     from execution.delays import DelayConfig
     from planner.envjson import load_environment
     from planner.planners import make_planner
@@ -45,10 +53,10 @@ def one(job: tuple[str, int, int, str, str, float, str]) -> dict[str, Any]:
 
     env_name, n, seed, mode, stops, max_time, planner_name = job
     env = load_environment(env_name)
-    late = mode in ("precedence", "view", "view-stops", "switch", "view+switch", "timed")
+    late = mode not in ("plan", "precedence-0")
     delays = DelayConfig.parse(stops, seed=seed) if late else None
     execution = {"plan": "plan", "timed": "timed"}.get(mode, "precedence")
-    if mode.endswith("switch"):
+    if "switch" in mode:
         execution = "switch"
     params = TerpParams(radius=env.robot.radius, vmax=env.robot.vmax)
     planner = make_planner(planner_name, env.roadmap, params, clock=time.monotonic)
@@ -63,8 +71,17 @@ def one(job: tuple[str, int, int, str, str, float, str]) -> dict[str, Any]:
         view_stop_ends=mode == "view-stops",
         fail_on_collision=False,
     )
+    return env, cfg, planner
+
+
+def one(job: Job) -> dict[str, Any]:
+    """One run: (env, robots, seed, mode, stops, max_time, planner) -> a row."""
+    from evaluation.fastsim import run_cobra
+
+    env_name, n, seed, mode, _stops, _max_time, planner_name = job
+    env, cfg, planner = setup(job)
     t0 = time.perf_counter()
-    r = run_cobra(env, cfg, planner)
+    r = run_cobra(env, cfg, planner, switch_extend=SWITCH_EXTEND if mode == "switch-long" else 0.0)
     s = r.summary()
     return {
         "env": env_name, "robots": n, "seed": seed, "mode": mode, "planner": planner_name,
@@ -115,7 +132,7 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out) + "\n"
 
 
-DELAYED = ("precedence", "view", "view-stops", "switch", "view+switch")
+DELAYED = ("precedence", "view", "view-stops", "switch", "switch-long", "view+switch")
 """The modes with delays executed by precedence (their cost of delays is compared)."""
 
 
@@ -175,6 +192,7 @@ LABELS = {
     "view": "precedence + planning view, with delays",
     "view-stops": "precedence + view knowing stop ends",
     "switch": "precedence, switchable order",
+    "switch-long": "switchable order, stretches over whole passages",
     "view+switch": "switchable order + planning view",
     "timed": "timed, with delays (collides)",
 }

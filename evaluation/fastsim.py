@@ -36,7 +36,7 @@ from agents.agent_core import (
 )
 from evaluation.fifo_token import LocalToken
 from execution.delays import Delays
-from execution.executor import Executor
+from execution.executor import Executor, Wait
 from execution.planning_view import forecast, late_view
 from execution.precedence import PrecedenceGraph
 from fleet.messages import Event, TokenLog
@@ -55,10 +55,16 @@ from simulator.taskstream import ThesisTasks
 
 
 def run_cobra(
-    env: Environment, cfg: SimConfig, planner: BestResponsePlanner | None = None
+    env: Environment,
+    cfg: SimConfig,
+    planner: BestResponsePlanner | None = None,
+    wait_log: list[Wait] | None = None,
+    switch_extend: float = 0.0,
 ) -> RunResult:
     """Simulate one COBRA run (``planner``: TERP if none is given); raises
-    :class:`CollisionError` if trajectories collide."""
+    :class:`CollisionError` if trajectories collide. ``wait_log``: filled with every wait
+    by precedence (:attr:`execution.executor.Executor.wait_log`); ``switch_extend``: with
+    ``execution="switch"``, :attr:`execution.executor.Executor.switch_extend`."""
     wall0 = time.perf_counter()
     params = TerpParams(delta=cfg.delta, radius=env.robot.radius, vmax=env.robot.vmax)
     if planner is None or planner.params != params:
@@ -93,6 +99,8 @@ def run_cobra(
             cfg.execution in ("precedence", "switch"),
             switching=cfg.execution == "switch",
             horizon=cfg.window,
+            wait_log=wait_log,
+            switch_extend=switch_extend,
         )
     for robot_id, agent in agents.items():
         if recorder is not None:

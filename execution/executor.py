@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from execution.delays import Delays, ScriptedStop
 from execution.planning_view import predicted_times
@@ -70,6 +70,29 @@ class Event:
     robot: str
     by: str
     state: tuple[int, bool, float, float, int]
+
+
+@dataclass(frozen=True)
+class Wait:
+    """One wait by precedence (:attr:`Executor.wait_log`): ``robot`` stood at a boundary
+    from ``t0`` to ``t1`` for ``blocker``'s occurrence ``index``. When it began: the
+    blocker was ``state`` (``stopped``, ``waiting`` itself, ``moving`` or ``standing``),
+    ``inside`` that occurrence or ``ahead`` s of planned time before it, ``late`` s behind
+    its plan; ``depth``: the chain of waits from ``robot`` to the first robot not waiting
+    (1: the blocker does not wait); ``kind``: how the two paths meet there (``cross``,
+    ``follow``, ``head-on``, or ``stand`` when either is not moving)."""
+
+    robot: str
+    t0: float
+    t1: float
+    blocker: str
+    index: int
+    state: str
+    inside: bool
+    ahead: float
+    late: float
+    depth: int
+    kind: str
 
 
 @dataclass
@@ -125,6 +148,14 @@ class Executor:
     """A switched stretch must be planned to end within this (s, the planning window: a
     plan committed later departs after it, so it cannot close a cycle through it)."""
 
+    switch_extend: float = 0.0
+    """With ``switching``: a stretch that would end in the middle of a passage through the
+    late robot's path goes on over it, up to this many s past the horizon
+    (:meth:`PrecedenceGraph.meeting`'s ``extend``; 0: cut at the horizon)."""
+    wait_log: list[Wait] | None = None
+    """If a list: every wait by precedence is appended when it ends (for the analysis of
+    where delays cost, :mod:`evaluation.delay_waits`)."""
+
     def __post_init__(self) -> None:
         self.graph = PrecedenceGraph(self.radius, self.delta, self.sub)
         self.bodies: dict[str, _Body] = {}
@@ -132,6 +163,7 @@ class Executor:
         self._n = 0
         self._waiters: dict[Node, set[str]] = {}
         self.now = 0.0
+        self._open: dict[str, Wait] = {}
         self.entered: dict[str, float] = {}
         """When each robot entered the occurrence it is in (its progress, as published)."""
 
@@ -338,6 +370,8 @@ class Executor:
             if block and self.switching and self._switch(robot, block, now):
                 block = g.waiting_for((robot, c + 1))
             if block:
+                if not b.waiting and self.wait_log is not None:
+                    self._open[robot] = self._wait(robot, block[0], now)
                 if not b.waiting:
                     b.wait_since = now
                     who = ", ".join(sorted({n[0] for n in block}))
@@ -347,6 +381,9 @@ class Executor:
                     self._waiters.setdefault(n, set()).add(robot)
                 return
             if b.waiting:
+                w = self._open.pop(robot, None)
+                if w is not None and self.wait_log is not None:
+                    self.wait_log.append(replace(w, t1=now))
                 b.waiting = []
                 last = self.notes[-1] if self.notes else None
                 if now - b.wait_since < 1e-6 and last is not None and last.robot == robot:
@@ -355,12 +392,53 @@ class Executor:
                     self._note(robot, "resumed", now, "precedence", now - b.wait_since)
         self._enter(robot, b, now)
 
-    def _switch(self, robot: str, block: list[Node], now: float) -> bool:
-        """Try to pass each late robot in ``block`` first; True if any meeting turned."""
+    def _state(self, robot: str, now: float) -> str:
+        b = self.bodies[robot]
+        if b.stop_end > now:
+            return "stopped"
+        return "waiting" if b.waiting else ("moving" if b.moving else "standing")
+
+    def _wait(self, robot: str, n: Node, now: float) -> Wait:
+        """A wait of ``robot`` for occurrence ``n`` beginning ``now``, classified."""
+        g, lr = self.graph, n[0]
+        cl = g.cur[lr]
+        depth, r, seen = 1, lr, {robot, lr}
+        while self.bodies[r].waiting:
+            r = self.bodies[r].waiting[0][0]
+            if r in seen:
+                break
+            seen.add(r)
+            depth += 1
+
+        def heading(rr: str, i: int) -> float | None:
+            seq = g.seq[rr]
+            for o in seq[i : i + 4]:
+                if o.moving:
+                    return math.atan2(o.b[1] - o.a[1], o.b[0] - o.a[0])
+            return None
+
+        hx, hl = heading(robot, g.cur[robot] + 1), heading(lr, n[1])
+        kind = "stand"
+        if hx is not None and hl is not None:
+            d = abs((hx - hl + math.pi) % (2 * math.pi) - math.pi)
+            kind = "follow" if d < 0.5 else ("head-on" if d > math.pi - 0.5 else "cross")
+        ahead = max(0.0, g.occ(n).t0 - g.occ((lr, cl)).t0)
+        st = self._state(lr, now)
+        return Wait(
+            robot, now, now, lr, n[1], st, n[1] == cl, ahead, self.late(lr, now), depth, kind
+        )
+
+    def _switch(
+        self, robot: str, block: list[Node], now: float, t_end: float | None = None
+    ) -> bool:
+        """Try to pass each late robot in ``block`` first (a stretch planned to end by
+        ``t_end``, default ``now`` + the horizon); True if any meeting turned."""
         g, done = self.graph, False
         mine = None
+        if t_end is None:
+            t_end = now + self.horizon - self.delta / self.sub
         for late in sorted({n[0] for n in block}):
-            m = g.meeting(robot, late, now + self.horizon - self.delta / self.sub)
+            m = g.meeting(robot, late, t_end, self.switch_extend)
             if m is None:
                 continue
             lb = self.bodies[late]

@@ -82,11 +82,11 @@ def forecast(
     Unlike :func:`predicted_times` it knows who waits for a late robot (the knock-on).
     ``resume``: when stopped bodies said they go on (a ``delayed`` event's duration)."""
     resume = resume or {}
-    seq, cur = graph.seq, dict(graph.cur)
+    seq, cur, preds = graph.seq, dict(graph.cur), graph.preds
     times: dict[str, list[tuple[float, float]]] = {}
     heap: list[tuple[float, str]] = []
     for r, c in cur.items():
-        times[r] = predicted_times(seq[r], c, entered.get(r, now), now, resume.get(r))[:1]
+        times[r] = predicted_times(seq[r][: c + 1], c, entered.get(r, now), now, resume.get(r))
         if c + 1 < len(seq[r]):
             heap.append((times[r][0][1], r))
     heapq.heapify(heap)
@@ -98,7 +98,13 @@ def forecast(
         if o.t0 > t + _EPS:
             heapq.heappush(heap, (o.t0, r))
             continue
-        block = next((p for p in graph.preds.get(n, ()) if p[1] >= cur[p[0]]), None)
+        block = None
+        ps = preds.get(n)
+        if ps:  # (most occurrences wait for nobody: no generator per occurrence)
+            for p in ps:
+                if p[1] >= cur[p[0]]:
+                    block = p
+                    break
         if block is not None:
             waiters.setdefault(block, []).append(r)
             continue

@@ -282,10 +282,15 @@ class PrecedenceGraph:
         return (robot, c + 1)
 
     # --------------------------------------------------------------- switching
-    def meeting(self, first: str, late: str, t_end: float) -> Meeting | None:
+    def meeting(self, first: str, late: str, t_end: float, extend: float = 0.0) -> Meeting | None:
         """Where ``first``, about to enter its next occurrence, meets ``late``'s live path
         among its occurrences planned to end by ``t_end`` (see module docstring); None:
-        no conflict there, or ``late`` has already entered one of its occurrences in it."""
+        no conflict there, or ``late`` has already entered one of its occurrences in it.
+        ``extend`` > 0: a stretch whose last occurrence is followed by more occurrences
+        that conflict with ``late``'s path goes on over them (up to ``extend`` s of planned
+        time past ``t_end``), so it never ends in the middle of a passage (a stretch cut
+        there cannot be switched: the occurrence after it waits for the late robot, which
+        would wait for the stretch, a cycle)."""
         j, seq = self.cur[first] + 1, self.seq[first]
         cl, lseq = self.cur[late], self.seq[late]
         xab, xt, _ = self._arrays(first)
@@ -314,8 +319,22 @@ class PrecedenceGraph:
         last: dict[int, int] = {}
         for b, a in zip((bs + j).tolist(), (cols + cl).tolist(), strict=True):
             last[a] = max(last.get(a, b), b)
+        b_to = int(bs.max()) + j
+        if extend > 0:
+            lab_all = self._arrays(late)[0][cl:]
+            while b_to + 1 < len(seq) - 1 and xt[b_to + 1, 1] <= t_end + extend:
+                row = np.tile(xab[b_to + 1], (len(lab_all), 1))
+                d1 = segment_distance(row[:, :2], row[:, 2:], lab_all[:, :2], lab_all[:, 2:])
+                hit1 = np.flatnonzero(d1 < c)
+                if len(hit1) == 0:
+                    break
+                if int(hit1.min()) == 0:
+                    return None  # the passage reaches where L is now
+                b_to += 1
+                for a in (hit1 + cl).tolist():
+                    last[a] = b_to
         pairs = tuple(sorted(last.items()))
-        return Meeting(first, late, j, int(bs.max()) + j, pairs[0][0], pairs)
+        return Meeting(first, late, j, b_to, pairs[0][0], pairs)
 
     def switch(self, m: Meeting, budget: int = 5000) -> bool:
         """Turn meeting ``m`` round (``m.first`` passes first) if that keeps the event

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from evaluation.fastsim import run_cobra
 from execution.delays import DelayConfig, Delays, ScriptedStop
-from execution.executor import Event, Executor
+from execution.executor import Event, Executor, Wait
 from planner.builtin import builtin
 from planner.collision import check_all
 from planner.planners import make_planner
@@ -200,15 +200,17 @@ def lattice_traj(draw: st.DrawFn, start: tuple[int, int], t0: float) -> Trajecto
     rate=st.sampled_from([3.0, 12.0]),
     seed=st.integers(0, 2**16),
     horizon=st.sampled_from([1.0, 2.0, 3.0]),
+    extend=st.sampled_from([0.0, 0.0, 4.0]),
 )
 def test_switchable_order_never_collides_under_random_delays(
-    data: st.DataObject, rate: float, seed: int, horizon: float
+    data: st.DataObject, rate: float, seed: int, horizon: float, extend: float
 ) -> None:
     """Safety rests on the ordering alone: four robots on random lattice walks (which
     may cross, follow and meet head on), random and scripted stops, meetings switched
     whenever the executor likes: the exact judge finds no collision in what the bodies
     executed (random walks may meet head on, so a wait cycle is possible here even
-    without switching: only safety is asserted)."""
+    without switching: only safety is asserted); also with stretches extended over whole
+    passages (``switch_extend``)."""
     starts = data.draw(st.lists(st.sampled_from([(0, 0), (4, 0), (0, 4), (4, 4), (2, 2)]),
                                 min_size=4, max_size=4, unique=True))  # fmt: skip
     trajs = [
@@ -228,7 +230,7 @@ def test_switchable_order_never_collides_under_random_delays(
     cfg = DelayConfig(
         stop_rate_per_min=rate, stop_min_s=1.0, stop_max_s=6.0, script=stops, seed=seed
     )
-    ex = Executor(0.3, 0.5, Delays(cfg), switching=True, horizon=horizon)
+    ex = Executor(0.3, 0.5, Delays(cfg), switching=True, horizon=horizon, switch_extend=extend)
     for i, tr in enumerate(trajs):
         ex.start(f"r{i}", Trajectory.stationary(*tr.start, 0.0))
     for i, tr in enumerate(trajs):
@@ -293,3 +295,94 @@ def test_fleet_switching_with_random_delays_is_safe_deadlock_free_and_complete()
         assert r.collisions == 0 and r.deadlocks == 0 and r.success
         switched += r.switches
     assert switched > 0
+
+
+def crossing(horizon: float, extend: float, log: list[Wait] | None = None) -> Executor:
+    """r0 drives W→E along y = 0 and stops at t = 4 for 30 s, 2 m before the crossing at
+    x = 6; r1 was planned to cross it (S→N) after r0; run to the end."""
+    r0 = Trajectory([(0.0, 0.0, 0.0), (12.0, 12.0, 0.0)])
+    r1 = Trajectory([(0.0, 6.0, -5.0), (8.0, 6.0, -5.0), (18.0, 6.0, 5.0)])
+    stop = ScriptedStop("r0", 4.0, 30.0)
+    ex = Executor(
+        0.4,
+        0.5,
+        Delays(DelayConfig(script=(stop,))),
+        switching=horizon > 0,
+        horizon=max(horizon, 0.1),
+        switch_extend=extend,
+        wait_log=log,
+    )
+    ex.start("r0", Trajectory.stationary(0.0, 0.0, 0.0))
+    ex.start("r1", Trajectory.stationary(6.0, -5.0, 0.0))
+    ex.commit("r0", r0, 0.0)
+    ex.commit("r1", r1, 0.0)
+    ex.run_until(200.0)
+    assert check_all({r: ex.executed(r) for r in ("r0", "r1")}, 0.4) == []
+    return ex
+
+
+def test_a_stretch_cut_mid_passage_is_refused_and_extended_over_it_is_switched() -> None:
+    """With a 1 s horizon r1's stretch ends inside its passage through r0's path: the
+    occurrence after it would wait for r0, which would wait for the stretch, so today's
+    switch refuses; extended over the whole passage it is switched, and r1 is on time."""
+    cut, whole = crossing(1.0, 0.0), crossing(1.0, 5.0)
+    assert cut.graph.switches == 0 and cut.graph.refused > 0
+    assert whole.graph.switches == 1
+    arr_cut, arr_whole = dict(cut.arrivals), dict(whole.arrivals)
+    assert arr_whole["r1"] < 18.5 < arr_cut["r1"]
+    assert arr_whole["r0"] <= arr_cut["r0"] + 1e-9
+
+
+def test_the_wait_log_says_who_waited_for_whom_how_long_and_in_what_state() -> None:
+    """Without switching r1 waits at the crossing for the stopped r0 (which has not
+    reached it): one wait, by a stopped blocker before the occurrence, paths crossing,
+    no chain, lasting until r0 has passed."""
+    log: list[Wait] = []
+    ex = crossing(0.0, 0.0, log)
+    assert len(log) == 1
+    w = log[0]
+    assert (w.robot, w.blocker, w.state, w.kind, w.depth, w.inside) == (
+        "r1", "r0", "stopped", "cross", 1, False
+    )  # fmt: skip
+    assert w.ahead > 0 and w.late > 5.0
+    assert 12.0 < w.t0 < 12.6 and w.t1 > 34.0
+    assert 5.0 < dict(ex.arrivals)["r1"] - w.t1 < 6.5  # then ~5.8 m to its goal at 1 m/s
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    t_stop=st.floats(1.0, 5.0),
+    d_stop=st.floats(0.5, 14.0),
+    depart=st.floats(6.0, 10.0),
+    cross_s=st.floats(5.0, 14.0),
+    horizon=st.sampled_from([0.5, 1.0, 1.5]),
+    x_stop=st.floats(0.4, 0.65),  # (its passage: y in [-0.8, 0.8] of [-5, 5])
+    x_d=st.floats(0.5, 12.0),
+)
+def test_extended_stretches_never_collide_whenever_the_late_robot_resumes(
+    t_stop: float,
+    d_stop: float,
+    depart: float,
+    cross_s: float,
+    horizon: float,
+    x_stop: float,
+    x_d: float,
+) -> None:
+    """A crossing switched with a short horizon and the stretch extended over the whole
+    passage, the late robot resuming at any moment, the one passing first stopping
+    somewhere in its passage (slower than predicted): the exact judge finds no collision
+    (every pair of the extended part must be ordered too)."""
+    r0 = Trajectory([(0.0, 0.0, 0.0), (12.0, 12.0, 0.0)])
+    r1 = Trajectory([(0.0, 6.0, -5.0), (depart, 6.0, -5.0), (depart + cross_s, 6.0, 5.0)])
+    stops = (ScriptedStop("r0", t_stop, d_stop), ScriptedStop("r1", depart + x_stop * cross_s, x_d))
+    ex = Executor(
+        0.4, 0.5, Delays(DelayConfig(script=stops)), switching=True, horizon=horizon,
+        switch_extend=6.0,
+    )  # fmt: skip
+    ex.start("r0", Trajectory.stationary(0.0, 0.0, 0.0))
+    ex.start("r1", Trajectory.stationary(6.0, -5.0, 0.0))
+    ex.commit("r0", r0, 0.0)
+    ex.commit("r1", r1, 0.0)
+    ex.run_until(200.0)
+    assert check_all({r: ex.executed(r) for r in ("r0", "r1")}, 0.4) == []
+    assert len(ex.arrivals) == 2
