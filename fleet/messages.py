@@ -155,16 +155,6 @@ class Task(BaseModel):
             return float(d[i])
         return float(d or 0.0)
 
-    @field_validator("task_id")
-    @classmethod
-    def _key_safe(cls, v: str | None) -> str | None:
-        if v is not None and not TASK_ID.match(v):
-            raise ValueError(
-                f"task id {v!r} must be 1-128 characters without / * $ ? # or spaces, "
-                "not starting with @"
-            )
-        return v
-
 
 class Cancel(BaseModel):
     """Cancel the task ``cancel`` (its id) if it has not departed."""
