@@ -170,7 +170,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     import os
 
     from fleet.acl import CERTS_ENV, operator_name
-    from fleet.bus import ROUTER, client_config, open_bus
+    from fleet.bus import ROUTER, EndpointError, check_endpoint, client_config, open_bus
     from fleet.keys import Keys
     from viz.console import Console
     from viz.console_page import install
@@ -190,9 +190,10 @@ def cmd_view(args: argparse.Namespace) -> int:
             raise UserError(f"--env: {exc}".splitlines()[0]) from None
     connect = args.connect or [ROUTER]
     for e in connect:
-        if not re.fullmatch(r"[a-z0-9]+/\S+", e):
-            raise UserError(f"--connect {e!r}: an endpoint is <protocol>/<address>, "
-                            "e.g. tcp/127.0.0.1:7447")  # fmt: skip
+        try:
+            check_endpoint(e)
+        except EndpointError as exc:
+            raise UserError(f"--connect: {exc}") from None
     given = args.secure or os.environ.get(CERTS_ENV)
     certs = Path(given) if given else None
     if certs is not None and not (certs / "viewer.crt").is_file():
