@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from fleet.messages import Event, Task
 from planner.planners import PLANNING_WINDOW
@@ -257,17 +257,22 @@ class AgentCore:
         return [*out, ReleaseToken(self._phi)]
 
     def handle_plan(
-        self, traj: Trajectory | None, now: float, n: int | None = None
+        self, traj: Trajectory | None, now: float, n: int | None = None,
+        departs: float | None = None,
     ) -> list[Action]:
         """The planner answered (``None``: no plan in time): commit, or retry later.
 
         ``n``: the :attr:`Plan.n` answered; an answer to a superseded request is ignored.
+        ``departs``: ``traj`` was planned ahead to depart then, not at the request's
+        ``t_depart`` (speculative planning, :mod:`agents.speculation`).
         """
         rec = self.current
         if self.phase != "planning" or rec is None or self._pending is None:
             return []
         if n is not None and n != self._pending.n:
             return []
+        if departs is not None and traj is not None:
+            self._pending = replace(self._pending, t_depart=departs)
         if self._dropping:
             return self._drop_cancelled(now)
         late = traj is not None and now > self._pending.t_depart + 1e-9

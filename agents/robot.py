@@ -81,6 +81,7 @@ from agents.agent_core import (
 )
 from agents.clockwatch import ClockWatch
 from agents.journal import Journal
+from agents.speculation import PhiView, Speculated, changed_since
 from agents.taskbook import PERSISTED, TaskBook, cancel_of
 from fleet.messages import Event, Progress, Task, TaskState, TokenLog, TrajectoryMsg
 from fleet.wire import MAX_PAYLOAD, WireError, from_json
@@ -148,6 +149,13 @@ class RobotConfig:
     """The clock check's window (fleet s): its smallest sample is the estimate."""
     interlock: float = 0.5
     """How far (m) the body may be from where its trajectory says before it is not moved."""
+    speculative: bool = False
+    """Plan while waiting for the token, against the robot's view of Φ; at the grant the
+    plan is checked against what changed and committed at once if still valid
+    (:mod:`agents.speculation`, docs/PROTOCOL.md, *Speculative planning*)."""
+    spec_lead: float = 0.5
+    """A speculative plan is used only if it departs at least this long (s) after the grant
+    (its commit must be chosen before it departs)."""
 
 
 def departure_of(traj: Trajectory) -> float:
@@ -177,7 +185,9 @@ class TrajectoryCache:
     planner's caches are keyed by trajectory object).
 
     The wire decoder gives equal entries the same list object, so identity tells an
-    unchanged entry. One cache per process: robots simulated in one process share it.
+    unchanged entry; failing that, an entry equal by value to one remembered is that one
+    (a committed trajectory received on its own and then in a token is one object). One
+    cache per process: robots simulated in one process share it.
     """
 
     KEEP = 3
@@ -193,11 +203,41 @@ class TrajectoryCache:
             seen = self._seen.setdefault(robot, [])
             hit = next((tr for k, tr in seen if k is knots), None)
             if hit is None:
-                hit = Trajectory.from_wire(knots)
-                seen.insert(0, (knots, hit))
-                del seen[self.KEEP :]
+                hit = self.intern(robot, knots)
             out[robot] = hit
         return out
+
+    def intern(self, robot: str, knots: Any) -> Trajectory:
+        """``robot``'s entry ``knots`` as a trajectory: a remembered equal one if any."""
+        tr = Trajectory.from_wire(knots)
+        seen = self._seen.setdefault(robot, [])
+        hit = next((t for _, t in seen if t == tr), tr)
+        seen.insert(0, (knots, hit))
+        del seen[self.KEEP :]
+        return hit
+
+
+@dataclass
+class _Speculation:
+    """A robot's speculative planning (issue 27): its view of Φ, the plan it is making
+    (``asked``), the one it made (``made``: request and answer), the grant's plan request
+    that waits for it (``deferred``), the offer made at a grant (``offered``: request
+    number, candidate, its departure), and counts."""
+
+    view: PhiView = field(default_factory=PhiView)
+    asked: Plan | None = None
+    made: tuple[Plan, Trajectory] | None = None
+    deferred: Plan | None = None
+    offered: tuple[int, Trajectory, float] | None = None
+    counter: int = 0
+    waiting_since: float | None = None
+    last_wait: float = 0.0
+    counts: dict[str, int] = field(
+        default_factory=lambda: dict.fromkeys(("asked", "used", "replans", "unfit"), 0)
+    )
+    """``asked``: speculative plans asked for; ``used``: committed after validation;
+    ``replans``: offered but failed validation (planned afresh while holding); ``unfit``:
+    made but not offered (another task, too late to depart, the robot moved meanwhile)."""
 
 
 @dataclass
@@ -289,6 +329,8 @@ class RobotNode:
         self._interlocked = False
         self.stranded = False
         """The body stands off every endpoint, away from its trajectory: it takes no task."""
+        self.spec: _Speculation | None = _Speculation() if config.speculative else None
+        """Speculative planning's state (None: off; issue 27)."""
 
     # ---------------------------------------------------------------- observation
     @property
@@ -308,6 +350,7 @@ class RobotNode:
         times = [self.core.next_timer(), self.token.get_timer()]
         if self._think is not None:
             times.append(self._think[1])
+        times.append(self._spec_refresh_at())
         due = [t for t in times if t is not None]
         return min(due) if due else None
 
@@ -443,6 +486,7 @@ class RobotNode:
         if msg.robot == self.robot:
             return []
         knots = [list(k) for k in msg.knots]
+        self._spec_commit(msg.robot, knots)
         try:
             out = self._token_actions(self.token.on_committed(msg.robot, knots, now), now)
         except (ValueError, tp.StateError):
@@ -524,7 +568,11 @@ class RobotNode:
 
     def on_plan(self, traj: Trajectory | None, n: int, now: float) -> list[RobotAction]:
         """The planner's answer to :class:`Plan` number ``n`` (None: no plan in time)."""
-        return self._out(self._core_actions(self.core.handle_plan(traj, now, n), now))
+        if n < 0:  # a speculative plan's (issue 27)
+            return self._out(self._spec_answer(traj, n, now))
+        departs = self._spec_outcome(traj, n)
+        acts = self.core.handle_plan(traj, now, n, departs)
+        return self._out(self._core_actions(acts, now))
 
     def handle_timer(self, now: float) -> list[RobotAction]:
         """Time has passed: the logic's, the token's and the thinking time's timers."""
@@ -536,7 +584,7 @@ class RobotNode:
             held = self.token.token
             if self.token.state is tp.State.USING and held is not None and held.version == th[0]:
                 out += self._core_actions(self.core.handle_token(th[2], now), now)
-        return self._out(out)
+        return self._out(out + self._speculate(now))
 
     # ---------------------------------------------------------------- amnesia, interlock
     def _maybe_join(self, now: float) -> list[RobotAction]:
@@ -649,6 +697,7 @@ class RobotNode:
     def _granted(self, token: Token, now: float) -> list[RobotAction]:
         out: list[RobotAction] = [self._log("grant", token.epoch, token.seq, now)]
         phi = self._phi(token)
+        self._spec_granted(phi, now)
         if not self.joined:
             own = self.token.own  # the journal's (or its start), never Φ's word alone
             mine = Trajectory.from_wire(own) if own is not None else phi.get(self.robot)
@@ -746,10 +795,13 @@ class RobotNode:
             elif isinstance(a, RequestToken):
                 if self.joined and not (self.clock is not None and self.clock.beyond):
                     out += self._token_actions(self.token.want(now), now)
+                    out += self._speculate(now)
             elif isinstance(a, Plan):
                 far = self._body_far(self.core.trajectory, now, late_ok=True)
                 if far is None and not self.stranded:
-                    out.append(a)
+                    offer = self._spec_offer(a, now)
+                    if offer is not None:
+                        out.append(offer)
                     continue
                 if far is not None:  # no departure from where the body is not: no plan
                     out += self._interlock(far, self.core.trajectory, now)
@@ -821,3 +873,132 @@ class RobotNode:
         origin = self.token.lineage[1] if self.token.lineage[0] == epoch else ""
         log = TokenLog(robot=self.robot, kind=kind, t=now, epoch=epoch, seq=seq, origin=origin)  # type: ignore[arg-type]
         return Publish("token_log", log)
+
+    # ---------------------------------------------------------------- speculative planning
+    # (issue 27; agents/speculation.py; docs/PROTOCOL.md, "Speculative planning")
+    SPEC_REFRESH = 1.0
+    """A speculative plan is made again this long (s) before it could no longer be used."""
+
+    def _spec_commit(self, robot: str, knots: list[list[float]]) -> None:
+        """A committed trajectory received: the view of Φ learns it."""
+        s = self.spec
+        if s is not None and knots:
+            s.view.commit(robot, self._trajectories.intern(robot, knots))
+
+    def _spec_granted(self, phi: dict[str, Trajectory], now: float) -> None:
+        """A grant: the view becomes the token's Φ; the wait is measured."""
+        s = self.spec
+        if s is None:
+            return
+        s.view.token(phi)
+        if s.waiting_since is not None:
+            s.last_wait = max(0.0, now - s.waiting_since)
+            s.waiting_since = None
+
+    def _spec_usable(self, p: Plan, now: float) -> bool:
+        """Plan ``p`` made ahead still fits: it departs late enough to be committed first,
+        and the robot stands at its start, at rest, since its ``t_min``."""
+        core = self.core
+        return (
+            p.start == core.at
+            and p.t_depart >= now + self.config.spec_lead - 1e-9
+            and core.trajectory.arrival_time <= p.t_min + 1e-9
+        )
+
+    def _spec_refresh_at(self) -> float | None:
+        """When the speculative plan made must be made again (None: no timer)."""
+        s = self.spec
+        if s is None or s.made is None or s.asked is not None or self.core.phase != "waiting":
+            return None
+        return s.made[0].t_depart - self.config.spec_lead - self.SPEC_REFRESH
+
+    def _speculate(self, now: float) -> list[RobotAction]:
+        """Waiting for the token: plan the head task against the view of Φ (unless a plan
+        in the making, or one made that is still good, will do)."""
+        s, core = self.spec, self.core
+        if s is None or core.phase != "waiting":
+            return []
+        if s.waiting_since is None:
+            s.waiting_since = now
+        if s.asked is not None:
+            return []
+        task = core.queue[0][0] if core.queue else None
+        made, s.made = s.made, None  # kept below only if still good (else no stale timer)
+        if made is not None and task is not None and made[0].goal == task.goal:
+            refresh = made[0].t_depart - self.config.spec_lead - self.SPEC_REFRESH
+            if now < refresh and self._spec_usable(made[0], now):
+                s.made = made
+                return []
+        if task is None or not self.joined or self.stranded:
+            return []
+        if self.token.state is tp.State.USING or task.goal not in self.endpoints:
+            return []
+        goal_xy = self.endpoints[task.goal]
+        if task.goal == core.at or any(
+            k != self.robot and t.goal == goal_xy for k, t in s.view.entries.items()
+        ):  # someone's destination (or a start still reserved): the grant decides
+            return []
+        if self._body_far(core.trajectory, now, late_ok=True) is not None:
+            return []
+        cfg, d = core.config, core.config.delta
+        t_min = max(now, core.trajectory.arrival_time)
+        ahead = max(0.0, s.last_wait - (now - s.waiting_since))  # the wait it expects
+        t_depart = math.ceil((t_min + cfg.planning_window + ahead) / d - 1e-9) * d
+        s.counter += 1
+        late = core.late_robots(t_min) if cfg.use_progress else ()
+        s.asked = Plan(core.at, task.goal, t_min, t_depart, s.view.others(self.robot),
+                       -s.counter, late)  # fmt: skip
+        s.counts["asked"] += 1
+        return [s.asked]
+
+    def _spec_answer(self, traj: Trajectory | None, n: int, now: float) -> list[RobotAction]:
+        """The speculative plan is made: keep it; a grant's plan request that waited for
+        this computer goes on now."""
+        s = self.spec
+        if s is None or s.asked is None or s.asked.n != n:
+            return []
+        asked, s.asked = s.asked, None
+        if traj is not None:
+            s.made = (asked, traj)
+        waiting, s.deferred = s.deferred, None
+        if waiting is not None:
+            if self.core.phase == "planning" and self.token.state is tp.State.USING:
+                return self._core_actions([waiting], now)
+            return []
+        return self._speculate(now)
+
+    def _spec_offer(self, a: Plan, now: float) -> Plan | None:
+        """The core's plan request at a grant: with the speculative plan, if it fits, as a
+        :class:`~agents.speculation.Speculated` request (the driver validates it against
+        what changed); None: it waits for the speculative plan being made."""
+        s = self.spec
+        if s is None:
+            return a
+        if s.asked is not None:
+            s.deferred = a  # this computer finishes the plan it is making first
+            return None
+        made, s.made = s.made, None
+        if made is None:
+            return a
+        p, traj = made
+        if p.goal != a.goal or not self._spec_usable(p, now):
+            s.counts["unfit"] += 1
+            return a
+        s.offered = (a.n, traj, p.t_depart)
+        changed = changed_since(a.reserved, p.reserved)
+        return Speculated(a.start, a.goal, a.t_min, a.t_depart, a.reserved, a.n, a.late,
+                          candidate=traj, changed=changed, departs=p.t_depart)  # fmt: skip
+
+    def _spec_outcome(self, traj: Trajectory | None, n: int) -> float | None:
+        """The answer to plan request ``n``: if it is the speculative candidate offered,
+        its departure (the core commits it as planned), else None."""
+        s = self.spec
+        if s is None or s.offered is None or s.offered[0] != n:
+            return None
+        _, cand, departs = s.offered
+        s.offered = None
+        if traj is not None and traj is cand:
+            s.counts["used"] += 1
+            return departs
+        s.counts["replans"] += 1
+        return None

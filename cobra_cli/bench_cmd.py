@@ -1,5 +1,6 @@
 """``cobra bench``: the planners on realistic tokens (``planner``), one token handover
-over Zenoh (``handover``), the fault-schedule search (``schedules``), the COBRA-vs-ORCA
+over Zenoh (``handover``), the token's throughput with and without speculative planning
+(``throughput``), the fault-schedule search (``schedules``), the COBRA-vs-ORCA
 sweep with its ``table`` and ``plot``; ``cobra bench batch`` is in :mod:`cobra_cli.batch_cmd`.
 The benches themselves live in :mod:`evaluation` and :mod:`memnet.schedules`."""
 
@@ -41,6 +42,8 @@ def register(sub: Any) -> None:
     p.add_argument("--planner", default="terp,sipp", help="comma-separated: terp, terp-ref, sipp")
     p.add_argument("--json", dest="json_out", default=None, help="write results as JSON here")
     p.set_defaults(func=cmd_planner)
+
+    register_throughput(bsub)
 
     h = bsub.add_parser("handover", help="token handover between two processes over Zenoh")
     h.add_argument("--robots", type=int, default=50, help="trajectories in Φ")
@@ -564,4 +567,110 @@ def cmd_table(args: argparse.Namespace) -> int:
                     f"| {r['plan_ms']:.0f} | {r['wait_ms']:.0f} |"
                 )
         print(row)
+    return 0
+
+
+# ---------------------------------------------------------------- throughput (issue 27)
+def register_throughput(bsub: Any) -> None:
+    """Register ``bench throughput``."""
+    t = bsub.add_parser(
+        "throughput",
+        help="the token's throughput over the in-memory network, plan-on-grant vs speculative",
+    )
+    t.add_argument(
+        "--env",
+        required=True,
+        help="built-in name, .xml/.json path or site file (FILE#key=value,...: ENVIRONMENTS.md)",
+    )
+    t.add_argument("--robots", default="400,1000", help="comma-separated robot counts")
+    t.add_argument("--speculative", default="off,on", help="comma-separated: off, on")
+    t.add_argument("--seed", type=int, default=1)
+    t.add_argument("--tasks", type=int, default=1, help="tasks per robot (the next on arrival)")
+    t.add_argument(
+        "--first-delay",
+        type=float,
+        default=5.0,
+        help="first tasks within this many s after --settle (short: a burst that saturates "
+        "the token; long: a steady stream)",
+    )
+    t.add_argument(
+        "--settle",
+        type=float,
+        default=None,
+        help="no task before this virtual time: the robots join first (default 0.05 s/robot)",
+    )
+    t.add_argument(
+        "--warmup", type=float, default=0.1, help="fraction of planned tasks before the window"
+    )
+    t.add_argument("--tail", type=float, default=0.1, help="fraction after the window")
+    t.add_argument("--planner", default=DEFAULT_PLANNER, help="sipp, terp or terp-ref")
+    t.add_argument("--max-time", type=float, default=3600.0, help="virtual time limit (s)")
+    t.add_argument(
+        "--measure-every",
+        type=int,
+        default=2,
+        help="compare every Nth valid speculative plan with a fresh one (0: never)",
+    )
+    t.add_argument("--wire", action="store_true", help="encode every message (msgpack)")
+    t.add_argument("--json", dest="json_out", default=None, help="write {results: [rows]} here")
+    t.set_defaults(func=cmd_throughput)
+
+
+def _switches(text: str) -> list[bool]:
+    out = [x.strip() for x in text.split(",") if x.strip()]
+    if not out or any(x not in ("off", "on") for x in out):
+        raise UserError(f"--speculative takes off and/or on, comma-separated, got {text!r}")
+    return [x == "on" for x in out]
+
+
+def cmd_throughput(args: argparse.Namespace) -> int:
+    """Rows of :func:`evaluation.throughput_bench.run_row`, each in its own process."""
+    from evaluation.throughput_bench import RowConfig, run_isolated
+    from planner.environment import EnvError
+
+    robots = _counts(args.robots)
+    specs = _switches(args.speculative)
+    planner = _planners(args.planner)
+    if len(planner) != 1:
+        raise UserError("--planner takes one planner")
+    if args.settle is not None and args.settle < 0:
+        raise UserError("--settle must be >= 0")
+    if args.tasks < 1 or args.first_delay < 0 or args.max_time <= 0 or args.measure_every < 0:
+        raise UserError("need --tasks >= 1, --first-delay >= 0, --max-time > 0, --measure-every >= 0")
+    if not (0 <= args.warmup < 1 and 0 <= args.tail < 1 and args.warmup + args.tail < 1):
+        raise UserError("--warmup and --tail are fractions in [0, 1) that add up to less than 1")
+    try:
+        env = load_environment(args.env)
+    except (EnvError, OSError, ValueError) as exc:
+        raise UserError(f"--env: {exc}") from None
+    too_many = [n for n in robots if n >= len(env.endpoints)]
+    if too_many:
+        raise UserError(f"--robots must be below {len(env.endpoints)} for {env.name}")
+    rows: list[dict[str, Any]] = []
+    for n in robots:
+        for spec in specs:
+            cfg = RowConfig(
+                robots=n, speculative=spec, seed=args.seed, tasks=args.tasks,
+                first_delay=args.first_delay, settle=args.settle, warmup=args.warmup,
+                tail=args.tail,
+                planner=planner[0], wire=args.wire, max_time=args.max_time,
+                measure_every=args.measure_every,
+            )  # fmt: skip
+            label = f"{n} robots, speculative {'on' if spec else 'off'}"
+            row = run_isolated(env, cfg, partial(_bar, label=label))
+            sys.stderr.write("\n")
+            if "error" in row:
+                raise UserError(f"{label}: {row['error']}")
+            rows.append(row)
+            print(
+                f"{label}: {row['tasks_per_s']} tasks/s, busy {row['token_busy']}, wait p50 "
+                f"{row['token_wait_p50_s']} s p95 {row['token_wait_p95_s']} s, plan p95 "
+                f"{row['plan_p95_ms']} ms, commit p50 {row['commit_p50_ms']} ms, replans "
+                f"{row['replans']}, collisions {row['collisions']}, done "
+                f"{row['tasks_done']}/{row['tasks_issued']}, rss {row['peak_rss_mb']} MB, "
+                f"wall {row['wall_s']} s",
+                flush=True,
+            )
+            if args.json_out:  # after every row: a long run keeps what it has
+                Path(args.json_out).write_text(json.dumps({"results": rows}, indent=1) + "\n")
     return 0

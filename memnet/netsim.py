@@ -59,6 +59,7 @@ from agents.robot import (
     TrajectoryCache,
     departure_of,
 )
+from agents.speculation import Speculated, still_valid
 from execution.motion import executed_motion, jump
 from fleet.messages import Event, Progress, TaskState, TokenLog, TrajectoryMsg
 from fleet.wire import pack, unpack
@@ -190,6 +191,9 @@ class NetSimConfig(SimConfig):
     clock_bound: float | None = None
     """Robots check their clocks against the network's time (stamped on every broadcast,
     as a router stamps samples) and stop departing beyond this offset (None: no check)."""
+    speculative: bool = False
+    """Robots plan while they wait for the token (``RobotConfig.speculative``, issue 27);
+    each robot's plans run on its own modelled computer, one at a time."""
 
     @classmethod
     def from_sim(cls, cfg: SimConfig, faults: Faults) -> NetSimConfig:
@@ -278,6 +282,7 @@ class Fleet:
             radius=env.robot.radius,
             clock_bound=cfg.clock_bound,
             interlock=1e-3,
+            speculative=cfg.speculative,
         )  # fmt: skip  (bodies here are exact)
         self.nodes: dict[str, RobotNode] = {}
         self.shared = TrajectoryCache()  # one process: the planner's caches hit across robots
@@ -311,6 +316,15 @@ class Fleet:
         """Robots whose removal is in force (a roster event said so), and since when."""
         self.last_task: dict[str, str | None] = dict.fromkeys(self.robots)
         self.arrived: set[str] = set()
+        self.cpu_free: dict[str, float] = {}
+        """When each robot's computer is done with the plans it was given (virtual s):
+        a robot plans one thing at a time, every robot on its own computer."""
+        self.plan_log: list[tuple[float, str, int, float]] = []
+        """(virtual t, robot, plan number, wall ms) of every plan (negative numbers:
+        speculative; a grant's check of a speculative plan counts in its request's)."""
+        self.on_speculated: Callable[[str, Speculated, Trajectory], None] | None = None
+        """Told of every speculative candidate found valid at a grant (robot, request,
+        the candidate), if set (the throughput benchmark compares it with a fresh plan)."""
         self.query_filter: Callable[[str, str, Any], str | None] | None = None
         """Called as ``query_filter(sender, recipient, msg)`` before each token query (the
         message decoded); it may answer ``"drop"`` or do anything else and answer None."""
@@ -553,21 +567,33 @@ class Fleet:
         self.net.query(sender, a.recipient, self._pack(a.msg), deliver, on_reply, closed)
 
     def _plan(self, robot: str, p: Plan, now: float) -> None:
-        self.plans[robot] = self._unseen(robot, p.reserved, now)
+        if p.n >= 0:  # a plan that may be departed on (a speculative one only via a grant)
+            self.plans[robot] = self._unseen(robot, p.reserved, now)
         s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
         budget = max(0.05, p.t_depart - now)
         t0 = time.perf_counter()
-        traj = self.planner.plan(
-            s, g, p.t_min, p.t_depart, p.reserved, deadline=time.monotonic() + budget
-        )
-        cost = time.perf_counter() - t0 if self.cfg.planning_cost == "measured" else 0.0
+        traj: Trajectory | None = None
+        if isinstance(p, Speculated) and still_valid(p, self.planner.params.radius):
+            traj = p.candidate
+        else:
+            traj = self.planner.plan(
+                s, g, p.t_min, p.t_depart, p.reserved, deadline=time.monotonic() + budget
+            )
+        wall = time.perf_counter() - t0
+        cost = wall if self.cfg.planning_cost == "measured" else 0.0
+        self.plan_log.append((self.net.now, robot, p.n, wall * 1000.0))
+        if isinstance(p, Speculated) and traj is not None and traj is p.candidate:
+            if self.on_speculated is not None:
+                self.on_speculated(robot, p, traj)
         inc = self.incarnation[robot]
 
         def done() -> None:
             if self.incarnation[robot] == inc:
                 self.step(robot, self.nodes[robot].on_plan(traj, p.n, self._now(robot)))
 
-        self.net.at(self.net.now + cost, robot, done, prio=2)
+        begin = max(self.net.now, self.cpu_free.get(robot, 0.0))  # its computer is free
+        self.cpu_free[robot] = begin + cost
+        self.net.at(begin + cost, robot, done, prio=2)
 
     def _issue(self, robot: str) -> None:
         task = self.tasks.issue(robot, self.net.now)
