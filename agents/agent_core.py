@@ -257,7 +257,10 @@ class AgentCore:
         return [*out, ReleaseToken(self._phi)]
 
     def handle_plan(
-        self, traj: Trajectory | None, now: float, n: int | None = None,
+        self,
+        traj: Trajectory | None,
+        now: float,
+        n: int | None = None,
         departs: float | None = None,
     ) -> list[Action]:
         """The planner answered (``None``: no plan in time): commit, or retry later.

@@ -485,8 +485,8 @@ class RobotNode:
         (:meth:`agents.agent_core.AgentCore.goal_moved`)."""
         if msg.robot == self.robot:
             return []
+        self._spec_commit(msg.robot, msg.knots)
         knots = [list(k) for k in msg.knots]
-        self._spec_commit(msg.robot, knots)
         try:
             out = self._token_actions(self.token.on_committed(msg.robot, knots, now), now)
         except (ValueError, tp.StateError):
@@ -879,11 +879,11 @@ class RobotNode:
     SPEC_REFRESH = 1.0
     """A speculative plan is made again this long (s) before it could no longer be used."""
 
-    def _spec_commit(self, robot: str, knots: list[list[float]]) -> None:
-        """A committed trajectory received: the view of Φ learns it."""
+    def _spec_commit(self, robot: str, knots: Any) -> None:
+        """A committed trajectory received (its knots as they came): the view learns it."""
         s = self.spec
         if s is not None and knots:
-            s.view.commit(robot, self._trajectories.intern(robot, knots))
+            s.view.commit(robot, self._trajectories.convert({robot: knots})[robot])
 
     def _spec_granted(self, phi: dict[str, Trajectory], now: float) -> None:
         """A grant: the view becomes the token's Φ; the wait is measured."""

@@ -611,7 +611,15 @@ def register_throughput(bsub: Any) -> None:
         default=2,
         help="compare every Nth valid speculative plan with a fresh one (0: never)",
     )
+    t.add_argument(
+        "--request-repeat",
+        type=float,
+        default=10.0,
+        help="a waiting robot's request period (s; the protocol's default 1 s costs the "
+        "simulation N x N messages a second, no virtual time)",
+    )
     t.add_argument("--wire", action="store_true", help="encode every message (msgpack)")
+    t.add_argument("--jobs", type=int, default=1, help="rows run at once (one process each)")
     t.add_argument("--json", dest="json_out", default=None, help="write {results: [rows]} here")
     t.set_defaults(func=cmd_throughput)
 
@@ -635,8 +643,14 @@ def cmd_throughput(args: argparse.Namespace) -> int:
         raise UserError("--planner takes one planner")
     if args.settle is not None and args.settle < 0:
         raise UserError("--settle must be >= 0")
+    if args.jobs < 1:
+        raise UserError("--jobs must be >= 1")
+    if not 0 < args.request_repeat <= 600:
+        raise UserError("--request-repeat must be in (0, 600] s")
     if args.tasks < 1 or args.first_delay < 0 or args.max_time <= 0 or args.measure_every < 0:
-        raise UserError("need --tasks >= 1, --first-delay >= 0, --max-time > 0, --measure-every >= 0")
+        raise UserError(
+            "need --tasks >= 1, --first-delay >= 0, --max-time > 0, --measure-every >= 0"
+        )
     if not (0 <= args.warmup < 1 and 0 <= args.tail < 1 and args.warmup + args.tail < 1):
         raise UserError("--warmup and --tail are fractions in [0, 1) that add up to less than 1")
     try:
@@ -646,31 +660,51 @@ def cmd_throughput(args: argparse.Namespace) -> int:
     too_many = [n for n in robots if n >= len(env.endpoints)]
     if too_many:
         raise UserError(f"--robots must be below {len(env.endpoints)} for {env.name}")
+    cfgs = [
+        RowConfig(
+            robots=n,
+            speculative=spec,
+            seed=args.seed,
+            tasks=args.tasks,
+            first_delay=args.first_delay,
+            settle=args.settle,
+            warmup=args.warmup,
+            tail=args.tail,
+            planner=planner[0],
+            wire=args.wire,
+            max_time=args.max_time,
+            measure_every=args.measure_every,
+            request_repeat=args.request_repeat,
+        )  # fmt: skip
+        for n in robots
+        for spec in specs
+    ]
     rows: list[dict[str, Any]] = []
-    for n in robots:
-        for spec in specs:
-            cfg = RowConfig(
-                robots=n, speculative=spec, seed=args.seed, tasks=args.tasks,
-                first_delay=args.first_delay, settle=args.settle, warmup=args.warmup,
-                tail=args.tail,
-                planner=planner[0], wire=args.wire, max_time=args.max_time,
-                measure_every=args.measure_every,
-            )  # fmt: skip
-            label = f"{n} robots, speculative {'on' if spec else 'off'}"
-            row = run_isolated(env, cfg, partial(_bar, label=label))
-            sys.stderr.write("\n")
-            if "error" in row:
-                raise UserError(f"{label}: {row['error']}")
-            rows.append(row)
-            print(
-                f"{label}: {row['tasks_per_s']} tasks/s, busy {row['token_busy']}, wait p50 "
-                f"{row['token_wait_p50_s']} s p95 {row['token_wait_p95_s']} s, plan p95 "
-                f"{row['plan_p95_ms']} ms, commit p50 {row['commit_p50_ms']} ms, replans "
-                f"{row['replans']}, collisions {row['collisions']}, done "
-                f"{row['tasks_done']}/{row['tasks_issued']}, rss {row['peak_rss_mb']} MB, "
-                f"wall {row['wall_s']} s",
-                flush=True,
-            )
-            if args.json_out:  # after every row: a long run keeps what it has
-                Path(args.json_out).write_text(json.dumps({"results": rows}, indent=1) + "\n")
+
+    def label(cfg: RowConfig) -> str:
+        return f"{cfg.robots} robots, speculative {'on' if cfg.speculative else 'off'}"
+
+    def done(row: dict[str, Any]) -> None:
+        sys.stderr.write("\n")
+        if "error" in row:
+            print(f"a run failed: {row['error']}", file=sys.stderr, flush=True)
+            return
+        rows.append(row)
+        name = f"{row['robots']} robots, speculative {'on' if row['speculative'] else 'off'}"
+        print(
+            f"{name}: {row['tasks_per_s']} tasks/s, busy {row['token_busy']}, wait p50 "
+            f"{row['token_wait_p50_s']} s p95 {row['token_wait_p95_s']} s, plan p95 "
+            f"{row['plan_p95_ms']} ms, commit p50 {row['commit_p50_ms']} ms, replans "
+            f"{row['replans']}, collisions {row['collisions']}, done "
+            f"{row['tasks_done']}/{row['tasks_issued']}, rss {row['peak_rss_mb']} MB, "
+            f"wall {row['wall_s']} s",
+            flush=True,
+        )
+        if args.json_out:  # after every row: a long run keeps what it has
+            Path(args.json_out).write_text(json.dumps({"results": rows}, indent=1) + "\n")
+
+    out = run_isolated(env, cfgs, lambda c: partial(_bar, label=label(c)), args.jobs, done)
+    bad = [r["error"] for r in out if "error" in r]
+    if bad:
+        raise UserError(f"{len(bad)} of {len(out)} runs failed: {bad[0]}")
     return 0

@@ -2,8 +2,9 @@
 
 Each row is one run of the deployed fleet over the in-memory network
 (:func:`memnet.netsim.Fleet`: every robot a real :class:`agents.robot.RobotNode`, its own
-token protocol), with measured planning: every plan's wall time is charged to the virtual
-clock of *the robot that made it* (its own modelled computer, one plan at a time; robots
+token protocol), with measured planning: every plan's CPU time (``time.process_time``:
+what it cost, not how long it waited for a core of a shared machine) is charged to the
+virtual clock of *the robot that made it* (its own modelled computer, one plan at a time; robots
 plan in parallel, as on real robots), so the token's critical section costs what it
 really costs. ``speculative`` turns speculative planning on (robots plan while they wait:
 :mod:`agents.speculation`) or off (plan on grant).
@@ -30,7 +31,6 @@ from __future__ import annotations
 import math
 import random
 import resource
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -46,6 +46,7 @@ from planner.planners import DEFAULT_PLANNER, make_planner
 from planner.terp import TerpParams
 from planner.trajectory import Trajectory
 from simulator.metrics import executed_trajectories
+from token_protocol.actions import TokenConfig
 
 
 @dataclass(frozen=True)
@@ -58,13 +59,19 @@ class RowConfig:
     tasks: int = 1
     first_delay: float = 5.0
     settle: float | None = None
-    """No task before this (virtual s): the robots join first (None: 0.05 s per robot)."""
+    """No task before this (virtual s): the robots join first (None: ``request_repeat``
+    plus 0.05 s per robot; the requests sent at boot are served on their first repeat)."""
     warmup: float = 0.1
     tail: float = 0.1
     planner: str = DEFAULT_PLANNER
     wire: bool = False
     max_time: float = 3600.0
     measure_every: int = 2
+    request_repeat: float = 10.0
+    """How often a waiting robot broadcasts its request again (s; the protocol's default is
+    1 s, against lost messages; the in-memory network loses none here, and N waiting
+    robots repeating to N robots every second cost the simulation hours, not the fleet
+    virtual time)."""
 
 
 class _Logs(Recorder):
@@ -124,16 +131,17 @@ def run_row(
     """One row (see the module docstring)."""
     wall0 = time.perf_counter()
     params = TerpParams(radius=env.robot.radius, vmax=env.robot.vmax)
-    planner = make_planner(cfg.planner, env.roadmap, params, clock=time.monotonic)
+    planner = make_planner(cfg.planner, env.roadmap, params, clock=time.process_time)
     logs = _Logs()
     rng = random.Random(cfg.seed)
-    settle = cfg.settle if cfg.settle is not None else 0.05 * cfg.robots
+    settle = cfg.settle if cfg.settle is not None else cfg.request_repeat + 0.05 * cfg.robots
     first = {f"r{i}": settle + rng.uniform(0.0, cfg.first_delay) for i in range(cfg.robots)}
     ncfg = NetSimConfig(
         robots=cfg.robots, seed=cfg.seed, tasks_per_robot=cfg.tasks,
         first_task_max_delay=cfg.first_delay, max_time=cfg.max_time, wire=cfg.wire,
         speculative=cfg.speculative, record=logs, check_collisions=True,
         first_issue_at=first,
+        token=TokenConfig(regen_delay=0.3, request_repeat=cfg.request_repeat),
     )  # fmt: skip
     fleet = Fleet(env, ncfg, planner)  # type: ignore[arg-type]
     total = cfg.robots * cfg.tasks
@@ -155,6 +163,7 @@ def run_row(
         if fresh is not None:
             worse.append(cand.arrival_time - fresh.arrival_time)
 
+    fleet.plan_clock = time.process_time  # a plan costs the CPU it took (the machine is shared)
     fleet.on_commit = on_commit
     fleet.on_speculated = on_speculated
     fleet.run()
@@ -184,6 +193,7 @@ def run_row(
             for k, v in node.spec.counts.items():
                 counts[k] += v
     issued = sum(1 for e in logs.events if e.kind == "accepted")
+    rejected = sum(1 for e in logs.events if e.kind == "rejected")
     done = len(fleet.arrived)
     w = [d for d in worse if d > 1e-6]
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -193,6 +203,7 @@ def run_row(
         "env": env.name,
         "seed": cfg.seed,
         "planner": cfg.planner,
+        "request_repeat_s": cfg.request_repeat,
         "tasks_per_s": round((ib - ia) / (t1 - t0), 3) if t1 > t0 else None,
         "token_busy": round(busy_fraction(logs.tokens, t0, t1), 3),
         "token_wait_p50_s": _r(_pct(waits, 0.5), 3),
@@ -203,6 +214,7 @@ def run_row(
         "collisions": len(collisions),
         "tasks_issued": issued,
         "tasks_done": done,
+        "tasks_rejected": rejected,
         "window_s": [round(t0, 2), round(t1, 2)],
         "spec_asked": counts["asked"],
         "spec_used": counts["used"],
@@ -223,28 +235,49 @@ def _r(x: float | None, nd: int) -> float | None:
 
 
 def run_isolated(
-    env: Environment, cfg: RowConfig, progress: Callable[[int, int], None] | None = None
-) -> dict[str, Any]:
-    """:func:`run_row` in a child process (so that its peak memory is its own)."""
+    env: Environment,
+    cfgs: list[RowConfig],
+    progress: Callable[[RowConfig], Callable[[int, int], None] | None] | None = None,
+    jobs: int = 1,
+    done: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """:func:`run_row` for each of ``cfgs``, each in a child process of its own (so that
+    its peak memory is its own), ``jobs`` at a time; rows in the order of ``cfgs``
+    (``done`` is told of each as it comes; a failed run's row is ``{"error": ...}``)."""
     import multiprocessing as mp
+    from multiprocessing.connection import wait
 
     ctx = mp.get_context("fork")
-    recv, send = ctx.Pipe(duplex=False)
+    rows: dict[int, dict[str, Any]] = {}
+    running: dict[Any, tuple[int, Any]] = {}
+    todo = list(enumerate(cfgs))
 
-    def child() -> None:
-        try:
-            send.send(run_row(env, cfg, progress))
-        except BaseException as exc:  # the parent reports it
-            send.send({"error": f"{type(exc).__name__}: {exc}"})
-        finally:
-            sys.stderr.flush()
+    def start(i: int, cfg: RowConfig) -> None:
+        recv, send = ctx.Pipe(duplex=False)
+        bar = progress(cfg) if progress is not None else None
 
-    proc = ctx.Process(target=child)
-    proc.start()
-    send.close()
-    try:
-        row: dict[str, Any] = recv.recv()
-    except EOFError:
-        row = {"error": f"the run's process ended with code {proc.exitcode}"}
-    proc.join()
-    return row
+        def child() -> None:
+            try:
+                send.send(run_row(env, cfg, bar))
+            except BaseException as exc:  # the parent reports it
+                send.send({"error": f"{type(exc).__name__}: {exc}"})
+
+        proc = ctx.Process(target=child)
+        proc.start()
+        send.close()
+        running[recv] = (i, proc)
+
+    while todo or running:
+        while todo and len(running) < max(1, jobs):
+            start(*todo.pop(0))
+        for recv in wait(list(running)):
+            i, proc = running.pop(recv)  # type: ignore[index]
+            try:
+                row: dict[str, Any] = recv.recv()  # type: ignore[union-attr]
+            except EOFError:
+                row = {"error": f"the run's process ended with code {proc.exitcode}"}
+            proc.join()
+            rows[i] = row
+            if done is not None:
+                done(row)
+    return [rows[i] for i in range(len(cfgs))]

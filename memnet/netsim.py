@@ -322,6 +322,10 @@ class Fleet:
         self.plan_log: list[tuple[float, str, int, float]] = []
         """(virtual t, robot, plan number, wall ms) of every plan (negative numbers:
         speculative; a grant's check of a speculative plan counts in its request's)."""
+        self.plan_clock: Callable[[], float] | None = None
+        """If set, the clock a plan's cost (and its deadline) is measured on, instead of
+        wall time: ``time.process_time`` charges the CPU a plan took, not its wait for a
+        CPU on a loaded machine (the planner must then read the same clock)."""
         self.on_speculated: Callable[[str, Speculated, Trajectory], None] | None = None
         """Told of every speculative candidate found valid at a grant (robot, request,
         the candidate), if set (the throughput benchmark compares it with a fresh plan)."""
@@ -571,15 +575,15 @@ class Fleet:
             self.plans[robot] = self._unseen(robot, p.reserved, now)
         s, g = self.env.endpoint_vertex(p.start), self.env.endpoint_vertex(p.goal)
         budget = max(0.05, p.t_depart - now)
-        t0 = time.perf_counter()
+        clock = self.plan_clock or time.perf_counter
+        t0 = clock()
+        deadline = (self.plan_clock or time.monotonic)() + budget
         traj: Trajectory | None = None
         if isinstance(p, Speculated) and still_valid(p, self.planner.params.radius):
             traj = p.candidate
         else:
-            traj = self.planner.plan(
-                s, g, p.t_min, p.t_depart, p.reserved, deadline=time.monotonic() + budget
-            )
-        wall = time.perf_counter() - t0
+            traj = self.planner.plan(s, g, p.t_min, p.t_depart, p.reserved, deadline=deadline)
+        wall = clock() - t0
         cost = wall if self.cfg.planning_cost == "measured" else 0.0
         self.plan_log.append((self.net.now, robot, p.n, wall * 1000.0))
         if isinstance(p, Speculated) and traj is not None and traj is p.candidate:

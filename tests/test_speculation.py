@@ -1,0 +1,120 @@
+"""Speculative planning (issue 27): a robot plans while it waits for the token; a plan made
+against a stale view of Φ is caught at the grant by the exact judge and planned again."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from agents.agent_core import Plan
+from agents.speculation import PhiView, Speculated, changed_since, still_valid
+from agents.view import plan_with_view
+from memnet.netsim import Faults, NetSimConfig, run_netsim
+from planner.collision import check_all
+from planner.envjson import load_environment
+from planner.planners import make_planner
+from planner.terp import TerpParams
+from planner.trajectory import Trajectory
+from simulator.metrics import executed_trajectories
+
+R = 0.5
+
+
+def _line(t0: float, x0: float, x1: float, y: float = 0.0, v: float = 1.0) -> Trajectory:
+    return Trajectory([(t0, x0, y), (t0 + abs(x1 - x0) / v, x1, y)])
+
+
+def test_a_candidate_that_meets_a_newer_commit_is_not_valid() -> None:
+    cand = _line(0.0, 0.0, 10.0)
+    crossing = Trajectory([(0.0, 5.0, -5.0), (10.0, 5.0, 5.0)])  # through (5, 0) at t = 5
+    elsewhere = _line(0.0, 0.0, 10.0, y=5.0)
+    view = [elsewhere]
+    changed = changed_since([elsewhere, crossing], view)
+    assert changed == (crossing,)  # only what the view lacked is judged
+    p = Speculated("a", "b", 0.0, 1.0, (elsewhere, crossing), 1, candidate=cand,
+                   changed=changed, departs=0.0)  # fmt: skip
+    assert not still_valid(p, R)
+    ok = Speculated("a", "b", 0.0, 1.0, (elsewhere,), 1, candidate=cand, changed=(), departs=0.0)
+    assert still_valid(ok, R)
+    assert not still_valid(Speculated("a", "b", 0.0, 1.0, (), 1), R)  # no candidate
+
+
+def test_the_view_follows_commits_and_drops_ghosts() -> None:
+    v = PhiView()
+    a0, a1 = Trajectory.stationary(0, 0), _line(1.0, 0.0, 3.0)
+    v.token({"a": a0, "a@start": a0, "b": Trajectory.stationary(5, 5)})
+    v.commit("a", a1)
+    assert v.entries["a"] == a1 and "a@start" not in v.entries
+    assert v.others("b") == (a1,)
+
+
+def test_the_driver_plans_afresh_when_the_candidate_is_stale() -> None:
+    env = load_environment("warehouse")
+    params = TerpParams(radius=env.robot.radius, vmax=env.robot.vmax)
+    planner = make_planner("sipp", env.roadmap, params)
+    names = env.endpoint_names
+    s, g = env.endpoint_vertex(names[0]), env.endpoint_vertex(names[5])
+    cand = planner.plan(s, g, 0.0, 1.0, ())
+    assert cand is not None
+    # another robot, committed after the view: it stands on the candidate's path
+    x, y = cand.position((cand.start_time + cand.arrival_time) / 2)
+    blocker = Trajectory.stationary(x, y, 0.0)
+    p = Speculated(names[0], names[5], 0.0, 1.0, (blocker,), 1, candidate=cand,
+                   changed=(blocker,), departs=1.0)  # fmt: skip
+    fresh = plan_with_view(planner, s, g, p, None)
+    assert fresh is not cand and (
+        fresh is None or check_all({"a": fresh, "b": blocker}, params.radius) == []
+    )
+    same = Speculated(names[0], names[5], 0.0, 1.0, (), 1, candidate=cand, changed=(), departs=1.0)
+    assert plan_with_view(planner, s, g, same, None) is cand
+    assert plan_with_view(planner, s, g, Plan(names[0], names[5], 0.0, 1.0, ()), None) is not cand
+
+
+FAULTY = dict(robots=12, seed=4, tasks_per_robot=4, planning_cost="zero", max_time=400.0,
+              first_task_max_delay=3.0, speculative=True)  # fmt: skip
+"""A busy small warehouse (every robot's first task within 3 s: they queue for the token)
+with robots killed, cut off and messages lost."""
+
+
+def _run(faults: str) -> tuple[Any, Any, dict[str, int], int]:
+    env = load_environment("warehouse")
+    counts = dict.fromkeys(("asked", "used", "replans", "unfit"), 0)
+    fleets: list[Any] = []
+
+    def keep(fleet: Any) -> None:
+        fleets.append(fleet)
+
+    res, rep = run_netsim(env, NetSimConfig(**FAULTY, faults=Faults.parse(faults)), setup=keep)  # type: ignore[arg-type]
+    fleet = fleets[0]
+    for node in fleet.nodes.values():
+        for k, v in (node.spec.counts if node.spec else {}).items():
+            counts[k] += v
+    executed = executed_trajectories(
+        {r: Trajectory.stationary(0, 0) for r in fleet.robots},
+        fleet.committed,
+        fleet.tasks.start_positions(),
+    )
+    return res, rep, counts, len(check_all(executed, env.robot.radius))
+
+
+def test_stale_speculative_plans_are_caught_under_faults_and_nothing_collides() -> None:
+    res, rep, counts, judged = _run("kill:0.3/3,blip:1.0s@0.3,loss:0.02")
+    assert rep.kills > 0 and rep.blips > 0
+    assert counts["used"] > 0, counts  # speculation is at work
+    assert counts["replans"] > 0, counts  # and stale plans were caught and planned again
+    assert judged == 0 and rep.collisions == [] and rep.stale == [] and rep.overlaps == []
+    assert not rep.stalled
+    done = [t for t in res.tasks if t["arrival"] is not None]
+    assert len(done) >= FAULTY["robots"] * FAULTY["tasks_per_robot"] - 2  # type: ignore[operator]
+
+
+def test_without_the_check_the_stale_plans_collide(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The test above can fail: commit every candidate unchecked and the judge finds
+    collisions."""
+    import memnet.netsim
+
+    monkeypatch.setattr(memnet.netsim, "still_valid", lambda p, r: p.candidate is not None)
+    _, rep, counts, judged = _run("")
+    assert counts["replans"] == 0 and counts["used"] > 0
+    assert judged > 0 or rep.collisions
