@@ -34,7 +34,7 @@ import resource
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from agents.speculation import Speculated
 from fleet.messages import Event, TokenLog
@@ -105,7 +105,7 @@ def busy_fraction(logs: list[TokenLog], t0: float, t1: float) -> float:
     or its released plan was being chosen (release to the commit it logged)."""
     spans: list[tuple[float, float]] = []
     open_: dict[str, float] = {}
-    last: dict[str, float] = {}
+    last: dict[str, int] = {}
     for log in sorted(logs, key=lambda x: x.t):
         if log.kind == "grant":
             open_[log.robot] = log.t
@@ -245,11 +245,11 @@ def run_isolated(
     its peak memory is its own), ``jobs`` at a time; rows in the order of ``cfgs``
     (``done`` is told of each as it comes; a failed run's row is ``{"error": ...}``)."""
     import multiprocessing as mp
-    from multiprocessing.connection import wait
+    from multiprocessing.connection import Connection, wait
 
     ctx = mp.get_context("fork")
     rows: dict[int, dict[str, Any]] = {}
-    running: dict[Any, tuple[int, Any]] = {}
+    running: dict[Connection, tuple[int, Any]] = {}
     todo = list(enumerate(cfgs))
 
     def start(i: int, cfg: RowConfig) -> None:
@@ -270,10 +270,11 @@ def run_isolated(
     while todo or running:
         while todo and len(running) < max(1, jobs):
             start(*todo.pop(0))
-        for recv in wait(list(running)):
-            i, proc = running.pop(recv)  # type: ignore[index]
+        for ready in wait(list(running)):
+            recv = cast("Connection", ready)
+            i, proc = running.pop(recv)
             try:
-                row: dict[str, Any] = recv.recv()  # type: ignore[union-attr]
+                row: dict[str, Any] = recv.recv()
             except EOFError:
                 row = {"error": f"the run's process ended with code {proc.exitcode}"}
             proc.join()

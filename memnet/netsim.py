@@ -322,6 +322,9 @@ class Fleet:
         self.plan_log: list[tuple[float, str, int, float]] = []
         """(virtual t, robot, plan number, wall ms) of every plan (negative numbers:
         speculative; a grant's check of a speculative plan counts in its request's)."""
+        self.spec_checks: list[tuple[float, str, bool]] = []
+        """(virtual t, robot, valid) of every speculative plan checked at a grant (False:
+        stale, planned afresh while holding the token)."""
         self.plan_clock: Callable[[], float] | None = None
         """If set, the clock a plan's cost (and its deadline) is measured on, instead of
         wall time: ``time.process_time`` charges the CPU a plan took, not its wait for a
@@ -579,9 +582,11 @@ class Fleet:
         t0 = clock()
         deadline = (self.plan_clock or time.monotonic)() + budget
         traj: Trajectory | None = None
-        if isinstance(p, Speculated) and still_valid(p, self.planner.params.radius):
-            traj = p.candidate
-        else:
+        if isinstance(p, Speculated) and p.candidate is not None:
+            valid = still_valid(p, self.planner.params.radius)
+            self.spec_checks.append((self.net.now, robot, valid))
+            traj = p.candidate if valid else None
+        if traj is None:
             traj = self.planner.plan(s, g, p.t_min, p.t_depart, p.reserved, deadline=deadline)
         wall = clock() - t0
         cost = wall if self.cfg.planning_cost == "measured" else 0.0

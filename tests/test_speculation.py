@@ -3,6 +3,7 @@ against a stale view of Φ is caught at the grant by the exact judge and planned
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import pytest
@@ -71,42 +72,43 @@ def test_the_driver_plans_afresh_when_the_candidate_is_stale() -> None:
     assert plan_with_view(planner, s, g, Plan(names[0], names[5], 0.0, 1.0, ()), None) is not cand
 
 
-FAULTY = dict(robots=12, seed=4, tasks_per_robot=4, planning_cost="zero", max_time=400.0,
-              first_task_max_delay=3.0, speculative=True)  # fmt: skip
-"""A busy small warehouse (every robot's first task within 3 s: they queue for the token)
-with robots killed, cut off and messages lost."""
+FAULTY = dict(robots=14, seed=2, tasks_per_robot=3, planning_cost="zero", max_time=400.0,
+              speculative=True,
+              first_issue_at={f"r{i}": 1.5 + 0.1 * i for i in range(14)})  # fmt: skip
+"""A busy small warehouse: every robot gets its first task within 1.5 s of joining, and
+holds each grant 0.4 s before it plans (a slow computer), so robots wait in the token's
+queue while others commit: their speculative plans go stale."""
 
 
-def _run(faults: str) -> tuple[Any, Any, dict[str, int], int]:
+def _run(faults: str) -> tuple[Any, Any, list[bool], int]:
     env = load_environment("warehouse")
-    counts = dict.fromkeys(("asked", "used", "replans", "unfit"), 0)
     fleets: list[Any] = []
 
-    def keep(fleet: Any) -> None:
+    def setup(fleet: Any) -> None:
+        fleet.rcfg = replace(fleet.rcfg, think=0.4)  # restarted robots too
+        for node in fleet.nodes.values():
+            node.config = fleet.rcfg
         fleets.append(fleet)
 
-    res, rep = run_netsim(env, NetSimConfig(**FAULTY, faults=Faults.parse(faults)), setup=keep)  # type: ignore[arg-type]
+    cfg = NetSimConfig(**FAULTY, faults=Faults.parse(faults))  # type: ignore[arg-type]
+    res, rep = run_netsim(env, cfg, setup=setup)
     fleet = fleets[0]
-    for node in fleet.nodes.values():
-        for k, v in (node.spec.counts if node.spec else {}).items():
-            counts[k] += v
     executed = executed_trajectories(
         {r: Trajectory.stationary(0, 0) for r in fleet.robots},
         fleet.committed,
         fleet.tasks.start_positions(),
     )
-    return res, rep, counts, len(check_all(executed, env.robot.radius))
+    checks = [ok for _, _, ok in fleet.spec_checks]
+    return res, rep, checks, len(check_all(executed, env.robot.radius))
 
 
 def test_stale_speculative_plans_are_caught_under_faults_and_nothing_collides() -> None:
-    res, rep, counts, judged = _run("kill:0.3/3,blip:1.0s@0.3,loss:0.02")
+    res, rep, checks, judged = _run("kill:0.2/3,blip:1.0s@0.3,loss:0.02")
     assert rep.kills > 0 and rep.blips > 0
-    assert counts["used"] > 0, counts  # speculation is at work
-    assert counts["replans"] > 0, counts  # and stale plans were caught and planned again
+    assert True in checks  # speculative plans were committed after their check
+    assert False in checks  # and stale ones were caught, and planned again while holding
     assert judged == 0 and rep.collisions == [] and rep.stale == [] and rep.overlaps == []
-    assert not rep.stalled
-    done = [t for t in res.tasks if t["arrival"] is not None]
-    assert len(done) >= FAULTY["robots"] * FAULTY["tasks_per_robot"] - 2  # type: ignore[operator]
+    assert not rep.stalled and res.success
 
 
 def test_without_the_check_the_stale_plans_collide(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -115,6 +117,6 @@ def test_without_the_check_the_stale_plans_collide(monkeypatch: pytest.MonkeyPat
     import memnet.netsim
 
     monkeypatch.setattr(memnet.netsim, "still_valid", lambda p, r: p.candidate is not None)
-    _, rep, counts, judged = _run("")
-    assert counts["replans"] == 0 and counts["used"] > 0
+    _, rep, checks, judged = _run("")
+    assert checks and all(checks)
     assert judged > 0 or rep.collisions
