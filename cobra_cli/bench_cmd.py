@@ -685,7 +685,6 @@ def cmd_throughput(args: argparse.Namespace) -> int:
         return f"{cfg.robots} robots, speculative {'on' if cfg.speculative else 'off'}"
 
     def done(row: dict[str, Any]) -> None:
-        sys.stderr.write("\n")
         if "error" in row:
             print(f"a run failed: {row['error']}", file=sys.stderr, flush=True)
             return

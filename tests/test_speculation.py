@@ -72,17 +72,22 @@ def test_the_driver_plans_afresh_when_the_candidate_is_stale() -> None:
     assert plan_with_view(planner, s, g, Plan(names[0], names[5], 0.0, 1.0, ()), None) is not cand
 
 
-FAULTY = dict(robots=14, seed=2, tasks_per_robot=3, planning_cost="zero", max_time=400.0,
+FAULTY = dict(robots=10, seed=2, tasks_per_robot=2, planning_cost="zero", max_time=400.0,
               speculative=True,
-              first_issue_at={f"r{i}": 1.5 + 0.1 * i for i in range(14)})  # fmt: skip
-"""A busy small warehouse: every robot gets its first task within 1.5 s of joining, and
-holds each grant 0.4 s before it plans (a slow computer), so robots wait in the token's
-queue while others commit: their speculative plans go stale."""
+              first_issue_at={f"r{i}": 1.5 + 0.1 * i for i in range(10)})  # fmt: skip
+"""A busy small warehouse: every robot gets its first task within a second of joining,
+and holds each grant 0.4 s before it plans (a slow computer), so robots wait in the
+token's queue while others commit."""
 
 
-def _run(faults: str) -> tuple[Any, Any, list[bool], int]:
+def _run(faults: str, deaf: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[Any, Any, list[bool], int]:
+    """One run; ``deaf``: the robots' views never learn a commit (as if every trajectory
+    message to them were lost: a view is then only the Φ of the robot's last grant), so
+    their speculative plans go stale."""
     env = load_environment("warehouse")
     fleets: list[Any] = []
+    if deaf:
+        monkeypatch.setattr(PhiView, "commit", lambda self, robot, traj: None)
 
     def setup(fleet: Any) -> None:
         fleet.rcfg = replace(fleet.rcfg, think=0.4)  # restarted robots too
@@ -102,21 +107,31 @@ def _run(faults: str) -> tuple[Any, Any, list[bool], int]:
     return res, rep, checks, len(check_all(executed, env.robot.radius))
 
 
-def test_stale_speculative_plans_are_caught_under_faults_and_nothing_collides() -> None:
-    res, rep, checks, judged = _run("kill:0.2/3,blip:1.0s@0.3,loss:0.02")
+FAULTS = "kill:0.2/3,blip:1.0s@0.3,loss:0.02"
+
+
+def test_stale_speculative_plans_are_caught_under_faults_and_nothing_collides(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    res, rep, checks, judged = _run(FAULTS, True, monkeypatch)
     assert rep.kills > 0 and rep.blips > 0
     assert True in checks  # speculative plans were committed after their check
-    assert False in checks  # and stale ones were caught, and planned again while holding
+    assert checks.count(False) >= 3  # stale ones were caught, and planned again while holding
     assert judged == 0 and rep.collisions == [] and rep.stale == [] and rep.overlaps == []
     assert not rep.stalled and res.success
 
 
+def test_views_that_hear_commits_pass_their_check(monkeypatch: pytest.MonkeyPatch) -> None:
+    res, rep, checks, judged = _run(FAULTS, False, monkeypatch)
+    assert checks.count(True) > 0.8 * len(checks) and judged == 0 and res.success
+
+
 def test_without_the_check_the_stale_plans_collide(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The test above can fail: commit every candidate unchecked and the judge finds
+    """The first test can fail: commit every candidate unchecked and the judge finds
     collisions."""
     import memnet.netsim
 
     monkeypatch.setattr(memnet.netsim, "still_valid", lambda p, r: p.candidate is not None)
-    _, rep, checks, judged = _run("")
+    _, rep, checks, judged = _run("", True, monkeypatch)
     assert checks and all(checks)
     assert judged > 0 or rep.collisions
