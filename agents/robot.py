@@ -85,6 +85,7 @@ from agents.speculation import PhiView, Speculated, changed_since
 from agents.taskbook import PERSISTED, TaskBook, cancel_of
 from fleet.messages import Event, Progress, Task, TaskState, TokenLog, TrajectoryMsg
 from fleet.wire import MAX_PAYLOAD, WireError, from_json
+from planner.collision import first_conflicting
 from planner.environment import RADIUS
 from planner.trajectory import Trajectory
 from token_protocol import node as tp
@@ -230,14 +231,17 @@ class _Speculation:
     deferred: Plan | None = None
     offered: tuple[int, Trajectory, float] | None = None
     counter: int = 0
+    heard: list[Trajectory] = field(default_factory=list)
+    """Commits received while ``asked`` is being made (its view lacks them)."""
     waiting_since: float | None = None
     last_wait: float = 0.0
     counts: dict[str, int] = field(
-        default_factory=lambda: dict.fromkeys(("asked", "used", "replans", "unfit"), 0)
+        default_factory=lambda: dict.fromkeys(("asked", "used", "replans", "unfit", "dropped"), 0)
     )
     """``asked``: speculative plans asked for; ``used``: committed after validation;
     ``replans``: offered but failed validation (planned afresh while holding); ``unfit``:
-    made but not offered (another task, too late to depart, the robot moved meanwhile)."""
+    made but not offered (another task, too late to depart, the robot moved meanwhile);
+    ``dropped``: made, then blocked by a commit heard while waiting (made again at once)."""
 
 
 @dataclass
@@ -485,12 +489,12 @@ class RobotNode:
         (:meth:`agents.agent_core.AgentCore.goal_moved`)."""
         if msg.robot == self.robot:
             return []
-        self._spec_commit(msg.robot, msg.knots)
         knots = [list(k) for k in msg.knots]
         try:
             out = self._token_actions(self.token.on_committed(msg.robot, knots, now), now)
         except (ValueError, tp.StateError):
             out = []
+        out += self._spec_commit(msg.robot, msg.knots, now)
         if msg.knots:
             goal = (msg.knots[-1][1], msg.knots[-1][2])
             if self.core.goal_moved(msg.robot, goal, now):
@@ -879,11 +883,27 @@ class RobotNode:
     SPEC_REFRESH = 1.0
     """A speculative plan is made again this long (s) before it could no longer be used."""
 
-    def _spec_commit(self, robot: str, knots: Any) -> None:
-        """A committed trajectory received (its knots as they came): the view learns it."""
+    def _spec_commit(self, robot: str, knots: Any, now: float) -> list[RobotAction]:
+        """A committed trajectory received (its knots as they came): the view learns it;
+        a plan made ahead that it blocks is made again at once (the grant would find it
+        stale; a heuristic only: the grant's check is what counts)."""
         s = self.spec
-        if s is not None and knots:
-            s.view.commit(robot, self._trajectories.convert({robot: knots})[robot])
+        if s is None or not knots:
+            return []
+        traj = self._trajectories.convert({robot: knots})[robot]
+        s.view.commit(robot, traj)
+        if s.asked is not None:
+            s.heard.append(traj)  # checked once the plan being made comes
+        if s.made is not None and self._spec_blocked(s.made[1], (traj,)):
+            s.made = None
+            s.counts["dropped"] += 1
+            return self._speculate(now)
+        return []
+
+    def _spec_blocked(self, cand: Trajectory, others: tuple[Trajectory, ...]) -> bool:
+        """``cand`` conflicts with one of ``others`` (the exact judge, this robot's radius)."""
+        r = self.config.radius
+        return bool(others) and first_conflicting(cand, list(others), r, r) is not None
 
     def _spec_granted(self, phi: dict[str, Trajectory], now: float) -> None:
         """A grant: the view becomes the token's Φ; the wait is measured."""
@@ -958,6 +978,13 @@ class RobotNode:
         if s is None or s.asked is None or s.asked.n != n:
             return []
         asked, s.asked = s.asked, None
+        heard, s.heard = tuple(s.heard), []
+        if traj is not None and self._spec_blocked(traj, heard):
+            s.counts["dropped"] += 1  # a commit heard meanwhile blocks it
+            traj = None if s.deferred is not None else traj
+            if traj is not None:  # no grant waits: make it again against the newer view
+                s.made = None
+                return self._speculate(now)
         if traj is not None:
             s.made = (asked, traj)
         waiting, s.deferred = s.deferred, None

@@ -187,11 +187,11 @@ def run_row(
         x.commit_ms for x in logs.tokens
         if x.kind == "commit" and x.commit_ms is not None and t0 <= x.t <= t1
     ]  # fmt: skip
-    counts = dict.fromkeys(("asked", "used", "replans", "unfit"), 0)
+    counts = dict.fromkeys(("asked", "used", "replans", "unfit", "dropped"), 0)
     for node in fleet.nodes.values():
         if node.spec is not None:
             for k, v in node.spec.counts.items():
-                counts[k] += v
+                counts[k] = counts.get(k, 0) + v
     issued = sum(1 for e in logs.events if e.kind == "accepted")
     rejected = sum(1 for e in logs.events if e.kind == "rejected")
     done = len(fleet.arrived)
@@ -219,6 +219,7 @@ def run_row(
         "spec_asked": counts["asked"],
         "spec_used": counts["used"],
         "spec_unfit": counts["unfit"],
+        "spec_dropped": counts["dropped"],
         "spec_checked": len(worse),
         "spec_worse": len(w),
         "spec_worse_mean_s": _r(sum(w) / len(w), 3) if w else 0.0,
