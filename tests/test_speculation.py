@@ -80,7 +80,9 @@ and holds each grant 0.4 s before it plans (a slow computer), so robots wait in 
 token's queue while others commit."""
 
 
-def _run(faults: str, deaf: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[Any, Any, list[bool], int]:
+def _run(
+    faults: str, deaf: bool, monkeypatch: pytest.MonkeyPatch
+) -> tuple[Any, Any, list[bool], int]:
     """One run; ``deaf``: the robots' views never learn a commit (as if every trajectory
     message to them were lost: a view is then only the Φ of the robot's last grant), so
     their speculative plans go stale."""
