@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -30,3 +31,19 @@ def reference() -> Path:
 def _cache_dir(tmp_path_factory: pytest.TempPathFactory) -> None:
     """Keep on-disk tables of the test run out of the user's cache."""
     os.environ.setdefault("COBRA_CACHE_DIR", str(tmp_path_factory.mktemp("cobra-cache")))
+
+
+@pytest.fixture(autouse=True)
+def _identity_env() -> Iterator[None]:
+    """A test that runs a command in-process with ``--secure`` (which sets the certificate
+    variable for its children) must not leave it to the tests after it: they would all
+    speak TLS to plain routers."""
+    from fleet.acl import CERTS_ENV, OPERATOR_ENV
+
+    keep = {k: os.environ.get(k) for k in (CERTS_ENV, OPERATOR_ENV)}
+    yield
+    for k, v in keep.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v

@@ -91,7 +91,8 @@ def test_a_secured_router_refusing_a_client_says_what_is_missing(
     from fleet.bus import listening
     from fleet.links import router_config
 
-    monkeypatch.delenv(CERTS_ENV, raising=False)
+    monkeypatch.setenv(CERTS_ENV, "")  # the undo deletes what main() sets below
+    monkeypatch.delenv(CERTS_ENV)
     certs = tmp_path / "certs"
     init(certs, "demo", ["r0"], ["operator"])
     router = zenoh.open(router_config(["tls/127.0.0.1:0"], secure=certs))
