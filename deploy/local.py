@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import os
 import signal
 import subprocess
@@ -213,19 +214,22 @@ def spawn_fleet(
     bodies: str = "world",
     testbot_extra: Sequence[str] = (),
     ros_domain: int | None = None,
+    skew: Mapping[str, float] | None = None,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
     endpoint (with ``start_router`` and port 0, the free port the router took); the
     router links to the routers ``links``. ``bodies="ros2"``: no world; one ROS 2 test
     robot per agent instead (:func:`start_testbots`, ``testbot_extra`` its options),
-    each agent drives and reads its own (``--body ros2``)."""
+    each agent drives and reads its own (``--body ros2``). ``skew``: robot → its
+    computer's clock offset (s), passed to its agent and its test robot (fault injection)."""
+    skew = dict(skew or {})
     if start_router:
         connect = start_router_on(kids, connect, links=links)
     common = component_args(fleet, connect, epoch, speed)
     radius = with_margin(load_environment(env), margin).robot.radius
     if bodies == "ros2":
-        start_testbots(kids, env, starts, testbot_extra, ros_domain, wait=False)
+        start_testbots(kids, env, starts, testbot_extra, ros_domain, wait=False, skew=skew)
     else:
         world = [PY, "-m", "simulator.world", *common, "--delta", repr(delta)]
         world += ["--radius", repr(radius), *(world_extra or [])]
@@ -270,6 +274,7 @@ def spawn_fleet(
         extra += ["--use-progress"] if use_progress else []
         extra += ["--margin", repr(margin)] if margin else []
         extra += ["--body", "ros2"] if bodies == "ros2" else []
+        extra += ["--clock-offset", repr(skew[robot])] if robot in skew else []
         if i == 0:  # the genesis robot creates the token with the fleet's roster
             extra += genesis_args(starts)
         args = agent_args(robot, start, env, connect, epoch, speed, fleet, state_dir, extra)
@@ -285,6 +290,7 @@ def start_testbots(
     extra: Sequence[str] = (),
     domain: int | None = None,
     wait: bool = True,
+    skew: Mapping[str, float] | None = None,
 ) -> None:
     """One ROS 2 test robot per robot (``bot-<robot>``), at its start endpoint, as fast as
     the site's plans (its v_max), in ROS domain ``domain`` (None: a random one) on
@@ -299,6 +305,7 @@ def start_testbots(
         x, y = e.endpoint_position(start)
         args = [PY, "-m", "ros2_edge.testbot", "--robot", robot, "--x", repr(x), "--y", repr(y)]
         args += ["--v-max", repr(e.robot.vmax), "--seed", str(len(kids.procs)), *extra]
+        args += ["--clock-offset", repr(skew[robot])] if skew and robot in skew else []
         kids.start(f"bot-{robot}", args)
     if wait:
         for robot in starts:
@@ -446,6 +453,15 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="--bodies ros2: the ROS domain id (default: a random one, so parallel fleets "
         "do not hear each other)",
     )
+    p.add_argument(
+        "--skew",
+        action="append",
+        default=[],
+        metavar="ROBOT=SECONDS",
+        help="fault injection: ROBOT's computer clock runs SECONDS ahead (negative: behind), "
+        "its agent's and (--bodies ros2) its test robot's; it should stop departing and say "
+        "so (a 'clock' event). The run is done when the other robots' tasks are",
+    )
     add_delay_args(p, "precedence", "the world moves bodies")
     p.add_argument("--logdir", default=None, help="children's logs (default: a temp folder)")
     p.add_argument("--record", default=None, help="the monitor writes a recording here (.cobra)")
@@ -463,6 +479,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         "hosts) or, without it, a fresh fleet CA in the log folder (certs/)",
     )
     a = p.parse_args(argv)
+    a.skew = _skews(p, a.skew, a.robots)
     if not 0 <= a.observer_nice <= 19:
         p.error(f"--observer-nice must be between 0 and 19, not {a.observer_nice}")
     try:
@@ -487,6 +504,21 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     if a.execution == "plan" and (a.delay_stops or a.delay_slow or a.delay_stop):
         p.error("--execution plan moves bodies exactly as planned: no delays")
     return a
+
+
+def _skews(p: argparse.ArgumentParser, specs: list[str], robots: int) -> dict[str, float]:
+    """``--skew ROBOT=SECONDS`` options as a mapping (parser error if malformed)."""
+    out: dict[str, float] = {}
+    for spec in specs:
+        robot, _, sec = spec.partition("=")
+        try:
+            off = float(sec)
+        except ValueError:
+            off = float("nan")
+        if robot not in {f"r{i}" for i in range(robots)} or not math.isfinite(off):
+            p.error(f"--skew wants ROBOT=SECONDS with a robot r0..r{robots - 1}, not {spec!r}")
+        out[robot] = off
+    return out
 
 
 def world_args(a: argparse.Namespace) -> list[str]:
@@ -604,6 +636,7 @@ async def launch(a: argparse.Namespace) -> int:
             margin=a.margin,
             bodies=a.bodies,
             ros_domain=a.ros_domain,
+            skew=a.skew,
         )
         started = time.time() - t_launch
         if not a.connect:
@@ -672,6 +705,12 @@ async def launch(a: argparse.Namespace) -> int:
     rep["env"] = env.name
     rep["speed"] = a.speed
     rep["status"] = status
+    if a.skew:
+        rep["skew"] = a.skew
+        rep["skewed_tasks_done"] = {
+            r: sum(1 for t in rep["tasks"] if t.get("robot") == r and t.get("arrival") is not None)
+            for r in a.skew
+        }
     _summary(rep)
     if a.report:
         Path(a.report).write_text(json.dumps(rep, indent=1))
@@ -688,7 +727,7 @@ async def launch(a: argparse.Namespace) -> int:
         and rep["collisions"] == 0
         and rep["missed_deadlines"] == 0
     )
-    if a.no_dispatch:
+    if a.no_dispatch or a.skew:  # (skewed: the others' tasks are done, see _progress)
         ok = rep["collisions"] == 0 and rep["missed_deadlines"] == 0
     return 0 if ok and status == "done" else 1
 
@@ -726,6 +765,9 @@ async def _progress(
         if a.no_dispatch:
             if disp.all_joined.is_set() and not sys.stdin.isatty():
                 pass
+        elif a.skew and joined == a.robots and _others_done(disp, a.skew):
+            print(flush=True)  # the skewed robots' tasks wait: they must not depart
+            return "done"
         elif counts["arrived"] >= total and joined == a.robots:
             print(flush=True)
             return "done"
@@ -733,6 +775,15 @@ async def _progress(
             print("\ncobra fleet: timed out", file=sys.stderr)
             return "timeout"
         await asyncio.sleep(0.5)
+
+
+def _others_done(disp: Dispatcher, skew: Mapping[str, float]) -> bool:
+    """Has every robot not in ``skew`` done all its tasks?"""
+    return all(
+        disp.remaining[r] <= 0 and not disp.open[r] and not disp.sent[r]
+        for r in disp.starts
+        if r not in skew
+    )
 
 
 def _summary(rep: dict[str, Any]) -> None:

@@ -147,7 +147,7 @@ class Ros2Body:
             return
         if self._loop is None:
             return
-        self._loop.call_soon_threadsafe(self._on_pose, x, y, sent, time.time())
+        self._loop.call_soon_threadsafe(self._on_pose, x, y, sent, self._wall())
 
     def _on_pose(self, x: float, y: float, sent: float, got: float) -> None:
         if sent > 0:
@@ -173,7 +173,7 @@ class Ros2Body:
         self.tracker.commit(msg.robot, traj)
         now = self.clock.now()
         if msg.robot == self.s.robot:
-            self._path_pub.publish(ros.path_msg(self._unix(msg.knots), time.time()))
+            self._path_pub.publish(ros.path_msg(self._unix(msg.knots), self._wall()))
         self._refresh(now)
 
     def _on_progress(self, key: str, data: bytes) -> None:
@@ -221,7 +221,7 @@ class Ros2Body:
             return False  # the same end: the path published still holds
         grew = old is not None and allowed[-1][0] > old[-1][0] and old[-1] in allowed
         self._allowed = allowed
-        self._allowed_pub.publish(ros.path_msg(self._unix(allowed), time.time()))
+        self._allowed_pub.publish(ros.path_msg(self._unix(allowed), self._wall()))
         return grew
 
     def _publish_progress(self, now: float) -> None:
@@ -241,6 +241,10 @@ class Ros2Body:
             late_s=t.late(now), stopped=self.held is not None, knots=t.take_knots(),
         )  # fmt: skip
         self._progress_put(pack(msg))
+
+    def _wall(self) -> float:
+        """Unix time on this robot's own clock (its computer's: ``--clock-offset``)."""
+        return self.clock.epoch + self.clock.now()
 
     def _unix(self, knots: Any) -> list[tuple[float, float, float]]:
         """Fleet-time knots as Unix-time knots (ROS stamps)."""

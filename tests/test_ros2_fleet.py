@@ -42,7 +42,10 @@ apart are reported up to ~6σ closer. Without a planning margin (``--margin``) t
 class RosFleet:
     """Router, monitor, agents with ``--body ros2`` and their test robots; no world."""
 
-    def __init__(self, tmp: Path, starts: dict[str, str]) -> None:
+    def __init__(
+        self, tmp: Path, starts: dict[str, str], skew: dict[str, float] | None = None,
+        margin: float = 0.0,
+    ) -> None:  # fmt: skip
         from deploy.local import Children, spawn_fleet
 
         self.fleet = unique("ros")
@@ -54,7 +57,7 @@ class RosFleet:
         self.connect = spawn_fleet(
             self.kids, "warehouse", starts, "tcp/127.0.0.1:0", self.epoch, 1.0, self.fleet,
             self.report, state_dir=tmp / "state", bodies="ros2",
-            testbot_extra=["--noise", repr(NOISE)],
+            testbot_extra=["--noise", repr(NOISE)], skew=skew, margin=margin,
         )  # fmt: skip
         os.environ.update(self.kids.env)  # the recorder joins the fleet's ROS domain
         self.recorder = Recorder(list(starts))
