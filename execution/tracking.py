@@ -20,6 +20,16 @@ body's progress, derived here from its poses.
   body out of occurrences planned after a commit's departure, so a new commit never has to
   order itself behind an occurrence someone already entered, and every robot's graph
   orders every conflicting pair the same way.
+* **Acknowledged commits.** Each robot's graph orders an occurrence another robot has
+  already entered first, and only that robot knows for sure what it has entered. So a
+  robot's own new trajectory goes into its own graph only once every robot whose live
+  occurrences come near it has acknowledged it: each robot's progress carries, per other
+  robot, the start of the latest trajectory of that robot in its graph and the occurrence
+  it was itself in when it put that trajectory there (:attr:`BodyTracker.seen`). The robot
+  first moves each acknowledger up to that occurrence, then adds its trajectory: both
+  graphs now order every pair of the two alike, whatever the network delayed. Until then
+  (:attr:`BodyTracker.pending`) its body drives no occurrence planned from the new
+  trajectory's start on, so every graph cuts the old trajectory at the same occurrence.
 * **Holds.** A body not heard of for ``silence`` s, or farther than ``tolerance`` from its
   allowed path, is *held* (:meth:`BodyTracker.hold`): its allowed part shrinks to the
   occurrence it is in and its progress stops, so every robot that must let it pass first
@@ -57,6 +67,9 @@ class TrackingConfig:
     horizon: float = 1.5
     """Allowed never reaches into an occurrence planned to start later than now + this
     (keep it below the planning window)."""
+    acks: bool = True
+    """Add the own trajectories only once acknowledged (see the module docstring);
+    False: at once, as before (kept to show what the fault search finds without)."""
 
     def __post_init__(self) -> None:
         if min(self.tolerance, self.reach, self.silence) <= 0 or self.horizon < 0:
@@ -98,27 +111,45 @@ class BodyTracker:
         self.knots: list[Knot] = []
         """Own poses not yet handed out (:meth:`take_knots`)."""
         self.off = False
+        self.pending: list[Trajectory] = []
+        """Own trajectories not yet in the graph: they wait for acknowledgements."""
+        self.seen: dict[str, tuple[float, int]] = {}
+        """Per other robot: the start of its latest trajectory in this graph, and the
+        occurrence the own body was in when it was added (-1: the own robot was not in
+        the graph yet). Goes out with the own progress."""
+        self.acks: dict[str, tuple[float, int]] = {}
+        """What the other robots said of the own trajectories (their :attr:`seen`)."""
 
     # ------------------------------------------------------------------ inputs
     def commit(self, robot: str, traj: Trajectory) -> None:
-        """``robot`` committed ``traj`` (the own robot's too)."""
-        self.graph.commit(robot, traj)
+        """``robot`` committed ``traj`` (the own robot's too: it waits for its
+        acknowledgements, :attr:`pending`)."""
         if robot == self.robot:
-            self.trajectory = traj
-        elif robot in self.reported_left:
+            self.pending.append(traj)
+            self._apply_pending()
+            return
+        self.graph.commit(robot, traj)
+        self.seen[robot] = (traj.start_time, self.graph.cur.get(self.robot, -1))
+        if robot in self.reported_left:
             self._catch_up(robot)
 
-    def reported(self, robot: str, left: int) -> bool:
-        """Another robot says its body left its occurrences up to index ``left``; True if
-        that is news (its body got further in this graph)."""
+    def reported(self, robot: str, left: int, ack: tuple[float, int] | None = None) -> bool:
+        """Another robot says its body left its occurrences up to index ``left`` (and,
+        ``ack``, what it has of the own trajectories: its :attr:`seen` of this robot);
+        True if that is news (its body got further in this graph, or an own trajectory
+        went in)."""
         if robot == self.robot:
             return False
         self.reported_left[robot] = max(left, self.reported_left.get(robot, -1))
+        news = False
+        if ack is not None and ack > self.acks.get(robot, (-math.inf, -1)):
+            self.acks[robot] = ack
+            news = self._apply_pending()
         if robot not in self.graph.seq:
-            return False
+            return news
         before = self.graph.cur[robot]
         self._catch_up(robot)
-        return self.graph.cur[robot] != before
+        return news or self.graph.cur[robot] != before
 
     def pose(self, t: float, x: float, y: float) -> bool:
         """The own body is at (x, y) at ``t``; True if it left an occurrence."""
@@ -170,7 +201,13 @@ class BodyTracker:
         g, r = self.graph, self.robot
         seq, i = g.seq[r], g.cur[r]
         limit = now + self.config.horizon
-        while i + 1 < len(seq) and seq[i + 1].t0 <= limit and not g.waiting_for((r, i + 1)):
+        cut = self.pending[0].start_time if self.pending else math.inf
+        while (
+            i + 1 < len(seq)
+            and seq[i + 1].t0 <= limit
+            and seq[i + 1].t0 < cut - 1e-9
+            and not g.waiting_for((r, i + 1))
+        ):
             i += 1
         return i
 
@@ -229,6 +266,44 @@ class BodyTracker:
         return out
 
     # ------------------------------------------------------------------ internals
+    def _apply_pending(self) -> bool:
+        """Add the own trajectories every robot near them has acknowledged; True if any."""
+        done = False
+        while self.pending:
+            traj = self.pending[0]
+            need = self._near(traj) if self.config.acks else []
+            ts = traj.start_time - 1e-9
+            if any(self.acks.get(r, (-math.inf, -1))[0] < ts for r in need):
+                break
+            for r in need:  # as far as it was when it added the trajectory: it went first
+                self.reported_left[r] = max(self.reported_left.get(r, -1), self.acks[r][1] - 1)
+                self._catch_up(r)
+            self.graph.commit(self.robot, traj)
+            self.trajectory = traj
+            self.pending.pop(0)
+            done = True
+        return done
+
+    def _near(self, traj: Trajectory) -> list[str]:
+        """The other robots whose live occurrences come within 2r of ``traj``'s box."""
+        xs, ys = traj.xy[:, 0], traj.xy[:, 1]
+        c = self.graph.contact
+        lo_x, hi_x, lo_y, hi_y = xs.min() - c, xs.max() + c, ys.min() - c, ys.max() + c
+        out = []
+        for r, seq in self.graph.seq.items():
+            if r == self.robot:
+                continue
+            for o in seq[self.graph.cur[r] :]:
+                if (
+                    min(o.a[0], o.b[0]) <= hi_x
+                    and max(o.a[0], o.b[0]) >= lo_x
+                    and min(o.a[1], o.b[1]) <= hi_y
+                    and max(o.a[1], o.b[1]) >= lo_y
+                ):
+                    out.append(r)
+                    break
+        return out
+
     def _catch_up(self, robot: str) -> None:
         g = self.graph
         target = self.reported_left[robot] + 1

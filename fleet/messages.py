@@ -166,6 +166,12 @@ class Progress(BaseModel):
     stopped: bool = False
     resume_at: float | None = Field(default=None, description="a stopped body goes on then")
     knots: list[tuple[float, float, float]] = Field(default_factory=list)
+    seen: dict[str, tuple[float, int]] = Field(
+        default_factory=dict,
+        description="ROS 2 bodies: per other robot, the start of its latest trajectory in "
+        "this robot's graph and the occurrence this body was in when it went there "
+        "(execution/tracking.py: a robot adds its own trajectory once acknowledged)",
+    )
 
 
 class DelayCommand(BaseModel):

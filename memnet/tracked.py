@@ -56,13 +56,18 @@ class LagFaults:
     late_p: float = 0.1
     late_max: float = 3.0
     commit_delay: float = 0.3
+    """Largest delay of a commit to another robot's graph."""
+    own_delay: float = 0.02
+    """Largest delay of a commit to its own robot's graph (in process)."""
     slow_p: float = 0.2
     slow: float = 0.3
     stop_rate: float = 0.02
     stop_len: tuple[float, float] = (0.5, 6.0)
     noise: float = 0.02
     progress_hz: float = 2.0
-    dt: float = 0.05
+    dt: float = 0.1
+    stall: float = 120.0
+    """A replay in which no body left an occurrence for this long ends (stuck)."""
 
     def describe(self) -> str:
         """One line."""
@@ -167,7 +172,8 @@ def replay(
     for t, r, traj in sorted(commits, key=lambda c: c[0]):
         end = max(end, traj.end_time)
         for dst in bodies:
-            at = max(fifo.get((r, dst), 0.0), t + rng.uniform(0.0, f.commit_delay))
+            late = f.own_delay if dst == r else f.commit_delay
+            at = max(fifo.get((r, dst), 0.0), t + rng.uniform(0.0, late))
             fifo[(r, dst)] = at
             heapq.heappush(queue, (at, n, dst, r, traj))
             n += 1
@@ -175,7 +181,8 @@ def replay(
 
     def progress(src: str, now: float) -> None:
         nonlocal n, sent, lost
-        left = bodies[src].tracker.left()
+        tr = bodies[src].tracker
+        left = tr.left()
         for dst in bodies:
             if dst == src:
                 continue
@@ -186,26 +193,31 @@ def replay(
             d = rng.uniform(*f.progress_delay)
             if rng.random() < f.late_p:
                 d += rng.uniform(0.0, f.late_max)
-            heapq.heappush(queue, (now + d, n, dst, src, left))
+            heapq.heappush(queue, (now + d, n, dst, src, (left, tr.seen.get(dst))))
             n += 1
 
-    stop = (until if until is not None else end + 120.0) + 1e-9
+    stop = (until if until is not None else end + 900.0) + 1e-9
     now = 0.0
     steps = 0
-    while now <= stop:
+    moved = 0.0
+    while now <= stop and now - max(moved, end) <= f.stall:
         while queue and queue[0][0] <= now:
             _, _, dst, src, what = heapq.heappop(queue)
             tr = bodies[dst].tracker
             if isinstance(what, Trajectory):
                 tr.commit(src, what)
+                if src != dst:
+                    progress(dst, now)  # its acknowledgement, at once (as ros2_edge.body)
             else:
-                assert isinstance(what, int)
-                tr.reported(src, what)
+                assert isinstance(what, tuple)
+                tr.reported(src, what[0], what[1])
         for r, b in bodies.items():
             _drive(b, now, f, rng)
             nx = b.x + (rng.gauss(0.0, f.noise) if f.noise else 0.0)
             ny = b.y + (rng.gauss(0.0, f.noise) if f.noise else 0.0)
-            if b.tracker.pose(now, nx, ny) or now >= b.next_progress:
+            left = b.tracker.pose(now, nx, ny)
+            moved = now if left else moved
+            if left or now >= b.next_progress:
                 b.next_progress = now + 1.0 / f.progress_hz
                 progress(r, now)
         steps += 1
@@ -311,12 +323,13 @@ def tracked_search(
     seeds: Iterable[int],
     margin: float = 0.1,
     commit_delay: float = 0.3,
+    acks: bool = True,
 ) -> TrackedTally:
     """:func:`tracked_run` for each seed, faults drawn from the seed (:func:`draw_faults`)."""
     tally = TrackedTally()
     for s in seeds:
         faults = draw_faults(random.Random(10_000 + s), commit_delay)
-        res = tracked_run(env, replace(base, seed=s), faults, margin)
+        res = tracked_run(env, replace(base, seed=s), faults, margin, TrackingConfig(acks=acks))
         tally.runs += 1
         tally.messages += res.messages
         tally.lost += res.lost
@@ -342,18 +355,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first", type=int, default=1)
     p.add_argument("--margin", type=float, default=0.1)
     p.add_argument("--commit-delay", type=float, default=0.3, help="largest commit delay (s)")
+    p.add_argument("--no-acks", action="store_true", help="the trackers' old rule (control)")
     a = p.parse_args(argv)
     env = load_environment(a.env)
     base = NetSimConfig(robots=a.robots, seed=1, tasks_per_robot=a.tasks,
                         planning_cost="zero", max_time=300.0)  # fmt: skip
     tally = tracked_search(env, base, range(a.first, a.first + a.seeds), a.margin,
-                           a.commit_delay)  # fmt: skip
+                           a.commit_delay, not a.no_acks)  # fmt: skip
     for r in tally.unsafe:
         print(f"UNSAFE {r.describe()}", flush=True)
     for r in tally.stuck:
         print(f"stuck {r.stuck}: {r.describe()}", flush=True)
     print(f"{a.env}, {a.robots} robots x {a.tasks} tasks, margin {a.margin:g} m: "
-          f"{tally.runs} schedules, unsafe {len(tally.unsafe)}, stuck {len(tally.stuck)}, "
+          f"{'no acks, ' if a.no_acks else ''}{tally.runs} schedules, "
+          f"unsafe {len(tally.unsafe)}, stuck {len(tally.stuck)}, "
           f"progress copies {tally.messages} ({tally.lost} lost), shortest commit lead "
           f"{tally.commit_lead:.2f} s")  # fmt: skip
     return 1 if tally.unsafe else 0

@@ -174,6 +174,8 @@ class Ros2Body:
         now = self.clock.now()
         if msg.robot == self.s.robot:
             self._path_pub.publish(ros.path_msg(self._unix(msg.knots), self._wall()))
+        else:  # acknowledge it at once: its robot adds it to its own graph only then
+            self._publish_progress(now)
         self._refresh(now)
 
     def _on_progress(self, key: str, data: bytes) -> None:
@@ -183,7 +185,8 @@ class Ros2Body:
             return
         if msg.robot != robot_of(key) or msg.robot == self.s.robot:
             return
-        if not self.tracker.reported(msg.robot, msg.left):
+        ack = msg.seen.get(self.s.robot)
+        if not self.tracker.reported(msg.robot, msg.left, ack):
             return  # nothing new (most messages: more measured poses only)
         now = self.clock.now()
         if self._refresh(now):
@@ -229,6 +232,9 @@ class Ros2Body:
         t = self.tracker
         if self.s.robot not in t.graph.seq:
             t.take_knots()  # not joined yet: the monitor knows no body before its start
+            if t.seen:  # but the others need its acknowledgements (execution/tracking.py)
+                self._progress_put(pack(Progress(robot=self.s.robot, t=now, left=-1,
+                                                 seen=dict(t.seen))))  # fmt: skip
             return
         waiting = t.waiting_for(now)
         if waiting != self._waiting:
@@ -239,6 +245,7 @@ class Ros2Body:
         msg = Progress(
             robot=self.s.robot, t=now, left=t.left(), waiting_for=waiting,
             late_s=t.late(now), stopped=self.held is not None, knots=t.take_knots(),
+            seen=dict(t.seen),
         )  # fmt: skip
         self._progress_put(pack(msg))
 

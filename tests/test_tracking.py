@@ -49,6 +49,9 @@ def test_progress_never_runs_into_an_occurrence_that_must_wait() -> None:
     bt = BodyTracker("r1", 0.5, DELTA, TrackingConfig(horizon=100.0))
     bt.commit("r0", _line(0.0, -5, 0, 5, 0))  # passes (0, 0) at t = 5
     bt.commit("r1", _line(0.0, 0, -8, 0, 8))  # passes (0, 0) at t = 8
+    assert bt.allowed(0.0) == [] and len(bt.pending) == 1  # r0 must acknowledge it
+    bt.reported("r0", -1, (0.0, 0))  # r0 has it, and was in its first occurrence
+    assert not bt.pending
     bt.pose(0.0, 0, -8)
     end = bt.allowed(0.0)[-1]
     assert end[2] < -1.0 + 1e-9  # waits at least 2r before the crossing
@@ -94,3 +97,59 @@ def test_reported_progress_waits_for_its_trajectory() -> None:
 def test_bad_settings_are_refused(kw: dict[str, float]) -> None:
     with pytest.raises(ValueError):
         TrackingConfig(**kw)
+
+
+def _two(acks: bool) -> tuple[BodyTracker, BodyTracker]:
+    """r0 and r1 on their own graphs: r0's body is in its pass of (0, 0) when r1's new
+    trajectory through (0, 0), planned before r0's pass, reaches r0's graph, while r1's
+    graph still has r0 at its start (r0's progress is late)."""
+    cfg = TrackingConfig(horizon=100.0, acks=acks)
+    a, b = BodyTracker("r0", 0.5, DELTA, cfg), BodyTracker("r1", 0.5, DELTA, cfg)
+    r0 = _line(0.0, -5, 0, 5, 0)  # passes (0, 0) at t = 5
+    for t in (a, b):
+        t.commit("r0", r0)
+        t.commit("r1", Trajectory.stationary(0, -8, 0.0))
+    for t, other in ((a, "r1"), (b, "r0")):  # the starts acknowledged
+        t.reported(other, -1, (0.0, 0))
+    for k in range(46):  # r0 drives to (-0.5, 0): into occurrences near (0, 0)
+        a.pose(0.1 * k, -5 + 0.1 * k, 0)
+    r1 = _line(0.5, 0, -8, 0, 4, v=3.0)  # r1's new plan: through (0, 0) at t = 3.17
+    b.commit("r1", r1)  # r1's own graph: r0 still at its start, as far as it knows
+    a.commit("r1", r1)  # r0's graph, late: r0 is in the crossing, so r0 goes first
+    b.reported("r0", -1, a.seen.get("r1"))  # r0's late progress: only its acknowledgement
+    return a, b
+
+
+def _crossing(t: BodyTracker, robot: str) -> int:
+    """The first occurrence of ``robot`` within 2r of (0, 0)."""
+    seq = t.graph.seq[robot]
+    return next(i for i, o in enumerate(seq) if min(math.dist(o.a, (0, 0)),
+                                                     math.dist(o.b, (0, 0))) < 1.0)  # fmt: skip
+
+
+def test_an_acknowledged_trajectory_is_ordered_alike_on_both_graphs() -> None:
+    """With acknowledgements r1 adds its trajectory only as far as r0 was when r0 got it:
+    r1 waits before the crossing for r0, as r0's graph says; without them (the old rule)
+    r1's graph lets r1 in while r0 is in it: the two graphs order one pair both ways."""
+    a, b = _two(acks=True)
+    assert a.left() > 10 and not b.pending
+    assert b.allowed_end(3.0) < _crossing(b, "r1")  # r1 stops before the crossing
+    assert "r0" in b.waiting_for(3.0)
+    a, b = _two(acks=False)  # the search's control: what the acknowledgements prevent
+    assert b.allowed_end(3.0) >= _crossing(b, "r1")
+
+
+def test_a_pending_trajectory_keeps_the_body_before_its_start() -> None:
+    """Until acknowledged, the own body drives none of the old trajectory's occurrences
+    planned from the new one's start on (every graph cuts the old one there)."""
+    bt = BodyTracker("r1", 0.5, DELTA, TrackingConfig(horizon=100.0))
+    bt.commit("r0", Trajectory.stationary(-1.9, -3, 0.0))  # beside r1's next pass
+    bt.commit("r1", _line(0.0, -5, 0, 5, 0))
+    bt.reported("r0", -1, (0.0, -1))
+    assert not bt.pending
+    bt.commit("r1", _line(4.0, -1, 0, -1, -5))  # from (-1, 0) at t = 4 on: r0 is near
+    assert bt.pending
+    seq = bt.graph.seq["r1"]
+    assert seq[bt.allowed_end(3.0)].t0 < 4.0 - 1e-9
+    bt.reported("r0", -1, (4.0, 0))
+    assert not bt.pending and bt.trajectory is not None and bt.trajectory.start_time == 4.0
