@@ -61,6 +61,8 @@ class LagFaults:
     """Largest delay of a commit to its own robot's graph (in process)."""
     slow_p: float = 0.2
     slow: float = 0.3
+    slow_robots: tuple[str, ...] = ()
+    """Only these robots' bodies are slowed (empty: every robot's)."""
     stop_rate: float = 0.02
     stop_len: tuple[float, float] = (0.5, 6.0)
     noise: float = 0.02
@@ -256,9 +258,14 @@ def _drive(b: _Body, now: float, f: LagFaults, rng: random.Random) -> None:
             i += 1
         if i != b.piece:
             b.piece = i
-            b.speed = rng.uniform(f.slow, 1.0) if rng.random() < f.slow_p else 1.0
+            slowed = not f.slow_robots or t.robot in f.slow_robots
+            b.speed = rng.uniform(f.slow, 1.0) if slowed and rng.random() < f.slow_p else 1.0
         o = seq[i]
-        tau = b.tau + b.speed * f.dt if o.moving else now  # a late body skips waits
+        if o.moving:
+            tau = b.tau + b.speed * f.dt
+        else:  # a late body cuts its planned waits short, never the pieces after them
+            tau = min(o.t1, b.tau + b.speed * f.dt) if o.t1 > o.t0 else o.t1
+            tau = max(tau, min(o.t1, now))
         b.tau = max(b.tau, min(tau, now, t_end))
     p = _position(t, b.tau)
     if p is not None:

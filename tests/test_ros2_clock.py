@@ -11,7 +11,6 @@ that no two reported poses ever came within 2r. Skipped without ROS 2.
 
 from __future__ import annotations
 
-import asyncio
 import json
 from pathlib import Path
 
