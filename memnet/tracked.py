@@ -367,12 +367,21 @@ def main(argv: list[str] | None = None) -> int:
     env = load_environment(a.env)
     base = NetSimConfig(robots=a.robots, seed=1, tasks_per_robot=a.tasks,
                         planning_cost="zero", max_time=300.0)  # fmt: skip
-    tally = tracked_search(env, base, range(a.first, a.first + a.seeds), a.margin,
-                           a.commit_delay, not a.no_acks)  # fmt: skip
-    for r in tally.unsafe:
-        print(f"UNSAFE {r.describe()}", flush=True)
-    for r in tally.stuck:
-        print(f"stuck {r.stuck}: {r.describe()}", flush=True)
+    tally = TrackedTally()
+    for seed in range(a.first, a.first + a.seeds):  # one line per schedule, as it goes
+        one = tracked_search(env, base, [seed], a.margin, a.commit_delay, not a.no_acks)
+        for r in one.unsafe:
+            print(f"UNSAFE {r.describe()}", flush=True)
+        for r in one.stuck:
+            print(f"stuck {r.stuck}: {r.describe()}", flush=True)
+        if not one.unsafe and not one.stuck:
+            print(f"ok seed={seed}", flush=True)
+        tally.runs += one.runs
+        tally.unsafe += one.unsafe
+        tally.stuck += one.stuck
+        tally.messages += one.messages
+        tally.lost += one.lost
+        tally.commit_lead = min(tally.commit_lead, one.commit_lead)
     print(f"{a.env}, {a.robots} robots x {a.tasks} tasks, margin {a.margin:g} m: "
           f"{'no acks, ' if a.no_acks else ''}{tally.runs} schedules, "
           f"unsafe {len(tally.unsafe)}, stuck {len(tally.stuck)}, "
