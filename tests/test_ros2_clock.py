@@ -26,7 +26,7 @@ pytestmark = [
 from fleet.bus import open_bus, zenoh_config  # noqa: E402
 from planner.environment import RADIUS  # noqa: E402
 from tests.fleetutil import Events, submit  # noqa: E402
-from tests.test_ros2_fleet import RosFleet, _joined  # noqa: E402
+from tests.test_ros2_fleet import RosFleet, wait_joined  # noqa: E402
 
 SKEW = {"r1": 1.0, "r2": -1.0}
 
@@ -41,7 +41,7 @@ async def test_robots_with_clocks_one_second_off_stop_departing_and_nobody_touch
         bus = await open_bus(zenoh_config("client", connect=[f.connect]))
         events = Events()
         bus.subscribe(f.keys.all_events, events)
-        await _joined(bus, f)
+        await wait_joined(bus, f)
         for r in SKEW:
             alert = await events.wait_for(lambda e, r=r: e.robot == r and e.kind == "clock", 40)
             off = float((alert.reason or "").split()[1])

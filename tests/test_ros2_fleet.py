@@ -73,7 +73,7 @@ class RosFleet:
         return report
 
 
-async def _joined(bus, f: RosFleet, timeout: float = 60.0) -> None:
+async def wait_joined(bus, f: RosFleet, timeout: float = 60.0) -> None:
     end, joined = time.time() + timeout, set()
     while len(joined) < len(f.starts):
         assert time.time() < end, f"only {sorted(joined)} joined (logs: {f.kids.logdir})"
@@ -97,7 +97,7 @@ async def test_five_ros2_bodies_finish_their_tasks_and_never_touch(tmp_path: Pat
         bus.subscribe(
             f.keys.all_progress, lambda k, d: progress.append(unpack(d, Progress).model_dump())
         )
-        await _joined(bus, f)
+        await wait_joined(bus, f)
         for r, g in goals.items():
             await submit(bus, f, r, json.dumps({"goal": g, "task_id": f"t-{r}"}).encode())
         for r in goals:
@@ -130,7 +130,7 @@ async def test_a_body_that_stops_publishing_holds_its_successors(tmp_path: Path)
         events = Events()
         bus.subscribe(f.keys.all_events, events)
         bus.subscribe(f.keys.all_progress, lambda k, d: progress.append(unpack(d, Progress)))
-        await _joined(bus, f)
+        await wait_joined(bus, f)
         await submit(bus, f, "r1", b'{"goal": "E30", "task_id": "away"}')
         await events.wait_for(lambda e: e.robot == "r1" and e.kind == "departed", 30)
         bot = f.kids.procs["bot-r1"]
