@@ -250,6 +250,10 @@ def _drive(b: _Body, now: float, f: LagFaults, rng: random.Random) -> None:
     seq, c = t.graph.seq[t.robot], t.graph.cur[t.robot]
     if b.tau == -math.inf:
         b.tau = seq[c].t0
+    # the body is in occurrence c: if a new trajectory (acknowledged late) made c end
+    # before the planned time it has reached, it goes on from c's end, late, not from
+    # where the plan is by then (it would jump there)
+    b.tau = min(b.tau, seq[c].t1)
     if now >= b.stop_until:
         end = c if t.hold(now) is not None else t.allowed_end(now)
         t_end = seq[end].t1
