@@ -149,7 +149,7 @@ class Ros2Body:
             return
         if self._loop is None:
             return
-        self._loop.call_soon_threadsafe(self._on_pose, x, y, sent, time.time())
+        self._loop.call_soon_threadsafe(self._on_pose, x, y, sent, self._wall())
 
     def _on_pose(self, x: float, y: float, sent: float, got: float) -> None:
         if sent > 0:
@@ -175,7 +175,9 @@ class Ros2Body:
         self.tracker.commit(msg.robot, traj)
         now = self.clock.now()
         if msg.robot == self.s.robot:
-            self._path_pub.publish(ros.path_msg(self._unix(msg.knots), time.time()))
+            self._path_pub.publish(ros.path_msg(self._unix(msg.knots), self._wall()))
+        else:  # acknowledge it at once: its robot adds it to its own graph only then
+            self._publish_progress(now)
         self._refresh(now)
 
     def _on_progress(self, key: str, data: bytes) -> None:
@@ -185,7 +187,8 @@ class Ros2Body:
             return
         if msg.robot != robot_of(key) or msg.robot == self.s.robot:
             return
-        if not self.tracker.reported(msg.robot, msg.left):
+        ack = msg.seen.get(self.s.robot)
+        if not self.tracker.reported(msg.robot, msg.left, ack):
             return  # nothing new (most messages: more measured poses only)
         now = self.clock.now()
         if self._refresh(now):
@@ -239,7 +242,7 @@ class Ros2Body:
             return False  # the same end: the path published still holds
         grew = old is not None and allowed[-1][0] > old[-1][0] and old[-1] in allowed
         self._allowed = allowed
-        self._allowed_pub.publish(ros.path_msg(self._unix(allowed), time.time()))
+        self._allowed_pub.publish(ros.path_msg(self._unix(allowed), self._wall()))
         return grew
 
     def _publish_progress(self, now: float) -> None:
@@ -247,6 +250,9 @@ class Ros2Body:
         t = self.tracker
         if self.s.robot not in t.graph.seq:
             t.take_knots()  # not joined yet: the monitor knows no body before its start
+            if t.seen:  # but the others need its acknowledgements (execution/tracking.py)
+                self._progress_put(pack(Progress(robot=self.s.robot, t=now, left=-1,
+                                                 seen=dict(t.seen))))  # fmt: skip
             return
         waiting = t.waiting_for(now)
         if waiting != self._waiting:
@@ -257,8 +263,13 @@ class Ros2Body:
         msg = Progress(
             robot=self.s.robot, t=now, left=t.left(), waiting_for=waiting,
             late_s=t.late(now), stopped=self.held is not None, knots=t.take_knots(),
+            seen=dict(t.seen),
         )  # fmt: skip
         self._progress_put(pack(msg))
+
+    def _wall(self) -> float:
+        """Unix time on this robot's own clock (its computer's: ``--clock-offset``)."""
+        return self.clock.epoch + self.clock.now()
 
     def _unix(self, knots: Any) -> list[tuple[float, float, float]]:
         """Fleet-time knots as Unix-time knots (ROS stamps)."""

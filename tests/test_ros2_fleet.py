@@ -42,7 +42,10 @@ apart are reported up to ~6σ closer. Without a planning margin (``--margin``) t
 class RosFleet:
     """Router, monitor, agents with ``--body ros2`` and their test robots; no world."""
 
-    def __init__(self, tmp: Path, starts: dict[str, str]) -> None:
+    def __init__(
+        self, tmp: Path, starts: dict[str, str], skew: dict[str, float] | None = None,
+        margin: float = 0.0,
+    ) -> None:  # fmt: skip
         from deploy.local import Children, spawn_fleet
 
         self.fleet = unique("ros")
@@ -54,7 +57,7 @@ class RosFleet:
         self.connect = spawn_fleet(
             self.kids, "warehouse", starts, "tcp/127.0.0.1:0", self.epoch, 1.0, self.fleet,
             self.report, state_dir=tmp / "state", bodies="ros2",
-            testbot_extra=["--noise", repr(NOISE)],
+            testbot_extra=["--noise", repr(NOISE)], skew=skew, margin=margin,
         )  # fmt: skip
         os.environ.update(self.kids.env)  # the recorder joins the fleet's ROS domain
         self.recorder = Recorder(list(starts))
@@ -70,7 +73,7 @@ class RosFleet:
         return report
 
 
-async def _joined(bus, f: RosFleet, timeout: float = 60.0) -> None:
+async def wait_joined(bus, f: RosFleet, timeout: float = 60.0) -> None:
     end, joined = time.time() + timeout, set()
     while len(joined) < len(f.starts):
         assert time.time() < end, f"only {sorted(joined)} joined (logs: {f.kids.logdir})"
@@ -94,7 +97,7 @@ async def test_five_ros2_bodies_finish_their_tasks_and_never_touch(tmp_path: Pat
         bus.subscribe(
             f.keys.all_progress, lambda k, d: progress.append(unpack(d, Progress).model_dump())
         )
-        await _joined(bus, f)
+        await wait_joined(bus, f)
         for r, g in goals.items():
             await submit(bus, f, r, json.dumps({"goal": g, "task_id": f"t-{r}"}).encode())
         for r in goals:
@@ -127,7 +130,7 @@ async def test_a_body_that_stops_publishing_holds_its_successors(tmp_path: Path)
         events = Events()
         bus.subscribe(f.keys.all_events, events)
         bus.subscribe(f.keys.all_progress, lambda k, d: progress.append(unpack(d, Progress)))
-        await _joined(bus, f)
+        await wait_joined(bus, f)
         await submit(bus, f, "r1", b'{"goal": "E30", "task_id": "away"}')
         await events.wait_for(lambda e: e.robot == "r1" and e.kind == "departed", 30)
         bot = f.kids.procs["bot-r1"]
