@@ -729,6 +729,9 @@ def cmd_throughput(args: argparse.Namespace) -> int:
             Path(args.json_out).write_text(json.dumps({"results": rows}, indent=1) + "\n")
 
     out = run_isolated(env, cfgs, lambda c: partial(_bar, label=label(c)), args.jobs, done)
+    if args.json_out:  # with --jobs > 1 rows came as they finished: in the asked order now
+        good = [r for r in out if "error" not in r]
+        Path(args.json_out).write_text(json.dumps({"results": good}, indent=1) + "\n")
     bad = [r["error"] for r in out if "error" in r]
     if bad:
         raise UserError(f"{len(bad)} of {len(out)} runs failed: {bad[0]}")
