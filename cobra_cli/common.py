@@ -19,6 +19,22 @@ class UserError(Exception):
     """A user mistake: printed as one line, exit status 2."""
 
 
+def fleet_options(
+    q: argparse.ArgumentParser, timeout: float, timeout_help: str = "wait this long (wall s)"
+) -> None:
+    """The options of every command that talks to a live fleet as an operator:
+    ``--connect``, ``--fleet``, ``--secure`` and ``--timeout`` (default ``timeout``)."""
+    q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
+    q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
+    q.add_argument(
+        "--secure",
+        default=None,
+        metavar="DIR",
+        help="connect over TLS with the operator's certificate in DIR (cobra secure init)",
+    )
+    q.add_argument("--timeout", type=float, default=timeout, help=timeout_help)
+
+
 def run_as_operator(
     args: argparse.Namespace, body: Callable[[Any], Coroutine[Any, Any, int]]
 ) -> int:

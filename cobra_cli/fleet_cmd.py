@@ -35,7 +35,7 @@ import sys
 import time
 from typing import Any
 
-from cobra_cli.common import UserError, run_as_operator
+from cobra_cli.common import UserError, fleet_options, run_as_operator
 from fleet.acl import operator_name
 from fleet.operator import FleetRow, check_change, fleet_rosters
 
@@ -43,16 +43,7 @@ __all__ = ["check_change", "fleet_rosters", "format_row", "register"]
 
 
 def _common(q: argparse.ArgumentParser, timeout: float) -> None:
-    q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
-    q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
-    q.add_argument(
-        "--secure",
-        default=None,
-        metavar="DIR",
-        help="connect over TLS with the operator's certificate in DIR (cobra secure init)",
-    )
-    text = f"wait this long (wall s, default {timeout:g})"
-    q.add_argument("--timeout", type=float, default=timeout, help=text)
+    fleet_options(q, timeout, f"wait this long (wall s, default {timeout:g})")
 
 
 def register(sub: Any) -> None:

@@ -18,7 +18,7 @@ import argparse
 import sys
 from typing import Any
 
-from cobra_cli.common import UserError, run_as_operator
+from cobra_cli.common import UserError, fleet_options, run_as_operator
 from fleet.acl import operator_name
 
 
@@ -37,15 +37,7 @@ def register(sub: Any) -> None:
         q = rsub.add_parser(op, help=text, description=text[0].upper() + text[1:] + ".")
         q.add_argument("robot", help="robot name, e.g. r3")
         q.add_argument("--json", action="store_true", help="print the robot's answer as JSON")
-        q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
-        q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
-        q.add_argument(
-            "--secure",
-            default=None,
-            metavar="DIR",
-            help="connect over TLS with the operator's certificate in DIR (cobra secure init)",
-        )
-        q.add_argument("--timeout", type=float, default=3.0, help="wait this long (wall s)")
+        fleet_options(q, 3.0)
         q.set_defaults(func=cmd_robot, op=op)
 
 

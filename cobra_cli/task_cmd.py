@@ -29,7 +29,7 @@ import sys
 import time
 from typing import Any
 
-from cobra_cli.common import UserError, run_as_operator
+from cobra_cli.common import UserError, fleet_options, run_as_operator
 from fleet.acl import operator_name
 from fleet.keys import robot_of
 from fleet.messages import TASK_ID
@@ -44,15 +44,7 @@ def register(sub: Any) -> None:
     tsub = p.add_subparsers(dest="task_command", required=True)
 
     def common(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--connect", action="append", default=None, help="Zenoh router endpoint")
-        q.add_argument("--fleet", default="demo", help="fleet name (default demo)")
-        q.add_argument(
-            "--secure",
-            default=None,
-            metavar="DIR",
-            help="connect over TLS with the operator's certificate in DIR (cobra secure init)",
-        )
-        q.add_argument("--timeout", type=float, default=3.0, help="query timeout (wall s)")
+        fleet_options(q, 3.0, "query timeout (wall s)")
 
     put = tsub.add_parser(
         "put",
