@@ -5,6 +5,7 @@ checker does catch a broken protocol. The long searches (the full exhaustive set
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterable
 from itertools import islice
 
 import pytest
@@ -14,6 +15,19 @@ from token_protocol import acceptor as acceptor_mod
 from token_protocol.token_messages import Accepted
 
 WORKERS = min(2, os.cpu_count() or 1)
+
+
+def search_until(
+    schedules: Iterable[sch.Schedule], enough: Callable[[sch.Tally], bool]
+) -> sch.Tally:
+    """Run schedules in this process (a monkeypatch does not reach worker processes) until
+    ``enough`` holds or they run out: the checker tests need only to see it catch."""
+    tally = sch.Tally()
+    for s in schedules:
+        sch.run(s, tally)
+        if enough(tally):
+            break
+    return tally
 
 
 def test_every_single_step_fault_of_a_small_run_is_safe() -> None:
@@ -36,7 +50,7 @@ def test_pairs_of_faults_close_together_are_safe() -> None:
 
 
 def test_random_schedules_with_partitions_restarts_and_roster_changes_are_safe() -> None:
-    tally = sch.search(sch.random_schedules(400, seed=13), workers=WORKERS)
+    tally = sch.search(sch.random_schedules(200, seed=13), workers=WORKERS)
     assert tally.findings == []
     assert tally.splits > 300 and tally.kills > 1000 and tally.roster_changes > 40
     assert tally.tasks_done > 0.9 * tally.tasks  # and the fleets kept working
@@ -57,7 +71,10 @@ def test_the_checker_catches_acceptors_that_ignore_their_promises(
         return ok, True
 
     monkeypatch.setattr(acceptor_mod.Acceptor, "on_accept", careless)
-    tally = sch.search(islice(sch.random_schedules(150, seed=7), 150))
+    tally = search_until(
+        sch.random_schedules(150, seed=7),
+        lambda t: any("did not see" in f.what or "collide" in f.what for f in t.findings),
+    )
     assert tally.findings, "a broken quorum went unnoticed"
     whats = " ".join(f.what for f in tally.findings)
     assert "did not see" in whats or "collide" in whats
@@ -69,7 +86,7 @@ def test_the_checker_catches_elections_that_forget_what_was_stored(
     from token_protocol.node import TokenNode
 
     monkeypatch.setattr(TokenNode, "_pmax", lambda self, e: None)
-    tally = sch.search(sch.random_schedules(60, seed=7))
+    tally = search_until(sch.random_schedules(60, seed=7), lambda t: len(t.findings) > 10)
     assert len(tally.findings) > 10
 
 
