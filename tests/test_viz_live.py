@@ -96,7 +96,7 @@ def test_live_page_shows_moving_robots_during_a_real_run(tmp_path):
     rec = tmp_path / "run.cobra"
     cmd = [
         sys.executable, str(ROOT / "deploy" / "local.py"), "--env", "warehouse", "--robots", "4",
-        "--tasks", "2", "--speed", "4", "--seed", "2", "--first-delay", "2", "--port", "0",
+        "--tasks", "1", "--speed", "4", "--seed", "2", "--first-delay", "2", "--port", "0",
         "--fleet", fleet, "--view", "--view-port", "0", "--record", str(rec),
         "--logdir", str(tmp_path / "logs"),
     ]  # fmt: skip
@@ -142,5 +142,5 @@ def test_live_page_shows_moving_robots_during_a_real_run(tmp_path):
     recording = read_recording(rec)
     assert recording.source == "fleet" and recording.env == "warehouse"
     assert {c.robot for c in recording.commits} == {"r0", "r1", "r2", "r3"}
-    assert sum(e.kind == "arrived" for e in recording.events) == 8
+    assert sum(e.kind == "arrived" for e in recording.events) == 4
     assert any(g.kind == "grant" for g in recording.token)

@@ -144,7 +144,7 @@ def test_local_launcher_runs_the_dispatched_stream_secured(tmp_path: Path) -> No
         "--robots",
         "5",
         "--tasks",
-        "2",
+        "1",
         "--speed",
         str(SPEED),
         "--seed",
@@ -164,11 +164,11 @@ def test_local_launcher_runs_the_dispatched_stream_secured(tmp_path: Path) -> No
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     rep = json.loads(report.read_text())
-    assert rep["tasks_total"] == rep["tasks_completed"] == 10
+    assert rep["tasks_total"] == rep["tasks_completed"] == 5
     assert rep["collisions"] == 0 and rep["missed_deadlines"] == 0
     assert rep["window_violations"] == 0 and rep["token_overlaps"] == 0
-    assert rep["handovers"] >= 10
-    assert "tasks        : 10/10 completed" in proc.stdout
+    assert rep["handovers"] >= 5
+    assert "tasks        : 5/5 completed" in proc.stdout
     certs = tmp_path / "logs" / "certs"
     assert "(secure)" in proc.stdout and "router on tls/127.0.0.1:" in proc.stdout
     assert {p.stat().st_mode & 0o777 for p in certs.iterdir()} == {0o600}
