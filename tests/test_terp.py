@@ -110,8 +110,9 @@ def grid(n: int, spacing: float = 1.0) -> Roadmap:
 def test_deadline_respected():
     rm = grid(40)
     planner = TerpPlanner(rm, P1, clock=time.monotonic)
-    # the goal is occupied until t = 600 s, so the search has many states to go through
-    reserved = [Trajectory([(0, 39.0, 39.0), (600, 39.0, 39.0), (603, 36.0, 39.0)])]
+    # the goal is occupied until t = 150 s, so the search has many states to go through
+    # (~10^5: a 2 ms deadline stops it at its first check, after 256)
+    reserved = [Trajectory([(0, 39.0, 39.0), (150, 39.0, 39.0), (153, 36.0, 39.0)])]
     tr = planner.plan(0, 40 * 40 - 1, 0.0, 0.0, reserved, deadline=time.monotonic() - 0.001)
     assert tr is None and planner.stats.result == "deadline"
     assert planner.stats.expanded == 0  # a passed deadline stops it before the search
