@@ -520,6 +520,10 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--view", action="store_true", help="serve a live web view of the fleet")
     p.add_argument("--view-port", type=int, default=0, help="live view HTTP port (0: any free)")
     p.add_argument(
+        "--view-read-only", action="store_true",
+        help="the live view only watches (default: an operator's console, as cobra view)",
+    )  # fmt: skip
+    p.add_argument(
         "--secure",
         nargs="?",
         const="",
@@ -750,12 +754,21 @@ async def launch(a: argparse.Namespace) -> int:
         if not a.connect:
             print(f"router on {connect} (zenoh --connect {connect} ...)", flush=True)
         bus = await open_bus(client_config(operator_name(), [connect]))
+        console = None
         if a.view:
+            from viz.console import Console
+            from viz.console_page import install
             from viz.live import LiveView
 
             view = LiveView(env)
+            if not a.view_read_only:  # the launcher's own session is the operator's
+                console = Console(keys, [connect], env, operator=operator_name())
+                install(view, console)
             view.attach(bus.subscribe_reliable, keys)
             print(f"live view: {view.start(a.view_port)}", flush=True)
+            if console is not None:
+                console.start(bus)
+                print(f"  (the page acts as operator {operator_name()}: pause, stop, tasks)")
         counts = {"accepted": 0, "rejected": 0, "arrived": 0, "cancelled": 0}
         inline = sys.stdout.isatty() and not a.no_dispatch  # the progress line is redrawn
 
@@ -797,6 +810,8 @@ async def launch(a: argparse.Namespace) -> int:
         waiter.cancel()
         if a.view:
             view.stop()
+        if console is not None:
+            console.close()
         bus.close()
     finally:
         kids.stop_all()

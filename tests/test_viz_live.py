@@ -123,6 +123,9 @@ def test_live_page_shows_moving_robots_during_a_real_run(tmp_path):
         before = markers(first.dom)
         assert sorted(before) == ["r0", "r1", "r2", "r3"], first.dom[-2000:]
         assert first.console == [], first.console
+        assert 'id="fleet-stop"' in first.dom  # the launcher's view is the acting console
+        board = json.loads(get(url + "board.json")[1])
+        assert board["mode"]["operator"] and board["robots"], board  # acting, and filled
         moved = 0.0
         for _ in range(5):
             time.sleep(0.8)
