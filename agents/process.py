@@ -312,6 +312,11 @@ class AgentProcess:
         self.hold_body: Callable[[bool], None] | None = None
         """The own body's hold (a ROS 2 body, :meth:`ros2_edge.body.Ros2Body.pause`); the
         world's bodies read the hold key instead."""
+        self.own_commit: Callable[[TrajectoryMsg], None] | None = None
+        """The own body's copy of each own committed trajectory, handed over in this
+        process before it is published (a ROS 2 body,
+        :meth:`ros2_edge.body.Ros2Body.own_commit`): its graph never waits for the router
+        (docs/PROTOCOL.md, "Real bodies")."""
         self._last_sent: tuple[Any, bytes] | None = None
         self._held_back: list[bytes] | None = None  # broadcasts waiting for the beacon delay
         self.forged = 0
@@ -627,8 +632,11 @@ class AgentProcess:
         for a in actions:
             self._trace(lambda a=a: repr(a)[:200])
             if isinstance(a, Publish):  # publications go after the queries (below)
-                if self.departures is not None and isinstance(a.msg, TrajectoryMsg):
-                    self.departures.append(a.msg)  # own log first: it needs no network
+                if isinstance(a.msg, TrajectoryMsg):  # own log and own body first: no network
+                    if self.departures is not None:
+                        self.departures.append(a.msg)
+                    if self.own_commit is not None:
+                        self.own_commit(a.msg)
                 later.append(a)
             elif isinstance(a, Persist):
                 assert self.journal_file is not None
@@ -735,6 +743,7 @@ async def run(cfg: AgentProcessConfig) -> int:
     body = _body(cfg, agent, bus, clock)
     if body is not None:
         agent.hold_body = body.pause
+        agent.own_commit = body.own_commit
     # modules, site and planner tables live as long as the process: out of the cyclic
     # collector's reach, so a full collection scans only what came later
     gc.collect()

@@ -4,8 +4,13 @@ With ROS 2 bodies there is no world process: each robot executes its own plan by
 precedence, from what its body reports. :class:`Ros2Body` runs in the agent's process and
 loop, beside the robot:
 
-* from Zenoh it takes every committed trajectory (reliable, as the world did) and every
-  other body's ``Progress``; they go into the robot's :class:`execution.tracking.BodyTracker`;
+* from Zenoh it takes every other robot's committed trajectory (reliable, as the world
+  did) and every other body's ``Progress``; from its agent, in this process and before the
+  agent publishes it, each own committed trajectory (:meth:`Ros2Body.own_commit`; the
+  router's copy is dropped); they go into the robot's
+  :class:`execution.tracking.BodyTracker`. A new own trajectory that starts no later
+  than the occurrence the body is already in is refused and the body held
+  (:func:`past_cut`);
 * from ROS 2 it reads where the body is: ``geometry_msgs/PoseStamped`` on ``/<robot>/pose``
   (or ``nav_msgs/Odometry`` on ``/<robot>/odom``, ``--ros-pose odom``), timed by its
   arrival on the fleet clock (a body's own clock may be off);
@@ -24,8 +29,10 @@ when the body is at its goal.
 from __future__ import annotations
 
 import asyncio
+import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -37,6 +44,10 @@ from fleet.messages import Event, Progress, TrajectoryMsg
 from fleet.wire import WireError, pack, to_json, unpack
 from planner.trajectory import Trajectory
 from ros2_edge import ros
+
+CUT_TOL = 1e-9
+"""How much earlier than a new trajectory's start an occurrence that is kept must start
+(the tolerance of :meth:`execution.precedence.PrecedenceGraph.commit`)."""
 
 START_GRACE = 10.0
 """Seconds after start in which a body not heard of yet raises no alert (DDS discovery)."""
@@ -80,6 +91,24 @@ class Latency:
                 f"loop lag {q(self.lag_ms)}")  # fmt: skip
 
 
+def past_cut(tracker: BodyTracker, traj: Trajectory) -> str | None:
+    """Why the own body must not take ``traj`` (None: it may): it is already in an
+    occurrence planned to start at or after ``traj``'s start, so its graph would keep that
+    occurrence where another robot's graph, knowing less of its progress, replaces it
+    (:meth:`execution.precedence.PrecedenceGraph.commit`), and the occurrence indices in
+    progress messages would mean different things. A trajectory planned from rest never
+    does that (docs/PROTOCOL.md, "Real bodies"); this is the check, not a hope."""
+    g, r = tracker.graph, tracker.robot
+    if r not in g.seq or g.cur[r] == 0:
+        return None  # every graph has it at its first occurrence: all cut it alike
+    o = g.seq[r][g.cur[r]]
+    if o.t0 < traj.start_time - CUT_TOL:
+        return None
+    return (f"body past the start of its new trajectory ({traj.start_time:.3f} s; it is "
+            f"in an occurrence planned from {o.t0:.3f} s): held where it is for good, "
+            f"needs the operator")  # fmt: skip
+
+
 class Ros2Body:
     """The ROS 2 body of one robot (see the module docstring)."""
 
@@ -98,6 +127,7 @@ class Ros2Body:
         self._ros: ros.Spinner | None = None
         self._path_pub: Any = None
         self._allowed_pub: Any = None
+        self._progress_put: Callable[[bytes], None] = lambda data: None
         self._next_progress = 0.0
         self._since = clock.now()
         self._bad_frame = False
@@ -105,6 +135,11 @@ class Ros2Body:
         self._latest: dict[str, tuple[float, list[Any]]] = {}
         self.paused = False
         """Its robot is paused (issue 29): the allowed part ends with the piece it drives."""
+        self._own_in_process = False
+        self.refused: str | None = None
+        """Why the body is held for good (:func:`past_cut`): it stands in an occurrence
+        planned at or after the start of a new own trajectory, so its graph would cut the
+        old one otherwise than the others'. Its progress stays where it was."""
 
     # ------------------------------------------------------------ wiring
     def start(self) -> None:
@@ -115,17 +150,23 @@ class Ros2Body:
         self._loop = asyncio.get_running_loop()
         r = self.s.robot
         self._ros = ros.Spinner(f"cobra_{r}", namespace=r)
-        self._path_pub = self._ros.publisher(Path, "cobra/path", ros.latched())
-        self._allowed_pub = self._ros.publisher(Path, "cobra/allowed", ros.latched())
+        path = self._ros.publisher(Path, "cobra/path", ros.latched())
+        allowed = self._ros.publisher(Path, "cobra/allowed", ros.latched())
         if self.s.pose_source == "odom":
             self._ros.subscribe(Odometry, "odom", ros.sensor(), self._on_ros_pose)
         else:
             self._ros.subscribe(PoseStamped, "pose", ros.sensor(), self._on_ros_pose)
+        # its progress on an advanced publisher, as the world's: a router restart loses none
+        self.attach(path, allowed, self.bus.publisher(self.keys.progress(r)))
         self.bus.subscribe_reliable(self.keys.all_trajectories, self._on_trajectory)
         self.bus.subscribe(self.keys.all_progress, self._on_progress)
-        # its progress on an advanced publisher, as the world's: a router restart loses none
-        self._progress_put = self.bus.publisher(self.keys.progress(r))
         self._task = asyncio.ensure_future(self._checks())
+
+    def attach(self, path: Any, allowed: Any, progress: Callable[[bytes], None]) -> None:
+        """Where the outputs go: the ROS 2 publishers of the path and the allowed part
+        (anything with ``publish(nav_msgs/Path)``) and the Zenoh progress put
+        (:meth:`start` attaches the real ones; a test, recorders)."""
+        self._path_pub, self._allowed_pub, self._progress_put = path, allowed, progress
 
     def close(self) -> None:
         """Stop; the latency summary goes to the log."""
@@ -155,11 +196,16 @@ class Ros2Body:
         if sent > 0:
             self.latency.ros_ms.append((got - sent) * 1000.0)
         now = self.clock.now()
-        if self.tracker.pose(now, x, y):
+        if self.refused is not None:  # held for good: measured (for the monitor), not read
+            self.tracker.knots.append((now, x, y))
+            self.tracker.last_pose = (now, x, y)
+        elif self.tracker.pose(now, x, y):
             self._publish_progress(now)
         self._refresh(now)
 
     def _on_trajectory(self, key: str, data: bytes) -> None:
+        """A committed trajectory from Zenoh: another robot's, or (only until the agent
+        hands over its first, :meth:`own_commit`) an own one this process did not make."""
         try:
             msg = unpack(data, TrajectoryMsg)
             if msg.robot != robot_of(key):
@@ -168,13 +214,37 @@ class Ros2Body:
         except (WireError, ValueError) as exc:
             print(f"body: ignored trajectory on {key}: {exc}"[:200], file=sys.stderr)
             return
+        if msg.robot == self.s.robot and self._own_in_process:
+            return  # every own commit came in process, in order: this is a copy or older
+        self._take(msg, traj)
+
+    def own_commit(self, msg: TrajectoryMsg) -> None:
+        """The own robot committed ``msg``: called by the agent in this process, at once,
+        before the commit is published, so the own graph holds it (waiting for its
+        acknowledgements) before any other robot can; the router's copy is then dropped
+        (:meth:`_on_trajectory`). Why this makes every graph cut the old trajectory alike:
+        docs/PROTOCOL.md, "Real bodies"."""
+        if msg.robot != self.s.robot:
+            raise ValueError(f"own_commit: {msg.robot!r} is not {self.s.robot!r}")
+        self._own_in_process = True
+        self._take(msg, Trajectory(msg.knots))
+
+    def _take(self, msg: TrajectoryMsg, traj: Trajectory) -> None:
         last = self._latest.get(msg.robot)
         if last is not None and (msg.knots == last[1] or traj.start_time < last[0] - 1e-9):
             return  # a copy, or older than what we have (a cache's history): no news
         self._latest[msg.robot] = (traj.start_time, msg.knots)
-        self.tracker.commit(msg.robot, traj)
         now = self.clock.now()
-        if msg.robot == self.s.robot:
+        own = msg.robot == self.s.robot
+        if own and self.refused is None:
+            self.refused = past_cut(self.tracker, traj)
+            if self.refused is not None:
+                print(f"body {self.s.robot} {now:.3f}: {self.refused}", file=sys.stderr)
+        if own and self.refused is not None:
+            self._refresh(now)  # held where it is, for good: the graph stays as it was
+            return
+        self.tracker.commit(msg.robot, traj)
+        if own:
             self._path_pub.publish(ros.path_msg(self._unix(msg.knots), self._wall()))
         else:  # acknowledge it at once: its robot adds it to its own graph only then
             self._publish_progress(now)
@@ -220,6 +290,14 @@ class Ros2Body:
         end = g.seq[r][g.cur[r]].t1
         return [k for k in allowed if k[0] <= end + 1e-9] or allowed[:1]
 
+    def _here(self) -> list[Any]:
+        """The knots of the occurrence the own body is in (all it may drive when held)."""
+        g, r = self.tracker.graph, self.s.robot
+        if r not in g.seq:
+            return []
+        o = g.seq[r][g.cur[r]]
+        return [(t, x, y) for t, (x, y) in ((o.t0, o.a), (o.t1, o.b)) if math.isfinite(t)]
+
     # ------------------------------------------------------------ outputs
     def _refresh(self, now: float) -> bool:
         """Publish the allowed part if it changed and raise or clear a hold; True if the
@@ -229,6 +307,8 @@ class Ros2Body:
             hold = None  # still discovering the body: no alert yet (it stays put anyway)
         if hold is None and self.paused:
             hold = "paused by its robot"
+        if self.refused is not None:
+            hold = self.refused
         if (hold is None) != (self.held is None):
             kind: Literal["delayed", "resumed"] = "delayed" if hold is not None else "resumed"
             ev = Event(robot=self.s.robot, kind=kind, t=now, reason=hold or self.held,
@@ -237,6 +317,8 @@ class Ros2Body:
             print(f"body {self.s.robot} {now:.3f}: {kind}: {hold or self.held}", file=sys.stderr)
         self.held = hold
         allowed = self._paused_part(self.tracker.allowed(now))
+        if self.refused is not None:
+            allowed = self._here()
         old = self._allowed
         if not allowed or (old is not None and allowed[-1] == old[-1]):
             return False  # the same end: the path published still holds
@@ -277,4 +359,4 @@ class Ros2Body:
         return [(e + float(k[0]), float(k[1]), float(k[2])) for k in knots]
 
 
-__all__ = ["BodySettings", "Latency", "Ros2Body"]
+__all__ = ["BodySettings", "Latency", "Ros2Body", "past_cut"]
