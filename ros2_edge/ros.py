@@ -118,18 +118,34 @@ def sensor() -> Any:
     return QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)  # type: ignore[no-untyped-call]
 
 
+def lean_node_options() -> dict[str, Any]:
+    """``rclpy.create_node`` options for a node that only publishes and subscribes: no
+    parameter services (6 services), no ``/rosout`` publisher, no type-description
+    service. None of them carries anything of ours; every other participant of the ROS
+    domain would keep their endpoints in its discovery data."""
+    from rclpy.parameter import Parameter
+
+    return {
+        "enable_rosout": False,
+        "start_parameter_services": False,
+        "parameter_overrides": [Parameter("start_type_description_service", value=False)],  # type: ignore[no-untyped-call]
+    }
+
+
 class Spinner:
     """One rclpy context and node in namespace ``/<namespace>``, spun in a daemon thread;
-    callbacks run on that thread (hand work to an asyncio loop yourself)."""
+    callbacks run on that thread (hand work to an asyncio loop yourself). ``lean``: the
+    node has none of rclpy's own services (:func:`lean_node_options`)."""
 
-    def __init__(self, name: str, namespace: str = "") -> None:
+    def __init__(self, name: str, namespace: str = "", lean: bool = True) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
         self.context = Context()
         rclpy.init(context=self.context)
-        self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
+        kw = lean_node_options() if lean else {}
+        self.node = rclpy.create_node(name, namespace=namespace, context=self.context, **kw)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name=f"ros-{name}", daemon=True)
@@ -166,6 +182,7 @@ __all__ = [
     "Spinner",
     "knots_of",
     "latched",
+    "lean_node_options",
     "local_ros_env",
     "missing",
     "path_msg",
