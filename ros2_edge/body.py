@@ -238,8 +238,9 @@ class Ros2Body:
         own = msg.robot == self.s.robot
         if own and self.refused is None:
             self.refused = past_cut(self.tracker, traj)
-            if self.refused is not None:
+            if self.refused is not None:  # said at once, even if held already (silent)
                 print(f"body {self.s.robot} {now:.3f}: {self.refused}", file=sys.stderr)
+                self.held = None
         if own and self.refused is not None:
             self._refresh(now)  # held where it is, for good: the graph stays as it was
             return

@@ -147,19 +147,23 @@ def test_a_body_already_past_the_new_start_is_held_not_cut_otherwise(
     here = b.tracker.graph.seq["r0"][c]
     assert here.t0 > 2.0
     seq = list(b.tracker.graph.seq["r0"])
-    clock.t = 3.05
-    b.own_commit(_msg("r0", [(2.0, 2.0, 0.0), (12.0, 2.0, 10.0)], 3.05))
+    clock.t = 9.05  # silent for 6 s: held already, and the refusal is said all the same
+    b._refresh(clock.t)
+    assert b.held is not None and "silent" in b.held
+    clock.t = 9.1
+    b.own_commit(_msg("r0", [(2.0, 2.0, 0.0), (12.0, 2.0, 10.0)], 9.1))
     assert b.refused is not None and "past the start" in b.refused
     assert b.tracker.graph.seq["r0"] == seq  # not cut at all
     assert bus.events[-1].kind == "delayed" and bus.events[-1].reason == b.refused
     assert allowed.sent[-1][-1][0] == pytest.approx(Clock.epoch + here.t1)  # no further
     left = b.tracker.left()
     for k in range(1, 20):  # the body goes on regardless: no progress is read from it
-        _pose(b, clock, 3.05 + 0.1 * k, 3.0 + 0.1 * k, 0.0)
+        _pose(b, clock, 9.1 + 0.1 * k, 3.0 + 0.1 * k, 0.0)
     b._publish_progress(clock.t)
     assert progress[-1].left == left and progress[-1].stopped
     t, x, y = b.tracker.knots[-1]  # still measured
     assert (t, round(x, 6), y) == (clock.t, 4.9, 0.0)
+    assert b.held == b.refused
     assert math.isfinite(allowed.sent[-1][-1][0])
 
 
