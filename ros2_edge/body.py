@@ -32,6 +32,7 @@ import asyncio
 import math
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -66,21 +67,31 @@ class BodySettings:
     check_hz: float = 10.0
 
 
+LATENCY_SAMPLES = 20_000
+"""Samples :class:`Latency` keeps of each kind, the latest (at 20 poses a second, the last
+16 minutes): a robot runs for days, and unbounded lists grew by ~3.5 MB an hour."""
+
+
+def _samples() -> deque[float]:
+    return deque(maxlen=LATENCY_SAMPLES)
+
+
 @dataclass
 class Latency:
-    """Milliseconds from a pose to what follows from it (kept for the agent's log)."""
+    """Milliseconds from a pose to what follows from it (kept for the agent's log; the
+    latest :data:`LATENCY_SAMPLES` of each)."""
 
-    ros_ms: list[float] = field(default_factory=list)
+    ros_ms: deque[float] = field(default_factory=_samples)
     """A pose's stamp → its arrival here (the body's ROS leg, same-host clocks)."""
-    allowed_ms: list[float] = field(default_factory=list)
+    allowed_ms: deque[float] = field(default_factory=_samples)
     """Another body's pose (its arrival at its robot) → this robot's allowed part grew."""
-    lag_ms: list[float] = field(default_factory=list)
+    lag_ms: deque[float] = field(default_factory=_samples)
     """How much later than asked the agent's loop woke the periodic check (its queue)."""
 
     def summary(self) -> str:
         """One line: count, p50 and p95 of each."""
 
-        def q(xs: list[float]) -> str:
+        def q(xs: deque[float]) -> str:
             if not xs:
                 return "n=0"
             s = sorted(xs)

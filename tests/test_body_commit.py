@@ -221,3 +221,14 @@ def test_own_commits_late_on_per_robot_graphs_never_find_a_body_past_the_cut(
     res = tracked.tracked_run(load_environment("warehouse"), base, faults, 0.1)
     assert res.safe and not res.stuck
     assert len(own) >= 4 * 3 and own == [None] * len(own)  # joins and tasks, none refused
+
+
+def test_the_latency_samples_are_bounded() -> None:
+    """A robot runs for days: the body keeps the latest samples only."""
+    from ros2_edge.body import LATENCY_SAMPLES, Latency
+
+    lat = Latency()
+    for i in range(LATENCY_SAMPLES + 100):
+        lat.ros_ms.append(float(i))
+    assert len(lat.ros_ms) == LATENCY_SAMPLES and lat.ros_ms[0] == 100.0
+    assert f"n={LATENCY_SAMPLES}" in lat.summary()
