@@ -87,7 +87,9 @@ async def wait_joined(bus, f: RosFleet, timeout: float = 60.0) -> None:
 
 async def test_five_ros2_bodies_finish_their_tasks_and_never_touch(tmp_path: Path) -> None:
     starts = {"r0": "E0", "r1": "E20", "r2": "E40", "r3": "E60", "r4": "E80"}
-    goals = {"r0": "E62", "r1": "E82", "r2": "E2", "r3": "E22", "r4": "E42"}
+    # pairs that swap sides of one aisle (r0/r1, r2/r3) and one that crosses it (r4): their
+    # paths meet, and no trip is longer than ~17 m (~40 s at the test robots' 0.5 m/s)
+    goals = {"r0": "E22", "r1": "E2", "r2": "E62", "r3": "E42", "r4": "E70"}
     f = RosFleet(tmp_path, starts)
     progress: list[dict] = []
     try:
