@@ -212,6 +212,10 @@ class PrecedenceGraph:
     """Edges that had to point at an occurrence its robot had already entered (expected 0)."""
     switches: int = 0
     """Meetings turned round (:meth:`switch`)."""
+    untangled: int = 0
+    """Overlap edges turned round because planned order would close a cycle with the pair's
+    own neighbours (:meth:`blocked`; a rule of planned times and geometry, alike on every
+    graph)."""
     refused: int = 0
     """Switches refused because they could have closed a cycle (or the search was cut)."""
     turn_overlaps: bool = True
@@ -544,6 +548,9 @@ class PrecedenceGraph:
             self.overlaps += 1
             kq, kp = (oq.t0, q[0]), (op.t0, p[0])  # the same on every robot's graph
             first, then = (q, p) if kq < kp else (p, q)
+            if self.blocked(first, then) and not self.blocked(then, first):
+                first, then = then, first  # (planned times and geometry: alike everywhere)
+                self.untangled += 1
             if (
                 self.turn_overlaps
                 and self._closes_cycle(first, then)
@@ -556,6 +563,35 @@ class PrecedenceGraph:
         self.preds.setdefault(then, set()).add(first)
         self.succs.setdefault(first, set()).add(then)
         return True
+
+    def blocked(self, first: Node, then: Node) -> bool:
+        """Would the overlap edge ``first`` → ``then`` close a cycle with the pair's own
+        neighbours, whatever the rest of the graph? Let A_p = ``first``, B_q = ``then``;
+        A_p first means B enters B_q only once A is past A_p, i.e. in A_p+1, which begins
+        at A_p's end point. A cycle, when B must be past B_q−1 before A enters A_p (B_q−1
+        conflicts with A_p and is planned to end by A_p's start), or past B_q−1 or B_q
+        before A enters A_p+1 (it conflicts with A_p's end point and is planned to end by
+        A_p's end). Reads only the two occurrences, B_q−1 and A_p's end point: none of
+        them changes while the pair exists (a commit replaces only what is planned after
+        its start, and A_p+1 could be replaced, so its start point stands for it), and
+        no progress nor timing: every robot's graph answers alike."""
+        op, oq = self.occ(first), self.occ(then)
+        end = np.array([[*op.b]], dtype=float)
+        c = self.contact
+
+        def near(o: Occurrence, a: _F, b: _F) -> bool:
+            oa, ob = np.array([o.a], dtype=float), np.array([o.b], dtype=float)
+            return bool(segment_distance(oa, ob, a, b)[0] < c)
+
+        if oq.t1 <= op.t1 + _TOL and near(oq, end, end):
+            return True
+        if then[1] == 0:
+            return False
+        prev = self.occ((then[0], then[1] - 1))
+        pa, pb = np.array([op.a], dtype=float), np.array([op.b], dtype=float)
+        if prev.t1 <= op.t0 + _TOL and near(prev, pa, pb):
+            return True
+        return prev.t1 <= op.t1 + _TOL and near(prev, end, end)
 
     def after(self, n: Node) -> list[Node]:
         """Events that directly follow "enter ``n``": the robot's next occurrence and

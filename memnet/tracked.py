@@ -78,6 +78,11 @@ class LagFaults:
                 f"stops={self.stop_rate:g}/s noise={self.noise:g}")  # fmt: skip
 
 
+NO_FAULTS = LagFaults(loss=0.0, late_p=0.0, commit_delay=0.02, slow_p=0.0, stop_rate=0.0,
+                      noise=0.0)  # fmt: skip
+"""Nothing lost, nothing late beyond 20 ms, bodies on time (liveness of the graphs alone)."""
+
+
 def draw_faults(rng: random.Random, commit_delay: float = 0.3) -> LagFaults:
     """A random mix of faults (the search's schedules)."""
     return LagFaults(
@@ -335,12 +340,17 @@ def tracked_search(
     margin: float = 0.1,
     commit_delay: float = 0.3,
     acks: bool = True,
+    faults: LagFaults | None = None,
 ) -> TrackedTally:
-    """:func:`tracked_run` for each seed, faults drawn from the seed (:func:`draw_faults`)."""
+    """:func:`tracked_run` for each seed, faults drawn from the seed (:func:`draw_faults`)
+    unless ``faults`` are given."""
     tally = TrackedTally()
     for s in seeds:
-        faults = draw_faults(random.Random(10_000 + s), commit_delay)
-        res = tracked_run(env, replace(base, seed=s), faults, margin, TrackingConfig(acks=acks))
+        if faults is None:
+            f = draw_faults(random.Random(10_000 + s), commit_delay)
+        else:
+            f = faults
+        res = tracked_run(env, replace(base, seed=s), f, margin, TrackingConfig(acks=acks))
         tally.runs += 1
         tally.messages += res.messages
         tally.lost += res.lost
@@ -367,13 +377,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--margin", type=float, default=0.1)
     p.add_argument("--commit-delay", type=float, default=0.3, help="largest commit delay (s)")
     p.add_argument("--no-acks", action="store_true", help="the trackers' old rule (control)")
+    p.add_argument(
+        "--no-faults",
+        action="store_true",
+        help="nothing lost or late, bodies on time (liveness of the graphs alone)",
+    )
     a = p.parse_args(argv)
     env = load_environment(a.env)
     base = NetSimConfig(robots=a.robots, seed=1, tasks_per_robot=a.tasks,
                         planning_cost="zero", max_time=300.0)  # fmt: skip
     tally = TrackedTally()
     for seed in range(a.first, a.first + a.seeds):  # one line per schedule, as it goes
-        one = tracked_search(env, base, [seed], a.margin, a.commit_delay, not a.no_acks)
+        one = tracked_search(env, base, [seed], a.margin, a.commit_delay, not a.no_acks,
+                             NO_FAULTS if a.no_faults else None)  # fmt: skip
         for r in one.unsafe:
             print(f"UNSAFE {r.describe()}", flush=True)
         for r in one.stuck:

@@ -241,3 +241,30 @@ def test_overlaps_are_ordered_alike_whatever_order_a_graph_learnt_the_robots_in(
     ab, ba = _overlap_edges(("a", "b"), False), _overlap_edges(("b", "a"), False)
     assert ab and ab == ba
     assert all(first[0] == "a" for first, _ in ab)  # same start: by name
+
+
+def test_a_follower_first_by_name_is_turned_round_alike_on_every_graph() -> None:
+    """The leader is "b", its follower "a" 1.05 m behind: their simultaneous pieces
+    overlap and "a" would go first by name, but each of its pieces must wait for the point
+    the leader stands in before the leader's piece: a cycle on a robot's own graph, which
+    never turns an edge round by what it holds. Planned times and geometry turn it
+    (``PrecedenceGraph.blocked``): the leader first, the same whichever robot a graph
+    learnt first, and no cycle."""
+    plans = {
+        "b": Trajectory([(1.0, 0.0, 0.0), (4.0, 3.0, 0.0)]),
+        "a": Trajectory([(1.0, -1.05, 0.0), (4.0, 1.95, 0.0)]),
+    }
+    edges = []
+    for order in (("a", "b"), ("b", "a")):
+        g = PrecedenceGraph(0.5, 0.65, turn_overlaps=False)
+        for r in order:
+            g.start(r, Trajectory.stationary(*plans[r].xy[0].tolist(), 0.0))
+        for r in order:
+            g.commit(r, plans[r])
+        assert g.overlaps > 0 and find_cycle(g) is None and g.untangled > 0
+        edges.append({
+            (p, q) for q, ps in g.preds.items() for p in ps
+            if g.occ(p).t1 > g.occ(q).t0 + 1e-9 and g.occ(q).t1 > g.occ(p).t0 + 1e-9
+        })  # fmt: skip
+        assert edges[-1] and all(p[0] == "b" for p, q in edges[-1])
+    assert edges[0] == edges[1]

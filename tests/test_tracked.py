@@ -51,3 +51,16 @@ def test_a_short_search_finds_no_unsafe_schedule() -> None:
     tally = tracked_search(env, base, [1], margin=0.1, commit_delay=3.0)
     assert tally.runs == 1 and tally.messages > 0
     assert [r.describe() for r in tally.unsafe] == []
+
+
+def test_a_leader_named_after_its_follower_is_not_a_deadlock_on_own_graphs() -> None:
+    """b leads, a follows 1.05 m behind on one line, no fault at all: on per-robot graphs
+    their overlapping pieces went "a" first by name while a waited for b's point (stuck);
+    the pair's own planned times and geometry now put the leader first on both graphs."""
+    starts = {"b": (0.0, 0.0), "a": (-1.05, 0.0)}
+    commits = [(0.0, r, Trajectory.stationary(x, y, 0.0)) for r, (x, y) in starts.items()]
+    commits += [(0.2, "b", _line(1.0, 0, 0, 6, 0)), (0.2, "a", _line(1.0, -1.05, 0, 4.95, 0))]
+    f = LagFaults(loss=0.0, late_p=0.0, commit_delay=0.02, slow_p=0.0, stop_rate=0.0,
+                  noise=0.0, stall=10.0)  # fmt: skip
+    bodies, stuck, _, _ = replay(starts, commits, 0.5, DELTA, f, seed=1)
+    assert stuck == [] and check_all(bodies, 0.5) == []
