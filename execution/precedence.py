@@ -347,6 +347,27 @@ class PrecedenceGraph:
         x, lr = m.first, m.late
         if self.cur[lr] >= m.late_from or self.cur[x] >= m.first_from:
             return False
+        removed, added = self.turn(m)
+        if self._reaches(x, (lr, m.late_from), m.first_to + 1, budget):
+            for p, q in added:
+                self.preds[q].discard(p)
+                self.succs[p].discard(q)
+            for p, q in removed:
+                self.preds.setdefault(q, set()).add(p)
+                self.succs.setdefault(p, set()).add(q)
+            self.refused += 1
+            return False
+        self.switches += 1
+        return True
+
+    def turn(self, m: Meeting) -> tuple[list[tuple[Node, Node]], list[tuple[Node, Node]]]:
+        """Turn meeting ``m`` round without any check (what :meth:`switch` does once it has
+        decided; a robot's graph that hears another robot's yield does it as that robot
+        did, :mod:`execution.tracking`): every edge ``m.late`` → ``m.first`` into the
+        stretch goes, each pair's late occurrence waits for the stretch's occurrence, and
+        the waits beyond the stretch the removed edges stood for are made explicit.
+        Returns (removed, added) edges."""
+        x, lr = m.first, m.late
         removed = [
             (p, (x, b))
             for b in range(m.first_from, m.first_to + 1)
@@ -361,17 +382,7 @@ class PrecedenceGraph:
         for p, q in added:
             self.preds.setdefault(q, set()).add(p)
             self.succs.setdefault(p, set()).add(q)
-        if self._reaches(x, (lr, m.late_from), m.first_to + 1, budget):
-            for p, q in added:
-                self.preds[q].discard(p)
-                self.succs[p].discard(q)
-            for p, q in removed:
-                self.preds.setdefault(q, set()).add(p)
-                self.succs.setdefault(p, set()).add(q)
-            self.refused += 1
-            return False
-        self.switches += 1
-        return True
+        return removed, added
 
     def _beyond(self, m: Meeting) -> list[tuple[Node, Node]]:
         """Edges L_a → X_b' for each L occurrence a of the meeting and the first X

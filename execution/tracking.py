@@ -42,9 +42,12 @@ Pure computation: no clock, no I/O; every input carries its time.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from execution.precedence import SUB, Occurrence, PrecedenceGraph
+from execution.planning_view import predicted_times
+from execution.precedence import SUB, Meeting, Occurrence, PrecedenceGraph
+from planner.planners import PLANNING_WINDOW
 from planner.trajectory import Trajectory
 
 Knot = tuple[float, float, float]
@@ -52,6 +55,10 @@ Knot = tuple[float, float, float]
 WINDOW = 30
 """A pose is compared with at most this many occurrences ahead of the one the body is in
 (a few metres of path: bounded work per pose however late the body is)."""
+
+
+PACE_WINDOW = 3.0
+"""Seconds over which a body's pace is measured (when it decides to yield)."""
 
 
 @dataclass(frozen=True)
@@ -70,12 +77,43 @@ class TrackingConfig:
     acks: bool = True
     """Add the own trajectories only once acknowledged (see the module docstring);
     False: at once, as before (kept to show what the fault search finds without)."""
+    switching: str = "off"
+    """``yield``: switchable order without central agreement (see the module docstring,
+    *Yields*); ``take``: the search's control, a waiting robot takes the swap itself
+    without hearing a yield (unsafe); ``off``: never."""
+    yield_margin: float = 0.5
+    """A robot yields only if the other is predicted through the meeting this long before
+    it could reach it (s; the yield's way through the network)."""
 
     def __post_init__(self) -> None:
         if min(self.tolerance, self.reach, self.silence) <= 0 or self.horizon < 0:
             raise ValueError("tracking: tolerance, reach and silence must be positive")
+        if self.switching not in ("off", "yield", "take"):
+            raise ValueError("tracking: switching must be off, yield or take")
         if self.reach >= self.tolerance:
             raise ValueError("tracking: reach must be smaller than the tolerance")
+
+
+@dataclass(frozen=True)
+class Yield:
+    """The yielding robot ``late`` lets ``first`` pass first: its meeting
+    (:class:`execution.precedence.Meeting`) turned round, valid for the two robots'
+    trajectories starting at ``first_version`` and ``late_version``."""
+
+    first: str
+    late: str
+    first_version: float
+    late_version: float
+    meeting: Meeting
+
+    def wire(self) -> tuple[str, float, float, int, int, list[tuple[int, int]]]:
+        """As it goes out in the yielder's progress (``Progress.yields``)."""
+        m = self.meeting
+        return (self.first, self.first_version, self.late_version, m.first_from,
+                m.first_to, [tuple(p) for p in m.pairs])  # type: ignore[misc]  # fmt: skip
+
+
+YieldWire = tuple[str, float, float, int, int, Sequence[Sequence[int]]]
 
 
 def _project(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
@@ -119,6 +157,17 @@ class BodyTracker:
         the graph yet). Goes out with the own progress."""
         self.acks: dict[str, tuple[float, int]] = {}
         """What the other robots said of the own trajectories (their :attr:`seen`)."""
+        self.granted = -1
+        """The furthest own occurrence the body was ever allowed into (it may be anywhere
+        up to there): the own robot yields only meetings beyond it."""
+        self.yields: list[Yield] = []
+        """The own yields still to announce (:meth:`yields_out`)."""
+        self.heard: set[tuple[str, YieldWire]] = set()
+        """Yields of others applied to this graph."""
+        self.entered_at = 0.0
+        """When the own body entered the occurrence it is in (its last pose then)."""
+        self._pace: list[tuple[float, float]] = []
+        """(t, planned time reached) of the own body over the last few seconds."""
 
     # ------------------------------------------------------------------ inputs
     def commit(self, robot: str, traj: Trajectory) -> None:
@@ -133,18 +182,25 @@ class BodyTracker:
         if robot in self.reported_left:
             self._catch_up(robot)
 
-    def reported(self, robot: str, left: int, ack: tuple[float, int] | None = None) -> bool:
+    def reported(
+        self,
+        robot: str,
+        left: int,
+        ack: tuple[float, int] | None = None,
+        yields: Sequence[YieldWire] = (),
+    ) -> bool:
         """Another robot says its body left its occurrences up to index ``left`` (and,
-        ``ack``, what it has of the own trajectories: its :attr:`seen` of this robot);
-        True if that is news (its body got further in this graph, or an own trajectory
-        went in)."""
+        ``ack``, what it has of the own trajectories: its :attr:`seen` of this robot;
+        ``yields``, the meetings it let others pass first); True if that is news (its
+        body got further in this graph, an own trajectory went in, or a yield)."""
         if robot == self.robot:
             return False
         self.reported_left[robot] = max(left, self.reported_left.get(robot, -1))
-        news = False
+        news = self._hear(robot, yields)
         if ack is not None and ack > self.acks.get(robot, (-math.inf, -1)):
             self.acks[robot] = ack
-            news = self._apply_pending()
+            news = self._apply_pending() or news
+            news = self._hear(robot, yields) or news  # those made on the trajectory just in
         if robot not in self.graph.seq:
             return news
         before = self.graph.cur[robot]
@@ -187,6 +243,11 @@ class BodyTracker:
                 break
             g.leave(self.robot)
             moved = True
+        if moved:
+            self.entered_at = t
+        if self.config.switching != "off":
+            self._pace = [q for q in self._pace if q[0] >= t - PACE_WINDOW]
+            self._pace.append((t, t - self.late(t)))
         self.off = self._off_path(p, g.cur[self.robot], end)
         return moved
 
@@ -201,6 +262,8 @@ class BodyTracker:
         g, r = self.graph, self.robot
         seq, i = g.seq[r], g.cur[r]
         limit = now + self.config.horizon
+        if self.config.switching != "off":  # a late body too sees only a horizon ahead
+            limit = min(now, seq[i].t1) + self.config.horizon  # (so it can yield beyond)
         cut = self.pending[0].start_time if self.pending else math.inf
         while (
             i + 1 < len(seq)
@@ -209,6 +272,7 @@ class BodyTracker:
             and not g.waiting_for((r, i + 1))
         ):
             i += 1
+        self.granted = max(self.granted, i)
         return i
 
     def waiting_for(self, now: float) -> list[str]:
@@ -257,6 +321,78 @@ class BodyTracker:
             return max(0.0, t - (o.t0 + u * (o.t1 - o.t0)))
         return max(0.0, t - seq[c + 1].t0) if c + 1 < len(seq) else 0.0
 
+    def version(self, robot: str) -> float | None:
+        """The start of ``robot``'s latest trajectory in this graph (None: none)."""
+        if robot == self.robot:
+            return None if self.trajectory is None else self.trajectory.start_time
+        got = self.seen.get(robot)
+        return None if got is None else got[0]
+
+    def consider_yields(self, now: float) -> bool:
+        """Let robots that wait for the own body pass first where that is safe and
+        worth it (``switching``: see the module docstring, *Yields*); True if the own
+        graph changed. ``take`` (the control): the own robot, waiting, takes the others'
+        meetings itself."""
+        mode = self.config.switching
+        if mode == "off" or self.robot not in self.graph.seq or self.pending:
+            return False
+        g, me = self.graph, self.robot
+        t_end = now + PLANNING_WINDOW - self.delta / self.sub
+        done = False
+        if mode == "take":
+            c = g.cur[me]
+            for late in sorted({n[0] for n in g.waiting_for((me, c + 1))} if c + 1 < len(
+                    g.seq[me]) else ()):  # fmt: skip
+                m = g.meeting(me, late, t_end)
+                done = m is not None and g.switch(m) or done
+            return done
+        my_seq = g.seq[me]
+        for x in sorted(g.seq):
+            if x == me or self.version(x) is None or g.cur[x] + 1 >= len(g.seq[x]):
+                continue
+            m = g.meeting(x, me, t_end)
+            if m is None or m.late_from <= self.granted:
+                continue  # none, or the own body may be in it already
+            if not any(
+                p[0] == me
+                for b in range(m.first_from, m.first_to + 1)
+                for p in g.preds.get((x, b), ())
+            ):
+                continue  # x passes first there already
+            if self.waiting_for(now):
+                t_late = math.inf  # blocked by somebody else before it
+            else:  # at the pace it kept lately (planned seconds per second)
+                ts = predicted_times(my_seq[: m.late_from + 1], g.cur[me], self.entered_at, now)
+                t_late = now + (ts[-1][0] - now) / self.pace()
+            xs = predicted_times(g.seq[x][: m.first_to + 1], g.cur[x], now, now)
+            if xs[-1][1] + self.config.yield_margin > t_late:
+                continue
+            lv, xv = self.version(me), self.version(x)
+            if lv is None or xv is None or not g.switch(m):
+                continue
+            self.yields.append(Yield(x, me, xv, lv, m))
+            done = True
+        return done
+
+    def pace(self) -> float:
+        """The own body's planned seconds per second over the last :data:`PACE_WINDOW` s
+        (1 when on time or not known; at least 0.05)."""
+        if len(self._pace) < 2 or self._pace[-1][0] - self._pace[0][0] < 0.5 * PACE_WINDOW:
+            return 1.0
+        (t0, p0), (t1, p1) = self._pace[0], self._pace[-1]
+        return min(1.0, max(0.05, (p1 - p0) / (t1 - t0)))
+
+    def yields_out(self) -> list[tuple[str, float, float, int, int, list[tuple[int, int]]]]:
+        """The own yields the others may still need (for the own progress): those on the
+        own latest trajectory whose occurrences the own body has not all left."""
+        g, me = self.graph, self.robot
+        c, v = g.cur.get(me, 0), self.version(me)
+        self.yields = [
+            y for y in self.yields
+            if y.late_version == v and c <= max(a for a, _ in y.meeting.pairs)
+        ]  # fmt: skip
+        return [y.wire() for y in self.yields]
+
     def take_knots(self) -> list[Knot]:
         """The own poses since the last call (the body's executed motion, as measured),
         from the last pose of the previous call on: each batch starts where the previous
@@ -281,6 +417,30 @@ class BodyTracker:
             self.graph.commit(self.robot, traj)
             self.trajectory = traj
             self.pending.pop(0)
+            done = True
+        return done
+
+    def _hear(self, robot: str, yields: Sequence[YieldWire]) -> bool:
+        """Apply ``robot``'s own yields made on the trajectories this graph holds now
+        (each once; any other is ignored: its robot keeps waiting, which is safe)."""
+        if self.config.switching != "yield":
+            return False
+        g, done = self.graph, False
+        for w in yields:
+            x, xv, lv, b0, b1, pairs = w
+            key = (robot, (x, xv, lv, b0, b1, tuple(tuple(p) for p in pairs)))
+            if key in self.heard or x == robot or x not in g.seq or robot not in g.seq:
+                continue
+            if self.version(x) != xv or self.version(robot) != lv or not pairs:
+                continue
+            pp = tuple(sorted((int(a), int(b)) for a, b in pairs))
+            n_x, n_l = len(g.seq[x]), len(g.seq[robot])
+            if not (0 <= b0 <= b1 < n_x - 1) or any(
+                not (0 <= a < n_l and b0 <= b <= b1) for a, b in pp
+            ):
+                continue  # not about these trajectories: ignored
+            g.turn(Meeting(x, robot, b0, b1, pp[0][0], pp))
+            self.heard.add(key)
             done = True
         return done
 

@@ -108,6 +108,8 @@ class _Body:
     piece: int = -1
     stop_until: float = -math.inf
     next_progress: float = 0.0
+    ahead: tuple[int, int, float, int] | None = None
+    """The occurrence the body was in at the last step, its end and what came after it."""
     knots: list[tuple[float, float, float]] = field(default_factory=list)
 
 
@@ -125,6 +127,13 @@ class TrackedResult:
     lost: int
     commit_lead: float
     """The shortest time from a commit to its trajectory's start (s)."""
+    prolongation: dict[str, float] = field(default_factory=dict)
+    """Per robot that finished: when its body reached its last park, less when its plan
+    did (s)."""
+    switches: int = 0
+    """Meetings turned round in the robots' graphs (by their yielders, or taken)."""
+    heard: int = 0
+    """Yields applied to other robots' graphs."""
 
     @property
     def safe(self) -> bool:
@@ -162,9 +171,13 @@ def replay(
     seed: int,
     tracking: TrackingConfig | None = None,
     until: float | None = None,
+    arrivals: dict[str, float] | None = None,
+    counts: dict[str, int] | None = None,
 ) -> tuple[dict[str, Trajectory], list[str], int, int]:
     """Every body's executed motion, each robot on its own graph (see the module
-    docstring); also the robots that did not finish, messages sent and lost."""
+    docstring); also the robots that did not finish, messages sent and lost.
+    ``arrivals`` (if given) gets when each body last reached the park of its plan,
+    ``counts`` the meetings turned round (``switches``) and yields heard (``heard``)."""
     rng = random.Random(seed)
     cfg = tracking or TrackingConfig()
     f = faults
@@ -190,6 +203,7 @@ def replay(
         nonlocal n, sent, lost
         tr = bodies[src].tracker
         left = tr.left()
+        ys = tr.yields_out()
         for dst in bodies:
             if dst == src:
                 continue
@@ -200,10 +214,12 @@ def replay(
             d = rng.uniform(*f.progress_delay)
             if rng.random() < f.late_p:
                 d += rng.uniform(0.0, f.late_max)
-            heapq.heappush(queue, (now + d, n, dst, src, (left, tr.seen.get(dst))))
+            heapq.heappush(queue, (now + d, n, dst, src, (left, tr.seen.get(dst), ys)))
             n += 1
 
     stop = (until if until is not None else end + 900.0) + 1e-9
+    switch = cfg.switching != "off"
+    arrived: dict[str, float] = {} if arrivals is None else arrivals
     now = 0.0
     steps = 0
     moved = 0.0
@@ -217,13 +233,17 @@ def replay(
                     progress(dst, now)  # its acknowledgement, at once (as ros2_edge.body)
             else:
                 assert isinstance(what, tuple)
-                tr.reported(src, what[0], what[1])
+                tr.reported(src, what[0], what[1], what[2])
         for r, b in bodies.items():
+            if switch:
+                b.tracker.consider_yields(now)
             _drive(b, now, f, rng)
             nx = b.x + (rng.gauss(0.0, f.noise) if f.noise else 0.0)
             ny = b.y + (rng.gauss(0.0, f.noise) if f.noise else 0.0)
             left = b.tracker.pose(now, nx, ny)
             moved = now if left else moved
+            if left and _parked(b):
+                arrived[r] = now
             if left or now >= b.next_progress:
                 b.next_progress = now + 1.0 / f.progress_hz
                 progress(r, now)
@@ -233,6 +253,9 @@ def replay(
             break
     stuck = sorted(r for r, b in bodies.items() if not _parked(b))
     executed = {r: Trajectory(b.knots).simplified() for r, b in bodies.items()}
+    if counts is not None:
+        counts["switches"] = sum(b.tracker.graph.switches for b in bodies.values())
+        counts["heard"] = sum(len(b.tracker.heard) for b in bodies.values())
     return executed, stuck, sent, lost
 
 
@@ -256,9 +279,13 @@ def _drive(b: _Body, now: float, f: LagFaults, rng: random.Random) -> None:
     if b.tau == -math.inf:
         b.tau = seq[c].t0
     # the body is in occurrence c: if a new trajectory (acknowledged late) made c end
-    # before the planned time it has reached, it goes on from c's end, late, not from
-    # where the plan is by then (it would jump there)
-    b.tau = min(b.tau, seq[c].t1)
+    # before the planned time it has reached, or replaced what came after c, it goes on
+    # from c's end, late, not from where the plan is by then (it would jump there); else
+    # it may be a little into c + 1 before its tracker sees it leave c
+    ahead = (c, id(seq[c]), seq[c].t1, id(seq[c + 1]) if c + 1 < len(seq) else 0)
+    if b.ahead is not None and b.ahead[0] == c and b.ahead != ahead:
+        b.tau = min(b.tau, seq[c].t1)
+    b.ahead = ahead
     if now >= b.stop_until:
         end = c if t.hold(now) is not None else t.allowed_end(now)
         t_end = seq[end].t1
@@ -305,9 +332,12 @@ def tracked_run(
         planned[r].append(traj)
     plans = {r: executed_motion(planned[r], starts[r]) for r in starts}
     full = [(0.0, r, Trajectory.stationary(x, y, 0.0)) for r, (x, y) in starts.items()]
+    arrivals: dict[str, float] = {}
+    counts: dict[str, int] = {}
     bodies, stuck, sent, lost = replay(
-        starts, full + commits, wide.robot.radius, cfg.delta, faults, cfg.seed, tracking
-    )
+        starts, full + commits, wide.robot.radius, cfg.delta, faults, cfg.seed, tracking,
+        arrivals=arrivals, counts=counts,
+    )  # fmt: skip
     lead = min((tr.start_time - t for t, _, tr in commits if len(tr) > 1), default=math.inf)
     return TrackedResult(
         seed=cfg.seed,
@@ -318,6 +348,9 @@ def tracked_run(
         messages=sent,
         lost=lost,
         commit_lead=lead,
+        prolongation={r: t - plans[r].end_time for r, t in arrivals.items() if r not in stuck},
+        switches=counts["switches"],
+        heard=counts["heard"],
     )
 
 
@@ -331,6 +364,7 @@ class TrackedTally:
     messages: int = 0
     lost: int = 0
     commit_lead: float = math.inf
+    results: list[TrackedResult] = field(default_factory=list)
 
 
 def tracked_search(
@@ -341,16 +375,19 @@ def tracked_search(
     commit_delay: float = 0.3,
     acks: bool = True,
     faults: LagFaults | None = None,
+    switching: str = "off",
 ) -> TrackedTally:
     """:func:`tracked_run` for each seed, faults drawn from the seed (:func:`draw_faults`)
-    unless ``faults`` are given."""
+    unless ``faults`` are given; ``switching`` as :attr:`TrackingConfig.switching`."""
     tally = TrackedTally()
     for s in seeds:
         if faults is None:
             f = draw_faults(random.Random(10_000 + s), commit_delay)
         else:
             f = faults
-        res = tracked_run(env, replace(base, seed=s), f, margin, TrackingConfig(acks=acks))
+        tc = TrackingConfig(acks=acks, switching=switching)
+        res = tracked_run(env, replace(base, seed=s), f, margin, tc)
+        tally.results.append(res)
         tally.runs += 1
         tally.messages += res.messages
         tally.lost += res.lost
@@ -382,6 +419,13 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="nothing lost or late, bodies on time (liveness of the graphs alone)",
     )
+    p.add_argument(
+        "--switch",
+        choices=("off", "yield", "take"),
+        default="off",
+        help="switchable order: yield (a robot lets a waiting one pass first and says so), "
+        "take (control: the waiting robot takes the swap unheard), off",
+    )
     a = p.parse_args(argv)
     env = load_environment(a.env)
     base = NetSimConfig(robots=a.robots, seed=1, tasks_per_robot=a.tasks,
@@ -389,13 +433,18 @@ def main(argv: list[str] | None = None) -> int:
     tally = TrackedTally()
     for seed in range(a.first, a.first + a.seeds):  # one line per schedule, as it goes
         one = tracked_search(env, base, [seed], a.margin, a.commit_delay, not a.no_acks,
-                             NO_FAULTS if a.no_faults else None)  # fmt: skip
+                             NO_FAULTS if a.no_faults else None, a.switch)  # fmt: skip
+        res = one.results[0]
+        pro = sorted(res.prolongation.values())
+        extra = (f" (prolongation mean {sum(pro) / len(pro):.2f} s, max {pro[-1]:.2f} s, "
+                 f"switched {res.switches}, yields heard {res.heard})") if pro else ""  # fmt: skip
         for r in one.unsafe:
-            print(f"UNSAFE {r.describe()}", flush=True)
+            print(f"UNSAFE {r.describe()}{extra}", flush=True)
         for r in one.stuck:
-            print(f"stuck {r.stuck}: {r.describe()}", flush=True)
+            print(f"stuck {r.stuck}: {r.describe()}{extra}", flush=True)
         if not one.unsafe and not one.stuck:
-            print(f"ok seed={seed}", flush=True)
+            print(f"ok seed={seed}{extra}", flush=True)
+        tally.results += one.results
         tally.runs += one.runs
         tally.unsafe += one.unsafe
         tally.stuck += one.stuck
@@ -403,10 +452,16 @@ def main(argv: list[str] | None = None) -> int:
         tally.lost += one.lost
         tally.commit_lead = min(tally.commit_lead, one.commit_lead)
     print(f"{a.env}, {a.robots} robots x {a.tasks} tasks, margin {a.margin:g} m: "
-          f"{'no acks, ' if a.no_acks else ''}{tally.runs} schedules, "
+          f"{'no acks, ' if a.no_acks else ''}switch {a.switch}, {tally.runs} schedules, "
           f"unsafe {len(tally.unsafe)}, stuck {len(tally.stuck)}, "
           f"progress copies {tally.messages} ({tally.lost} lost), shortest commit lead "
           f"{tally.commit_lead:.2f} s")  # fmt: skip
+    done = [r for r in tally.results if not r.stuck]
+    pro = sorted(v for r in done for v in r.prolongation.values())
+    if pro:
+        print(f"finished schedules {len(done)}: prolongation per robot median "
+              f"{pro[len(pro) // 2]:.2f} s, mean {sum(pro) / len(pro):.2f} s; meetings "
+              f"switched {sum(r.switches for r in tally.results)}")  # fmt: skip
     return 1 if tally.unsafe else 0
 
 
