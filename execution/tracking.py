@@ -100,20 +100,22 @@ class Yield:
     (:class:`execution.precedence.Meeting`) turned round, valid for the two robots'
     trajectories starting at ``first_version`` and ``late_version``."""
 
+    n: int
+    """The yielder's count of its yields (each is applied once, in this order)."""
     first: str
     late: str
     first_version: float
     late_version: float
     meeting: Meeting
 
-    def wire(self) -> tuple[str, float, float, int, int, list[tuple[int, int]]]:
+    def wire(self) -> tuple[int, str, float, float, int, int, list[tuple[int, int]]]:
         """As it goes out in the yielder's progress (``Progress.yields``)."""
         m = self.meeting
-        return (self.first, self.first_version, self.late_version, m.first_from,
-                m.first_to, [tuple(p) for p in m.pairs])  # type: ignore[misc]  # fmt: skip
+        return (self.n, self.first, self.first_version, self.late_version, m.first_from,
+                m.first_to, [(a, b) for a, b in m.pairs])  # fmt: skip
 
 
-YieldWire = tuple[str, float, float, int, int, Sequence[Sequence[int]]]
+YieldWire = tuple[int, str, float, float, int, int, Sequence[Sequence[int]]]
 
 
 def _project(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
@@ -162,8 +164,12 @@ class BodyTracker:
         up to there): the own robot yields only meetings beyond it."""
         self.yields: list[Yield] = []
         """The own yields still to announce (:meth:`yields_out`)."""
-        self.heard: set[tuple[str, YieldWire]] = set()
-        """Yields of others applied to this graph."""
+        self.heard: set[tuple[str, int]] = set()
+        """Yields of others applied to this graph (yielder, its count)."""
+        self.given: tuple[float | None, set[int]] = (None, set())
+        """Own occurrences (of the own trajectory starting then) that others' yields let
+        go first: the own robot never yields them back (no yielding to and fro)."""
+        self._count = 0
         self.entered_at = 0.0
         """When the own body entered the occurrence it is in (its last pose then)."""
         self._pace: list[tuple[float, float]] = []
@@ -337,22 +343,25 @@ class BodyTracker:
         if mode == "off" or self.robot not in self.graph.seq or self.pending:
             return False
         g, me = self.graph, self.robot
-        t_end = now + PLANNING_WINDOW - self.delta / self.sub
+        window = PLANNING_WINDOW - self.delta / self.sub
         done = False
         if mode == "take":
             c = g.cur[me]
             for late in sorted({n[0] for n in g.waiting_for((me, c + 1))} if c + 1 < len(
                     g.seq[me]) else ()):  # fmt: skip
-                m = g.meeting(me, late, t_end)
+                m = g.meeting(me, late, now + window)
                 done = m is not None and g.switch(m) or done
             return done
         my_seq = g.seq[me]
         for x in sorted(g.seq):
             if x == me or self.version(x) is None or g.cur[x] + 1 >= len(g.seq[x]):
                 continue
+            t_end = min(now, g.seq[x][g.cur[x]].t1) + window  # planned from where x is
             m = g.meeting(x, me, t_end)
             if m is None or m.late_from <= self.granted:
                 continue  # none, or the own body may be in it already
+            if self.given[0] == self.version(me) and any(a in self.given[1] for a, _ in m.pairs):
+                continue  # given by x's yield: not back
             if not any(
                 p[0] == me
                 for b in range(m.first_from, m.first_to + 1)
@@ -370,7 +379,8 @@ class BodyTracker:
             lv, xv = self.version(me), self.version(x)
             if lv is None or xv is None or not g.switch(m):
                 continue
-            self.yields.append(Yield(x, me, xv, lv, m))
+            self._count += 1
+            self.yields.append(Yield(self._count, x, me, xv, lv, m))
             done = True
         return done
 
@@ -382,7 +392,7 @@ class BodyTracker:
         (t0, p0), (t1, p1) = self._pace[0], self._pace[-1]
         return min(1.0, max(0.05, (p1 - p0) / (t1 - t0)))
 
-    def yields_out(self) -> list[tuple[str, float, float, int, int, list[tuple[int, int]]]]:
+    def yields_out(self) -> list[tuple[int, str, float, float, int, int, list[tuple[int, int]]]]:
         """The own yields the others may still need (for the own progress): those on the
         own latest trajectory whose occurrences the own body has not all left."""
         g, me = self.graph, self.robot
@@ -426,9 +436,9 @@ class BodyTracker:
         if self.config.switching != "yield":
             return False
         g, done = self.graph, False
-        for w in yields:
-            x, xv, lv, b0, b1, pairs = w
-            key = (robot, (x, xv, lv, b0, b1, tuple(tuple(p) for p in pairs)))
+        for w in sorted(yields, key=lambda w: w[0]):
+            n, x, xv, lv, b0, b1, pairs = w
+            key = (robot, int(n))
             if key in self.heard or x == robot or x not in g.seq or robot not in g.seq:
                 continue
             if self.version(x) != xv or self.version(robot) != lv or not pairs:
@@ -441,6 +451,11 @@ class BodyTracker:
                 continue  # not about these trajectories: ignored
             g.turn(Meeting(x, robot, b0, b1, pp[0][0], pp))
             self.heard.add(key)
+            if x == self.robot:
+                v = self.version(x)
+                if self.given[0] != v:
+                    self.given = (v, set())
+                self.given[1].update(b for _, b in pp)
             done = True
         return done
 

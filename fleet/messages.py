@@ -314,6 +314,14 @@ class Progress(BaseModel):
         "this robot's graph and the occurrence this body was in when it went there "
         "(execution/tracking.py: a robot adds its own trajectory once acknowledged)",
     )
+    yields: list[tuple[int, str, float, float, int, int, list[tuple[int, int]]]] = Field(
+        default_factory=list,
+        description="ROS 2 bodies, switchable order: the meetings this robot lets another "
+        "pass first (its count of yields, that robot, the starts of its and this robot's "
+        "trajectories they are about, its first and last occurrence of the stretch, and "
+        "the (this robot's, its) occurrence pairs); only this robot's own yields "
+        "(execution/tracking.py)",
+    )
 
 
 class DelayCommand(BaseModel):

@@ -188,7 +188,7 @@ class Ros2Body:
         if msg.robot != robot_of(key) or msg.robot == self.s.robot:
             return
         ack = msg.seen.get(self.s.robot)
-        if not self.tracker.reported(msg.robot, msg.left, ack):
+        if not self.tracker.reported(msg.robot, msg.left, ack, msg.yields):
             return  # nothing new (most messages: more measured poses only)
         now = self.clock.now()
         if self._refresh(now):
@@ -199,6 +199,8 @@ class Ros2Body:
         period = 1.0 / self.s.check_hz
         while True:
             now = self.clock.now()
+            if self.tracker.consider_yields(now):  # switchable order (tracking: yields)
+                self._publish_progress(now)
             self._refresh(now)
             if now >= self._next_progress:
                 self._publish_progress(now)
@@ -263,7 +265,7 @@ class Ros2Body:
         msg = Progress(
             robot=self.s.robot, t=now, left=t.left(), waiting_for=waiting,
             late_s=t.late(now), stopped=self.held is not None, knots=t.take_knots(),
-            seen=dict(t.seen),
+            seen=dict(t.seen), yields=t.yields_out(),
         )  # fmt: skip
         self._progress_put(pack(msg))
 
