@@ -388,7 +388,10 @@ class PrecedenceGraph:
         """Edges L_a → X_b' for each L occurrence a of the meeting and the first X
         occurrence b' after the stretch it conflicts with: an edge L_a → X_b removed from
         the stretch stood for those too (only the first X occurrence waiting for L_a is
-        kept, the later ones follow from X's order), so they are made explicit."""
+        kept, the later ones follow from X's order), so they are made explicit; not where
+        X_b' is planned to end by L_a's start (X_b' went first there: such an edge would
+        only close a cycle beyond the stretch, which the switch's search does not see).
+        Planned times and geometry only: every graph that turns m adds the same."""
         x, lr = m.first, m.late
         xab = self._arrays(x)[0][m.first_to + 1 :]
         if len(xab) == 0:
@@ -402,6 +405,8 @@ class PrecedenceGraph:
             )
             if len(hit):
                 q = (x, m.first_to + 1 + int(hit[0]))
+                if self.occ(q).t1 <= self.occ((lr, a)).t0 + _TOL:
+                    continue  # X first there by plan, and so for the later ones
                 if (lr, a) not in self.preds.get(q, ()):
                     out.append(((lr, a), q))
         return out

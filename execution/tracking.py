@@ -9,7 +9,8 @@ body's progress, derived here from its poses.
 
 * **Progress.** The body has left its current occurrence when it is within ``reach`` of a
   moving piece's end (or projects past it), or, standing at a point, when it moved more
-  than ``reach`` off that point onto the next piece, or when it is clearly (by half the
+  than ``reach`` off that point onto the next piece (or reached the end of a next piece
+  shorter than that), or when it is clearly (by half the
   reach) nearer to a later occurrence it may enter (it cut a corner). It only ever advances into an
   occurrence it was allowed to enter (below), one at a time and in order, and never while
   it is off its path.
@@ -241,9 +242,11 @@ class BodyTracker:
                 break
             if o.moving:
                 gone = math.dist(p, o.b) <= self.config.reach or _project(p, o.a, o.b) >= 1.0
-            else:
+            else:  # (a piece shorter than the reach: left once its end is reached)
+                r = self.config.reach
                 gone = not n.moving or (
-                    math.dist(p, o.a) > self.config.reach and _project(p, n.a, n.b) > 0.0
+                    (math.dist(p, o.a) > r or math.dist(p, n.b) <= r)
+                    and _project(p, n.a, n.b) > 0.0
                 )
             if not gone:
                 break
@@ -357,6 +360,8 @@ class BodyTracker:
             if x == me or self.version(x) is None or g.cur[x] + 1 >= len(g.seq[x]):
                 continue
             t_end = min(now, g.seq[x][g.cur[x]].t1) + window  # planned from where x is
+            if not self._waits_for_me(x, t_end - window + self.config.horizon):
+                continue  # x is not about to wait for the own robot
             m = g.meeting(x, me, t_end)
             if m is None or m.late_from <= self.granted:
                 continue  # none, or the own body may be in it already
@@ -367,7 +372,7 @@ class BodyTracker:
                 for b in range(m.first_from, m.first_to + 1)
                 for p in g.preds.get((x, b), ())
             ):
-                continue  # x passes first there already
+                continue  # x passes first in this stretch already
             if self.waiting_for(now):
                 t_late = math.inf  # blocked by somebody else before it
             else:  # at the pace it kept lately (planned seconds per second)
@@ -384,6 +389,17 @@ class BodyTracker:
             done = True
         return done
 
+    def _waits_for_me(self, x: str, t_start: float) -> bool:
+        """Does one of ``x``'s next occurrences planned to start by ``t_start`` wait for
+        the own robot?"""
+        g, me = self.graph, self.robot
+        seq, b = g.seq[x], g.cur[x] + 1
+        while b < len(seq) - 1 and seq[b].t0 <= t_start:
+            if any(p[0] == me for p in g.preds.get((x, b), ())):
+                return True
+            b += 1
+        return False
+
     def pace(self) -> float:
         """The own body's planned seconds per second over the last :data:`PACE_WINDOW` s
         (1 when on time or not known; at least 0.05)."""
@@ -394,12 +410,14 @@ class BodyTracker:
 
     def yields_out(self) -> list[tuple[int, str, float, float, int, int, list[tuple[int, int]]]]:
         """The own yields the others may still need (for the own progress): those on the
-        own latest trajectory whose occurrences the own body has not all left."""
+        own latest trajectory whose occurrences the own body has not all left, while the
+        other has not left its stretch (as far as the own graph knows)."""
         g, me = self.graph, self.robot
         c, v = g.cur.get(me, 0), self.version(me)
         self.yields = [
             y for y in self.yields
             if y.late_version == v and c <= max(a for a, _ in y.meeting.pairs)
+            and g.cur.get(y.first, 0) <= y.meeting.first_to
         ]  # fmt: skip
         return [y.wire() for y in self.yields]
 

@@ -65,6 +65,8 @@ class LagFaults:
     """Only these robots' bodies are slowed (empty: every robot's)."""
     stop_rate: float = 0.02
     stop_len: tuple[float, float] = (0.5, 6.0)
+    stops: tuple[tuple[str, float, float], ...] = ()
+    """Scripted stops besides: (robot, from, seconds)."""
     noise: float = 0.02
     progress_hz: float = 2.0
     dt: float = 0.1
@@ -275,6 +277,9 @@ def _drive(b: _Body, now: float, f: LagFaults, rng: random.Random) -> None:
         return
     if f.stop_rate and now >= b.stop_until and rng.random() < f.stop_rate * f.dt:
         b.stop_until = now + rng.uniform(*f.stop_len)
+    for who, t0, d in f.stops:
+        if who == t.robot and t0 <= now < t0 + d:
+            b.stop_until = max(b.stop_until, t0 + d)
     seq, c = t.graph.seq[t.robot], t.graph.cur[t.robot]
     if b.tau == -math.inf:
         b.tau = seq[c].t0

@@ -8,6 +8,7 @@ import pytest
 
 import execution.precedence as precedence
 from memnet.netsim import NetSimConfig
+from execution.tracking import TrackingConfig
 from memnet.tracked import LagFaults, replay, tracked_search
 from planner.collision import check_all
 from planner.envjson import load_environment
@@ -64,3 +65,39 @@ def test_a_leader_named_after_its_follower_is_not_a_deadlock_on_own_graphs() -> 
                   noise=0.0, stall=10.0)  # fmt: skip
     bodies, stuck, _, _ = replay(starts, commits, 0.5, DELTA, f, seed=1)
     assert stuck == [] and check_all(bodies, 0.5) == []
+
+
+def _stopped_crossing(stop: float, switching: str) -> tuple[dict[str, Trajectory], dict, dict]:
+    """r0 (first at the crossing by plan) stops at t = 2 for ``stop`` s; r1 comes later."""
+    starts = {"r0": (-5.0, 0.0), "r1": (0.0, -9.5)}
+    commits = [(0.0, r, Trajectory.stationary(x, y, 0.0)) for r, (x, y) in starts.items()]
+    commits += [(0.2, "r0", _line(0.5, -5, 0, 5, 0)), (0.2, "r1", _line(0.5, 0, -9.5, 0, 8))]
+    f = LagFaults(loss=0.3, late_p=0.0, commit_delay=0.02, slow_p=0.0, stop_rate=0.0,
+                  noise=0.0, stops=(("r0", 2.0, stop),))  # fmt: skip
+    arrivals: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    bodies, stuck, _, _ = replay(starts, commits, 0.6, DELTA, f, seed=1,
+                                 tracking=TrackingConfig(switching=switching),
+                                 arrivals=arrivals, counts=counts)  # fmt: skip
+    assert stuck == []
+    return bodies, arrivals, counts
+
+
+def test_a_stopped_robot_yields_the_crossing_and_the_other_passes_first() -> None:
+    """Per-robot graphs, switchable order: the stopped r0 gives its precedence away and
+    says so; r1 hears it and crosses first, r0 is not later for it, nobody meets."""
+    _, before, _ = _stopped_crossing(9.0, "off")
+    bodies, after, counts = _stopped_crossing(9.0, "yield")
+    assert counts["switches"] == 1 and counts["heard"] >= 1
+    assert after["r1"] < before["r1"] - 4.0 and after["r0"] <= before["r0"] + 0.5
+    assert check_all(bodies, 0.5) == []
+
+
+def test_the_judge_sees_a_swap_taken_without_a_yield() -> None:
+    """The control: r1 turns the crossing round in its own graph, unheard by r0, which
+    resumes into it while r1 passes. With yields r0 keeps it (it was no longer stopped
+    long enough to give it away) and nobody meets."""
+    bodies, _, counts = _stopped_crossing(7.0, "take")
+    assert counts["switches"] == 1 and check_all(bodies, 0.5) != []
+    bodies, _, counts = _stopped_crossing(7.0, "yield")
+    assert check_all(bodies, 0.5) == []
