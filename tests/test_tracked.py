@@ -7,8 +7,8 @@ import math
 import pytest
 
 import execution.precedence as precedence
-from memnet.netsim import NetSimConfig
 from execution.tracking import TrackingConfig
+from memnet.netsim import NetSimConfig
 from memnet.tracked import LagFaults, replay, tracked_search
 from planner.collision import check_all
 from planner.envjson import load_environment
