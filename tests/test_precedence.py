@@ -258,7 +258,8 @@ def test_a_follower_first_by_name_is_turned_round_alike_on_every_graph() -> None
     for order in (("a", "b"), ("b", "a")):
         g = PrecedenceGraph(0.5, 0.65, turn_overlaps=False)
         for r in order:
-            g.start(r, Trajectory.stationary(*plans[r].xy[0].tolist(), 0.0))
+            x, y = plans[r].start
+            g.start(r, Trajectory.stationary(x, y, 0.0))
         for r in order:
             g.commit(r, plans[r])
         assert g.overlaps > 0 and find_cycle(g) is None and g.untangled > 0

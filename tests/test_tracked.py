@@ -67,7 +67,9 @@ def test_a_leader_named_after_its_follower_is_not_a_deadlock_on_own_graphs() -> 
     assert stuck == [] and check_all(bodies, 0.5) == []
 
 
-def _stopped_crossing(stop: float, switching: str) -> tuple[dict[str, Trajectory], dict, dict]:
+def _stopped_crossing(
+    stop: float, switching: str
+) -> tuple[dict[str, Trajectory], dict[str, float], dict[str, int]]:
     """r0 (first at the crossing by plan) stops at t = 2 for ``stop`` s; r1 comes later."""
     starts = {"r0": (-5.0, 0.0), "r1": (0.0, -9.5)}
     commits = [(0.0, r, Trajectory.stationary(x, y, 0.0)) for r, (x, y) in starts.items()]
