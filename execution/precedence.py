@@ -14,6 +14,8 @@ Notation: P, Q occurrences; [t0, t1] their planned interval; P → Q "Q waits un
 Direction: P → Q when P.t1 ≤ Q.t0 (the normal case: forward in planned time); when the
 planned intervals overlap (possible only for two moving pieces whose synchronous distance
 keeps the 2r but whose swept sets do not) the earlier start goes first, ties by robot name;
+(unless that order contradicts the pair's own neighbours, :meth:`PrecedenceGraph.blocked`:
+then the other way, by planned times and geometry alike on every graph);
 such edges are counted (:attr:`PrecedenceGraph.overlaps`) since only they can point
 backward in planned time, so a cycle of the event graph needs one of them (or a ring of
 edges between equal instants, P.t1 = Q.t0): an overlap edge is turned round when it would

@@ -37,6 +37,15 @@ body's progress, derived here from its poses.
   keeps waiting (it stays reserved from where it was last seen on); the adapter raises an
   event.
 
+* **Yields** (``switching="yield"``, issue 28): switchable order without a central graph.
+  Only the robot whose occurrences go first in a meeting may give that up
+  (:meth:`BodyTracker.consider_yields`), and only beyond the furthest occurrence its
+  body was ever allowed into (:attr:`BodyTracker.granted`); it turns the meeting round in
+  its own graph first, then announces it in its progress (:meth:`BodyTracker.yields_out`,
+  ``Progress.yields``); another robot's graph turns the same meeting only once it hears
+  that robot's own yield, made on the trajectories it holds (:meth:`BodyTracker.reported`).
+  The argument: docs/PROTOCOL.md, real bodies.
+
 Pure computation: no clock, no I/O; every input carries its time.
 """
 

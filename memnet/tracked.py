@@ -23,6 +23,9 @@ robot's body is replayed, each with its own tracker, on a 20 Hz step:
   pose with Gaussian noise (σ ``noise``); the tracker sees the noisy pose, the judge the
   true one.
 
+With ``--switch yield`` the trackers switch orders by yields (:mod:`execution.tracking`);
+``--switch take`` is the search's control (a waiting robot takes a swap unheard: unsafe).
+
 The judge (:func:`planner.collision.check_all`) checks every pair of executed bodies
 exactly, at the radius without the margin (the margin absorbs noise and reach, as on a
 real fleet). :func:`tracked_search` runs many schedules; ``python -m memnet.tracked``
