@@ -14,6 +14,8 @@ Notation: P, Q occurrences; [t0, t1] their planned interval; P → Q "Q waits un
 Direction: P → Q when P.t1 ≤ Q.t0 (the normal case: forward in planned time); when the
 planned intervals overlap (possible only for two moving pieces whose synchronous distance
 keeps the 2r but whose swept sets do not) the earlier start goes first, ties by robot name;
+(unless that order contradicts the pair's own neighbours, :meth:`PrecedenceGraph.blocked`:
+then the other way, by planned times and geometry alike on every graph);
 such edges are counted (:attr:`PrecedenceGraph.overlaps`) since only they can point
 backward in planned time, so a cycle of the event graph needs one of them (or a ring of
 edges between equal instants, P.t1 = Q.t0): an overlap edge is turned round when it would
@@ -212,6 +214,10 @@ class PrecedenceGraph:
     """Edges that had to point at an occurrence its robot had already entered (expected 0)."""
     switches: int = 0
     """Meetings turned round (:meth:`switch`)."""
+    untangled: int = 0
+    """Overlap edges turned round because planned order would close a cycle with the pair's
+    own neighbours (:meth:`blocked`; a rule of planned times and geometry, alike on every
+    graph)."""
     refused: int = 0
     """Switches refused because they could have closed a cycle (or the search was cut)."""
     turn_overlaps: bool = True
@@ -343,6 +349,27 @@ class PrecedenceGraph:
         x, lr = m.first, m.late
         if self.cur[lr] >= m.late_from or self.cur[x] >= m.first_from:
             return False
+        removed, added = self.turn(m)
+        if self._reaches(x, (lr, m.late_from), m.first_to + 1, budget):
+            for p, q in added:
+                self.preds[q].discard(p)
+                self.succs[p].discard(q)
+            for p, q in removed:
+                self.preds.setdefault(q, set()).add(p)
+                self.succs.setdefault(p, set()).add(q)
+            self.refused += 1
+            return False
+        self.switches += 1
+        return True
+
+    def turn(self, m: Meeting) -> tuple[list[tuple[Node, Node]], list[tuple[Node, Node]]]:
+        """Turn meeting ``m`` round without any check (what :meth:`switch` does once it has
+        decided; a robot's graph that hears another robot's yield does it as that robot
+        did, :mod:`execution.tracking`): every edge ``m.late`` → ``m.first`` into the
+        stretch goes, each pair's late occurrence waits for the stretch's occurrence, and
+        the waits beyond the stretch the removed edges stood for are made explicit.
+        Returns (removed, added) edges."""
+        x, lr = m.first, m.late
         removed = [
             (p, (x, b))
             for b in range(m.first_from, m.first_to + 1)
@@ -357,23 +384,16 @@ class PrecedenceGraph:
         for p, q in added:
             self.preds.setdefault(q, set()).add(p)
             self.succs.setdefault(p, set()).add(q)
-        if self._reaches(x, (lr, m.late_from), m.first_to + 1, budget):
-            for p, q in added:
-                self.preds[q].discard(p)
-                self.succs[p].discard(q)
-            for p, q in removed:
-                self.preds.setdefault(q, set()).add(p)
-                self.succs.setdefault(p, set()).add(q)
-            self.refused += 1
-            return False
-        self.switches += 1
-        return True
+        return removed, added
 
     def _beyond(self, m: Meeting) -> list[tuple[Node, Node]]:
         """Edges L_a → X_b' for each L occurrence a of the meeting and the first X
         occurrence b' after the stretch it conflicts with: an edge L_a → X_b removed from
         the stretch stood for those too (only the first X occurrence waiting for L_a is
-        kept, the later ones follow from X's order), so they are made explicit."""
+        kept, the later ones follow from X's order), so they are made explicit; not where
+        X_b' is planned to end by L_a's start (X_b' went first there: such an edge would
+        only close a cycle beyond the stretch, which the switch's search does not see).
+        Planned times and geometry only: every graph that turns m adds the same."""
         x, lr = m.first, m.late
         xab = self._arrays(x)[0][m.first_to + 1 :]
         if len(xab) == 0:
@@ -387,6 +407,8 @@ class PrecedenceGraph:
             )
             if len(hit):
                 q = (x, m.first_to + 1 + int(hit[0]))
+                if self.occ(q).t1 <= self.occ((lr, a)).t0 + _TOL:
+                    continue  # X first there by plan, and so for the later ones
                 if (lr, a) not in self.preds.get(q, ()):
                     out.append(((lr, a), q))
         return out
@@ -544,6 +566,9 @@ class PrecedenceGraph:
             self.overlaps += 1
             kq, kp = (oq.t0, q[0]), (op.t0, p[0])  # the same on every robot's graph
             first, then = (q, p) if kq < kp else (p, q)
+            if self.blocked(first, then) and not self.blocked(then, first):
+                first, then = then, first  # (planned times and geometry: alike everywhere)
+                self.untangled += 1
             if (
                 self.turn_overlaps
                 and self._closes_cycle(first, then)
@@ -556,6 +581,35 @@ class PrecedenceGraph:
         self.preds.setdefault(then, set()).add(first)
         self.succs.setdefault(first, set()).add(then)
         return True
+
+    def blocked(self, first: Node, then: Node) -> bool:
+        """Would the overlap edge ``first`` → ``then`` close a cycle with the pair's own
+        neighbours, whatever the rest of the graph? Let A_p = ``first``, B_q = ``then``;
+        A_p first means B enters B_q only once A is past A_p, i.e. in A_p+1, which begins
+        at A_p's end point. A cycle, when B must be past B_q−1 before A enters A_p (B_q−1
+        conflicts with A_p and is planned to end by A_p's start), or past B_q−1 or B_q
+        before A enters A_p+1 (it conflicts with A_p's end point and is planned to end by
+        A_p's end). Reads only the two occurrences, B_q−1 and A_p's end point: none of
+        them changes while the pair exists (a commit replaces only what is planned after
+        its start, and A_p+1 could be replaced, so its start point stands for it), and
+        no progress nor timing: every robot's graph answers alike."""
+        op, oq = self.occ(first), self.occ(then)
+        end = np.array([[*op.b]], dtype=float)
+        c = self.contact
+
+        def near(o: Occurrence, a: _F, b: _F) -> bool:
+            oa, ob = np.array([o.a], dtype=float), np.array([o.b], dtype=float)
+            return bool(segment_distance(oa, ob, a, b)[0] < c)
+
+        if oq.t1 <= op.t1 + _TOL and near(oq, end, end):
+            return True
+        if then[1] == 0:
+            return False
+        prev = self.occ((then[0], then[1] - 1))
+        pa, pb = np.array([op.a], dtype=float), np.array([op.b], dtype=float)
+        if prev.t1 <= op.t0 + _TOL and near(prev, pa, pb):
+            return True
+        return prev.t1 <= op.t1 + _TOL and near(prev, end, end)
 
     def after(self, n: Node) -> list[Node]:
         """Events that directly follow "enter ``n``": the robot's next occurrence and
