@@ -205,6 +205,12 @@ class AgentProcessConfig(BaseModel):
     body_silence: float = Field(
         default=2.0, gt=0, description="--body ros2: a body without a pose this long is held (s)"
     )
+    body_switching: str = Field(
+        default="off",
+        pattern="^(off|yield)$",
+        description="--body ros2: 'yield' lets a late robot give a meeting to one it would hold "
+        "(switchable order on per-robot graphs, docs/PROTOCOL.md)",
+    )
     cache: int = Field(
         default=CACHE,
         ge=1,
@@ -782,8 +788,9 @@ def _body(cfg: AgentProcessConfig, agent: AgentProcess, bus: Bus, clock: SharedC
     from ros2_edge.body import BodySettings, Ros2Body
 
     tracking = TrackingConfig(
-        tolerance=cfg.body_tolerance, silence=cfg.body_silence, horizon=0.5 * cfg.window
-    )
+        tolerance=cfg.body_tolerance, silence=cfg.body_silence, horizon=0.5 * cfg.window,
+        switching=cfg.body_switching,
+    )  # fmt: skip
     env = agent.env
     settings = BodySettings(agent.robot, env.robot.radius, cfg.delta, tracking, cfg.ros_pose)
     return Ros2Body(settings, bus, clock, agent.keys)

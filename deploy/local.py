@@ -216,6 +216,7 @@ def spawn_fleet(
     testbot_extra: Sequence[str] = (),
     ros_domain: int | None = None,
     skew: Mapping[str, float] | None = None,
+    body_switching: str = "off",
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
@@ -275,6 +276,7 @@ def spawn_fleet(
         extra += ["--use-progress"] if use_progress else []
         extra += ["--margin", repr(margin)] if margin else []
         extra += ["--body", "ros2"] if bodies == "ros2" else []
+        extra += ["--body-switching", body_switching] if body_switching != "off" else []
         extra += ["--clock-offset", repr(skew[robot])] if robot in skew else []
         if i == 0:  # the genesis robot creates the token with the fleet's roster
             extra += genesis_args(starts)
@@ -498,6 +500,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         "(pip install '.[ros2]'; real time: --speed 1; docs/ROS2.md)",
     )
     p.add_argument(
+        "--body-switching",
+        choices=("off", "yield"),
+        default="off",
+        help="--bodies ros2: 'yield' lets a late robot give a meeting to one it would hold "
+        "(switchable order on the robots' own graphs)",
+    )
+    p.add_argument(
         "--ros-domain",
         type=int,
         default=None,
@@ -553,6 +562,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         p.error(f"--margin must be a finite number of metres >= 0, not {a.margin:g}")
     if a.use_progress and a.planner not in VIEW_PLANNERS:
         p.error(f"--use-progress needs --planner {' or '.join(VIEW_PLANNERS)} (not {a.planner})")
+    if a.body_switching != "off" and a.bodies != "ros2":
+        p.error("--body-switching is for --bodies ros2 (the world switches with --execution)")
     if a.bodies == "ros2":
         if a.speed != 1.0:
             p.error("--bodies ros2 runs in real time: --speed 1")
@@ -748,6 +759,7 @@ async def launch(a: argparse.Namespace) -> int:
             margin=a.margin,
             bodies=a.bodies,
             ros_domain=a.ros_domain,
+            body_switching=a.body_switching,
             skew=a.skew,
         )
         started = time.time() - t_launch
