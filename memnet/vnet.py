@@ -84,6 +84,9 @@ class Query:
 Deliver = Callable[[str, object], None]
 """``deliver(recipient, payload)``."""
 
+Entry = tuple[float, int, int, "str | None", "Callable[[], None] | _Fanout"]
+"""An event: (time, priority, order, host or None, what to call or a broadcast's copy)."""
+
 
 class VirtualNet:
     """Hosts on one virtual clock (see the module docstring)."""
@@ -100,7 +103,7 @@ class VirtualNet:
         self.liveliness: Callable[[str, str, bool], None] = lambda observer, robot, alive: None
         """Called on ``observer`` when ``robot``'s liveliness changes (set by the owner)."""
         self.delivered = 0
-        self._heap: list[tuple[float, int, int, str | None, Callable[[], None]]] = []
+        self._heap: list[Entry] = []
         self._order = itertools.count()
         self._links: dict[tuple[str, str], float] = {}
         self._cuts: list[tuple[list[frozenset[str]], float, float]] = []
@@ -141,9 +144,12 @@ class VirtualNet:
 
     def run_until(self, t_end: float) -> None:
         """Process every event up to virtual time ``t_end``."""
-        while self._heap and self._heap[0][0] <= t_end:
-            t, _, _, target, fn = heapq.heappop(self._heap)
+        heap = self._heap
+        while heap and heap[0][0] <= t_end:
+            t, _, _, target, call = heapq.heappop(heap)
             self.now = max(self.now, t)
+            # a broadcast's copy: its next copy takes its place in the heap
+            fn = call.pop(heap) if isinstance(call, _Fanout) else call
             host = self.hosts[target] if target is not None else None
             if host is not None and host.crashed:
                 continue
@@ -168,14 +174,23 @@ class VirtualNet:
         delay: tuple[float, float] | None = None,
     ) -> None:
         """Send ``payload`` from ``src`` to ``dst``; ``deliver(dst, payload)`` on arrival."""
+        for t, order in self._copies(src, dst, drop, delay):
+            self._push(t, 0, order, dst, partial(self._arrive, src, dst, payload, deliver))
+
+    def _copies(
+        self, src: str, dst: str, drop: float | None, delay: tuple[float, float] | None
+    ) -> list[tuple[float, int]]:
+        """The copies of one message from ``src`` to ``dst`` that will arrive: (arrival
+        time, event order) each; the draws and the link's order as for any message."""
         rng = self.rng
         step, self.sent = self.sent, self.sent + 1
         verdict = self.tap(step, src, dst) if self.tap is not None else None
         if verdict == "drop":
-            return
+            return []
         if rng.random() < (self.net.drop if drop is None else drop) or self.cut(src, dst):
-            return
+            return []
         copies = 2 if rng.random() < self.net.duplicate or verdict == "dup" else 1
+        out = []
         for _ in range(copies):
             t = self.now + rng.uniform(*(delay or self.net.delay))
             for end in (src, dst):
@@ -184,13 +199,31 @@ class VirtualNet:
             if rng.random() >= self.net.reorder:
                 t = max(t, self._links.get((src, dst), 0.0))
                 self._links[src, dst] = t
-            self.at(t, dst, partial(self._arrive, src, dst, payload, deliver), prio=0)
+            out.append((max(t, self.now), next(self._order)))
+        return out
+
+    def _push(
+        self, t: float, prio: int, order: int, target: str | None, fn: Callable[[], None] | _Fanout
+    ) -> None:
+        heapq.heappush(self._heap, (t, prio, order, target, fn))
 
     def broadcast(self, src: str, payload: object, deliver: Deliver) -> None:
-        """Send ``payload`` from ``src`` to every other host (each copy lossy on its own)."""
-        for dst in self.hosts:
-            if dst != src:
-                self.send(src, dst, payload, deliver)
+        """Send ``payload`` from ``src`` to every other host (each copy lossy on its own).
+
+        The copies are drawn at once, as if each were sent on its own, but they enter the
+        event queue one at a time (:class:`_Fanout`): each with the time and order it
+        would have had, so events run in the same order as with one entry per copy,
+        while the queue holds one entry per broadcast, not one per recipient."""
+        copies = [
+            (t, order, dst)
+            for dst in self.hosts
+            if dst != src
+            for t, order in self._copies(src, dst, None, None)
+        ]
+        if copies:
+            fan = _Fanout(self, src, payload, deliver, sorted(copies, reverse=True))
+            t, order, dst = fan.copies[-1]
+            self._push(t, 0, order, dst, fan)
 
     def query(
         self,
@@ -297,6 +330,10 @@ class VirtualNet:
 
     def cut(self, src: str, dst: str) -> bool:
         """The link from ``src`` to ``dst`` is cut now."""
+        if not self._cuts:
+            return False
+        if any(until <= self.now for _, _, until in self._cuts):  # over for good
+            self._cuts = [c for c in self._cuts if c[2] > self.now]
         return any(
             start <= self.now < until and _apart(groups, src, dst)
             for groups, start, until in self._cuts
@@ -321,6 +358,32 @@ class VirtualNet:
         host.frozen = max(0, host.frozen + (1 if frozen else -1))
         while host.buffer and not host.crashed and not host.frozen:
             host.buffer.pop(0)()
+
+
+class _Fanout:
+    """The copies of one broadcast still to come, latest first; the event queue holds the
+    next one only (under its own time and order: see :meth:`VirtualNet.broadcast`)."""
+
+    __slots__ = ("net", "src", "payload", "deliver", "copies")
+
+    def __init__(
+        self,
+        net: VirtualNet,
+        src: str,
+        payload: object,
+        deliver: Deliver,
+        copies: list[tuple[float, int, str]],
+    ) -> None:
+        self.net, self.src, self.payload, self.deliver = net, src, payload, deliver
+        self.copies = copies
+
+    def pop(self, heap: list[Entry]) -> Callable[[], None]:
+        """The copy just taken from ``heap`` (its delivery), its successor put in."""
+        _, _, dst = self.copies.pop()
+        if self.copies:
+            t, order, nxt = self.copies[-1]
+            heapq.heappush(heap, (t, 0, order, nxt, self))
+        return partial(self.net._arrive, self.src, dst, self.payload, self.deliver)
 
 
 def _apart(groups: list[frozenset[str]], a: str, b: str) -> bool:
