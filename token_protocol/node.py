@@ -562,7 +562,12 @@ class TokenNode:
             return []
         self._incs[msg.robot] = msg.inc
         tok = self._token
-        if tok is None or not self.is_holder:
+        if tok is None or not self.is_holder or self._prop is not None:
+            # Not holding, or proposing: the proposal's token is fixed, and the one it
+            # chooses replaces ours, so a request queued into ours now would be lost (and
+            # served on its first repeat only, after ``request_repeat``). It waits here
+            # and is merged (``_merge_pending``) when this node serves again, or stays
+            # for nothing once the token left (its next holder heard it too).
             old = self._pending.get(msg.robot)
             if old is not None and msg.inc < old.inc:
                 return []  # a delayed request of an incarnation that is gone
