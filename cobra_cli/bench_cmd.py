@@ -623,7 +623,7 @@ def register_throughput(bsub: Any) -> None:
         "--settle",
         type=float,
         default=None,
-        help="no task before this virtual time: the robots join first (default 0.05 s/robot)",
+        help="no task before this virtual time: the robots join first (default 1 s + 0.05 s/robot)",
     )
     t.add_argument(
         "--warmup", type=float, default=0.1, help="fraction of planned tasks before the window"

@@ -59,8 +59,8 @@ class RowConfig:
     tasks: int = 1
     first_delay: float = 5.0
     settle: float | None = None
-    """No task before this (virtual s): the robots join first (None: ``request_repeat``
-    plus 0.05 s per robot; the requests sent at boot are served on their first repeat)."""
+    """No task before this (virtual s): the robots join first (None: 1 s plus 0.05 s per
+    robot; a join takes about 0.02 s of the token)."""
     warmup: float = 0.1
     tail: float = 0.1
     planner: str = DEFAULT_PLANNER
@@ -134,7 +134,7 @@ def run_row(
     planner = make_planner(cfg.planner, env.roadmap, params, clock=time.process_time)
     logs = _Logs()
     rng = random.Random(cfg.seed)
-    settle = cfg.settle if cfg.settle is not None else cfg.request_repeat + 0.05 * cfg.robots
+    settle = cfg.settle if cfg.settle is not None else 1.0 + 0.05 * cfg.robots
     first = {f"r{i}": settle + rng.uniform(0.0, cfg.first_delay) for i in range(cfg.robots)}
     ncfg = NetSimConfig(
         robots=cfg.robots, seed=cfg.seed, tasks_per_robot=cfg.tasks,
