@@ -176,3 +176,16 @@ def test_after_a_power_cut_the_robot_stays_where_its_body_halted() -> None:
     after = _storage_run("powercut:2/2")
     assert after.powercuts > 0 and after.interlocks > 0  # type: ignore[attr-defined]
     assert after.jumps == after.stale == after.overlaps == after.collisions == []  # type: ignore[attr-defined]
+
+
+def test_every_robot_joins_at_boot_not_on_its_first_request_repeat() -> None:
+    from token_protocol.actions import TokenConfig
+
+    env = load_environment("warehouse")
+    token = TokenConfig(regen_delay=0.3, request_repeat=10.0)
+    cfg = NetSimConfig(robots=6, seed=1, tasks_per_robot=1, planning_cost="zero", token=token)
+    fleets: list = []
+    res, _ = run_netsim(env, cfg, setup=fleets.append)
+    joins = [e.t for e in fleets[0].events if e.kind == "joined"]
+    assert res.success and len(joins) == 6
+    assert max(joins) < 1.0  # the requests sent at t = 0 are served at once (was: at 10 s)

@@ -100,6 +100,30 @@ def test_a_delayed_request_of_a_dead_incarnation_is_ignored() -> None:
     assert node.token is not None and node.token.queue == []
 
 
+# -- requests heard while proposing ---------------------------------------------------
+
+
+def test_a_request_heard_while_the_genesis_proposal_is_out_is_served_when_it_is_chosen() -> None:
+    node = TokenNode("r0", CFG, 0.0, genesis=True, roster=ROSTER, peers=ROSTER)
+    boot = node.boot()
+    assert node.state is State.PROPOSING
+    assert node.on_request(TokenRequest(robot="r1", inc=1, req_id=0, t=0.0), 0.0005) == []
+    (acc, *_) = _accepts(_choose(node, boot, 0.001))  # was: idle, r1 served on its repeat
+    assert acc.msg.next is not None and acc.msg.next.robot == "r1"
+
+
+def test_a_request_heard_while_a_release_is_proposed_is_served_when_it_is_chosen() -> None:
+    node = _holder()
+    assert any(isinstance(a, Granted) for a in node.want(0.01))
+    out = node.release({"r0": [(0.02, 1.0, 1.0), (1.0, 2.0, 1.0)]}, 0.02)
+    (own, *_) = _accepts(out)
+    assert own.msg.next is None and node.state is State.PROPOSING
+    assert node.on_request(TokenRequest(robot="r2", inc=1, req_id=0, t=0.02), 0.021) == []
+    (acc, *_) = _accepts(_choose(node, out, 0.03))
+    assert acc.msg.next is not None and acc.msg.next.robot == "r2"
+    assert acc.msg.token.phi["r0"] == own.msg.token.phi["r0"]  # the chosen Φ, unchanged
+
+
 # -- handovers after a heal ---------------------------------------------------------------
 
 
