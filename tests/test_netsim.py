@@ -189,3 +189,36 @@ def test_every_robot_joins_at_boot_not_on_its_first_request_repeat() -> None:
     joins = [e.t for e in fleets[0].events if e.kind == "joined"]
     assert res.success and len(joins) == 6
     assert max(joins) < 1.0  # the requests sent at t = 0 are served at once (was: at 10 s)
+
+
+def test_a_broadcast_arrives_as_its_copies_sent_one_by_one_would() -> None:
+    from memnet.vnet import NetConfig, VirtualNet
+
+    class OneByOne(VirtualNet):  # the broadcast as it was: one event per copy
+        def broadcast(self, src, payload, deliver) -> None:  # type: ignore[no-untyped-def]
+            for dst in self.hosts:
+                if dst != src:
+                    self.send(src, dst, payload, deliver)
+
+    def run(cls: type[VirtualNet]) -> list[tuple[float, str, object]]:
+        names = [f"h{i}" for i in range(7)]
+        cfg = NetConfig(seed=4, drop=0.1, duplicate=0.2, reorder=0.1, delay=(0.001, 0.05))
+        net = cls(names, cfg, 1.0)
+        got: list[tuple[float, str, object]] = []
+
+        def deliver(dst: str, payload: object) -> None:
+            got.append((net.now, dst, payload))
+            if payload == ("b", 0) and dst == "h3":  # a broadcast sent from a delivery
+                net.broadcast(dst, ("echo", dst), deliver)
+
+        net.freeze("h5", 0.01, 0.04)
+        net.crash("h6", 0.03)
+        for k in range(12):  # a link delivers in order: a copy may wait for one sent before
+            net.at(k * 0.004, None, lambda k=k: net.broadcast(f"h{k % 2}", ("b", k), deliver))
+            net.at(k * 0.005, None, lambda k=k: net.send("h1", "h4", ("s", k), deliver))
+        net.run_until(1.0)
+        return got
+
+    new, old = run(VirtualNet), run(OneByOne)
+    ties = len(new) - len({(t, dst) for t, dst, _ in new})
+    assert len(new) > 60 and ties > 0 and new == old
