@@ -106,6 +106,8 @@ class VirtualNet:
         self._heap: list[Entry] = []
         self._order = itertools.count()
         self._links: dict[tuple[str, str], float] = {}
+        """When the last message on each link arrives (a link delivers in order)."""
+        self._links_cap = 4 * len(self.hosts)
         self._cuts: list[tuple[list[frozenset[str]], float, float]] = []
         self.sent = 0
         """Messages sent so far (each copy of a broadcast counts): the step counter of a
@@ -199,8 +201,17 @@ class VirtualNet:
             if rng.random() >= self.net.reorder:
                 t = max(t, self._links.get((src, dst), 0.0))
                 self._links[src, dst] = t
+                if len(self._links) > self._links_cap:
+                    self._prune_links()
             out.append((max(t, self.now), next(self._order)))
         return out
+
+    def _prune_links(self) -> None:
+        """Forget the links whose last message has arrived (``max`` with a past time is a
+        no-op): N robots have N² links, few of them busy at once."""
+        now = self.now
+        self._links = {k: t for k, t in self._links.items() if t > now}
+        self._links_cap = max(4 * len(self.hosts), 2 * len(self._links))
 
     def _push(
         self, t: float, prio: int, order: int, target: str | None, fn: Callable[[], None] | _Fanout
