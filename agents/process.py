@@ -168,6 +168,11 @@ class AgentProcessConfig(BaseModel):
         ge=0,
         description="fault injection: hold each grant this long (fleet s) before planning",
     )
+    speculative: bool = Field(
+        default=RobotConfig.speculative,
+        description="plan the next task while waiting for the token; the grant commits it "
+        "at once if the exact judge finds it still valid (--no-speculative: plan on grant)",
+    )
     state_dir: str | None = Field(default=None, description="folder for the task journal")
     departures_log: str | None = Field(
         default=None,
@@ -236,6 +241,7 @@ class AgentProcessConfig(BaseModel):
         return RobotConfig(
             agent=agent, token=token, radius=radius, think=self.think,
             clock_bound=self.clock_bound * s, clock_window=CLOCK_WINDOW * s,
+            speculative=self.speculative,
         )  # fmt: skip
 
 

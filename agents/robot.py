@@ -174,7 +174,7 @@ class RobotConfig:
     """The clock check's window (fleet s): its smallest sample is the estimate."""
     interlock: float = 0.5
     """How far (m) the body may be from where its trajectory says before it is not moved."""
-    speculative: bool = False
+    speculative: bool = True
     """Plan while waiting for the token, against the robot's view of Φ; at the grant the
     plan is checked against what changed and committed at once if still valid
     (:mod:`agents.speculation`, docs/PROTOCOL.md, *Speculative planning*)."""
@@ -408,7 +408,8 @@ class RobotNode:
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """What an operator wants to know about this robot (``now``: its fleet time, put
-        in as ``t``): :func:`fleet.operator.fleet_list` reads it."""
+        in as ``t``): :func:`fleet.operator.fleet_list` reads it. ``speculation``: the
+        counts of speculative planning (:class:`_Speculation`; None: off)."""
         core = self.core
         goal = core.trajectory.goal
         body = self._body
@@ -430,6 +431,7 @@ class RobotNode:
             "holds": sorted(self.holds),
             "late_s": body[3] if body is not None else 0.0,
             "stopped": bool(body[4]) if body is not None else False,
+            "speculation": dict(self.spec.counts) if self.spec is not None else None,
             "t": now,
         }
 

@@ -47,6 +47,14 @@ def register(sub: Any) -> None:
         f"(default {MARGIN:g})",
     )
     network_args(p)
+    p.add_argument(
+        "--speculative",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="--network memnet: robots plan their next task while they wait for the token "
+        "(the default; --no-speculative: they plan once they hold it). The local network's "
+        "FIFO token always plans on grant",
+    )
     from execution.delays import add_delay_args
 
     add_delay_args(p, "plan", "the simulation moves bodies (the judge checks what they did)")
@@ -85,6 +93,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     if delays.any and args.execution == "plan":
         raise UserError("delays need --execution precedence or timed (plan: bodies on time)")
+    if args.speculative and args.network != "memnet":
+        raise UserError("--speculative needs --network memnet (the local token plans on grant)")
     if args.execution != "plan" and args.network == "memnet":
         raise UserError("--execution applies to the fast simulation (--network local)")
     meta = {
@@ -120,8 +130,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.network == "memnet":
         from memnet.netsim import Faults, NetSimConfig, run_netsim
 
-        print(f"{args.robots} robots over the in-memory network; faults: {args.faults or 'none'}")
         ncfg = NetSimConfig.from_sim(cfg, Faults.parse(args.faults))
+        if args.speculative is not None:
+            ncfg.speculative = args.speculative
+        print(
+            f"{args.robots} robots over the in-memory network; faults: {args.faults or 'none'}; "
+            f"speculative planning {'on' if ncfg.speculative else 'off'}"
+        )
         res, report = run_netsim(env, ncfg, planner)  # type: ignore[arg-type]
     else:
         res = run_cobra(env, cfg, planner)

@@ -40,6 +40,7 @@ if __package__ in (None, ""):  # run as a script: make the project importable
 import numpy as np  # noqa: E402
 
 from agents.process import ready_line  # noqa: E402
+from agents.robot import RobotConfig  # noqa: E402
 from agents.view import VIEW_PLANNERS  # noqa: E402
 from deploy.dispatcher import Dispatcher  # noqa: E402
 from deploy.router import READY as ROUTER_READY  # noqa: E402
@@ -216,6 +217,7 @@ def spawn_fleet(
     testbot_extra: Sequence[str] = (),
     ros_domain: int | None = None,
     skew: Mapping[str, float] | None = None,
+    speculative: bool = RobotConfig.speculative,
 ) -> str:
     """Start router (optional), world, monitor and one agent per ``starts`` entry; world
     and monitor run ``observer_nice`` below the agents' CPU priority. Returns the router
@@ -223,7 +225,8 @@ def spawn_fleet(
     router links to the routers ``links``. ``bodies="ros2"``: no world; one ROS 2 test
     robot per agent instead (:func:`start_testbots`, ``testbot_extra`` its options),
     each agent drives and reads its own (``--body ros2``). ``skew``: robot → its
-    computer's clock offset (s), passed to its agent and its test robot (fault injection)."""
+    computer's clock offset (s), passed to its agent and its test robot (fault injection);
+    ``speculative``: the agents plan while they wait for the token (False: on grant)."""
     skew = dict(skew or {})
     if start_router:
         connect = start_router_on(kids, connect, links=links)
@@ -273,6 +276,7 @@ def spawn_fleet(
         extra = ["--window", repr(window), "--delta", repr(delta), "--planner", planner]
         extra += ["--adaptive"] if adaptive else []
         extra += ["--use-progress"] if use_progress else []
+        extra += ["--speculative" if speculative else "--no-speculative"]
         extra += ["--margin", repr(margin)] if margin else []
         extra += ["--body", "ros2"] if bodies == "ros2" else []
         extra += ["--clock-offset", repr(skew[robot])] if robot in skew else []
@@ -471,6 +475,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         action="store_true",
         help="agents read the bodies' progress: plan around late robots (TERP only), "
         "a task is done when the body arrives",
+    )
+    p.add_argument(
+        "--speculative",
+        action=argparse.BooleanOptionalAction,
+        default=RobotConfig.speculative,
+        help="robots plan their next task while they wait for the token, and the grant "
+        "commits it if still valid (--no-speculative: they plan once they hold it)",
     )
     p.add_argument(
         "--first-delay",
@@ -741,6 +752,7 @@ async def launch(a: argparse.Namespace) -> int:
             observer_nice=a.observer_nice,
             world_extra=world_args(a),
             use_progress=a.use_progress,
+            speculative=a.speculative,
             margin=a.margin,
             bodies=a.bodies,
             ros_domain=a.ros_domain,

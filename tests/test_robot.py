@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import pytest
+
 from agents.agent_core import Plan
 from agents.journal import Journal
 from agents.robot import (
@@ -15,6 +17,7 @@ from agents.robot import (
     RobotNode,
     departure_of,
 )
+from agents.speculation import Speculated, still_valid
 from fleet.messages import Event, Task, TrajectoryMsg
 from planner.trajectory import Trajectory
 from token_protocol import node as tp
@@ -22,18 +25,29 @@ from token_protocol.token_messages import Ballot, Handover, Token, TokenRequest
 
 EP = {"E1": (0.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 10.0), "E4": (10.0, 10.0)}
 CFG = RobotConfig()
+"""The default settings (speculative planning on, issue 27)."""
+MODES = {
+    "plan-on-grant": RobotConfig(speculative=False),
+    "speculative": RobotConfig(speculative=True),
+}
+"""Both planning modes, for tests whose sequence of plan requests depends on the mode."""
 
 
 class Wire:
-    """Two or more nodes; every action is carried out at once (no loss, no delay)."""
+    """Two or more nodes; every action is carried out at once (no loss, no delay). A
+    speculative plan offered at a grant is answered as the drivers answer it
+    (:func:`agents.view.plan_with_view`): with its candidate at once if the exact judge
+    finds it still valid (``speculated`` lists them), else it waits for :meth:`answer`."""
 
-    def __init__(self, **starts: str) -> None:
+    def __init__(self, config: RobotConfig = CFG, **starts: str) -> None:
         names = tuple(starts)
         self.names = names
+        self.config = config
         self.nodes = {
-            r: RobotNode(r, EP, s, CFG, 0.0, genesis=i == 0, peers=names, roster=names)
+            r: RobotNode(r, EP, s, config, 0.0, genesis=i == 0, peers=names, roster=names)
             for i, (r, s) in enumerate(starts.items())
         }
+        self.speculated: list[tuple[str, int]] = []  # (robot, request) answered by candidate
         self.stores: dict[str, bytes] = {}
         self.published: list[tuple[str, Any]] = []
         self.plans: dict[str, Plan] = {}
@@ -65,6 +79,10 @@ class Wire:
                 if a.recipient not in self.mute and answer is not None:  # else: lost
                     acts = self.nodes[robot].on_reply(a.recipient, a.msg, answer, now)
                     self.run(robot, acts, now)
+            elif isinstance(a, Speculated) and still_valid(a, self.nodes[robot].config.radius):
+                assert a.candidate is not None
+                self.speculated.append((robot, a.n))
+                self.run(robot, self.nodes[robot].on_plan(a.candidate, a.n, now), now)
             elif isinstance(a, Plan):
                 self.plans[robot] = a
             elif isinstance(a, Persist):
@@ -228,16 +246,22 @@ def test_a_task_accepted_before_joining_is_not_replayed_as_a_duplicate() -> None
     assert w.nodes["b"].status()["current"] == "early"
 
 
-def test_a_task_waiting_for_a_goal_goes_once_its_owner_leaves_it() -> None:
-    """``goal_moved`` is the node's business: the other robot's trajectory is the input."""
-    w = Wire(a="E1", b="E2")
+@pytest.mark.parametrize("mode", MODES)
+def test_a_task_waiting_for_a_goal_goes_once_its_owner_leaves_it(mode: str) -> None:
+    """``goal_moved`` is the node's business: the other robot's trajectory is the input.
+    Speculative: a's one plan request is made ahead (n < 0), and its grant commits that
+    plan without planning again; plan-on-grant: the grant's request is the one planned."""
+    w = Wire(MODES[mode], a="E1", b="E2")
     w.start()
     b = w.nodes["b"]
     w.run("b", b.submit(Task(goal="E1", task_id="w1"), 1.0)[1], 1.0)
     (q,) = w.events("b", "queued")
     assert q.reason == "goal E1 is the destination of robot a" and "b" not in w.plans
     w.run("a", w.nodes["a"].submit(Task(goal="E3", task_id="m1"), 1.2)[1], 1.2)
+    assert (w.plans["a"].n < 0) == (mode == "speculative")
     w.answer("a", 1.4)  # a commits a move away from E1: b hears of it, with no tick of its own
+    assert "a" not in w.plans  # nothing more to plan: the grant took the plan made ahead
+    assert (len(w.speculated) == 1) == (mode == "speculative")
     assert w.trajectories("a") and "b" in w.plans and w.plans["b"].goal == "E1"
     assert b.next_timer() is None or b.next_timer() > 1.4  # no poll left to wait for
 
@@ -299,15 +323,17 @@ def test_the_status_tells_the_newest_roster_and_where_phi_has_each_robot_end() -
 
 
 def _restart_b(w: Wire, now: float, saved: dict, **kw: Any) -> RobotNode:
-    nb = RobotNode("b", EP, "E2", CFG, now, journal=Journal(saved), restarted=True,
+    nb = RobotNode("b", EP, "E2", w.config, now, journal=Journal(saved), restarted=True,
                    peers=w.names, stored=w.stores["b"], **kw)  # fmt: skip
     w.nodes["b"] = nb
     return nb
 
 
 def _departed_b(w: Wire) -> dict:
-    """b departs from E2 to E4 (t 4.55..14.55) and journals it."""
-    w.nodes["b"] = RobotNode("b", EP, "E2", CFG, 0.0, journal=Journal(), peers=w.names)
+    """b departs from E2 to E4 (t 4.55..14.55) and journals it, in either planning mode:
+    one plan request, answered at 1.5 (speculative, when b waits for the token: made
+    ahead, and the grant takes it)."""
+    w.nodes["b"] = RobotNode("b", EP, "E2", w.config, 0.0, journal=Journal(), peers=w.names)
     w.start()
     w.run("b", w.nodes["b"].submit(b'{"goal": "E4", "task_id": "k1"}', 1.0)[1], 1.0)
     w.answer("b", 1.5)
@@ -362,8 +388,10 @@ def test_no_plan_leaves_while_the_body_is_not_where_its_trajectory_says() -> Non
     assert "b" in w.plans  # it plans again
 
 
-def test_an_amnesiac_robot_asks_for_nothing_until_its_acceptor_recovered() -> None:
-    w = Wire(a="E1", b="E2", c="E3")  # three acceptors: b needs both others to recover
+@pytest.mark.parametrize("mode", MODES)
+def test_an_amnesiac_robot_asks_for_nothing_until_its_acceptor_recovered(mode: str) -> None:
+    # three acceptors: b needs both others to recover
+    w = Wire(MODES[mode], a="E1", b="E2", c="E3")
     saved = _departed_b(w)
     w.mute.add("a")  # a's answers are lost: b cannot recover yet
     nb = _restart_b(w, 30.0, saved, amnesiac=True)
@@ -382,8 +410,9 @@ def test_an_amnesiac_robot_asks_for_nothing_until_its_acceptor_recovered() -> No
     assert nb.core.at == "E4"  # learned from the chosen Φ
 
 
-def test_a_body_halted_before_its_departure_does_not_rejoin_on_that_departure() -> None:
-    w = Wire(a="E1", b="E2", c="E3")
+@pytest.mark.parametrize("mode", MODES)
+def test_a_body_halted_before_its_departure_does_not_rejoin_on_that_departure(mode: str) -> None:
+    w = Wire(MODES[mode], a="E1", b="E2", c="E3")
     saved = _departed_b(w)  # committed at 2.0, departs E2 at 4.55
     nb = _restart_b(w, 3.0, saved, await_pose=True)  # cut at 2.8, still at E2
     w.run("b", nb.start(3.0), 3.0)

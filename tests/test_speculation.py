@@ -137,3 +137,30 @@ def test_without_the_check_the_stale_plans_collide(monkeypatch: pytest.MonkeyPat
     _, rep, checks, judged = _run("", True, monkeypatch)
     assert checks and all(checks)
     assert judged > 0 or rep.collisions
+
+
+def test_speculation_is_on_by_default_and_every_launcher_turns_it_off(capsys) -> None:
+    """One default (``RobotConfig.speculative``); ``--no-speculative`` on the agent, the
+    launcher and ``cobra sim --network memnet``; the local token plans on grant only."""
+    import argparse
+
+    from agents.process import AgentProcessConfig
+    from agents.robot import RobotConfig
+    from cobra_cli.main import main
+    from deploy.local import parse
+    from fleet.cli import add_model_args, model_from_args
+
+    assert RobotConfig().speculative
+    assert NetSimConfig(robots=2).speculative is RobotConfig.speculative  # defined once
+    p = argparse.ArgumentParser()
+    add_model_args(p, AgentProcessConfig)
+    for argv, want in (([], True), (["--no-speculative"], False)):
+        cfg = model_from_args(AgentProcessConfig, p.parse_args(["--id=r1", "--start=E1", *argv]))
+        assert cfg.robot_config(0.5).speculative is want
+    assert parse([]).speculative and not parse(["--no-speculative"]).speculative
+    sim = ["sim", "--env", "hall", "--robots", "2", "--tasks", "1", "--planning-cost", "zero"]
+    assert main([*sim, "--speculative"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--speculative needs --network memnet" in err
+    assert main([*sim, "--network", "memnet", "--no-speculative"]) == 0
+    assert "speculative planning off" in capsys.readouterr().out
