@@ -257,6 +257,11 @@ class _Speculation:
     counter: int = 0
     heard: list[Trajectory] = field(default_factory=list)
     """Commits received while ``asked`` is being made (its view lacks them)."""
+    asked_at: int = 0
+    """The view's update count when ``asked`` was asked."""
+    failed: tuple[int, str] | None = None
+    """(view update count, goal) of a speculative plan the planner found none for: not
+    asked again until the view changes (else it would be asked again at once, for ever)."""
     waiting_since: float | None = None
     last_wait: float = 0.0
     counts: dict[str, int] = field(
@@ -1343,6 +1348,8 @@ class RobotNode:
             return []
         if self.token.state is tp.State.USING or task.goal not in self.endpoints:
             return []
+        if s.failed == (s.view.updates, task.goal):  # nothing changed since it failed
+            return []
         goal_xy = self.endpoints[task.goal]
         if task.goal == core.at or any(
             k != self.robot and t.goal == goal_xy for k, t in s.view.entries.items()
@@ -1358,6 +1365,7 @@ class RobotNode:
         late = core.late_robots(t_min) if cfg.use_progress else ()
         s.asked = Plan(core.at, task.goal, t_min, t_depart, s.view.others(self.robot),
                        -s.counter, late)  # fmt: skip
+        s.asked_at = s.view.updates
         s.counts["asked"] += 1
         return [s.asked]
 
@@ -1369,6 +1377,7 @@ class RobotNode:
             return []
         asked, s.asked = s.asked, None
         heard, s.heard = tuple(s.heard), []
+        s.failed = (s.asked_at, asked.goal) if traj is None else None
         if traj is not None and self._spec_blocked(traj, heard):
             s.counts["dropped"] += 1  # a commit heard meanwhile blocks it
             traj = None if s.deferred is not None else traj

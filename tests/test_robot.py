@@ -23,7 +23,7 @@ from planner.trajectory import Trajectory
 from token_protocol import node as tp
 from token_protocol.token_messages import Ballot, Handover, Token, TokenRequest
 
-EP = {"E1": (0.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 10.0), "E4": (10.0, 10.0)}
+EP = {"E1": (0.0, 0.0), "E2": (10.0, 0.0), "E3": (0.0, 10.0), "E4": (10.0, 10.0), "E5": (20.0, 0.0)}
 CFG = RobotConfig()
 """The default settings (speculative planning on, issue 27)."""
 MODES = {
@@ -429,3 +429,25 @@ def test_a_body_halted_before_its_departure_does_not_rejoin_on_that_departure(mo
     again = w.trajectories("b")[-1]
     assert again.task_id == "k1" and again.knots[0][0] >= 7.0
     assert again.knots[0][1:] == (10.0, 0.0)
+
+
+def test_a_speculative_plan_that_finds_none_is_not_asked_again_until_the_view_changes() -> None:
+    """Asked again at once, the same view gave none again, for ever (a livelock the fault
+    schedules found: thousands of plans at one instant); a commit heard changes the view."""
+    w = Wire(MODES["speculative"], a="E1", b="E2", c="E3")
+    w.start()
+    w.run("c", w.nodes["c"].submit(Task(goal="E4", task_id="s1"), 1.0)[1], 1.0)
+    assert w.nodes["c"].token.state is tp.State.USING  # c holds the token and plans
+    b = w.nodes["b"]
+    w.run("b", b.submit(Task(goal="E5", task_id="s2"), 1.1)[1], 1.1)
+    p = w.plans.pop("b")
+    assert p.n < 0 and b.token.state is tp.State.WAITING  # planned ahead while waiting
+    w.run("b", b.on_plan(None, p.n, 1.2), 1.2)  # the planner found none
+    assert "b" not in w.plans and b.spec is not None and b.spec.counts["asked"] == 1
+    w.tick("b", 1.25)
+    assert "b" not in w.plans
+    w.answer("c", 1.3)  # c's plan: committed, and b hears of it
+    for t in (1.4, 1.6, 1.8, 2.0):
+        w.tick("c", t)
+        w.tick("b", t)
+    assert "b" in w.plans  # planned again: ahead (the view changed) or at its grant
