@@ -1346,6 +1346,8 @@ class RobotNode:
                 return []
         if task is None or not self.joined or self.stranded:
             return []
+        if self._gated() or (self.clock is not None and self.clock.beyond):
+            return []  # it asks for no token (paused, dwelling, a clock beyond the bound)
         if self.token.state is tp.State.USING or task.goal not in self.endpoints:
             return []
         if s.failed == (s.view.updates, task.goal):  # nothing changed since it failed
