@@ -20,7 +20,8 @@ above is what an acceptor adds to it (its answer waits for them).
 ``--gil``: an acceptor answers on Zenoh's thread, which needs the interpreter lock; while
 the agent plans in its worker thread (speculative planning: while it waits for the
 token) a thread that holds the lock hands it over at the latest every
-:func:`sys.getswitchinterval` (5 ms by default). This part times that wait: another process writes its clock into a pipe every 4 ms, a thread of this one
+:func:`sys.getswitchinterval` (5 ms by default). This part times that wait: another
+process writes its clock into a pipe every 4 ms, a thread of this one
 reads it (the wake-up an answer waits for), while the default planner plans the built-in
 warehouse's tasks in a loop in another thread; per switch interval it prints the wake-up
 p50 / p90 and the plans per second the busy thread made (what the shorter interval costs).
