@@ -177,7 +177,10 @@ class RobotConfig:
     speculative: bool = False
     """Plan while waiting for the token, against the robot's view of Φ; at the grant the
     plan is checked against what changed and committed at once if still valid
-    (:mod:`agents.speculation`, docs/PROTOCOL.md, *Speculative planning*)."""
+    (:mod:`agents.speculation`, docs/PROTOCOL.md, *Speculative planning*). Off by default
+    for now: it wins 3.6x tasks/s where each robot has its own computer (``cobra bench
+    throughput``), but 50 agents sharing 2 cores committed slower with it (BENCHMARKS,
+    issue 27), and the figures measured with planning on grant are not yet rerun."""
     spec_lead: float = 0.5
     """A speculative plan is used only if it departs at least this long (s) after the grant
     (its commit must be chosen before it departs)."""
@@ -257,6 +260,11 @@ class _Speculation:
     counter: int = 0
     heard: list[Trajectory] = field(default_factory=list)
     """Commits received while ``asked`` is being made (its view lacks them)."""
+    asked_at: int = 0
+    """The view's update count when ``asked`` was asked."""
+    failed: tuple[int, str] | None = None
+    """(view update count, goal) of a speculative plan the planner found none for: not
+    asked again until the view changes (else it would be asked again at once, for ever)."""
     waiting_since: float | None = None
     last_wait: float = 0.0
     counts: dict[str, int] = field(
@@ -408,7 +416,8 @@ class RobotNode:
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """What an operator wants to know about this robot (``now``: its fleet time, put
-        in as ``t``): :func:`fleet.operator.fleet_list` reads it."""
+        in as ``t``): :func:`fleet.operator.fleet_list` reads it. ``speculation``: the
+        counts of speculative planning (:class:`_Speculation`; None: off)."""
         core = self.core
         goal = core.trajectory.goal
         body = self._body
@@ -430,6 +439,7 @@ class RobotNode:
             "holds": sorted(self.holds),
             "late_s": body[3] if body is not None else 0.0,
             "stopped": bool(body[4]) if body is not None else False,
+            "speculation": dict(self.spec.counts) if self.spec is not None else None,
             "t": now,
         }
 
@@ -1339,7 +1349,11 @@ class RobotNode:
                 return []
         if task is None or not self.joined or self.stranded:
             return []
+        if self._gated() or (self.clock is not None and self.clock.beyond):
+            return []  # it asks for no token (paused, dwelling, a clock beyond the bound)
         if self.token.state is tp.State.USING or task.goal not in self.endpoints:
+            return []
+        if s.failed == (s.view.updates, task.goal):  # nothing changed since it failed
             return []
         goal_xy = self.endpoints[task.goal]
         if task.goal == core.at or any(
@@ -1356,6 +1370,7 @@ class RobotNode:
         late = core.late_robots(t_min) if cfg.use_progress else ()
         s.asked = Plan(core.at, task.goal, t_min, t_depart, s.view.others(self.robot),
                        -s.counter, late)  # fmt: skip
+        s.asked_at = s.view.updates
         s.counts["asked"] += 1
         return [s.asked]
 
@@ -1367,6 +1382,7 @@ class RobotNode:
             return []
         asked, s.asked = s.asked, None
         heard, s.heard = tuple(s.heard), []
+        s.failed = (s.asked_at, asked.goal) if traj is None else None
         if traj is not None and self._spec_blocked(traj, heard):
             s.counts["dropped"] += 1  # a commit heard meanwhile blocks it
             traj = None if s.deferred is not None else traj

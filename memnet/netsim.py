@@ -191,7 +191,7 @@ class NetSimConfig(SimConfig):
     clock_bound: float | None = None
     """Robots check their clocks against the network's time (stamped on every broadcast,
     as a router stamps samples) and stop departing beyond this offset (None: no check)."""
-    speculative: bool = False
+    speculative: bool = RobotConfig.speculative
     """Robots plan while they wait for the token (``RobotConfig.speculative``, issue 27);
     each robot's plans run on its own modelled computer, one at a time."""
 
