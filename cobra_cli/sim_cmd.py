@@ -52,7 +52,7 @@ def register(sub: Any) -> None:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="--network memnet: robots plan their next task while they wait for the token "
-        "(the default; --no-speculative: they plan once they hold it). The local network's "
+        "(default off: they plan once they hold it). The local network's "
         "FIFO token always plans on grant",
     )
     from execution.delays import add_delay_args
