@@ -164,6 +164,35 @@ def segment_distance(a0: _F, a1: _F, b0: _F, b1: _F) -> _F:
     return out
 
 
+Pt = tuple[float, float]
+
+
+def _point_seg1(p: Pt, s0: Pt, s1: Pt) -> float:
+    dx, dy = s1[0] - s0[0], s1[1] - s0[1]
+    dd = dx * dx + dy * dy
+    u = ((p[0] - s0[0]) * dx + (p[1] - s0[1]) * dy) / dd if dd > 0 else 0.0
+    u = min(1.0, max(0.0, u))
+    return math.hypot(p[0] - s0[0] - u * dx, p[1] - s0[1] - u * dy)
+
+
+def _cross1(o: Pt, p: Pt, q: Pt) -> float:
+    return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+
+
+def segment_distance1(a0: Pt, a1: Pt, b0: Pt, b1: Pt) -> float:
+    """:func:`segment_distance` of one pair, in plain floats (no arrays: it is called per
+    overlap edge, where numpy's per-call cost dominated)."""
+    if (
+        _cross1(a0, a1, b0) * _cross1(a0, a1, b1) < 0
+        and _cross1(b0, b1, a0) * _cross1(b0, b1, a1) < 0
+    ):
+        return 0.0
+    return min(
+        _point_seg1(a0, b0, b1), _point_seg1(a1, b0, b1),
+        _point_seg1(b0, a0, a1), _point_seg1(b1, a0, a1),
+    )  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Meeting:
     """X = ``first`` would pass L = ``late``'s path first: X's occurrences ``first_from``
@@ -594,19 +623,19 @@ class PrecedenceGraph:
         its start, and A_p+1 could be replaced, so its start point stands for it), and
         no progress nor timing: every robot's graph answers alike."""
         op, oq = self.occ(first), self.occ(then)
-        end = np.array([[*op.b]], dtype=float)
+        end = (float(op.b[0]), float(op.b[1]))
         c = self.contact
 
-        def near(o: Occurrence, a: _F, b: _F) -> bool:
-            oa, ob = np.array([o.a], dtype=float), np.array([o.b], dtype=float)
-            return bool(segment_distance(oa, ob, a, b)[0] < c)
+        def near(o: Occurrence, a: Pt, b: Pt) -> bool:
+            oa, ob = (float(o.a[0]), float(o.a[1])), (float(o.b[0]), float(o.b[1]))
+            return segment_distance1(oa, ob, a, b) < c
 
         if oq.t1 <= op.t1 + _TOL and near(oq, end, end):
             return True
         if then[1] == 0:
             return False
         prev = self.occ((then[0], then[1] - 1))
-        pa, pb = np.array([op.a], dtype=float), np.array([op.b], dtype=float)
+        pa, pb = (float(op.a[0]), float(op.a[1])), end
         if prev.t1 <= op.t0 + _TOL and near(prev, pa, pb):
             return True
         return prev.t1 <= op.t1 + _TOL and near(prev, end, end)

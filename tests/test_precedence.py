@@ -9,7 +9,13 @@ import pytest
 
 from evaluation.fastsim import run_cobra
 from execution.delays import DelayConfig, ScriptedStop
-from execution.precedence import PrecedenceGraph, find_cycle, occurrences, segment_distance
+from execution.precedence import (
+    PrecedenceGraph,
+    find_cycle,
+    occurrences,
+    segment_distance,
+    segment_distance1,
+)
 from fleet.recording import Recorder
 from planner.builtin import builtin
 from planner.collision import check_all, min_distance
@@ -93,6 +99,20 @@ def test_segment_distance_against_brute_force() -> None:
         pb = b0[k] + u[:, None] * (b1[k] - b0[k])
         brute = np.min(np.hypot(*(pa[:, None, :] - pb[None, :, :]).T))
         assert d[k] <= brute + 1e-12 and d[k] == pytest.approx(brute, abs=0.02)
+
+
+def test_the_one_pair_distance_is_the_row_wise_one() -> None:
+    """segment_distance1 (plain floats, for one pair) agrees with segment_distance, also
+    for points, touching and crossing segments."""
+    rng = np.random.default_rng(5)
+    a0, a1, b0, b1 = (np.round(rng.uniform(-2, 2, size=(500, 2)), 1) for _ in range(4))
+    a1[:50] = a0[:50]  # points
+    b1[50:100] = b0[50:100]
+    b0[100:150] = a1[100:150]  # touching at an end
+    d = segment_distance(a0, a1, b0, b1)
+    for k in range(500):
+        one = segment_distance1(*(tuple(map(float, x[k])) for x in (a0, a1, b0, b1)))
+        assert one == pytest.approx(d[k], abs=1e-12), k
 
 
 def test_fleet_graph_points_forward_in_planned_time_and_has_no_cycle() -> None:
