@@ -380,12 +380,7 @@ class PrecedenceGraph:
             return False
         removed, added = self.turn(m)
         if self._reaches(x, (lr, m.late_from), m.first_to + 1, budget):
-            for p, q in added:
-                self.preds[q].discard(p)
-                self.succs[p].discard(q)
-            for p, q in removed:
-                self.preds.setdefault(q, set()).add(p)
-                self.succs.setdefault(p, set()).add(q)
+            self._rewire(added, removed)  # undo the turn
             self.refused += 1
             return False
         self.switches += 1
@@ -407,13 +402,17 @@ class PrecedenceGraph:
         ]
         added = [((x, b), (lr, a)) for a, b in m.pairs if (x, b) not in self.preds.get((lr, a), ())]
         added += self._beyond(m)
-        for p, q in removed:
+        self._rewire(removed, added)
+        return removed, added
+
+    def _rewire(self, drop: list[tuple[Node, Node]], add: list[tuple[Node, Node]]) -> None:
+        """Remove the edges ``drop``, then add the edges ``add``."""
+        for p, q in drop:
             self.preds[q].discard(p)
             self.succs[p].discard(q)
-        for p, q in added:
+        for p, q in add:
             self.preds.setdefault(q, set()).add(p)
             self.succs.setdefault(p, set()).add(q)
-        return removed, added
 
     def _beyond(self, m: Meeting) -> list[tuple[Node, Node]]:
         """Edges L_a → X_b' for each L occurrence a of the meeting and the first X
